@@ -1,0 +1,218 @@
+"""Rigid-body dynamics of planar 2-DOF arms (paper eqs. 1, 2 and the M, C, g of section 3).
+
+Nothing here knows about Gymnasium or PettingZoo. Arrays carry a leading batch axis of robots
+(and, flattened into it, environments): positions ``q`` and velocities ``dq`` are ``(n, 2)``,
+the state ``x = [q1, q2, dq1, dq2]`` is ``(n, 4)``.
+
+The paper's M, C and g depend on the physical parameters only through five lumped constants,
+
+    a1 = m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2      M11 = a1 + 2 a2 cos q2
+    a2 = m2 l1 lc2                                    M12 = M21 = a3 + a2 cos q2
+    a3 = m2 lc2^2 + I2                                M22 = a3
+    b1 = g (m1 lc1 + m2 l1)                           g1 = b1 sin q1 + b2 sin(q1 + q2)
+    b2 = g m2 lc2                                     g2 = b2 sin(q1 + q2)
+
+and ``C dq = (-a2 sin q2 (2 dq1 dq2 + dq2^2), a2 sin q2 dq1^2)``. A parameter row ``P`` holds
+those five and the ten friction coefficients (``PARAM_COLUMNS``). The scalar kernels below use
+only arithmetic and ``np.sin``/``np.cos``/``np.tanh``, so the same source runs element-wise on
+NumPy arrays (the controllers' model) and compiled by numba inside the RK4 loop (the plant).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+PARAM_COLUMNS = (
+    "a1", "a2", "a3", "b1", "b2",
+    "Bv1", "Bv2", "Bf1_1", "Bf1_2", "w1_1", "w1_2", "Bf2_1", "Bf2_2", "w2_1", "w2_2",
+)  # fmt: skip
+N_PARAMS = len(PARAM_COLUMNS)
+
+Pair = tuple[float, float]
+
+
+def _pair(name: str, value) -> Pair:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == ():
+        arr = np.array([arr, arr])
+    if arr.shape != (2,):
+        raise ValueError(f"ArmParams.{name} must be a number or a pair (joint 1, joint 2), got {value!r}")
+    return (float(arr[0]), float(arr[1]))
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Physical parameters of one 2-DOF arm. Friction fields are per joint ``(joint1, joint2)``.
+
+    Friction on joint k (paper eq. 2, written with tanh):
+    ``p_k = Bv_k dq_k + Bf1_k tanh(w1_k dq_k) + Bf2_k tanh(w2_k dq_k)``.
+    """
+
+    m1: float = 0.6
+    """mass of link 1 [kg] (not given in the paper; slender-rod estimate from I1)"""
+    m2: float = 0.5
+    """mass of link 2 [kg]"""
+    l1: float = 0.35
+    """length of link 1 [m]"""
+    l2: float = 0.3
+    """length of link 2 [m] (enters only the drawing, not the dynamics)"""
+    lc1: float = 0.175
+    """joint 1 to centre of mass of link 1 [m]"""
+    lc2: float = 0.145
+    """joint 2 to centre of mass of link 2 [m]"""
+    I1: float = 0.0064
+    """moment of inertia of link 1 about its centre of mass [kg m^2]"""
+    I2: float = 0.004
+    """moment of inertia of link 2 about its centre of mass [kg m^2]"""
+    g: float = 9.81
+    """gravitational acceleration [m/s^2]"""
+    Bv: Pair = (0.05, 0.05)
+    """viscous friction [N m s/rad], >= 0"""
+    Bf1: Pair = (0.1, 0.1)
+    """Coulomb-like friction level [N m], >= 0"""
+    w1: Pair = (20.0, 20.0)
+    """sharpness of the Coulomb term [s/rad], > 0"""
+    Bf2: Pair = (0.05, 0.05)
+    """second tanh term [N m], |Bf2| <= Bf1 (negative with w2 < w1: a Stribeck drop)"""
+    w2: Pair = (2.0, 2.0)
+    """sharpness of the second term [s/rad], > 0"""
+
+    def __post_init__(self):
+        for f in ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2", "g"):
+            v = getattr(self, f)
+            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise TypeError(f"ArmParams.{f} must be a finite number, got {v!r}")
+            object.__setattr__(self, f, float(v))
+        for f in ("m1", "m2", "l1", "l2", "I1", "I2"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"ArmParams.{f} must be > 0, got {getattr(self, f)}")
+        if self.g < 0:
+            raise ValueError(f"ArmParams.g must be >= 0, got {self.g}")
+        for f, link in (("lc1", "l1"), ("lc2", "l2")):
+            if not 0 <= getattr(self, f) <= getattr(self, link):
+                raise ValueError(f"ArmParams.{f} must lie in [0, {link}={getattr(self, link)}], got {getattr(self, f)}")
+        for f in ("Bv", "Bf1", "w1", "Bf2", "w2"):
+            object.__setattr__(self, f, _pair(f, getattr(self, f)))
+        checks = (
+            ("Bv", lambda v: v >= 0, ">= 0"),
+            ("Bf1", lambda v: v >= 0, ">= 0"),
+            ("w1", lambda v: v > 0, "> 0"),
+            ("w2", lambda v: v > 0, "> 0"),
+        )
+        for f, ok, what in checks:
+            if not all(ok(v) and math.isfinite(v) for v in getattr(self, f)):
+                raise ValueError(f"ArmParams.{f} must be finite and {what} on both joints, got {getattr(self, f)}")
+        if any(abs(b2) > b1 or not math.isfinite(b2) for b1, b2 in zip(self.Bf1, self.Bf2)):
+            raise ValueError(f"ArmParams.Bf2 must satisfy |Bf2| <= Bf1 per joint, got Bf2={self.Bf2}, Bf1={self.Bf1}")
+
+    def scaled(self, mass: float = 1.0, friction: float = 1.0) -> ArmParams:
+        """A copy with both masses times ``mass`` and every friction level times ``friction``.
+
+        The inertias scale with the masses (same geometry, denser links)."""
+        fr = lambda p: (p[0] * friction, p[1] * friction)  # noqa: E731
+        return dataclasses.replace(
+            self, m1=self.m1 * mass, m2=self.m2 * mass, I1=self.I1 * mass, I2=self.I2 * mass,
+            Bv=fr(self.Bv), Bf1=fr(self.Bf1), Bf2=fr(self.Bf2),
+        )  # fmt: skip
+
+    def row(self) -> np.ndarray:
+        """The lumped parameter row ``P`` (``PARAM_COLUMNS``), float64 ``(15,)``."""
+        m1, m2, l1, lc1, lc2 = self.m1, self.m2, self.l1, self.lc1, self.lc2
+        return np.array([
+            m1 * lc1**2 + m2 * (l1**2 + lc2**2) + self.I1 + self.I2,
+            m2 * l1 * lc2,
+            m2 * lc2**2 + self.I2,
+            self.g * (m1 * lc1 + m2 * l1),
+            self.g * m2 * lc2,
+            *self.Bv, *self.Bf1, *self.w1, *self.Bf2, *self.w2,
+        ])  # fmt: skip
+
+
+def param_table(robots) -> np.ndarray:
+    """Stack the rows of a sequence of ``ArmParams`` into ``(n, 15)``."""
+    return np.stack([r.row() for r in robots])
+
+
+# --- kernels: scalar in the RK4 loop, element-wise on arrays for the controllers' models ------
+# ``P`` is indexed on its first axis: a row ``(15,)`` inside the loop, ``table.T`` (15, n) outside.
+
+
+@numba.njit(cache=True)
+def mass_matrix(q2, P):
+    """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
+    c = np.cos(q2)
+    return P[0] + 2.0 * P[1] * c, P[2] + P[1] * c, P[2] + 0.0 * c
+
+
+@numba.njit(cache=True)
+def bias_torque(q1, q2, dq1, dq2, P):
+    """``C(q, dq) dq + g(q) + p(dq)``: Coriolis/centrifugal, gravity and friction (eqs. 1, 2)."""
+    h = P[1] * np.sin(q2)
+    s12 = np.sin(q1 + q2)
+    n1 = -h * (2.0 * dq1 * dq2 + dq2 * dq2) + P[3] * np.sin(q1) + P[4] * s12
+    n2 = h * dq1 * dq1 + P[4] * s12
+    n1 = n1 + P[5] * dq1 + P[7] * np.tanh(P[9] * dq1) + P[11] * np.tanh(P[13] * dq1)
+    n2 = n2 + P[6] * dq2 + P[8] * np.tanh(P[10] * dq2) + P[12] * np.tanh(P[14] * dq2)
+    return n1, n2
+
+
+@numba.njit(cache=True)
+def acceleration(q1, q2, dq1, dq2, u1, u2, P):
+    """Paper eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``."""
+    m11, m12, m22 = mass_matrix(q2, P)
+    n1, n2 = bias_torque(q1, q2, dq1, dq2, P)
+    r1 = u1 - n1
+    r2 = u2 - n2
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@numba.njit(cache=True)
+def rk4_advance(x, u, P, h, n_sub):
+    """Advance every row of ``x`` (n, 4) in place by ``n_sub`` classic RK4 steps of ``h`` seconds,
+    the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, 15) table."""
+    for i in range(x.shape[0]):
+        p = P[i]
+        q1, q2, v1, v2 = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
+        u1, u2 = u[i, 0], u[i, 1]
+        for _ in range(n_sub):
+            a1, b1 = acceleration(q1, q2, v1, v2, u1, u2, p)
+            a2, b2 = acceleration(q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, v1 + 0.5 * h * a1, v2 + 0.5 * h * b1, u1, u2, p)
+            a3, b3 = acceleration(
+                q1 + 0.5 * h * (v1 + 0.5 * h * a1),
+                q2 + 0.5 * h * (v2 + 0.5 * h * b1),
+                v1 + 0.5 * h * a2,
+                v2 + 0.5 * h * b2,
+                u1,
+                u2,
+                p,
+            )
+            a4, b4 = acceleration(
+                q1 + h * (v1 + 0.5 * h * a2), q2 + h * (v2 + 0.5 * h * b2), v1 + h * a3, v2 + h * b3, u1, u2, p
+            )
+            q1 += h * (v1 + h * (a1 + a2 + a3) / 6.0)
+            q2 += h * (v2 + h * (b1 + b2 + b3) / 6.0)
+            v1 += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+            v2 += h * (b1 + 2.0 * b2 + 2.0 * b3 + b4) / 6.0
+        x[i, 0], x[i, 1], x[i, 2], x[i, 3] = q1, q2, v1, v2
+
+
+def state_derivative(x: np.ndarray, u: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``dx/dt`` of eq. (4) for states ``x`` (n, 4), torques ``u`` (n, 2), parameters (n, 15)."""
+    ddq1, ddq2 = acceleration(x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], table.T)
+    return np.stack([x[:, 2], x[:, 3], ddq1, ddq2], axis=1)
+
+
+def energy(x: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """Kinetic + potential energy [J] per row of ``x`` (n, 4); zero at rest hanging down (q = 0)."""
+    P = table.T
+    m11, m12, m22 = mass_matrix(x[:, 1], P)
+    v1, v2 = x[:, 2], x[:, 3]
+    kinetic = 0.5 * (m11 * v1 * v1 + 2.0 * m12 * v1 * v2 + m22 * v2 * v2)
+    potential = P[3] * (1.0 - np.cos(x[:, 0])) + P[4] * (1.0 - np.cos(x[:, 0] + x[:, 1]))
+    return kinetic + potential

@@ -1,0 +1,208 @@
+"""The PettingZoo parallel environment: one agent per robot."""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from envs.robosync.render import HumanViewer, draw
+from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
+
+RENDER_FPS = 50
+
+
+def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> np.ndarray:
+    """Validate a dict of per-agent actions and stack it into ``(len(agents), *shape)`` float64.
+
+    Raises ValueError naming the agent and the expected shape for a missing or unknown agent, a
+    wrong shape or a non-finite value; nothing is applied when it raises."""
+    if not isinstance(actions, dict):
+        raise ValueError(f"actions must be a dict {{agent: array of shape {shape}}}, got {type(actions).__name__}")
+    if actions.keys() != set(agents):
+        missing = [a for a in agents if a not in actions]
+        unknown = [a for a in actions if a not in agents]
+        raise ValueError(
+            f"actions must have exactly one entry per live agent {agents}, each of shape {shape}; "
+            f"missing {missing}, unknown {unknown}"
+        )
+    try:
+        arr = np.array([actions[a] for a in agents], dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (len(agents), *shape) or not np.isfinite(arr).all():
+        for a in agents:
+            v = np.asarray(actions[a])
+            if v.shape != shape:
+                raise ValueError(f"action of {a} must have shape {shape} (joint torques [N m]), got shape {v.shape}")
+            if not np.all(np.isfinite(v.astype(np.float64))):
+                raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
+    return arr
+
+
+class RoboSyncParallelEnv(ParallelEnv):
+    """
+    ## Description
+
+    ``l`` coupled 2-DOF robot arms (paper: "Robust Synchronization of a Class of Robot
+    Manipulators") must follow a desired trajectory ``y_d(t)`` and stay synchronized with each
+    other, observed through their joint positions only. Each robot is an agent ``robot_i``.
+    The physics is the paper's eqs. (1), (2) with its M, C, g, integrated with RK4 at
+    ``physics_dt`` (0.25 ms) under a zero-order-hold torque held for ``control_dt`` (1 ms).
+
+    ## Action Space
+
+    ``Box(-torque_limit, torque_limit, (2,), float32)`` per agent; larger commands saturate
+    (reported in ``infos[a]["saturated"]``). Before ``t_on`` the applied torque is zero.
+
+    | index | action | unit |
+    |---|---|---|
+    | 0 | torque on joint 1 | N m |
+    | 1 | torque on joint 2 | N m |
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (2 l + 6,), float32)`` per agent (paper A.1: positions only):
+
+    | index | observation | unit |
+    |---|---|---|
+    | 0-1 | own measured q (noise and encoder quantization applied) | rad |
+    | 2-3 | y_d | rad |
+    | 4-5 | dy_d | rad/s |
+    | 6-7 | ddy_d | rad/s^2 |
+    | 8 + 2k, 9 + 2k | measured q of robot (i + 1 + k) mod l, k = 0 .. l - 2 | rad |
+
+    With ``observe="full_state"`` (privileged) ``2 l`` entries follow: the true dq of robot i,
+    then of robots i + 1, i + 2, ... [rad/s]. ``state()`` is the true ``(l, 4)`` float64
+    ``[q1, q2, dq1, dq2]``.
+
+    ## Rewards
+
+    Per robot per step: ``-dt (|q_i - y_d|^2 + w_sync sum_j K_ij |q_i - q_j|^2 / sum_j K_ij +
+    w_u |tau_i / torque_limit|^2)``, true positions, applied torque, zero before ``t_on``;
+    ``w_sync = 1``, ``w_u = 0.01`` by default. ``infos[a]`` holds the terms: ``t``,
+    ``tracking_error``, ``sync_error`` [rad], ``applied_torque`` [N m], ``saturated``,
+    ``controller_on``, ``diverged``.
+
+    ## Starting State
+
+    ``q0, dq0 ~ U(-1, 1)`` per joint from the seed (``Scenario.initial_state``);
+    ``reset(options={"q0": (l, 2), "dq0": (l, 2)})`` overrides them.
+
+    ## Episode End
+
+    Truncation of every agent at ``duration``. Termination of every agent, with
+    ``infos[a]["diverged"] = True``, when the state becomes non-finite or a joint exceeds
+    100 rad/s (``DIVERGENCE_SPEED``).
+
+    ## Arguments
+
+    ``parallel_env(scenario="paper", render_mode=None, observe="position", w_sync=1.0,
+    w_u=0.01, **overrides)``: a preset name (``Scenario.preset``) or a ``Scenario``; overrides
+    are Scenario fields (``duration=2.0``, ``torque_limit=10.0``, ...).
+
+    >>> from envs import robosync_v0
+    >>> env = robosync_v0.parallel_env("nominal", duration=0.01)
+    >>> obs, infos = env.reset(seed=0)
+    >>> env.agents, obs["robot_0"].shape
+    (['robot_0', 'robot_1', 'robot_2', 'robot_3'], (14,))
+    >>> obs["robot_0"][:2]
+    array([0.27392337, 0.5231878 ], dtype=float32)
+
+    ## Version History
+
+    * v0: initial release (suite v0 presets).
+
+    ## References
+
+    Paper in ``shared/seeds``; SPEC.md, "The environments".
+    """
+
+    metadata = {"name": "robosync_v0", "render_modes": ["human", "rgb_array"], "render_fps": RENDER_FPS,
+                "is_parallelizable": True}  # fmt: skip
+
+    def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'human', 'rgb_array'")
+        self.scenario = resolve_scenario(scenario, overrides)
+        self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
+        self.render_mode = render_mode
+        self.possible_agents = [f"robot_{i}" for i in range(self.scenario.n_robots)]
+        self.agents = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        lim = np.float32(self.scenario.torque_limit)
+        self._action_space = gymnasium.spaces.Box(-lim, lim, (2,), np.float32)
+        self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
+        self._np_random = np.random.default_rng()
+        self._viewer = None
+
+    @functools.cache  # noqa: B019 - spaces are fixed per agent, as PettingZoo recommends
+    def observation_space(self, agent):
+        self._check_agent(agent)
+        return self._obs_space
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent):
+        self._check_agent(agent)
+        return self._action_space
+
+    def _check_agent(self, agent) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._np_random = np.random.default_rng(seed)
+        self.task.reset(self._np_random, options)
+        self.agents = list(self.possible_agents)
+        obs, track, sync, _ = self.task.compute()
+        return dict(zip(self.agents, obs)), dict(zip(self.agents, self.task.infos(track, sync)))
+
+    def step(self, actions):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        torque = stack_actions(actions, self.agents, (2,))
+        task = self.task
+        task.step(torque)
+        obs_arr, track, sync, rew = task.compute()
+        agents = self.agents
+        diverged, truncated = task.sim.diverged, task.sim.truncated
+        obs = dict(zip(agents, obs_arr))
+        rewards = dict(zip(agents, rew.tolist()))
+        terminations = dict.fromkeys(agents, diverged)
+        truncations = dict.fromkeys(agents, truncated and not diverged)
+        infos = dict(zip(agents, task.infos(track, sync)))
+        if diverged or truncated:
+            self.agents = []
+        if self.render_mode == "human" and task.sim.step_count % self._human_every == 0:
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    @functools.cached_property
+    def _human_every(self) -> int:
+        return max(1, round(1.0 / (RENDER_FPS * self.scenario.control_dt)))
+
+    def state(self) -> np.ndarray:
+        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
+        return self.task.sim.x.copy()
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        sim = self.task.sim
+        robots = sim.robots
+        frame = draw(sim.x[:, :2], sim.ref[0], np.array([r.l1 for r in robots]), np.array([r.l2 for r in robots]))
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer()
+        self._viewer.show(frame, RENDER_FPS)
+        return None
+
+    def close(self):
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

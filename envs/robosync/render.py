@@ -1,0 +1,76 @@
+"""Drawing the arms into an RGB array (no display needed); ``human`` mode shows it with matplotlib."""
+
+from __future__ import annotations
+
+import numpy as np
+
+PALETTE = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+], dtype=np.uint8)  # fmt: skip
+TARGET = np.array((170, 170, 170), dtype=np.uint8)
+
+
+def link_points(q: np.ndarray, l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
+    """``(n, 3, 2)`` base, elbow and tip in metres (x right, y up; q = 0 hangs down)."""
+    base = np.zeros((len(q), 2))
+    elbow = base + l1[:, None] * np.stack([np.sin(q[:, 0]), -np.cos(q[:, 0])], 1)
+    s = q[:, 0] + q[:, 1]
+    tip = elbow + l2[:, None] * np.stack([np.sin(s), -np.cos(s)], 1)
+    return np.stack([base, elbow, tip], 1)
+
+
+def _segment(img: np.ndarray, a: np.ndarray, b: np.ndarray, width: float, color: np.ndarray) -> None:
+    h, w, _ = img.shape
+    lo = np.floor(np.minimum(a, b) - width).astype(int).clip(0, [w - 1, h - 1])
+    hi = np.ceil(np.maximum(a, b) + width).astype(int).clip(0, [w - 1, h - 1])
+    xs, ys = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+    p = np.stack([xs, ys], -1) + 0.5
+    ab = b - a
+    s = np.clip(((p - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
+    mask = d <= width
+    img[ys[mask], xs[mask]] = color
+
+
+def draw(q: np.ndarray, q_target: np.ndarray, l1: np.ndarray, l2: np.ndarray, size: int = 400) -> np.ndarray:
+    """An ``(size, size, 3)`` uint8 frame: every arm overlaid on one base, the target pose y_d in grey."""
+    img = np.full((size, size, 3), 255, dtype=np.uint8)
+    reach = float(np.max(l1 + l2)) * 1.1
+    scale = size / (2 * reach)
+
+    def to_px(pts):
+        return np.stack([size / 2 + pts[..., 0] * scale, size / 2 - pts[..., 1] * scale], -1)
+
+    target = to_px(link_points(q_target[None], l1[:1], l2[:1]))[0]
+    for k in range(2):
+        _segment(img, target[k], target[k + 1], size / 40, TARGET)
+    arms = to_px(link_points(q, l1, l2))
+    for i, pts in enumerate(arms):
+        for k in range(2):
+            _segment(img, pts[k], pts[k + 1], size / 130, PALETTE[i % len(PALETTE)])
+    _segment(img, arms[0, 0] - (size / 50, 0), arms[0, 0] + (size / 50, 0), size / 100, np.zeros(3, np.uint8))
+    return img
+
+
+class HumanViewer:
+    """A matplotlib window updated with each frame (needs a display)."""
+
+    def __init__(self):
+        import matplotlib.pyplot as plt
+
+        self._plt = plt
+        self._fig, ax = plt.subplots(figsize=(5, 5))
+        ax.set_axis_off()
+        self._im = None
+        self._ax = ax
+
+    def show(self, frame: np.ndarray, fps: float) -> None:
+        if self._im is None:
+            self._im = self._ax.imshow(frame)
+        else:
+            self._im.set_data(frame)
+        self._plt.pause(1.0 / fps)
+
+    def close(self) -> None:
+        self._plt.close(self._fig)

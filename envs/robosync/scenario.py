@@ -1,0 +1,454 @@
+"""What an experiment is: robots, coupling, desired trajectory, disturbances, sensing, timing.
+
+A :class:`Scenario` is frozen and validated on construction. Its random parts (robot spread,
+random trajectory, random perturbations, initial state) are distributions; :meth:`Scenario.realize`
+draws them from an episode's generator into a concrete :class:`Episode`. Presets of suite ``v0``
+come from :meth:`Scenario.preset`; ``dataclasses.replace`` makes variants (and re-validates).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numba
+import numpy as np
+
+from envs.robosync.dynamics import ArmParams
+
+GRAPHS = ("complete", "ring", "chain", "star")
+PERTURBATION_KINDS = ("step", "pulse", "sinusoid", "random")
+
+
+def coupling_matrix(n_robots: int, K: float, graph: str = "complete") -> np.ndarray:
+    """The ``(n, n)`` coupling matrix ``K_cp`` of eq. (6): ``K`` on every edge of ``graph``.
+
+    ``complete``: all pairs; ``ring``: i ~ i +- 1 (cyclic); ``chain``: i ~ i + 1 (open);
+    ``star``: robot 0 ~ every other robot. Symmetric, zero diagonal."""
+    if graph not in GRAPHS:
+        raise ValueError(f"unknown coupling graph {graph!r}; valid graphs: {', '.join(GRAPHS)}")
+    if not (isinstance(K, (int, float)) and math.isfinite(K) and K >= 0):
+        raise ValueError(f"coupling gain K must be a finite number >= 0, got {K!r}")
+    A = np.zeros((n_robots, n_robots))
+    idx = np.arange(n_robots)
+    if graph == "complete":
+        A[:] = 1.0
+    elif graph == "ring" and n_robots > 1:
+        A[idx, (idx + 1) % n_robots] = A[(idx + 1) % n_robots, idx] = 1.0
+    elif graph == "chain":
+        A[idx[:-1], idx[1:]] = A[idx[1:], idx[:-1]] = 1.0
+    elif graph == "star":
+        A[0, 1:] = A[1:, 0] = 1.0
+    np.fill_diagonal(A, 0.0)
+    return K * A
+
+
+def _pairs(name: str, value, n: int | None = None) -> tuple:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full((2, n or 1), float(arr))
+    if arr.ndim == 1 and arr.shape[0] == 2:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[0] != 2 or (n is not None and arr.shape[1] != n):
+        raise ValueError(f"{name} must have shape (2, k) (joint, term), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return tuple(tuple(float(v) for v in row) for row in arr)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Desired output ``y_d(t)`` per joint k: ``offset_k + sum_j amplitude_kj sin(frequency_kj t + phase_kj)``.
+
+    Smooth, with analytic first and second derivatives. Angles in rad, frequencies in rad/s."""
+
+    offset: tuple[float, float] = (0.0, 0.0)
+    amplitude: tuple = ((0.0,), (0.0,))
+    frequency: tuple = ((1.0,), (1.0,))
+    phase: tuple = ((0.0,), (0.0,))
+
+    def __post_init__(self):
+        object.__setattr__(self, "offset", tuple(_pairs("Trajectory.offset", self.offset)[k][0] for k in range(2)))
+        amp = _pairs("Trajectory.amplitude", self.amplitude)
+        n = len(amp[0])
+        object.__setattr__(self, "amplitude", amp)
+        object.__setattr__(self, "frequency", _pairs("Trajectory.frequency", self.frequency, n))
+        object.__setattr__(self, "phase", _pairs("Trajectory.phase", self.phase, n))
+
+    @classmethod
+    def paper(cls) -> Trajectory:
+        """``y_d(t) = (0.2 + 0.5 sin(0.5 t), 0.4 cos(0.7 t))``."""
+        return cls(offset=(0.2, 0.0), amplitude=((0.5,), (0.4,)), frequency=((0.5,), (0.7,)),
+                   phase=((0.0,), (math.pi / 2,)))  # fmt: skip
+
+    @cached_property
+    def _arrays(self):
+        return (np.array(self.offset), np.array(self.amplitude), np.array(self.frequency), np.array(self.phase))
+
+    def __call__(self, t: float) -> np.ndarray:
+        """``(3, 2)``: rows ``y_d``, ``dy_d``, ``ddy_d`` at time ``t`` [s]."""
+        return _sum_of_sines(float(t), *self._arrays)
+
+
+@numba.njit(cache=True)
+def _sum_of_sines(t, offset, amp, w, phase):
+    out = np.zeros((3, 2))
+    for k in range(2):
+        out[0, k] = offset[k]
+        for j in range(amp.shape[1]):
+            arg = w[k, j] * t + phase[k, j]
+            s, c = math.sin(arg), math.cos(arg)
+            out[0, k] += amp[k, j] * s
+            out[1, k] += amp[k, j] * w[k, j] * c
+            out[2, k] -= amp[k, j] * w[k, j] * w[k, j] * s
+    return out
+
+
+@dataclass(frozen=True)
+class RandomTrajectory:
+    """Distribution of trajectories: per joint an offset ``U(-offset, offset)`` plus ``n_terms``
+    sinusoids with amplitude ``U(0, amplitude)``, frequency ``U(*frequency)``, phase ``U(0, 2 pi)``."""
+
+    offset: float = 0.3
+    amplitude: float = 0.4
+    frequency: tuple[float, float] = (0.2, 1.0)
+    n_terms: int = 2
+
+    def sample(self, rng: np.random.Generator) -> Trajectory:
+        k = self.n_terms
+        return Trajectory(
+            offset=tuple(rng.uniform(-self.offset, self.offset, 2)),
+            amplitude=rng.uniform(0.0, self.amplitude, (2, k)),
+            frequency=rng.uniform(*self.frequency, (2, k)),
+            phase=rng.uniform(0.0, 2 * math.pi, (2, k)),
+        )
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """External torque added to the joint torque of the robots in ``robots`` (None: all) during
+    ``[start, stop)`` [s]. ``amplitude`` [N m] per joint. Shapes over the window:
+
+    ``step``: constant; ``pulse``: half-sine bump; ``sinusoid``: ``sin(2 pi frequency (t - start))``;
+    ``random``: piecewise constant, a fresh ``U(-1, 1)`` factor per joint every ``period`` s,
+    drawn from ``seed``."""
+
+    kind: str = "step"
+    start: float = 0.0
+    stop: float = math.inf
+    amplitude: tuple[float, float] = (0.0, 0.0)
+    robots: tuple[int, ...] | None = None
+    frequency: float = 1.0
+    """[Hz], sinusoid only"""
+    period: float = 0.5
+    """[s], random only"""
+    seed: int = 0
+    """random only"""
+
+    def __post_init__(self):
+        if self.kind not in PERTURBATION_KINDS:
+            raise ValueError(f"unknown Perturbation.kind {self.kind!r}; valid kinds: {', '.join(PERTURBATION_KINDS)}")
+        if not self.start < self.stop:
+            raise ValueError(f"Perturbation window must have start < stop, got [{self.start}, {self.stop})")
+        if self.kind == "pulse" and not math.isfinite(self.stop):
+            raise ValueError("a pulse Perturbation needs a finite stop")
+        object.__setattr__(
+            self, "amplitude", tuple(_pairs("Perturbation.amplitude", self.amplitude)[k][0] for k in range(2))
+        )
+        if self.robots is not None:
+            object.__setattr__(self, "robots", tuple(int(i) for i in self.robots))
+        if self.frequency <= 0 or self.period <= 0:
+            raise ValueError("Perturbation.frequency and Perturbation.period must be > 0")
+
+    @cached_property
+    def _levels(self) -> np.ndarray:
+        n = int(math.ceil((min(self.stop, 1e6) - self.start) / self.period)) + 1
+        return np.random.default_rng(self.seed).uniform(-1.0, 1.0, (min(n, 100_000), 2))
+
+    def torque(self, t: float) -> np.ndarray | None:
+        """Joint torque ``(2,)`` at time ``t``, or None outside the window."""
+        if not self.start <= t < self.stop:
+            return None
+        amp = np.asarray(self.amplitude)
+        if self.kind == "step":
+            return amp
+        if self.kind == "pulse":
+            return amp * math.sin(math.pi * (t - self.start) / (self.stop - self.start))
+        if self.kind == "sinusoid":
+            return amp * math.sin(2 * math.pi * self.frequency * (t - self.start))
+        levels = self._levels
+        return amp * levels[min(int((t - self.start) / self.period), len(levels) - 1)]
+
+
+@dataclass(frozen=True)
+class RandomPerturbations:
+    """Distribution of ``count`` perturbations of random kind (among ``kinds``), robot, window
+    inside ``[0, horizon)`` s and amplitude ``U(-max_amplitude, max_amplitude)`` per joint."""
+
+    count: int = 4
+    max_amplitude: float = 10.0
+    kinds: tuple[str, ...] = ("step", "pulse", "sinusoid")
+    horizon: float = 10.0
+    max_length: float = 2.0
+
+    def sample(self, rng: np.random.Generator, n_robots: int) -> tuple[Perturbation, ...]:
+        out = []
+        for _ in range(self.count):
+            start = rng.uniform(0.0, self.horizon - 0.1)
+            length = rng.uniform(0.1, self.max_length)
+            out.append(Perturbation(
+                kind=str(rng.choice(self.kinds)), start=start, stop=start + length,
+                amplitude=tuple(rng.uniform(-self.max_amplitude, self.max_amplitude, 2)),
+                robots=(int(rng.integers(n_robots)),), frequency=float(rng.uniform(0.2, 2.0)),
+                seed=int(rng.integers(2**31)),
+            ))  # fmt: skip
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class ParameterChange:
+    """At ``time`` [s], multiply ``ArmParams.<field>`` of the robots in ``robots`` (None: all) by ``factor``
+    (e.g. a payload: ``ParameterChange(5.0, "m2", 1.5)``)."""
+
+    time: float
+    field: str
+    factor: float
+    robots: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        names = [f.name for f in dataclasses.fields(ArmParams) if f.type in ("float", float)]
+        if self.field not in names:
+            raise ValueError(
+                f"ParameterChange.field {self.field!r} is not a scalar ArmParams field; valid: {', '.join(names)}"
+            )
+        if not (math.isfinite(self.factor) and self.factor > 0):
+            raise ValueError(f"ParameterChange.factor must be finite and > 0, got {self.factor}")
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Per-episode heterogeneity: each robot's masses times ``U(*mass)`` and friction times ``U(*friction)``."""
+
+    mass: tuple[float, float] = (0.6, 1.4)
+    friction: tuple[float, float] = (0.5, 2.0)
+
+    def sample(self, rng: np.random.Generator, robots) -> tuple[ArmParams, ...]:
+        n = len(robots)
+        ms, fs = rng.uniform(*self.mass, n), rng.uniform(*self.friction, n)
+        return tuple(r.scaled(mass=m, friction=f) for r, m, f in zip(robots, ms, fs))
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """``q0 ~ U(q_low, q_high)`` [rad] and ``dq0 ~ U(dq_low, dq_high)`` [rad/s] per joint."""
+
+    q_low: float = -1.0
+    q_high: float = 1.0
+    dq_low: float = -1.0
+    dq_high: float = 1.0
+
+    def sample(self, rng: np.random.Generator, n_robots: int) -> tuple[np.ndarray, np.ndarray]:
+        return rng.uniform(self.q_low, self.q_high, (n_robots, 2)), rng.uniform(
+            self.dq_low, self.dq_high, (n_robots, 2)
+        )
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One realization of a scenario: everything random has been drawn."""
+
+    robots: tuple[ArmParams, ...]
+    trajectory: Trajectory
+    perturbations: tuple[Perturbation, ...]
+    q0: np.ndarray
+    dq0: np.ndarray
+
+
+def _paper_robots() -> tuple[ArmParams, ...]:
+    rows = (  # m1, m2, Bv, Bf1, w1, Bf2, w2  (SPEC's paper table)
+        (0.60, 0.50, (0.05, 0.05), (0.10, 0.10), (20, 20), (0.05, 0.05), (2, 2)),
+        (0.80, 0.40, (0.10, 0.08), (0.10, 0.10), (20, 20), (-0.03, -0.03), (2, 2)),
+        (0.50, 0.60, (0.05, 0.05), (0.20, 0.15), (20, 20), (0.05, 0.05), (2, 2)),
+        (0.70, 0.55, (0.02, 0.03), (0.10, 0.10), (50, 50), (-0.05, -0.04), (2, 2)),
+    )
+    return tuple(ArmParams(m1=a, m2=b, Bv=c, Bf1=d, w1=e, Bf2=f, w2=g) for a, b, c, d, e, f, g in rows)
+
+
+PAPER_ROBOTS = _paper_robots()
+NOMINAL_MODEL = ArmParams(m1=0.65, m2=0.5)
+"""The model a model-based controller may assume (never the true robots)."""
+
+DIVERGENCE_SPEED = 100.0
+"""[rad/s] a joint faster than this (or a non-finite state) ends the episode as diverged."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A synchronization experiment. Field units: s, rad, N m. See SPEC.md, "Scenario"."""
+
+    robots: tuple[ArmParams, ...] = (ArmParams(),) * 4
+    """the true robots (before ``spread``)"""
+    coupling: tuple = field(default_factory=lambda: coupling_matrix(4, 10.0))
+    """K_cp of eq. (6): an (l, l) matrix (zero diagonal, >= 0), a scalar K (complete graph) or (K, graph)"""
+    trajectory: Trajectory | RandomTrajectory = field(default_factory=Trajectory.paper)
+    """the desired output y_d, or a distribution drawn per episode"""
+    perturbations: tuple = ()
+    """Perturbation or RandomPerturbations entries; their torques add to the joint torque"""
+    spread: Spread | None = None
+    """per-episode heterogeneity of the robots, or None"""
+    sensor_noise: float = 0.0
+    """std of Gaussian noise on the measured positions [rad]"""
+    encoder_resolution: int | None = None
+    """encoder counts per revolution (quantizes the measurement), None for ideal"""
+    parameter_changes: tuple[ParameterChange, ...] = ()
+    """time-varying true parameters (e.g. a payload step on m2)"""
+    torque_limit: float = 25.0
+    """|torque| per joint [N m]; commands beyond it saturate"""
+    physics_dt: float = 2.5e-4
+    """RK4 step [s]"""
+    control_dt: float = 1e-3
+    """control period [s], an integer multiple of physics_dt"""
+    duration: float = 10.0
+    """episode length [s] (truncation)"""
+    t_on: float = 0.0
+    """before t_on the applied torque is zero whatever the action [s]"""
+    initial_state: InitialState = InitialState()
+    """distribution of q0, dq0"""
+    nominal: ArmParams = NOMINAL_MODEL
+    """the model a model-based controller may assume"""
+    name: str = "custom"
+
+    def __post_init__(self):
+        robots = self.robots
+        if isinstance(robots, ArmParams) or not all(isinstance(r, ArmParams) for r in robots) or not robots:
+            raise TypeError(f"Scenario.robots must be a non-empty sequence of ArmParams, got {robots!r}")
+        object.__setattr__(self, "robots", tuple(robots))
+        n = len(robots)
+        K = self.coupling
+        if isinstance(K, (int, float)):
+            K = coupling_matrix(n, float(K))
+        elif isinstance(K, tuple) and len(K) == 2 and isinstance(K[1], str):
+            K = coupling_matrix(n, float(K[0]), K[1])
+        K = np.asarray(K, dtype=float)
+        if K.shape != (n, n):
+            raise ValueError(f"Scenario.coupling must be ({n}, {n}) for {n} robots, got shape {K.shape}")
+        if not np.all(np.isfinite(K)) or np.any(K < 0) or np.any(np.diag(K) != 0):
+            raise ValueError(f"Scenario.coupling must be finite, >= 0 with a zero diagonal, got {K.tolist()}")
+        object.__setattr__(self, "coupling", tuple(tuple(row) for row in K.tolist()))
+        if not isinstance(self.trajectory, (Trajectory, RandomTrajectory)):
+            raise TypeError(f"Scenario.trajectory must be a Trajectory or RandomTrajectory, got {self.trajectory!r}")
+        object.__setattr__(self, "perturbations", tuple(self.perturbations))
+        for p in self.perturbations:
+            if not isinstance(p, (Perturbation, RandomPerturbations)):
+                raise TypeError(
+                    f"Scenario.perturbations entries must be Perturbation or RandomPerturbations, got {p!r}"
+                )
+            if isinstance(p, Perturbation) and p.robots and not all(0 <= i < n for i in p.robots):
+                raise ValueError(f"Perturbation.robots {p.robots} out of range for {n} robots")
+        object.__setattr__(self, "parameter_changes", tuple(self.parameter_changes))
+        for c in self.parameter_changes:
+            if not isinstance(c, ParameterChange):
+                raise TypeError(f"Scenario.parameter_changes entries must be ParameterChange, got {c!r}")
+            if c.robots and not all(0 <= i < n for i in c.robots):
+                raise ValueError(f"ParameterChange.robots {c.robots} out of range for {n} robots")
+        for f in ("torque_limit", "physics_dt", "control_dt", "duration"):
+            v = getattr(self, f)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Scenario.{f} must be a finite number > 0, got {v!r}")
+        ratio = self.control_dt / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ValueError(
+                f"Scenario.control_dt ({self.control_dt}) must be an integer multiple of physics_dt ({self.physics_dt})"
+            )
+        if not 0 <= self.t_on < self.duration:
+            raise ValueError(f"Scenario.t_on must lie in [0, duration={self.duration}), got {self.t_on}")
+        if not (math.isfinite(self.sensor_noise) and self.sensor_noise >= 0):
+            raise ValueError(f"Scenario.sensor_noise must be >= 0 [rad], got {self.sensor_noise}")
+        if self.encoder_resolution is not None and not (
+            isinstance(self.encoder_resolution, int) and self.encoder_resolution >= 2
+        ):
+            raise ValueError(
+                f"Scenario.encoder_resolution must be None or an int >= 2 counts/rev, got {self.encoder_resolution!r}"
+            )
+        for f, typ in (("initial_state", InitialState), ("nominal", ArmParams)):
+            if not isinstance(getattr(self, f), typ):
+                raise TypeError(f"Scenario.{f} must be a {typ.__name__}, got {getattr(self, f)!r}")
+        if self.spread is not None and not isinstance(self.spread, Spread):
+            raise TypeError(f"Scenario.spread must be a Spread or None, got {self.spread!r}")
+
+    # --- derived -------------------------------------------------------------------------------
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots)
+
+    @property
+    def coupling_array(self) -> np.ndarray:
+        """K_cp as a float64 ``(l, l)`` array."""
+        return np.array(self.coupling)
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_dt / self.physics_dt))
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps in an episode."""
+        return int(round(self.duration / self.control_dt))
+
+    # --- construction --------------------------------------------------------------------------
+    @classmethod
+    def preset(cls, name: str) -> Scenario:
+        """A named preset of suite v0 (``PRESETS``)."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown scenario preset {name!r}; valid presets: {', '.join(PRESETS)}")
+        return PRESETS[name]()
+
+    def with_overrides(self, **overrides) -> Scenario:
+        """``dataclasses.replace`` that names an unknown field and lists the valid ones."""
+        valid = [f.name for f in dataclasses.fields(self)]
+        unknown = sorted(set(overrides) - set(valid))
+        if unknown:
+            raise TypeError(f"unknown Scenario field(s) {', '.join(unknown)}; valid fields: {', '.join(valid)}")
+        return dataclasses.replace(self, **overrides) if overrides else self
+
+    def realize(self, rng: np.random.Generator) -> Episode:
+        """Draw the random parts of one episode, in a fixed order, from ``rng``."""
+        robots = self.spread.sample(rng, self.robots) if self.spread else self.robots
+        traj = self.trajectory.sample(rng) if isinstance(self.trajectory, RandomTrajectory) else self.trajectory
+        perts = []
+        for p in self.perturbations:
+            perts.extend(p.sample(rng, self.n_robots) if isinstance(p, RandomPerturbations) else (p,))
+        q0, dq0 = self.initial_state.sample(rng, self.n_robots)
+        return Episode(robots=robots, trajectory=traj, perturbations=tuple(perts), q0=q0, dq0=dq0)
+
+
+def _heterogeneous(name: str, n: int = 4, graph: str = "complete", **kw) -> Scenario:
+    return Scenario(robots=(ArmParams(),) * n, coupling=coupling_matrix(n, 10.0, graph), spread=Spread(),
+                    trajectory=RandomTrajectory(), name=name, **kw)  # fmt: skip
+
+
+PRESETS = {
+    "paper": lambda: Scenario(
+        robots=PAPER_ROBOTS,
+        duration=20.0,
+        t_on=5.0,
+        name="paper",
+        perturbations=(Perturbation("step", start=10.0, stop=15.0, amplitude=(10.0, 10.0)),),
+    ),
+    "nominal": lambda: Scenario(name="nominal"),
+    "heterogeneous": lambda: _heterogeneous("heterogeneous"),
+    "disturbance": lambda: _heterogeneous(
+        "disturbance", perturbations=(RandomPerturbations(count=6, max_amplitude=10.0),)
+    ),
+    "noisy": lambda: _heterogeneous("noisy", sensor_noise=1e-4, encoder_resolution=2**14),
+    "payload": lambda: _heterogeneous("payload", parameter_changes=(ParameterChange(5.0, "m2", 1.5),)),
+    "ring16": lambda: _heterogeneous("ring16", n=16, graph="ring"),
+    "saturated": lambda: _heterogeneous(
+        "saturated",
+        torque_limit=5.0,
+        perturbations=(RandomPerturbations(count=6, max_amplitude=3.0, kinds=("step",)),),
+    ),
+}
+"""Suite v0, by name."""

@@ -1,0 +1,138 @@
+"""The Gymnasium environment: one agent commands every robot."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+
+from envs.robosync.parallel import RENDER_FPS
+from envs.robosync.render import HumanViewer, draw
+from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
+
+
+class RoboSyncEnv(gymnasium.Env):
+    """
+    ## Description
+
+    The robosync task (see ``envs.robosync_v0.parallel_env``) with a single agent that commands
+    all ``l`` robots: the centralized view, for single-agent RL libraries (stable-baselines3).
+
+    ## Action Space
+
+    ``Box(-torque_limit, torque_limit, (2 l,), float32)``: ``[tau_1 of robot 0, tau_2 of robot 0,
+    tau_1 of robot 1, ...]`` [N m]; larger commands saturate.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (2 l + 6,), float32)``:
+
+    | index | observation | unit |
+    |---|---|---|
+    | 2i, 2i + 1 | measured q of robot i | rad |
+    | 2l .. 2l + 1 | y_d | rad |
+    | 2l + 2 .. 2l + 3 | dy_d | rad/s |
+    | 2l + 4 .. 2l + 5 | ddy_d | rad/s^2 |
+
+    ``observe="full_state"`` appends every robot's true dq (``2 l`` entries, rad/s).
+
+    ## Rewards
+
+    The sum over robots of the per-robot reward of the parallel env; ``info`` holds the per-robot
+    arrays ``tracking_error``, ``sync_error``, ``applied_torque`` (l, 2), ``saturated`` and the
+    scalars ``t``, ``controller_on``, ``diverged``.
+
+    ## Starting State
+
+    As the parallel env; ``reset(options={"q0", "dq0"})`` overrides it.
+
+    ## Episode End
+
+    Truncated at ``duration``; terminated with ``info["diverged"] = True`` on divergence.
+
+    ## Arguments
+
+    ``gymnasium.make("envs:RoboSync-v0", scenario="paper", render_mode=None,
+    observe="position", w_sync=1.0, w_u=0.01, **overrides)``.
+
+    >>> import gymnasium
+    >>> env = gymnasium.make("envs:RoboSync-v0", scenario="nominal", duration=0.01)
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, env.action_space.shape
+    ((14,), (8,))
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": RENDER_FPS}
+
+    def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'human', 'rgb_array'")
+        self.scenario = resolve_scenario(scenario, overrides)
+        self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
+        self.render_mode = render_mode
+        n = self.scenario.n_robots
+        lim = np.float32(self.scenario.torque_limit)
+        self.action_space = gymnasium.spaces.Box(-lim, lim, (2 * n,), np.float32)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.joint_obs_size,), np.float32)
+        self._viewer = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.task.reset(self.np_random, options)
+        _, track, sync, _ = self.task.compute()
+        return self.task.joint_observation(), self._info(track, sync)
+
+    def step(self, action):
+        n = self.scenario.n_robots
+        arr = np.asarray(action, dtype=np.float64)
+        if arr.shape != (2 * n,) or not np.isfinite(arr).all():
+            raise ValueError(
+                f"action must be a finite array of shape ({2 * n},) (two joint torques per robot, N m), "
+                f"got shape {arr.shape}" + ("" if arr.shape != (2 * n,) else f" with non-finite values {arr.tolist()}")
+            )
+        task = self.task
+        task.step(arr.reshape(n, 2))
+        _, track, sync, rewards = task.compute()
+        reward = float(rewards.sum())
+        sim = task.sim
+        if self.render_mode == "human":
+            self.render()
+        return (
+            task.joint_observation(),
+            reward,
+            sim.diverged,
+            sim.truncated and not sim.diverged,
+            self._info(track, sync),
+        )
+
+    def _info(self, track, sync) -> dict:
+        sim = self.task.sim
+        return {"t": sim.t, "tracking_error": track, "sync_error": sync, "applied_torque": sim.applied.copy(),
+                "saturated": sim.saturated.copy(), "controller_on": self.task.reward_on, "diverged": sim.diverged}  # fmt: skip
+
+    def state(self) -> np.ndarray:
+        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
+        return self.task.sim.x.copy()
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        sim = self.task.sim
+        l1 = np.array([r.l1 for r in sim.robots])
+        l2 = np.array([r.l2 for r in sim.robots])
+        frame = draw(sim.x[:, :2], sim.ref[0], l1, l2)
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer()
+        self._viewer.show(frame, RENDER_FPS)
+        return None
+
+    def close(self):
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
