@@ -1,0 +1,105 @@
+"""The high-gain observer of paper eq. (13), batched over robots and joints.
+
+Per robot i and joint k it estimates ``z1 = q``, ``z2 = dq`` and the lumped uncertainty
+``eta = Theta(z, tau)`` (eq. 10) from the measured position ``y`` and the known input term
+``u = (beta_e(q) tau)_k``:
+
+    dz1^ = z2^ + L kappa1 (y - z1^)
+    dz2^ = eta^ + u + L^2 kappa2 (y - z1^)
+    deta^ = L^3 kappa3 (y - z1^)
+
+This is linear in ``(z1^, z2^, eta^)`` with inputs ``(y, u)``. It is discretized exactly
+(``scipy.linalg.expm`` of an augmented matrix) for the inputs the sampled loop really has: the
+input term ``u`` is held over the control period (zero-order hold, as the torque is), and the
+measurement ``y`` is interpolated linearly between samples (first-order hold). The estimate at
+sample k therefore already uses ``y_k``, so the controller acts on it without a one-period
+delay. The discrete observer has poles ``exp(lambda_i dt)``: it is stable at any control period
+for any Hurwitz ``kappa`` and ``L > 0`` (forward Euler would need ``L |s_i| dt < 2``, i.e.
+dt < 5 ms at the default poles of -400 rad/s, and loses accuracy well before).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+DEFAULT_L = 20.0
+DEFAULT_KAPPA = (60.0, 1200.0, 8000.0)  # s^3 + 60 s^2 + 1200 s + 8000 = (s + 20)^3
+
+
+def check_gains(L: float, kappa) -> tuple[float, np.ndarray]:
+    """Validate ``L > 0`` and a Hurwitz ``s^3 + kappa1 s^2 + kappa2 s + kappa3``."""
+    if not (np.isscalar(L) and np.isfinite(L) and L > 0):
+        raise ValueError(f"observer gain L must be a finite number > 0, got {L!r}")
+    k = np.asarray(kappa, dtype=float)
+    if k.shape != (3,) or not np.all(np.isfinite(k)):
+        raise ValueError(f"kappa must be three finite numbers (kappa1, kappa2, kappa3), got {kappa!r}")
+    roots = np.roots([1.0, *k])
+    if np.any(roots.real >= 0):
+        raise ValueError(
+            f"kappa={tuple(k)} is not Hurwitz: s^3 + k1 s^2 + k2 s + k3 has roots {np.round(roots, 3).tolist()}; "
+            "all need negative real parts (e.g. kappa=(3 p, 3 p^2, p^3) places them at -p)"
+        )
+    return float(L), k
+
+
+def continuous_matrices(L: float, kappa) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (3, 3) and ``B`` (3, 2) of ``d/dt [z1^, z2^, eta^] = A [...] + B [y, u]`` (eq. 13)."""
+    k1, k2, k3 = kappa
+    A = np.array([[-L * k1, 1.0, 0.0], [-(L**2) * k2, 0.0, 1.0], [-(L**3) * k3, 0.0, 0.0]])
+    B = np.array([[L * k1, 0.0], [L**2 * k2, 1.0], [L**3 * k3, 0.0]])
+    return A, B
+
+
+def hold_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact discretization of ``dx = A x + B w`` over ``dt`` for an input linear in time,
+    ``w(t_k + s) = w_k + (w_{k+1} - w_k) s / dt``:
+    ``x_{k+1} = Ad x_k + G0 w_k + G1 (w_{k+1} - w_k)`` (G0 alone is the zero-order hold)."""
+    n, m = B.shape
+    aug = np.zeros((n + 2 * m, n + 2 * m))
+    aug[:n, :n], aug[:n, n : n + m], aug[n : n + m, n + m :] = A * dt, B * dt, np.eye(m)
+    E = scipy.linalg.expm(aug)
+    return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+
+
+class HighGainObserver:
+    """Eq. (13) for a batch of ``shape`` channels (e.g. ``(l, 2)``: robots x joints).
+
+    ``estimate`` is ``(3, *shape)``: ``z1^``, ``z2^``, ``eta^`` at the time of the last
+    measurement. Per control period: ``update(y)`` with the new measurement, then ``hold(u)``
+    with the input term that will act until the next one.
+    """
+
+    def __init__(self, shape: tuple[int, ...], dt: float, L: float = DEFAULT_L, kappa=DEFAULT_KAPPA):
+        self.L, self.kappa = check_gains(L, kappa)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"observer period dt must be > 0 [s], got {dt!r}")
+        self.shape, self.dt = tuple(shape), float(dt)
+        Ad, G0, G1 = hold_discretize(*continuous_matrices(self.L, self.kappa), self.dt)
+        self.Ad = Ad
+        self._gy0, self._gy1, self._gu = G0[:, :1], G1[:, :1], G0[:, 1:]  # y: first-order hold, u: zero-order
+        self.reset(np.zeros(self.shape))
+
+    @property
+    def poles(self) -> np.ndarray:
+        """Continuous-time poles of the error dynamics: ``L`` times the roots of the kappa polynomial."""
+        return self.L * np.roots([1.0, *self.kappa])
+
+    def reset(self, y0: np.ndarray) -> None:
+        """Start at the measurement ``y0`` with zero velocity and uncertainty estimates."""
+        self.estimate = np.zeros((3, *self.shape))
+        self.estimate[0] = y0
+        self._y = np.array(y0, dtype=float).reshape(1, -1)
+        self._u = np.zeros((1, self._y.shape[1]))
+
+    def update(self, y: np.ndarray) -> None:
+        """Advance one period to the measurement ``y``, the input term held since ``hold``."""
+        y = np.reshape(y, (1, -1))
+        e = self.estimate.reshape(3, -1)
+        e = self.Ad @ e + self._gy0 * self._y + self._gy1 * (y - self._y) + self._gu * self._u
+        self.estimate = e.reshape(3, *self.shape)
+        self._y = y
+
+    def hold(self, u: np.ndarray) -> None:
+        """The input term ``u = beta_e(q) tau`` acting from now until the next ``update``."""
+        self._u = np.reshape(u, (1, -1)).astype(float)
