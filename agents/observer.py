@@ -20,6 +20,7 @@ dt < 5 ms at the default poles of -400 rad/s, and loses accuracy well before).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -77,7 +78,7 @@ class HighGainObserver:
         self.shape, self.dt = tuple(shape), float(dt)
         Ad, G0, G1 = hold_discretize(*continuous_matrices(self.L, self.kappa), self.dt)
         self.Ad = Ad
-        self._gy0, self._gy1, self._gu = G0[:, :1], G1[:, :1], G0[:, 1:]  # y: first-order hold, u: zero-order
+        self._gy0, self._gy1, self._gu = G0[:, 0].copy(), G1[:, 0].copy(), G0[:, 1].copy()  # y: FOH, u: ZOH
         self.reset(np.zeros(self.shape))
 
     @property
@@ -89,17 +90,25 @@ class HighGainObserver:
         """Start at the measurement ``y0`` with zero velocity and uncertainty estimates."""
         self.estimate = np.zeros((3, *self.shape))
         self.estimate[0] = y0
-        self._y = np.array(y0, dtype=float).reshape(1, -1)
-        self._u = np.zeros((1, self._y.shape[1]))
+        self._y = np.array(y0, dtype=float).reshape(-1)
+        self._u = np.zeros(self._y.shape[0])
 
     def update(self, y: np.ndarray) -> None:
         """Advance one period to the measurement ``y``, the input term held since ``hold``."""
-        y = np.reshape(y, (1, -1))
-        e = self.estimate.reshape(3, -1)
-        e = self.Ad @ e + self._gy0 * self._y + self._gy1 * (y - self._y) + self._gu * self._u
-        self.estimate = e.reshape(3, *self.shape)
-        self._y = y
+        y = np.asarray(y, dtype=float).reshape(-1)
+        _advance(self.estimate.reshape(3, -1), self.Ad, self._gy0, self._gy1, self._gu, self._y, y, self._u)
+        self._y = y.copy()
 
     def hold(self, u: np.ndarray) -> None:
         """The input term ``u = beta_e(q) tau`` acting from now until the next ``update``."""
-        self._u = np.reshape(u, (1, -1)).astype(float)
+        self._u = np.asarray(u, dtype=float).reshape(-1).copy()
+
+
+@numba.njit(cache=True)
+def _advance(e, Ad, gy0, gy1, gu, y_prev, y, u):
+    """In place: ``e <- Ad e + gy0 y_prev + gy1 (y - y_prev) + gu u`` per channel (columns of e)."""
+    for c in range(e.shape[1]):
+        x0, x1, x2 = e[0, c], e[1, c], e[2, c]
+        dy = y[c] - y_prev[c]
+        for r in range(3):
+            e[r, c] = Ad[r, 0] * x0 + Ad[r, 1] * x1 + Ad[r, 2] * x2 + gy0[r] * y_prev[c] + gy1[r] * dy + gu[r] * u[c]

@@ -9,6 +9,7 @@ limit, ``t_on`` and the control period, and its own torques. Never the true robo
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, HighGainObserver
@@ -38,10 +39,34 @@ def resolve_coupling(coupling, n: int) -> np.ndarray:
     return K
 
 
-def nominal_mass(y: np.ndarray, P_nominal: np.ndarray) -> np.ndarray:
-    """``M_nominal(y)`` as ``(l, 2, 2)`` for measured positions ``y`` (l, 2)."""
-    m11, m12, m22 = mass_matrix(y[:, 1], P_nominal)
-    return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
+@numba.njit(cache=True)
+def control_law(y, z2, eta, ref, K, rho1, rho2, P_nominal, limit, on, extended_state):
+    """Eqs. (6), (15), (14) for every robot: the commanded torque ``tau`` (l, 2) and the observer's
+    input term ``beta_e(y) tau_applied`` (l, 2) for the torque the plant will actually get."""
+    n = y.shape[0]
+    tau = np.empty((n, 2))
+    u = np.empty((n, 2))
+    for i in range(n):
+        v = np.empty(2)
+        for k in range(2):
+            cy, cz = 0.0, 0.0
+            for j in range(n):
+                cy += K[i, j] * (y[i, k] - y[j, k])
+                cz += K[i, j] * (z2[i, k] - z2[j, k])
+            y_ref = ref[0, k] - cy  # (6)
+            dy_ref = ref[1, k] - cz
+            v[k] = ref[2, k] - rho1 * (z2[i, k] - dy_ref) - rho2 * (y[i, k] - y_ref)  # (15)
+            if extended_state:
+                v[k] -= eta[i, k]
+        m11, m12, m22 = mass_matrix(y[i, 1], P_nominal)  # beta_e^-1 = M_nominal(y)
+        tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
+        tau[i, 1] = m12 * v[0] + m22 * v[1]
+        a0 = min(max(tau[i, 0], -limit), limit) if on else 0.0
+        a1 = min(max(tau[i, 1], -limit), limit) if on else 0.0
+        det = m11 * m22 - m12 * m12
+        u[i, 0] = (m22 * a0 - m12 * a1) / det
+        u[i, 1] = (m11 * a1 - m12 * a0) / det
+    return tau, u
 
 
 class ReferenceController:
@@ -58,7 +83,6 @@ class ReferenceController:
         self.n = scenario.n_robots
         self.agents = [f"robot_{i}" for i in range(self.n)]
         self.K = scenario.coupling_array if coupling is None else resolve_coupling(coupling, self.n)
-        self._deg = self.K.sum(1)[:, None]
         rho = np.asarray(rho, dtype=float)
         if rho.shape != (2,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
             raise ValueError(f"rho must be two numbers > 0 (rho1 velocity, rho2 position), got {rho.tolist()}")
@@ -84,7 +108,6 @@ class ReferenceController:
         """Forget the episode (deterministic: ``seed`` is accepted for the policy interface)."""
         self.steps = 0
         self._started = False
-        self.last_torque = np.zeros((self.n, 2))
 
     def parse(self, observations: dict) -> tuple[np.ndarray, np.ndarray]:
         """Measured positions ``(l, 2)`` and the reference rows ``(3, 2)`` from the observations."""
@@ -107,19 +130,11 @@ class ReferenceController:
         else:
             obs.reset(y)
             self._started = True
-        z2, eta = obs.estimate[1], obs.estimate[2]
-        K, deg = self.K, self._deg
-        y_ref = ref[0] - (deg * y - K @ y)  # (6)
-        dy_ref = ref[1] - (deg * z2 - K @ z2)
-        v = ref[2] - self.rho1 * (z2 - dy_ref) - self.rho2 * (y - y_ref)  # (15)
-        M = nominal_mass(y, self.P_nominal)
-        lumped = eta if self.extended_state else 0.0
-        tau = np.einsum("nij,nj->ni", M, v - lumped)  # (14): beta_e^-1 = M_nominal
         on = self.steps * self.dt >= self.t_on - 1e-12
-        applied = np.clip(tau, -self.limit, self.limit) if on else np.zeros_like(tau)
-        obs.hold(np.linalg.solve(M, applied[..., None])[..., 0])  # (13): input term beta_e(y) tau
+        tau, u = control_law(y, obs.estimate[1], obs.estimate[2], ref, self.K, self.rho1, self.rho2,
+                             self.P_nominal, self.limit, on, self.extended_state)  # fmt: skip
+        obs.hold(u)  # (13): the input term beta_e(y) tau of the torque the plant receives
         self.steps += 1
-        self.last_torque = applied
         return tau
 
 

@@ -1,35 +1,51 @@
-"""The ``robosync`` command: one subcommand per job module, each with ``add_parser`` and ``run``."""
+"""The ``robosync`` command: one subcommand per job module, each with ``add_parser`` and ``run``.
+
+A subcommand's module is imported only when that subcommand runs, so ``robosync --help`` is fast
+and one job's dependencies do not load for another.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS = {
-    "reference": "baselines.reference",
-    "bench": "baselines.bench",
-    "evaluate": "baselines.evaluate",
-    "leaderboard": "baselines.leaderboard",
+    "reference": ("baselines.reference", "run the paper's experiment with the reference controller; figures + metrics"),
+    "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
+    "leaderboard": ("baselines.leaderboard", "score policies on suite v0 against the reference controller"),
+    "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="robosync", description=__doc__.splitlines()[0])
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported (none when it is None)."""
+    parser = argparse.ArgumentParser(
+        prog="robosync", description="robosync: benchmark controllers that synchronize robot arms."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, module in COMMANDS.items():
-        mod = importlib.import_module(module)
-        p = sub.add_parser(name, help=mod.__doc__.splitlines()[0], description=mod.__doc__)
-        mod.add_parser(p)
-        p.set_defaults(_run=mod.run)
+    for name, (module, help_) in COMMANDS.items():
+        if name == command:
+            mod = importlib.import_module(module)
+            p = sub.add_parser(name, help=help_, description=mod.__doc__,
+                               formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+            mod.add_parser(p)
+            p.set_defaults(_run=mod.run)
+        else:
+            sub.add_parser(name, help=help_, add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if a in COMMANDS), None)
+    args = build_parser(command).parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (ValueError, TypeError) as exc:  # bad input: a clear message, not a traceback
+    except (ValueError, TypeError) as exc:  # bad input: one clear line (ROBOSYNC_DEBUG=1 for the traceback)
+        if os.environ.get("ROBOSYNC_DEBUG"):
+            raise
         print(f"robosync {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,198 @@
+"""Run the paper's experiment with the reference controller and write its figures and metrics.
+
+The ``paper`` preset by default: four different robots, complete coupling K = 10, the controller
+switched on at t_on = 5 s, a 10 N m perturbation on both joints of every robot in [10, 15) s.
+Writes to ``--out``: ``fig1_outputs.png`` (y_d and every robot's output per joint, as the paper's
+Fig. 1), ``fig2_torques.png`` (tau_pert and every robot's torque, as Fig. 2), ``errors.png``
+(tracking and synchronization error over time, log scale), ``metrics.json`` and
+``rollout.npz`` (the recorded arrays), and prints the metrics table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from agents.reference import ReferenceController
+from baselines.rollout import Rollout, rollout, sync_rms, tracking_rms, window
+from envs import robosync_v0
+
+
+def add_parser(p) -> None:
+    p.add_argument("--scenario", default="paper", help="preset name (default: paper)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (initial state; default 0)")
+    p.add_argument("--ablation", action="store_true", help="drop the extended state (eta^ = 0 in the control law)")
+    p.add_argument("--out", default="reference_run", help="output folder (default: ./reference_run)")
+    p.add_argument("--L", type=float, help="observer gain L (default 20)")
+    p.add_argument("--kappa", type=float, nargs=3, metavar=("K1", "K2", "K3"), help="observer coefficients")
+    p.add_argument("--rho", type=float, nargs=2, metavar=("RHO1", "RHO2"), help="feedback gains (default 20 100)")
+    p.add_argument("--K", type=float, help="coupling gain on the scenario's graph (default: the scenario's)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+
+
+def phases(scenario, episode) -> dict[str, tuple[float, float]]:
+    """Evaluation windows: with one finite perturbation window [a, b) (the paper's experiment),
+    ``before`` [t_on + 2, a), ``under`` [a + 1, b), ``after`` [b + 2, duration); otherwise
+    ``controlled`` [t_on + 1, duration)."""
+    finite = [p for p in episode.perturbations if math.isfinite(p.stop)]
+    t_on, end = scenario.t_on, scenario.duration
+    if len(finite) == 1 and finite[0].start >= t_on + 2 and finite[0].stop + 2 < end:
+        a, b = finite[0].start, finite[0].stop
+        return {"before": (t_on + 2, a), "under": (a + 1, b), "after": (b + 2, end)}
+    return {"controlled": (t_on + 1, end)}
+
+
+def phase_metrics(r: Rollout, windows: dict) -> dict:
+    out = {}
+    for name, (a, b) in windows.items():
+        m = window(r, a, b)
+        out[name] = {
+            "window_s": [a, b],
+            "tracking_rms_rad": tracking_rms(r, m),
+            "sync_rms_rad": sync_rms(r, m),
+            "tracking_max_rad": float(np.max(np.abs(r.q[m] - r.y_d[m][:, None]))),
+            "mean_torque_Nm": r.applied[m].mean(axis=(0, 1)).tolist(),
+            "mean_perturbation_Nm": r.perturbation[m].mean(axis=(0, 1)).tolist(),
+            "saturated_fraction": float(r.saturated[m].mean()),
+        }
+    return out
+
+
+def _atomic_write(path: Path, data: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(data)
+    os.replace(tmp, path)
+
+
+def _shade(ax, r: Rollout, windows) -> None:
+    if r.t_on > 0:
+        ax.axvspan(0, r.t_on, color="0.9", label="controller off")
+    on = np.abs(r.perturbation).sum(axis=(1, 2)) > 0
+    if on.any():
+        ax.axvspan(r.t[on][0], r.t[on][-1], color="#f6d5d5", label="perturbation on")
+
+
+def plot(r: Rollout, windows: dict, out: Path, title: str) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    n = r.q.shape[1]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for k, ax in enumerate(axes):
+        _shade(ax, r, windows)
+        for i in range(n):
+            ax.plot(r.t, r.q[:, i, k], lw=1, label=f"robot {i}" if n <= 8 else None)
+        ax.plot(r.t, r.y_d[:, k], "k--", lw=1.2, label="$y_d$")
+        ax.set_ylabel(f"$q_{k + 1}$ [rad]")
+    axes[0].set_title(f"{title}: outputs and desired trajectory (cf. paper Fig. 1)")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    files.append(out / "fig1_outputs.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for k, ax in enumerate(axes):
+        _shade(ax, r, windows)
+        for i in range(n):
+            ax.plot(r.t, r.applied[:, i, k], lw=1, label=f"robot {i}" if n <= 8 else None)
+        ax.plot(r.t, r.perturbation[:, :, k].mean(1), "k--", lw=1.2, label=r"$\tau_{pert}$ (mean)")
+        ax.set_ylabel(rf"$\tau_{k + 1}$ [N m]")
+    axes[0].set_title(f"{title}: applied torques and perturbation (cf. paper Fig. 2)")
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    files.append(out / "fig2_torques.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+
+    e = r.q - r.y_d[:, None]
+    track = np.sqrt((e * e).mean(axis=(1, 2)))
+    i, j = np.triu_indices(n, 1)
+    d = r.q[:, i] - r.q[:, j]
+    sync = np.sqrt((d * d).mean(axis=(1, 2))) if len(i) else np.zeros_like(track)
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    _shade(ax, r, windows)
+    ax.semilogy(r.t, np.maximum(track, 1e-9), lw=1, label="tracking RMS $|q - y_d|$")
+    ax.semilogy(r.t, np.maximum(sync, 1e-9), lw=1, label="synchronization RMS $|q_i - q_j|$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[rad]")
+    ax.set_title(f"{title}: errors over time")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    files.append(out / "errors.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files
+
+
+def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False, progress: bool = True, **gains):
+    """One episode of the reference controller: ``(rollout, windows, metrics dict)``."""
+    from tqdm import tqdm
+
+    env = robosync_v0.parallel_env(scenario)
+    if ablation:
+        gains["extended_state"] = False
+    ctl = ReferenceController.from_env(env, **gains)
+    with tqdm(total=env.scenario.n_steps, desc=f"{scenario} seed {seed}", unit="step", disable=None if progress else True,
+              leave=False) as bar:  # fmt: skip
+        r = rollout(env, ctl, seed, progress=bar.update)
+    windows = phases(env.scenario, env.task.sim.episode)
+    metrics = {
+        "scenario": scenario,
+        "seed": seed,
+        "extended_state": ctl.extended_state,
+        "gains": {
+            "L": ctl.observer.L,
+            "kappa": ctl.observer.kappa.tolist(),
+            "rho": [ctl.rho1, ctl.rho2],
+            "coupling": ctl.K.tolist(),
+        },  # fmt: skip
+        "diverged": r.diverged,
+        "phases": phase_metrics(r, windows),
+    }
+    return r, windows, metrics
+
+
+def print_table(metrics: dict) -> None:
+    print(f"\n{metrics['scenario']} seed {metrics['seed']}, extended state: {metrics['extended_state']}, "
+          f"diverged: {metrics['diverged']}")  # fmt: skip
+    print(f"| {'phase':<10} | {'window [s]':<12} | {'tracking RMS [rad]':>18} | {'sync RMS [rad]':>14} | "
+          f"{'mean torque [N m]':>18} | {'mean tau_pert [N m]':>19} |")  # fmt: skip
+    print("|" + "|".join("-" * (w + 2) for w in (10, 12, 18, 14, 18, 19)) + "|")
+    for name, m in metrics["phases"].items():
+        a, b = m["window_s"]
+        tq = ", ".join(f"{v:+.2f}" for v in m["mean_torque_Nm"])
+        tp = ", ".join(f"{v:+.2f}" for v in m["mean_perturbation_Nm"])
+        print(f"| {name:<10} | {f'[{a:g}, {b:g})':<12} | {m['tracking_rms_rad']:>18.2e} | "
+              f"{m['sync_rms_rad']:>14.2e} | {tq:>18} | {tp:>19} |")  # fmt: skip
+
+
+def run(args) -> int:
+    gains = {}
+    if args.L is not None:
+        gains["L"] = args.L
+    if args.kappa is not None:
+        gains["kappa"] = tuple(args.kappa)
+    if args.rho is not None:
+        gains["rho"] = tuple(args.rho)
+    if args.K is not None:
+        gains["coupling"] = args.K
+    r, windows, metrics = run_reference(args.scenario, args.seed, args.ablation, **gains)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2))
+    np.savez_compressed(out / "rollout.npz", t=r.t, q=r.q, y_d=r.y_d, applied=r.applied,
+                        perturbation=r.perturbation, saturated=r.saturated)  # fmt: skip
+    files = [] if args.no_plots else plot(r, windows, out, f"{args.scenario}{' (no ESO)' if args.ablation else ''}")
+    print_table(metrics)
+    print(f"\nwrote {out / 'metrics.json'}, {out / 'rollout.npz'}" + "".join(f", {f}" for f in files))
+    return 0
