@@ -1,0 +1,75 @@
+"""The high-gain observer (paper eq. 13) against independent integrations and the paper's claims."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from agents.observer import HighGainObserver, check_gains, continuous_matrices, hold_discretize
+
+
+def test_discretization_matches_fine_integration_of_eq13():
+    """One period with y linear in time and u held equals a tight integration of eq. (13)."""
+    A, B = continuous_matrices(20.0, (60.0, 1200.0, 8000.0))
+    dt = 1e-3
+    Ad, G0, G1 = hold_discretize(A, B, dt)
+    x0 = np.array([0.3, -1.2, 4.0])
+    w0, w1 = np.array([0.31, 2.0]), np.array([0.295, 2.0])  # y ramps, u held
+
+    def f(t, x):
+        return A @ x + B @ (w0 + (w1 - w0) * t / dt)
+
+    ref = solve_ivp(f, (0, dt), x0, method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    np.testing.assert_allclose(Ad @ x0 + G0 @ w0 + G1 @ (w1 - w0), ref, rtol=1e-9, atol=1e-9)
+
+
+def test_default_discrete_observer_is_stable_with_the_designed_poles():
+    obs = HighGainObserver((1, 2), 1e-3)
+    np.testing.assert_allclose(np.sort(obs.poles.real), [-400.0] * 3, rtol=1e-3)
+    rho = np.max(np.abs(np.linalg.eigvals(obs.Ad)))
+    assert rho == pytest.approx(np.exp(-400 * 1e-3), rel=1e-3)
+
+
+def _track(L, t_end=1.5, dt=1e-3):
+    """Feed y = sin(3t) + 0.2 sin(7t) (no input): eta = ddy. Return per-step errors of z2^ and eta^."""
+    obs = HighGainObserver((1,), dt, L=L)
+    t = np.arange(0, t_end, dt)
+    y = np.sin(3 * t) + 0.2 * np.sin(7 * t)
+    dy = 3 * np.cos(3 * t) + 1.4 * np.cos(7 * t)
+    ddy = -9 * np.sin(3 * t) - 9.8 * np.sin(7 * t)
+    obs.reset(y[:1])
+    e_v, e_eta = [], []
+    for k in range(1, len(t)):
+        obs.update(y[k : k + 1])
+        obs.hold(np.zeros(1))
+        e_v.append(obs.estimate[1, 0] - dy[k])
+        e_eta.append(obs.estimate[2, 0] - ddy[k])
+    return t[1:], np.abs(e_v), np.abs(e_eta)
+
+
+def test_velocity_and_uncertainty_estimates_converge():
+    t, e_v, e_eta = _track(20.0)
+    late = t > 0.5
+    assert e_v[~late].max() > 1.0  # starts wrong (zero velocity estimate, true dy(0) = 4.4 rad/s)
+    # What remains is the bounded error driven by Xi = d(eta)/dt (eqs. 16-18). From (16), the error
+    # transfer functions Xi -> e are (s + L k1) / D(s) for z2 and (s^2 + L k1 s + L^2 k2) / D(s) for
+    # eta, D = s^3 + L k1 s^2 + L^2 k2 s + L^3 k3; at these low frequencies ~ k1 / (L^2 k3) and
+    # k2 / (L k3). Here Xi = d^3y/dt^3, |Xi| <= 27 + 68.6 rad/s^3.
+    L, (k1, k2, k3), xi = 20.0, (60.0, 1200.0, 8000.0), 27 + 68.6
+    assert e_v[late].max() < 1.1 * xi * k1 / (L**2 * k3)
+    assert e_eta[late].max() < 1.1 * xi * k2 / (L * k3)
+
+
+def test_error_bound_shrinks_as_L_grows():
+    """Paper section 3: ||e|| <= sqrt(mu / L), so a larger L gives a smaller steady error."""
+    bounds = [_track(L)[1][-500:].max() for L in (5.0, 10.0, 20.0, 40.0)]
+    assert all(b2 < 0.5 * b1 for b1, b2 in zip(bounds, bounds[1:])), bounds
+
+
+@pytest.mark.parametrize(
+    "L, kappa, match",
+    [(0.0, (60, 1200, 8000), "L must be"), (-1.0, (3, 3, 1), "L must be"), (20.0, (1, 1, 5), "kappa"),
+     (20.0, (60, 1200), "kappa"), (20.0, (np.nan, 1, 1), "kappa"), (20.0, (-3, 3, 1), "not Hurwitz")],
+)  # fmt: skip
+def test_invalid_gains_raise(L, kappa, match):
+    with pytest.raises(ValueError, match=match):
+        check_gains(L, kappa)
