@@ -39,6 +39,12 @@ def resolve_coupling(coupling, n: int) -> np.ndarray:
     return K
 
 
+def nominal_mass(y: np.ndarray, P_nominal: np.ndarray) -> np.ndarray:
+    """``M_nominal(y)`` as ``(l, 2, 2)`` for measured positions ``y`` (l, 2) and a parameter row."""
+    m11, m12, m22 = mass_matrix(y[:, 1], P_nominal)
+    return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
+
+
 @numba.njit(cache=True)
 def control_law(y, z2, eta, ref, K, rho1, rho2, P_nominal, limit, on, extended_state):
     """Eqs. (6), (15), (14) for every robot: the commanded torque ``tau`` (l, 2) and the observer's

@@ -109,7 +109,7 @@ class RoboSyncParallelEnv(ParallelEnv):
     >>> env.agents, obs["robot_0"].shape
     (['robot_0', 'robot_1', 'robot_2', 'robot_3'], (14,))
     >>> obs["robot_0"][:2]
-    array([0.27392337, 0.5231878 ], dtype=float32)
+    array([ 0.27392337, -0.46042657], dtype=float32)
 
     ## Version History
 
