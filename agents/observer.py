@@ -72,14 +72,18 @@ class HighGainObserver:
     """
 
     def __init__(self, shape: tuple[int, ...], dt: float, L: float = DEFAULT_L, kappa=DEFAULT_KAPPA):
-        self.L, self.kappa = check_gains(L, kappa)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"observer period dt must be > 0 [s], got {dt!r}")
         self.shape, self.dt = tuple(shape), float(dt)
+        self.retune(L, kappa)
+        self.reset(np.zeros(self.shape))
+
+    def retune(self, L: float, kappa) -> None:
+        """Set new gains; the estimate is kept (it is in unscaled coordinates)."""
+        self.L, self.kappa = check_gains(L, kappa)
         Ad, G0, G1 = hold_discretize(*continuous_matrices(self.L, self.kappa), self.dt)
         self.Ad = Ad
         self._gy0, self._gy1, self._gu = G0[:, 0].copy(), G1[:, 0].copy(), G0[:, 1].copy()  # y: FOH, u: ZOH
-        self.reset(np.zeros(self.shape))
 
     @property
     def poles(self) -> np.ndarray:

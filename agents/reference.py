@@ -88,18 +88,29 @@ class ReferenceController:
                  extended_state: bool = True):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = [f"robot_{i}" for i in range(self.n)]
-        self.K = scenario.coupling_array if coupling is None else resolve_coupling(coupling, self.n)
-        rho = np.asarray(rho, dtype=float)
-        if rho.shape != (2,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
-            raise ValueError(f"rho must be two numbers > 0 (rho1 velocity, rho2 position), got {rho.tolist()}")
-        self.rho1, self.rho2 = rho
+        self.K = scenario.coupling_array
         self.extended_state = bool(extended_state)
         self.P_nominal = scenario.nominal.row()
         self.limit = scenario.torque_limit
         self.dt = scenario.control_dt
         self.t_on = scenario.t_on
         self.observer = HighGainObserver((self.n, 2), self.dt, L=L, kappa=kappa)
+        self.set_gains(rho=rho, coupling=coupling)
         self.reset()
+
+    def set_gains(self, L=None, kappa=None, rho=None, coupling=None) -> None:
+        """Change any of the gains, also mid-episode (gain scheduling); the observer keeps its estimate.
+        ``None`` keeps a gain as it is."""
+        if coupling is not None:
+            self.K = resolve_coupling(coupling, self.n)
+        if rho is not None:
+            rho = np.asarray(rho, dtype=float)
+            if rho.shape != (2,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
+                raise ValueError(f"rho must be two numbers > 0 (rho1 velocity, rho2 position), got {rho.tolist()}")
+            self.rho1, self.rho2 = float(rho[0]), float(rho[1])
+        if L is not None or kappa is not None:
+            obs = self.observer
+            obs.retune(obs.L if L is None else L, obs.kappa if kappa is None else kappa)
 
     @classmethod
     def from_env(cls, env, **overrides) -> ReferenceController:

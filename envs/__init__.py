@@ -1,6 +1,7 @@
 """robosync environments. Importing this package registers them:
 
-* Gymnasium: ``RoboSync-v0`` (so ``gymnasium.make("envs:RoboSync-v0")`` works without an import);
+* Gymnasium: ``RoboSync-v0`` (so ``gymnasium.make("envs:RoboSync-v0")`` works without an import) and
+  ``RoboSyncGains-v0`` (a policy schedules the reference controller's gains; ``agents.gains``);
 * PettingZoo: ``robosync/RoboSync-v0`` in both the parallel and the AEC registry.
 """
 
@@ -23,6 +24,9 @@ from envs.robosync import (  # noqa: F401 - re-exported
 
 if "RoboSync-v0" not in gymnasium.registry:
     gymnasium.register(id="RoboSync-v0", entry_point="envs.robosync.single:RoboSyncEnv")
+if "RoboSyncGains-v0" not in gymnasium.registry:
+    # the reference controller lives in agents/, which imports envs (never the reverse): a lazy entry point
+    gymnasium.register(id="RoboSyncGains-v0", entry_point="agents.gains:RoboSyncGainsEnv")
 
 if hasattr(pettingzoo, "register"):  # PettingZoo >= 1.27 has a registry
     if "robosync/RoboSync-v0" not in pettingzoo.parallel_registry:
