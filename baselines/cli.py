@@ -15,6 +15,7 @@ COMMANDS = {
     "reference": ("baselines.reference", "run the paper's experiment with the reference controller; figures + metrics"),
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
     "leaderboard": ("baselines.leaderboard", "score policies on suite v0 against the reference controller"),
+    "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
 }
 
