@@ -68,7 +68,7 @@ def _atomic_write(path: Path, data: str) -> None:
     os.replace(tmp, path)
 
 
-def _shade(ax, r: Rollout, windows) -> None:
+def _shade(ax, r: Rollout) -> None:
     if r.t_on > 0:
         ax.axvspan(0, r.t_on, color="0.9", label="controller off")
     on = np.abs(r.perturbation).sum(axis=(1, 2)) > 0
@@ -76,51 +76,43 @@ def _shade(ax, r: Rollout, windows) -> None:
         ax.axvspan(r.t[on][0], r.t[on][-1], color="#f6d5d5", label="perturbation on")
 
 
-def plot(r: Rollout, windows: dict, out: Path, title: str) -> list[Path]:
+def plot(r: Rollout, out: Path, title: str) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    files = []
     n = r.q.shape[1]
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for k, ax in enumerate(axes):
-        _shade(ax, r, windows)
-        for i in range(n):
-            ax.plot(r.t, r.q[:, i, k], lw=1, label=f"robot {i}" if n <= 8 else None)
-        ax.plot(r.t, r.y_d[:, k], "k--", lw=1.2, label="$y_d$")
-        ax.set_ylabel(f"$q_{k + 1}$ [rad]")
-    axes[0].set_title(f"{title}: outputs and desired trajectory (cf. paper Fig. 1)")
-    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    files.append(out / "fig1_outputs.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for k, ax in enumerate(axes):
-        _shade(ax, r, windows)
-        for i in range(n):
-            ax.plot(r.t, r.applied[:, i, k], lw=1, label=f"robot {i}" if n <= 8 else None)
-        ax.plot(r.t, r.perturbation[:, :, k].mean(1), "k--", lw=1.2, label=r"$\tau_{pert}$ (mean)")
-        ax.set_ylabel(rf"$\tau_{k + 1}$ [N m]")
-    axes[0].set_title(f"{title}: applied torques and perturbation (cf. paper Fig. 2)")
-    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    files.append(out / "fig2_torques.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
+    def per_joint(robots, ref, ref_label, ylabel, what, name):
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        for k, ax in enumerate(axes):
+            _shade(ax, r)
+            for i in range(n):
+                ax.plot(r.t, robots[:, i, k], lw=1, label=f"robot {i}" if n <= 8 else None)
+            ax.plot(r.t, ref[:, k], "k--", lw=1.2, label=ref_label)
+            ax.set_ylabel(ylabel.format(k + 1))
+        axes[0].set_title(f"{title}: {what}")
+        axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+        axes[-1].set_xlabel("t [s]")
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        return out / name
 
+    files = [
+        per_joint(r.q, r.y_d, "$y_d$", "$q_{}$ [rad]", "outputs and desired trajectory (cf. paper Fig. 1)",
+                  "fig1_outputs.png"),
+        per_joint(r.applied, r.perturbation.mean(1), r"$\tau_{pert}$ (mean)", r"$\tau_{}$ [N m]",
+                  "applied torques and perturbation (cf. paper Fig. 2)", "fig2_torques.png"),
+    ]  # fmt: skip
     e = r.q - r.y_d[:, None]
     track = np.sqrt((e * e).mean(axis=(1, 2)))
     i, j = np.triu_indices(n, 1)
     d = r.q[:, i] - r.q[:, j]
     sync = np.sqrt((d * d).mean(axis=(1, 2))) if len(i) else np.zeros_like(track)
     fig, ax = plt.subplots(figsize=(9, 3.6))
-    _shade(ax, r, windows)
+    _shade(ax, r)
     ax.semilogy(r.t, np.maximum(track, 1e-9), lw=1, label="tracking RMS $|q - y_d|$")
     ax.semilogy(r.t, np.maximum(sync, 1e-9), lw=1, label="synchronization RMS $|q_i - q_j|$")
     ax.set_xlabel("t [s]")
@@ -192,7 +184,7 @@ def run(args) -> int:
     _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2))
     np.savez_compressed(out / "rollout.npz", t=r.t, q=r.q, y_d=r.y_d, applied=r.applied,
                         perturbation=r.perturbation, saturated=r.saturated)  # fmt: skip
-    files = [] if args.no_plots else plot(r, windows, out, f"{args.scenario}{' (no ESO)' if args.ablation else ''}")
+    files = [] if args.no_plots else plot(r, out, f"{args.scenario}{' (no ESO)' if args.ablation else ''}")
     print_table(metrics)
     print(f"\nwrote {out / 'metrics.json'}, {out / 'rollout.npz'}" + "".join(f", {f}" for f in files))
     return 0
