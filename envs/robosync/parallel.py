@@ -138,12 +138,10 @@ class RoboSyncParallelEnv(ParallelEnv):
         self._np_random = np.random.default_rng()
         self._viewer = None
 
-    @functools.cache  # noqa: B019 - spaces are fixed per agent, as PettingZoo recommends
-    def observation_space(self, agent):
+    def observation_space(self, agent):  # the same object on every call, as PettingZoo requires
         self._check_agent(agent)
         return self._obs_space
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent):
         self._check_agent(agent)
         return self._action_space

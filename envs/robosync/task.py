@@ -6,6 +6,7 @@ names (or one flat vector) and these ``(l, ...)`` arrays.
 
 from __future__ import annotations
 
+import gymnasium
 import numba
 import numpy as np
 
@@ -58,8 +59,8 @@ class SyncTask:
     def reset(self, rng: np.random.Generator, options: dict | None = None) -> None:
         options = dict(options or {})
         q0, dq0 = options.pop("q0", None), options.pop("dq0", None)
-        if options:
-            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid options: q0, dq0")
+        if options:  # ignored, as Gymnasium envs do (PettingZoo's api tests pass {"options": 1})
+            gymnasium.logger.warn(f"ignoring unknown reset option(s) {sorted(options)}; valid options: q0, dq0")
         self.sim.reset(rng, q0=q0, dq0=dq0)
         self.reward_on = False
 
