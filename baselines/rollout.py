@@ -74,3 +74,21 @@ def sync_rms(r: Rollout, mask: np.ndarray) -> float:
     i, j = np.triu_indices(q.shape[1], 1)
     d = q[:, i] - q[:, j]
     return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
+
+
+def tracking_max(r: Rollout, mask: np.ndarray) -> float:
+    """Largest ``|q - y_d|`` over robots, joints and the masked steps [rad]."""
+    e = r.q[mask] - r.y_d[mask][:, None, :]
+    return float(np.max(np.abs(e))) if e.size else float("nan")
+
+
+def torque_rms(r: Rollout, mask: np.ndarray) -> float:
+    """RMS of the applied motor torque over robots, joints and the masked steps [N m]."""
+    u = r.applied[mask]
+    return float(np.sqrt(np.mean(u * u))) if u.size else float("nan")
+
+
+def saturated_fraction(r: Rollout, mask: np.ndarray) -> float:
+    """Fraction of the masked robot-steps in which a joint torque was clipped at the limit."""
+    s = r.saturated[mask]
+    return float(np.mean(s)) if s.size else float("nan")

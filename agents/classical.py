@@ -1,0 +1,188 @@
+"""Classical baselines for the leaderboard: zero torque, PD with gravity compensation, and the
+computed-torque oracle.
+
+They share the reference controller's interface (``reset(seed=None)``, ``act(observations) ->
+dict``, a factory ``make_*(env)``) and its mutual coupling (6)
+
+    y_ref,i = y_d - sum_j K_ij (y_i - y_j),   dy_ref,i = dy_d - sum_j K_ij (dy_i - dy_j),
+
+with the scenario's ``K_cp``, so on the leaderboard they differ from the paper's controller only
+in how they obtain velocities and model knowledge. ``ZeroTorque`` and ``PDController`` read
+what a real controller has (measured positions, y_d, the *nominal* model); the
+``ComputedTorqueOracle`` reads the true state and parameters and is privileged.
+
+Before ``t_on`` the env applies zero torque whatever they command (as for the reference); the
+PD's finite difference runs from t = 0, so it switches on with a settled velocity estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.reference import scenario_of
+from envs.robosync.dynamics import bias_torque, mass_matrix
+
+
+def agent_names(n: int) -> list[str]:
+    return [f"robot_{i}" for i in range(n)]
+
+
+def read_observations(observations: dict, agents: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Measured positions ``(l, 2)`` and the reference rows ``y_d, dy_d, ddy_d`` ``(3, 2)``."""
+    try:
+        y = np.array([observations[a][:2] for a in agents], dtype=np.float64)
+    except KeyError as exc:
+        raise ValueError(f"observations must hold every agent {agents}; missing {exc}") from None
+    ref = np.asarray(observations[agents[0]][2:8], dtype=np.float64).reshape(3, 2)
+    return y, ref
+
+
+def coupled_reference(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (6): ``y_ref`` and ``dy_ref`` ``(l, 2)`` from positions and velocities ``(l, 2)``."""
+    deg = K.sum(1)[:, None]
+    return ref[0] - (deg * y - K @ y), ref[1] - (deg * dy - K @ dy)
+
+
+def model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (15, l)."""
+    m11, m12, m22 = mass_matrix(q[:, 1], P)
+    n1, n2 = bias_torque(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], P)
+    return np.stack([m11 * v[:, 0] + m12 * v[:, 1] + n1, m12 * v[:, 0] + m22 * v[:, 1] + n2], -1)
+
+
+def _check_gains(Kp, Kd) -> tuple[float, float]:
+    for name, v in (("Kp", Kp), ("Kd", Kd)):
+        if not (np.isscalar(v) and np.isfinite(v) and v > 0):
+            raise ValueError(f"gain {name} must be a finite number > 0, got {v!r}")
+    return float(Kp), float(Kd)
+
+
+class ZeroTorque:
+    """Commands zero torque: the free (friction-damped) arms, the floor of the leaderboard."""
+
+    def __init__(self, n_robots: int):
+        self.agents = agent_names(n_robots)
+
+    def reset(self, seed=None) -> None:
+        """Stateless; ``seed`` is accepted for the policy interface."""
+
+    def act(self, observations: dict) -> dict:
+        return {a: np.zeros(2, dtype=np.float32) for a in self.agents}
+
+
+class PDController:
+    """PD with finite-difference velocity, the coupling (6) and nominal gravity compensation.
+
+    Per robot i, with ``y`` the measured positions and ``dy`` their filtered finite difference:
+    ``v = ddy_d - Kd (dy - dy_ref) - Kp (y - y_ref)``, ``tau = M_nominal(y) v + g_nominal(y)``
+    (``g_nominal`` = ``bias_torque`` of the nominal model at zero velocity: gravity only, since
+    friction vanishes at rest). No friction compensation, no disturbance estimate.
+
+    Velocity: ``dy_k = a dy_{k-1} + (1 - a) (y_k - y_{k-1}) / dt`` with ``a = exp(-cutoff dt)``,
+    a first-order low-pass ("dirty derivative") that keeps encoder steps and sensor noise out
+    of the D term; ``velocity_cutoff=inf`` is the raw backward difference. The first sample
+    gives ``dy = 0``.
+
+    Gains ``Kp = 250 s^-2``, ``Kd = 18 s^-1`` (tracking poles ``s^2 + 18 s + 250``, damping
+    0.57) and ``velocity_cutoff = 500 rad/s``: among the grid ``Kp`` 50-1600, ``Kd`` 10-40,
+    cutoff 300 rad/s to none, the lowest mean ``J`` on the ``dev`` seeds 0-4 of
+    ``heterogeneous``, ``noisy``, ``disturbance``, ``saturated`` and ``payload`` with no
+    divergence on any dev seed of any v0 scenario. What limits them is the coupling (6): the
+    synchronization modes see both gains times ``1 + lambda(L_K)`` (41 on the complete graph
+    with K = 10), so the D term acts at ~740 rad/s on a lagged velocity, and a large initial
+    spread saturates every joint at switch-on. ``Kp = 300`` already diverges on one dev seed
+    of ``heterogeneous`` in that start-up transient; ``Kd`` near 40 chatters at the torque
+    limit; a raw difference (no filter) chatters on the 14-bit encoders of ``noisy``. Without
+    integral action or friction compensation the tracking error stays near friction and model
+    error over ``M Kp`` (~0.05-0.1 rad), and under the 10 N m steps of ``paper`` it is of
+    order 1 rad: that is where a PD honestly lands against the observer-based controller.
+    """
+
+    def __init__(self, scenario, Kp: float = 250.0, Kd: float = 18.0, velocity_cutoff: float = 500.0):
+        self.Kp, self.Kd = _check_gains(Kp, Kd)
+        if not (velocity_cutoff > 0):
+            raise ValueError(f"velocity_cutoff must be > 0 [rad/s] (inf: no filter), got {velocity_cutoff!r}")
+        self.n = scenario.n_robots
+        self.agents = agent_names(self.n)
+        self.K = scenario.coupling_array
+        self.P_nominal = np.tile(scenario.nominal.row(), (self.n, 1)).T  # (15, l), as sim.table.T
+        self.dt = scenario.control_dt
+        self._a = float(np.exp(-velocity_cutoff * self.dt))
+        self.reset()
+
+    def reset(self, seed=None) -> None:
+        """Forget the finite-difference history (deterministic: ``seed`` is not used)."""
+        self._y_prev = None
+        self.velocity = np.zeros((self.n, 2))
+
+    def act(self, observations: dict) -> dict:
+        y, ref = read_observations(observations, self.agents)
+        if self._y_prev is not None:
+            self.velocity = self._a * self.velocity + (1.0 - self._a) * (y - self._y_prev) / self.dt
+        self._y_prev = y
+        dy = self.velocity
+        y_ref, dy_ref = coupled_reference(self.K, y, dy, ref)
+        v = ref[2] - self.Kd * (dy - dy_ref) - self.Kp * (y - y_ref)
+        tau = model_torque(y, np.zeros_like(y), v, self.P_nominal)  # at dq = 0 the bias is g(q) alone
+        return dict(zip(self.agents, tau.astype(np.float32)))
+
+
+class ComputedTorqueOracle:
+    """Exact computed torque from the true state and the true current parameters (privileged).
+
+    ``tau = M(q) (ddy_d - Kd (dq - dy_ref) - Kp (q - y_ref)) + C(q, dq) dq + g(q) + p(dq)``
+    with ``q, dq`` from ``env.state()``, ``M, C, g, p`` from the simulator's parameter table
+    (``env.task.sim.table``, which follows the payload changes) and the coupling (6) on the true
+    ``q, dq``. With ``cancel_perturbation`` (default) it also subtracts the external torque the
+    simulator will apply during the coming control period, so all that is left is the decay of
+    the initial error, the torque limit and the sampling: an upper reference for what perfect
+    knowledge buys. ``cancel_perturbation=False`` is computed torque with a perfect model but
+    no disturbance knowledge.
+
+    Gains ``Kp = 100 s^-2, Kd = 20 s^-1`` are the reference's ``rho``: the same error dynamics
+    ``(s + 10)^2`` it assigns, reached without observer or model error.
+    """
+
+    privileged = True
+
+    def __init__(self, env, Kp: float = 100.0, Kd: float = 20.0, cancel_perturbation: bool = True):
+        self.Kp, self.Kd = _check_gains(Kp, Kd)
+        scenario = scenario_of(env)
+        self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.sim = self.env.task.sim
+        self.n = scenario.n_robots
+        self.agents = agent_names(self.n)
+        self.K = scenario.coupling_array
+        self.cancel_perturbation = bool(cancel_perturbation)
+
+    def reset(self, seed=None) -> None:
+        """Stateless; ``seed`` is accepted for the policy interface."""
+
+    def act(self, observations: dict) -> dict:
+        _, ref = read_observations(observations, self.agents)
+        x = self.env.state()
+        q, dq = x[:, :2], x[:, 2:]
+        y_ref, dy_ref = coupled_reference(self.K, q, dq, ref)
+        v = ref[2] - self.Kd * (dq - dy_ref) - self.Kp * (q - y_ref)
+        tau = model_torque(q, dq, v, self.sim.table.T)
+        if self.cancel_perturbation:
+            tau = tau - self.sim.external_torque(self.sim.t)
+        return dict(zip(self.agents, tau.astype(np.float32)))
+
+
+def make_zero(env) -> ZeroTorque:
+    """Policy factory: zero torque."""
+    return ZeroTorque(scenario_of(env).n_robots)
+
+
+def make_pd(env, **gains) -> PDController:
+    """Policy factory: PD + nominal gravity compensation; ``gains``: ``Kp``, ``Kd``, ``velocity_cutoff``."""
+    return PDController(scenario_of(env), **gains)
+
+
+def make_oracle(env, **gains) -> ComputedTorqueOracle:
+    """Policy factory: the privileged computed-torque oracle; ``gains``: ``Kp``, ``Kd``, ``cancel_perturbation``."""
+    return ComputedTorqueOracle(env, **gains)
+
+
+make_oracle.privileged = True
