@@ -13,7 +13,12 @@ the true positions and applied torques:
 | ``u_rms`` | RMS of the applied motor torque | N m |
 | ``saturated`` | fraction of robot-steps with a joint at the torque limit | - |
 | ``diverged`` | the episode ended by divergence | bool |
-| ``J`` | ``e_track + e_sync``, or ``DIVERGED_COST`` = 1 rad if diverged | rad |
+| ``J`` | ``min(e_track + e_sync, DIVERGED_COST)``; ``DIVERGED_COST`` = 1 rad if diverged | rad |
+
+SPEC fixes the cost of a diverged episode at 1 rad; robosync also caps every episode's J there,
+so that failing never scores better than staying finite with more than 1 rad RMS of error
+(a 10 N m step under PD does that on ``paper``): 1 rad is the cost of failure, whichever way
+it fails. The raw ``e_track`` and ``e_sync`` stay uncapped beside it.
 
 A policy whose factory or ``act`` raises, or that returns a bad action (NaN, wrong shape,
 missing agent: the env raises), gives a record with ``error`` set, ``diverged = True`` and
@@ -46,7 +51,7 @@ from envs.robosync.scenario import PRESETS
 
 METRICS = ("e_track", "e_sync", "e_max", "u_rms", "saturated", "diverged", "J")
 DIVERGED_COST = 1.0
-"""J of a diverged or failed episode [rad]"""
+"""J of a diverged or failed episode, and the cap of every episode's J [rad]"""
 SETTLE = 1.0
 """[s] after t_on before the metric window starts"""
 
@@ -71,7 +76,7 @@ def episode_metrics(r: Rollout) -> dict:
     out = {k: _finite_or_none(v) for k, v in out.items()}
     J = e_track + e_sync
     out["diverged"] = bool(r.diverged or not math.isfinite(J))
-    out["J"] = DIVERGED_COST if out["diverged"] else float(J)
+    out["J"] = DIVERGED_COST if out["diverged"] else min(float(J), DIVERGED_COST)
     return out
 
 

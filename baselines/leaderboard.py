@@ -5,8 +5,8 @@ a,b] [--seeds dev|test|1000,1001|0-4] [--out DIR] [--workers N] [--duration S]``
 built-in policy, the eight v0 presets, the ``test`` seeds 1000-1009, all cores, ``./leaderboard``.
 The reference is always evaluated: every score is relative to it.
 
-**Score.** Per episode ``J = e_track + e_sync`` over ``[t_on + 1 s, duration]`` (1 rad if it
-diverged or the policy failed; ``baselines.evaluate``). Per scenario, ``J_rel`` = the policy's
+**Score.** Per episode ``J = min(e_track + e_sync, 1 rad)`` over ``[t_on + 1 s, duration]``
+(1 rad if it diverged or the policy failed; ``baselines.evaluate``). Per scenario, ``J_rel`` = the policy's
 mean J over the seeds / the reference's mean J over the same seeds (a ratio of means, so a
 seed where both are tiny does not dominate). ``score`` = geometric mean of ``J_rel`` over the
 scenarios: the paper's controller is exactly 1.00, lower is better, and a factor 2 better on
@@ -18,7 +18,8 @@ interrupted run loses only the episodes in flight; a partial last line is droppe
 load. A record is reused only if its ``policy_version`` and ``scenario_version`` match: hashes of
 the policy spec, its target, the package version and the sources of the package defining the
 factory (``agents/`` for the built-ins), and of ``repr`` of the scenario with its overrides, the
-package version and the sources of ``envs/``. A changed definition is re-evaluated, never
+package version, the sources of ``envs/`` and of the episode scoring (``baselines/evaluate.py``,
+``baselines/rollout.py``). A changed definition is re-evaluated, never
 silently reused; at the end of a run the file is rewritten (atomically) sorted, without the
 records it superseded. ``leaderboard.md``, ``.csv``, ``.json`` and ``.png`` are written atomically
 too (temporary file, then ``os.replace``). Episodes are deterministic in the seed, so a resumed
@@ -107,6 +108,14 @@ def source_hash(module: str) -> str:
     return h.hexdigest()
 
 
+def module_hash(module: str) -> str:
+    """sha256 of one module's source file."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.origin or not os.path.isfile(spec.origin):
+        raise ValueError(f"cannot find the source of module {module!r}")
+    return hashlib.sha256(Path(spec.origin).read_bytes()).hexdigest()
+
+
 def package_version() -> str:
     try:
         return importlib.metadata.version("robosync")
@@ -125,7 +134,8 @@ def policy_version(spec: str) -> str:
 
 def scenario_version(name: str, overrides: dict) -> str:
     scenario = Scenario.preset(name).with_overrides(**overrides)
-    return _digest(repr(scenario), package_version(), source_hash("envs"))
+    scoring = (module_hash("baselines.evaluate"), module_hash("baselines.rollout"))
+    return _digest(repr(scenario), package_version(), source_hash("envs"), *scoring)
 
 
 # --- the store ---------------------------------------------------------------------------------
@@ -331,7 +341,8 @@ def to_markdown(board: dict) -> str:
         f"Seeds {_seeds_text(seeds)}, {len(scenarios)} scenarios, {len(seeds) * len(scenarios)} episodes per policy"
         + (f"; overrides {board['overrides']}" if board["overrides"] else "") + ".",
         "**score** = geometric mean over the scenarios of J / J_reference: the paper's controller is 1.00, "
-        "lower is better. J = e_track + e_sync [rad] over [t_on + 1 s, duration] (1 rad for a diverged episode); "
+        "lower is better. J = min(e_track + e_sync, 1) [rad] over [t_on + 1 s, duration] (1 rad for a diverged "
+        "episode); "
         "per scenario the table shows J_rel = mean J over the seeds / the reference's mean J. "
         "† privileged: reads the true state and parameters.",
         "",

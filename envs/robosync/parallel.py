@@ -8,10 +8,8 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from envs.robosync.render import HumanViewer, draw
+from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
 from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
-
-RENDER_FPS = 50
 
 
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> np.ndarray:
@@ -120,12 +118,11 @@ class RoboSyncParallelEnv(ParallelEnv):
     Paper in ``shared/seeds``; SPEC.md, "The environments".
     """
 
-    metadata = {"name": "robosync_v0", "render_modes": ["human", "rgb_array"], "render_fps": RENDER_FPS,
+    metadata = {"name": "robosync_v0", "render_modes": list(RENDER_MODES), "render_fps": RENDER_FPS,
                 "is_parallelizable": True}  # fmt: skip
 
     def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'human', 'rgb_array'")
+        self._renderer = Renderer(render_mode)
         self.scenario = resolve_scenario(scenario, overrides)
         self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
@@ -136,7 +133,6 @@ class RoboSyncParallelEnv(ParallelEnv):
         self._action_space = gymnasium.spaces.Box(-lim, lim, (2,), np.float32)
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
-        self._viewer = None
 
     def observation_space(self, agent):  # the same object on every call, as PettingZoo requires
         self._check_agent(agent)
@@ -187,20 +183,7 @@ class RoboSyncParallelEnv(ParallelEnv):
         return self.task.sim.x.copy()
 
     def render(self):
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        sim = self.task.sim
-        robots = sim.robots
-        frame = draw(sim.x[:, :2], sim.ref[0], np.array([r.l1 for r in robots]), np.array([r.l2 for r in robots]))
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            self._viewer = HumanViewer()
-        self._viewer.show(frame, RENDER_FPS)
-        return None
+        return self._renderer.render(self.task.sim)
 
     def close(self):
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
+        self._renderer.close()

@@ -74,3 +74,39 @@ class HumanViewer:
 
     def close(self) -> None:
         self._plt.close(self._fig)
+
+
+RENDER_FPS = 50
+RENDER_MODES = ("human", "rgb_array")
+
+
+class Renderer:
+    """An env's ``render()`` and ``close()``: every arm and the target pose of a simulator, as an
+    ``rgb_array`` frame or in a ``human`` window (opened on the first frame)."""
+
+    def __init__(self, render_mode: str | None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'human', 'rgb_array'")
+        self.render_mode = render_mode
+        self._viewer = None
+
+    def render(self, sim):
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        l1 = np.array([r.l1 for r in sim.robots])
+        l2 = np.array([r.l2 for r in sim.robots])
+        frame = draw(sim.x[:, :2], sim.ref[0], l1, l2)
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer()
+        self._viewer.show(frame, RENDER_FPS)
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

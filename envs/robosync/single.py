@@ -5,8 +5,7 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
-from envs.robosync.parallel import RENDER_FPS
-from envs.robosync.render import HumanViewer, draw
+from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
 from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
 
 
@@ -65,11 +64,10 @@ class RoboSyncEnv(gymnasium.Env):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": RENDER_FPS}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": RENDER_FPS}
 
     def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'human', 'rgb_array'")
+        self._renderer = Renderer(render_mode)
         self.scenario = resolve_scenario(scenario, overrides)
         self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
@@ -77,7 +75,6 @@ class RoboSyncEnv(gymnasium.Env):
         lim = np.float32(self.scenario.torque_limit)
         self.action_space = gymnasium.spaces.Box(-lim, lim, (2 * n,), np.float32)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.joint_obs_size,), np.float32)
-        self._viewer = None
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -118,21 +115,7 @@ class RoboSyncEnv(gymnasium.Env):
         return self.task.sim.x.copy()
 
     def render(self):
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        sim = self.task.sim
-        l1 = np.array([r.l1 for r in sim.robots])
-        l2 = np.array([r.l2 for r in sim.robots])
-        frame = draw(sim.x[:, :2], sim.ref[0], l1, l2)
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            self._viewer = HumanViewer()
-        self._viewer.show(frame, RENDER_FPS)
-        return None
+        return self._renderer.render(self.task.sim)
 
     def close(self):
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
+        self._renderer.close()
