@@ -44,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(command).parse_args(argv)
     try:
         return int(args._run(args) or 0)
+    except BrokenPipeError:  # `robosync ... | head`: the reader left; not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (ValueError, TypeError) as exc:  # bad input: one clear line (ROBOSYNC_DEBUG=1 for the traceback)
         if os.environ.get("ROBOSYNC_DEBUG"):
             raise

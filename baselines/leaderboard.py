@@ -390,7 +390,7 @@ def to_png(board: dict) -> bytes:
 
     scenarios = list(board["entries"][0]["scenarios"])
     others = [e for e in board["entries"] if e["policy"] != REFERENCE]
-    fig = Figure(figsize=(max(6.0, 1.1 * len(scenarios)), 4.0), layout="constrained")
+    fig = Figure(figsize=(max(6.0, 1.1 * len(scenarios)) + 2.5, 4.0), layout="constrained")
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(others))
     for k, e in enumerate(others):
@@ -402,7 +402,7 @@ def to_png(board: dict) -> bytes:
     ax.set_xticks(range(len(scenarios)), scenarios, rotation=20)
     ax.set_ylabel("J / J_reference (lower is better)")
     ax.set_title(f"robosync suite {board['suite']}, seeds {_seeds_text(board['seeds'])}")
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
     return buf.getvalue()
