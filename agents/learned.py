@@ -6,6 +6,7 @@ Loading a model unpickles parts of it (stable-baselines3 ``load``): load only fi
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -66,3 +67,19 @@ def make(env):
     if not path:
         raise ValueError(f"set {MODEL_ENV_VAR} to the run folder written by `robosync train` (holding model.zip)")
     return load(path)(env)
+
+
+def _model_version() -> str:
+    """sha256 of the run folder's ``args.json`` and ``model.zip`` named by ``ROBOSYNC_MODEL``: the
+    leaderboard keys stored results by it, so a retrained model is re-evaluated."""
+    path = os.environ.get(MODEL_ENV_VAR)
+    if not path:
+        return "unset"
+    h = hashlib.sha256()
+    for name in ("args.json", "model.zip"):
+        f = Path(path) / name
+        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b"missing") + b"\0")
+    return h.hexdigest()
+
+
+make.version = _model_version

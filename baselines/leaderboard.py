@@ -17,7 +17,8 @@ one scenario is cancelled by a factor 2 worse on another.
 interrupted run loses only the episodes in flight; a partial last line is dropped on the next
 load. A record is reused only if its ``policy_version`` and ``scenario_version`` match: hashes of
 the policy spec, its target, the package version and the sources of the package defining the
-factory (``agents/`` for the built-ins), and of ``repr`` of the scenario with its overrides, the
+factory (``agents/`` for the built-ins) and the factory's own ``version()`` if it has one (a
+model file's hash, say), and of ``repr`` of the scenario with its overrides, the
 package version, the sources of ``envs/`` and of the episode scoring (``baselines/evaluate.py``,
 ``baselines/rollout.py``). A changed definition is re-evaluated, never
 silently reused; at the end of a run the file is rewritten (atomically) sorted, without the
@@ -128,8 +129,13 @@ def _digest(*parts: str) -> str:
 
 
 def policy_version(spec: str) -> str:
+    """The policy's definition: spec, target, package version, the sources of its package and,
+    where the factory has one, ``factory.version()`` (what it loads besides code, e.g. a model
+    file: ``agents.learned:make`` hashes the model it reads)."""
     target = resolve(spec)
-    return _digest(spec, target, package_version(), source_hash(target.partition(":")[0]))
+    extra = getattr(load_policy(spec), "version", None)
+    extra = str(extra()) if callable(extra) else ""
+    return _digest(spec, target, package_version(), source_hash(target.partition(":")[0]), extra)
 
 
 def scenario_version(name: str, overrides: dict) -> str:

@@ -169,3 +169,17 @@ def test_cli_smoke_and_errors(tmp_path, capsys):
     assert main(["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["policy"] == "zero" and math.isfinite(rec["J"])
+
+
+def test_a_factory_version_hook_enters_the_policy_version(tmp_path, monkeypatch):
+    (tmp_path / "versioned.py").write_text(
+        "import os\nfrom agents.classical import make_zero\n\n\ndef make(env):\n    return make_zero(env)\n\n\n"
+        "make.version = lambda: os.environ['WEIGHTS']\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("WEIGHTS", "a")
+    a = lb.policy_version("versioned:make")
+    monkeypatch.setenv("WEIGHTS", "b")
+    assert lb.policy_version("versioned:make") != a
+    monkeypatch.setenv("WEIGHTS", "a")
+    assert lb.policy_version("versioned:make") == a
