@@ -144,4 +144,3 @@ def run(args: argparse.Namespace) -> int:
     record = evaluate_episode(args.policy, args.scenario, args.seed, **overrides)
     print(json.dumps(record) if args.json else format_record(record))
     return 1 if record["error"] else 0
-

@@ -72,7 +72,9 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     except ValueError:
         seeds = []
     if not seeds or any(s < 0 for s in seeds):
-        raise ValueError(f"--seeds must be {' or '.join(SEED_SETS)}, a list like 1000,1001 or a range 0-4; got {text!r}")
+        raise ValueError(
+            f"--seeds must be {' or '.join(SEED_SETS)}, a list like 1000,1001 or a range 0-4; got {text!r}"
+        )
     return tuple(dict.fromkeys(seeds))
 
 
@@ -334,7 +336,9 @@ def _name(e: dict) -> str:
 
 def _seeds_text(seeds) -> str:
     named = next((k for k, v in SEED_SETS.items() if tuple(seeds) == v), None)
-    span = f"{seeds[0]}-{seeds[-1]}" if list(seeds) == list(range(seeds[0], seeds[-1] + 1)) else ", ".join(map(str, seeds))
+    span = (
+        f"{seeds[0]}-{seeds[-1]}" if list(seeds) == list(range(seeds[0], seeds[-1] + 1)) else ", ".join(map(str, seeds))
+    )
     return f"{span} ({named})" if named else span
 
 
@@ -345,7 +349,8 @@ def to_markdown(board: dict) -> str:
         f"# robosync leaderboard (suite {board['suite']})",
         "",
         f"Seeds {_seeds_text(seeds)}, {len(scenarios)} scenarios, {len(seeds) * len(scenarios)} episodes per policy"
-        + (f"; overrides {board['overrides']}" if board["overrides"] else "") + ".",
+        + (f"; overrides {board['overrides']}" if board["overrides"] else "")
+        + ".",
         "**score** = geometric mean over the scenarios of J / J_reference: the paper's controller is 1.00, "
         "lower is better. J = min(e_track + e_sync, 1) [rad] over [t_on + 1 s, duration] (1 rad for a diverged "
         "episode); "

@@ -59,7 +59,9 @@ def load_policy(spec: str) -> Callable:
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # any import-time failure of user code: say which and why
-        raise ValueError(f"cannot import policy module {module_name!r} (from {spec!r}): {type(exc).__name__}: {exc}") from exc
+        raise ValueError(
+            f"cannot import policy module {module_name!r} (from {spec!r}): {type(exc).__name__}: {exc}"
+        ) from exc
     factory = getattr(module, attr, None)
     if not callable(factory):
         found = "not found" if factory is None else f"not callable ({type(factory).__name__})"

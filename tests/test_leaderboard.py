@@ -165,7 +165,9 @@ def test_cli_smoke_and_errors(tmp_path, capsys):
     assert "evaluated 2 episode(s)" in printed and "| reference | 1.00 |" in printed
     assert all((out / name).exists() for name in lb.OUTPUTS)
     assert main(["leaderboard", "--policies", "zero,bogus", "--out", str(out)]) == 2
-    assert "unknown built-in policy bogus; valid: reference, reference-no-eso, zero, pd, oracle" in capsys.readouterr().err
+    assert (
+        "unknown built-in policy bogus; valid: reference, reference-no-eso, zero, pd, oracle" in capsys.readouterr().err
+    )
     assert main(["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["policy"] == "zero" and math.isfinite(rec["J"])

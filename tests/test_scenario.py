@@ -106,7 +106,11 @@ def test_paper_robots_and_nominal_model_match_spec_table():
         ({"trajectory": lambda t: t}, TypeError, r"Scenario\.trajectory"),
         ({"perturbations": ("step",)}, TypeError, r"Scenario\.perturbations"),
         ({"perturbations": (Perturbation(robots=(4,)),)}, ValueError, r"Perturbation\.robots"),
-        ({"parameter_changes": (ParameterChange(1.0, "m2", 2.0, robots=(7,)),)}, ValueError, r"ParameterChange\.robots"),
+        (
+            {"parameter_changes": (ParameterChange(1.0, "m2", 2.0, robots=(7,)),)},
+            ValueError,
+            r"ParameterChange\.robots",
+        ),
         ({"initial_state": (0, 1)}, TypeError, r"Scenario\.initial_state"),
         ({"nominal": None}, TypeError, r"Scenario\.nominal"),
         ({"spread": (0.5, 2.0)}, TypeError, r"Scenario\.spread"),
