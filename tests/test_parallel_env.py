@@ -15,6 +15,7 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 
 from envs import robosync_v0
+from envs.robosync.parallel import stack_actions
 from envs.robosync.render import PALETTE, TARGET
 from envs.robosync.scenario import PRESETS, Perturbation
 
@@ -338,6 +339,9 @@ BAD_ACTIONS = {
     "too long": ("robot_3", lambda acts: dict(acts, robot_3=np.zeros(3))),
     "matrix": ("robot_0", lambda acts: dict(acts, robot_0=np.zeros((1, 2)))),
     "scalar": ("robot_2", lambda acts: dict(acts, robot_2=1.0)),
+    "text": ("robot_1", lambda acts: dict(acts, robot_1=np.array(["1.0", "x"]))),
+    "none": ("robot_0", lambda acts: dict(acts, robot_0=None)),
+    "nan beside a huge value": ("robot_2", lambda acts: dict(acts, robot_2=np.array([1e308, np.nan]))),
     "missing": ("robot_3", lambda acts: {a: v for a, v in acts.items() if a != "robot_3"}),
     "unknown": ("robot_9", lambda acts: dict(acts, robot_9=np.zeros(2))),
 }
@@ -362,6 +366,19 @@ def test_bad_action_raises_and_changes_nothing(case, short, assert_identical):
     assert_identical(env.state(), before)
     assert env.agents == twin.agents
     assert_identical(env.step(good), twin.step(good))
+
+
+def test_stack_actions_accepts_every_valid_form_alike():
+    agents = ["robot_0", "robot_1"]
+    want = np.array([[1e308, 1e308], [-2.5, 3.0]])  # finite, though their sum is not
+    forms = [
+        {"robot_0": want[0], "robot_1": want[1].astype(np.float32)},
+        {"robot_1": [-2.5, 3.0], "robot_0": (1e308, 1e308)},
+        {"robot_0": want[0].copy(), "robot_1": np.array([-2.5, 3.0], dtype=np.float16)},
+    ]
+    for actions in forms:
+        got = stack_actions(actions, agents, (2,))
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
 
 
 def test_non_dict_action_raises():
