@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import math
 
 import gymnasium
 import numpy as np
@@ -20,9 +19,6 @@ def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> n
     wrong shape or a non-finite value; nothing is applied when it raises."""
     if not isinstance(actions, dict):
         raise ValueError(f"actions must be a dict {{agent: array of shape {shape}}}, got {type(actions).__name__}")
-    fast = _stack_arrays(actions, agents, shape)
-    if fast is not None:
-        return fast
     if actions.keys() != set(agents):
         missing = [a for a in agents if a not in actions]
         unknown = [a for a in actions if a not in agents]
@@ -46,21 +42,6 @@ def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> n
             if not finite:
                 raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
     return arr
-
-
-def _stack_arrays(actions: dict, agents: list[str], shape: tuple[int, ...]) -> np.ndarray | None:
-    """The common case of ``stack_actions``, fast: one numpy array of the right shape per agent,
-    all finite. None for anything else, which ``stack_actions`` then checks in full."""
-    if len(actions) != len(agents):
-        return None
-    arr = np.empty((len(agents), *shape))
-    for i, a in enumerate(agents):
-        v = actions.get(a)
-        if not isinstance(v, np.ndarray) or v.shape != shape or v.dtype.kind not in "fiu":
-            return None
-        arr[i] = v
-    # a finite sum means every entry is finite; an inf sum of finite entries goes the slow way
-    return arr if math.isfinite(sum(arr.ravel().tolist())) else None  # faster than numpy's reductions here
 
 
 class RoboSyncParallelEnv(ParallelEnv):
