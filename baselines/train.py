@@ -11,9 +11,12 @@ every ``--save-every`` steps and on Ctrl-C, so an interrupted run keeps what it 
 
 from __future__ import annotations
 
+import ast
 import csv
 import dataclasses
+import inspect
 import json
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,10 +48,23 @@ class Args:
     """run folder (default runs/{scenario}__{algo}__{seed}__{time})"""
 
 
+def field_docs(cls) -> dict[str, str]:
+    """The string literal under each annotated field of a dataclass: its docstring."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    return {
+        a.target.id: b.value.value
+        for a, b in zip(body, body[1:])
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+    }
+
+
 def add_parser(p) -> None:
+    docs = field_docs(Args)
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
-        p.add_argument(flag, type=type(f.default), default=f.default, help=f"(default {f.default!r})")
+        p.add_argument(
+            flag, type=type(f.default), default=f.default, help=f"{docs.get(f.name, '')} (default {f.default!r})"
+        )
 
 
 def _evaluate(args: Args, model, seeds: list[int]) -> dict:

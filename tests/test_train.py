@@ -39,3 +39,10 @@ def test_trained_model_runs_as_a_policy(run_dir):
 def test_unknown_algo_is_a_clear_error(tmp_path, capsys):
     assert main(["train", "--algo", "dqn", "--out", str(tmp_path)]) == 2
     assert "unknown --algo 'dqn'" in capsys.readouterr().err
+
+
+def test_help_shows_each_option_s_docstring(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = capsys.readouterr().out
+    assert "decisions to train for" in out and "ppo or sac (default 'ppo')" in out
