@@ -21,20 +21,7 @@ import numpy as np
 
 from agents.reference import scenario_of
 from envs.robosync.dynamics import bias_torque, mass_matrix
-
-
-def agent_names(n: int) -> list[str]:
-    return [f"robot_{i}" for i in range(n)]
-
-
-def read_observations(observations: dict, agents: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """Measured positions ``(l, 2)`` and the reference rows ``y_d, dy_d, ddy_d`` ``(3, 2)``."""
-    try:
-        y = np.array([observations[a][:2] for a in agents], dtype=np.float64)
-    except KeyError as exc:
-        raise ValueError(f"observations must hold every agent {agents}; missing {exc}") from None
-    ref = np.asarray(observations[agents[0]][2:8], dtype=np.float64).reshape(3, 2)
-    return y, ref
+from envs.robosync.parallel import agent_names, read_observations
 
 
 def coupled_reference(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, HighGainObserver
 from envs.robosync.dynamics import mass_matrix
+from envs.robosync.parallel import agent_names, read_observations
 from envs.robosync.scenario import Scenario, coupling_matrix
 
 DEFAULT_RHO = (20.0, 100.0)  # rho1 (velocity), rho2 (position) of eq. (15): (s + 10)^2
@@ -87,7 +88,7 @@ class ReferenceController:
     def __init__(self, scenario: Scenario, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO, coupling=None,
                  extended_state: bool = True):  # fmt: skip
         self.n = scenario.n_robots
-        self.agents = [f"robot_{i}" for i in range(self.n)]
+        self.agents = agent_names(self.n)
         self.K = scenario.coupling_array
         self.extended_state = bool(extended_state)
         self.P_nominal = scenario.nominal.row()
@@ -128,12 +129,7 @@ class ReferenceController:
 
     def parse(self, observations: dict) -> tuple[np.ndarray, np.ndarray]:
         """Measured positions ``(l, 2)`` and the reference rows ``(3, 2)`` from the observations."""
-        try:
-            y = np.array([observations[a][:2] for a in self.agents], dtype=np.float64)
-        except KeyError as exc:
-            raise ValueError(f"observations must hold every agent {self.agents}; missing {exc}") from None
-        ref = np.asarray(observations[self.agents[0]][2:8], dtype=np.float64).reshape(3, 2)
-        return y, ref
+        return read_observations(observations, self.agents)
 
     def act(self, observations: dict) -> dict:
         y, ref = self.parse(observations)
