@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class PolicyEntry:
-    """A built-in policy: its ``module:factory`` target and whether it reads privileged state."""
+    """A built-in policy: its ``module:factory`` target and a line on what it is."""
 
     target: str
-    privileged: bool = False
     description: str = ""
 
 
@@ -26,9 +25,7 @@ BUILTIN = {
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0"),
     "zero": PolicyEntry("agents.classical:make_zero", description="zero torque (the floor)"),
     "pd": PolicyEntry("agents.classical:make_pd", description="PD + nominal gravity compensation"),
-    "oracle": PolicyEntry(
-        "agents.classical:make_oracle", privileged=True, description="computed torque on the true state and model"
-    ),
+    "oracle": PolicyEntry("agents.classical:make_oracle", description="computed torque on the true state and model"),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 
@@ -70,13 +67,6 @@ def load_policy(spec: str) -> Callable:
 
 
 def is_privileged(spec: str) -> bool:
-    """Whether a policy reads privileged state: the registry's flag for a built-in, else the
-    factory's ``privileged`` attribute (False when absent). Imports the module for a spec."""
-    if spec in BUILTIN:
-        return BUILTIN[spec].privileged
+    """Whether a policy reads privileged state: its factory's ``privileged`` attribute (False when
+    absent), for built-ins and specs alike. Imports the module."""
     return bool(getattr(load_policy(spec), "privileged", False))
-
-
-def source_module(spec: str) -> str:
-    """The module name a policy's factory lives in."""
-    return resolve(spec).partition(":")[0]
