@@ -1,5 +1,5 @@
-"""ArmParams and Scenario validation, coupling graphs, trajectories, perturbations, presets (SPEC's
-suite v0 table) and their realizations, the sensor model and parameter changes."""
+"""ArmParams and Scenario validation, coupling graphs, trajectories, perturbations, presets (the
+suite v0 table of docs/scenarios.md) and their realizations, the sensor model and parameter changes."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def test_invalid_arm_params_raise_naming_the_field(kwargs, error, field):
         ArmParams(**kwargs)
 
 
-def test_arm_params_defaults_are_spec_nominal_and_frozen():
+def test_arm_params_defaults_are_paper_nominal_and_frozen():
     a = ArmParams()
     assert (a.l1, a.l2, a.lc1, a.lc2, a.I1, a.I2, a.g) == (0.35, 0.3, 0.175, 0.145, 0.0064, 0.004, 9.81)
     assert (a.m1, a.m2) == (0.6, 0.5)
@@ -67,7 +67,7 @@ def test_arm_params_defaults_are_spec_nominal_and_frozen():
         dataclasses.replace(a, m2=-1.0)  # replace re-validates
 
 
-def test_paper_robots_and_nominal_model_match_spec_table():
+def test_paper_robots_and_nominal_model_match_the_docs_table():
     table = [
         (0.60, 0.50, (0.05, 0.05), (0.10, 0.10), (20, 20), (0.05, 0.05), (2, 2)),
         (0.80, 0.40, (0.10, 0.08), (0.10, 0.10), (20, 20), (-0.03, -0.03), (2, 2)),
@@ -215,13 +215,13 @@ def test_trajectory_derivatives_match_finite_differences(which):
     assert np.ptp([traj(t)[0] for t in np.linspace(0, 20, 50)], axis=0).min() > 0.01  # not constant
 
 
-def test_paper_trajectory_is_spec_formula():
+def test_paper_trajectory_is_the_documented_formula():
     for t in (0.0, 1.3, 7.7):
         np.testing.assert_allclose(Trajectory.paper()(t)[0], (0.2 + 0.5 * np.sin(0.5 * t), 0.4 * np.cos(0.7 * t)),
                                    atol=1e-15)  # fmt: skip
 
 
-def test_random_trajectory_stays_in_spec_ranges():
+def test_random_trajectory_stays_in_the_documented_ranges():
     for seed in range(20):
         traj = RandomTrajectory().sample(np.random.default_rng(seed))
         assert np.all(np.abs(traj.offset) <= 0.3)
@@ -249,7 +249,7 @@ def test_perturbation_shapes_and_windows():
 
 # --- presets -------------------------------------------------------------------------------------
 
-SPEC_TABLE = {  # robots, graph, t_on, duration, torque_limit, random robots, random trajectory
+PRESET_TABLE = {  # robots, graph, t_on, duration, torque_limit, random robots, random trajectory
     "paper": (4, "complete", 5.0, 20.0, 25.0, False, False),
     "nominal": (4, "complete", 0.0, 10.0, 25.0, False, False),
     "heterogeneous": (4, "complete", 0.0, 10.0, 25.0, True, True),
@@ -261,13 +261,13 @@ SPEC_TABLE = {  # robots, graph, t_on, duration, torque_limit, random robots, ra
 }
 
 
-def test_presets_are_the_spec_suite():
-    assert list(PRESETS) == list(SPEC_TABLE)
+def test_presets_are_suite_v0():
+    assert list(PRESETS) == list(PRESET_TABLE)
 
 
-@pytest.mark.parametrize("name", list(SPEC_TABLE))
-def test_preset_matches_spec_table(name):
-    n, graph, t_on, duration, limit, random_robots, random_traj = SPEC_TABLE[name]
+@pytest.mark.parametrize("name", list(PRESET_TABLE))
+def test_preset_matches_the_docs_table(name):
+    n, graph, t_on, duration, limit, random_robots, random_traj = PRESET_TABLE[name]
     s = Scenario.preset(name)
     assert s.name == name and s.n_robots == n
     np.testing.assert_array_equal(s.coupling_array, coupling_matrix(n, 10.0, graph))
@@ -297,7 +297,7 @@ def test_preset_specific_parts():
         assert seen == kinds, name
 
 
-@pytest.mark.parametrize("name", list(SPEC_TABLE))
+@pytest.mark.parametrize("name", list(PRESET_TABLE))
 def test_realization_is_deterministic_per_seed_and_varies_across_seeds(name):
     s = Scenario.preset(name)
     a, b, c = (s.realize(np.random.default_rng(seed)) for seed in (11, 11, 12))
@@ -307,14 +307,14 @@ def test_realization_is_deterministic_per_seed_and_varies_across_seeds(name):
     assert a.q0.shape == a.dq0.shape == (s.n_robots, 2)
     assert np.all(np.abs(a.q0) <= 1) and np.all(np.abs(a.dq0) <= 1)
     assert not np.array_equal(a.q0, c.q0) and not np.array_equal(a.dq0, c.dq0)
-    _, _, _, _, _, random_robots, random_traj = SPEC_TABLE[name]
+    _, _, _, _, _, random_robots, random_traj = PRESET_TABLE[name]
     assert (a.robots != c.robots) == random_robots
     assert (a.trajectory != c.trajectory) == random_traj
     if s.perturbations and name != "paper":
         assert a.perturbations != c.perturbations
 
 
-def test_spread_stays_in_spec_ranges():
+def test_spread_stays_in_the_documented_ranges():
     base = ArmParams()
     for seed in range(10):
         for r in Scenario.preset("heterogeneous").realize(np.random.default_rng(seed)).robots:
@@ -356,3 +356,59 @@ def test_payload_change_scales_m2_at_its_time():
     assert sim.robots[2].m2 == pytest.approx(0.75) and sim.robots[1].m2 == 0.5
     assert not np.array_equal(sim.x[2], twin.x[2])
     np.testing.assert_array_equal(np.delete(sim.x, 2, axis=0), np.delete(twin.x, 2, axis=0))
+
+
+# --- changing the number of robots ---------------------------------------------------------------
+
+
+def test_n_robots_override_draws_more_robots_the_preset_way():
+    env = robosync_v0.parallel_env("heterogeneous", n_robots=8, duration=0.01)
+    obs, _ = env.reset(seed=3)
+    assert env.agents == [f"robot_{i}" for i in range(8)] and obs["robot_7"].shape == (2 * 8 + 6,)
+    np.testing.assert_array_equal(env.scenario.coupling_array, coupling_matrix(8, 10.0, "complete"))
+    robots = env.scenario.realize(np.random.default_rng(3)).robots
+    assert len(set(robots)) == 8  # the spread draws every robot, as for the preset's four
+    assert all(0.6 <= r.m1 / ArmParams().m1 <= 1.4 for r in robots)
+    assert env.state().shape == (8, 4)
+
+
+def test_n_robots_keeps_the_graph_and_the_gain():
+    for name, n, graph in (("ring16", 5, "ring"), ("ring16", 40, "ring"), ("nominal", 2, "complete")):
+        s = Scenario.preset(name).with_overrides(n_robots=n)
+        np.testing.assert_array_equal(s.coupling_array, coupling_matrix(n, 10.0, graph))
+    star = Scenario(coupling=(2.0, "star")).resized(6)
+    np.testing.assert_array_equal(star.coupling_array, coupling_matrix(6, 2.0, "star"))
+    assert Scenario.preset("nominal").with_overrides(n_robots=3, coupling=(1.0, "chain")).coupling[0] == (0.0, 1.0, 0.0)
+
+
+def test_n_robots_of_paper_repeats_its_four_robots_in_order():
+    s = Scenario.preset("paper").with_overrides(n_robots=6, duration=8.0)
+    assert s.robots == PAPER_ROBOTS + PAPER_ROBOTS[:2] and s.duration == 8.0
+    assert s.perturbations == Scenario.preset("paper").perturbations  # robots=None: all six
+    assert Scenario.preset("paper").resized(2).robots == PAPER_ROBOTS[:2]
+
+
+def test_same_n_robots_changes_nothing():
+    for name in PRESETS:
+        s = Scenario.preset(name)
+        assert s.with_overrides(n_robots=s.n_robots) == s
+        a, b = (x.realize(np.random.default_rng(5)) for x in (s, s.resized(s.n_robots)))
+        np.testing.assert_array_equal(a.q0, b.q0)
+        assert a.robots == b.robots
+
+
+def test_bad_n_robots_and_robot_indices_are_named():
+    for bad in (0, -3, 2.5, True, "8"):
+        with pytest.raises(ValueError, match=rf"n_robots must be an integer >= 1, got {bad!r}"):
+            robosync_v0.parallel_env("nominal", n_robots=bad)
+    with pytest.raises(ValueError, match=r"coupling_matrix: n_robots must be an integer >= 1, got -1"):
+        coupling_matrix(-1, 10.0)
+    named = Scenario.preset("nominal").with_overrides(perturbations=(Perturbation(robots=(3,)),))
+    with pytest.raises(ValueError, match=r"n_robots=2: Perturbation\.robots \(3,\) out of range.*along with n_robots"):
+        named.with_overrides(n_robots=2)
+    assert named.with_overrides(n_robots=2, perturbations=()).n_robots == 2
+    assert named.with_overrides(n_robots=8).perturbations == named.perturbations
+    custom = coupling_matrix(4, 1.0)
+    custom[0, 1] = custom[1, 0] = 2.0
+    with pytest.raises(ValueError, match=r"coupling is no named graph.*pass coupling=\(K, graph\)"):
+        Scenario(coupling=custom).resized(5)

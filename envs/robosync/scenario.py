@@ -27,6 +27,7 @@ def coupling_matrix(n_robots: int, K: float, graph: str = "complete") -> np.ndar
 
     ``complete``: all pairs; ``ring``: i ~ i +- 1 (cyclic); ``chain``: i ~ i + 1 (open);
     ``star``: robot 0 ~ every other robot. Symmetric, zero diagonal."""
+    _check_n_robots("coupling_matrix", n_robots)
     if graph not in GRAPHS:
         raise ValueError(f"unknown coupling graph {graph!r}; valid graphs: {', '.join(GRAPHS)}")
     if not (isinstance(K, (int, float)) and math.isfinite(K) and K >= 0):
@@ -43,6 +44,27 @@ def coupling_matrix(n_robots: int, K: float, graph: str = "complete") -> np.ndar
         A[0, 1:] = A[1:, 0] = 1.0
     np.fill_diagonal(A, 0.0)
     return K * A
+
+
+def _check_n_robots(where: str, n) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"{where}: n_robots must be an integer >= 1, got {n!r}")
+
+
+def coupling_graph(K: np.ndarray) -> tuple[float, str] | None:
+    """``(K, graph)`` such that ``coupling_matrix(l, K, graph)`` is the ``(l, l)`` matrix ``K``, or None
+    when it is no named graph with one gain. Where graphs coincide (2 robots: all; 3: complete and
+    ring) the first of ``GRAPHS`` is named; an all-zero matrix is ``(0.0, "complete")``.
+
+    >>> coupling_graph(coupling_matrix(16, 10.0, "ring"))
+    (10.0, 'ring')
+    """
+    K = np.asarray(K, dtype=float)
+    gain = float(K.max(initial=0.0))
+    for graph in GRAPHS:
+        if np.array_equal(coupling_matrix(len(K), gain, graph), K):
+            return gain, graph
+    return None
 
 
 def _pairs(name: str, value, n: int | None = None) -> tuple:
@@ -267,7 +289,7 @@ class Episode:
 
 
 def _paper_robots() -> tuple[ArmParams, ...]:
-    rows = (  # m1, m2, Bv, Bf1, w1, Bf2, w2  (SPEC's paper table)
+    rows = (  # m1, m2, Bv, Bf1, w1, Bf2, w2  (docs/robots.md; geometry and inertia: ArmParams defaults)
         (0.60, 0.50, (0.05, 0.05), (0.10, 0.10), (20, 20), (0.05, 0.05), (2, 2)),
         (0.80, 0.40, (0.10, 0.08), (0.10, 0.10), (20, 20), (-0.03, -0.03), (2, 2)),
         (0.50, 0.60, (0.05, 0.05), (0.20, 0.15), (20, 20), (0.05, 0.05), (2, 2)),
@@ -286,7 +308,10 @@ DIVERGENCE_SPEED = 100.0
 
 @dataclass(frozen=True)
 class Scenario:
-    """A synchronization experiment. Field units: s, rad, N m. See SPEC.md, "Scenario"."""
+    """A synchronization experiment. Field units: s, rad, N m (the presets: ``docs/scenarios.md``).
+
+    Besides its fields, :meth:`with_overrides` (and so every env's ``**overrides``) takes
+    ``n_robots``, which :meth:`resized` applies."""
 
     robots: tuple[ArmParams, ...] = (ArmParams(),) * 4
     """the true robots (before ``spread``)"""
@@ -406,12 +431,56 @@ class Scenario:
         return PRESETS[name]()
 
     def with_overrides(self, **overrides) -> Scenario:
-        """``dataclasses.replace`` that names an unknown field and lists the valid ones."""
+        """``dataclasses.replace`` that names an unknown field and lists the valid ones; ``n_robots=n``
+        resizes the scenario first (:meth:`resized`), with the other overrides applied at once."""
         valid = [f.name for f in dataclasses.fields(self)]
-        unknown = sorted(set(overrides) - set(valid))
+        unknown = sorted(set(overrides) - set(valid) - {"n_robots"})
         if unknown:
-            raise TypeError(f"unknown Scenario field(s) {', '.join(unknown)}; valid fields: {', '.join(valid)}")
+            raise TypeError(
+                f"unknown Scenario field(s) {', '.join(unknown)}; valid fields: {', '.join(valid)} "
+                "(and n_robots, which resizes the scenario)"
+            )
+        if "n_robots" in overrides:
+            return self.resized(**overrides)
         return dataclasses.replace(self, **overrides) if overrides else self
+
+    def resized(self, n_robots: int, **overrides) -> Scenario:
+        """This scenario with ``n_robots`` robots, drawn as its own are.
+
+        Robot ``i`` is ``robots[i % l]``: identical robots stay identical, the spread (if any) draws
+        every robot's masses and friction from the episode seed, as do the initial states; the
+        four different ``paper`` robots repeat in order (robot 4 is robot 0 again). The coupling
+        keeps its graph and gain (:func:`coupling_graph`): complete stays complete, a ring a ring.
+        Perturbations and parameter changes that name robots keep their indices, so shrinking below
+        an index they name is an error unless ``overrides`` replaces them. ``overrides`` are
+        other fields, applied in the same step (``coupling`` there is built for ``n_robots``).
+        The same size returns the scenario unchanged (same draws from the same seed).
+
+        >>> big = Scenario.preset("ring16").resized(24)
+        >>> big.n_robots, coupling_graph(big.coupling_array)
+        (24, (10.0, 'ring'))
+        """
+        _check_n_robots("Scenario.resized", n_robots)
+        n, l = int(n_robots), self.n_robots
+        changes = {}
+        if n != l:
+            changes["robots"] = tuple(self.robots[i % l] for i in range(n))
+            if "coupling" not in overrides:
+                graph = coupling_graph(self.coupling_array)
+                if graph is None:
+                    raise ValueError(
+                        f"cannot resize scenario {self.name!r} to {n} robots: its coupling is no named graph "
+                        f"({', '.join(GRAPHS)}) with one gain; pass coupling=(K, graph) or a ({n}, {n}) matrix too"
+                    )
+                changes["coupling"] = graph
+        changes.update(overrides)
+        try:
+            return self.with_overrides(**changes)
+        except ValueError as exc:
+            hint = "; pass the fields naming robots (perturbations, parameter_changes) along with n_robots"
+            raise ValueError(
+                f"scenario {self.name!r} with n_robots={n}: {exc}{hint if '.robots' in str(exc) else ''}"
+            ) from None
 
     def realize(self, rng: np.random.Generator) -> Episode:
         """Draw the random parts of one episode, in a fixed order, from ``rng``."""
