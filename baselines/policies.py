@@ -14,10 +14,15 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class PolicyEntry:
-    """A built-in policy: its ``module:factory`` target and a line on what it is."""
+    """A built-in policy: its ``module:factory`` target, a line on what it is and its version.
+
+    ``version`` changes whenever the policy's behaviour does (new gains, a fixed bug), never for a
+    comment or a refactor: the leaderboard keys stored episodes by it, and the golden rollouts
+    (``tests/test_golden.py``) fail when behaviour changes without a bump."""
 
     target: str
     description: str = ""
+    version: int = 1
 
 
 BUILTIN = {
