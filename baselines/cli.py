@@ -16,6 +16,7 @@ COMMANDS = {
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
     "leaderboard": ("baselines.leaderboard", "score policies on suite v0 against the reference controller"),
     "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
+    "tune": ("baselines.tune", "tune the reference controller's gains with Optuna on the dev seeds (extra [tune])"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
 }
 
@@ -47,11 +48,24 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `robosync ... | head`: the reader left; not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (ValueError, TypeError) as exc:  # bad input: one clear line (ROBOSYNC_DEBUG=1 for the traceback)
-        if os.environ.get("ROBOSYNC_DEBUG"):
+    except (ValueError, TypeError, OSError, ImportError) as exc:  # bad input: one line (ROBOSYNC_DEBUG=1: traceback)
+        if os.environ.get("ROBOSYNC_DEBUG") or (isinstance(exc, ImportError) and exc.name not in RL_EXTRA):
             raise
-        print(f"robosync {args.command}: error: {exc}", file=sys.stderr)
+        print(f"robosync {args.command}: error: {_user_message(exc)}", file=sys.stderr)
         return 2
+
+
+RL_EXTRA = ("stable_baselines3", "torch")
+"""Import names of the optional dependencies that the ``[rl]`` extra installs."""
+
+
+def _user_message(exc: Exception) -> str:
+    if isinstance(exc, ImportError):
+        return (f"this needs {exc.name}, which is not installed; install the [rl] extra (CPU torch first): "
+                "pip install torch==2.13.0 && pip install -e '.[rl]'")  # fmt: skip
+    if isinstance(exc, OSError) and exc.filename:
+        return f"{exc.filename}: {exc.strerror or exc}; expected a path you can read or write"
+    return str(exc)
 
 
 if __name__ == "__main__":

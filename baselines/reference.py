@@ -10,14 +10,15 @@ Fig. 1), ``fig2_torques.png`` (tau_pert and every robot's torque, as Fig. 2), ``
 
 from __future__ import annotations
 
+import io
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from agents.reference import ReferenceController
+from baselines.outputs import output_folder, write_atomic
 from baselines.rollout import Rollout, rollout, sync_rms, tracking_rms, window
 from envs import robosync_v0
 
@@ -25,6 +26,9 @@ from envs import robosync_v0
 def add_parser(p) -> None:
     p.add_argument("--scenario", default="paper", help="preset name (default: paper)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (initial state; default 0)")
+    p.add_argument(
+        "--n-robots", type=int, help="number of robots (default: the scenario's; paper's four repeat in order)"
+    )
     p.add_argument("--ablation", action="store_true", help="drop the extended state (eta^ = 0 in the control law)")
     p.add_argument("--out", default="reference_run", help="output folder (default: ./reference_run)")
     p.add_argument("--L", type=float, help="observer gain L (default 20)")
@@ -62,18 +66,21 @@ def phase_metrics(r: Rollout, windows: dict) -> dict:
     return out
 
 
-def _atomic_write(path: Path, data: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(data)
-    os.replace(tmp, path)
-
-
 def _shade(ax, r: Rollout) -> None:
     if r.t_on > 0:
         ax.axvspan(0, r.t_on, color="0.9", label="controller off")
     on = np.abs(r.perturbation).sum(axis=(1, 2)) > 0
     if on.any():
         ax.axvspan(r.t[on][0], r.t[on][-1], color="#f6d5d5", label="perturbation on")
+
+
+def _save_png(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
 
 
 def plot(r: Rollout, out: Path, title: str) -> list[Path]:
@@ -96,8 +103,7 @@ def plot(r: Rollout, out: Path, title: str) -> list[Path]:
         axes[0].legend(loc="upper right", fontsize=7, ncol=3)
         axes[-1].set_xlabel("t [s]")
         fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
+        _save_png(fig, out / name)
         return out / name
 
     files = [
@@ -121,16 +127,17 @@ def plot(r: Rollout, out: Path, title: str) -> list[Path]:
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     files.append(out / "errors.png")
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
+    _save_png(fig, files[-1])
     return files
 
 
-def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False, progress: bool = True, **gains):
-    """One episode of the reference controller: ``(rollout, windows, metrics dict)``."""
+def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False, progress: bool = True,
+                  overrides: dict | None = None, **gains):  # fmt: skip
+    """One episode of the reference controller: ``(rollout, windows, metrics dict)``; ``overrides``
+    are Scenario fields (and ``n_robots``)."""
     from tqdm import tqdm
 
-    env = robosync_v0.parallel_env(scenario)
+    env = robosync_v0.parallel_env(scenario, **(overrides or {}))
     if ablation:
         gains["extended_state"] = False
     ctl = ReferenceController.from_env(env, **gains)
@@ -141,6 +148,7 @@ def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False
     metrics = {
         "scenario": scenario,
         "seed": seed,
+        "n_robots": env.scenario.n_robots,
         "extended_state": ctl.extended_state,
         "gains": {
             "L": ctl.observer.L,
@@ -178,13 +186,15 @@ def run(args) -> int:
         gains["rho"] = tuple(args.rho)
     if args.K is not None:
         gains["coupling"] = args.K
-    r, windows, metrics = run_reference(args.scenario, args.seed, args.ablation, **gains)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2))
-    np.savez_compressed(out / "rollout.npz", t=r.t, q=r.q, y_d=r.y_d, applied=r.applied,
-                        perturbation=r.perturbation, saturated=r.saturated)  # fmt: skip
-    files = [] if args.no_plots else plot(r, out, f"{args.scenario}{' (no ESO)' if args.ablation else ''}")
+    overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
+    with output_folder(args.out) as out:  # before the run: a bad --out fails at once, and leaves nothing
+        r, windows, metrics = run_reference(args.scenario, args.seed, args.ablation, overrides=overrides, **gains)
+        write_atomic(out / "metrics.json", json.dumps(metrics, indent=2))
+        buf = io.BytesIO()
+        np.savez_compressed(buf, t=r.t, q=r.q, y_d=r.y_d, applied=r.applied, perturbation=r.perturbation,
+                            saturated=r.saturated)  # fmt: skip
+        write_atomic(out / "rollout.npz", buf.getvalue())
+        files = [] if args.no_plots else plot(r, out, f"{args.scenario}{' (no ESO)' if args.ablation else ''}")
     print_table(metrics)
     print(f"\nwrote {out / 'metrics.json'}, {out / 'rollout.npz'}" + "".join(f", {f}" for f in files))
     return 0

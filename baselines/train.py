@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.outputs import output_folder, write_atomic
+
 
 @dataclass
 class Args:
@@ -34,6 +36,8 @@ class Args:
     """decisions to train for (each is decision_dt of simulated time)"""
     seed: int = 0
     """seed of the learner and of the training episodes"""
+    n_robots: int = 0
+    """robots per episode (0: the scenario's own)"""
     decision_dt: float = 0.05
     """seconds between gain decisions"""
     gain_range: float = 4.0
@@ -67,15 +71,22 @@ def add_parser(p) -> None:
         )
 
 
-def _evaluate(args: Args, model, seeds: list[int]) -> dict:
-    """Mean return per seed of the learned policy and of the zero action (the paper's gains)."""
+def _make_env(args: Args, **overrides):
+    """The training env of ``args`` (``overrides``: Scenario fields such as ``duration``)."""
     from agents.gains import RoboSyncGainsEnv
 
+    if args.n_robots:
+        overrides["n_robots"] = args.n_robots
+    return RoboSyncGainsEnv(args.scenario, decision_dt=args.decision_dt, gain_range=args.gain_range, **overrides)
+
+
+def _evaluate(args: Args, model, seeds: list[int]) -> dict:
+    """Mean return per seed of the learned policy and of the zero action (the paper's gains)."""
     out = {}
     for name in ("learned", "paper_gains"):
         returns = []
         for seed in seeds:
-            env = RoboSyncGainsEnv(args.scenario, decision_dt=args.decision_dt, gain_range=args.gain_range)
+            env = _make_env(args)
             obs, _ = env.reset(seed=seed)
             total, done = 0.0, False
             while not done:
@@ -88,24 +99,41 @@ def _evaluate(args: Args, model, seeds: list[int]) -> dict:
     return out
 
 
+def _eval_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"--eval-seeds must be comma-separated integers >= 0 (e.g. 0,1,2), got {text!r}")
+    return seeds
+
+
 def train(args: Args) -> Path:
+    """Train, save and compare (see the module docstring); every argument is checked, and the
+    training env built, before the run folder is created."""
+    if args.algo not in ("ppo", "sac"):
+        raise ValueError(f"unknown --algo {args.algo!r}; valid: ppo, sac")
+    if args.timesteps < 1 or args.save_every < 1:
+        raise ValueError("--timesteps and --save-every must be >= 1")
+    if args.n_robots < 0:
+        raise ValueError(f"--n-robots must be >= 1 (or 0 for the scenario's own), got {args.n_robots}")
+    seeds = _eval_seeds(args.eval_seeds)
+    env = _make_env(args, duration=args.duration)  # a bad scenario, duration or n_robots stops here
+    import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI says which to install)
+
+    with output_folder(args.out or f"runs/{args.scenario}__{args.algo}__{args.seed}__{int(time.time())}") as out:
+        write_atomic(out / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
+        return _learn(args, env, seeds, out)
+
+
+def _learn(args: Args, env, seeds: list[int], out: Path) -> Path:
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
     from tqdm import tqdm
 
-    from agents.gains import RoboSyncGainsEnv
-
-    if args.algo not in ("ppo", "sac"):
-        raise ValueError(f"unknown --algo {args.algo!r}; valid: ppo, sac")
-    if args.timesteps < 1 or args.save_every < 1:
-        raise ValueError("--timesteps and --save-every must be >= 1")
-    seeds = [int(s) for s in args.eval_seeds.split(",") if s.strip()]
-    out = Path(args.out or f"runs/{args.scenario}__{args.algo}__{args.seed}__{int(time.time())}")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
-    env = Monitor(RoboSyncGainsEnv(args.scenario, decision_dt=args.decision_dt, gain_range=args.gain_range,
-                                   duration=args.duration))  # fmt: skip
+    env = Monitor(env)
     env.reset(seed=args.seed)
     if args.algo == "ppo":
         model = PPO("MlpPolicy", env, n_steps=min(512, max(64, args.timesteps)), batch_size=64, seed=args.seed,
@@ -142,7 +170,7 @@ def train(args: Args) -> Path:
         print("interrupted: saving the model learned so far")
     model.save(out / "model.zip")
     result = _evaluate(args, model, seeds)
-    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    write_atomic(out / "eval.json", json.dumps(result, indent=2))
     print(f"\nreturn on {args.scenario}, dev seeds {seeds} (higher is better):")
     for name, r in result.items():
         print(f"  {name:<12} {r['mean_return']:.5f}")

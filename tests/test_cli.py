@@ -1,6 +1,7 @@
 """Smoke runs of the reference and bench jobs through the ``robosync`` entry point."""
 
 import json
+import sys
 
 import pytest
 
@@ -48,3 +49,66 @@ def test_help_lists_every_command(capsys):
     out = capsys.readouterr().out
     for cmd in ("reference", "evaluate", "leaderboard", "bench"):
         assert cmd in out
+
+
+# --- what a user's mistakes look like: one line on stderr, exit code 2, nothing left behind --------
+
+
+def _one_line_error(capsys, command: str) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"robosync {command}: error: "), captured.err
+    assert "Traceback" not in captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("out", "why"),
+    [("/proc/forbidden", "No such file or directory"), ("/etc/passwd/x", "/etc/passwd is a file, not a folder")],
+)
+def test_unwritable_out_is_one_line_before_the_run(out, why, capsys):
+    assert main(["reference", "--scenario", "nominal", "--out", out]) == 2
+    line = _one_line_error(capsys, "reference")
+    assert f"--out {out}: cannot create or write this folder ({why}); expected a folder path" in line
+    assert "tracking RMS" not in capsys.readouterr().out  # it failed before simulating anything
+
+
+def test_a_failed_job_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "new" / "run"
+    assert main(["reference", "--scenario", "nope", "--out", str(out)]) == 2
+    _one_line_error(capsys, "reference")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reference_takes_n_robots(tmp_path):
+    assert main(["reference", "--scenario", "nominal", "--n-robots", "6", "--no-plots", "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["n_robots"] == 6 and len(metrics["gains"]["coupling"]) == 6
+    assert metrics["phases"]["controlled"]["sync_rms_rad"] < 0.002
+    assert main(["reference", "--n-robots", "0", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--scenario", "papr"], "unknown scenario preset 'papr'; valid presets: paper, nominal"),
+        (["--n-robots", "-2"], "--n-robots must be >= 1 (or 0 for the scenario's own), got -2"),
+        (["--eval-seeds", "a,b"], "--eval-seeds must be comma-separated integers >= 0"),
+        (["--algo", "dqn"], "unknown --algo 'dqn'; valid: ppo, sac"),
+    ],
+)
+def test_train_mistakes_leave_no_run_folder(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--timesteps", "10", *argv]) == 2
+    assert message in _one_line_error(capsys, "train")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_train_without_stable_baselines3_names_the_extra(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # what an install without [rl] sees
+    assert main(["train", "--timesteps", "10"]) == 2
+    line = _one_line_error(capsys, "train")
+    assert "needs stable_baselines3" in line and "pip install -e '.[rl]'" in line
+    assert list(tmp_path.iterdir()) == []

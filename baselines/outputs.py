@@ -1,0 +1,62 @@
+"""Where a job writes: its output folder, created before the work starts and removed again if the
+job fails before writing into it, and files replaced atomically (never half-written)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``path`` through a temporary file and ``os.replace``: readers see the old file or the new."""
+    tmp = path.with_name(path.name + ".tmp")
+    if isinstance(data, bytes):
+        tmp.write_bytes(data)
+    else:
+        tmp.write_text(data)
+    os.replace(tmp, path)
+
+
+def _why_not(path: Path, exc: OSError) -> str:
+    if isinstance(exc, NotADirectoryError):
+        blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            return f"{blocker} is a file, not a folder"
+    return exc.strerror or str(exc)
+
+
+@contextlib.contextmanager
+def output_folder(path: str | os.PathLike, flag: str = "--out") -> Iterator[Path]:
+    """Create the folder ``path`` (with parents) and yield it; if the body raises, remove the folders
+    this call created that are still empty, so a failed job leaves nothing behind. A folder that
+    cannot be created or written raises ValueError naming ``flag``, before any work is done.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp, output_folder(Path(tmp) / "a" / "b") as out:
+    ...     out.is_dir()
+    True
+    """
+    path = Path(path)
+    created = [p for p in (path, *path.parents) if not p.exists()]
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".robosync-write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        _remove_empty(created)
+        raise ValueError(f"{flag} {path}: cannot create or write this folder ({_why_not(path, exc)}); "
+                         "expected a folder path you can write to") from None  # fmt: skip
+    try:
+        yield path
+    except BaseException:
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for p in folders:  # deepest first
+        with contextlib.suppress(OSError):
+            p.rmdir()  # only succeeds on an empty folder
