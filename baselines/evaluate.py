@@ -136,11 +136,12 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", required=True, help=f"suite v0 preset: {', '.join(PRESETS)}")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="override the episode length [s]")
+    parser.add_argument("--n-robots", type=int, default=None, help="number of robots (default: the scenario's)")
     parser.add_argument("--json", action="store_true", help="print the record as one JSON line")
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = {} if args.duration is None else {"duration": args.duration}
+    overrides = {k: v for k, v in (("duration", args.duration), ("n_robots", args.n_robots)) if v is not None}
     record = evaluate_episode(args.policy, args.scenario, args.seed, **overrides)
     print(json.dumps(record) if args.json else format_record(record))
     return 1 if record["error"] else 0

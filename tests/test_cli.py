@@ -112,3 +112,12 @@ def test_train_without_stable_baselines3_names_the_extra(tmp_path, monkeypatch, 
     line = _one_line_error(capsys, "train")
     assert "needs stable_baselines3" in line and "pip install -e '.[rl]'" in line
     assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_takes_n_robots(capsys):
+    assert main(["evaluate", "--policy", "reference", "--scenario", "nominal", "--n-robots", "8", "--duration", "2",
+                 "--json"]) == 0  # fmt: skip
+    record = json.loads(capsys.readouterr().out)
+    assert record["overrides"] == {"duration": 2.0, "n_robots": 8} and record["e_sync"] < 0.01
+    assert main(["evaluate", "--policy", "reference", "--scenario", "nominal", "--n-robots", "0"]) == 2
+    assert "n_robots must be an integer >= 1, got 0" in _one_line_error(capsys, "evaluate")
