@@ -32,6 +32,9 @@ PARAM_COLUMNS = (
     "Bv1", "Bv2", "Bf1_1", "Bf1_2", "w1_1", "w1_2", "Bf2_1", "Bf2_2", "w2_1", "w2_2",
 )  # fmt: skip
 N_PARAMS = len(PARAM_COLUMNS)
+# named columns of a parameter row, for the kernels (numba reads module-level ints as constants)
+A1, A2, A3, B1, B2 = 0, 1, 2, 3, 4
+BV1, BV2, BF1_1, BF1_2, W1_1, W1_2, BF2_1, BF2_2, W2_1, W2_2 = range(5, 15)
 
 Pair = tuple[float, float]
 
@@ -146,18 +149,18 @@ def param_table(robots) -> np.ndarray:
 def mass_matrix(q2, P):
     """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
     c = np.cos(q2)
-    return P[0] + 2.0 * P[1] * c, P[2] + P[1] * c, P[2] + 0.0 * c
+    return P[A1] + 2.0 * P[A2] * c, P[A3] + P[A2] * c, P[A3] + 0.0 * c
 
 
 @numba.njit(cache=True)
 def bias_torque(q1, q2, dq1, dq2, P):
     """``C(q, dq) dq + g(q) + p(dq)``: Coriolis/centrifugal, gravity and friction (eqs. 1, 2)."""
-    h = P[1] * np.sin(q2)
+    coriolis = P[A2] * np.sin(q2)
     s12 = np.sin(q1 + q2)
-    n1 = -h * (2.0 * dq1 * dq2 + dq2 * dq2) + P[3] * np.sin(q1) + P[4] * s12
-    n2 = h * dq1 * dq1 + P[4] * s12
-    n1 = n1 + P[5] * dq1 + P[7] * np.tanh(P[9] * dq1) + P[11] * np.tanh(P[13] * dq1)
-    n2 = n2 + P[6] * dq2 + P[8] * np.tanh(P[10] * dq2) + P[12] * np.tanh(P[14] * dq2)
+    n1 = -coriolis * (2.0 * dq1 * dq2 + dq2 * dq2) + P[B1] * np.sin(q1) + P[B2] * s12
+    n2 = coriolis * dq1 * dq1 + P[B2] * s12
+    n1 = n1 + P[BV1] * dq1 + P[BF1_1] * np.tanh(P[W1_1] * dq1) + P[BF2_1] * np.tanh(P[W2_1] * dq1)
+    n2 = n2 + P[BV2] * dq2 + P[BF1_2] * np.tanh(P[W1_2] * dq2) + P[BF2_2] * np.tanh(P[W2_2] * dq2)
     return n1, n2
 
 
@@ -173,33 +176,39 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
 
 
 @numba.njit(cache=True)
+def rk4_robot(x, u1, u2, p, h, n_sub):
+    """Advance one robot's state ``x`` (4,) in place by ``n_sub`` classic RK4 steps of ``h``
+    seconds under the held torque ``(u1, u2)``; ``p`` is its parameter row."""
+    q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
+    for _ in range(n_sub):
+        # stages k1..k4 of the accelerations (joint 1: a*, joint 2: b*); velocities enter analytically
+        a1, b1 = acceleration(q1, q2, v1, v2, u1, u2, p)
+        a2, b2 = acceleration(q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, v1 + 0.5 * h * a1, v2 + 0.5 * h * b1, u1, u2, p)
+        a3, b3 = acceleration(
+            q1 + 0.5 * h * (v1 + 0.5 * h * a1),
+            q2 + 0.5 * h * (v2 + 0.5 * h * b1),
+            v1 + 0.5 * h * a2,
+            v2 + 0.5 * h * b2,
+            u1,
+            u2,
+            p,
+        )
+        a4, b4 = acceleration(
+            q1 + h * (v1 + 0.5 * h * a2), q2 + h * (v2 + 0.5 * h * b2), v1 + h * a3, v2 + h * b3, u1, u2, p
+        )
+        q1 += h * (v1 + h * (a1 + a2 + a3) / 6.0)
+        q2 += h * (v2 + h * (b1 + b2 + b3) / 6.0)
+        v1 += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+        v2 += h * (b1 + 2.0 * b2 + 2.0 * b3 + b4) / 6.0
+    x[0], x[1], x[2], x[3] = q1, q2, v1, v2
+
+
+@numba.njit(cache=True)
 def rk4_advance(x, u, P, h, n_sub):
     """Advance every row of ``x`` (n, 4) in place by ``n_sub`` classic RK4 steps of ``h`` seconds,
     the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, 15) table."""
     for i in range(x.shape[0]):
-        p = P[i]
-        q1, q2, v1, v2 = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
-        u1, u2 = u[i, 0], u[i, 1]
-        for _ in range(n_sub):
-            a1, b1 = acceleration(q1, q2, v1, v2, u1, u2, p)
-            a2, b2 = acceleration(q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, v1 + 0.5 * h * a1, v2 + 0.5 * h * b1, u1, u2, p)
-            a3, b3 = acceleration(
-                q1 + 0.5 * h * (v1 + 0.5 * h * a1),
-                q2 + 0.5 * h * (v2 + 0.5 * h * b1),
-                v1 + 0.5 * h * a2,
-                v2 + 0.5 * h * b2,
-                u1,
-                u2,
-                p,
-            )
-            a4, b4 = acceleration(
-                q1 + h * (v1 + 0.5 * h * a2), q2 + h * (v2 + 0.5 * h * b2), v1 + h * a3, v2 + h * b3, u1, u2, p
-            )
-            q1 += h * (v1 + h * (a1 + a2 + a3) / 6.0)
-            q2 += h * (v2 + h * (b1 + b2 + b3) / 6.0)
-            v1 += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
-            v2 += h * (b1 + 2.0 * b2 + 2.0 * b3 + b4) / 6.0
-        x[i, 0], x[i, 1], x[i, 2], x[i, 3] = q1, q2, v1, v2
+        rk4_robot(x[i], u[i, 0], u[i, 1], P[i], h, n_sub)
 
 
 def state_derivative(x: np.ndarray, u: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -214,5 +223,5 @@ def energy(x: np.ndarray, table: np.ndarray) -> np.ndarray:
     m11, m12, m22 = mass_matrix(x[:, 1], P)
     v1, v2 = x[:, 2], x[:, 3]
     kinetic = 0.5 * (m11 * v1 * v1 + 2.0 * m12 * v1 * v2 + m22 * v2 * v2)
-    potential = P[3] * (1.0 - np.cos(x[:, 0])) + P[4] * (1.0 - np.cos(x[:, 0] + x[:, 1]))
+    potential = P[B1] * (1.0 - np.cos(x[:, 0])) + P[B2] * (1.0 - np.cos(x[:, 0] + x[:, 1]))
     return kinetic + potential

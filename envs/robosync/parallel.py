@@ -8,24 +8,9 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from envs.robosync.layout import agent_names, read_observations  # noqa: F401 - re-exported
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
 from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
-
-
-def agent_names(n_robots: int) -> list[str]:
-    """The agents of an env with ``n_robots`` robots: ``robot_0 ... robot_{l-1}``."""
-    return [f"robot_{i}" for i in range(n_robots)]
-
-
-def read_observations(observations: dict, agents: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """What a controller reads from the per-agent observations: the measured positions ``(l, 2)``
-    of ``agents`` and the reference rows ``y_d, dy_d, ddy_d`` ``(3, 2)`` (shared by every agent)."""
-    try:
-        y = np.array([observations[a][:2] for a in agents], dtype=np.float64)
-    except KeyError as exc:
-        raise ValueError(f"observations must hold every agent {agents}; missing {exc}") from None
-    ref = np.asarray(observations[agents[0]][2:8], dtype=np.float64).reshape(3, 2)
-    return y, ref
 
 
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> np.ndarray:

@@ -1,0 +1,506 @@
+"""The batched world: ``n_envs`` environments x ``l`` robots, one compiled call per control step.
+
+Everything random in an episode is drawn at reset, from that environment's own generator, and
+tabulated as arrays (parameter tables per payload segment, perturbation windows and levels, the
+trajectory's sinusoids), so a step runs no Python per environment or robot. One step of one
+environment (:func:`env_step`) is: the parameter segment in force, the ``t_on`` gate and the
+saturation of the command, the perturbation torques, RK4 substeps (``dynamics.rk4_robot``),
+divergence, the measurement (noise, encoder), ``y_d`` and the per-robot errors and rewards. The
+kernels loop it over environments (``prange`` on both cores for large batches); the gains mode
+(``agents.gains``) calls the same :func:`env_step` inside its own kernel, after the controller.
+
+Arrays (leading axes ``(n_envs, l)``): ``state`` float64 ``(N, l, STATE_COLS)`` with named
+columns (``X`` = ``[q1, q2, dq1, dq2]``, ``APPLIED``, ``PERT``, ``MEASURED``, ``TRACK``, ``SYNC``,
+``REWARD``, ``SATURATED``); ``flags`` int64 ``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``,
+``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, 2)`` rows ``y_d, dy_d, ddy_d``; ``obs``
+float32 ``(N, l, width)`` in the layout of ``envs.robosync.layout.ObsLayout``.
+
+Sensor noise comes from each environment's generator, in the single env's order (the block of
+the next ``min(noise_block, steps left)`` measurements is drawn at once; an episode that ends
+early rewinds the generator to just after the draws it used), so environment ``i`` of a batch
+reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whatever ``n_envs``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba
+import numpy as np
+
+from envs.robosync.dynamics import N_PARAMS, param_table, rk4_robot
+from envs.robosync.layout import OBSERVE_MODES, ObsLayout
+from envs.robosync.scenario import (
+    DIVERGENCE_SPEED,
+    PERTURBATION_KINDS,
+    Episode,
+    RandomPerturbations,
+    RandomTrajectory,
+    Scenario,
+    _sum_of_sines,
+)
+
+# --- named columns ---------------------------------------------------------------------------
+X, APPLIED, PERT, MEASURED = 0, 4, 6, 8  # q1, q2, dq1, dq2 | applied torque (2) | perturbation (2) | measured q (2)
+TRACK, SYNC, REWARD, SATURATED = 10, 11, 12, 13
+STATE_COLS = 14
+STEP, DIVERGED, REWARD_ON, CURSOR, FILLED = 0, 1, 2, 3, 4
+FLAG_COLS = 5
+# perturbation rows: kind code (-1: unused slot), window, amplitude per joint, frequency, period,
+# number of random levels, then a 0/1 mask over the robots
+P_KIND, P_START, P_STOP, P_AMP1, P_AMP2, P_FREQ, P_PERIOD, P_NLEV, P_MASK = range(9)
+KIND_CODE = {kind: code for code, kind in enumerate(PERTURBATION_KINDS)}  # step, pulse, sinusoid, random
+STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("step", "pulse", "sinusoid", "random"))
+# configuration vector
+C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
+N_CFG = 12
+
+W_SYNC = 1.0
+"""weight of the synchronization term in the reward"""
+W_U = 0.01
+"""weight of the normalized torque term in the reward"""
+NOISE_BLOCK = 256
+"""measurements of noise drawn per generator call"""
+
+
+def check_initial_state(name: str, value, n_robots: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n_robots, 2) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"reset option {name!r} must be a finite array of shape ({n_robots}, 2), got {arr.shape}")
+    return arr.copy()
+
+
+def change_steps(scenario: Scenario) -> tuple[list, np.ndarray]:
+    """The parameter changes sorted by time and the control step at whose start each applies
+    (the first ``s`` with ``time <= s dt``, to 1e-12 s)."""
+    changes = sorted(scenario.parameter_changes, key=lambda c: c.time)
+    dt = scenario.control_dt
+    steps = []
+    for c in changes:
+        s = max(0, int(math.ceil((c.time - 1e-12) / dt)) - 2)
+        while not c.time <= s * dt + 1e-12:
+            s += 1
+        steps.append(s)
+    return changes, np.array(steps, dtype=np.int64)
+
+
+# --- kernels ---------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def segment(seg_steps, step):
+    """Index of the parameter table in force during control step ``step``."""
+    seg = 0
+    for c in range(seg_steps.shape[0]):
+        if seg_steps[c] <= step:
+            seg += 1
+    return seg
+
+
+@numba.njit(cache=True)
+def external_torque(e, t, pert, levels, out):
+    """Sum of env ``e``'s perturbation torques at time ``t`` into ``out`` (l, 2)."""
+    out[:] = 0.0
+    for p in range(pert.shape[1]):
+        row = pert[e, p]
+        kind = int(row[P_KIND])
+        start, stop = row[P_START], row[P_STOP]
+        if kind < 0 or not (start <= t < stop):
+            continue
+        f1, f2 = row[P_AMP1], row[P_AMP2]
+        if kind == PULSE_KIND:
+            s = math.sin(math.pi * (t - start) / (stop - start))
+            f1, f2 = f1 * s, f2 * s
+        elif kind == SINUSOID_KIND:
+            s = math.sin(2 * math.pi * row[P_FREQ] * (t - start))
+            f1, f2 = f1 * s, f2 * s
+        elif kind == RANDOM_KIND:
+            idx = min(int((t - start) / row[P_PERIOD]), int(row[P_NLEV]) - 1, levels.shape[2] - 1)
+            f1, f2 = f1 * levels[e, p, idx, 0], f2 * levels[e, p, idx, 1]
+        for i in range(out.shape[0]):
+            if row[P_MASK + i] != 0.0:
+                out[i, 0] += f1
+                out[i, 1] += f2
+
+
+@numba.njit(cache=True)
+def task_terms(e, state, ref, Kn, cfg, reward_on):
+    """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j Kn_ij |q_i - q_j|^2)`` from the true q, and the
+    reward ``-dt (track^2 + w_sync sync^2 + w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
+    n = state.shape[1]
+    s = state[e]
+    for i in range(n):
+        e1, e2 = s[i, X] - ref[e, 0, 0], s[i, X + 1] - ref[e, 0, 1]
+        t2 = e1 * e1 + e2 * e2
+        s2 = 0.0
+        for j in range(n):
+            if Kn[i, j] != 0.0:
+                d1, d2 = s[i, X] - s[j, X], s[i, X + 1] - s[j, X + 1]
+                s2 += Kn[i, j] * (d1 * d1 + d2 * d2)
+        s[i, TRACK] = np.sqrt(t2)
+        s[i, SYNC] = np.sqrt(s2)
+        r = 0.0
+        if reward_on:
+            u1, u2 = s[i, APPLIED] / cfg[C_LIMIT], s[i, APPLIED + 1] / cfg[C_LIMIT]
+            r = -cfg[C_DT] * (t2 + cfg[C_WSYNC] * s2 + cfg[C_WU] * (u1 * u1 + u2 * u2))
+        s[i, REWARD] = r
+
+
+@numba.njit(cache=True)
+def measure(e, state, flags, noise, cfg):
+    """The measured q of env ``e``: true q, plus the next noise sample, quantized by the encoder."""
+    s = state[e]
+    use_noise = cfg[C_NOISE] != 0.0
+    res = cfg[C_RESOLUTION]
+    cur = flags[e, CURSOR]
+    for i in range(s.shape[0]):
+        for k in range(2):
+            v = s[i, X + k]
+            if use_noise:
+                v = v + noise[e, cur, i, k]
+            if res > 0.0:
+                v = np.rint(v / res) * res
+            s[i, MEASURED + k] = v
+    if use_noise:
+        flags[e, CURSOR] = cur + 1
+
+
+@numba.njit(cache=True)
+def trajectory_at(e, t, traj, ref):
+    """``y_d, dy_d, ddy_d`` of env ``e`` at ``t`` into ``ref[e]``."""
+    ref[e, :, :] = _sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
+
+
+@numba.njit(cache=True)
+def env_step(e, command, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg):
+    """One control period of env ``e`` under the commanded torque ``command`` (l, 2) [N m]: zero
+    before t_on, clipped to the limit (``SATURATED``), plus the perturbations, RK4 substeps; a
+    non-finite result restores the state and, like a joint above the speed bound, sets ``DIVERGED``.
+    Then the measurement, y_d at the new time and the task terms."""
+    n = state.shape[1]
+    s = state[e]
+    step = flags[e, STEP]
+    dt = cfg[C_DT]
+    t = step * dt
+    table = tables[e, segment(seg_steps, step)]
+    on = t >= cfg[C_TON] - 1e-12
+    flags[e, REWARD_ON] = 1 if on else 0
+    external_torque(e, t, pert, levels, s[:, PERT : PERT + 2])
+    limit = cfg[C_LIMIT]
+    for i in range(n):
+        sat = False
+        for k in range(2):
+            c = command[i, k] if on else 0.0
+            if c > limit:
+                c, sat = limit, True
+            elif c < -limit:
+                c, sat = -limit, True
+            s[i, APPLIED + k] = c
+        s[i, SATURATED] = 1.0 if sat else 0.0
+    x_prev = s[:, X : X + 4].copy()
+    h, n_sub = cfg[C_H], int(cfg[C_NSUB])
+    finite = True
+    fastest = 0.0
+    for i in range(n):
+        rk4_robot(s[i, X : X + 4], s[i, APPLIED] + s[i, PERT], s[i, APPLIED + 1] + s[i, PERT + 1], table[i], h, n_sub)
+        for k in range(4):
+            if not np.isfinite(s[i, X + k]):
+                finite = False
+        fastest = max(fastest, abs(s[i, X + 2]), abs(s[i, X + 3]))
+    if not finite:
+        s[:, X : X + 4] = x_prev
+        flags[e, DIVERGED] = 1
+    elif fastest > cfg[C_MAX_SPEED]:
+        flags[e, DIVERGED] = 1
+    step += 1
+    flags[e, STEP] = step
+    measure(e, state, flags, noise, cfg)
+    trajectory_at(e, step * dt, traj, ref)
+    task_terms(e, state, ref, Kn, cfg, on)
+
+
+@numba.njit(cache=True)
+def observe(e, state, ref, cyclic, obs, full_state):
+    """Per-agent observations of env ``e`` (layout: ``ObsLayout``) into ``obs[e]``."""
+    n = state.shape[1]
+    s = state[e]
+    o = obs[e]
+    for i in range(n):
+        for k in range(2):
+            o[i, k] = s[i, MEASURED + k]
+            for r in range(3):
+                o[i, 2 + 2 * r + k] = ref[e, r, k]
+        for m in range(1, n):
+            j = cyclic[i, m]
+            o[i, 6 + 2 * m] = s[j, MEASURED]
+            o[i, 7 + 2 * m] = s[j, MEASURED + 1]
+        if full_state:
+            for m in range(n):
+                j = cyclic[i, m]
+                o[i, 2 * n + 6 + 2 * m] = s[j, X + 2]
+                o[i, 2 * n + 7 + 2 * m] = s[j, X + 3]
+
+
+@numba.njit(cache=True)
+def episode_over(e, flags, cfg):
+    return flags[e, DIVERGED] != 0 or flags[e, STEP] >= int(cfg[C_NSTEPS])
+
+
+@numba.njit(cache=True)
+def noise_ready(e, flags, cfg):
+    """Whether env ``e`` has a noise sample for its next measurement (always, without noise)."""
+    return cfg[C_NOISE] == 0.0 or flags[e, CURSOR] < flags[e, FILLED]
+
+
+@numba.njit(cache=True)
+def _step_serial(active, command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn,
+                 cyclic, cfg):  # fmt: skip
+    full = cfg[C_FULL] != 0.0
+    for e in range(state.shape[0]):
+        if active[e]:
+            env_step(e, command[e], state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
+            observe(e, state, ref, cyclic, obs, full)
+
+
+@numba.njit(cache=True, parallel=True)
+def _step_parallel(active, command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn,
+                   cyclic, cfg):  # fmt: skip
+    full = cfg[C_FULL] != 0.0
+    for e in numba.prange(state.shape[0]):
+        if active[e]:
+            env_step(e, command[e], state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
+            observe(e, state, ref, cyclic, obs, full)
+
+
+PARALLEL_FROM = 16
+"""batches of at least this many environments run on every core (below, threads cost more than they give)"""
+
+
+class World:
+    """The true plants of ``n_envs`` episodes of one scenario, with observations and rewards.
+
+    ``reset_env(e, rng)`` draws env ``e``'s episode from ``rng`` (which keeps driving its sensor
+    noise); ``step(command)`` advances every active env one control period. Views: ``x`` (N, l, 4),
+    ``applied``, ``perturbation``, ``measured`` (N, l, 2), ``tracking_error``, ``sync_error``,
+    ``reward`` (N, l), ``saturated`` (N, l) bool, ``t``, ``step_count``, ``diverged``, ``done`` (N,).
+    """
+
+    def __init__(self, scenario: Scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
+                 w_u: float = W_U, noise_block: int = NOISE_BLOCK):  # fmt: skip
+        if observe not in OBSERVE_MODES:
+            raise ValueError(f"unknown observe mode {observe!r}; valid modes: {', '.join(OBSERVE_MODES)}")
+        for name, w in (("w_sync", w_sync), ("w_u", w_u)):
+            if not (np.isfinite(w) and w >= 0):
+                raise ValueError(f"reward weight {name} must be finite and >= 0, got {w!r}")
+        if not (isinstance(n_envs, (int, np.integer)) and n_envs >= 1):
+            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        self.scenario = scenario
+        self.n_envs, self.n = N, l = int(n_envs), scenario.n_robots
+        self.observe_mode = observe
+        self.layout = ObsLayout(l, full_state=observe == "full_state")
+        self.w_sync, self.w_u = float(w_sync), float(w_u)
+        self.K = scenario.coupling_array
+        ksum = self.K.sum(1)
+        self.Kn = np.divide(self.K, ksum[:, None], out=np.zeros_like(self.K), where=ksum[:, None] > 0)
+        self.cyclic = (np.arange(l)[:, None] + np.arange(l)[None, :]) % l  # row i: i, i+1, ...
+        cfg = np.zeros(N_CFG)
+        cfg[C_LIMIT], cfg[C_DT], cfg[C_H] = scenario.torque_limit, scenario.control_dt, scenario.physics_dt
+        cfg[C_NSUB], cfg[C_TON], cfg[C_MAX_SPEED] = scenario.substeps, scenario.t_on, DIVERGENCE_SPEED
+        cfg[C_RESOLUTION] = 2 * np.pi / scenario.encoder_resolution if scenario.encoder_resolution else 0.0
+        cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, self.w_sync, self.w_u
+        cfg[C_FULL], cfg[C_NSTEPS] = float(self.layout.full_state), scenario.n_steps
+        self.cfg = cfg
+        self._changes, self.seg_steps = change_steps(scenario)
+        n_pert = sum(p.count if isinstance(p, RandomPerturbations) else 1 for p in scenario.perturbations)
+        traj = scenario.trajectory
+        n_terms = traj.n_terms if isinstance(traj, RandomTrajectory) else len(traj.amplitude[0])
+        self.state = np.zeros((N, l, STATE_COLS))
+        self.flags = np.zeros((N, FLAG_COLS), dtype=np.int64)
+        self.ref = np.zeros((N, 3, 2))
+        self.obs = np.zeros((N, l, self.layout.agent_size), dtype=np.float32)
+        self.tables = np.zeros((N, len(self._changes) + 1, l, N_PARAMS))
+        self.pert = np.full((N, max(n_pert, 1), P_MASK + l), 0.0)
+        self.pert[:, :, P_KIND] = -1.0
+        self.levels = np.zeros((N, max(n_pert, 1), 1, 2))
+        self.traj = np.zeros((N, 4, 2, n_terms))
+        self.noise_block = int(noise_block)
+        self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, 2))
+        self.rngs: list[np.random.Generator | None] = [None] * N
+        self._noise_mark: list = [None] * N  # generator state before the block in use
+        self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
+        self.episodes: list[Episode | None] = [None] * N
+        self.robots: list[list] = [[] for _ in range(N)]  # per env: the robots of each parameter segment
+        self._all = np.ones(N, dtype=bool)
+
+    # --- episodes ----------------------------------------------------------------------------
+    def reset_env(self, e: int, rng: np.random.Generator, q0=None, dq0=None) -> None:
+        """Start env ``e``'s next episode, drawn from ``rng`` (``q0``, ``dq0`` (l, 2) override the draw)."""
+        self._rewind_noise(e)
+        self.rngs[e] = rng
+        episode = self.scenario.realize(rng)
+        self.episodes[e] = episode
+        q = episode.q0 if q0 is None else check_initial_state("q0", q0, self.n)
+        dq = episode.dq0 if dq0 is None else check_initial_state("dq0", dq0, self.n)
+        self._tabulate(e, episode)
+        s = self.state[e]
+        s[:] = 0.0
+        s[:, X : X + 2], s[:, X + 2 : X + 4] = q, dq
+        self.flags[e] = 0
+        self._drawn[e] = 0
+        if self.scenario.sensor_noise:
+            self.refill_noise(e)
+        measure(e, self.state, self.flags, self.noise, self.cfg)
+        trajectory_at(e, 0.0, self.traj, self.ref)
+        task_terms(e, self.state, self.ref, self.Kn, self.cfg, False)
+        observe(e, self.state, self.ref, self.cyclic, self.obs, self.layout.full_state)
+
+    def _tabulate(self, e: int, episode: Episode) -> None:
+        robots = list(episode.robots)
+        segments = [list(robots)]
+        self.tables[e, 0] = param_table(robots)
+        for c_idx, c in enumerate(self._changes):
+            for i in range(self.n) if c.robots is None else c.robots:
+                robots[i] = dataclasses.replace(robots[i], **{c.field: getattr(robots[i], c.field) * c.factor})
+            segments.append(list(robots))
+            self.tables[e, c_idx + 1] = param_table(robots)
+        self.robots[e] = segments
+        pert = self.pert[e]
+        pert[:] = 0.0
+        pert[:, P_KIND] = -1.0
+        horizon = self.scenario.duration
+        for k, p in enumerate(episode.perturbations):
+            pert[k, P_KIND], pert[k, P_START], pert[k, P_STOP] = KIND_CODE[p.kind], p.start, p.stop
+            pert[k, P_AMP1], pert[k, P_AMP2] = p.amplitude
+            pert[k, P_FREQ], pert[k, P_PERIOD] = p.frequency, p.period
+            pert[k, P_MASK : P_MASK + self.n] = 1.0 if p.robots is None else 0.0
+            if p.robots is not None:
+                pert[k, [P_MASK + i for i in p.robots]] = 1.0
+            if p.kind == "random":
+                lv = p._levels
+                needed = min(len(lv), int((min(p.stop, horizon) - p.start) / p.period) + 2)
+                if needed > self.levels.shape[2]:
+                    grown = np.zeros((self.n_envs, self.levels.shape[1], needed, 2))
+                    grown[:, :, : self.levels.shape[2]] = self.levels
+                    self.levels = grown
+                pert[k, P_NLEV] = len(lv)
+                self.levels[e, k, :needed] = lv[:needed]
+        tr = episode.trajectory
+        self.traj[e, 0, :, 0] = tr.offset
+        self.traj[e, 1], self.traj[e, 2], self.traj[e, 3] = tr.amplitude, tr.frequency, tr.phase
+
+    # --- sensor noise ------------------------------------------------------------------------
+    def refill_noise(self, e: int) -> None:
+        """Draw env ``e``'s next block of measurement noise (at most what its episode has left)."""
+        rng = self.rngs[e]
+        left = self.scenario.n_steps + 1 - self._drawn[e]  # one sample per measurement: at reset and after each step
+        count = max(1, min(self.noise_block, left))
+        self._drawn[e] += count
+        self._noise_mark[e] = (rng.bit_generator.state, count)
+        self.noise[e, :count] = rng.normal(0.0, self.scenario.sensor_noise, (count, self.n, 2))
+        self.flags[e, CURSOR], self.flags[e, FILLED] = 0, count
+
+    def refill_where_needed(self, envs=None) -> None:
+        """Refill the noise blocks of the envs (all, or those in ``envs``) that have used theirs up."""
+        if not self.scenario.sensor_noise:
+            return
+        need = (self.flags[:, CURSOR] >= self.flags[:, FILLED]) & ~self.done
+        if envs is not None:
+            need &= envs
+        for e in np.flatnonzero(need):
+            self.refill_noise(int(e))
+
+    def _rewind_noise(self, e: int) -> None:
+        """An episode that ended before using its noise block: leave the generator just after the
+        samples it used, where the single env (one draw per measurement) would have left it."""
+        mark = self._noise_mark[e]
+        self._noise_mark[e] = None
+        if mark is None or self.flags[e, CURSOR] >= self.flags[e, FILLED]:
+            return
+        state, _ = mark
+        rng = self.rngs[e]
+        rng.bit_generator.state = state
+        rng.normal(0.0, self.scenario.sensor_noise, (int(self.flags[e, CURSOR]), self.n, 2))
+
+    # --- stepping ----------------------------------------------------------------------------
+    def step(self, command: np.ndarray, active: np.ndarray | None = None) -> None:
+        """Advance the envs in ``active`` (all by default) one control period under ``command``
+        (N, l, 2) float64 [N m]; envs whose episode is over are left as they are."""
+        active = ~self.done if active is None else active & ~self.done
+        self.refill_where_needed(active)
+        kernel = _step_parallel if self.n_envs >= PARALLEL_FROM else _step_serial
+        kernel(active, command, self.state, self.ref, self.flags, self.obs, self.tables, self.seg_steps, self.pert,
+               self.levels, self.traj, self.noise, self.Kn, self.cyclic, self.cfg)  # fmt: skip
+
+    def external_torque(self, e: int, t: float) -> np.ndarray:
+        """Env ``e``'s perturbation torques (l, 2) at time ``t`` [N m]."""
+        out = np.zeros((self.n, 2))
+        external_torque(e, float(t), self.pert, self.levels, out)
+        return out
+
+    def segment_of(self, e: int) -> int:
+        """The parameter segment the last step of env ``e`` ran with (0 before the first step)."""
+        step = int(self.flags[e, STEP])
+        return segment(self.seg_steps, step - 1) if step > 0 else 0
+
+    # --- views -------------------------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        return self.state[:, :, X : X + 4]
+
+    @property
+    def applied(self) -> np.ndarray:
+        return self.state[:, :, APPLIED : APPLIED + 2]
+
+    @property
+    def perturbation(self) -> np.ndarray:
+        return self.state[:, :, PERT : PERT + 2]
+
+    @property
+    def measured(self) -> np.ndarray:
+        return self.state[:, :, MEASURED : MEASURED + 2]
+
+    @property
+    def saturated(self) -> np.ndarray:
+        return self.state[:, :, SATURATED] != 0.0
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        return self.state[:, :, TRACK]
+
+    @property
+    def sync_error(self) -> np.ndarray:
+        return self.state[:, :, SYNC]
+
+    @property
+    def reward(self) -> np.ndarray:
+        return self.state[:, :, REWARD]
+
+    @property
+    def step_count(self) -> np.ndarray:
+        return self.flags[:, STEP]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.flags[:, STEP] * self.scenario.control_dt
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.flags[:, DIVERGED] != 0
+
+    @property
+    def truncated(self) -> np.ndarray:
+        return self.flags[:, STEP] >= self.scenario.n_steps
+
+    @property
+    def done(self) -> np.ndarray:
+        return self.diverged | self.truncated
+
+    @property
+    def reward_on(self) -> np.ndarray:
+        return self.flags[:, REWARD_ON] != 0
+
+    def joint_observation(self) -> np.ndarray:
+        """``(N, 2 l + 6)`` float32: every robot's measured q, y_d, dy_d, ddy_d (then true dq)."""
+        parts = [self.measured.reshape(self.n_envs, -1), self.ref.reshape(self.n_envs, -1)]
+        if self.layout.full_state:
+            parts.append(self.x[:, :, 2:].reshape(self.n_envs, -1))
+        return np.concatenate(parts, axis=1).astype(np.float32)
