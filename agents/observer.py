@@ -63,12 +63,58 @@ def hold_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
 
 
+class Discretizer:
+    """Exact hold discretizations (``hold_discretize``) for many observer gains at once, cached.
+
+    ``gains(Ls, kappa, dt)`` returns ``Ad`` (n, 3, 3) and ``G`` (n, 3, 3) with rows ``gy0``, ``gy1``,
+    ``gu`` (FOH on y, ZOH on u) for the gains ``Ls`` (n,): one batched ``expm`` over the gains not seen
+    before. The results equal ``hold_discretize`` of each gain bit for bit."""
+
+    def __init__(self, max_size: int = 100_000):
+        self._cache: dict = {}
+        self.max_size = max_size
+
+    def gains(self, Ls: np.ndarray, kappa, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        kappa = tuple(float(k) for k in kappa)
+        keys = [(float(L), kappa, float(dt)) for L in np.asarray(Ls, dtype=float).ravel()]
+        missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
+        if missing:
+            if len(self._cache) + len(missing) > self.max_size:
+                self._cache.clear()
+            aug = np.zeros((len(missing), 7, 7))
+            for r, (L, kap, h) in enumerate(missing):
+                A, B = continuous_matrices(L, kap)
+                aug[r, :3, :3], aug[r, :3, 3:5], aug[r, 3:5, 5:] = A * h, B * h, np.eye(2)
+            E = scipy.linalg.expm(aug)
+            for r, key in enumerate(missing):
+                G = np.stack([E[r, :3, 3], E[r, :3, 5], E[r, :3, 4]])  # gy0 (FOH start) | gy1 (FOH slope) | gu (ZOH)
+                self._cache[key] = (E[r, :3, :3].copy(), G)
+        Ad = np.stack([self._cache[k][0] for k in keys])
+        G = np.stack([self._cache[k][1] for k in keys])
+        return Ad, G
+
+
+DISCRETIZER = Discretizer()
+"""The process-wide cache of observer discretizations."""
+
+
+@numba.njit(cache=True)
+def advance_channel(est, c, Ad, g, y_prev, y, u):
+    """One period of eq. (13) for channel ``c`` of ``est`` (3, C), in place:
+    ``est <- Ad est + gy0 y_prev + gy1 (y - y_prev) + gu u`` (``g`` rows: gy0, gy1, gu)."""
+    x0, x1, x2 = est[0, c], est[1, c], est[2, c]
+    dy = y - y_prev
+    for r in range(3):
+        est[r, c] = Ad[r, 0] * x0 + Ad[r, 1] * x1 + Ad[r, 2] * x2 + g[0, r] * y_prev + g[1, r] * dy + g[2, r] * u
+
+
 class HighGainObserver:
-    """Eq. (13) for a batch of ``shape`` channels (e.g. ``(l, 2)``: robots x joints).
+    """Eq. (13) for a batch of ``shape`` channels (e.g. ``(l, 2)``: robots x joints), one gain for all.
 
     ``estimate`` is ``(3, *shape)``: ``z1^``, ``z2^``, ``eta^`` at the time of the last
     measurement. Per control period: ``update(y)`` with the new measurement, then ``hold(u)``
-    with the input term that will act until the next one.
+    with the input term that will act until the next one. (The reference controller keeps the
+    same state batched over environments and robots and advances it with ``advance_channel``.)
     """
 
     def __init__(self, shape: tuple[int, ...], dt: float, L: float = DEFAULT_L, kappa=DEFAULT_KAPPA):
@@ -81,9 +127,8 @@ class HighGainObserver:
     def retune(self, L: float, kappa) -> None:
         """Set new gains; the estimate is kept (it is in unscaled coordinates)."""
         self.L, self.kappa = check_gains(L, kappa)
-        Ad, G0, G1 = hold_discretize(*continuous_matrices(self.L, self.kappa), self.dt)
-        self.Ad = Ad
-        self._gy0, self._gy1, self._gu = G0[:, 0].copy(), G1[:, 0].copy(), G0[:, 1].copy()  # y: FOH, u: ZOH
+        Ad, G = DISCRETIZER.gains(np.array([self.L]), self.kappa, self.dt)
+        self.Ad, self.G = Ad[0], G[0]
 
     @property
     def poles(self) -> np.ndarray:
@@ -100,7 +145,7 @@ class HighGainObserver:
     def update(self, y: np.ndarray) -> None:
         """Advance one period to the measurement ``y``, the input term held since ``hold``."""
         y = np.asarray(y, dtype=float).reshape(-1)
-        _advance(self.estimate.reshape(3, -1), self.Ad, self._gy0, self._gy1, self._gu, self._y, y, self._u)
+        _advance(self.estimate.reshape(3, -1), self.Ad, self.G, self._y, y, self._u)
         self._y = y.copy()
 
     def hold(self, u: np.ndarray) -> None:
@@ -109,10 +154,6 @@ class HighGainObserver:
 
 
 @numba.njit(cache=True)
-def _advance(e, Ad, gy0, gy1, gu, y_prev, y, u):
-    """In place: ``e <- Ad e + gy0 y_prev + gy1 (y - y_prev) + gu u`` per channel (columns of e)."""
-    for c in range(e.shape[1]):
-        x0, x1, x2 = e[0, c], e[1, c], e[2, c]
-        dy = y[c] - y_prev[c]
-        for r in range(3):
-            e[r, c] = Ad[r, 0] * x0 + Ad[r, 1] * x1 + Ad[r, 2] * x2 + gy0[r] * y_prev[c] + gy1[r] * dy + gu[r] * u[c]
+def _advance(est, Ad, G, y_prev, y, u):
+    for c in range(est.shape[1]):
+        advance_channel(est, c, Ad, G, y_prev[c], y[c], u[c])

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from agents.observer import DEFAULT_KAPPA, DEFAULT_L, HighGainObserver
+from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
 from envs.robosync.dynamics import mass_matrix
-from envs.robosync.parallel import agent_names, read_observations
+from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, coupling_matrix
 
 DEFAULT_RHO = (20.0, 100.0)  # rho1 (velocity), rho2 (position) of eq. (15): (s + 10)^2
@@ -40,44 +40,137 @@ def resolve_coupling(coupling, n: int) -> np.ndarray:
     return K
 
 
-def nominal_mass(y: np.ndarray, P_nominal: np.ndarray) -> np.ndarray:
-    """``M_nominal(y)`` as ``(l, 2, 2)`` for measured positions ``y`` (l, 2) and a parameter row."""
-    m11, m12, m22 = mass_matrix(y[:, 1], P_nominal)
-    return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
-
-
 @numba.njit(cache=True)
-def control_law(y, z2, eta, ref, K, rho1, rho2, P_nominal, limit, on, extended_state):
-    """Eqs. (6), (15), (14) for every robot: the commanded torque ``tau`` (l, 2) and the observer's
-    input term ``beta_e(y) tau_applied`` (l, 2) for the torque the plant will actually get."""
+def controller_step(e, y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau):
+    """One control period of env ``e``'s controllers, all robots: the observer (13) advanced to
+    the measurement ``y`` (l, 2) (started at it on the first call), then eqs. (6), (15), (14) with
+    the reference rows ``ref`` (3, 2) into ``tau`` (l, 2); the observer's input term
+    ``beta_e(y) tau_applied`` for the torque the plant will receive (zero before t_on, saturated)
+    is held for the next period. Gains per robot: ``Ad``, ``G`` (observer), ``rho`` (15), row
+    ``K[e, i]`` (6)."""
     n = y.shape[0]
-    tau = np.empty((n, 2))
-    u = np.empty((n, 2))
+    x = est[e]
+    if started[e]:
+        for i in range(n):
+            for k in range(2):
+                c = 2 * i + k
+                advance_channel(x, c, Ad[e, i], G[e, i], y_prev[e, c], y[i, k], u[e, c])
+    else:
+        x[:, :] = 0.0
+        for i in range(n):
+            for k in range(2):
+                x[0, 2 * i + k] = y[i, k]
+        u[e, :] = 0.0
+        started[e] = True
     for i in range(n):
-        v = np.empty(2)
+        for k in range(2):
+            y_prev[e, 2 * i + k] = y[i, k]
+    limit, dt, t_on, extended_state = ccfg[0], ccfg[1], ccfg[2], ccfg[3] != 0.0
+    on = steps[e] * dt >= t_on - 1e-12
+    Ke = K[e]
+    v = np.empty(2)
+    for i in range(n):
+        rho1, rho2 = rho[e, i, 0], rho[e, i, 1]
         for k in range(2):
             cy, cz = 0.0, 0.0
             for j in range(n):
-                cy += K[i, j] * (y[i, k] - y[j, k])
-                cz += K[i, j] * (z2[i, k] - z2[j, k])
+                cy += Ke[i, j] * (y[i, k] - y[j, k])
+                cz += Ke[i, j] * (x[1, 2 * i + k] - x[1, 2 * j + k])
             y_ref = ref[0, k] - cy  # (6)
             dy_ref = ref[1, k] - cz
-            v[k] = ref[2, k] - rho1 * (z2[i, k] - dy_ref) - rho2 * (y[i, k] - y_ref)  # (15)
+            v[k] = ref[2, k] - rho1 * (x[1, 2 * i + k] - dy_ref) - rho2 * (y[i, k] - y_ref)  # (15)
             if extended_state:
-                v[k] -= eta[i, k]
+                v[k] -= x[2, 2 * i + k]
         m11, m12, m22 = mass_matrix(y[i, 1], P_nominal)  # beta_e^-1 = M_nominal(y)
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
         tau[i, 1] = m12 * v[0] + m22 * v[1]
         a0 = min(max(tau[i, 0], -limit), limit) if on else 0.0
         a1 = min(max(tau[i, 1], -limit), limit) if on else 0.0
         det = m11 * m22 - m12 * m12
-        u[i, 0] = (m22 * a0 - m12 * a1) / det
-        u[i, 1] = (m11 * a1 - m12 * a0) / det
-    return tau, u
+        u[e, 2 * i] = (m22 * a0 - m12 * a1) / det
+        u[e, 2 * i + 1] = (m11 * a1 - m12 * a0) / det
+    steps[e] += 1
+
+
+def check_rho(rho) -> np.ndarray:
+    rho = np.asarray(rho, dtype=float)
+    if rho.shape[-1:] != (2,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
+        raise ValueError(f"rho must be two numbers > 0 (rho1 velocity, rho2 position), got {rho.tolist()}")
+    return rho
+
+
+class ControllerBank:
+    """The reference controller's state and gains for ``n_envs`` environments x ``l`` robots:
+    eqs. (6), (13)-(15) per robot, advanced by :func:`controller_step` (one env) from a kernel
+    over environments (``agents.schedule``) or from :class:`ReferenceController` (one env).
+
+    Gains may differ per env and per robot: ``L`` (N, l), ``rho`` (N, l, 2), ``K`` (N, l, l)
+    (row i: robot i's coupling weights); ``kappa`` is shared."""
+
+    def __init__(self, scenario: Scenario, n_envs: int = 1, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO,
+                 coupling=None, extended_state: bool = True):  # fmt: skip
+        N, l = int(n_envs), scenario.n_robots
+        self.n_envs, self.n = N, l
+        self.dt = scenario.control_dt
+        self.P_nominal = scenario.nominal.row()
+        self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state))])
+        self.est = np.zeros((N, 3, 2 * l))
+        self.y_prev = np.zeros((N, 2 * l))
+        self.u = np.zeros((N, 2 * l))
+        self.Ad = np.zeros((N, l, 3, 3))
+        self.G = np.zeros((N, l, 3, 3))
+        self.L = np.zeros((N, l))
+        self.rho = np.zeros((N, l, 2))
+        self.K = np.zeros((N, l, l))
+        self.steps = np.zeros(N, dtype=np.int64)
+        self.started = np.zeros(N, dtype=np.bool_)
+        _, self.kappa = check_gains(L, kappa)
+        self.set_gains(L=np.full((N, l), float(L)), rho=rho, K=resolve_coupling(
+            scenario.coupling_array if coupling is None else coupling, l))  # fmt: skip
+
+    def set_gains(self, L=None, rho=None, K=None, envs=None) -> None:
+        """Set gains (``None`` keeps one) for all envs or those selected by ``envs`` (index or mask):
+        ``L`` broadcast to (N, l), ``rho`` to (N, l, 2), ``K`` to (N, l, l). The observer keeps its estimate."""
+        sel = slice(None) if envs is None else envs
+        if L is not None:
+            L = np.broadcast_to(np.asarray(L, dtype=float), self.L[sel].shape)
+            if not (np.all(np.isfinite(L)) and np.all(L > 0)):
+                raise ValueError(f"observer gain L must be finite and > 0, got {np.unique(L).tolist()[:8]}")
+            Ad, G = DISCRETIZER.gains(L, self.kappa, self.dt)
+            self.L[sel] = L
+            self.Ad[sel] = Ad.reshape(*L.shape, 3, 3)
+            self.G[sel] = G.reshape(*L.shape, 3, 3)
+        if rho is not None:
+            self.rho[sel] = check_rho(rho)
+        if K is not None:
+            self.K[sel] = K
+
+    def retune_kappa(self, kappa) -> None:
+        """A new observer polynomial for every robot (the estimates are kept)."""
+        _, self.kappa = check_gains(float(self.L.flat[0]), kappa)
+        self.set_gains(L=self.L.copy())
+
+    def reset(self, envs=None) -> None:
+        """Forget the episodes of all envs (or those in ``envs``): the next call starts the observer."""
+        sel = slice(None) if envs is None else envs
+        self.steps[sel] = 0
+        self.started[sel] = False
+
+    def arrays(self) -> tuple:
+        """The arguments of :func:`controller_step` after ``ref``."""
+        return (self.est, self.y_prev, self.u, self.Ad, self.G, self.rho, self.K, self.steps, self.started,
+                self.P_nominal, self.ccfg)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _act_one(y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg):
+    tau = np.empty((y.shape[0], 2))
+    controller_step(0, y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
+    return tau
 
 
 class ReferenceController:
-    """Eqs. (6), (13)-(15) for every robot of a scenario, batched.
+    """Eqs. (6), (13)-(15) for every robot of a scenario: the one-env case of :class:`ControllerBank`.
 
     Per robot i: ``y_ref,i = y_d - sum_j K_ij (y_i - y_j)``, ``dy_ref,i = dy_d - sum_j K_ij
     (z2^_i - z2^_j)``, ``ddy_ref = ddy_d``; ``v = ddy_ref - rho1 (z2^ - dy_ref) - rho2 (y - y_ref)``;
@@ -89,29 +182,38 @@ class ReferenceController:
                  extended_state: bool = True):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
-        self.K = scenario.coupling_array
+        self.layout = ObsLayout(self.n)
         self.extended_state = bool(extended_state)
-        self.P_nominal = scenario.nominal.row()
         self.limit = scenario.torque_limit
         self.dt = scenario.control_dt
         self.t_on = scenario.t_on
-        self.observer = HighGainObserver((self.n, 2), self.dt, L=L, kappa=kappa)
-        self.set_gains(rho=rho, coupling=coupling)
+        self.bank = ControllerBank(scenario, 1, L=L, kappa=kappa, rho=rho, coupling=coupling,
+                                   extended_state=extended_state)  # fmt: skip
+        self._arrays = self.bank.arrays()
         self.reset()
 
     def set_gains(self, L=None, kappa=None, rho=None, coupling=None) -> None:
         """Change any of the gains, also mid-episode (gain scheduling); the observer keeps its estimate.
         ``None`` keeps a gain as it is."""
-        if coupling is not None:
-            self.K = resolve_coupling(coupling, self.n)
-        if rho is not None:
-            rho = np.asarray(rho, dtype=float)
-            if rho.shape != (2,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
-                raise ValueError(f"rho must be two numbers > 0 (rho1 velocity, rho2 position), got {rho.tolist()}")
-            self.rho1, self.rho2 = float(rho[0]), float(rho[1])
-        if L is not None or kappa is not None:
-            obs = self.observer
-            obs.retune(obs.L if L is None else L, obs.kappa if kappa is None else kappa)
+        if kappa is not None:
+            self.bank.retune_kappa(kappa)
+        if L is not None:
+            check_gains(L, self.bank.kappa)
+        self.bank.set_gains(L=L, rho=rho, K=None if coupling is None else resolve_coupling(coupling, self.n))
+
+    @property
+    def K(self) -> np.ndarray:
+        """The coupling ``K_cp`` in force (l, l)."""
+        return self.bank.K[0]
+
+    @property
+    def L(self) -> float:
+        return float(self.bank.L[0, 0])
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """``(3, l, 2)``: ``z1^``, ``z2^``, ``eta^`` after the last measurement."""
+        return self.bank.est[0].reshape(3, self.n, 2)
 
     @classmethod
     def from_env(cls, env, **overrides) -> ReferenceController:
@@ -124,12 +226,11 @@ class ReferenceController:
 
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is accepted for the policy interface)."""
-        self.steps = 0
-        self._started = False
+        self.bank.reset()
 
     def parse(self, observations: dict) -> tuple[np.ndarray, np.ndarray]:
         """Measured positions ``(l, 2)`` and the reference rows ``(3, 2)`` from the observations."""
-        return read_observations(observations, self.agents)
+        return self.layout.read(observations, self.agents)
 
     def act(self, observations: dict) -> dict:
         y, ref = self.parse(observations)
@@ -137,18 +238,8 @@ class ReferenceController:
 
     def torque(self, y: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """One control period: observer update with ``y``, then the commanded torque ``(l, 2)``."""
-        obs = self.observer
-        if self._started:
-            obs.update(y)
-        else:
-            obs.reset(y)
-            self._started = True
-        on = self.steps * self.dt >= self.t_on - 1e-12
-        tau, u = control_law(y, obs.estimate[1], obs.estimate[2], ref, self.K, self.rho1, self.rho2,
-                             self.P_nominal, self.limit, on, self.extended_state)  # fmt: skip
-        obs.hold(u)  # (13): the input term beta_e(y) tau of the torque the plant receives
-        self.steps += 1
-        return tau
+        return _act_one(np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(ref, dtype=np.float64),
+                        *self._arrays)  # fmt: skip
 
 
 def make(env, **overrides) -> ReferenceController:

@@ -65,7 +65,7 @@ def test_observer_has_converged_when_the_controller_switches_on():
     while env.task.sim.t < 4.999:
         obs, *_ = env.step(ctl.act(obs))
     ctl.act(obs)  # the observer update with the latest measurement
-    v_err = ctl.observer.estimate[1] - env.state()[:, 2:]
+    v_err = ctl.estimate[1] - env.state()[:, 2:]
     assert np.abs(v_err).max() < 0.01  # rad/s, with the true velocities of order 0.1-1 rad/s
 
 
