@@ -17,6 +17,7 @@ COMMANDS = {
     "leaderboard": ("baselines.leaderboard", "score policies on suite v0 against the reference controller"),
     "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
     "tune": ("baselines.tune", "tune the reference controller's gains with Optuna on the dev seeds (extra [tune])"),
+    "render": ("baselines.render", "write a GIF or MP4 of one episode: the arms, the target pose and the errors"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
 }
 

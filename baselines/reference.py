@@ -151,9 +151,9 @@ def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False
         "n_robots": env.scenario.n_robots,
         "extended_state": ctl.extended_state,
         "gains": {
-            "L": ctl.observer.L,
-            "kappa": ctl.observer.kappa.tolist(),
-            "rho": [ctl.rho1, ctl.rho2],
+            "L": ctl.L,
+            "kappa": np.asarray(ctl.bank.kappa).tolist(),
+            "rho": ctl.bank.rho[0, 0].tolist(),
             "coupling": ctl.K.tolist(),
         },  # fmt: skip
         "diverged": r.diverged,

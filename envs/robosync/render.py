@@ -1,6 +1,14 @@
-"""Drawing the arms into an RGB array (no display needed); ``human`` mode shows it with matplotlib."""
+"""Drawing the arms into an RGB array (no display needed); ``human`` mode shows it with matplotlib.
+
+Without a display (no ``DISPLAY``, so matplotlib runs its non-interactive ``agg`` backend),
+``human`` mode warns once, at the first frame, that nothing is shown, and then draws nothing:
+a training script left in ``human`` mode on a server keeps running. For frames use
+``rgb_array``; for a movie, ``robosync render --out arms.gif``.
+"""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -53,6 +61,22 @@ def draw(q: np.ndarray, q_target: np.ndarray, l1: np.ndarray, l2: np.ndarray, si
     return img
 
 
+NON_INTERACTIVE_BACKENDS = ("agg", "cairo", "pdf", "pgf", "ps", "svg", "template")
+"""matplotlib backends that draw into files, not windows"""
+
+
+def no_display_reason() -> str | None:
+    """Why matplotlib cannot open a window here (None if it can)."""
+    import matplotlib
+    import matplotlib.pyplot  # noqa: F401  (resolves the automatic backend choice)
+
+    backend = matplotlib.get_backend().lower()
+    if backend not in NON_INTERACTIVE_BACKENDS:
+        return None
+    unset = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return f"matplotlib's backend is {backend!r}" + (", DISPLAY is not set" if unset else "")
+
+
 class HumanViewer:
     """A matplotlib window updated with each frame (needs a display)."""
 
@@ -82,7 +106,8 @@ RENDER_MODES = ("human", "rgb_array")
 
 class Renderer:
     """An env's ``render()`` and ``close()``: every arm and the target pose of a simulator, as an
-    ``rgb_array`` frame or in a ``human`` window (opened on the first frame)."""
+    ``rgb_array`` frame or in a ``human`` window (opened on the first frame; without a display,
+    one warning and nothing drawn)."""
 
     def __init__(self, render_mode: str | None):
         if render_mode is not None and render_mode not in RENDER_MODES:
@@ -96,17 +121,33 @@ class Renderer:
 
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        if self.render_mode == "human" and self._viewer is None:
+            self._viewer = self._open_viewer()
+        if self._viewer is False:  # human mode without a display: warned once, nothing to draw on
+            return None
         l1 = np.array([r.l1 for r in sim.robots])
         l2 = np.array([r.l2 for r in sim.robots])
         frame = draw(sim.x[:, :2], sim.ref[0], l1, l2)
         if self.render_mode == "rgb_array":
             return frame
-        if self._viewer is None:
-            self._viewer = HumanViewer()
         self._viewer.show(frame, RENDER_FPS)
         return None
 
+    @staticmethod
+    def _open_viewer():
+        """A HumanViewer, or False (after one warning) where there is no display."""
+        reason = no_display_reason()
+        if reason is None:
+            return HumanViewer()
+        import gymnasium
+
+        gymnasium.logger.warn(
+            f"render_mode='human' has no display to draw on ({reason}): nothing is shown; use "
+            "render_mode='rgb_array' for frames or `robosync render --out arms.gif` for a movie"
+        )
+        return False
+
     def close(self) -> None:
-        if self._viewer is not None:
+        if self._viewer:
             self._viewer.close()
-            self._viewer = None
+        self._viewer = None
