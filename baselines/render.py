@@ -204,10 +204,14 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
     duration = env.scenario.duration
     stop = duration if stop is None else stop
     if not 0 <= start < stop <= duration:
-        raise ValueError(f"--start and --stop must satisfy 0 <= start < stop <= {duration:g} s, got {start:g}, {stop:g}")
+        raise ValueError(
+            f"--start and --stop must satisfy 0 <= start < stop <= {duration:g} s, got {start:g}, {stop:g}"
+        )
     times = frame_times(start, stop, speed, fps)
     if len(times) > MAX_FRAMES:
-        raise ValueError(f"{len(times)} frames is more than {MAX_FRAMES}; raise --speed, lower --fps or shorten the window")
+        raise ValueError(
+            f"{len(times)} frames is more than {MAX_FRAMES}; raise --speed, lower --fps or shorten the window"
+        )
     title = f"{env.scenario.name} \u00b7 {policy} \u00b7 seed {seed}"
     panel = Panel(env, start, stop, size, title)
     n_steps = int(round(stop / env.scenario.control_dt))

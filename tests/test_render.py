@@ -107,8 +107,9 @@ def test_human_mode_without_a_display_warns_once(monkeypatch):
     results, caught = _run_human()
     messages = [str(w.message) for w in caught if "no display" in str(w.message)]
     assert results == [None, None] and len(messages) == 1
-    assert "render_mode='human' has no display to draw on (matplotlib's backend is 'agg', DISPLAY is not set)" in (
-        messages[0]
+    assert (
+        "render_mode='human' has no display to draw on (matplotlib's backend is 'agg', DISPLAY is not set)"
+        in messages[0]
     )
     assert "render_mode='rgb_array'" in messages[0] and "robosync render" in messages[0]
 
