@@ -2,8 +2,8 @@
 
 ``robosync evaluate --policy NAME|package.module:factory --scenario S --seed N [--json]``.
 
-Metrics (SPEC, "Evaluation and leaderboard"), over the window ``[t_on + 1 s, duration]`` of
-the true positions and applied torques:
+Metrics over the window ``[t_on + 1 s, duration]`` of the true positions and applied torques
+(the leaderboard's, per episode):
 
 | metric | meaning | unit |
 |---|---|---|
@@ -15,15 +15,16 @@ the true positions and applied torques:
 | ``diverged`` | the episode ended by divergence | bool |
 | ``J`` | ``min(e_track + e_sync, DIVERGED_COST)``; ``DIVERGED_COST`` = 1 rad if diverged | rad |
 
-SPEC fixes the cost of a diverged episode at 1 rad; robosync also caps every episode's J there,
-so that failing never scores better than staying finite with more than 1 rad RMS of error
-(a 10 N m step under PD does that on ``paper``): 1 rad is the cost of failure, whichever way
-it fails. The raw ``e_track`` and ``e_sync`` stay uncapped beside it.
+A diverged episode costs 1 rad, and every episode's J is capped there, so that failing never
+scores better than staying finite with more than 1 rad RMS of error (a 10 N m step under PD
+does that on ``paper``): 1 rad is the cost of failure, whichever way it fails. The raw
+``e_track`` and ``e_sync`` stay uncapped beside it.
 
 A policy whose factory or ``act`` raises, or that returns a bad action (NaN, wrong shape,
 missing agent: the env raises), gives a record with ``error`` set, ``diverged = True`` and
-``J = DIVERGED_COST``; the other metrics are None. An unknown policy or scenario, or overrides
-that leave the window empty, raise ValueError instead: those are the caller's mistakes.
+``J = DIVERGED_COST``; the other metrics are None. An unknown policy or scenario, a negative
+seed, or overrides that leave the window empty raise ValueError instead: those are the
+caller's mistakes (``check_scenario`` and ``check_seed``, which the leaderboard shares).
 
 Loading a policy imports and runs its code: evaluate only code you trust.
 """
@@ -34,6 +35,8 @@ import argparse
 import json
 import math
 import time
+
+import numpy as np
 
 from baselines.policies import load_policy
 from baselines.rollout import (
@@ -47,13 +50,15 @@ from baselines.rollout import (
     window,
 )
 from envs import robosync_v0
-from envs.robosync.scenario import PRESETS
+from envs.robosync.scenario import PRESETS, Scenario
 
 METRICS = ("e_track", "e_sync", "e_max", "u_rms", "saturated", "diverged", "J")
 DIVERGED_COST = 1.0
 """J of a diverged or failed episode, and the cap of every episode's J [rad]"""
 SETTLE = 1.0
 """[s] after t_on before the metric window starts"""
+SEED_SETS = {"dev": tuple(range(5)), "test": tuple(range(1000, 1010))}
+"""``dev`` for tuning and training, ``test`` for the leaderboard"""
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -85,30 +90,66 @@ def failed_metrics() -> dict:
     return {**dict.fromkeys(METRICS[:5]), "diverged": True, "J": DIVERGED_COST}
 
 
-def evaluate_episode(policy_spec: str, scenario: str, seed: int, **overrides) -> dict:
-    """Run ``policy_spec`` (built-in name or ``package.module:factory``) on the preset
-    ``scenario`` with ``seed`` (and Scenario field ``overrides``) and return its record:
-    ``policy, scenario, seed, overrides``, the ``METRICS``, ``error`` (None or the message)
-    and ``wall_s``. Pure in its arguments (all picklable), so episodes map over processes.
+def check_seed(seed) -> int:
+    """``seed`` as an int, or ValueError unless it is an integer >= 0."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
 
-    >>> rec = evaluate_episode("zero", "nominal", 0, duration=1.5)
-    >>> rec["J"] > 0.1, rec["u_rms"], rec["error"]
-    (True, 0.0, None)
-    """
-    if scenario not in PRESETS:
-        raise ValueError(f"unknown scenario {scenario!r}; suite v0 scenarios: {', '.join(PRESETS)}")
-    factory = load_policy(policy_spec)
-    env = robosync_v0.parallel_env(scenario, **overrides)
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``dev``, ``test``, a comma list ``1000,1001`` or a range ``0-4`` (inclusive); each seed
+    passes :func:`check_seed`."""
+    if text in SEED_SETS:
+        return SEED_SETS[text]
+    seeds = []
+    try:
+        for part in text.split(","):
+            lo, dash, hi = part.strip().partition("-")
+            seeds.extend(range(int(lo), int(hi) + 1) if dash else [int(lo)])
+        seeds = [check_seed(s) for s in seeds]
+    except ValueError:
+        seeds = []
+    if not seeds:
+        raise ValueError(
+            f"--seeds must be {' or '.join(SEED_SETS)}, a list like 1000,1001 or a range 0-4; got {text!r}"
+        )
+    return tuple(dict.fromkeys(seeds))
+
+
+def check_scenario(scenario, overrides: dict | None = None, suite=None) -> Scenario:
+    """The scenario an episode runs: ``scenario`` (a name of ``suite``'s scenarios, or of the
+    presets when ``suite`` is None; or a Scenario) with the env keyword ``overrides``, validated
+    by the env itself. ValueError for an unknown name, a bad override or an empty metric window
+    ``[t_on + SETTLE, duration]``."""
+    overrides = dict(overrides or {})
+    if isinstance(scenario, Scenario):
+        base = scenario
+    else:
+        base = suite.scenario(scenario) if suite is not None else Scenario.preset(scenario)
+    try:
+        env = robosync_v0.parallel_env(base, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"scenario {base.name!r} with overrides {overrides}: {exc}") from None
     sc = env.scenario
+    env.close()
     if sc.t_on + SETTLE >= sc.duration:
         raise ValueError(
-            f"scenario {scenario!r}: the metric window [t_on + {SETTLE} s, duration] = "
+            f"scenario {base.name!r}: the metric window [t_on + {SETTLE} s, duration] = "
             f"[{sc.t_on + SETTLE}, {sc.duration}] s is empty; use a duration > {sc.t_on + SETTLE} s"
         )
-    record = {"policy": policy_spec, "scenario": scenario, "seed": int(seed), "overrides": dict(overrides)}
+    return sc
+
+
+def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, overrides: dict) -> dict:
+    """The record of one episode of ``factory``'s policy on the checked ``scenario`` (overrides
+    already applied; ``name`` and ``overrides`` are recorded). A policy that breaks gives a
+    failed record, never an exception."""
+    env = robosync_v0.parallel_env(scenario)
+    record = {"policy": spec, "scenario": name, "seed": seed, "overrides": dict(overrides)}
     start = time.perf_counter()
     try:
-        r = rollout(env, factory(env), int(seed))
+        r = rollout(env, factory(env), seed)
     except Exception as exc:  # the policy's code broke: record it, the run goes on
         record.update(failed_metrics(), error=f"{type(exc).__name__}: {exc}")
     else:
@@ -116,6 +157,23 @@ def evaluate_episode(policy_spec: str, scenario: str, seed: int, **overrides) ->
     record["wall_s"] = round(time.perf_counter() - start, 3)
     env.close()
     return record
+
+
+def evaluate_episode(policy_spec: str, scenario, seed: int, **overrides) -> dict:
+    """Run ``policy_spec`` (built-in name or ``package.module:factory``) on ``scenario`` (a
+    preset name or a Scenario) with ``seed`` (and env keyword ``overrides``) and return its
+    record: ``policy, scenario, seed, overrides``, the ``METRICS``, ``error`` (None or the
+    message) and ``wall_s``. Pure in its arguments (all picklable), so episodes map over
+    processes.
+
+    >>> rec = evaluate_episode("zero", "nominal", 0, duration=1.5)
+    >>> rec["J"] > 0.1, rec["u_rms"], rec["error"]
+    (True, 0.0, None)
+    """
+    sc = check_scenario(scenario, overrides)
+    seed = check_seed(seed)
+    name = scenario.name if isinstance(scenario, Scenario) else scenario
+    return run_episode(policy_spec, load_policy(policy_spec), name, sc, seed, overrides)
 
 
 def format_record(record: dict) -> str:
@@ -133,8 +191,8 @@ def format_record(record: dict) -> str:
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", required=True, help="built-in name (reference, reference-no-eso, zero, pd, "
                         "oracle) or package.module:factory (imports and runs that code)")  # fmt: skip
-    parser.add_argument("--scenario", required=True, help=f"suite v0 preset: {', '.join(PRESETS)}")
-    parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    parser.add_argument("--scenario", required=True, help=f"a preset: {', '.join(PRESETS)}")
+    parser.add_argument("--seed", type=int, default=0, help="episode seed, an integer >= 0 (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="override the episode length [s]")
     parser.add_argument("--n-robots", type=int, default=None, help="number of robots (default: the scenario's)")
     parser.add_argument("--json", action="store_true", help="print the record as one JSON line")

@@ -3,13 +3,23 @@
 A factory takes the env and returns a policy with ``reset(seed=None)`` and ``act(observations:
 dict) -> dict``. **Loading a policy imports and runs its code**: evaluate only code you trust.
 Nothing is unpickled.
+
+A factory may carry attributes the leaderboard reads: ``privileged = True`` (it reads the true
+state or parameters), ``scenario_aware = True`` (it is configured per scenario, e.g. by
+``env.scenario.name``) and ``version()`` (a string that changes when what it loads besides code
+changes, e.g. a model file's hash). A ``module:factory`` spec is imported with the working folder
+importable, as ``python -m`` does, so ``--policy mypol:make`` finds ``./mypol.py``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,8 @@ def load_policy(spec: str) -> Callable:
     missing or non-callable factory."""
     target = resolve(spec)
     module_name, _, attr = target.partition(":")
+    if spec not in BUILTIN:
+        _working_folder_importable()
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # any import-time failure of user code: say which and why
@@ -69,6 +81,51 @@ def load_policy(spec: str) -> Callable:
         found = "not found" if factory is None else f"not callable ({type(factory).__name__})"
         raise ValueError(f"policy factory {attr!r} in module {module_name!r} is {found}; expected make(env) -> policy")
     return factory
+
+
+def _working_folder_importable() -> None:
+    """Put the working folder first on ``sys.path`` if it is not there (as ``python -m`` does);
+    spawned worker processes inherit the parent's ``sys.path``."""
+    cwd = os.getcwd()
+    if not any(os.path.abspath(p or os.curdir) == cwd for p in sys.path):
+        sys.path.insert(0, cwd)
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A loaded policy and what the leaderboard records of it (see :func:`describe`)."""
+
+    spec: str
+    factory: Callable
+    version: str
+    privileged: bool
+    scenario_aware: bool
+
+
+def policy_version(spec: str, factory: Callable) -> str:
+    """The version under which results of ``spec`` are stored. A built-in: ``v<N>``
+    (``PolicyEntry.version``), with ``+<hash>`` of its factory's ``version()`` if it has one.
+    Another spec: ``version-<hash>`` of its factory's ``version()``, else ``source-<hash>`` of the
+    module file the spec names (any edit of that file re-scores it). Never a hash of a package:
+    a comment elsewhere re-scores nothing."""
+    own = getattr(factory, "version", None)
+    own = hashlib.sha256(str(own()).encode()).hexdigest()[:16] if callable(own) else None
+    if spec in BUILTIN:
+        return f"v{BUILTIN[spec].version}" + (f"+{own}" if own else "")
+    if own:
+        return f"version-{own}"
+    module = sys.modules[resolve(spec).partition(":")[0]]
+    source = getattr(module, "__file__", None)
+    if not source or not os.path.isfile(source):
+        raise ValueError(f"policy {spec!r}: its module has no source file to hash; give the factory a version()")
+    return "source-" + hashlib.sha256(Path(source).read_bytes()).hexdigest()[:16]
+
+
+def describe(spec: str) -> Policy:
+    """Load ``spec`` once and read its version and markers."""
+    factory = load_policy(spec)
+    return Policy(spec, factory, policy_version(spec, factory), bool(getattr(factory, "privileged", False)),
+                  bool(getattr(factory, "scenario_aware", False)))  # fmt: skip
 
 
 def is_privileged(spec: str) -> bool:

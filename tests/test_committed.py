@@ -3,16 +3,32 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 import baselines.leaderboard as lb
-from baselines.evaluate import METRICS, evaluate_episode
+from baselines.evaluate import METRICS, SEED_SETS, evaluate_episode
+from baselines.policies import BUILTIN, describe
+from baselines.report import write_outputs
+from baselines.store import scenario_version
+from envs.robosync.suites import SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "baselines/results/leaderboard"
+SUITE = SUITES["v0"]
 RERUN = "re-run `robosync leaderboard --out baselines/results/leaderboard` and commit it"
+KEYS = """
+import json
+from baselines.policies import BUILTIN, describe
+from baselines.store import scenario_version
+from envs.robosync.suites import SUITES
+print(json.dumps({"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITES["v0"], {})}))
+"""
 
 
 def table_rows(text: str, header: str) -> list[str]:
@@ -29,34 +45,57 @@ def stored() -> list[dict]:
     return [json.loads(line) for line in (BOARD / lb.RESULTS).read_text().splitlines()]
 
 
+def stored_keys() -> dict:
+    records = stored()
+    policies = {r["policy"]: r["policy_version"] for r in records}
+    scenarios = {r["scenario_version"] for r in records}
+    assert len(scenarios) == 1, f"the committed store mixes scenario versions {scenarios}; {RERUN}"
+    return {"policies": policies, "scenario": scenarios.pop()}
+
+
 def test_readme_leaderboard_is_the_committed_one():
     board = (BOARD / "leaderboard.md").read_text()
-    header = next(line for line in board.splitlines() if line.startswith("| policy | score |"))
+    header = next(line for line in board.splitlines() if line.startswith("| policy | score"))
     readme = (ROOT / "README.md").read_text()
     assert table_rows(readme, header) == table_rows(board, header)
 
 
 def test_committed_store_is_from_the_current_code():
     records = stored()
-    assert len(records) == len(lb.SEED_SETS["test"]) * len(lb.PRESETS) * len(lb.BUILTIN)
-    policies = {p: lb.policy_version(p) for p in lb.BUILTIN}
-    scenarios = {s: lb.scenario_version(s, {}) for s in lb.PRESETS}
-    stale = {(r["policy"], r["scenario"]) for r in records
-             if r["policy_version"] != policies[r["policy"]] or r["scenario_version"] != scenarios[r["scenario"]]}  # fmt: skip
-    assert not stale, f"{len(stale)} (policy, scenario) pairs were scored by other code; {RERUN}"
+    assert len(records) == len(SEED_SETS["test"]) * len(SUITE.names) * len(BUILTIN)
+    now = {"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITE, {})}
+    assert stored_keys() == now, f"the committed store was scored by other versions; {RERUN}"
+
+
+def test_a_comment_in_any_module_leaves_the_committed_store_valid(tmp_path):
+    """Versions, not bytes: a copy of the packages with a comment added to every module gives
+    the committed store's keys."""
+    for package in ("envs", "agents", "baselines"):
+        shutil.copytree(ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__", "results"))
+    edited = 0
+    for f in tmp_path.rglob("*.py"):
+        f.write_text(f.read_text() + "\n# a comment that changes no behaviour\n")
+        edited += 1
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    done = subprocess.run([sys.executable, "-c", KEYS], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert edited > 20 and json.loads(done.stdout) == stored_keys()
 
 
 def test_committed_outputs_are_the_summary_of_the_store(tmp_path):
     current = {(r["policy"], r["scenario"], r["seed"]): r for r in stored()}
-    board = lb.summarize(current, list(lb.BUILTIN), list(lb.PRESETS), lb.SEED_SETS["test"],
-                         {p: lb.is_privileged(p) for p in lb.BUILTIN})  # fmt: skip
-    lb.write_outputs(board, tmp_path)
-    for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.json"):
+    info = {p: describe(p) for p in BUILTIN}
+    markers = {p: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for p, i in info.items()}
+    policies = [lb.REFERENCE, *(p for p in BUILTIN if p != lb.REFERENCE)]
+    board = lb.summarize(current, policies, list(SUITE.names), SEED_SETS["test"], markers, {}, SUITE)
+    write_outputs(board, tmp_path)
+    for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.html"):
         assert (tmp_path / name).read_text() == (BOARD / name).read_text(), f"{name}: {RERUN}"
 
 
 @pytest.mark.parametrize(("policy", "scenario", "seed"), [("reference", "paper", 1000), ("pd", "ring16", 1003)])
 def test_committed_episodes_reproduce_exactly(policy, scenario, seed):
     rec = next(r for r in stored() if (r["policy"], r["scenario"], r["seed"]) == (policy, scenario, seed))
-    now = evaluate_episode(policy, scenario, seed)
+    now = evaluate_episode(policy, SUITE.scenario(scenario), seed)
     assert {k: now[k] for k in METRICS} == {k: rec[k] for k in METRICS}

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from baselines.cli import main
 from baselines.evaluate import DIVERGED_COST, METRICS, SETTLE, episode_metrics, evaluate_episode
 from baselines.policies import BUILTIN, is_privileged, load_policy
 from baselines.rollout import Rollout
@@ -130,10 +135,60 @@ def test_bad_policy_specs_say_what_is_wrong(policy_module):
         load_policy(f"{policy_module}:missing")
     with pytest.raises(ValueError, match=r"not callable \(int\)"):
         load_policy(f"{policy_module}:not_callable")
-    with pytest.raises(ValueError, match="suite v0 scenarios: paper, nominal"):
+    with pytest.raises(ValueError, match="unknown scenario preset 'papr'; valid presets: paper, nominal"):
         evaluate_episode("zero", "papr", 0)
     with pytest.raises(ValueError, match="metric window"):
         evaluate_episode("zero", "nominal", 0, duration=0.5)
+    for seed in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            evaluate_episode("zero", "nominal", seed, **SHORT)
+
+
+def test_bad_arguments_are_one_line_and_exit_2(capsys):
+    for argv, message in [
+        (["--seed", "-1"], "seed must be an integer >= 0, got -1"),
+        (["--scenario", "papr"], "unknown scenario preset 'papr'"),
+        (["--duration", "0.5"], "metric window"),
+    ]:
+        full = ["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", *argv]
+        assert main(full) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("robosync evaluate: error: ") and message in err[0], err
+
+
+MYPOL = """
+import numpy as np
+
+
+def make(env):
+    return Hold(env)
+
+
+class Hold:
+    def __init__(self, env):
+        self.agents = list(env.possible_agents)
+        self.limit = env.scenario.torque_limit
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observations):
+        return {a: np.full(2, 0.1 * self.limit, np.float32) for a in self.agents}
+"""
+
+
+def test_a_policy_in_the_working_folder_is_found(tmp_path):
+    """As a user runs it: the installed ``robosync`` command beside ``mypol.py``, no PYTHONPATH."""
+    command = Path(sys.executable).with_name("robosync")
+    if not command.exists():
+        pytest.skip(f"no installed robosync command beside {sys.executable}")
+    (tmp_path / "mypol.py").write_text(MYPOL)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    args = [str(command), "evaluate", "--policy", "mypol:make", "--scenario", "nominal", "--duration", "1.5", "--json"]
+    done = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rec = json.loads(done.stdout)
+    assert rec["policy"] == "mypol:make" and rec["error"] is None and rec["u_rms"] == pytest.approx(2.5)
 
 
 def test_registry_names_and_privilege():

@@ -8,14 +8,17 @@ import math
 import pytest
 
 import baselines.leaderboard as lb
+from baselines import report
 from baselines.cli import main
 from baselines.evaluate import DIVERGED_COST, METRICS
+from baselines.policies import describe
+from baselines.scoring import geometric_mean
 
 SHORT = {"duration": 1.5}
 POLICIES = ["zero", "oracle"]
 SCENARIOS = ["nominal", "disturbance"]
 SEEDS = (0, 1)
-TEXT_OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json")
+TEXT_OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.html")
 
 
 def run(out, policies=POLICIES, scenarios=SCENARIOS, seeds=SEEDS, **kwargs):
@@ -46,35 +49,61 @@ def test_score_is_the_geometric_mean_of_ratios_to_the_reference():
     J = {"reference": (0.1, 0.02), "double": (0.2, 0.04), "mixed": (0.2, 0.01)}
     records = {(p, s, seed): record(p, s, seed, J[p][i] * (1 + seed)) for p in J for i, s in enumerate("ab")
                for seed in (0, 1)}  # fmt: skip
-    board = lb.summarize(records, list(J), ["a", "b"], (0, 1), {"double": True})
+    board = lb.summarize(records, list(J), ["a", "b"], (0, 1), {"double": {"privileged": True}})
     got = scores(board)
     assert got["reference"] == 1.0 and got["double"] == pytest.approx(2.0) and got["mixed"] == pytest.approx(1.0)
     double = next(e for e in board["entries"] if e["policy"] == "double")
-    assert double["privileged"] is True
+    assert double["privileged"] is True and double["scenario_aware"] is False
     assert double["scenarios"]["a"]["J"] == pytest.approx(0.3)  # mean over the seeds of 0.2 and 0.4
     assert double["scenarios"]["a"]["J_rel"] == pytest.approx(2.0)
-    assert lb.geometric_mean([4.0, 1.0]) == pytest.approx(2.0)
+    mixed = next(e for e in board["entries"] if e["policy"] == "mixed")
+    assert mixed["worst_ratio"] == pytest.approx(2.0) and mixed["worst_scenario"] == "a"
+    assert [mixed["scenarios"][s]["worse"] for s in "ab"] == [True, False]
+    assert geometric_mean([4.0, 1.0]) == pytest.approx(2.0)
 
 
-def test_leaderboard_scores_and_schema(uninterrupted):
-    out, board = uninterrupted
-    got = scores(board)
-    assert got["reference"] == 1.0
-    assert got["zero"] > 1.0 > got["oracle"]
-    assert board["evaluated"] == 3 * len(SCENARIOS) * len(SEEDS)  # the reference is always added
-    data = json.loads((out / "leaderboard.json").read_text())
-    assert {"suite", "seeds", "entries"} <= set(data) and data["suite"] == "v0" and data["seeds"] == list(SEEDS)
-    for e in data["entries"]:
-        assert set(e) == {"policy", "score", "privileged", "scenarios"}
-        assert list(e["scenarios"]) == SCENARIOS
-        for m in e["scenarios"].values():
-            assert set(m) == {"e_track", "e_sync", "e_max", "u_rms", "saturated", "diverged", "J", "J_rel"}
-    assert [e["privileged"] for e in data["entries"] if e["policy"] == "oracle"] == [True]
-    md = (out / "leaderboard.md").read_text()
-    assert "| oracle † |" in md and "| reference | 1.00 |" in md
-    assert (out / "leaderboard.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    lines = (out / lb.RESULTS).read_text().splitlines()
-    assert len(lines) == board["evaluated"] and all(json.loads(line)["policy_version"] for line in lines)
+def bootstrap_board(J: dict) -> dict:
+    """A board from ``J[policy][scenario]`` = per-seed J values."""
+    seeds = range(len(next(iter(next(iter(J.values())).values()))))
+    records = {(p, s, seed): record(p, s, seed, v[seed]) for p, per in J.items() for s, v in per.items()
+               for seed in seeds}  # fmt: skip
+    return lb.summarize(records, list(J), list(next(iter(J.values()))), seeds)
+
+
+def entry(board: dict, policy: str) -> dict:
+    return next(e for e in board["entries"] if e["policy"] == policy)
+
+
+def test_intervals_are_the_bootstrap_percentiles():
+    # two seeds: a resample has the means of (0, 0), (0, 1), (1, 0) or (1, 1); with 2000 replicates the
+    # 2.5 and 97.5 percentiles are the smallest and largest of them
+    board = bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (1.0, 3.0)}})
+    p = entry(board, "p")
+    assert p["scenarios"]["a"]["J_rel"] == 2.0
+    assert p["scenarios"]["a"]["J_rel_ci"] == [1.0, 3.0] and p["score_ci"] == pytest.approx([1.0, 3.0])
+    assert entry(board, "reference")["score_ci"] == [1.0, 1.0]
+    assert bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (1.0, 3.0)}}) == board  # fixed seed
+
+
+def test_intervals_pair_the_seeds_and_stratify_by_scenario():
+    # the policy is twice the reference on every seed, however much the seeds differ: each resample
+    # draws the same seeds for both, so the ratio is exactly 2 (an unpaired resample would spread it)
+    board = bootstrap_board({"reference": {"a": (1.0, 3.0), "b": (1.0, 1.0)}, "p": {"a": (2.0, 6.0), "b": (1.0, 3.0)}})
+    p = entry(board, "p")
+    assert p["scenarios"]["a"]["J_rel_ci"] == [2.0, 2.0]
+    assert p["scenarios"]["b"]["J_rel_ci"] == [1.0, 3.0]
+    lo, hi = p["score_ci"]  # each replicate: sqrt(2 * b's ratio), b resampled on its own
+    assert lo == pytest.approx(math.sqrt(2.0)) and hi == pytest.approx(math.sqrt(6.0))
+
+
+def test_overlapping_intervals_are_not_separated():
+    board = bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (1.0, 3.0)}, "q": {"a": (2.5, 3.5)},
+                             "r": {"a": (9.0, 9.5)}})  # fmt: skip
+    assert [e["policy"] for e in board["entries"]] == ["reference", "p", "q", "r"]
+    assert board["not_separated"] == [["reference", "p"], ["p", "q"]]
+    md = report.to_markdown(board)
+    assert "Not separated (95 % score intervals overlap): reference and p; p and q." in md
+    assert "| p | 2.00 [1.00, 3.00] | 2.00 (a) | 2.00 ▲ |" in md
 
 
 def test_rerun_evaluates_nothing_and_gives_identical_outputs(uninterrupted):
@@ -87,7 +116,7 @@ def test_rerun_evaluates_nothing_and_gives_identical_outputs(uninterrupted):
 def test_interrupted_run_resumes_to_identical_outputs(tmp_path, monkeypatch, uninterrupted):
     full, board = uninterrupted
     calls = []
-    real = lb.evaluate_episode
+    real = lb.run_episode
 
     def interrupt_at_the_fifth(*args, **kwargs):
         calls.append(args)
@@ -95,7 +124,7 @@ def test_interrupted_run_resumes_to_identical_outputs(tmp_path, monkeypatch, uni
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(lb, "evaluate_episode", interrupt_at_the_fifth)
+    monkeypatch.setattr(lb, "run_episode", interrupt_at_the_fifth)
     out = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         run(out)
@@ -103,7 +132,7 @@ def test_interrupted_run_resumes_to_identical_outputs(tmp_path, monkeypatch, uni
     assert len(stored) == 4  # the four finished episodes are on disk
     with (out / lb.RESULTS).open("a") as f:
         f.write('{"policy": "zero", "scen')  # and a write cut in the middle
-    monkeypatch.setattr(lb, "evaluate_episode", real)
+    monkeypatch.setattr(lb, "run_episode", real)
     resumed = run(out)
     assert resumed["evaluated"] == board["evaluated"] - 4
     assert outputs(out) == outputs(full)
@@ -152,8 +181,12 @@ def test_seed_sets_and_bad_arguments():
             lb.parse_seeds(bad)
     with pytest.raises(ValueError, match="unknown scenario 'papr'; suite v0 scenarios: paper"):
         lb.check_scenarios(["papr"], {})
-    with pytest.raises(ValueError, match="leaves no metric window"):
+    with pytest.raises(ValueError, match="metric window .* is empty"):
         lb.check_scenarios(["nominal"], {"duration": 0.5})
+    with pytest.raises(ValueError, match="unknown suite 'v9'; suites: v0"):
+        lb.leaderboard(["zero"], ["nominal"], (0,), "unused", suite="v9")
+    with pytest.raises(ValueError, match="seed must be an integer >= 0, got -1"):
+        lb.leaderboard(["zero"], ["nominal"], (-1,), "unused")
 
 
 def test_cli_smoke_and_errors(tmp_path, capsys):
@@ -162,26 +195,82 @@ def test_cli_smoke_and_errors(tmp_path, capsys):
             "--workers", "1", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert "evaluated 2 episode(s)" in printed and "| reference | 1.00 |" in printed
-    assert all((out / name).exists() for name in lb.OUTPUTS)
+    assert "evaluated 2 episode(s)" in printed and "| reference | 1.00 [1.00, 1.00] |" in printed
+    assert "episodes 2/2 (100%)" in printed  # not a terminal: progress lines
+    assert all((out / name).exists() for name in report.OUTPUTS)
     assert main(["leaderboard", "--policies", "zero,bogus", "--out", str(out)]) == 2
     assert (
         "unknown built-in policy bogus; valid: reference, reference-no-eso, zero, pd, oracle" in capsys.readouterr().err
     )
+    assert main(["leaderboard", "--suite", "v9", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "robosync leaderboard: error: unknown suite 'v9'; suites: v0"
+    ]
     assert main(["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["policy"] == "zero" and math.isfinite(rec["J"])
 
 
-def test_a_factory_version_hook_enters_the_policy_version(tmp_path, monkeypatch):
+def test_a_failing_policy_prints_its_count_and_first_error(tmp_path, monkeypatch, capsys):
+    (tmp_path / "halfway.py").write_text(
+        "from agents.classical import make_zero\n\n\ndef make(env):\n"
+        "    if env.scenario.name == 'disturbance':\n        raise RuntimeError('no gains for disturbance')\n"
+        "    return make_zero(env)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    argv = ["leaderboard", "--policies", "zero", "--policy", "halfway:make", "--scenarios", "nominal,disturbance",
+            "--seeds", "0,1", "--duration", "1.5", "--workers", "1", "--out", "out"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-1] == ("halfway:make: 2 of 4 episodes failed (scored 1 rad); first, on disturbance seed 0: "
+                           "RuntimeError: no gains for disturbance")  # fmt: skip
+
+
+def test_each_policy_is_loaded_once_per_run(tmp_path, monkeypatch):
+    import baselines.policies as policies
+
+    loads, versions = [], []
+    real = policies.load_policy
+    (tmp_path / "counted.py").write_text(
+        "from agents.classical import make_zero\n\n\ndef make(env):\n    return make_zero(env)\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import counted
+
+    counted.make.version = lambda: versions.append(1) or "1"
+    monkeypatch.setattr(policies, "load_policy", lambda spec: loads.append(spec) or real(spec))
+    monkeypatch.setattr(lb, "load_policy", lambda spec: loads.append(spec) or real(spec))
+    lb._FACTORIES.clear()
+    run(tmp_path / "out", policies=["zero", "counted:make"], scenarios=["nominal"], seeds=(0, 1))
+    assert sorted(loads) == ["counted:make", "reference", "zero"] and versions == [1]
+
+
+def test_a_factory_version_hook_is_the_policy_version(tmp_path, monkeypatch):
     (tmp_path / "versioned.py").write_text(
         "import os\nfrom agents.classical import make_zero\n\n\ndef make(env):\n    return make_zero(env)\n\n\n"
         "make.version = lambda: os.environ['WEIGHTS']\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setenv("WEIGHTS", "a")
-    a = lb.policy_version("versioned:make")
+    a = describe("versioned:make").version
     monkeypatch.setenv("WEIGHTS", "b")
-    assert lb.policy_version("versioned:make") != a
+    assert describe("versioned:make").version != a
     monkeypatch.setenv("WEIGHTS", "a")
-    assert lb.policy_version("versioned:make") == a
+    assert describe("versioned:make").version == a and a.startswith("version-")
+    with (tmp_path / "versioned.py").open("a") as f:
+        f.write("# a comment: the factory's version() decides, not the source\n")
+    assert describe("versioned:make").version == a
+
+
+def test_without_a_version_hook_the_module_source_is_the_version(tmp_path, monkeypatch):
+    src = tmp_path / "plain.py"
+    src.write_text("from agents.classical import make_zero\n\n\ndef make(env):\n    return make_zero(env)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = describe("plain:make").version
+    assert before.startswith("source-")
+    src.write_text(src.read_text() + "# edited\n")
+    assert describe("plain:make").version != before
+
+
+def test_builtin_versions_are_explicit():
+    assert describe("pd").version == "v1" and describe("oracle").privileged

@@ -1,0 +1,149 @@
+"""The leaderboard's score: J ratios to the reference, their geometric mean, bootstrap intervals.
+
+Per episode ``J`` comes from ``baselines.evaluate`` (``min(e_track + e_sync, 1 rad)``, 1 rad for
+a failed or diverged episode). Per scenario, ``J_rel`` = the policy's mean J over the seeds /
+the reference's mean J over the same seeds (a ratio of means, so a seed where both are tiny does
+not dominate). ``score`` = geometric mean of ``J_rel`` over the scenarios: the reference is
+exactly 1.00, lower is better, and a factor 2 better on one scenario is cancelled by a factor 2
+worse on another. ``worst_ratio`` = the largest ``J_rel``: what the geometric mean lets a policy
+hide.
+
+**Intervals.** A 95 % stratified bootstrap: each replicate resamples the seeds with replacement
+within each scenario, the same draw for every policy (the episodes are paired: policy and
+reference meet the same robots, trajectories and disturbances on a seed), recomputes every mean,
+``J_rel`` and score, and the interval is the 2.5 and 97.5 percentiles over ``REPLICATES``
+replicates drawn from a fixed seed (the same records give the same intervals, bitwise). The
+reference's ratios are 1 in every replicate, so its interval is [1, 1]: the intervals say how
+sure each ratio *to the reference* is. Two policies whose score intervals overlap are reported
+as not separated. With one seed per scenario nothing can be resampled and every interval is a
+point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from baselines.evaluate import METRICS
+from envs.robosync.suites import ENV_VERSION, SUITES
+
+SCORING_VERSION = 1
+"""Version of the scoring rules: the episode metrics and J of ``baselines.evaluate`` (window,
+cap, failure cost) and the aggregation here; stored episodes are keyed by it."""
+REFERENCE = "reference"
+REPLICATES = 2000
+BOOTSTRAP_SEED = 0
+CONFIDENCE = 0.95
+
+
+def mean(values) -> float | None:
+    """Exact mean of the values that are not None (None if there are none)."""
+    vals = [float(v) for v in values if v is not None]
+    return math.fsum(vals) / len(vals) if vals else None
+
+
+def ratio(a, b):
+    """``a / b``, with ``0 / 0 = 1`` and ``x / 0 = inf``; scalars or arrays."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(b > 0, a / np.where(b > 0, b, 1.0), np.where(a == b, 1.0, np.inf))
+    return float(out) if out.ndim == 0 else out
+
+
+def geometric_mean(values) -> float:
+    """Geometric mean; 0 if any value is 0."""
+    values = list(values)
+    if any(v <= 0 for v in values):
+        return 0.0
+    return math.exp(math.fsum(math.log(v) for v in values) / len(values))
+
+
+def _interval(samples: np.ndarray) -> list[float]:
+    tail = 100 * (1 - CONFIDENCE) / 2
+    lo, hi = np.percentile(samples, [tail, 100 - tail])
+    return [float(lo), float(hi)]
+
+
+def bootstrap(J: dict, reference: str, scenarios, n_seeds: int) -> dict:
+    """Percentile intervals of ``J_rel`` per scenario and of the score, per policy, from
+    ``J[policy][scenario]`` (arrays over the same ``n_seeds`` seeds): ``{policy: (score_ci,
+    {scenario: J_rel_ci})}``."""
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    draws = {s: rng.integers(0, n_seeds, size=(REPLICATES, n_seeds)) for s in scenarios}
+    ref = {s: J[reference][s][draws[s]].mean(axis=1) for s in scenarios}
+    out = {}
+    for p, per in J.items():
+        rel = {s: ratio(per[s][draws[s]].mean(axis=1), ref[s]) for s in scenarios}
+        with np.errstate(divide="ignore"):
+            logs = np.mean([np.log(rel[s]) for s in scenarios], axis=0)
+        out[p] = (_interval(np.exp(logs)), {s: _interval(rel[s]) for s in scenarios})
+    return out
+
+
+def overlapping(entries: list[dict]) -> list[list[str]]:
+    """Pairs of policies (in board order) whose score intervals overlap: not separated."""
+    pairs = []
+    for i, a in enumerate(entries):
+        for b in entries[i + 1 :]:
+            if a["score_ci"][0] <= b["score_ci"][1] and b["score_ci"][0] <= a["score_ci"][1]:
+                pairs.append([a["policy"], b["policy"]])
+    return pairs
+
+
+def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = None, overrides: dict | None = None,
+              suite=None) -> dict:  # fmt: skip
+    """The leaderboard from ``records[(policy, scenario, seed)]``: per-scenario means over the
+    seeds, ``J_rel`` against the reference with its interval, ``score`` with ``score_ci``,
+    ``worst_ratio``; entries sorted by score. ``markers[policy]``: ``{"privileged": bool,
+    "scenario_aware": bool}`` (absent: False); ``suite`` names the header (default v0)."""
+    suite = suite if suite is not None else SUITES["v0"]
+    markers = markers or {}
+    seeds = [int(s) for s in seeds]
+    J = {p: {s: np.array([records[(p, s, seed)]["J"] for seed in seeds], dtype=float) for s in scenarios}
+         for p in policies}  # fmt: skip
+    intervals = bootstrap(J, REFERENCE, scenarios, len(seeds))
+    means = {p: {s: {k: mean(records[(p, s, seed)][k] for seed in seeds) for k in METRICS} for s in scenarios}
+             for p in policies}  # fmt: skip
+    entries = []
+    for p in policies:
+        per = {}
+        for s in scenarios:
+            J_rel = ratio(means[p][s]["J"], means[REFERENCE][s]["J"])
+            per[s] = {**means[p][s], "J_rel": J_rel, "J_rel_ci": intervals[p][1][s], "worse": J_rel > 1.0}
+        worst = max(scenarios, key=lambda s: per[s]["J_rel"])
+        flags = markers.get(p, {})
+        entries.append({
+            "policy": p,
+            "score": geometric_mean(m["J_rel"] for m in per.values()),
+            "score_ci": intervals[p][0],
+            "worst_ratio": per[worst]["J_rel"],
+            "worst_scenario": worst,
+            "privileged": bool(flags.get("privileged", False)),
+            "scenario_aware": bool(flags.get("scenario_aware", False)),
+            "failed": sum(1 for s in scenarios for seed in seeds if records[(p, s, seed)].get("error")),
+            "scenarios": per,
+        })  # fmt: skip
+    entries.sort(key=lambda e: (e["score"], e["policy"]))
+    failures = [
+        {"policy": r["policy"], "scenario": r["scenario"], "seed": r["seed"], "error": r["error"]}
+        for r in records.values()
+        if r.get("error")
+    ]
+    return {
+        "suite": suite.name,
+        "suite_version": suite.version,
+        "env_version": ENV_VERSION,
+        "scoring_version": SCORING_VERSION,
+        "seeds": seeds,
+        "overrides": dict(overrides or {}),
+        "bootstrap": {
+            "replicates": REPLICATES,
+            "seed": BOOTSTRAP_SEED,
+            "confidence": CONFIDENCE,
+            "method": "percentile, seeds resampled within each scenario, paired across policies",
+        },  # fmt: skip
+        "entries": entries,
+        "not_separated": overlapping(entries),
+        "failures": sorted(failures, key=lambda f: (f["policy"], f["scenario"], f["seed"])),
+    }
