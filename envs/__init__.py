@@ -1,8 +1,10 @@
 """robosync environments. Importing this package registers them:
 
 * Gymnasium: ``RoboSync-v0`` (so ``gymnasium.make("envs:RoboSync-v0")`` works without an import) and
-  ``RoboSyncGains-v0`` (a policy schedules the reference controller's gains; ``agents.gains``);
-* PettingZoo: ``robosync/RoboSync-v0`` in both the parallel and the AEC registry.
+  ``RoboSyncGains-v0`` (a policy schedules the reference controller's gains; ``agents.gains``), each
+  with a batched ``vector_entry_point`` (``gymnasium.make_vec("envs:RoboSync-v0", num_envs=N)``);
+* PettingZoo: ``robosync/RoboSync-v0`` in both the parallel and the AEC registry, and
+  ``robosync/RoboSyncGains-v0`` (parallel: every robot schedules its own gains).
 """
 
 import gymnasium
@@ -23,12 +25,16 @@ from envs.robosync import (  # noqa: F401 - re-exported
 )
 
 if "RoboSync-v0" not in gymnasium.registry:
-    gymnasium.register(id="RoboSync-v0", entry_point="envs.robosync.single:RoboSyncEnv")
+    gymnasium.register(id="RoboSync-v0", entry_point="envs.robosync.single:RoboSyncEnv",
+                       vector_entry_point="envs.robosync.vector:RoboSyncVectorEnv")  # fmt: skip
 if "RoboSyncGains-v0" not in gymnasium.registry:
-    # the reference controller lives in agents/, which imports envs (never the reverse): a lazy entry point
-    gymnasium.register(id="RoboSyncGains-v0", entry_point="agents.gains:RoboSyncGainsEnv")
+    # the reference controller lives in agents/, which imports envs (never the reverse): lazy entry points
+    gymnasium.register(id="RoboSyncGains-v0", entry_point="agents.gains:RoboSyncGainsEnv",
+                       vector_entry_point="agents.gains:RoboSyncGainsVectorEnv")  # fmt: skip
 
 if hasattr(pettingzoo, "register"):  # PettingZoo >= 1.27 has a registry
     if "robosync/RoboSync-v0" not in pettingzoo.parallel_registry:
         pettingzoo.register("parallel", "robosync/RoboSync-v0", entry_point="envs.robosync_v0:parallel_env")
         pettingzoo.register("aec", "robosync/RoboSync-v0", entry_point="envs.robosync_v0:env")
+    if "robosync/RoboSyncGains-v0" not in pettingzoo.parallel_registry:
+        pettingzoo.register("parallel", "robosync/RoboSyncGains-v0", entry_point="agents.gains:parallel_env")

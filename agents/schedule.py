@@ -1,0 +1,260 @@
+"""Gain scheduling of the reference controller, batched: the pure gain schedule and the core that
+runs a whole decision period (controller + observer + plant) in one compiled call for N envs.
+
+The schedule (:func:`gain_schedule`) maps an action ``a`` in ``[-1, 1]`` per gain to
+``default * gain_range ** a`` for ``L`` (observer), ``rho1``, ``rho2`` (feedback) and the scale of
+the robot's own row of ``K_cp`` (coupling); ``a = 0`` is the paper's controller bit for bit. Every
+user of the mapping (the gains envs, ``agents.learned``) calls it.
+
+Per-robot observation (``GAIN_OBS``, the same size whatever ``l``, so one shared policy serves every
+scenario), all from what the controller itself has, never the true state:
+
+| index | quantity | unit |
+|---|---|---|
+| 0-1 | ``y - y_d``: measured tracking error | rad |
+| 2-3 | ``z2^ - dy_d``: estimated velocity error | rad/s |
+| 4-5 | ``eta^``: the observer's estimate of the lumped uncertainty | rad/s^2 |
+| 6-7 | RMS innovation ``y - z1^`` over the last decision period (reveals sensor noise) | rad |
+| 8-9 | coupling-weighted disagreement ``sum_j Kn_ij (y_i - y_j)`` (``Kn``: rows of K_cp normalized) | rad |
+| 10-11 | the same for ``z2^`` | rad/s |
+| 12-15 | the action in force (``L``, ``rho1``, ``rho2``, ``K`` row scale, as log-factors in [-1, 1]) | - |
+| 16 | fraction of the period's steps with a saturated joint | - |
+| 17 | 1 once the controller is on (t >= t_on), else 0 | - |
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from agents.observer import DEFAULT_L
+from agents.reference import DEFAULT_RHO, ControllerBank, controller_step
+from envs.robosync.task import resolve_scenario, split_reset_options
+from envs.robosync.world import (
+    C_DT,
+    C_TON,
+    MEASURED,
+    REWARD,
+    SATURATED,
+    W_SYNC,
+    W_U,
+    World,
+    env_step,
+    episode_over,
+    noise_ready,
+    observe,
+)
+
+GAIN_NAMES = ("L", "rho1", "rho2", "K_scale")
+DEFAULT_GAINS = np.array([DEFAULT_L, DEFAULT_RHO[0], DEFAULT_RHO[1], 1.0])
+"""the paper's gains: ``L = 20``, ``rho = (20, 100)``, the scenario's coupling"""
+GAIN_OBS = 18
+"""size of the per-robot gains-mode observation"""
+
+
+def check_gain_range(gain_range: float) -> float:
+    if not (np.isfinite(gain_range) and gain_range > 1):
+        raise ValueError(f"gain_range must be a finite number > 1, got {gain_range!r}")
+    return float(gain_range)
+
+
+def gain_schedule(action, gain_range: float = 4.0) -> np.ndarray:
+    """Gains ``(..., 4)`` = ``(L, rho1, rho2, K_scale)`` for actions ``(..., 4)`` in ``[-1, 1]``
+    (clipped): ``DEFAULT_GAINS * gain_range ** a``; ``a = 0`` gives exactly the paper's gains.
+
+    >>> gain_schedule([0.0, 0.5, -1.0, 1.0]).tolist()
+    [20.0, 40.0, 25.0, 4.0]
+    """
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape[-1:] != (4,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"gain actions must be finite with a last axis of 4 {GAIN_NAMES}, got shape {a.shape}")
+    return DEFAULT_GAINS * check_gain_range(gain_range) ** np.clip(a, -1.0, 1.0)
+
+
+def check_decision_dt(decision_dt: float, control_dt: float) -> int:
+    """Control steps per decision; ValueError unless ``decision_dt`` is a positive multiple of ``control_dt``."""
+    ratio = decision_dt / control_dt
+    if not (np.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio):
+        raise ValueError(f"decision_dt ({decision_dt}) must be a positive multiple of control_dt ({control_dt})")
+    return int(round(ratio))
+
+
+@numba.njit(cache=True)
+def _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
+             est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
+    """Up to ``left[e]`` control steps of env ``e``: the controller reads the observation as the
+    PettingZoo env hands it (float32), its torque is applied as a float32 action would be."""
+    n = state.shape[1]
+    tau = np.empty((n, 2))
+    y = np.empty((n, 2))
+    r = np.empty((3, 2))
+    while left[e] > 0 and not episode_over(e, flags, cfg) and noise_ready(e, flags, cfg):
+        o = obs[e]
+        for i in range(n):
+            for k in range(2):
+                y[i, k] = o[i, k]
+        for row in range(3):
+            for k in range(2):
+                r[row, k] = o[0, 2 + 2 * row + k]
+        if started[e]:
+            for i in range(n):
+                for k in range(2):
+                    d = y[i, k] - est[e, 0, 2 * i + k]
+                    acc[e, i, 2 + k] += d * d
+        controller_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
+        for i in range(n):
+            for k in range(2):
+                tau[i, k] = np.float32(tau[i, k])
+        env_step(e, tau, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
+        observe(e, state, ref, cyclic, obs, False)
+        total = 0.0
+        for i in range(n):
+            total += state[e, i, REWARD]
+            acc[e, i, 0] += state[e, i, REWARD]
+            acc[e, i, 1] += state[e, i, SATURATED]
+        acc[e, 0, 4] += total
+        acc[e, 0, 5] += 1.0
+        left[e] -= 1
+
+
+@numba.njit(cache=True)
+def _run_serial(left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
+                est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
+    for e in range(state.shape[0]):
+        _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
+                 est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc)  # fmt: skip
+
+
+@numba.njit(cache=True, parallel=True)
+def _run_parallel(left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
+                  est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
+    for e in numba.prange(state.shape[0]):
+        _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
+                 est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _gain_observations(state, ref, flags, cfg, Kn, est, acc, action, gobs):
+    """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS)."""
+    N, n = state.shape[0], state.shape[1]
+    for e in range(N):
+        count = max(acc[e, 0, 5], 1.0)
+        on = flags[e, 0] * cfg[C_DT] >= cfg[C_TON] - 1e-12
+        for i in range(n):
+            g = gobs[e, i]
+            for k in range(2):
+                c = 2 * i + k
+                y = state[e, i, MEASURED + k]
+                g[k] = y - ref[e, 0, k]
+                g[2 + k] = est[e, 1, c] - ref[e, 1, k]
+                g[4 + k] = est[e, 2, c]
+                g[6 + k] = np.sqrt(acc[e, i, 2 + k] / count)
+                dy, dz = 0.0, 0.0
+                for j in range(n):
+                    if Kn[i, j] != 0.0:
+                        dy += Kn[i, j] * (y - state[e, j, MEASURED + k])
+                        dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, 2 * j + k])
+                g[8 + k] = dy
+                g[10 + k] = dz
+            for m in range(4):
+                g[12 + m] = action[e, i, m]
+            g[16] = acc[e, i, 1] / count
+            g[17] = 1.0 if on else 0.0
+
+
+class GainsCore:
+    """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``GAIN_OBS`` observation;
+    jointly one ``(4,)`` action for all robots (``per_robot=True``: ``(l, 4)``) and the robots'
+    observations concatenated. A step is one decision period of ``decision_dt`` seconds."""
+
+    def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
+                 per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, **overrides):  # fmt: skip
+        import gymnasium
+
+        self.scenario = resolve_scenario(scenario, overrides)
+        self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
+        self.decision_dt = float(decision_dt)
+        self.gain_range = check_gain_range(gain_range)
+        self.per_robot = bool(per_robot)
+        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u)
+        self.bank = ControllerBank(self.scenario, n_envs)
+        self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
+        self.K0 = self.scenario.coupling_array
+        self.action = np.zeros((N, l, 4))
+        self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
+        self.acc = np.zeros((N, l, 6))  # reward, saturated steps, innovation^2 (2), [robot 0:] step total, steps
+        self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
+        box = gymnasium.spaces.Box
+        self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
+        self.robot_observation_space = box(-np.inf, np.inf, (GAIN_OBS,), np.float32)
+        self.joint_action_space = box(-1.0, 1.0, (l, 4) if self.per_robot else (4,), np.float32)
+        self.joint_observation_space = box(-np.inf, np.inf, (l * GAIN_OBS,), np.float32)
+        self.action_what = f"{'per robot ' if self.per_robot else ''}log-factors in [-1, 1] of {GAIN_NAMES}"
+
+    def reset(self, e: int, rng: np.random.Generator, options: dict | None = None) -> None:
+        q0, dq0 = split_reset_options(options)
+        self.world.reset_env(e, rng, q0=q0, dq0=dq0)
+        self.bank.reset([e])
+        self.action[e] = 0.0
+        self._apply([e], np.zeros((1, self.n_robots, 4)))
+        self.acc[e] = 0.0
+        self._observe()
+
+    def joint_to_robot(self, actions: np.ndarray) -> np.ndarray:
+        if self.per_robot:
+            return actions
+        return np.repeat(actions[:, None, :], self.n_robots, axis=1)
+
+    def _apply(self, envs, actions: np.ndarray) -> None:
+        g = gain_schedule(actions, self.gain_range)
+        self.gains[envs] = g
+        self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=self.K0 * g[..., 3:4], envs=envs)
+
+    def step(self, actions: np.ndarray, active: np.ndarray) -> None:
+        """One decision period for the ``active`` envs; ``actions`` (N, l, 4) already checked."""
+        active = active & ~self.world.done
+        idx = np.flatnonzero(active)
+        if len(idx):
+            self.action[idx] = np.clip(actions[idx], -1.0, 1.0)
+            self._apply(idx, actions[idx])
+        self.acc[idx] = 0.0
+        left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
+        w, b = self.world, self.bank
+        kernel = _run_parallel if self.n_envs >= 16 else _run_serial
+        while True:
+            kernel(left, w.state, w.ref, w.flags, w.obs, w.tables, w.seg_steps, w.pert, w.levels, w.traj, w.noise,
+                   w.Kn, w.cyclic, w.cfg, *b.arrays(), self.acc)  # fmt: skip
+            waiting = (left > 0) & ~w.done
+            if not waiting.any():
+                break
+            w.refill_where_needed(waiting)
+        self._observe()
+
+    def _observe(self) -> None:
+        w = self.world
+        _gain_observations(w.state, w.ref, w.flags, w.cfg, w.Kn, self.bank.est, self.acc, self.action, self.gobs)
+
+    def robot_observations(self) -> np.ndarray:
+        return self.gobs.copy()
+
+    def joint_observations(self) -> np.ndarray:
+        return self.gobs.reshape(self.n_envs, -1).copy()
+
+    def robot_rewards(self) -> np.ndarray:
+        return self.acc[:, :, 0].copy()
+
+    def joint_rewards(self) -> np.ndarray:
+        """Per env: the sum over the period's steps of the sum over robots (the order a loop over
+        the PettingZoo env adds them in)."""
+        return self.acc[:, 0, 4].copy()
+
+    def terminated(self) -> np.ndarray:
+        return self.world.diverged
+
+    def truncated(self) -> np.ndarray:
+        return self.world.truncated & ~self.world.diverged
+
+    def info_values(self) -> dict:
+        w = self.world
+        return {"t": w.t, "tracking_error": w.tracking_error.copy(), "sync_error": w.sync_error.copy(),
+                "gains": self.gains.copy(), "diverged": w.diverged}  # fmt: skip
