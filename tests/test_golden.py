@@ -31,6 +31,7 @@ import pytest
 from baselines.evaluate import episode_metrics
 from baselines.policies import BUILTIN, load_policy
 from baselines.rollout import rollout
+from baselines.scoring import SCORING_VERSION
 from envs import robosync_v0
 from envs.robosync.scenario import ParameterChange, Perturbation, RandomPerturbations
 from envs.robosync.suites import ENV_VERSION, SUITES
@@ -136,17 +137,9 @@ def generate() -> dict:
         }
     for policy, scenario, seed in METRIC_CASES:
         golden["metrics"].append({"policy": policy, "scenario": scenario, "seed": seed, "duration": METRIC_DURATION,
-                                  "versions": {**versions(policy), "scoring": scoring_version()},
+                                  "versions": {**versions(policy), "scoring": SCORING_VERSION},
                                   "metrics": metric_case(policy, scenario, seed)})  # fmt: skip
     return golden
-
-
-def scoring_version() -> int | None:
-    try:
-        from baselines.scoring import SCORING_VERSION
-    except ImportError:  # the scoring room is not there yet
-        return None
-    return SCORING_VERSION
 
 
 def load_golden() -> dict:
@@ -202,7 +195,7 @@ def test_behaviour_matches_the_golden_rollouts(golden, policy):
 @pytest.mark.parametrize("index", range(len(METRIC_CASES)))
 def test_episode_metrics_match_the_golden_ones(golden, index):
     case = golden["metrics"][index]
-    want = {**versions(case["policy"]), "scoring": scoring_version()}
+    want = {**versions(case["policy"]), "scoring": SCORING_VERSION}
     if case["versions"] != want:
         pytest.fail(f"golden metrics made under versions {case['versions']}, the code is at {want}; `{REGENERATE}`")
     now = metric_case(case["policy"], case["scenario"], case["seed"])
