@@ -31,11 +31,7 @@ from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, ControllerBank, controller_step
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.world import (
-    C_DT,
-    C_TON,
-    MEASURED,
     REWARD,
-    SATURATED,
     W_SYNC,
     W_U,
     World,
@@ -80,6 +76,43 @@ def check_decision_dt(decision_dt: float, control_dt: float) -> int:
 
 
 @numba.njit(cache=True)
+def scheduled_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc, tau):
+    """One control period of env ``e``'s controllers from the measurement ``y`` and reference rows
+    ``r`` as an agent reads them (float32 observations): the innovation ``y - z1^`` and saturation
+    statistics of the decision period into ``acc``, then :func:`controller_step` into ``tau``,
+    rounded to float32 as an action is. The gains envs and ``agents.learned`` both step with it."""
+    n = y.shape[0]
+    if started[e]:
+        for i in range(n):
+            for k in range(2):
+                d = y[i, k] - est[e, 0, 2 * i + k]
+                acc[e, i, 2 + k] += d * d
+    on = steps[e] * ccfg[1] >= ccfg[2] - 1e-12
+    controller_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
+    limit = ccfg[0]
+    for i in range(n):
+        sat = False
+        for k in range(2):
+            tau[i, k] = np.float32(tau[i, k])
+            if on and (tau[i, k] > limit or tau[i, k] < -limit):
+                sat = True
+        if sat:
+            acc[e, i, 1] += 1.0
+    acc[e, 0, 5] += 1.0
+
+
+@numba.njit(cache=True)
+def read_obs(o, y, r):
+    """Measured positions ``y`` (l, 2) and reference rows ``r`` (3, 2) from per-agent observations ``o``."""
+    for i in range(y.shape[0]):
+        for k in range(2):
+            y[i, k] = o[i, k]
+    for row in range(3):
+        for k in range(2):
+            r[row, k] = o[0, 2 + 2 * row + k]
+
+
+@numba.njit(cache=True)
 def _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
              est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
     """Up to ``left[e]`` control steps of env ``e``: the controller reads the observation as the
@@ -89,31 +122,15 @@ def _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, t
     y = np.empty((n, 2))
     r = np.empty((3, 2))
     while left[e] > 0 and not episode_over(e, flags, cfg) and noise_ready(e, flags, cfg):
-        o = obs[e]
-        for i in range(n):
-            for k in range(2):
-                y[i, k] = o[i, k]
-        for row in range(3):
-            for k in range(2):
-                r[row, k] = o[0, 2 + 2 * row + k]
-        if started[e]:
-            for i in range(n):
-                for k in range(2):
-                    d = y[i, k] - est[e, 0, 2 * i + k]
-                    acc[e, i, 2 + k] += d * d
-        controller_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
-        for i in range(n):
-            for k in range(2):
-                tau[i, k] = np.float32(tau[i, k])
+        read_obs(obs[e], y, r)
+        scheduled_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc, tau)
         env_step(e, tau, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
         observe(e, state, ref, cyclic, obs, False)
         total = 0.0
         for i in range(n):
             total += state[e, i, REWARD]
             acc[e, i, 0] += state[e, i, REWARD]
-            acc[e, i, 1] += state[e, i, SATURATED]
         acc[e, 0, 4] += total
-        acc[e, 0, 5] += 1.0
         left[e] -= 1
 
 
@@ -134,25 +151,26 @@ def _run_parallel(left, state, ref, flags, obs, tables, seg_steps, pert, levels,
 
 
 @numba.njit(cache=True)
-def _gain_observations(state, ref, flags, cfg, Kn, est, acc, action, gobs):
-    """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS)."""
-    N, n = state.shape[0], state.shape[1]
+def gain_observations(obs, Kn, est, acc, action, steps, ccfg, gobs):
+    """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS), from
+    the agents' observations ``obs`` (N, l, width), the controllers' estimates and statistics."""
+    N, n = obs.shape[0], obs.shape[1]
     for e in range(N):
         count = max(acc[e, 0, 5], 1.0)
-        on = flags[e, 0] * cfg[C_DT] >= cfg[C_TON] - 1e-12
+        on = steps[e] * ccfg[1] >= ccfg[2] - 1e-12
         for i in range(n):
             g = gobs[e, i]
             for k in range(2):
                 c = 2 * i + k
-                y = state[e, i, MEASURED + k]
-                g[k] = y - ref[e, 0, k]
-                g[2 + k] = est[e, 1, c] - ref[e, 1, k]
+                y = np.float64(obs[e, i, k])
+                g[k] = y - obs[e, 0, 2 + k]
+                g[2 + k] = est[e, 1, c] - obs[e, 0, 4 + k]
                 g[4 + k] = est[e, 2, c]
                 g[6 + k] = np.sqrt(acc[e, i, 2 + k] / count)
                 dy, dz = 0.0, 0.0
                 for j in range(n):
                     if Kn[i, j] != 0.0:
-                        dy += Kn[i, j] * (y - state[e, j, MEASURED + k])
+                        dy += Kn[i, j] * (y - obs[e, j, k])
                         dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, 2 * j + k])
                 g[8 + k] = dy
                 g[10 + k] = dz
@@ -231,8 +249,8 @@ class GainsCore:
         self._observe()
 
     def _observe(self) -> None:
-        w = self.world
-        _gain_observations(w.state, w.ref, w.flags, w.cfg, w.Kn, self.bank.est, self.acc, self.action, self.gobs)
+        b = self.bank
+        gain_observations(self.world.obs, self.world.Kn, b.est, self.acc, self.action, b.steps, b.ccfg, self.gobs)
 
     def robot_observations(self) -> np.ndarray:
         return self.gobs.copy()
