@@ -14,7 +14,7 @@ scenario), all from what the controller itself has, never the true state:
 | 0-1 | ``y - y_d``: measured tracking error | rad |
 | 2-3 | ``z2^ - dy_d``: estimated velocity error | rad/s |
 | 4-5 | ``eta^``: the observer's estimate of the lumped uncertainty | rad/s^2 |
-| 6-7 | RMS innovation ``y - z1^`` over the last decision period (reveals sensor noise) | rad |
+| 6-7 | RMS innovation ``y_k - (z1^ + dt z2^)_{k-1}`` over the last decision period (reveals sensor noise) | rad |
 | 8-9 | coupling-weighted disagreement ``sum_j Kn_ij (y_i - y_j)`` (``Kn``: rows of K_cp normalized) | rad |
 | 10-11 | the same for ``z2^`` | rad/s |
 | 12-15 | the action in force (``L``, ``rho1``, ``rho2``, ``K`` row scale, as log-factors in [-1, 1]) | - |
@@ -85,7 +85,8 @@ def scheduled_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nom
     if started[e]:
         for i in range(n):
             for k in range(2):
-                d = y[i, k] - est[e, 0, 2 * i + k]
+                c = 2 * i + k
+                d = y[i, k] - (est[e, 0, c] + ccfg[1] * est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
                 acc[e, i, 2 + k] += d * d
     on = steps[e] * ccfg[1] >= ccfg[2] - 1e-12
     controller_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)

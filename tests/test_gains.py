@@ -1,12 +1,16 @@
-"""RoboSyncGains-v0: the zero action is exactly the paper's controller; actions reach the gains."""
+"""Gains mode: the zero action is exactly the paper's controller; actions reach the gains (globally or
+per robot); the per-robot observation is the controller's own and the same size whatever l."""
 
 import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
 
+from agents import gains
 from agents.gains import RoboSyncGainsEnv
 from agents.reference import ReferenceController
+from agents.schedule import DEFAULT_GAINS, GAIN_OBS, gain_schedule
 from envs import robosync_v0
 
 
@@ -22,30 +26,82 @@ def test_zero_action_is_the_reference_controller():
     obs, _ = twin.reset(seed=4)
     while twin.agents:
         obs, *_ = twin.step(ctl.act(obs))
-    np.testing.assert_array_equal(env.env.state(), twin.state())
+    np.testing.assert_array_equal(env.core.world.x[0], twin.state())
     assert info["t"] == pytest.approx(5.5)
+
+
+def test_gain_schedule_is_exact_at_zero_and_log_symmetric():
+    assert gain_schedule(np.zeros(4)).tolist() == DEFAULT_GAINS.tolist()
+    up, down = gain_schedule(np.full(4, 0.5), 9.0), gain_schedule(np.full(4, -0.5), 9.0)
+    np.testing.assert_allclose(up * down, DEFAULT_GAINS**2)
+    np.testing.assert_allclose(gain_schedule(np.full((2, 3, 4), 7.0)), np.broadcast_to(DEFAULT_GAINS * 4, (2, 3, 4)))
+    with pytest.raises(ValueError, match="last axis of 4"):
+        gain_schedule(np.zeros(3))
+    with pytest.raises(ValueError, match="gain_range"):
+        gain_schedule(np.zeros(4), 1.0)
 
 
 def test_actions_set_the_gains_and_change_the_motion():
     env = RoboSyncGainsEnv("nominal", duration=1.0, gain_range=4.0)
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([1, -1, 0.5, -1], np.float32))
-    g = info["gains"]
-    assert g["L"] == pytest.approx(80.0) and g["rho1"] == pytest.approx(5.0)
-    assert g["rho2"] == pytest.approx(200.0) and g["K_scale"] == pytest.approx(0.25)
-    assert env.controller.observer.L == pytest.approx(80.0)
-    assert env.controller.K[0, 1] == pytest.approx(2.5)
+    np.testing.assert_allclose(info["gains"], np.broadcast_to([80.0, 5.0, 200.0, 0.25], (4, 4)))
+    bank = env.core.bank
+    assert bank.L[0].tolist() == [80.0] * 4 and bank.K[0, 0, 1] == pytest.approx(2.5)
     other = RoboSyncGainsEnv("nominal", duration=1.0)
     other.reset(seed=0)
     other.step(np.zeros(4, np.float32))
-    assert not np.array_equal(env.env.state(), other.env.state())
+    assert not np.array_equal(env.core.world.x, other.core.world.x)
 
 
-def test_checkers_and_registry():
-    check_env(gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=0.3).unwrapped)
+def test_per_robot_actions_reach_only_their_robot():
+    env = gains.parallel_env("nominal", duration=0.5)
+    obs, _ = env.reset(seed=0)
+    actions = {a: np.zeros(4, np.float32) for a in env.agents}
+    actions["robot_2"] = np.array([1, 0, 0, 1], np.float32)
+    obs, rewards, *_, infos = env.step(actions)
+    bank = env.core.bank
+    assert bank.L[0].tolist() == [20.0, 20.0, 80.0, 20.0]
+    K0 = env.scenario.coupling_array
+    np.testing.assert_array_equal(bank.K[0, 2], 4.0 * K0[2])
+    np.testing.assert_array_equal(np.delete(bank.K[0], 2, axis=0), np.delete(K0, 2, axis=0))
+    assert obs["robot_2"][12:16].tolist() == [1, 0, 0, 1] and obs["robot_0"][12:16].tolist() == [0, 0, 0, 0]
+    assert infos["robot_2"]["gains"].tolist() == [80.0, 20.0, 100.0, 4.0]
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "ring16"])
+def test_per_robot_observation_is_the_same_size_whatever_l(scenario):
+    env = gains.parallel_env(scenario, duration=0.2)
+    obs, _ = env.reset(seed=0)
+    assert len(obs) == env.scenario.n_robots
+    assert {o.shape for o in obs.values()} == {(GAIN_OBS,)}
+
+
+def test_innovation_reveals_sensor_noise():
+    rms = {}
+    for scenario in ("heterogeneous", "noisy"):
+        env = gains.parallel_env(scenario, duration=0.5)
+        env.reset(seed=3)
+        for _ in range(4):
+            obs, *_ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
+        rms[scenario] = np.mean([o[6:8] for o in obs.values()])
+    assert rms["noisy"] > 5 * rms["heterogeneous"]
+
+
+def test_checkers_and_registries(only_expected_warnings):
+    with only_expected_warnings():
+        check_env(gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=0.3).unwrapped)
+        parallel_api_test(gains.parallel_env("nominal", duration=0.3), num_cycles=10)
     env = gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=0.1)
     obs, _ = env.reset(seed=1)
-    assert obs.shape == (14,) and env.action_space.shape == (4,)
+    assert obs.shape == (4 * GAIN_OBS,) and env.action_space.shape == (4,)
+    per_robot = gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=0.1, per_robot=True)
+    assert per_robot.action_space.shape == (4, 4)
+    import pettingzoo
+
+    if hasattr(pettingzoo, "make"):
+        pz = pettingzoo.make("parallel", "robosync/RoboSyncGains-v0", scenario="nominal", duration=0.1)
+        assert pz.possible_agents == ["robot_0", "robot_1", "robot_2", "robot_3"]
 
 
 def test_bad_input():
