@@ -152,7 +152,7 @@ def test_robot_vec_env_slots_terminal_observations_and_seeding():
     single = robosync_v0.parallel_env("nominal", duration=0.003)
     ref, _ = single.reset(seed=5)
     np.testing.assert_array_equal(obs[4:8], np.stack([ref[a] for a in single.agents]))
-    for k in range(3):
+    for _ in range(3):
         obs, rewards, dones, infos = venv.step(np.zeros((12, 2), np.float32))
     assert dones.all() and all(info["TimeLimit.truncated"] for info in infos)
     assert all("terminal_observation" in info for info in infos)
