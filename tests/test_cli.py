@@ -121,3 +121,11 @@ def test_evaluate_takes_n_robots(capsys):
     assert record["overrides"] == {"duration": 2.0, "n_robots": 8} and record["e_sync"] < 0.01
     assert main(["evaluate", "--policy", "reference", "--scenario", "nominal", "--n-robots", "0"]) == 2
     assert "n_robots must be an integer >= 1, got 0" in _one_line_error(capsys, "evaluate")
+
+
+def test_any_os_error_is_one_line(capsys):
+    """The CLI's fallback for jobs that do not check their paths first (here the leaderboard's)."""
+    assert main(["leaderboard", "--out", "/proc/forbidden", "--policies", "zero", "--scenarios", "nominal",
+                 "--seeds", "dev"]) == 2  # fmt: skip
+    line = _one_line_error(capsys, "leaderboard")
+    assert "/proc/forbidden: No such file or directory; expected a path you can read or write" in line
