@@ -202,7 +202,7 @@ class GainsParallelEnv(ParallelEnv):
 
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        arr = stack_actions(actions, self.agents, (4,))
+        arr = stack_actions(actions, self.agents, (4,), what="log-factors in [-1, 1] of L, rho1, rho2, K_scale")
         core = self.core
         core.step(arr[None], self._one)
         agents = self.agents

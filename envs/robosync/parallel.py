@@ -11,16 +11,20 @@ from pettingzoo import ParallelEnv
 from envs.robosync.layout import agent_names, read_observations  # noqa: F401 - re-exported
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
 from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
+from envs.robosync.world import DIVERGED, STEP
 
 
-def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> np.ndarray:
+def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agent_set=None,
+                  check_finite: bool = True, what: str = "joint torques [N m]") -> np.ndarray:  # fmt: skip
     """Validate a dict of per-agent actions and stack it into ``(len(agents), *shape)`` float64.
 
     Raises ValueError naming the agent and the expected shape for a missing or unknown agent, a
-    wrong shape or a non-finite value; nothing is applied when it raises."""
+    wrong shape or a non-finite value; nothing is applied when it raises. ``agent_set``: the set of
+    ``agents``, if the caller keeps one; ``check_finite=False`` leaves the NaN/inf check to a caller
+    that does it where it is cheaper (then :func:`explain_actions` names the culprit)."""
     if not isinstance(actions, dict):
         raise ValueError(f"actions must be a dict {{agent: array of shape {shape}}}, got {type(actions).__name__}")
-    if actions.keys() != set(agents):
+    if actions.keys() != (set(agents) if agent_set is None else agent_set):
         missing = [a for a in agents if a not in actions]
         unknown = [a for a in actions if a not in agents]
         raise ValueError(
@@ -31,18 +35,26 @@ def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...]) -> n
         arr = np.array([actions[a] for a in agents], dtype=np.float64)
     except (TypeError, ValueError):
         arr = None
-    if arr is None or arr.shape != (len(agents), *shape) or not np.isfinite(arr).all():
-        for a in agents:
-            v = np.asarray(actions[a])
-            if v.shape != shape:
-                raise ValueError(f"action of {a} must have shape {shape} (joint torques [N m]), got shape {v.shape}")
-            try:
-                finite = bool(np.all(np.isfinite(v.astype(np.float64))))
-            except (TypeError, ValueError):
-                raise ValueError(f"action of {a} must be numbers [N m], shape {shape}, got {v.tolist()}") from None
-            if not finite:
-                raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
+    if arr is None or arr.shape != (len(agents), *shape) or (check_finite and not np.isfinite(arr).all()):
+        explain_actions(actions, agents, shape, what)
     return arr
+
+
+def explain_actions(
+    actions: dict, agents: list[str], shape: tuple[int, ...], what: str = "joint torques [N m]"
+) -> None:
+    """Raise the ValueError that names the first agent whose action has the wrong shape, is not
+    numbers or is not finite."""
+    for a in agents:
+        v = np.asarray(actions[a])
+        if v.shape != shape:
+            raise ValueError(f"action of {a} must have shape {shape} ({what}), got shape {v.shape}")
+        try:
+            finite = bool(np.all(np.isfinite(v.astype(np.float64))))
+        except (TypeError, ValueError):
+            raise ValueError(f"action of {a} must be numbers ({what}), shape {shape}, got {v.tolist()}") from None
+        if not finite:
+            raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
 
 
 class RoboSyncParallelEnv(ParallelEnv):
@@ -138,6 +150,8 @@ class RoboSyncParallelEnv(ParallelEnv):
         self._action_space = gymnasium.spaces.Box(-lim, lim, (2,), np.float32)
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
+        self._agent_set = set(self.possible_agents)
+        self._n_steps = self.scenario.n_steps
 
     def observation_space(self, agent):  # the same object on every call, as PettingZoo requires
         self._check_agent(agent)
@@ -160,19 +174,21 @@ class RoboSyncParallelEnv(ParallelEnv):
         return dict(zip(self.agents, obs)), dict(zip(self.agents, self.task.infos(track, sync)))
 
     def step(self, actions):
-        if not self.agents:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        torque = stack_actions(actions, self.agents, (2,))
-        task = self.task
-        task.step(torque)
-        obs_arr, track, sync, rew = task.compute()
         agents = self.agents
-        diverged, truncated = task.sim.diverged, task.sim.truncated
+        if not agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        torque = stack_actions(actions, agents, (2,), self._agent_set, check_finite=False)
+        task = self.task
+        if not task.step(torque):
+            explain_actions(actions, agents, (2,))
+        obs_arr, rew, info_list = task.outputs()
+        flags = task.world.flags[0]
+        diverged, truncated = bool(flags[DIVERGED]), int(flags[STEP]) >= self._n_steps
         obs = dict(zip(agents, obs_arr))
-        rewards = dict(zip(agents, rew.tolist()))
+        rewards = dict(zip(agents, rew))
         terminations = dict.fromkeys(agents, diverged)
         truncations = dict.fromkeys(agents, truncated and not diverged)
-        infos = dict(zip(agents, task.infos(track, sync)))
+        infos = dict(zip(agents, info_list))
         if diverged or truncated:
             self.agents = []
         if self.render_mode == "human" and task.sim.step_count % self._human_every == 0:

@@ -19,7 +19,9 @@ class RoboSyncEnv(gymnasium.Env):
     ## Action Space
 
     ``Box(-torque_limit, torque_limit, (2 l,), float32)``: ``[tau_1 of robot 0, tau_2 of robot 0,
-    tau_1 of robot 1, ...]`` [N m]; larger commands saturate.
+    tau_1 of robot 1, ...]`` [N m]; larger commands saturate. With ``normalize_actions=True`` the
+    box is ``[-1, 1]`` and an action is a fraction of ``torque_limit`` (what stable-baselines3's
+    Gaussian policies expect); the PettingZoo env and the leaderboard's policies stay in N m.
 
     ## Observation Space
 
@@ -51,7 +53,9 @@ class RoboSyncEnv(gymnasium.Env):
     ## Arguments
 
     ``gymnasium.make("envs:RoboSync-v0", scenario="paper", render_mode=None,
-    observe="position", w_sync=1.0, w_u=0.01, **overrides)``.
+    observe="position", w_sync=1.0, w_u=0.01, normalize_actions=False, **overrides)``;
+    ``gymnasium.make_vec("envs:RoboSync-v0", num_envs=N, ...)`` is the batched form
+    (``envs.robosync.vector``).
 
     >>> import gymnasium
     >>> env = gymnasium.make("envs:RoboSync-v0", scenario="nominal", duration=0.01)
@@ -66,13 +70,16 @@ class RoboSyncEnv(gymnasium.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": RENDER_FPS}
 
-    def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
+    def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U,
+                 normalize_actions: bool = False, **overrides):  # fmt: skip
         self._renderer = Renderer(render_mode)
         self.scenario = resolve_scenario(scenario, overrides)
         self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
         n = self.scenario.n_robots
-        lim = np.float32(self.scenario.torque_limit)
+        self.normalize_actions = bool(normalize_actions)
+        self._scale = self.scenario.torque_limit
+        lim = np.float32(1.0 if self.normalize_actions else self.scenario.torque_limit)
         self.action_space = gymnasium.spaces.Box(-lim, lim, (2 * n,), np.float32)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.joint_obs_size,), np.float32)
 
@@ -85,13 +92,12 @@ class RoboSyncEnv(gymnasium.Env):
     def step(self, action):
         n = self.scenario.n_robots
         arr = np.asarray(action, dtype=np.float64)
-        if arr.shape != (2 * n,) or not np.isfinite(arr).all():
-            raise ValueError(
-                f"action must be a finite array of shape ({2 * n},) (two joint torques per robot, N m), "
-                f"got shape {arr.shape}" + ("" if arr.shape != (2 * n,) else f" with non-finite values {arr.tolist()}")
-            )
+        what = f"two joint torques per robot, {'in [-1, 1] x torque_limit' if self.normalize_actions else 'N m'}"
+        if arr.shape != (2 * n,):
+            raise ValueError(f"action must be a finite array of shape ({2 * n},) ({what}), got shape {arr.shape}")
         task = self.task
-        task.step(arr.reshape(n, 2))
+        if not task.step(arr.reshape(n, 2) * self._scale if self.normalize_actions else arr.reshape(n, 2)):
+            raise ValueError(f"action must be finite, shape ({2 * n},) ({what}), got non-finite values {arr.tolist()}")
         _, track, sync, rewards = task.compute()
         reward = float(rewards.sum())
         sim = task.sim

@@ -14,7 +14,19 @@ import numpy as np
 from envs.robosync.layout import OBSERVE_MODES  # noqa: F401 - re-exported
 from envs.robosync.scenario import Scenario
 from envs.robosync.simulator import Simulator
-from envs.robosync.world import REWARD, REWARD_ON, SYNC, TRACK, W_SYNC, W_U, World  # noqa: F401 - re-exported
+from envs.robosync.world import (  # noqa: F401 - W_SYNC, W_U re-exported
+    APPLIED,
+    DIVERGED,
+    REWARD,
+    REWARD_ON,
+    SATURATED,
+    STEP,
+    SYNC,
+    TRACK,
+    W_SYNC,
+    W_U,
+    World,
+)
 
 RESET_OPTIONS = ("q0", "dq0")
 
@@ -55,8 +67,9 @@ class SyncTask:
         q0, dq0 = split_reset_options(options)
         self.sim.reset(rng, q0=q0, dq0=dq0)
 
-    def step(self, torque: np.ndarray) -> None:
-        self.world.step(torque.reshape(1, self.n, 2))
+    def step(self, torque: np.ndarray) -> bool:
+        """One control period under ``torque`` (l, 2) float64; False (nothing applied) if it is not finite."""
+        return self.world.step_one(torque)
 
     @property
     def reward_on(self) -> bool:
@@ -73,12 +86,22 @@ class SyncTask:
         """``(2 l + 6,)`` float32: every robot's measured q, then y_d, dy_d, ddy_d (then true dq)."""
         return self.world.joint_observation()[0]
 
-    def infos(self, track: np.ndarray, sync: np.ndarray) -> list[dict]:
-        sim = self.sim
-        t, on, div = sim.t, self.reward_on, sim.diverged
-        applied = sim.applied.copy()
-        return [
-            {"t": t, "tracking_error": e, "sync_error": s, "applied_torque": u, "saturated": sat,
+    def infos(self, track=None, sync=None) -> list[dict]:
+        """Per-robot info dicts (``t``, ``tracking_error``, ``sync_error``, ``applied_torque``,
+        ``saturated``, ``controller_on``, ``diverged``) after the last step (or reset)."""
+        return self.outputs()[2]
+
+    def outputs(self) -> tuple[np.ndarray, list, list[dict]]:
+        """What a step hands the agents, with the fewest array calls: observations ``(l, obs_size)``
+        (a copy), rewards (a list over robots) and the info dicts."""
+        w = self.world
+        s = w.state[0]
+        track, sync, reward, saturated = s[:, TRACK : SATURATED + 1].T.tolist()
+        f = w.flags[0].tolist()
+        t, on, div = f[STEP] * self.scenario.control_dt, f[REWARD_ON] != 0, f[DIVERGED] != 0
+        infos = [
+            {"t": t, "tracking_error": e, "sync_error": y, "applied_torque": u, "saturated": sat != 0.0,
              "controller_on": on, "diverged": div}
-            for e, s, u, sat in zip(track.tolist(), sync.tolist(), applied, sim.saturated.tolist())
+            for e, y, u, sat in zip(track, sync, list(s[:, APPLIED : APPLIED + 2].copy()), saturated)
         ]  # fmt: skip
+        return w.obs[0].copy(), reward, infos

@@ -271,6 +271,20 @@ def _step_parallel(active, command, state, ref, flags, obs, tables, seg_steps, p
             observe(e, state, ref, cyclic, obs, full)
 
 
+@numba.njit(cache=True)
+def _step_one(command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg):
+    """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
+    its episode is not over) and True."""
+    for i in range(command.shape[0]):
+        for k in range(2):
+            if not np.isfinite(command[i, k]):
+                return False
+    if not episode_over(0, flags, cfg):
+        env_step(0, command, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
+        observe(0, state, ref, cyclic, obs, cfg[C_FULL] != 0.0)
+    return True
+
+
 PARALLEL_FROM = 16
 """batches of at least this many environments run on every core (below, threads cost more than they give)"""
 
@@ -429,6 +443,14 @@ class World:
         kernel = _step_parallel if self.n_envs >= PARALLEL_FROM else _step_serial
         kernel(active, command, self.state, self.ref, self.flags, self.obs, self.tables, self.seg_steps, self.pert,
                self.levels, self.traj, self.noise, self.Kn, self.cyclic, self.cfg)  # fmt: skip
+
+    def step_one(self, command: np.ndarray) -> bool:
+        """The one-env world's step under ``command`` (l, 2) float64: False, with nothing applied, if
+        a command is not finite (the caller names it), else True."""
+        if self.scenario.sensor_noise:
+            self.refill_where_needed()
+        return _step_one(command, self.state, self.ref, self.flags, self.obs, self.tables, self.seg_steps, self.pert,
+                         self.levels, self.traj, self.noise, self.Kn, self.cyclic, self.cfg)  # fmt: skip
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
         """Env ``e``'s perturbation torques (l, 2) at time ``t`` [N m]."""
