@@ -74,13 +74,12 @@ class Panel:
     """One matplotlib figure redrawn per frame: the env's drawing of the arms, and the errors."""
 
     def __init__(self, env, start: float, stop: float, size: int, title: str):
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
         dpi = 100
-        self.fig = plt.figure(figsize=(2 * size / dpi, size / dpi), dpi=dpi)
+        self.fig = Figure(figsize=(2 * size / dpi, size / dpi), dpi=dpi)  # off pyplot: no window, no global state
+        FigureCanvasAgg(self.fig)
         self.ax_arms = self.fig.add_axes((0.0, 0.0, 0.5, 1.0))
         self.ax_arms.set_axis_off()
         self.image = None
@@ -104,7 +103,6 @@ class Panel:
         ax.tick_params(labelsize=6)
         ax.set_title(title, fontsize=8)
         ax.legend(loc="upper right", fontsize=5.5, frameon=False, ncol=2)
-        self.plt = plt
 
     def draw(self, arms: np.ndarray, t: float, on: bool, history: tuple) -> np.ndarray:
         """The frame ``(size, 2 size, 3)`` uint8 for the arms image ``arms`` at time ``t``. The axes,
@@ -125,9 +123,6 @@ class Panel:
         for artist in (self.image, self.status, self.track, self.sync):
             artist.axes.draw_artist(artist)
         return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
-
-    def close(self) -> None:
-        self.plt.close(self.fig)
 
 
 def _note(history: tuple[list, list, list], infos: dict) -> None:
@@ -219,7 +214,6 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
         with tqdm(total=n_steps, desc=f"render {out.name}", unit="step", disable=None if progress else True) as bar:
             frames = record(env, factory(env), seed, times, panel, progress=bar.update)
     finally:
-        panel.close()
         env.close()
     if fmt == ".gif":
         write_atomic(out, encode_gif(frames, fps))
