@@ -117,3 +117,15 @@ def test_docs_links_resolve():
         for target in re.findall(r"\]\(([^)#]+)\)", page.read_text()):
             if "://" not in target:
                 assert (page.parent / target).exists(), f"{page.name} links to {target}, which does not exist"
+
+
+def test_quick_start_lines_share_one_venv_and_install_the_cpu_torch_first():
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("```bash\n", 1)[1].split("```", 1)[0]
+    commands = [line for line in block.splitlines() if line and not line.startswith("#")]
+    assert sum("-m venv" in c for c in commands) == 1 and "-m venv" in commands[0]  # made once, first
+    for extra in ("'.[test]'", "'.[rl]'"):
+        line = next(c for c in commands if extra in c)
+        assert line.index("torch==") < line.index(extra), line
+    assert "robosync reference" in block and "docs/paper.gif" in readme
+    assert (ROOT / "docs" / "paper.gif").stat().st_size < 3_000_000
