@@ -20,7 +20,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 
 
 def _why_not(path: Path, exc: OSError) -> str:
-    if isinstance(exc, NotADirectoryError):
+    if isinstance(exc, (NotADirectoryError, FileExistsError)):
         blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
         if blocker is not None:
             return f"{blocker} is a file, not a folder"

@@ -49,12 +49,23 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 def check_output(out: Path) -> str:
     """The format of ``out`` (its suffix); ValueError if it is none of ``FORMATS``, if its folder
-    does not exist, or if MP4 is asked for without ffmpeg."""
+    does not exist or cannot be written, or if MP4 is asked for without ffmpeg."""
     suffix = out.suffix.lower()
     if suffix not in FORMATS:
         raise ValueError(f"--out {out}: unknown movie format {out.suffix!r}; expected a file ending in .gif or .mp4")
     if not out.parent.is_dir():
-        raise ValueError(f"--out {out}: the folder {out.parent} does not exist; expected a file in an existing folder")
+        why = "is a file" if out.parent.exists() else "does not exist"
+        raise ValueError(f"--out {out}: {out.parent} {why}; expected a file in an existing folder")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; expected a file name ending in .gif or .mp4")
+    probe = out.with_name(out.name + ".tmp")  # the temporary file the movie is written to, tried before the run
+    try:
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(
+            f"--out {out}: cannot write there ({exc.strerror or exc}); expected a writable folder"
+        ) from None
     if suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise ValueError(f"--out {out}: writing .mp4 needs ffmpeg on the PATH, which is missing; write a .gif instead")
     return suffix

@@ -52,7 +52,7 @@ def test_render_window_and_speed_set_the_frame_count(tmp_path, capsys):
     ("argv", "message"),
     [
         (["--out", "{tmp}/arms.avi"], "unknown movie format '.avi'; expected a file ending in .gif or .mp4"),
-        (["--out", "{tmp}/missing/arms.gif"], "does not exist; expected a file in an existing folder"),
+        (["--out", "{tmp}/missing/arms.gif"], "missing does not exist; expected a file in an existing folder"),
         (["--start", "3", "--stop", "2", "--out", "{tmp}/a.gif"], "0 <= start < stop <= 20 s, got 3, 2"),
         (["--stop", "25", "--out", "{tmp}/a.gif"], "0 <= start < stop <= 20 s"),
         (["--fps", "0", "--out", "{tmp}/a.gif"], "--fps must be a finite number > 0"),
@@ -133,3 +133,19 @@ def test_human_mode_with_a_display_shows_every_frame(monkeypatch):
     assert env.render() is None
     env.close()
     assert shown[-1] == "closed" and len(shown) >= 5 and shown[0] == (400, 400, 3)
+
+
+@pytest.mark.parametrize(
+    ("out", "message"),
+    [
+        ("/proc/arms.gif", "--out /proc/arms.gif: cannot write there"),
+        (
+            "/etc/passwd/arms.gif",
+            "--out /etc/passwd/arms.gif: /etc/passwd is a file; expected a file in an existing folder",
+        ),
+    ],
+)
+def test_render_checks_the_out_path_before_the_run(out, message, capsys):
+    assert main(["render", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
