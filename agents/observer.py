@@ -63,6 +63,19 @@ def hold_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
 
 
+_BLAS = None
+
+
+def _one_blas_thread():
+    """A context in which OpenBLAS (LAPACK under ``expm``) runs on one thread."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
 class Discretizer:
     """Exact hold discretizations (``hold_discretize``) for many observer gains at once, cached.
 
@@ -85,7 +98,8 @@ class Discretizer:
             for r, (L, kap, h) in enumerate(missing):
                 A, B = continuous_matrices(L, kap)
                 aug[r, :3, :3], aug[r, :3, 3:5], aug[r, 3:5, 5:] = A * h, B * h, np.eye(2)
-            E = scipy.linalg.expm(aug)
+            with _one_blas_thread():  # OpenBLAS threads on tiny matrices cost 100x on a busy machine
+                E = scipy.linalg.expm(aug)
             for r, key in enumerate(missing):
                 G = np.stack([E[r, :3, 3], E[r, :3, 5], E[r, :3, 4]])  # gy0 (FOH start) | gy1 (FOH slope) | gu (ZOH)
                 self._cache[key] = (E[r, :3, :3].copy(), G)

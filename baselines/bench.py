@@ -1,27 +1,47 @@
-"""Benchmark: environment steps per second beside Gymnasium's Acrobot-v1, measured in the same run.
+"""Benchmark: steps per second of the robosync envs beside Gymnasium's Acrobot-v1 and VMAS, in one run.
 
 Acrobot-v1 is a 2-link arm integrated with RK4 in pure Python/NumPy: the natural yardstick for
-one robosync arm. Each figure is the median over ``--rounds`` interleaved rounds of ``--steps``
-steps with pre-sampled actions (episodes reset as they end, outside the timed region for
-robosync, inside for Acrobot as Gymnasium does it). Quote the ratios: this machine is shared.
+one robosync arm. Every figure is the median over ``--rounds`` interleaved rounds with pre-sampled
+actions (episodes reset as they end, outside the timed region for robosync's single envs, inside
+for Acrobot as Gymnasium does it; the batched envs run long episodes). Quote the ratios: this
+machine is shared, and every case of a round sees the same load.
+
+Cases: the PettingZoo env (4 and 16 robots, random torques; 4 robots with the reference
+controller in the loop), the batched torque env (``gymnasium.make_vec("envs:RoboSync-v0")``) at
+``N = 1, 64, 1024`` envs of 4 robots, a bare loop of the same RK4 kernel over ``1024 x 4`` robots
+(on every core, as the batched env), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
+installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
+``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
+memory at the start and the end.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import gymnasium
+import numba
 import numpy as np
+from tqdm import tqdm
 
+import envs  # noqa: F401 - registers the envs
 from envs import robosync_v0
+from envs.robosync.dynamics import rk4_robot
 
 SCENARIOS = (("parallel, 4 robots", "nominal"), ("parallel, 16 robots", "ring16"))
+BATCH_SIZES = (1, 64, 1024)
+LONG = 1e6  # [s] episodes that do not end inside a timing
 
 
 def add_parser(p) -> None:
-    p.add_argument("--steps", type=int, default=20_000, help="steps per round and case (default 20000)")
-    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds; the median is reported (default 5)")
+    p.add_argument("--steps", type=int, default=20_000, help="steps per round of the single-env cases (default 20000)")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the median is reported (default 3)")
+    p.add_argument("--no-vmas", action="store_true", help="leave VMAS out even when it is installed")
+    p.add_argument(
+        "--soak", action="store_true", help="1e6 steps of the single and the batched env; memory at start and end"
+    )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -65,50 +85,206 @@ def _parallel(scenario: str, steps: int, rng: np.random.Generator, policy=None) 
     return steps / step_time, act_time / steps
 
 
-def measure(steps: int = 20_000, rounds: int = 5) -> dict:
+def _steps_for(n_envs: int, budget: int) -> int:
+    """Steps of a batch of ``n_envs`` x 4 robots worth about ``budget`` single-env steps of work."""
+    return max(20, budget * 4 // (n_envs * 4))
+
+
+def _batched(n_envs: int, steps: int, rng: np.random.Generator) -> float:
+    """Env steps/s of the batched torque env (nominal, 4 robots, random torques)."""
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario="nominal", duration=LONG)
+    vec.reset(seed=0)
+    actions = rng.uniform(-1, 1, (8, n_envs, 8)).astype(np.float32)
+    vec.step(actions[0])
+    start = time.perf_counter()
+    for k in range(steps):
+        vec.step(actions[k % 8])
+    return steps / (time.perf_counter() - start)
+
+
+@numba.njit(cache=True, parallel=True)
+def _bare_rk4(x, u, P, h, n_sub):
+    for i in numba.prange(x.shape[0]):
+        rk4_robot(x[i], u[i, 0], u[i, 1], P[i], h, n_sub)
+
+
+def _bare(n_robots: int, steps: int, rng: np.random.Generator) -> float:
+    """Control periods/s of the bare RK4 kernel (4 substeps of 0.25 ms) over ``n_robots`` robots."""
+    from envs.robosync.scenario import Scenario
+
+    sc = Scenario.preset("nominal")
+    P = np.tile(sc.robots[0].row(), (n_robots, 1))
+    x = np.zeros((n_robots, 4))
+    x[:, :2] = rng.uniform(-1, 1, (n_robots, 2))
+    u = rng.uniform(-1, 1, (n_robots, 2))
+    _bare_rk4(x, u, P, sc.physics_dt, sc.substeps)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _bare_rk4(x, u, P, sc.physics_dt, sc.substeps)
+    return steps / (time.perf_counter() - start)
+
+
+def _vmas(steps: int) -> float | None:
+    """Env steps/s of VMAS ``transport`` (4 agents, 1024 envs, CPU), or None without vmas."""
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    env = vmas.make_env("transport", num_envs=1024, device="cpu", continuous_actions=True, n_agents=4, seed=0)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    actions = [[torch.rand(1024, 2, generator=g) * 2 - 1 for _ in env.agents] for _ in range(8)]
+    env.step(actions[0])
+    start = time.perf_counter()
+    for k in range(steps):
+        env.step(actions[k % 8])
+    return steps / (time.perf_counter() - start)
+
+
+def _gains(n_envs: int | None, decisions: int, rng: np.random.Generator) -> float:
+    """Decisions/s of the gains env: ``None`` = the one-env ``RoboSyncGains-v0``, else the batch."""
+    if n_envs is None:
+        env = gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=LONG).unwrapped
+        env.reset(seed=0)
+        actions = rng.uniform(-1, 1, (decisions, 4)).astype(np.float32)
+        start = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        return decisions / (time.perf_counter() - start)
+    vec = gymnasium.make_vec("envs:RoboSyncGains-v0", num_envs=n_envs, scenario="nominal", duration=LONG)
+    vec.reset(seed=0)
+    steps = max(3, decisions // n_envs)
+    actions = rng.uniform(-1, 1, (steps + 1, n_envs, 4)).astype(np.float32)
+    vec.step(actions[0])
+    start = time.perf_counter()
+    for a in actions[1:]:
+        vec.step(a)
+    return steps * n_envs / (time.perf_counter() - start)
+
+
+def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     from agents.reference import ReferenceController
 
     rng = np.random.default_rng(0)
-    _parallel("nominal", 200, rng, ReferenceController.from_env)  # compile / warm caches
+    # compile / warm caches
+    _parallel("nominal", 200, rng, ReferenceController.from_env)
     _parallel("ring16", 200, rng)
     _acrobot(200, rng)
-    rows: dict[str, list[float]] = {"Acrobot-v1": []}
-    rows.update({label: [] for label, _ in SCENARIOS})
-    rows["parallel, 4 robots, reference controller"] = []
+    for n in BATCH_SIZES:
+        _batched(n, 2, rng)
+    _bare(8, 2, rng)
+    _gains(None, 2, rng)
+    _gains(64, 64, rng)
+    rows: dict[str, list[float]] = {}
+    robot_rows: dict[str, list[float]] = {}
+
+    def add(label: str, value: float | None, robots: int) -> None:
+        if value is not None:
+            rows.setdefault(label, []).append(value)
+            robot_rows.setdefault(label, []).append(value * robots)
+
     act_us = []
-    for _ in range(rounds):
-        rows["Acrobot-v1"].append(_acrobot(steps, rng))
+    use_vmas = vmas and _vmas(2) is not None
+    for _ in tqdm(range(rounds), desc="bench rounds", unit="round"):
+        add("Acrobot-v1", _acrobot(steps, rng), 1)
         for label, scenario in SCENARIOS:
-            rows[label].append(_parallel(scenario, steps, rng)[0])
+            add(label, _parallel(scenario, steps, rng)[0], 16 if scenario == "ring16" else 4)
         sps, act = _parallel("nominal", steps, rng, ReferenceController.from_env)
-        rows["parallel, 4 robots, reference controller"].append(sps)
+        add("parallel, 4 robots, reference controller", sps, 4)
         act_us.append(act * 1e6)
+        for n in BATCH_SIZES:
+            add(f"batched torque env, {n} x 4 robots", _batched(n, _steps_for(n, steps // 2), rng), 4 * n)
+        add("bare RK4 kernel, 1024 x 4 robots", _bare(4096, _steps_for(1024, steps // 2), rng), 4096)
+        if use_vmas:
+            add("VMAS transport, 1024 envs x 4 agents", _vmas(max(20, steps // 400)), 4096)
+        add("gains env, one env (decisions)", _gains(None, max(20, steps // 200), rng), 1)
+        add("batched gains env, 64 envs (decisions)", _gains(64, max(64, steps // 20), rng), 1)
     med = {k: float(np.median(v)) for k, v in rows.items()}
+    robot = {k: float(np.median(v)) for k, v in robot_rows.items()}
     base = med["Acrobot-v1"]
+    b1024 = robot["batched torque env, 1024 x 4 robots"]
+    ratios = {
+        "batched 1024 / bare kernel (robot-steps)": b1024 / robot["bare RK4 kernel, 1024 x 4 robots"],
+        "batched gains 64 / one-env gains (decisions)": med["batched gains env, 64 envs (decisions)"]
+        / med["gains env, one env (decisions)"],
+    }
+    if use_vmas:
+        ratios["batched 1024 / VMAS transport (agent-steps)"] = b1024 / robot["VMAS transport, 1024 envs x 4 agents"]
     step_us = 1e6 / med["parallel, 4 robots, reference controller"]
     return {
         "steps_per_s": med,
-        "ratio_to_acrobot": {k: v / base for k, v in med.items()},
+        "robot_steps_per_s": robot,
+        "ratio_to_acrobot": {k: v / base for k, v in med.items() if "decisions" not in k},
+        "ratios": ratios,
         "reference_act_us": float(np.median(act_us)),
         "env_step_us_4_robots": step_us,
         "act_over_step": float(np.median(act_us)) / step_us,
         "steps": steps,
         "rounds": rounds,
+        "threads": numba.get_num_threads(),
     }
+
+
+def _rss_mb() -> float:
+    with open(f"/proc/{os.getpid()}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def soak(steps: int = 1_000_000) -> dict:
+    """Resident memory [MB] before and after ``steps`` steps of the single env and of a batch of 64."""
+    out = {}
+    env = robosync_v0.parallel_env("noisy")
+    env.reset(seed=0)
+    act = {a: np.zeros(2, np.float32) for a in env.possible_agents}
+    for _ in range(2000):  # compile and settle
+        env.step(act) if env.agents else env.reset()
+    start = _rss_mb()
+    for _ in tqdm(range(steps), desc="soak: single env", unit="step", mininterval=2):
+        if not env.agents:
+            env.reset()
+        env.step(act)
+    out["single env"] = (start, _rss_mb())
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=64, scenario="noisy")
+    vec.reset(seed=0)
+    zeros = np.zeros((64, 8), np.float32)
+    for _ in range(2000):
+        vec.step(zeros)
+    start = _rss_mb()
+    for _ in tqdm(range(steps // 64), desc="soak: batched env (64)", unit="step", mininterval=2):
+        vec.step(zeros)
+    out["batched env, 64 envs"] = (start, _rss_mb())
+    return out
 
 
 def run(args) -> int:
     if args.steps < 100 or args.rounds < 1:
         raise ValueError(f"--steps must be >= 100 and --rounds >= 1, got {args.steps}, {args.rounds}")
-    res = measure(args.steps, args.rounds)
+    if args.soak:
+        res = soak()
+        if args.json:
+            print(json.dumps(res, indent=2))
+        else:
+            for k, (a, b) in res.items():
+                print(f"{k}: RSS {a:.1f} MB at the start, {b:.1f} MB after 1e6 robot-env steps ({b - a:+.1f} MB)")
+        return 0
+    res = measure(args.steps, args.rounds, vmas=not args.no_vmas)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    print(f"median of {args.rounds} interleaved rounds of {args.steps} steps\n")
-    print(f"| {'case':<42} | {'steps/s':>9} | {'x Acrobot-v1':>12} |")
-    print(f"|{'-' * 44}|{'-' * 11}|{'-' * 14}|")
+    print(f"median of {args.rounds} interleaved rounds ({res['threads']} numba threads)\n")
+    print(f"| {'case':<44} | {'steps/s':>9} | {'robot-steps/s':>13} | {'x Acrobot-v1':>12} |")
+    print(f"|{'-' * 46}|{'-' * 11}|{'-' * 15}|{'-' * 14}|")
     for k, v in res["steps_per_s"].items():
-        print(f"| {k:<42} | {v:>9.0f} | {res['ratio_to_acrobot'][k]:>12.2f} |")
+        ratio = res["ratio_to_acrobot"].get(k)
+        print(f"| {k:<44} | {v:>9.0f} | {res['robot_steps_per_s'][k]:>13.3g} | "
+              f"{'' if ratio is None else f'{ratio:.2f}':>12} |")  # fmt: skip
+    print()
+    for k, v in res["ratios"].items():
+        print(f"{k}: {v:.2f}")
     print(
         f"\nreference controller act(): {res['reference_act_us']:.1f} us per call, "
         f"env step {res['env_step_us_4_robots']:.1f} us (act/step = {res['act_over_step']:.2f})"

@@ -199,7 +199,7 @@ def test_energy_never_increases_with_friction_and_no_torque():
 def test_simulation_within_1e5_rad_of_tight_reference_with_paper_friction(seed):
     """Issue 2, "Done when": paper robots' friction, random torques held 1 ms (U(-0.5, 0.5) N m),
     0.5 s, default physics_dt = 0.25 ms: within 1e-5 rad of DOP853. At physics_dt = 1 ms the
-    error is far larger (SPEC's reason for 0.25 ms)."""
+    error is far larger (the reason for the 0.25 ms default)."""
     rng = np.random.default_rng(seed)
     x0 = np.concatenate([rng.uniform(-1, 1, (4, 2)), rng.uniform(-1, 1, (4, 2))], axis=1)
     torques = rng.uniform(-0.5, 0.5, (500, 4, 2))

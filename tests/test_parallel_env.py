@@ -1,5 +1,5 @@
 """The PettingZoo environment: the official checkers on every preset, the registry, rendering,
-determinism, pickling, and the contract of SPEC's "The environments" (observation layout,
+determinism, pickling, and the documented contract of the environments (observation layout,
 reset options, rewards, infos, episode end, torque gating, saturation, perturbations, bad input,
 divergence)."""
 
@@ -28,7 +28,7 @@ def random_actions(env, rng, scale=None):
 
 
 def paper_reference(t):
-    """SPEC: ``y_d(t) = (0.2 + 0.5 sin(0.5 t), 0.4 cos(0.7 t))`` and its derivatives, (3, 2)."""
+    """The paper's trajectory ``y_d(t) = (0.2 + 0.5 sin(0.5 t), 0.4 cos(0.7 t))`` and its derivatives, (3, 2)."""
     return np.array([
         [0.2 + 0.5 * np.sin(0.5 * t), 0.4 * np.cos(0.7 * t)],
         [0.25 * np.cos(0.5 * t), -0.28 * np.sin(0.7 * t)],

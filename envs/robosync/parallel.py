@@ -132,7 +132,8 @@ class RoboSyncParallelEnv(ParallelEnv):
 
     ## References
 
-    Paper in ``shared/seeds``; SPEC.md, "The environments".
+    "Robust Synchronization of a Class of Robot Manipulators" (the paper: eqs. 1, 2, 6, 13-15);
+    ``docs/`` in the repository (parameters, presets, protocol, API).
     """
 
     metadata = {"name": "robosync_v0", "render_modes": list(RENDER_MODES), "render_fps": RENDER_FPS,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numba
 import numpy as np
@@ -287,6 +288,10 @@ def _step_one(command, state, ref, flags, obs, tables, seg_steps, pert, levels, 
 
 PARALLEL_FROM = 16
 """batches of at least this many environments run on every core (below, threads cost more than they give)"""
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # OpenMP's spinning workers made a 64-env step 5x slower than serial on a busy 2-core machine; numba's own
+    # workqueue layer does not spin. Set NUMBA_THREADING_LAYER to choose another.
+    numba.config.THREADING_LAYER = "workqueue"
 
 
 class World:
