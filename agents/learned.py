@@ -1,7 +1,21 @@
-"""Learned gain-scheduling policies: a stable-baselines3 model trained on RoboSyncGains-v0 drives
-the reference controller's gains in the PettingZoo env, so it can enter the leaderboard.
+"""Learned policies: stable-baselines3 models trained by ``robosync train`` act in the PettingZoo env,
+so they enter the leaderboard like any policy.
 
-Loading a model unpickles parts of it (stable-baselines3 ``load``): load only files you trust.
+* gains mode (``GainScheduledPolicy``): every decision period each robot's slot of the shared
+  policy reads the 18 quantities its controller has (``agents.schedule``) and sets that robot's
+  ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. The
+  observation and the controller step are the very kernels the training env runs
+  (``gain_observations``, ``scheduled_step``), so the policy sees in evaluation what it saw in
+  training.
+* torque mode (``TorquePolicy``): pure joint torques from :func:`torque_features`, a fixed-size
+  per-robot view of the position-only observation (own error to y_d, its change over one control
+  period, y_d and its derivatives, the coupling-weighted disagreement): RL without the paper's
+  structure.
+
+Built-in ``ppo-gains`` and ``ppo-torque`` load the committed models in ``baselines/results/``;
+``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
+Loading a model unpickles parts of it (stable-baselines3 ``load``, VecNormalize statistics): load
+only files you trust.
 """
 
 from __future__ import annotations
@@ -9,56 +23,165 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 from pathlib import Path
 
 import numpy as np
 
-from agents.gains import RoboSyncGainsEnv
-from agents.reference import ReferenceController, scenario_of
+from agents.reference import ControllerBank, scenario_of
+from agents.schedule import GAIN_OBS, check_decision_dt, gain_observations, gain_schedule, read_obs, scheduled_step
+from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
+RESULTS = Path(__file__).resolve().parents[1] / "baselines" / "results"
+MODEL_FILES = ("args.json", "model.zip", "vecnormalize.pkl")
+TORQUE_OBS = 12
+"""size of the per-robot torque-mode features"""
+
+
+def coupling_weights(scenario) -> np.ndarray:
+    """Rows of K_cp normalized to sum 1 (zero rows stay zero)."""
+    K = scenario.coupling_array
+    ksum = K.sum(1)
+    return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
+
+
+def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray) -> np.ndarray:
+    """Per-robot torque-mode features ``(l, 12)`` from per-agent observations ``obs`` (l, width) and the
+    measured q one control period earlier ``q_prev`` (l, 2): ``[q - y_d (2), q - q_prev (2) x 1000,
+    y_d, dy_d, ddy_d (6), sum_j Kn_ij (q_i - q_j) (2)]``."""
+    q = obs[:, 0:2].astype(np.float64)
+    ref = obs[0, 2:8].astype(np.float64)
+    out = np.empty((len(q), TORQUE_OBS), dtype=np.float32)
+    out[:, 0:2] = q - ref[0:2]
+    out[:, 2:4] = (q - q_prev) * 1000.0
+    out[:, 4:10] = ref
+    out[:, 10:12] = Kn.sum(1)[:, None] * q - Kn @ q
+    return out
+
+
+class Normalizer:
+    """The observation normalization of SB3's ``VecNormalize``, as saved with the model."""
+
+    def __init__(self, vecnormalize_path: Path | None):
+        self.rms = None
+        if vecnormalize_path is not None and vecnormalize_path.is_file():
+            with open(vecnormalize_path, "rb") as f:
+                vn = pickle.load(f)
+            if vn.norm_obs:
+                self.rms, self.clip, self.eps = vn.obs_rms, vn.clip_obs, vn.epsilon
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self.rms is None:
+            return obs
+        z = (obs - self.rms.mean) / np.sqrt(self.rms.var + self.eps)
+        return np.clip(z, -self.clip, self.clip).astype(np.float32)
 
 
 class GainScheduledPolicy:
-    """Every ``steps_per_decision`` control steps, ask ``model`` for gains (the RoboSyncGains-v0
-    action) from the joint observation; the reference controller acts with them in between."""
+    """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
-    def __init__(self, env, model, decision_dt: float = 0.05, gain_range: float = 4.0):
+    def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0):
         scenario = scenario_of(env)
-        self._gains = RoboSyncGainsEnv(scenario, decision_dt=decision_dt, gain_range=gain_range)
-        self.controller = ReferenceController(scenario)
-        self.model = model
-        self.agents = self.controller.agents
-        self._K0 = scenario.coupling_array
+        self.n = scenario.n_robots
+        self.agents = agent_names(self.n)
+        self.layout = ObsLayout(self.n)
+        self.model, self.normalize = model, normalizer or (lambda o: o)
+        self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
+        self.gain_range = float(gain_range)
+        self.bank = ControllerBank(scenario, 1)
+        self.K0 = scenario.coupling_array
+        self.Kn = coupling_weights(scenario)
+        self.acc = np.zeros((1, self.n, 6))
+        self.action = np.zeros((1, self.n, 4))
+        self.gobs = np.zeros((1, self.n, GAIN_OBS), dtype=np.float32)
+        self.gains = np.zeros((self.n, 4))
+        self._y, self._r, self._tau = np.empty((self.n, 2)), np.empty((3, 2)), np.empty((self.n, 2))
         self.reset()
 
     def reset(self, seed=None) -> None:
-        self.controller.reset()
+        """Forget the episode (deterministic: ``seed`` is not used)."""
+        self.bank.reset()
         self.steps = 0
+        self.acc[:] = 0.0
+        self.action[:] = 0.0
+        self._set(np.zeros((self.n, 4)))
+
+    def _set(self, action: np.ndarray) -> None:
+        g = gain_schedule(action, self.gain_range)
+        self.gains = g
+        self.bank.set_gains(L=g[:, 0], rho=g[:, 1:3], K=self.K0 * g[:, 3:4], envs=[0])
 
     def act(self, observations: dict) -> dict:
-        if self.steps % self._gains.steps_per_decision == 0:
-            y, ref = self.controller.parse(observations)
-            joint = np.concatenate([y.ravel(), ref.ravel()]).astype(np.float32)
-            action, _ = self.model.predict(joint, deterministic=True)
-            g = self._gains.gains(action)
-            self.controller.set_gains(L=g["L"], rho=(g["rho1"], g["rho2"]), coupling=self._K0 * g["K_scale"])
+        obs = np.stack([observations[a] for a in self.agents])[None]
+        if self.steps % self.steps_per_decision == 0:
+            b = self.bank
+            gain_observations(obs, self.Kn, b.est, self.acc, self.action, b.steps, b.ccfg, self.gobs)
+            action, _ = self.model.predict(self.normalize(self.gobs[0]), deterministic=True)
+            action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 4), -1.0, 1.0)
+            self.action[0] = action
+            self._set(action)
+            self.acc[:] = 0.0
+        read_obs(obs[0], self._y, self._r)
+        scheduled_step(0, self._y, self._r, *self.bank.arrays(), self.acc, self._tau)
         self.steps += 1
-        return self.controller.act(observations)
+        return dict(zip(self.agents, self._tau.astype(np.float32)))
+
+
+class TorquePolicy:
+    """The shared torque policy of every robot (module docstring), actions in [-1, 1] x torque limit."""
+
+    def __init__(self, env, model, normalizer=None):
+        scenario = scenario_of(env)
+        self.n = scenario.n_robots
+        self.agents = agent_names(self.n)
+        self.model, self.normalize = model, normalizer or (lambda o: o)
+        self.limit = scenario.torque_limit
+        self.Kn = coupling_weights(scenario)
+        self.reset()
+
+    def reset(self, seed=None) -> None:
+        self._q_prev = None
+
+    def act(self, observations: dict) -> dict:
+        obs = np.stack([observations[a] for a in self.agents])
+        q = obs[:, 0:2].astype(np.float64)
+        feats = torque_features(obs, q if self._q_prev is None else self._q_prev, self.Kn)
+        self._q_prev = q
+        action, _ = self.model.predict(self.normalize(feats), deterministic=True)
+        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0) * self.limit
+        return dict(zip(self.agents, tau.astype(np.float32)))
 
 
 def load(path: str | os.PathLike):
-    """A policy factory ``make(env)`` for the model saved by ``robosync train`` in ``path`` (a run folder)."""
+    """A policy factory ``make(env)`` for the model saved by ``robosync train`` in ``path`` (a run folder
+    or its ``best/`` checkpoint holding ``model.zip``, ``vecnormalize.pkl`` and ``args.json``)."""
     from stable_baselines3 import PPO, SAC
 
     run = Path(path)
+    if not (run / "model.zip").is_file():
+        raise ValueError(f"no model.zip in {run}: give a run folder written by `robosync train`")
     args = json.loads((run / "args.json").read_text())
     model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
+    normalizer = Normalizer(run / "vecnormalize.pkl")
 
     def make(env):
-        return GainScheduledPolicy(env, model, decision_dt=args["decision_dt"], gain_range=args["gain_range"])
+        if args["mode"] == "torque":
+            return TorquePolicy(env, model, normalizer)
+        return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
+                                   gain_range=args["gain_range"])  # fmt: skip
 
+    make.version = lambda: files_version(run)
     return make
+
+
+def files_version(run: Path) -> str:
+    """sha256 of a run folder's model files: the leaderboard keys stored results by it."""
+    h = hashlib.sha256()
+    for name in MODEL_FILES:
+        f = Path(run) / name
+        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b"missing") + b"\0")
+    return h.hexdigest()
 
 
 def make(env):
@@ -69,17 +192,26 @@ def make(env):
     return load(path)(env)
 
 
-def _model_version() -> str:
-    """sha256 of the run folder's ``args.json`` and ``model.zip`` named by ``ROBOSYNC_MODEL``: the
-    leaderboard keys stored results by it, so a retrained model is re-evaluated."""
-    path = os.environ.get(MODEL_ENV_VAR)
-    if not path:
-        return "unset"
-    h = hashlib.sha256()
-    for name in ("args.json", "model.zip"):
-        f = Path(path) / name
-        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b"missing") + b"\0")
-    return h.hexdigest()
+make.version = lambda: files_version(Path(os.environ.get(MODEL_ENV_VAR, "unset")))
+
+_COMMITTED: dict = {}
 
 
-make.version = _model_version
+def _committed(name: str):
+    if name not in _COMMITTED:
+        _COMMITTED[name] = load(RESULTS / name)
+    return _COMMITTED[name]
+
+
+def make_ppo_gains(env):
+    """Built-in ``ppo-gains``: the committed per-robot gains model (``baselines/results/ppo-gains``)."""
+    return _committed("ppo-gains")(env)
+
+
+def make_ppo_torque(env):
+    """Built-in ``ppo-torque``: the committed torque model (``baselines/results/ppo-torque``)."""
+    return _committed("ppo-torque")(env)
+
+
+make_ppo_gains.version = lambda: files_version(RESULTS / "ppo-gains")
+make_ppo_torque.version = lambda: files_version(RESULTS / "ppo-torque")

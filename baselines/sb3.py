@@ -41,15 +41,42 @@ def make_core(env_id: str, num_envs: int, **kwargs):
     return GainsCore(kwargs.pop("scenario", "paper"), num_envs, per_robot=True, **kwargs)
 
 
+class TorqueFeatures:
+    """Torque-mode slot observations of a fixed size (``agents.learned.torque_features``), with the
+    one-period memory of the measured q they need."""
+
+    def __init__(self, core):
+        import gymnasium
+
+        from agents.learned import TORQUE_OBS, coupling_weights
+
+        self.Kn = coupling_weights(core.scenario)
+        self.q_prev = np.zeros((core.n_envs, core.n_robots, 2))
+        self.space = gymnasium.spaces.Box(-np.inf, np.inf, (TORQUE_OBS,), np.float32)
+
+    def __call__(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """Features of ``obs`` (N, l, width); envs in ``fresh`` just reset (their previous q is their q)."""
+        from agents.learned import torque_features
+
+        q = obs[:, :, 0:2].astype(np.float64)
+        self.q_prev[fresh] = q[fresh]
+        out = np.stack([torque_features(obs[e], self.q_prev[e], self.Kn) for e in range(len(obs))])
+        self.q_prev = q
+        return out
+
+
 class RobotVecEnv(VecEnv):
-    """A ``VecEnv`` of robot slots over a batched core (see the module docstring)."""
+    """A ``VecEnv`` of robot slots over a batched core (see the module docstring); ``features``
+    (e.g. :class:`TorqueFeatures`) turns the per-robot observations into the slots' ones."""
 
     render_mode = None
 
-    def __init__(self, core, seed: int | None = 0):
+    def __init__(self, core, seed: int | None = 0, features=None):
         self.core = core
+        self.features = features
         self.n_envs, self.l = core.n_envs, core.n_robots
-        super().__init__(self.n_envs * self.l, core.robot_observation_space, core.robot_action_space)
+        space = core.robot_observation_space if features is None else features.space
+        super().__init__(self.n_envs * self.l, space, core.robot_action_space)
         self._base_seed = seed
         self._rngs: list[np.random.Generator | None] = [None] * self.n_envs
         self._actions = None
@@ -68,7 +95,7 @@ class RobotVecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return self._flat(self.core.robot_observations())
+        return self._flat(self.core.robot_observations(), self._all)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
@@ -78,7 +105,8 @@ class RobotVecEnv(VecEnv):
         shape = (self.num_envs, *core.robot_action_space.shape)
         arr = check_actions(self._actions, shape, core.action_what + " per robot slot")
         core.step(arr.reshape(self.n_envs, self.l, -1), self._all)
-        obs = self._flat(core.robot_observations())
+        per_robot = core.robot_observations()
+        obs = self._flat(per_robot, ~self._all)
         rewards = core.robot_rewards().reshape(-1).astype(np.float32)
         terminated, truncated = core.terminated(), core.truncated()
         done_env = terminated | truncated
@@ -90,9 +118,12 @@ class RobotVecEnv(VecEnv):
                 infos[slot]["TimeLimit.truncated"] = bool(truncated[e])
             core.reset(int(e), self._rngs[e])
         if done_env.any():
-            fresh = self._flat(core.robot_observations())
-            rows = np.repeat(done_env, self.l)
-            obs[rows] = fresh[rows]
+            per_robot[done_env] = core.robot_observations()[done_env]
+            if self.features is None:
+                obs = self._flat(per_robot, done_env)
+            else:  # the features' memory restarts for the reset envs only
+                self.features.q_prev[done_env] = per_robot[done_env][:, :, 0:2]
+                obs[np.repeat(done_env, self.l)] = self._flat(per_robot, done_env)[np.repeat(done_env, self.l)]
         return obs, rewards, np.repeat(done_env, self.l), infos
 
     def close(self) -> None:
@@ -115,11 +146,70 @@ class RobotVecEnv(VecEnv):
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
 
-    def _flat(self, per_robot: np.ndarray) -> np.ndarray:
+    def _flat(self, per_robot: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        if self.features is not None:
+            per_robot = self.features(per_robot, fresh)
         return per_robot.reshape(self.num_envs, -1)
 
 
-def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, **kwargs) -> RobotVecEnv:
+def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_features: bool = False,
+                  **kwargs) -> RobotVecEnv:  # fmt: skip
     """A parameter-sharing SB3 ``VecEnv`` of ``num_envs`` batched envs of ``env_id``, one slot per
-    robot; ``kwargs`` go to the env (``scenario``, Scenario overrides, ``decision_dt``, ...)."""
-    return RobotVecEnv(make_core(env_id, num_envs, **kwargs), seed=seed)
+    robot; ``kwargs`` go to the env (``scenario``, Scenario overrides, ``decision_dt``, ...).
+    ``torque_features=True`` (torque mode): slots observe ``agents.learned.torque_features``, the
+    same size whatever ``l``."""
+    core = make_core(env_id, num_envs, **kwargs)
+    if torque_features and env_id != "RoboSync-v0":
+        raise ValueError("torque_features applies to RoboSync-v0 only")
+    return RobotVecEnv(core, seed=seed, features=TorqueFeatures(core) if torque_features else None)
+
+
+class MixtureVecEnv(VecEnv):
+    """Several robot ``VecEnv`` s (e.g. one per scenario) side by side as one: their slots concatenated.
+    They must share the slot observation and action spaces."""
+
+    render_mode = None
+
+    def __init__(self, parts: list[VecEnv]):
+        if not parts:
+            raise ValueError("a mixture needs at least one VecEnv")
+        first = parts[0]
+        for p in parts[1:]:
+            if p.observation_space != first.observation_space or p.action_space != first.action_space:
+                raise ValueError("the parts of a mixture must share their slot observation and action spaces")
+        self.parts = parts
+        self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
+        super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
+
+    def seed(self, seed: int | None = None):
+        for k, p in enumerate(self.parts):
+            p.seed(None if seed is None else seed + 1000 * k)
+        return [seed] * self.num_envs
+
+    def reset(self) -> np.ndarray:
+        return np.concatenate([p.reset() for p in self.parts])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for p, lo, hi in zip(self.parts, self._bounds[:-1], self._bounds[1:]):
+            p.step_async(actions[lo:hi])
+
+    def step_wait(self):
+        outs = [p.step_wait() for p in self.parts]
+        return (np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs]),
+                np.concatenate([o[2] for o in outs]), [i for o in outs for i in o[3]])  # fmt: skip
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        return [getattr(self, attr_name, None)] * (self.num_envs if indices is None else len(list(indices)))
+
+    def set_attr(self, attr_name: str, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+        raise AttributeError(f"a mixture of batched envs has no per-slot method {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * (self.num_envs if indices is None else len(list(indices)))

@@ -1,12 +1,25 @@
-"""Train a gain-scheduling policy with stable-baselines3 on RoboSyncGains-v0, then compare it with
-the paper's fixed gains on the dev seeds.
+"""Train a shared policy with stable-baselines3 on the batched envs, scored by the leaderboard on the dev seeds.
 
-The policy chooses the reference controller's L, rho1, rho2 and coupling scale every
-``--decision-dt`` seconds (the zero action is the paper's controller). Writes to ``--out``
-(default ``runs/{scenario}__{algo}__{seed}__{time}``): ``args.json``, ``model.zip`` (also saved
-every ``--save-every`` steps and on Ctrl-C, so an interrupted run keeps what it learned),
-``progress.csv`` (episode returns) and ``eval.json``. Enter the result on the leaderboard with
-``ROBOSYNC_MODEL=<out> robosync leaderboard --policy agents.learned:make``.
+``--mode gains``: every robot of every env is a slot of one shared policy that schedules its own
+reference controller's ``L``, ``rho1``, ``rho2`` and coupling-row scale every ``--decision-dt``
+(``agents.schedule``; the zero action is the paper's controller). ``--mode torque``: the shared
+policy commands the robot's joint torques from position-only features (``agents.learned``). The
+training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
+on episodes seeded from ``--seed``, never the test seeds.
+
+What makes it learn (see the README's "Learning"): the policy starts at the reference (zero-mean
+output, small ``--log-std-init``), observations and rewards are normalized (``VecNormalize``, saved
+with the model), and rewards count from ``t_on + --reward-start`` s, where the leaderboard's window
+starts.
+
+Every ``--eval-every`` timesteps the leaderboard's own evaluation code scores the policy on the
+dev seeds (``--eval-seeds``) of ``--eval-scenarios``; the best checkpoint so far is kept in
+``best/``. Writes to ``--out`` (default ``runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS}``):
+``args.json``, ``metadata.json`` (command, versions, seed, wall time), ``model.zip`` +
+``vecnormalize.pkl`` (also every ``--save-every`` timesteps and on Ctrl-C), ``best/``, ``eval.csv``,
+``curve.png`` (dev score vs env steps, with the reference = 1 and ``tuned``) and TensorBoard logs in
+``tb/`` (``charts/``, ``losses/``, ``eval/``). Enter a run on the leaderboard with
+``ROBOSYNC_MODEL=<out>/best robosync leaderboard --policy agents.learned:make``.
 """
 
 from __future__ import annotations
@@ -16,6 +29,9 @@ import csv
 import dataclasses
 import inspect
 import json
+import math
+import platform
+import sys
 import textwrap
 import time
 from dataclasses import dataclass
@@ -25,31 +41,54 @@ import numpy as np
 
 from baselines.outputs import output_folder, write_atomic
 
+MODES = ("gains", "torque")
+ALGOS = ("ppo", "sac")
+
 
 @dataclass
 class Args:
-    scenario: str = "heterogeneous"
-    """training scenario (a suite v0 preset)"""
+    mode: str = "gains"
+    """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
     algo: str = "ppo"
     """ppo or sac"""
-    timesteps: int = 20_000
-    """decisions to train for (each is decision_dt of simulated time)"""
+    scenarios: str = "all"
+    """training mixture: comma-separated suite v0 presets, or all (torque mode: 4-robot ones)"""
+    num_envs: int = 8
+    """batched envs per training scenario"""
+    total_timesteps: int = 200_000
+    """slot decisions to train for (one robot, one decision period or control step)"""
     seed: int = 0
     """seed of the learner and of the training episodes"""
-    n_robots: int = 0
-    """robots per episode (0: the scenario's own)"""
     decision_dt: float = 0.05
-    """seconds between gain decisions"""
+    """gains mode: seconds between gain decisions"""
     gain_range: float = 4.0
-    """an action of +-1 multiplies or divides a gain by this"""
-    duration: float = 4.0
-    """training episode length [s] (evaluation uses the scenario's own)"""
-    save_every: int = 5_000
-    """checkpoint period [decisions]"""
-    eval_seeds: str = "0,1,2,3,4"
-    """dev seeds for the final comparison"""
+    """gains mode: an action of +-1 multiplies or divides a gain by this"""
+    duration: float = 0.0
+    """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
+    n_robots: int = 0
+    """robots per training env (0: each scenario's own)"""
+    reward_start: float = 1.0
+    """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
+    log_std_init: float = -2.0
+    """initial log std of the Gaussian policy (exp(-2) = 0.14: gains within x/1.2 of the reference)"""
+    learning_rate: float = 3e-4
+    """optimizer step size"""
+    n_steps: int = 64
+    """PPO: steps per slot per rollout"""
+    batch_size: int = 1024
+    """minibatch size"""
+    normalize: bool = True
+    """normalize observations and rewards (VecNormalize, saved with the model)"""
+    eval_every: int = 100_000
+    """timesteps between dev-seed evaluations (0: only at the end)"""
+    eval_seeds: str = "dev"
+    """dev seeds of the evaluations (dev, or a list within 0-4)"""
+    eval_scenarios: str = "all"
+    """scenarios of the evaluations (comma-separated, or all)"""
+    save_every: int = 50_000
+    """checkpoint period [timesteps]"""
     out: str = ""
-    """run folder (default runs/{scenario}__{algo}__{seed}__{time})"""
+    """run folder (default runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS})"""
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -62,119 +101,303 @@ def field_docs(cls) -> dict[str, str]:
     }
 
 
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true or false, got {text!r}")
+
+
 def add_parser(p) -> None:
     docs = field_docs(Args)
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
-        p.add_argument(
-            flag, type=type(f.default), default=f.default, help=f"{docs.get(f.name, '')} (default {f.default!r})"
+        kind = _bool if isinstance(f.default, bool) else type(f.default)
+        p.add_argument(flag, type=kind, default=f.default, help=f"{docs.get(f.name, '')} (default {f.default!r})")
+
+
+# --- checks ----------------------------------------------------------------------------------
+def _names(text: str, what: str, torque: bool = False) -> list[str]:
+    from envs.robosync.suites import SUITES
+
+    suite = SUITES["v0"]
+    names = list(suite.names)
+    if text == "all":
+        chosen = [n for n in names if not (torque and suite.scenario(n).n_robots != 4)]
+    else:
+        chosen = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [n for n in chosen if n not in names]
+    if unknown or not chosen:
+        raise ValueError(f"{what} must be all or a comma-separated list of {', '.join(names)}; got {text!r}")
+    return chosen
+
+
+def _dev_seeds(text: str) -> tuple[int, ...]:
+    from baselines.evaluate import SEED_SETS, parse_seeds
+
+    seeds = parse_seeds(text)
+    outside = [s for s in seeds if s not in SEED_SETS["dev"]]
+    if outside:
+        raise ValueError(
+            f"--eval-seeds must be dev seeds {SEED_SETS['dev']}: training never sees test seeds; got {outside}"
         )
-
-
-def _make_env(args: Args, **overrides):
-    """The training env of ``args`` (``overrides``: Scenario fields such as ``duration``)."""
-    from agents.gains import RoboSyncGainsEnv
-
-    if args.n_robots:
-        overrides["n_robots"] = args.n_robots
-    return RoboSyncGainsEnv(args.scenario, decision_dt=args.decision_dt, gain_range=args.gain_range, **overrides)
-
-
-def _evaluate(args: Args, model, seeds: list[int]) -> dict:
-    """Mean return per seed of the learned policy and of the zero action (the paper's gains)."""
-    out = {}
-    for name in ("learned", "paper_gains"):
-        returns = []
-        for seed in seeds:
-            env = _make_env(args)
-            obs, _ = env.reset(seed=seed)
-            total, done = 0.0, False
-            while not done:
-                action = model.predict(obs, deterministic=True)[0] if name == "learned" else np.zeros(4)
-                obs, r, term, trunc, _ = env.step(action)
-                total += r
-                done = term or trunc
-            returns.append(total)
-        out[name] = {"returns": returns, "mean_return": float(np.mean(returns))}
-    return out
-
-
-def _eval_seeds(text: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        seeds = []
-    if not seeds or min(seeds) < 0:
-        raise ValueError(f"--eval-seeds must be comma-separated integers >= 0 (e.g. 0,1,2), got {text!r}")
     return seeds
 
 
+def check(args: Args) -> dict:
+    """Every argument checked before anything is built or written; returns the derived settings."""
+    if args.mode not in MODES:
+        raise ValueError(f"unknown --mode {args.mode!r}; valid: {', '.join(MODES)}")
+    if args.algo not in ALGOS:
+        raise ValueError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
+    for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.eval_every < 0 or args.n_robots < 0 or args.duration < 0:
+        raise ValueError("--eval-every, --n-robots and --duration must be >= 0 (0: the default)")
+    train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
+    evals = _names(args.eval_scenarios, "--eval-scenarios", torque=args.mode == "torque")
+    return {"train": train, "eval": evals, "seeds": _dev_seeds(args.eval_seeds)}
+
+
+# --- environments ----------------------------------------------------------------------------
+def _overrides(args: Args, name: str) -> dict:
+    from envs.robosync.suites import SUITES
+
+    over = {}
+    if args.n_robots:
+        over["n_robots"] = args.n_robots
+    if args.duration:
+        sc = SUITES["v0"].scenario(name)
+        over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
+    return over
+
+
+def make_vec_env(args: Args, names: list[str]):
+    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot."""
+    from baselines.sb3 import MixtureVecEnv, robot_vec_env
+    from envs.robosync.suites import SUITES
+
+    parts = []
+    for k, name in enumerate(names):
+        sc = SUITES["v0"].scenario(name)
+        kw = dict(scenario=sc, reward_start=args.reward_start, **_overrides(args, name))
+        if args.mode == "gains":
+            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
+                                decision_dt=args.decision_dt, gain_range=args.gain_range, **kw)  # fmt: skip
+        else:
+            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=args.seed + 1000 * k, torque_features=True, **kw)
+        parts.append(env)
+    return MixtureVecEnv(parts)
+
+
+# --- evaluation ------------------------------------------------------------------------------
+class DevScore:
+    """The leaderboard's score of a policy factory on the dev seeds: per scenario mean J / the
+    reference's mean J, geometric mean over scenarios (``baselines.evaluate``, ``baselines.scoring``)."""
+
+    def __init__(self, scenarios: list[str], seeds, progress: bool = True):
+        from baselines.policies import load_policy
+
+        self.scenarios, self.seeds = scenarios, tuple(seeds)
+        self.reference = self._J(load_policy("reference"), "reference", progress)
+
+    def _J(self, factory, spec: str, progress: bool = False) -> dict:
+        from tqdm import tqdm
+
+        from baselines.evaluate import check_scenario, run_episode
+        from baselines.scoring import mean
+
+        out = {}
+        jobs = [(s, seed) for s in self.scenarios for seed in self.seeds]
+        for s, seed in tqdm(jobs, desc=f"dev episodes ({spec})", unit="episode", disable=not progress, leave=False):
+            sc = check_scenario(s, {})
+            out.setdefault(s, []).append(run_episode(spec, factory, s, sc, seed, {})["J"])
+        return {s: mean(v) for s, v in out.items()}
+
+    def __call__(self, factory, spec: str = "learned") -> tuple[float, dict]:
+        from baselines.scoring import geometric_mean, ratio
+
+        J = self._J(factory, spec)
+        rel = {s: ratio(J[s], self.reference[s]) for s in self.scenarios}
+        return geometric_mean(rel.values()), rel
+
+
+def tuned_dev_score() -> float | None:
+    """The committed ``tuned`` gain set's dev score, if its file records one (for the curve)."""
+    path = Path(__file__).resolve().parent / "results" / "tuned" / "gains.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    for key in ("dev_score", "score"):
+        if isinstance(data.get(key), (int, float)):
+            return float(data[key])
+    return None
+
+
+def plot_curve(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=110)
+    x = [r["timesteps"] for r in rows]
+    ax.plot(x, [r["dev_score"] for r in rows], "o-", label="learned (dev seeds)")
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="reference = 1")
+    tuned = tuned_dev_score()
+    if tuned is not None:
+        ax.axhline(tuned, color="tab:green", ls=":", lw=1.5, label=f"tuned ({tuned:.3g}, dev)")
+    ax.set_yscale("log")
+    ax.set_xlabel("slot decisions (env steps x robots)")
+    ax.set_ylabel("score (geo. mean J / J_ref)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
+
+
+# --- the run ---------------------------------------------------------------------------------
+def metadata(args: Args, wall_s: float, timesteps: int) -> dict:
+    import importlib.metadata as md
+
+    versions = {}
+    for pkg in ("robosync", "numpy", "numba", "gymnasium", "pettingzoo", "stable-baselines3", "torch"):
+        try:
+            versions[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            versions[pkg] = None
+    return {"command": "robosync " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("robosync") else " ".join(sys.argv),
+            "args": dataclasses.asdict(args), "versions": versions, "python": platform.python_version(),
+            "seed": args.seed, "wall_s": round(wall_s, 1), "timesteps": int(timesteps)}  # fmt: skip
+
+
 def train(args: Args) -> Path:
-    """Train, save and compare (see the module docstring); every argument is checked, and the
-    training env built, before the run folder is created."""
-    if args.algo not in ("ppo", "sac"):
-        raise ValueError(f"unknown --algo {args.algo!r}; valid: ppo, sac")
-    if args.timesteps < 1 or args.save_every < 1:
-        raise ValueError("--timesteps and --save-every must be >= 1")
-    if args.n_robots < 0:
-        raise ValueError(f"--n-robots must be >= 1 (or 0 for the scenario's own), got {args.n_robots}")
-    seeds = _eval_seeds(args.eval_seeds)
-    env = _make_env(args, duration=args.duration)  # a bad scenario, duration or n_robots stops here
-    import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI says which to install)
-
-    with output_folder(args.out or f"runs/{args.scenario}__{args.algo}__{args.seed}__{int(time.time())}") as out:
+    """Train, evaluate and save (module docstring); arguments are checked and the envs built before the
+    run folder is created."""
+    plan = check(args)
+    venv = make_vec_env(args, plan["train"])
+    try:
+        import stable_baselines3  # noqa: F401
+    except ModuleNotFoundError as exc:
+        raise ModuleNotFoundError(f"{exc.name} is missing: install the RL extra, pip install -e '.[rl]'") from exc
+    name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
-        return _learn(args, env, seeds, out)
+        return _learn(args, plan, venv, out)
 
 
-def _learn(args: Args, env, seeds: list[int], out: Path) -> Path:
+def _save(model, venv, folder: Path, args: Args) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / "model.tmp.zip")  # then renamed: an interruption never leaves half a model
+    (folder / "model.tmp.zip").replace(folder / "model.zip")
+    if hasattr(venv, "save"):
+        venv.save(str(folder / "vecnormalize.pkl.tmp"))
+        (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
+    write_atomic(folder / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
+
+
+def _learn(args: Args, plan: dict, venv, out: Path) -> Path:
+    import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
     from tqdm import tqdm
 
-    env = Monitor(env)
-    env.reset(seed=args.seed)
-    if args.algo == "ppo":
-        model = PPO("MlpPolicy", env, n_steps=min(512, max(64, args.timesteps)), batch_size=64, seed=args.seed,
-                    device="cpu", verbose=0)  # fmt: skip
-    else:
-        model = SAC(
-            "MlpPolicy", env, seed=args.seed, device="cpu", verbose=0, learning_starts=min(1000, args.timesteps)
-        )
+    from agents.learned import load
 
-    class Progress(BaseCallback):
+    start = time.perf_counter()
+    torch.set_num_threads(1)
+    if args.normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
+    policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": [64, 64]}
+    if args.algo == "ppo":
+        model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
+                    learning_rate=args.learning_rate, gamma=0.99, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
+                    policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)  # fmt: skip
+    else:
+        model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size,
+                    learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},
+                    seed=args.seed, device="cpu", verbose=0)  # fmt: skip
+    model.set_logger(configure(str(out / "tb"), ["tensorboard"]))
+    print("scoring the reference on the dev seeds (once per run) ...", flush=True)
+    scorer = DevScore(plan["eval"], plan["seeds"])
+    rows: list[dict] = []
+    best = {"score": math.inf}
+    evals = open(out / "eval.csv", "w", newline="")
+    writer = csv.DictWriter(evals, ["timesteps", "wall_s", "dev_score", *plan["eval"]])
+    writer.writeheader()
+
+    def evaluate(timesteps: int) -> None:
+        _save(model, model.get_env(), out, args)
+        score, rel = scorer(load(out), "learned")
+        row = {"timesteps": timesteps, "wall_s": round(time.perf_counter() - start, 1), "dev_score": score, **rel}
+        rows.append(row)
+        writer.writerow(row)
+        evals.flush()
+        model.logger.record("eval/dev_score", score)
+        for s, v in rel.items():
+            model.logger.record(f"eval/J_rel_{s}", v)
+        model.logger.dump(timesteps)
+        if score < best["score"]:
+            best["score"] = score
+            _save(model, model.get_env(), out / "best", args)
+        tqdm.write(f"[{timesteps} timesteps, {row['wall_s']:.0f} s] dev score {score:.3f} (best {best['score']:.3f})")
+
+    class Callback(BaseCallback):
         def _on_training_start(self):
-            self.bar = tqdm(total=args.timesteps, desc=f"train {args.algo}", unit="decision")
-            self.log = open(out / "progress.csv", "w", newline="")  # closed in _on_training_end
-            self.writer = csv.writer(self.log)
-            self.writer.writerow(["timesteps", "episode_return", "episode_length"])
+            self.bar = tqdm(total=args.total_timesteps, desc=f"train {args.mode} {args.algo}", unit="step",
+                            mininterval=2.0)  # fmt: skip
+            self.next_eval = args.eval_every or math.inf
+            self.next_save = args.save_every
+
+        def _on_rollout_start(self):
+            for k, v in list(self.model.logger.name_to_value.items()):
+                if k.startswith("train/") and "loss" in k:
+                    self.model.logger.record("losses/" + k[6:], v)
 
         def _on_step(self):
-            self.bar.update(1)
-            for info in self.locals.get("infos", []):
-                if "episode" in info:
-                    self.writer.writerow([self.num_timesteps, info["episode"]["r"], info["episode"]["l"]])
-                    self.log.flush()
-            if self.num_timesteps % args.save_every == 0:
-                self.model.save(out / "model.zip")
+            self.bar.update(self.training_env.num_envs)
+            rewards = self.locals.get("rewards")
+            if rewards is not None:
+                self.model.logger.record_mean("charts/slot_reward", float(np.mean(rewards)))
+            if self.num_timesteps >= self.next_save:
+                _save(self.model, self.model.get_env(), out, args)
+                self.next_save += args.save_every
+            if self.num_timesteps >= self.next_eval:
+                evaluate(self.num_timesteps)
+                self.next_eval += args.eval_every
             return True
 
         def _on_training_end(self):
             self.bar.close()
-            self.log.close()
 
+    interrupted = False
     try:
-        model.learn(args.timesteps, callback=Progress())
+        model.learn(args.total_timesteps, callback=Callback())
     except KeyboardInterrupt:
-        print("interrupted: saving the model learned so far")
-    model.save(out / "model.zip")
-    result = _evaluate(args, model, seeds)
-    write_atomic(out / "eval.json", json.dumps(result, indent=2))
-    print(f"\nreturn on {args.scenario}, dev seeds {seeds} (higher is better):")
-    for name, r in result.items():
-        print(f"  {name:<12} {r['mean_return']:.5f}")
-    print(f"wrote {out}/model.zip, eval.json, progress.csv")
+        interrupted = True
+        tqdm.write("interrupted: saving the model learned so far")
+    _save(model, model.get_env(), out, args)
+    if not interrupted and (not rows or rows[-1]["timesteps"] != model.num_timesteps):
+        evaluate(model.num_timesteps)
+    evals.close()
+    if rows:
+        plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}")
+    wall = time.perf_counter() - start
+    write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
+                                                     "best_dev_score": best["score"], "interrupted": interrupted},
+                                                    indent=2))  # fmt: skip
+    print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({model.num_timesteps} timesteps)")
     return out
 
 

@@ -1,48 +1,71 @@
-"""Smoke run of ``robosync train`` on a tiny budget, and the trained model as a leaderboard policy."""
+"""Smoke runs of ``robosync train`` on tiny budgets (8 batched envs), and the saved models as leaderboard policies."""
 
 import json
 
 import numpy as np
 import pytest
 
-from agents.learned import load
-from baselines.cli import main
-from baselines.rollout import rollout
-from envs import robosync_v0
+pytest.importorskip("stable_baselines3")
+
+from agents.learned import load  # noqa: E402
+from baselines.cli import main  # noqa: E402
+from baselines.rollout import rollout  # noqa: E402
+from envs import robosync_v0  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    args = ["train", "--scenario", "nominal", "--timesteps", "64", "--duration", "0.5", "--save-every", "32",
-            "--eval-seeds", "0", "--out", str(out)]  # fmt: skip
+def _train(out, *extra):
+    args = ["train", "--scenarios", "nominal", "--num-envs", "8", "--total-timesteps", "512", "--n-steps", "8",
+            "--batch-size", "128", "--duration", "0.5", "--reward-start", "0.1", "--eval-every", "256",
+            "--eval-seeds", "0", "--eval-scenarios", "nominal", "--save-every", "256", "--out", str(out), *extra]  # fmt: skip
     assert main(args) == 0
     return out
 
 
-def test_train_writes_model_and_evaluation(run_dir):
-    for name in ("args.json", "model.zip", "eval.json", "progress.csv"):
-        assert (run_dir / name).stat().st_size > 0, name
-    result = json.loads((run_dir / "eval.json").read_text())
-    assert set(result) == {"learned", "paper_gains"}
-    assert all(np.isfinite(r["mean_return"]) and r["mean_return"] < 0 for r in result.values())
+@pytest.fixture(scope="module")
+def gains_run(tmp_path_factory):
+    return _train(tmp_path_factory.mktemp("gains"))
 
 
-def test_trained_model_runs_as_a_policy(run_dir):
+def test_train_writes_checkpoints_curve_and_metadata(gains_run):
+    for name in ("args.json", "model.zip", "vecnormalize.pkl", "eval.csv", "curve.png", "metadata.json",
+                 "best/model.zip", "best/vecnormalize.pkl"):  # fmt: skip
+        assert (gains_run / name).stat().st_size > 0, name
+    meta = json.loads((gains_run / "metadata.json").read_text())
+    assert meta["seed"] == 0 and meta["timesteps"] >= 512 and meta["versions"]["stable-baselines3"]
+    rows = (gains_run / "eval.csv").read_text().splitlines()
+    assert rows[0] == "timesteps,wall_s,dev_score,nominal" and len(rows) >= 3
+    assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
+    assert list((gains_run / "tb").iterdir()), "TensorBoard events"
+
+
+def test_saved_gains_model_is_a_leaderboard_policy(gains_run):
     env = robosync_v0.parallel_env("nominal", duration=0.3)
-    policy = load(run_dir)(env)
+    policy = load(gains_run / "best")(env)
     r = rollout(env, policy, seed=0)
     assert len(r.t) == 300 and not r.diverged
-    assert policy.controller.observer.L > 0
+    assert policy.gains.shape == (4, 4) and np.all(policy.gains > 0)
 
 
-def test_unknown_algo_is_a_clear_error(tmp_path, capsys):
-    assert main(["train", "--algo", "dqn", "--out", str(tmp_path)]) == 2
+def test_torque_mode_trains_and_plays(tmp_path):
+    out = _train(tmp_path / "torque", "--mode", "torque")
+    env = robosync_v0.parallel_env("ring16", duration=0.05)  # features do not depend on l
+    r = rollout(env, load(out)(env), seed=1)
+    assert len(r.t) == 50 and np.all(np.abs(r.applied) <= env.scenario.torque_limit)
+
+
+def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "dqn", "--out", str(out)]) == 2
     assert "unknown --algo 'dqn'" in capsys.readouterr().err
+    assert main(["train", "--scenarios", "papr", "--out", str(out)]) == 2
+    assert "--scenarios must be all or" in capsys.readouterr().err
+    assert main(["train", "--eval-seeds", "1000", "--out", str(out)]) == 2
+    assert "never sees test seeds" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_help_shows_each_option_s_docstring(capsys):
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     out = capsys.readouterr().out
-    assert "decisions to train for" in out and "ppo or sac (default 'ppo')" in out
+    assert "slot decisions to train for" in out and "ppo or sac (default 'ppo')" in out

@@ -39,6 +39,21 @@ def check_actions(actions, shape: tuple[int, ...], what: str) -> np.ndarray:
     return arr
 
 
+def check_reward_start(reward_start: float, scenario) -> float:
+    """The time from which rewards count: ``t_on + reward_start`` (a training option that matches the
+    leaderboard's metric window, which starts 1 s after t_on); ValueError unless ``reward_start >= 0``."""
+    if not (np.isfinite(reward_start) and reward_start >= 0):
+        raise ValueError(f"reward_start must be a finite number of seconds >= 0, got {reward_start!r}")
+    return scenario.t_on + float(reward_start)
+
+
+def delay_rewards(rewards: np.ndarray, t: np.ndarray, start: float) -> np.ndarray:
+    """``rewards`` (N, ...) with the envs whose time ``t`` (N,) is before ``start`` zeroed (in place)."""
+    if start > 0:
+        rewards[t < start - 1e-9] = 0.0
+    return rewards
+
+
 def info_dict(values: dict) -> dict:
     """Gymnasium's vector info layout: each key an array over envs, with its ``_key`` mask (all set)."""
     out = {}
@@ -56,8 +71,10 @@ class TorqueCore:
     scale stable-baselines3 expects; the default is N m, as the PettingZoo env and the leaderboard."""
 
     def __init__(self, scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
-                 w_u: float = W_U, normalize_actions: bool = False, **overrides):  # fmt: skip
+                 w_u: float = W_U, normalize_actions: bool = False, reward_start: float = 0.0,
+                 **overrides):  # fmt: skip
         self.scenario = resolve_scenario(scenario, overrides)
+        self.reward_from = check_reward_start(reward_start, self.scenario)
         self.world = World(self.scenario, n_envs, observe=observe, w_sync=w_sync, w_u=w_u)
         self.n_envs, self.n_robots = self.world.n_envs, self.scenario.n_robots
         self.normalize_actions = bool(normalize_actions)
@@ -90,7 +107,7 @@ class TorqueCore:
         return self.world.joint_observation()
 
     def robot_rewards(self) -> np.ndarray:
-        return self.world.reward.copy()
+        return delay_rewards(self.world.reward.copy(), self.world.t, self.reward_from)
 
     def terminated(self) -> np.ndarray:
         return self.world.diverged
