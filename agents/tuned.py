@@ -1,0 +1,131 @@
+"""Tuned policies: the paper's controller with gains found by ``robosync tune``.
+
+A gain set is the ``"gains"`` object of a ``gains.json`` written by ``robosync tune``::
+
+    {"L": 40.0, "kappa": [60.0, 1200.0, 8000.0], "rho": [50.0, 625.0], "K_scale": 0.5}
+
+``L`` and ``kappa`` are the observer's (13), ``rho`` = (rho1, rho2) the feedback's (15), and the
+coupling (6) is ``K_scale`` times the scenario's own ``K_cp`` (so one gain set fits every graph and
+robot count). The factories:
+
+| factory | gains | leaderboard name |
+|---|---|---|
+| ``make`` | ``baselines/results/tuned/gains.json`` (one set for the whole suite) | ``tuned`` |
+| ``make_per_scenario`` | ``baselines/results/tuned/per-scenario/<scenario>/gains.json`` | ``tuned-per-scenario`` |
+| ``from_file`` | the file named by ``$ROBOSYNC_GAINS`` (or a ``gains=`` argument) | ``agents.tuned:from_file`` |
+
+``make_per_scenario`` picks its set by ``env.scenario.name``: it knows which scenario it is in,
+which a deployed controller does not (``scenario_aware = True``, the leaderboard marks it). Each
+factory's ``version()`` is a hash of the gains it loads, so a re-tuned set is re-evaluated.
+
+>>> from envs import robosync_v0
+>>> env = robosync_v0.parallel_env("nominal", duration=1.0)
+>>> ctl = make(env)
+>>> ctl.L == read_gains(SUITE_GAINS)["L"]
+True
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from agents.reference import ReferenceController, scenario_of
+
+GAINS_ENV_VAR = "ROBOSYNC_GAINS"
+RESULTS = Path(__file__).resolve().parents[1] / "baselines" / "results" / "tuned"
+SUITE_GAINS = RESULTS / "gains.json"
+PER_SCENARIO = RESULTS / "per-scenario"
+GAIN_KEYS = ("L", "kappa", "rho", "K_scale")
+
+
+def check_gains(gains, where: str = "gains") -> dict:
+    """A gain set with exactly ``GAIN_KEYS``, as floats; ValueError naming what is wrong."""
+    if not isinstance(gains, dict) or set(gains) != set(GAIN_KEYS):
+        got = sorted(gains) if isinstance(gains, dict) else type(gains).__name__
+        raise ValueError(f"{where}: a gain set needs exactly the keys {', '.join(GAIN_KEYS)}; got {got}")
+    out = {"L": gains["L"], "kappa": gains["kappa"], "rho": gains["rho"], "K_scale": gains["K_scale"]}
+    for key, size in (("L", None), ("kappa", 3), ("rho", 2), ("K_scale", None)):
+        value = np.asarray(out[key], dtype=float) if not isinstance(out[key], str) else np.array([math.nan])
+        if value.shape != (() if size is None else (size,)) or not np.all(np.isfinite(value)):
+            raise ValueError(f"{where}: {key} must be {size or 'one'} finite number(s), got {out[key]!r}")
+        out[key] = value.tolist()
+    if out["K_scale"] < 0:
+        raise ValueError(f"{where}: K_scale must be >= 0, got {out['K_scale']}")
+    return out
+
+
+def read_gains(path: str | os.PathLike) -> dict:
+    """The checked gain set of a ``gains.json`` (its ``"gains"`` object)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read a gains file {path}: {exc}") from None
+    if not isinstance(doc, dict) or "gains" not in doc:
+        raise ValueError(f"{path}: expected a JSON object with a 'gains' entry, as robosync tune writes")
+    return check_gains(doc["gains"], str(path))
+
+
+def gains_version(gains: dict) -> str:
+    """sha256 of a gain set's values (not of the file: notes beside the gains do not re-score)."""
+    return hashlib.sha256(json.dumps(check_gains(gains), sort_keys=True).encode()).hexdigest()
+
+
+def controller(env, gains: dict) -> ReferenceController:
+    """The reference controller for ``env`` with ``gains`` (coupling = K_scale x the scenario's K_cp)."""
+    g = check_gains(gains)
+    K = g["K_scale"] * scenario_of(env).coupling_array
+    return ReferenceController.from_env(env, L=g["L"], kappa=tuple(g["kappa"]), rho=tuple(g["rho"]), coupling=K)
+
+
+def make(env) -> ReferenceController:
+    """``tuned``: one committed gain set for the whole suite."""
+    return controller(env, read_gains(SUITE_GAINS))
+
+
+def per_scenario_file(name: str) -> Path:
+    """The committed gains file of scenario ``name``; ValueError naming the tuned ones if none."""
+    path = PER_SCENARIO / name / "gains.json"
+    if not path.is_file():
+        known = sorted(p.parent.name for p in PER_SCENARIO.glob("*/gains.json"))
+        raise ValueError(f"no tuned gains for scenario {name!r} (looked for {path}); tuned: {', '.join(known)}")
+    return path
+
+
+def make_per_scenario(env) -> ReferenceController:
+    """``tuned-per-scenario``: the committed gain set of ``env.scenario.name`` (scenario-aware)."""
+    return controller(env, read_gains(per_scenario_file(scenario_of(env).name)))
+
+
+def _gains_path(gains=None) -> Path:
+    path = gains if gains is not None else os.environ.get(GAINS_ENV_VAR)
+    if not path:
+        raise ValueError(f"set {GAINS_ENV_VAR} to a gains.json written by `robosync tune` (or pass gains=PATH)")
+    return Path(path)
+
+
+def from_file(env, gains: str | os.PathLike | None = None) -> ReferenceController:
+    """The gains of the file ``gains``, else of ``$ROBOSYNC_GAINS``:
+    ``ROBOSYNC_GAINS=out/gains.json robosync leaderboard --policy agents.tuned:from_file``."""
+    return controller(env, read_gains(_gains_path(gains)))
+
+
+def _from_file_version() -> str:
+    return gains_version(read_gains(_gains_path())) if os.environ.get(GAINS_ENV_VAR) else "unset"
+
+
+def _per_scenario_version() -> str:
+    files = sorted(PER_SCENARIO.glob("*/gains.json"))
+    return hashlib.sha256("".join(f.parent.name + gains_version(read_gains(f)) for f in files).encode()).hexdigest()
+
+
+make.version = lambda: gains_version(read_gains(SUITE_GAINS))
+make_per_scenario.version = _per_scenario_version
+make_per_scenario.scenario_aware = True
+from_file.version = _from_file_version

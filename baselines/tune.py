@@ -1,0 +1,630 @@
+"""Tune the paper's controller's gains with Optuna, scored by the leaderboard's own code.
+
+``robosync tune [--scenarios all|a,b] [--seeds dev|0,1,2] [--trials N] [--storage URL] [--study NAME]
+[--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario] [--confirm N]
+[--warm-start gains.json]``. Needs the ``[tune]`` extra (``pip install 'robosync[tune]'``).
+
+**Search space.** Four numbers, each where it searches best:
+
+| parameter | range | gains |
+|---|---|---|
+| ``p`` observer pole [rad/s], log | 100-3000 | ``kappa = (3a, 3a^2, a^3)`` with ``a = 20``, ``L = p / a`` |
+| ``w`` feedback bandwidth [rad/s], log | 3-80 | ``rho1 = 2 z w``, ``rho2 = w^2`` |
+| ``z`` feedback damping | 0.3-3 | |
+| ``K_scale`` coupling factor, log | 0.01-3 | ``K_cp`` = K_scale x the scenario's |
+
+With kappa as ``(s + a)^3`` the observer's error dynamics are ``(s + L a)^3``: ``L`` and ``a``
+enter only as their product, so searching both would spend the sampler on a flat ridge; ``p = L a``
+is the one observer parameter (``a`` stays the paper's 20). ``(rho1, rho2)`` are stable only
+together (a cone in that plane); bandwidth and damping are independent, and ``w`` is a scale, so
+it is searched on a log axis, as ``p`` and ``K_scale`` are. The paper's gains are ``p = 400,
+w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
+
+**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5)``, where ``J_rel`` and
+``score`` are the leaderboard's (``baselines.scoring``'s ratio of mean J and geometric mean,
+on the records of ``baselines.evaluate.episode_metrics``; the reference's J per scenario and seed
+is computed once per study by the leaderboard's ``run_episodes`` and kept in the study's user
+attributes). The factor guards against trading one scenario badly for the others: a set worse than half the
+reference's error anywhere pays for it in proportion.
+
+**Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
+bandwidth from noise); after each the partial objective is reported and the median pruner may
+stop the trial. The first trials are the paper's gains and the hand-found sets in
+``WARM_START`` (and ``--warm-start`` files'). ``--trials N`` is the study's total: a re-run with
+the same ``--storage`` and ``--study`` continues (numbers go on, finished trials are not redone);
+``--workers K`` runs K processes on the storage, and several ``robosync tune`` processes (or
+machines, with a PostgreSQL/MySQL URL) may share a study (at most one trial per extra process
+past N). Ctrl-C keeps every finished trial. Storage: a path is an Optuna journal file (default
+``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
+
+**Outputs** in ``--out``: ``gains.json`` (the best gains, their parameters, the study, the
+objective, the score on the searched seeds and on all five dev seeds, per-scenario ``J_rel``,
+trial counts and wall time), ``history.png`` (objective per trial, best so far) and
+``importance.png`` (Optuna's PED-ANOVA parameter importances). The best ``--confirm`` trials are
+re-scored on all dev seeds through ``evaluate_episode`` (the leaderboard's path, with
+``agents.tuned:from_file``) and the best there wins. ``--per-scenario``: one study per scenario
+(``NAME-<scenario>``), outputs in ``DIR/<scenario>/``. Tuning uses only the dev seeds 0-4; the
+test seeds score the leaderboard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import re
+import socket
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from agents import tuned
+from baselines.evaluate import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds
+from baselines.leaderboard import check_scenarios, run_episodes
+from baselines.rollout import rollout
+from baselines.scoring import REFERENCE, geometric_mean, mean, ratio
+from baselines.store import write_atomic as _write_atomic
+from envs import robosync_v0
+from envs.robosync.suites import SUITES
+
+SPACE = {"p": (100.0, 3000.0, True), "w": (3.0, 80.0, True), "z": (0.3, 3.0, False), "K_scale": (0.01, 3.0, True)}
+"""name -> (low, high, log): the search space (see the module docstring)"""
+KAPPA_ROOT = 20.0
+"""``a`` of kappa = (s + a)^3 (the paper's), so L = p / a"""
+WORST_CAP = 0.5
+"""a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
+OBJECTIVE = f"score * max(1, worst J_rel / {WORST_CAP}); score = geometric mean of J_rel over the scenarios"
+ORDER = ("noisy", "saturated", "disturbance", "nominal", "heterogeneous", "payload", "ring16", "paper")
+"""scenario order within a trial (pruning reads the partial objective after each)"""
+WARM_START = (
+    ("the paper's gains", {"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0}),
+    ("rho x 2", {"p": 400.0, "w": 20.0, "z": 1.0, "K_scale": 1.0}),
+    ("L 30, rho x 2", {"p": 600.0, "w": 20.0, "z": 1.0, "K_scale": 1.0}),
+    ("grid, best score: L 40, rho x 2.5, K 5", {"p": 800.0, "w": 25.0, "z": 1.0, "K_scale": 0.5}),
+    ("grid, best worst case: L 25, rho x 2.5, K 5", {"p": 500.0, "w": 25.0, "z": 1.0, "K_scale": 0.5}),
+)
+"""the first trials of a new study ("rho x k" scales the bandwidth: rho = (20 k, 100 k^2))"""
+DEV_SEEDS = SEED_SETS["dev"]
+SUITE = SUITES["v0"]
+FINISHED = ("COMPLETE", "PRUNED")
+
+
+def _optuna():
+    try:
+        import optuna
+    except ImportError:
+        raise ValueError("optuna is not installed; install the tune extra: pip install 'robosync[tune]'") from None
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed trial re-raises; no log traceback
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeat
+    return optuna
+
+
+# --- gains and scoring -------------------------------------------------------------------------
+def gains_of(params: dict) -> dict:
+    """The controller's gains (``agents.tuned`` form) of search parameters ``p, w, z, K_scale``.
+
+    >>> gains_of({"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0})
+    {'L': 20.0, 'kappa': [60.0, 1200.0, 8000.0], 'rho': [20.0, 100.0], 'K_scale': 1.0}
+    """
+    a, w = KAPPA_ROOT, params["w"]
+    return {"L": params["p"] / a, "kappa": [3 * a, 3 * a**2, a**3], "rho": [2 * params["z"] * w, w**2],
+            "K_scale": params["K_scale"]}  # fmt: skip
+
+
+def objective_of(J_rel: dict) -> float:
+    """``score * max(1, worst / WORST_CAP)`` of per-scenario ``J_rel``.
+
+    >>> objective_of({"a": 0.25, "b": 0.25}), round(objective_of({"a": 0.1, "b": 1.0}), 6)
+    (0.25, 0.632456)
+    """
+    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP)
+
+
+def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, float]:
+    """Per-scenario ``J_rel`` and the score by the leaderboard's scoring rules (``baselines.scoring``:
+    ratio of the mean J over the seeds, geometric mean), from records keyed ``(scenario, seed)``."""
+    J_rel = {s: ratio(mean(records[(s, seed)]["J"] for seed in seeds), mean(reference[(s, seed)]["J"] for seed in seeds))
+             for s in scenarios}  # fmt: skip
+    return J_rel, geometric_mean(J_rel.values())
+
+
+def episode(gains: dict, scenario: str, seed: int, overrides: dict) -> dict:
+    """The leaderboard's metrics of one episode of the reference controller with ``gains``."""
+    env = robosync_v0.parallel_env(check_scenario(scenario, overrides))  # the suite's, as the leaderboard runs it
+    try:
+        return episode_metrics(rollout(env, tuned.controller(env, gains), seed))
+    finally:
+        env.close()
+
+
+def leaderboard_records(spec: str, pairs, overrides: dict, workers: int) -> dict:
+    """``(scenario, seed) -> record`` of ``evaluate_episode(spec, scenario, seed)`` for each pair:
+    the leaderboard's own path (and process pool)."""
+    jobs = [(spec, s, seed) for s, seed in pairs]
+    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers)}
+
+
+# --- configuration and storage -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Config:
+    """One study's settings (picklable: worker processes get a copy)."""
+
+    scenarios: tuple[str, ...]
+    seeds: tuple[int, ...]
+    trials: int
+    storage: str
+    study: str
+    out: str
+    overrides: dict
+    sampler: str = "tpe"
+    seed: int = 0
+    workers: int = 1
+    confirm: int = 3
+    warm_start: tuple = ()
+
+    def identity(self) -> dict:
+        """What a study is defined by: a re-run must match it to resume."""
+        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "overrides": self.overrides,
+                "space": {k: list(v) for k, v in SPACE.items()}, "objective": OBJECTIVE}  # fmt: skip
+
+
+def open_storage(url: str, attempts: int = 5):
+    """An Optuna storage: ``scheme://...`` is an RDB URL (stale trials failed by heartbeat), anything
+    else a journal file path. ValueError if it cannot be opened. Processes that start together on a
+    new database race to create its tables: the losers retry (the tables are there by then)."""
+    optuna = _optuna()
+    for attempt in range(attempts):
+        try:
+            if "://" in url:
+                return optuna.storages.RDBStorage(url, heartbeat_interval=60, grace_period=300)
+            Path(url).parent.mkdir(parents=True, exist_ok=True)
+            return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(url))
+        except Exception as exc:  # SQLAlchemy and the file backends raise many types; all mean "bad storage"
+            if "://" in url and type(exc).__name__ in ("IntegrityError", "OperationalError") and attempt + 1 < attempts:
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            raise ValueError(
+                f"cannot open the storage {redact(url)!r}: {type(exc).__name__}: {exc}".split("\n")[0]
+            ) from None
+
+
+def redact(url: str) -> str:
+    """``url`` without a password."""
+    return re.sub(r"(//[^:/@]+):[^@/]*@", r"\1:***@", url)
+
+
+def make_sampler(name: str, seed: int):
+    optuna = _optuna()
+    if name == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=len(WARM_START) + 5)
+
+
+def load(cfg: Config, index: int = 0):
+    """The study with this process's sampler (seeded ``seed + index``) and the median pruner."""
+    optuna = _optuna()
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=len(WARM_START) + 3, n_warmup_steps=0)
+    return optuna.load_study(study_name=cfg.study, storage=open_storage(cfg.storage),
+                             sampler=make_sampler(cfg.sampler, cfg.seed + index), pruner=pruner)  # fmt: skip
+
+
+def _key(scenario: str, seed: int) -> str:
+    return f"{scenario}/{seed}"
+
+
+def reference_cache(study, cfg: Config, seeds) -> dict:
+    """The reference's records ``(scenario, seed) -> record`` for ``seeds``, computed once per
+    study (the leaderboard's ``evaluate_episode``) and kept in its user attributes."""
+    cached = dict(study.user_attrs.get("reference", {}))
+    missing = [(s, seed) for s in cfg.scenarios for seed in seeds if _key(s, seed) not in cached]
+    if missing:
+        for (s, seed), rec in leaderboard_records(REFERENCE, missing, cfg.overrides, cfg.workers).items():
+            cached[_key(s, seed)] = {k: rec[k] for k in METRICS}
+        study.set_user_attr("reference", cached)
+    return {(s, seed): cached[_key(s, seed)] for s in cfg.scenarios for seed in seeds}
+
+
+def create_or_join(cfg: Config):
+    """Create the study (reference cache, warm-start trials) or join the existing one after checking
+    that it is the same search; wait for a creator running elsewhere to finish setting it up."""
+    optuna = _optuna()
+    storage = open_storage(cfg.storage)
+    try:
+        study = optuna.create_study(study_name=cfg.study, storage=storage, direction="minimize")
+    except optuna.exceptions.DuplicatedStudyError:
+        study = load(cfg)
+        deadline = time.monotonic() + 600
+        while "identity" not in study.user_attrs:
+            if time.monotonic() > deadline:
+                raise ValueError(f"study {cfg.study!r} exists but was never set up (its creator died?); "
+                                 "use another --study") from None  # fmt: skip
+            time.sleep(1.0)
+        if study.user_attrs["identity"] != cfg.identity():
+            raise ValueError(f"study {cfg.study!r} in this storage was made for {study.user_attrs['identity']}; "
+                             f"this run asks {cfg.identity()}: use another --study or the same settings") from None  # fmt: skip
+        return study
+    reference_cache(study, cfg, cfg.seeds)
+    for name, params in (*WARM_START, *cfg.warm_start):
+        study.enqueue_trial(params, user_attrs={"warm_start": name}, skip_if_exists=True)
+    study.set_user_attr("identity", cfg.identity())
+    return study
+
+
+# --- trials and workers ------------------------------------------------------------------------
+def suggest(trial) -> dict:
+    return {name: trial.suggest_float(name, lo, hi, log=log) for name, (lo, hi, log) in SPACE.items()}
+
+
+def _worker_id() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def objective(trial, cfg: Config, reference: dict) -> float:
+    """Run the scenarios in order, reporting the partial objective after each (pruning point)."""
+    optuna = _optuna()
+    trial.set_user_attr("worker", _worker_id())
+    gains = gains_of(suggest(trial))
+    records, done = {}, []
+    for step, s in enumerate(cfg.scenarios):
+        for seed in cfg.seeds:
+            records[(s, seed)] = episode(gains, s, seed, cfg.overrides)
+        done.append(s)
+        J_rel, score = relative(records, reference, done, cfg.seeds)
+        value = objective_of(J_rel)
+        trial.set_user_attr("J_rel", J_rel)
+        trial.set_user_attr("score", score)
+        trial.report(value, step)
+        if step + 1 < len(cfg.scenarios) and trial.should_prune():
+            raise optuna.TrialPruned(f"partial objective {value:.4g} after {', '.join(done)}")
+    return value
+
+
+def started(study) -> int:
+    """Trials finished (complete or pruned) or running: what counts towards ``--trials``."""
+    return sum(t.state.name in (*FINISHED, "RUNNING") for t in study.get_trials(deepcopy=False))
+
+
+def work(cfg: Config, index: int = 0, on_trial=None) -> int:
+    """Run trials until the study has ``cfg.trials`` started; returns how many this process ran."""
+    study = load(cfg, index)
+    reference = reference_cache(study, cfg, cfg.seeds)
+    ran = 0
+    while started(study) < cfg.trials:
+        study.optimize(lambda t: objective(t, cfg, reference), n_trials=1, gc_after_trial=False)
+        ran += 1
+        if on_trial is not None:
+            on_trial(study)
+    return ran
+
+
+def _child(cfg: Config, index: int) -> None:
+    with contextlib.suppress(KeyboardInterrupt):  # the parent reports the interruption
+        work(cfg, index)
+
+
+def fail_dead_trials(study) -> int:
+    """Mark FAIL the RUNNING trials whose worker process on this host is gone (killed, not
+    interrupted), so they stop counting as started. Returns how many."""
+    optuna = _optuna()
+    host, n = socket.gethostname(), 0
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        worker_host, _, pid = str(t.user_attrs.get("worker", "")).rpartition(":")
+        if worker_host == host and pid.isdigit() and not _alive(int(pid)):
+            study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+            n += 1
+    return n
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
+    """Run the study to ``cfg.trials`` with ``cfg.workers`` processes (this one and K - 1 spawned);
+    returns the study and the number of trials this run's processes finished. KeyboardInterrupt
+    stops every worker (their running trials end as FAIL; finished ones stay) and is re-raised."""
+    import multiprocessing
+
+    from tqdm import tqdm
+
+    study = create_or_join(cfg)
+    fail_dead_trials(study)
+    count = lambda: sum(t.state.name in FINISHED for t in study.get_trials(deepcopy=False))  # noqa: E731
+    bar = tqdm(total=cfg.trials, initial=min(count(), cfg.trials), desc=cfg.study, unit="trial",
+               disable=None if progress is None else not progress)  # fmt: skip
+
+    def refresh(_=None):
+        bar.n = min(count(), cfg.trials)
+        best = [t.value for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
+        bar.set_postfix(best=f"{min(best):.4g}" if best else "-")
+        bar.refresh()
+
+    ctx = multiprocessing.get_context("spawn")
+    children = [ctx.Process(target=_child, args=(cfg, i), daemon=False) for i in range(1, cfg.workers)]
+    try:
+        for c in children:
+            c.start()
+        work(cfg, 0, on_trial=refresh)
+        while any(c.is_alive() for c in children):
+            for c in children:
+                c.join(timeout=2.0)
+            refresh()
+    except KeyboardInterrupt:
+        for c in children:
+            if c.is_alive():
+                os.kill(c.pid, 2)  # SIGINT: the child's running trial ends as FAIL
+        for c in children:
+            c.join()
+        raise
+    finally:
+        bar.close()
+    ours = {_worker_id(), *(f"{socket.gethostname()}:{c.pid}" for c in children)}
+    trials = study.get_trials(deepcopy=False)
+    return study, sum(t.state.name in FINISHED and t.user_attrs.get("worker") in ours for t in trials)
+
+
+# --- the winner and the outputs ----------------------------------------------------------------
+def confirm(study, cfg: Config) -> dict:
+    """The best ``cfg.confirm`` complete trials re-scored on all dev seeds through the leaderboard's
+    ``evaluate_episode`` (``agents.tuned:from_file``); returns the best by objective there, as
+    ``{"trial", "params", "J_rel", "score", "objective", "search_value"}``. With ``--seeds dev`` or
+    ``--confirm 0`` the trials' own values decide."""
+    done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
+    if not done:
+        raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
+    top = done[: max(1, cfg.confirm)]
+    if tuple(cfg.seeds) == DEV_SEEDS or cfg.confirm == 0:
+        rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"]) for t in top]
+    else:  # the reference afresh too, on the code as it is now
+        pairs = [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
+        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers)
+        rows = [(t, *relative(leaderboard_records_of(gains_of(t.params), cfg), reference, cfg.scenarios, DEV_SEEDS))
+                for t in top]  # fmt: skip
+    t, J_rel, score = min(rows, key=lambda r: (objective_of(r[1]), r[0].number))
+    return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score,
+            "objective": objective_of(J_rel), "search_value": t.value}  # fmt: skip
+
+
+def leaderboard_records_of(gains: dict, cfg: Config) -> dict:
+    """Records of ``gains`` on every scenario and dev seed via ``agents.tuned:from_file`` (the
+    gains written to a temporary file named by ``$ROBOSYNC_GAINS``, which worker processes inherit)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "gains.json"
+        path.write_text(json.dumps({"gains": gains}))
+        old = os.environ.get(tuned.GAINS_ENV_VAR)
+        os.environ[tuned.GAINS_ENV_VAR] = str(path)
+        try:
+            pairs = [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
+            return leaderboard_records("agents.tuned:from_file", pairs, cfg.overrides, cfg.workers)
+        finally:
+            if old is None:
+                del os.environ[tuned.GAINS_ENV_VAR]
+            else:
+                os.environ[tuned.GAINS_ENV_VAR] = old
+
+
+def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
+    """The ``gains.json`` document."""
+    trials = study.get_trials(deepcopy=False)
+    states = {s: sum(t.state.name == s for t in trials) for s in ("COMPLETE", "PRUNED", "FAIL", "WAITING")}
+    timed = [t for t in trials if t.datetime_start and t.datetime_complete]
+    trial_s = math.fsum((t.datetime_complete - t.datetime_start).total_seconds() for t in timed)
+    span = (max(t.datetime_complete for t in timed) - min(t.datetime_start for t in timed)).total_seconds()
+    J_rel = best["J_rel"]
+    return {
+        "gains": gains_of(best["params"]),
+        "params": best["params"],
+        "parametrization": f"kappa = (3a, 3a^2, a^3), a = {KAPPA_ROOT}, L = p / a (observer poles at -p); "
+        "rho = (2 z w, w^2); coupling = K_scale * the scenario's K_cp",
+        "objective": OBJECTIVE,
+        "worst_cap": WORST_CAP,
+        "study": cfg.study,
+        "storage": redact(cfg.storage),
+        "sampler": cfg.sampler,
+        "scenarios": list(cfg.scenarios),
+        "search_seeds": list(cfg.seeds),
+        "overrides": cfg.overrides,
+        "trial": best["trial"],
+        "search_objective": best["search_value"],
+        "dev_seeds": list(DEV_SEEDS),
+        "dev_objective": best["objective"],
+        "dev_score": best["score"],
+        "dev_worst": {"scenario": max(J_rel, key=J_rel.get), "J_rel": max(J_rel.values())},
+        "dev_J_rel": J_rel,
+        "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
+        "trial_wall_s": round(trial_s, 1),
+        "study_wall_s": round(span, 1),
+        "last_run_wall_s": round(run_wall_s, 1),
+    }
+
+
+def history_png(study, title: str) -> bytes:
+    """Objective per trial (complete: dots; pruned: the last partial value, crosses) and the best so far."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = study.get_trials(deepcopy=False)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    complete = [(t.number, t.value) for t in trials if t.state.name == "COMPLETE"]
+    pruned = [(t.number, t.intermediate_values[max(t.intermediate_values)]) for t in trials
+              if t.state.name == "PRUNED" and t.intermediate_values]  # fmt: skip
+    if pruned:
+        ax.scatter(*zip(*pruned), marker="x", s=14, color="0.6", label="pruned (partial objective)")
+    if complete:
+        ax.scatter(*zip(*complete), s=14, color="C0", label="complete")
+        best, xs, ys = math.inf, [], []
+        for n, v in complete:
+            best = min(best, v)
+            xs.append(n)
+            ys.append(best)
+        ax.step(xs, ys, where="post", color="C3", label=f"best so far ({best:.3g})")
+    paper = objective_of({s: 1.0 for s in SUITE.names})
+    ax.axhline(paper, color="k", lw=0.6, ls=":", label=f"the paper's gains ({paper:g}: J_rel 1 everywhere)")
+    ax.set_yscale("log")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("objective (lower is better)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def importance_png(study, title: str) -> bytes | None:
+    """Optuna's PED-ANOVA importances as bars; None where it has too few complete trials to tell
+    (it then warns and returns equal importances, which would read as a finding)."""
+    optuna = _optuna()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            imp = optuna.importance.get_param_importances(
+                study, evaluator=optuna.importance.PedAnovaImportanceEvaluator()
+            )
+        except (RuntimeError, ValueError):
+            return None
+    if any("too small" in str(w.message) for w in caught):
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 2.6), dpi=110)
+    names = list(imp)[::-1]
+    ax.barh(names, [imp[n] for n in names], color="C0")
+    ax.set_xlabel("importance (PED-ANOVA, normalized to sum 1)")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:
+    """Confirm the winner, then write gains.json, history.png and importance.png atomically."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = summary(study, cfg, confirm(study, cfg), run_wall_s)
+    _write_atomic(out / "gains.json", json.dumps(doc, indent=2) + "\n")
+    title = f"study {cfg.study}: {', '.join(cfg.scenarios)}; seeds {', '.join(map(str, cfg.seeds))}"
+    _write_atomic(out / "history.png", history_png(study, title))
+    png = importance_png(study, title)
+    if png is not None:
+        _write_atomic(out / "importance.png", png)
+    return doc
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+def add_parser(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--scenarios", default="all", help=f"all or a comma list of v0 presets ({', '.join(SUITE.names)})")
+    a("--seeds", default="dev", help="dev (0-4, default) or a subset such as 0,1,2 or 0-2; never the test seeds")
+    a(
+        "--trials",
+        type=int,
+        default=60,
+        help="trials the study should have finished, counting earlier runs (default 60)",
+    )
+    a("--storage", default=None, help="journal file path or RDB URL (sqlite:///x.db, postgresql://...); "
+      "default DIR/study.journal")  # fmt: skip
+    a("--study", default="tune", help="study name (default tune; --per-scenario adds -<scenario>)")
+    a("--workers", type=int, default=1, help="processes running trials on the storage (default 1)")
+    a("--out", default="tune", help="output folder (default ./tune)")
+    a("--duration", type=float, default=None, help="override every episode's length [s] (quick runs)")
+    a("--sampler", choices=("tpe", "cmaes"), default="tpe", help="Optuna sampler (default tpe, seeded)")
+    a("--seed", type=int, default=0, help="sampler seed (worker i uses seed + i; default 0)")
+    a("--per-scenario", action="store_true", help="one study and gain set per scenario, in DIR/<scenario>/")
+    a(
+        "--confirm",
+        type=int,
+        default=3,
+        help="re-score the best N trials on all dev seeds; the best there wins (default 3)",
+    )
+    a("--warm-start", action="append", default=[], metavar="GAINS_JSON",
+      help="also enqueue the parameters of a gains.json written by robosync tune (repeatable)")  # fmt: skip
+
+
+def configs(args: argparse.Namespace) -> list[Config]:
+    """The studies an invocation asks for (one, or one per scenario); ValueError for bad input."""
+    names = (
+        list(SUITE.names)
+        if args.scenarios.strip() == "all"
+        else [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    )
+    if not names:
+        raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(SUITE.names)}")
+    overrides = {} if args.duration is None else {"duration": args.duration}
+    names = sorted(check_scenarios(names, overrides), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
+    seeds = parse_seeds(args.seeds) if args.seeds.strip() else ()
+    if not seeds or not set(seeds) <= set(DEV_SEEDS):
+        raise ValueError(f"--seeds must be dev seeds ({min(DEV_SEEDS)}-{max(DEV_SEEDS)}), e.g. dev or 0,1,2; got "
+                         f"{args.seeds!r} (the test seeds {SEED_SETS['test'][0]}-{SEED_SETS['test'][-1]} score the "
+                         "leaderboard and are never tuned on)")  # fmt: skip
+    for flag, value, low in (
+        ("--trials", args.trials, 1),
+        ("--workers", args.workers, 1),
+        ("--confirm", args.confirm, 0),
+    ):
+        if value < low:
+            raise ValueError(f"{flag} must be >= {low}, got {value}")
+    warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
+    storage = args.storage or str(Path(args.out) / "study.journal")
+    base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
+                  study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
+                  workers=args.workers, confirm=args.confirm, warm_start=warm)  # fmt: skip
+    if not args.per_scenario:
+        return [base]
+    return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
+
+
+def _params_of(path: str) -> dict:
+    """The search parameters stored in a gains.json, checked against the search space."""
+    try:
+        params = json.loads(Path(path).read_text())["params"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"--warm-start {path}: expected a gains.json written by robosync tune ({exc})") from None
+    if not isinstance(params, dict) or set(params) != set(SPACE):
+        raise ValueError(f"--warm-start {path}: 'params' must have exactly {', '.join(SPACE)}")
+    for name, (lo, hi, _) in SPACE.items():
+        if not lo <= params[name] <= hi:
+            raise ValueError(f"--warm-start {path}: {name} = {params[name]} is outside the search range [{lo}, {hi}]")
+    return {k: float(params[k]) for k in SPACE}
+
+
+def run(args: argparse.Namespace) -> int:
+    _optuna()
+    for cfg in configs(args):
+        start = time.perf_counter()
+        try:
+            study, ran = optimize(cfg)
+        except KeyboardInterrupt:
+            print(f"interrupted: finished trials are kept in {redact(cfg.storage)}; re-run with the same "
+                  f"--storage and --study {cfg.study} to continue", file=sys.stderr)  # fmt: skip
+            return 130
+        doc = write_outputs(study, cfg, time.perf_counter() - start)
+        worst = doc["dev_worst"]
+        print(f"{cfg.study}: ran {ran} trial(s) ({doc['trials']['complete']} complete, {doc['trials']['pruned']} "
+              f"pruned in all); best trial {doc['trial']}: dev score {doc['dev_score']:.4g}, worst "
+              f"{worst['scenario']} {worst['J_rel']:.3g}, objective {doc['dev_objective']:.4g}; "
+              f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip
+    return 0

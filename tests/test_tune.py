@@ -1,0 +1,207 @@
+"""robosync tune: smoke run, resume after SIGINT, two processes on one storage, bad input, the
+scorer against the leaderboard's path, and the committed tuned policies."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from agents import tuned  # noqa: E402
+from agents.reference import ReferenceController  # noqa: E402
+from baselines import tune  # noqa: E402
+from baselines.cli import main  # noqa: E402
+from baselines.evaluate import episode_metrics, evaluate_episode  # noqa: E402
+from baselines.rollout import rollout  # noqa: E402
+from envs import robosync_v0  # noqa: E402
+from envs.robosync.scenario import PRESETS  # noqa: E402
+from envs.robosync.suites import SUITES  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--scenarios", "nominal", "--seeds", "0", "--duration", "1.5", "--confirm", "1"]
+PAPER = dict(tune.WARM_START)["the paper's gains"]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "baselines.cli", "tune", *args]
+
+
+def _trials(storage: str, study: str) -> list:
+    st = tune.open_storage(storage)
+    return optuna.load_study(study_name=study, storage=st).get_trials(deepcopy=False)
+
+
+def _finished(trials) -> dict[int, float]:
+    return {t.number: t.value for t in trials if t.state.name == "COMPLETE"}
+
+
+def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, capsys):
+    assert main(["tune", *TINY, "--trials", "3", "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "gains.json").read_text())
+    assert doc["trials"]["complete"] == 3 and doc["search_seeds"] == [0] and doc["dev_seeds"] == [0, 1, 2, 3, 4]
+    assert set(doc["dev_J_rel"]) == {"nominal"} and doc["dev_score"] == pytest.approx(doc["dev_J_rel"]["nominal"])
+    assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
+    assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
+    trials = _trials(str(tmp_path / "study.journal"), "tune")
+    first = trials[0]
+    assert first.params == PAPER and first.user_attrs["J_rel"] == {"nominal": 1.0}  # the reference, bitwise
+    assert first.value == 1.0 / tune.WORST_CAP
+    assert "dev score" in capsys.readouterr().out
+
+
+def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path):
+    gains = tune.gains_of({"p": 700.0, "w": 22.0, "z": 0.8, "K_scale": 0.4})
+    cfg = tune.Config(scenarios=("noisy",), seeds=(0,), trials=1, storage="", study="", out="",
+                      overrides={"duration": 1.5})  # fmt: skip
+    via_leaderboard = tune.leaderboard_records_of(gains, cfg)
+    assert sorted(via_leaderboard) == [("noisy", s) for s in range(5)]
+    for seed in (0, 3):
+        assert tune.episode(gains, "noisy", seed, {"duration": 1.5})["J"] == via_leaderboard[("noisy", seed)]["J"]
+    ref = evaluate_episode("reference", "noisy", 3, duration=1.5)
+    assert tune.episode(tune.gains_of(PAPER), "noisy", 3, {"duration": 1.5})["J"] == ref["J"]
+
+
+def test_objective_penalizes_the_worst_scenario():
+    assert tune.objective_of({"a": 0.2, "b": 0.2}) == pytest.approx(0.2)
+    assert tune.objective_of({"a": 0.1, "b": 0.4}) == pytest.approx(0.2)
+    # same score 0.2, but one scenario at 0.8 > 0.5: paid for by 0.8 / 0.5
+    assert tune.objective_of({"a": 0.05, "b": 0.8}) == pytest.approx(0.2 * 0.8 / 0.5)
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
+    storage = str(tmp_path / "study.journal")
+    args = [*TINY, "--out", str(tmp_path), "--storage", storage]
+    proc = subprocess.Popen(_cli(*args, "--trials", "10000"), cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: Path(storage).exists() and len(_finished(_trials(storage, "tune"))) >= 3, 60, "3 trials")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err[-2000:]
+    before = _finished(_trials(storage, "tune"))
+    subprocess.run(_cli(*args, "--trials", str(len(before) + 2)), cwd=ROOT, check=True, capture_output=True)
+    after = _trials(storage, "tune")
+    done = _finished(after)
+    assert len(done) == len(before) + 2
+    assert {n: done[n] for n in before} == before  # nothing finished was redone or changed
+    assert min(set(done) - set(before)) > max(before)  # numbers continue
+    assert [t.number for t in after] == list(range(len(after)))
+
+
+def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'shared.db'}"
+    cmd = _cli(*TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "12", "--confirm", "0")
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]  # fmt: skip
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-400:] for o in outs]
+    ran = [int(o[0].split("ran ")[1].split(" ")[0]) for o in outs]
+    trials = _trials(storage, "tune")
+    assert all(t.state.name == "COMPLETE" for t in trials)
+    assert sum(ran) == len(trials) and 12 <= len(trials) <= 13  # at most one extra: both saw 11 started
+    assert min(ran) >= 1  # both worked on the study
+    assert [t.number for t in trials] == list(range(len(trials)))
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--scenarios", "nowhere"], "unknown scenario 'nowhere'"),
+        (["--scenarios", " , "], "--scenarios is empty"),
+        (["--seeds", "1000,1001"], "--seeds must be dev seeds"),
+        (["--seeds", ""], "--seeds must be dev seeds"),
+        (["--trials", "0"], "--trials must be >= 1"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
+        (["--scenarios", "nominal", "--duration", "0.5"], "metric window"),
+        (["--warm-start", "/nonexistent/gains.json"], "--warm-start /nonexistent/gains.json"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
+    assert main(["tune", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "study.journal").exists() or "storage" in message
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path, capsys):
+    assert main(["tune", *TINY, "--trials", "1", "--out", str(tmp_path), "--confirm", "0"]) == 0
+    capsys.readouterr()
+    assert main(["tune", "--scenarios", "noisy", *TINY[2:], "--trials", "2", "--out", str(tmp_path)]) == 2
+    assert "use another --study" in capsys.readouterr().err
+
+
+def test_without_optuna_the_error_names_the_extra(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "optuna", None)
+    assert main(["tune", *TINY, "--out", str(tmp_path)]) == 2
+    assert "pip install 'robosync[tune]'" in capsys.readouterr().err
+
+
+# --- the committed tuned policies --------------------------------------------------------------
+def _assert_controller_has(ctl: ReferenceController, env, gains: dict) -> None:
+    """``ctl`` is the reference controller with ``gains``: same L and coupling, and the same episode
+    (bitwise) as one built with the gains spelled out, which differs from the paper's gains' episode."""
+    K = gains["K_scale"] * env.scenario.coupling_array
+    assert ctl.L == gains["L"] and (ctl.K == K).all()
+    spelled = ReferenceController.from_env(env, L=gains["L"], kappa=tuple(gains["kappa"]), rho=tuple(gains["rho"]),
+                                           coupling=K)  # fmt: skip
+    J = [episode_metrics(rollout(env, c, 0))["J"] for c in (ctl, spelled, ReferenceController.from_env(env))]
+    assert J[0] == J[1] != J[2]
+
+
+def test_tuned_loads_the_committed_suite_gains():
+    doc = json.loads(tuned.SUITE_GAINS.read_text())
+    for name in ("nominal", "ring16"):
+        env = robosync_v0.parallel_env(name, duration=1.5)
+        _assert_controller_has(tuned.make(env), env, doc["gains"])
+    assert doc["gains"] == tune.gains_of(doc["params"]) and set(doc["dev_J_rel"]) == set(SUITES["v0"].names)
+    assert tuned.make.version() == tuned.gains_version(doc["gains"])
+
+
+def test_tuned_per_scenario_picks_the_scenarios_own_gains():
+    assert tuned.make_per_scenario.scenario_aware is True
+    gains = {name: tuned.read_gains(tuned.per_scenario_file(name)) for name in SUITES["v0"].names}
+    assert len({json.dumps(g) for g in gains.values()}) > 1  # not one set copied eight times
+    for name in ("noisy", "paper"):
+        env = robosync_v0.parallel_env(name, duration=1.5)
+        _assert_controller_has(tuned.make_per_scenario(env), env, gains[name])
+    with pytest.raises(ValueError, match="no tuned gains for scenario 'custom'"):
+        tuned.make_per_scenario(robosync_v0.parallel_env(PRESETS["nominal"]().with_overrides(name="custom")))
+
+
+def test_from_file_reads_the_env_var_or_the_argument_and_versions_by_gains(tmp_path, monkeypatch):
+    gains = tune.gains_of({"p": 500.0, "w": 25.0, "z": 1.0, "K_scale": 0.5})
+    path = tmp_path / "gains.json"
+    path.write_text(json.dumps({"gains": gains, "note": "a"}))
+    env = robosync_v0.parallel_env("nominal", duration=1.5)
+    monkeypatch.delenv(tuned.GAINS_ENV_VAR, raising=False)
+    assert tuned.from_file.version() == "unset"
+    with pytest.raises(ValueError, match=tuned.GAINS_ENV_VAR):
+        tuned.from_file(env)
+    _assert_controller_has(tuned.from_file(env, gains=path), env, gains)
+    monkeypatch.setenv(tuned.GAINS_ENV_VAR, str(path))
+    _assert_controller_has(tuned.from_file(env), env, gains)
+    v = tuned.from_file.version()
+    path.write_text(json.dumps({"gains": gains, "note": "another note"}))
+    assert tuned.from_file.version() == v  # notes beside the gains do not re-score
+    path.write_text(json.dumps({"gains": {**gains, "K_scale": 0.6}}))
+    assert tuned.from_file.version() != v
+    path.write_text(json.dumps({"gains": {**gains, "rho": [1.0]}}))
+    with pytest.raises(ValueError, match="rho must be 2 finite number"):
+        tuned.from_file(env)
