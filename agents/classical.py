@@ -126,13 +126,22 @@ class ComputedTorqueOracle:
     knowledge buys. ``cancel_perturbation=False`` is computed torque with a perfect model but
     no disturbance knowledge.
 
-    Gains ``Kp = 100 s^-2, Kd = 20 s^-1`` are the reference's ``rho``: the same error dynamics
-    ``(s + 10)^2`` it assigns, reached without observer or model error.
+    Gains ``Kp = 400 s^-2, Kd = 40 s^-1``, tuned as a tuned copy of the paper's controller would
+    be, so that the oracle stays an upper reference: on the ``dev`` seeds 0-4 of every v0
+    scenario, the grid ``Kp`` 100-6400 (x4), ``Kd`` 10, 20, 40, refined at (200, 30), (200, 40),
+    (400, 30), (600, 40), (800, 40). (600, 40) scores best (0.0079 against the paper's
+    controller) but its neighbour (800, 40) diverges on dev seeds of ``heterogeneous``, ``noisy``,
+    ``payload`` and ``ring16``, and so does (400, 20); (400, 40) scores 0.0116 with every grid
+    neighbour stable. What bounds the gains is the coupling (6): the synchronization modes see
+    them times ``1 + K lambda`` (41 on these graphs with K = 10), so ``Kd = 40`` already acts at
+    1640 rad/s against a 1 ms control period. The paper's ``rho`` (``Kp = 100, Kd = 20``) scored
+    0.140 on the same seeds: its slow synchronization root ``-Kp / Kd = -5 /s`` leaves the
+    initial disagreement in the metric window.
     """
 
     privileged = True
 
-    def __init__(self, env, Kp: float = 100.0, Kd: float = 20.0, cancel_perturbation: bool = True):
+    def __init__(self, env, Kp: float = 400.0, Kd: float = 40.0, cancel_perturbation: bool = True):
         self.Kp, self.Kd = _check_gains(Kp, Kd)
         scenario = scenario_of(env)
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env

@@ -50,7 +50,7 @@ from tqdm import tqdm
 
 from baselines.evaluate import SEED_SETS, check_scenario, check_seed, parse_seeds, run_episode
 from baselines.policies import BUILTIN, describe, load_policy
-from baselines.report import OUTPUTS, to_markdown, write_outputs
+from baselines.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.scoring import REFERENCE, summarize
 from baselines.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
 from envs.robosync.suites import SUITES
@@ -252,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     print(f"evaluated {board['evaluated']} episode(s); wrote {', '.join(str(out / f) for f in OUTPUTS)}")
     print()
-    print(to_markdown(board).split("\n## ")[0].rstrip())
+    print(terminal_summary(board))
     for line in failure_lines(board):
         print(line)
     return 0

@@ -40,7 +40,9 @@ BUILTIN = {
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0"),
     "zero": PolicyEntry("agents.classical:make_zero", description="zero torque (the floor)"),
     "pd": PolicyEntry("agents.classical:make_pd", description="PD + nominal gravity compensation"),
-    "oracle": PolicyEntry("agents.classical:make_oracle", description="computed torque on the true state and model"),
+    "oracle": PolicyEntry(
+        "agents.classical:make_oracle", description="computed torque on the true state and model", version=2
+    ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 

@@ -84,15 +84,27 @@ def _separation_text(board: dict) -> str:
     return "Not separated (95 % score intervals overlap): " + "; ".join(f"{a} and {b}" for a, b in pairs) + "."
 
 
-def to_markdown(board: dict) -> str:
+def score_table(board: dict) -> list[str]:
+    """The Markdown table of scores (the one the README shows)."""
     scenarios = _scenarios(board)
-    lines = [f"# robosync leaderboard (suite {board['suite']})", "", _summary_line(board), LEGEND, "",
-             "| policy | score [95 % CI] | worst | " + " | ".join(scenarios) + " |",
+    lines = ["| policy | score [95 % CI] | worst | " + " | ".join(scenarios) + " |",
              "|---|---|---:|" + "---:|" * len(scenarios)]  # fmt: skip
     for e in board["entries"]:
         cells = [_cell(e["scenarios"][s]) for s in scenarios]
         worst = f"{num(e['worst_ratio'])} ({e['worst_scenario']})"
         lines.append(f"| {name(e)} | {num(e['score'])} {_ci(e['score_ci'])} | {worst} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def terminal_summary(board: dict) -> str:
+    """What a run prints: the summary line, the table, the separation line."""
+    return "\n".join([_summary_line(board), "", *score_table(board), "", _separation_text(board)])
+
+
+def to_markdown(board: dict) -> str:
+    scenarios = _scenarios(board)
+    lines = [f"# robosync leaderboard (suite {board['suite']})", "", _summary_line(board), LEGEND, "",
+             *score_table(board)]  # fmt: skip
     lines += ["", _separation_text(board), "", "## Raw metrics (means over the seeds)", "",
               "| policy | scenario | e_track [rad] | e_sync [rad] | e_max [rad] | u_rms [N m] | saturated | diverged | "
               "J [rad] | J_rel [95 % CI] |",

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import subprocess
@@ -156,39 +155,32 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys):
         assert len(err) == 1 and err[0].startswith("robosync evaluate: error: ") and message in err[0], err
 
 
-MYPOL = """
-import numpy as np
+README = Path(__file__).resolve().parents[1] / "README.md"
+EXAMPLE = "`mypol.py`, in the working folder:"
 
 
-def make(env):
-    return Hold(env)
-
-
-class Hold:
-    def __init__(self, env):
-        self.agents = list(env.possible_agents)
-        self.limit = env.scenario.torque_limit
-
-    def reset(self, seed=None):
-        pass
-
-    def act(self, observations):
-        return {a: np.full(2, 0.1 * self.limit, np.float32) for a in self.agents}
-"""
+def fenced_after(text: str, marker: str, kind: str) -> str:
+    """The first fenced block of ``kind`` after the line ``marker``."""
+    rest = text[text.index(marker) :]
+    start = rest.index(f"```{kind}\n") + len(kind) + 4
+    return rest[start : rest.index("```", start)]
 
 
 def test_a_policy_in_the_working_folder_is_found(tmp_path):
-    """As a user runs it: the installed ``robosync`` command beside ``mypol.py``, no PYTHONPATH."""
+    """The README's example as a user runs it: the installed ``robosync`` command beside
+    ``mypol.py``, no PYTHONPATH, printing what the README shows."""
     command = Path(sys.executable).with_name("robosync")
     if not command.exists():
         pytest.skip(f"no installed robosync command beside {sys.executable}")
-    (tmp_path / "mypol.py").write_text(MYPOL)
+    text = README.read_text()
+    (tmp_path / "mypol.py").write_text(fenced_after(text, EXAMPLE, "python"))
+    shown = fenced_after(text, EXAMPLE, "console").splitlines()
+    assert shown[0].startswith("$ robosync evaluate --policy mypol:make")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    args = [str(command), "evaluate", "--policy", "mypol:make", "--scenario", "nominal", "--duration", "1.5", "--json"]
-    done = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run([str(command), *shown[0].split()[2:]], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    rec = json.loads(done.stdout)
-    assert rec["policy"] == "mypol:make" and rec["error"] is None and rec["u_rms"] == pytest.approx(2.5)
+    assert done.stdout.splitlines() == shown[1:]
 
 
 def test_registry_names_and_privilege():

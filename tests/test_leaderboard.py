@@ -274,3 +274,14 @@ def test_without_a_version_hook_the_module_source_is_the_version(tmp_path, monke
 
 def test_builtin_versions_are_explicit():
     assert describe("pd").version == "v1" and describe("oracle").privileged
+
+
+def test_help_leads_with_usage_and_cites_no_file_a_user_lacks(capsys):
+    with pytest.raises(SystemExit):
+        main(["leaderboard", "--help"])
+    text = capsys.readouterr().out
+    assert (
+        text.index("robosync leaderboard --policy mypol:make") < text.index("**Score.**") < text.index("**Storage.**")
+    )
+    for internal in ("SPEC", "shared/", "tests/", "baselines/", "agents/", "envs/", ".py`"):
+        assert internal not in text, internal
