@@ -27,8 +27,11 @@ import json
 from baselines.policies import BUILTIN, describe
 from baselines.store import scenario_version
 from envs.robosync.suites import SUITES
-print(json.dumps({"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITES["v0"], {})}))
+from envs.robosync.scenario import PRESETS
+print(json.dumps({"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITES["v0"], {}),
+                  "suite": list(SUITES["v0"].names), "presets": len(PRESETS)}))
 """
+NEW_PRESET = '\nPRESETS["extra"] = lambda: Scenario(name="extra", duration=3.0)\n'
 
 
 def table_rows(text: str, header: str) -> list[str]:
@@ -67,20 +70,26 @@ def test_committed_store_is_from_the_current_code():
     assert stored_keys() == now, f"the committed store was scored by other versions; {RERUN}"
 
 
-def test_a_comment_in_any_module_leaves_the_committed_store_valid(tmp_path):
-    """Versions, not bytes: a copy of the packages with a comment added to every module gives
-    the committed store's keys."""
+def test_a_comment_in_any_module_or_a_new_preset_leaves_the_committed_store_valid(tmp_path):
+    """Versions, not bytes: a copy of the packages with a comment added to every module and a
+    preset added to the registry gives the committed store's keys and the same suite."""
     for package in ("envs", "agents", "baselines"):
         shutil.copytree(ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__", "results"))
     edited = 0
     for f in tmp_path.rglob("*.py"):
         f.write_text(f.read_text() + "\n# a comment that changes no behaviour\n")
         edited += 1
+    scenario_py = tmp_path / "envs/robosync/scenario.py"
+    scenario_py.write_text(scenario_py.read_text() + NEW_PRESET)
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
     done = subprocess.run([sys.executable, "-c", KEYS], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert edited > 20 and json.loads(done.stdout) == stored_keys()
+    got = json.loads(done.stdout)
+    from envs.robosync.scenario import PRESETS
+
+    assert got.pop("presets") == len(PRESETS) + 1  # the copy's registry has the new preset
+    assert got.pop("suite") == list(SUITE.names) and got == stored_keys() and edited > 20
 
 
 def test_committed_outputs_are_the_summary_of_the_store(tmp_path):
