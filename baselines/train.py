@@ -154,8 +154,10 @@ def check(args: Args) -> dict:
     for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.eval_every < 0 or args.n_robots < 0 or args.duration < 0:
-        raise ValueError("--eval-every, --n-robots and --duration must be >= 0 (0: the default)")
+    for name in ("eval_every", "n_robots", "duration"):
+        if getattr(args, name) < 0:
+            what = {"n_robots": ">= 1 (0: each scenario's own)"}.get(name, ">= 0 (0: the default)")
+            raise ValueError(f"--{name.replace('_', '-')} must be {what}, got {getattr(args, name)}")
     train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
     evals = _names(args.eval_scenarios, "--eval-scenarios", torque=args.mode == "torque")
     return {"train": train, "eval": evals, "seeds": _dev_seeds(args.eval_seeds)}
@@ -284,11 +286,9 @@ def train(args: Args) -> Path:
     """Train, evaluate and save (module docstring); arguments are checked and the envs built before the
     run folder is created."""
     plan = check(args)
+    import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
+
     venv = make_vec_env(args, plan["train"])
-    try:
-        import stable_baselines3  # noqa: F401
-    except ModuleNotFoundError as exc:
-        raise ModuleNotFoundError(f"{exc.name} is missing: install the RL extra, pip install -e '.[rl]'") from exc
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", json.dumps(dataclasses.asdict(args), indent=2))

@@ -92,15 +92,15 @@ def test_reference_takes_n_robots(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--scenario", "papr"], "unknown scenario preset 'papr'; valid presets: paper, nominal"),
-        (["--n-robots", "-2"], "--n-robots must be >= 1 (or 0 for the scenario's own), got -2"),
-        (["--eval-seeds", "a,b"], "--eval-seeds must be comma-separated integers >= 0"),
+        (["--scenarios", "papr"], "--scenarios must be all or a comma-separated list of paper, nominal"),
+        (["--n-robots", "-2"], "--n-robots must be >= 1 (0: each scenario's own), got -2"),
+        (["--eval-seeds", "a,b"], "--seeds must be dev or test, a list like 1000,1001 or a range 0-4"),
         (["--algo", "dqn"], "unknown --algo 'dqn'; valid: ppo, sac"),
     ],
 )
 def test_train_mistakes_leave_no_run_folder(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["train", "--timesteps", "10", *argv]) == 2
+    assert main(["train", "--total-timesteps", "10", *argv]) == 2
     assert message in _one_line_error(capsys, "train")
     assert list(tmp_path.iterdir()) == []
 
@@ -108,7 +108,7 @@ def test_train_mistakes_leave_no_run_folder(argv, message, tmp_path, monkeypatch
 def test_train_without_stable_baselines3_names_the_extra(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # what an install without [rl] sees
-    assert main(["train", "--timesteps", "10"]) == 2
+    assert main(["train", "--total-timesteps", "10"]) == 2
     line = _one_line_error(capsys, "train")
     assert "needs stable_baselines3" in line and "pip install -e '.[rl]'" in line
     assert list(tmp_path.iterdir()) == []
