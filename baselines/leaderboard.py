@@ -53,7 +53,7 @@ from baselines.policies import BUILTIN, describe, load_policy
 from baselines.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.scoring import REFERENCE, summarize
 from baselines.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
-from envs.robosync.suites import SUITES
+from envs.robosync.suites import SUITES, Suite
 
 __all__ = ["REFERENCE", "RESULTS", "SEED_SETS", "check_scenarios", "leaderboard", "parse_seeds", "run_episodes",
            "summarize", "write_atomic"]  # fmt: skip
@@ -62,7 +62,7 @@ PROGRESS_STEP = 0.05
 
 
 # --- arguments ---------------------------------------------------------------------------------
-def suite_named(name) -> object:
+def suite_named(name) -> Suite:
     """``SUITES[name]`` (a Suite passes through); ValueError naming the suites."""
     if not isinstance(name, str):
         return name

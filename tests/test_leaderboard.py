@@ -285,3 +285,15 @@ def test_help_leads_with_usage_and_cites_no_file_a_user_lacks(capsys):
     )
     for internal in ("SPEC", "shared/", "tests/", "baselines/", "agents/", "envs/", ".py`"):
         assert internal not in text, internal
+
+
+def test_off_a_terminal_progress_is_a_line_every_five_percent(capsys):
+    bar = lb.Progress(100, None)  # capsys' stdout is not a terminal
+    for _ in range(100):
+        bar.update()
+    bar.close()
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 20 and lines[0].startswith("episodes 5/100 (5%)") and lines[-1].startswith("episodes 100/100")
+    quiet = lb.Progress(10, False)
+    quiet.update()
+    assert capsys.readouterr().out == ""
