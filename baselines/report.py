@@ -15,8 +15,8 @@ import math
 from pathlib import Path
 
 from baselines.evaluate import METRICS, SEED_SETS
+from baselines.outputs import write_atomic
 from baselines.scoring import REFERENCE
-from baselines.store import write_atomic
 
 OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.png", "leaderboard.html")
 WORSE = "▲"
@@ -282,8 +282,8 @@ def write_outputs(board: dict, out: Path) -> None:
     """Every output of ``board`` into the folder ``out``, each written atomically."""
     out = Path(out)
     png = to_png(board)
-    write_atomic(out / "leaderboard.md", to_markdown(board))
-    write_atomic(out / "leaderboard.csv", to_csv(board))
-    write_atomic(out / "leaderboard.json", json.dumps(board, indent=2) + "\n")
+    write_atomic(out / "leaderboard.md", to_markdown(board).encode())
+    write_atomic(out / "leaderboard.csv", to_csv(board).encode())
+    write_atomic(out / "leaderboard.json", (json.dumps(board, indent=2) + "\n").encode())
     write_atomic(out / "leaderboard.png", png)
-    write_atomic(out / "leaderboard.html", to_html(board, png))
+    write_atomic(out / "leaderboard.html", to_html(board, png).encode())

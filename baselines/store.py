@@ -27,10 +27,12 @@ import os
 import sys
 from pathlib import Path
 
+from baselines.outputs import write_atomic
 from baselines.scoring import SCORING_VERSION
 from envs.robosync.suites import ENV_VERSION
 
 RESULTS = "results.jsonl"
+__all__ = ["RESULTS", "ResultStore", "episode_key", "scenario_version", "version_key", "write_atomic"]
 
 
 def scenario_version(suite, overrides: dict) -> str:
@@ -50,14 +52,6 @@ def version_key(r: dict) -> tuple:
 def episode_key(r: dict) -> tuple:
     """Which episode a record is, whatever made it."""
     return (r["policy"], r["scenario"], r["seed"], json.dumps(r.get("overrides", {}), sort_keys=True))
-
-
-def write_atomic(path: Path, content: str | bytes) -> None:
-    """Write ``content`` to ``path`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(content.encode() if isinstance(content, str) else content)
-    os.replace(tmp, path)
 
 
 class ResultStore:
@@ -101,7 +95,7 @@ class ResultStore:
     def rewrite(self, records: list[dict]) -> None:
         """Replace the file (atomically) by ``records``, sorted by episode then versions."""
         records = sorted(records, key=lambda r: (*episode_key(r), r["policy_version"], r["scenario_version"]))
-        write_atomic(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+        write_atomic(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records).encode())
 
     def merge(self, stored: list[dict], current: list[dict]) -> list[dict]:
         """What to keep after a run: the ``current`` records, and stored ones of episodes the
