@@ -269,7 +269,7 @@ def run(args) -> int:
             print(json.dumps(res, indent=2))
         else:
             for k, (a, b) in res.items():
-                print(f"{k}: RSS {a:.1f} MB at the start, {b:.1f} MB after 1e6 robot-env steps ({b - a:+.1f} MB)")
+                print(f"{k}: RSS {a:.1f} MB at the start, {b:.1f} MB after 1e6 env steps ({b - a:+.1f} MB)")
         return 0
     res = measure(args.steps, args.rounds, vmas=not args.no_vmas)
     if args.json:
