@@ -267,6 +267,58 @@ def plot_curve(rows: list[dict], path: Path, title: str) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int = 0) -> dict:
+    """What the learned gains policy does: its gains over one dev episode of each scenario (mean and
+    range over the robots), against the paper's fixed gains; returns the mean gains per scenario."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from agents.learned import load
+    from agents.schedule import DEFAULT_GAINS, GAIN_NAMES
+    from envs import robosync_v0
+
+    factory = load(run)
+    fig, axes = plt.subplots(len(GAIN_NAMES), 1, figsize=(7.0, 7.0), dpi=100, sharex=True)
+    summary = {}
+    for scenario, color in zip(scenarios, ("tab:blue", "tab:orange", "tab:green")):
+        env = robosync_v0.parallel_env(scenario)
+        policy = factory(env)
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed=seed)
+        times, gains = [], []
+        while env.agents:
+            decision = policy.steps % policy.steps_per_decision == 0
+            action = policy.act(obs)
+            if decision:
+                times.append(env.task.sim.t)
+                gains.append(policy.gains.copy())
+            obs, *_ = env.step(action)
+        g = np.array(gains)  # (decisions, l, 4)
+        on = np.array(times) >= env.scenario.t_on
+        summary[scenario] = dict(zip(GAIN_NAMES, g[on].mean(axis=(0, 1)).round(3).tolist()))
+        for k, ax in enumerate(axes):
+            ax.plot(times, g[:, :, k].mean(axis=1), color=color, lw=1.2, label=scenario)
+            ax.fill_between(times, g[:, :, k].min(axis=1), g[:, :, k].max(axis=1), color=color, alpha=0.2, lw=0)
+    for k, ax in enumerate(axes):
+        ax.axhline(DEFAULT_GAINS[k], color="k", ls="--", lw=1, label="paper" if k == 0 else None)
+        ax.set_ylabel(GAIN_NAMES[k])
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8, ncol=3)
+    axes[-1].set_xlabel(f"t [s] (dev seed {seed}; band: range over the robots)")
+    fig.suptitle("learned gains over an episode", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
+    return summary
+
+
 # --- the run ---------------------------------------------------------------------------------
 def metadata(args: Args, wall_s: float, timesteps: int) -> dict:
     import importlib.metadata as md
@@ -393,6 +445,8 @@ def _learn(args: Args, plan: dict, venv, out: Path) -> Path:
     evals.close()
     if rows:
         plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}")
+    if args.mode == "gains" and (out / "best" / "model.zip").is_file() and set(plan["eval"]) >= {"paper", "noisy"}:
+        gains_figure(out / "best", out / "gains.png")
     wall = time.perf_counter() - start
     write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
                                                      "best_dev_score": best["score"], "interrupted": interrupted},
