@@ -30,7 +30,7 @@ import numpy as np
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, ControllerBank, controller_step
 from envs.robosync.task import resolve_scenario, split_reset_options
-from envs.robosync.vector import check_reward_start, delay_rewards
+from envs.robosync.vector import charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import (
     REWARD,
     W_SYNC,
@@ -189,11 +189,12 @@ class GainsCore:
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
-                 **overrides):  # fmt: skip
+                 failure_cost: float = 0.0, **overrides):  # fmt: skip
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
         self.reward_from = check_reward_start(reward_start, self.scenario)
+        self.failure_cost = float(failure_cost)
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
         self.decision_dt = float(decision_dt)
         self.gain_range = check_gain_range(gain_range)
@@ -264,12 +265,14 @@ class GainsCore:
 
     def robot_rewards(self) -> np.ndarray:
         """Per robot: its reward summed over the period (zero for periods ending before ``reward_start``)."""
-        return delay_rewards(self.acc[:, :, 0].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.acc[:, :, 0].copy(), self.world.t, self.reward_from)
+        return charge_failures(rewards, self.world, self.failure_cost)
 
     def joint_rewards(self) -> np.ndarray:
         """Per env: the sum over the period's steps of the sum over robots (the order a loop over
         the PettingZoo env adds them in)."""
-        return delay_rewards(self.acc[:, 0, 4].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.acc[:, 0, 4].copy(), self.world.t, self.reward_from)
+        return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 
     def terminated(self) -> np.ndarray:
         return self.world.diverged

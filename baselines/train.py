@@ -69,6 +69,8 @@ class Args:
     """robots per training env (0: each scenario's own)"""
     reward_start: float = 1.0
     """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
+    failure_cost: float = 1.0
+    """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
     log_std_init: float = -2.0
     """initial log std of the Gaussian policy (exp(-2) = 0.14: gains within x/1.2 of the reference)"""
     learning_rate: float = 3e-4
@@ -184,7 +186,7 @@ def make_vec_env(args: Args, names: list[str]):
     parts = []
     for k, name in enumerate(names):
         sc = SUITES["v0"].scenario(name)
-        kw = dict(scenario=sc, reward_start=args.reward_start, **_overrides(args, name))
+        kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, **_overrides(args, name))
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
                                 decision_dt=args.decision_dt, gain_range=args.gain_range, **kw)  # fmt: skip

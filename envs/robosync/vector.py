@@ -54,6 +54,17 @@ def delay_rewards(rewards: np.ndarray, t: np.ndarray, start: float) -> np.ndarra
     return rewards
 
 
+def charge_failures(rewards: np.ndarray, world, failure_cost: float) -> np.ndarray:
+    """A training option: an env that diverges at this step pays ``failure_cost`` [rad^2] per second
+    it had left, as if it had stayed 1 rad off (the leaderboard's cost of failure); without it,
+    ending an episode early by diverging *saves* negative reward, and a learner finds that out."""
+    if failure_cost:
+        hit = world.diverged & (world.flags[:, 0] > 0)
+        left = np.maximum(world.scenario.duration - world.t, 0.0)
+        rewards[hit] -= failure_cost * left[hit][:, None] if rewards.ndim == 2 else failure_cost * left[hit]
+    return rewards
+
+
 def info_dict(values: dict) -> dict:
     """Gymnasium's vector info layout: each key an array over envs, with its ``_key`` mask (all set)."""
     out = {}
@@ -72,9 +83,10 @@ class TorqueCore:
 
     def __init__(self, scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
                  w_u: float = W_U, normalize_actions: bool = False, reward_start: float = 0.0,
-                 **overrides):  # fmt: skip
+                 failure_cost: float = 0.0, **overrides):  # fmt: skip
         self.scenario = resolve_scenario(scenario, overrides)
         self.reward_from = check_reward_start(reward_start, self.scenario)
+        self.failure_cost = float(failure_cost)
         self.world = World(self.scenario, n_envs, observe=observe, w_sync=w_sync, w_u=w_u)
         self.n_envs, self.n_robots = self.world.n_envs, self.scenario.n_robots
         self.normalize_actions = bool(normalize_actions)
@@ -107,7 +119,8 @@ class TorqueCore:
         return self.world.joint_observation()
 
     def robot_rewards(self) -> np.ndarray:
-        return delay_rewards(self.world.reward.copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.world.reward.copy(), self.world.t, self.reward_from)
+        return charge_failures(rewards, self.world, self.failure_cost)
 
     def terminated(self) -> np.ndarray:
         return self.world.diverged
