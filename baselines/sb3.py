@@ -166,13 +166,17 @@ def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_featu
 
 class MixtureVecEnv(VecEnv):
     """Several robot ``VecEnv`` s (e.g. one per scenario) side by side as one: their slots concatenated.
-    They must share the slot observation and action spaces."""
+    They must share the slot observation and action spaces; ``reward_scales`` (one per part) weigh
+    their rewards (e.g. by 1 / the reference's J^2, so every scenario counts as in a score of ratios)."""
 
     render_mode = None
 
-    def __init__(self, parts: list[VecEnv]):
+    def __init__(self, parts: list[VecEnv], reward_scales=None):
         if not parts:
             raise ValueError("a mixture needs at least one VecEnv")
+        self.reward_scales = [1.0] * len(parts) if reward_scales is None else [float(x) for x in reward_scales]
+        if len(self.reward_scales) != len(parts) or not all(np.isfinite(self.reward_scales)):
+            raise ValueError(f"reward_scales must be one finite number per part, got {reward_scales!r}")
         first = parts[0]
         for p in parts[1:]:
             if p.observation_space != first.observation_space or p.action_space != first.action_space:
@@ -195,7 +199,8 @@ class MixtureVecEnv(VecEnv):
 
     def step_wait(self):
         outs = [p.step_wait() for p in self.parts]
-        return (np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs]),
+        return (np.concatenate([o[0] for o in outs]),
+                np.concatenate([o[1] * scale for o, scale in zip(outs, self.reward_scales)]),
                 np.concatenate([o[2] for o in outs]), [i for o in outs for i in o[3]])  # fmt: skip
 
     def close(self) -> None:

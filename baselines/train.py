@@ -71,10 +71,14 @@ class Args:
     """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
     failure_cost: float = 1.0
     """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
-    log_std_init: float = -2.0
-    """initial log std of the Gaussian policy (exp(-2) = 0.14: gains within x/1.2 of the reference)"""
-    learning_rate: float = 3e-4
+    log_std_init: float = -1.0
+    """initial log std of the Gaussian policy (exp(-1) = 0.37: gains explored within x/1.7 of the reference)"""
+    learning_rate: float = 1e-3
     """optimizer step size"""
+    gamma: float = 0.9
+    """discount per decision (gains: 0.9 = a horizon of about 10 decisions, 0.5 s)"""
+    scale_rewards: bool = True
+    """weigh each scenario's rewards by 1 / (the reference's dev J)^2, so that every scenario counts as in the score"""
     n_steps: int = 64
     """PPO: steps per slot per rollout"""
     batch_size: int = 1024
@@ -178,7 +182,7 @@ def _overrides(args: Args, name: str) -> dict:
     return over
 
 
-def make_vec_env(args: Args, names: list[str]):
+def make_vec_env(args: Args, names: list[str], reward_scales=None):
     """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot."""
     from baselines.sb3 import MixtureVecEnv, robot_vec_env
     from envs.robosync.suites import SUITES
@@ -193,7 +197,7 @@ def make_vec_env(args: Args, names: list[str]):
         else:
             env = robot_vec_env("RoboSync-v0", args.num_envs, seed=args.seed + 1000 * k, torque_features=True, **kw)
         parts.append(env)
-    return MixtureVecEnv(parts)
+    return MixtureVecEnv(parts, reward_scales)
 
 
 # --- evaluation ------------------------------------------------------------------------------
@@ -201,20 +205,20 @@ class DevScore:
     """The leaderboard's score of a policy factory on the dev seeds: per scenario mean J / the
     reference's mean J, geometric mean over scenarios (``baselines.evaluate``, ``baselines.scoring``)."""
 
-    def __init__(self, scenarios: list[str], seeds, progress: bool = True):
+    def __init__(self, scenarios: list[str], seeds, progress: bool = True, also=()):
         from baselines.policies import load_policy
 
         self.scenarios, self.seeds = scenarios, tuple(seeds)
-        self.reference = self._J(load_policy("reference"), "reference", progress)
+        self.reference = self._J(load_policy("reference"), "reference", progress, [*scenarios, *also])
 
-    def _J(self, factory, spec: str, progress: bool = False) -> dict:
+    def _J(self, factory, spec: str, progress: bool = False, scenarios=None) -> dict:
         from tqdm import tqdm
 
         from baselines.evaluate import check_scenario, run_episode
         from baselines.scoring import mean
 
         out = {}
-        jobs = [(s, seed) for s in self.scenarios for seed in self.seeds]
+        jobs = [(s, seed) for s in dict.fromkeys(scenarios or self.scenarios) for seed in self.seeds]
         for s, seed in tqdm(jobs, desc=f"dev episodes ({spec})", unit="episode", disable=not progress, leave=False):
             sc = check_scenario(s, {})
             out.setdefault(s, []).append(run_episode(spec, factory, s, sc, seed, {})["J"])
@@ -342,11 +346,15 @@ def train(args: Args) -> Path:
     plan = check(args)
     import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
 
-    venv = make_vec_env(args, plan["train"])
+    make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
+    print("scoring the reference on the dev seeds (once per run) ...", flush=True)
+    scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
+    scales = [1.0 / max(scorer.reference[s], 1e-6) ** 2 for s in plan["train"]] if args.scale_rewards else None
+    venv = make_vec_env(args, plan["train"], scales)
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
-        return _learn(args, plan, venv, out)
+        return _learn(args, plan, venv, scorer, out)
 
 
 def _save(model, venv, folder: Path, args: Args) -> None:
@@ -359,7 +367,7 @@ def _save(model, venv, folder: Path, args: Args) -> None:
     write_atomic(folder / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
 
 
-def _learn(args: Args, plan: dict, venv, out: Path) -> Path:
+def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
@@ -372,19 +380,17 @@ def _learn(args: Args, plan: dict, venv, out: Path) -> Path:
     start = time.perf_counter()
     torch.set_num_threads(1)
     if args.normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
     policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": [64, 64]}
     if args.algo == "ppo":
         model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
-                    learning_rate=args.learning_rate, gamma=0.99, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
+                    learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
                     policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)  # fmt: skip
     else:
-        model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size,
+        model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size, gamma=args.gamma,
                     learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},
                     seed=args.seed, device="cpu", verbose=0)  # fmt: skip
     model.set_logger(configure(str(out / "tb"), ["tensorboard"]))
-    print("scoring the reference on the dev seeds (once per run) ...", flush=True)
-    scorer = DevScore(plan["eval"], plan["seeds"])
     rows: list[dict] = []
     best = {"score": math.inf}
     evals = open(out / "eval.csv", "w", newline="")
