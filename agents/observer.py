@@ -92,8 +92,9 @@ class Discretizer:
         keys = [(float(L), kappa, float(dt)) for L in np.asarray(Ls, dtype=float).ravel()]
         missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if missing:
-            if len(self._cache) + len(missing) > self.max_size:
+            if len(self._cache) + len(missing) > self.max_size:  # start afresh: every gain asked is computed now
                 self._cache.clear()
+                missing = list(dict.fromkeys(keys))
             aug = np.zeros((len(missing), 7, 7))
             for r, (L, kap, h) in enumerate(missing):
                 A, B = continuous_matrices(L, kap)

@@ -73,3 +73,17 @@ def test_error_bound_shrinks_as_L_grows():
 def test_invalid_gains_raise(L, kappa, match):
     with pytest.raises(ValueError, match=match):
         check_gains(L, kappa)
+
+
+def test_discretizer_cache_overflow_keeps_answering():
+    from agents.observer import Discretizer, hold_discretize
+
+    d = Discretizer(max_size=3)
+    d.gains(np.array([20.0, 21.0]), DEFAULT_KAPPA_FOR_TEST, 1e-3)
+    Ad, G = d.gains(np.array([20.0, 22.0, 23.0]), DEFAULT_KAPPA_FOR_TEST, 1e-3)  # overflows: 20 was cached
+    Ad0, G0, G1 = hold_discretize(*continuous_matrices(23.0, DEFAULT_KAPPA_FOR_TEST), 1e-3)
+    np.testing.assert_array_equal(Ad[2], Ad0)
+    np.testing.assert_array_equal(G[2], np.stack([G0[:, 0], G1[:, 0], G0[:, 1]]))
+
+
+DEFAULT_KAPPA_FOR_TEST = (60.0, 1200.0, 8000.0)
