@@ -69,6 +69,9 @@ class Args:
     """robots per training env (0: each scenario's own)"""
     reward_start: float = 1.0
     """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
+    w_u: float = 0.0
+    """weight of the torque term in the training reward (the leaderboard's J has none; with 0.01 it
+    outweighed the errors once rewards were scaled, and the policy lowered the gains under noise)"""
     failure_cost: float = 1.0
     """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
     log_std_init: float = -1.0
@@ -190,7 +193,8 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
     parts = []
     for k, name in enumerate(names):
         sc = SUITES["v0"].scenario(name)
-        kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, **_overrides(args, name))
+        kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
+                  **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
                                 decision_dt=args.decision_dt, gain_range=args.gain_range, **kw)  # fmt: skip
