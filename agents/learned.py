@@ -29,7 +29,15 @@ from pathlib import Path
 import numpy as np
 
 from agents.reference import ControllerBank, scenario_of
-from agents.schedule import GAIN_OBS, check_decision_dt, gain_observations, gain_schedule, read_obs, scheduled_step
+from agents.schedule import (
+    GAIN_OBS,
+    base_gains,
+    check_decision_dt,
+    gain_observations,
+    gain_schedule,
+    read_obs,
+    scheduled_step,
+)
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
@@ -81,7 +89,8 @@ class Normalizer:
 class GainScheduledPolicy:
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
-    def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0):
+    def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
+                 base: dict | None = None):  # fmt: skip
         scenario = scenario_of(env)
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
@@ -89,7 +98,8 @@ class GainScheduledPolicy:
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
         self.gain_range = float(gain_range)
-        self.bank = ControllerBank(scenario, 1)
+        self.base, kappa = base_gains(base)
+        self.bank = ControllerBank(scenario, 1, **({} if kappa is None else {"kappa": kappa}))
         self.K0 = scenario.coupling_array
         self.Kn = coupling_weights(scenario)
         self.acc = np.zeros((1, self.n, 6))
@@ -108,7 +118,7 @@ class GainScheduledPolicy:
         self._set(np.zeros((self.n, 4)))
 
     def _set(self, action: np.ndarray) -> None:
-        g = gain_schedule(action, self.gain_range)
+        g = gain_schedule(action, self.gain_range, self.base)
         self.gains = g
         self.bank.set_gains(L=g[:, 0], rho=g[:, 1:3], K=self.K0 * g[:, 3:4], envs=[0])
 
@@ -169,7 +179,7 @@ def load(path: str | os.PathLike):
         if args["mode"] == "torque":
             return TorquePolicy(env, model, normalizer)
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
-                                   gain_range=args["gain_range"])  # fmt: skip
+                                   gain_range=args["gain_range"], base=args.get("base"))  # fmt: skip
 
     make.version = lambda: files_version(run)
     return make

@@ -55,9 +55,21 @@ def check_gain_range(gain_range: float) -> float:
     return float(gain_range)
 
 
-def gain_schedule(action, gain_range: float = 4.0) -> np.ndarray:
+def base_gains(base: dict | None) -> tuple[np.ndarray | None, tuple | None]:
+    """``(L, rho1, rho2, K_scale)`` and kappa of a gain set (``agents.tuned`` format: ``L``, ``kappa``,
+    ``rho``, ``K_scale``) to schedule around, or ``(None, None)`` for the paper's."""
+    if base is None:
+        return None, None
+    from agents.tuned import check_gains
+
+    g = check_gains(base, "base gains")
+    return np.array([g["L"], g["rho"][0], g["rho"][1], g["K_scale"]]), tuple(g["kappa"])
+
+
+def gain_schedule(action, gain_range: float = 4.0, base: np.ndarray | None = None) -> np.ndarray:
     """Gains ``(..., 4)`` = ``(L, rho1, rho2, K_scale)`` for actions ``(..., 4)`` in ``[-1, 1]``
     (clipped): ``DEFAULT_GAINS * gain_range ** a``; ``a = 0`` gives exactly the paper's gains.
+    With ``base`` (4,), ``base * gain_range ** a``: a schedule around another gain set (e.g. tuned).
 
     >>> gain_schedule([0.0, 0.5, -1.0, 1.0]).tolist()
     [20.0, 40.0, 25.0, 4.0]
@@ -65,7 +77,8 @@ def gain_schedule(action, gain_range: float = 4.0) -> np.ndarray:
     a = np.asarray(action, dtype=np.float64)
     if a.shape[-1:] != (4,) or not np.all(np.isfinite(a)):
         raise ValueError(f"gain actions must be finite with a last axis of 4 {GAIN_NAMES}, got shape {a.shape}")
-    return DEFAULT_GAINS * check_gain_range(gain_range) ** np.clip(a, -1.0, 1.0)
+    factor = check_gain_range(gain_range) ** np.clip(a, -1.0, 1.0)
+    return DEFAULT_GAINS * factor if base is None else np.asarray(base, dtype=np.float64) * factor
 
 
 def check_decision_dt(decision_dt: float, control_dt: float) -> int:
@@ -189,7 +202,7 @@ class GainsCore:
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
-                 failure_cost: float = 0.0, **overrides):  # fmt: skip
+                 failure_cost: float = 0.0, base: dict | None = None, **overrides):  # fmt: skip
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
@@ -200,7 +213,8 @@ class GainsCore:
         self.gain_range = check_gain_range(gain_range)
         self.per_robot = bool(per_robot)
         self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u)
-        self.bank = ControllerBank(self.scenario, n_envs)
+        self.base, kappa = base_gains(base)
+        self.bank = ControllerBank(self.scenario, n_envs, **({} if kappa is None else {"kappa": kappa}))
         self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
         self.K0 = self.scenario.coupling_array
         self.action = np.zeros((N, l, 4))
@@ -229,7 +243,7 @@ class GainsCore:
         return np.repeat(actions[:, None, :], self.n_robots, axis=1)
 
     def _apply(self, envs, actions: np.ndarray) -> None:
-        g = gain_schedule(actions, self.gain_range)
+        g = gain_schedule(actions, self.gain_range, self.base)
         self.gains[envs] = g
         self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=self.K0 * g[..., 3:4], envs=envs)
 

@@ -63,6 +63,8 @@ class Args:
     """gains mode: seconds between gain decisions"""
     gain_range: float = 4.0
     """gains mode: an action of +-1 multiplies or divides a gain by this"""
+    base_gains: str = ""
+    """gains mode: a gains.json (robosync tune) to schedule around instead of the paper's gains"""
     duration: float = 0.0
     """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
     n_robots: int = 0
@@ -78,6 +80,9 @@ class Args:
     """initial log std of the Gaussian policy (exp(-1) = 0.37: gains explored within x/1.7 of the reference)"""
     learning_rate: float = 1e-3
     """optimizer step size"""
+    sde: bool = False
+    """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
+    steady offset instead of a per-decision jitter"""
     gamma: float = 0.9
     """discount per decision (gains: 0.9 = a horizon of about 10 decisions, 0.5 s)"""
     scale_rewards: bool = True
@@ -185,6 +190,20 @@ def _overrides(args: Args, name: str) -> dict:
     return over
 
 
+def base_of(args: Args) -> dict | None:
+    """The gain set a gains policy is scheduled around (None: the paper's)."""
+    if not args.base_gains:
+        return None
+    from agents.tuned import read_gains
+
+    return read_gains(args.base_gains)
+
+
+def saved_args(args: Args) -> str:
+    """``args.json``: the arguments, and the base gain set's values (so a model loads without the file)."""
+    return json.dumps({**dataclasses.asdict(args), "base": base_of(args)}, indent=2)
+
+
 def make_vec_env(args: Args, names: list[str], reward_scales=None):
     """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot."""
     from baselines.sb3 import MixtureVecEnv, robot_vec_env
@@ -197,7 +216,7 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
                   **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
-                                decision_dt=args.decision_dt, gain_range=args.gain_range, **kw)  # fmt: skip
+                                decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), **kw)  # fmt: skip
         else:
             env = robot_vec_env("RoboSync-v0", args.num_envs, seed=args.seed + 1000 * k, torque_features=True, **kw)
         parts.append(env)
@@ -357,7 +376,7 @@ def train(args: Args) -> Path:
     venv = make_vec_env(args, plan["train"], scales)
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     with output_folder(args.out or f"runs/{name}") as out:
-        write_atomic(out / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
+        write_atomic(out / "args.json", saved_args(args))
         return _learn(args, plan, venv, scorer, out)
 
 
@@ -368,7 +387,7 @@ def _save(model, venv, folder: Path, args: Args) -> None:
     if hasattr(venv, "save"):
         venv.save(str(folder / "vecnormalize.pkl.tmp"))
         (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
-    write_atomic(folder / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
+    write_atomic(folder / "args.json", saved_args(args))
 
 
 def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
@@ -389,7 +408,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
     if args.algo == "ppo":
         model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
                     learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
-                    policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)  # fmt: skip
+                    use_sde=args.sde, sde_sample_freq=-1, policy_kwargs=policy_kwargs, seed=args.seed, device="cpu",
+                    verbose=0)  # fmt: skip
     else:
         model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size, gamma=args.gamma,
                     learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},

@@ -115,3 +115,22 @@ def test_bad_input():
         RoboSyncGainsEnv("nominal", decision_dt=0.0015)
     with pytest.raises(ValueError, match="gain_range"):
         RoboSyncGainsEnv("nominal", gain_range=1.0)
+
+
+def test_zero_action_around_base_gains_is_that_controller():
+    """Scheduling around another gain set (e.g. a tuned one): a = 0 is that controller, bitwise."""
+    from agents.schedule import GainsCore
+
+    base = {"L": 30.0, "kappa": [45.0, 675.0, 3375.0], "rho": [60.0, 900.0], "K_scale": 0.5}
+    core = GainsCore("heterogeneous", 1, base=base, per_robot=True, duration=0.3)
+    core.reset(0, np.random.default_rng(2))
+    twin = robosync_v0.parallel_env("heterogeneous", duration=0.3)
+    ctl = ReferenceController.from_env(twin, L=30.0, kappa=(45.0, 675.0, 3375.0), rho=(60.0, 900.0),
+                                       coupling=0.5 * twin.scenario.coupling_array)  # fmt: skip
+    obs, _ = twin.reset(seed=2)
+    for _ in range(6):
+        core.step(np.zeros((1, 4, 4)), np.ones(1, dtype=bool))
+        for _ in range(50):
+            obs, *_ = twin.step(ctl.act(obs))
+        np.testing.assert_array_equal(core.world.x[0], twin.state())
+    assert core.gains[0, 0].tolist() == [30.0, 60.0, 900.0, 0.5]
