@@ -20,12 +20,17 @@ together (a cone in that plane); bandwidth and damping are independent, and ``w`
 it is searched on a log axis, as ``p`` and ``K_scale`` are. The paper's gains are ``p = 400,
 w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 
-**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5)``, where ``J_rel`` and
+**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x max(1, peak / 50 rad/s)^2``,
+where ``J_rel`` and
 ``score`` are the leaderboard's (``baselines.scoring``'s ratio of mean J and geometric mean,
 on the records of ``baselines.evaluate.episode_metrics``; the reference's J per scenario and seed
 is computed once per study by the leaderboard's ``run_episodes`` and kept in the study's user
-attributes). The factor guards against trading one scenario badly for the others: a set worse than half the
-reference's error anywhere pays for it in proportion.
+attributes). The first factor guards against trading one scenario badly for the others: a set worse than
+half the reference's error anywhere pays for it in proportion. The second keeps a margin to
+divergence: ``peak`` is the fastest joint in any episode of the trial, and an episode ends as
+diverged (J = 1 rad) above 100 rad/s. High-bandwidth sets drive the arms through the initial
+transient at 60-100 rad/s (the paper's gains: 15-40), and on seeds the search never saw, some
+robots then cross the limit; a set that stays below half of it pays nothing.
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
@@ -34,15 +39,14 @@ stop the trial. The first trials are the paper's gains and the hand-found sets i
 the same ``--storage`` and ``--study`` continues (numbers go on, finished trials are not redone);
 ``--workers K`` runs K processes on the storage, and several ``robosync tune`` processes (or
 machines, with a PostgreSQL/MySQL URL) may share a study (at most one trial per extra process
-past N). Ctrl-C keeps every finished trial. Storage: a path is an Optuna journal file (default
-``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
+past N). Ctrl-C (or SIGTERM) keeps every finished trial. Storage: a path is an Optuna journal
+file (default ``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
 
 **Outputs** in ``--out``: ``gains.json`` (the best gains, their parameters, the study, the
-objective, the score on the searched seeds and on all five dev seeds, per-scenario ``J_rel``,
-trial counts and wall time), ``history.png`` (objective per trial, best so far) and
+objective, the score and per-scenario ``J_rel`` on all five dev seeds (``seeds``; the searched
+ones with ``--confirm 0``), trial counts and wall time), ``history.png`` (objective per trial, best so far) and
 ``importance.png`` (Optuna's PED-ANOVA parameter importances). The best ``--confirm`` trials are
-re-scored on all dev seeds through ``evaluate_episode`` (the leaderboard's path, with
-``agents.tuned:from_file``) and the best there wins. ``--per-scenario``: one study per scenario
+re-scored on all five dev seeds and the best there wins. ``--per-scenario``: one study per scenario
 (``NAME-<scenario>``), outputs in ``DIR/<scenario>/``. Tuning uses only the dev seeds 0-4; the
 test seeds score the leaderboard.
 """
@@ -54,15 +58,19 @@ import contextlib
 import io
 import json
 import math
+import multiprocessing
 import os
 import re
+import signal
 import socket
 import sys
-import tempfile
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from agents import tuned
 from baselines.evaluate import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds
@@ -71,6 +79,7 @@ from baselines.rollout import rollout
 from baselines.scoring import REFERENCE, geometric_mean, mean, ratio
 from baselines.store import write_atomic as _write_atomic
 from envs import robosync_v0
+from envs.robosync.scenario import DIVERGENCE_SPEED
 from envs.robosync.suites import SUITES
 
 SPACE = {"p": (100.0, 3000.0, True), "w": (3.0, 80.0, True), "z": (0.3, 3.0, False), "K_scale": (0.01, 3.0, True)}
@@ -79,7 +88,10 @@ KAPPA_ROOT = 20.0
 """``a`` of kappa = (s + a)^3 (the paper's), so L = p / a"""
 WORST_CAP = 0.5
 """a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
-OBJECTIVE = f"score * max(1, worst J_rel / {WORST_CAP}); score = geometric mean of J_rel over the scenarios"
+SPEED_CAP = 0.5 * DIVERGENCE_SPEED
+"""[rad/s] a joint faster than this in any episode multiplies the objective by (peak / SPEED_CAP)^2"""
+OBJECTIVE = (f"score * max(1, worst J_rel / {WORST_CAP}) * max(1, peak joint speed / {SPEED_CAP:g} rad/s)^2; "
+             "score = geometric mean of J_rel over the scenarios")  # fmt: skip
 ORDER = ("noisy", "saturated", "disturbance", "nominal", "heterogeneous", "payload", "ring16", "paper")
 """scenario order within a trial (pruning reads the partial objective after each)"""
 WARM_START = (
@@ -117,13 +129,25 @@ def gains_of(params: dict) -> dict:
             "K_scale": params["K_scale"]}  # fmt: skip
 
 
-def objective_of(J_rel: dict) -> float:
-    """``score * max(1, worst / WORST_CAP)`` of per-scenario ``J_rel``.
+def objective_of(J_rel: dict, peak_speed: float = 0.0) -> float:
+    """``score * max(1, worst / WORST_CAP) * max(1, peak_speed / SPEED_CAP)^2`` of per-scenario
+    ``J_rel`` and the fastest joint [rad/s] seen in the episodes.
 
     >>> objective_of({"a": 0.25, "b": 0.25}), round(objective_of({"a": 0.1, "b": 1.0}), 6)
     (0.25, 0.632456)
+    >>> objective_of({"a": 0.25}, peak_speed=75.0)  # 1.5x the speed cap: 2.25x
+    0.5625
     """
-    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP)
+    speed = max(1.0, peak_speed / SPEED_CAP) ** 2
+    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * speed
+
+
+def peak_speed(r) -> float:
+    """The fastest joint [rad/s] of a recorded episode (finite differences of the true positions
+    over the control period); ``DIVERGENCE_SPEED`` for a diverged one."""
+    if r.diverged or len(r.t) < 2:
+        return DIVERGENCE_SPEED
+    return float(np.abs(np.diff(r.q, axis=0)).max() / (r.t[1] - r.t[0]))
 
 
 def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, float]:
@@ -135,12 +159,24 @@ def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, fl
 
 
 def episode(gains: dict, scenario: str, seed: int, overrides: dict) -> dict:
-    """The leaderboard's metrics of one episode of the reference controller with ``gains``."""
+    """The leaderboard's metrics of one episode of the reference controller with ``gains``, and its
+    ``peak_speed``."""
     env = robosync_v0.parallel_env(check_scenario(scenario, overrides))  # the suite's, as the leaderboard runs it
     try:
-        return episode_metrics(rollout(env, tuned.controller(env, gains), seed))
+        r = rollout(env, tuned.controller(env, gains), seed)
     finally:
         env.close()
+    return {**episode_metrics(r), "peak_speed": peak_speed(r)}
+
+
+def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
+    """``(scenario, seed) -> episode(gains, ...)`` for each pair, over ``workers`` spawned processes."""
+    pairs = list(pairs)
+    if workers <= 1:
+        return {pair: episode(gains, *pair, overrides) for pair in pairs}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pair: pool.submit(episode, gains, *pair, overrides) for pair in pairs}
+        return {pair: f.result() for pair, f in futures.items()}
 
 
 def leaderboard_records(spec: str, pairs, overrides: dict, workers: int) -> dict:
@@ -276,9 +312,11 @@ def objective(trial, cfg: Config, reference: dict) -> float:
             records[(s, seed)] = episode(gains, s, seed, cfg.overrides)
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
-        value = objective_of(J_rel)
+        peak = max(r["peak_speed"] for r in records.values())
+        value = objective_of(J_rel, peak)
         trial.set_user_attr("J_rel", J_rel)
         trial.set_user_attr("score", score)
+        trial.set_user_attr("peak_speed", peak)
         trial.report(value, step)
         if step + 1 < len(cfg.scenarios) and trial.should_prune():
             raise optuna.TrialPruned(f"partial objective {value:.4g} after {', '.join(done)}")
@@ -303,7 +341,12 @@ def work(cfg: Config, index: int = 0, on_trial=None) -> int:
     return ran
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _child(cfg: Config, index: int) -> None:
+    signal.signal(signal.SIGTERM, _interrupt)
     with contextlib.suppress(KeyboardInterrupt):  # the parent reports the interruption
         work(cfg, index)
 
@@ -335,8 +378,6 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
     """Run the study to ``cfg.trials`` with ``cfg.workers`` processes (this one and K - 1 spawned);
     returns the study and the number of trials this run's processes finished. KeyboardInterrupt
     stops every worker (their running trials end as FAIL; finished ones stay) and is re-raised."""
-    import multiprocessing
-
     from tqdm import tqdm
 
     study = create_or_join(cfg)
@@ -364,7 +405,7 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
     except KeyboardInterrupt:
         for c in children:
             if c.is_alive():
-                os.kill(c.pid, 2)  # SIGINT: the child's running trial ends as FAIL
+                os.kill(c.pid, signal.SIGTERM)  # the child's running trial ends as FAIL
         for c in children:
             c.join()
         raise
@@ -377,42 +418,28 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
 
 # --- the winner and the outputs ----------------------------------------------------------------
 def confirm(study, cfg: Config) -> dict:
-    """The best ``cfg.confirm`` complete trials re-scored on all dev seeds through the leaderboard's
-    ``evaluate_episode`` (``agents.tuned:from_file``); returns the best by objective there, as
-    ``{"trial", "params", "J_rel", "score", "objective", "search_value"}``. With ``--seeds dev`` or
-    ``--confirm 0`` the trials' own values decide."""
+    """The best ``cfg.confirm`` complete trials re-scored on all dev seeds (the reference afresh,
+    by the leaderboard's ``run_episodes``); returns the best by objective there, as ``{"trial",
+    "params", "J_rel", "score", "peak_speed", "seeds", "objective", "search_value"}``. With
+    ``--seeds dev`` or ``--confirm 0`` the trials' own values (on the searched seeds) decide."""
     done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
     if not done:
         raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
     top = done[: max(1, cfg.confirm)]
     if tuple(cfg.seeds) == DEV_SEEDS or cfg.confirm == 0:
-        rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"]) for t in top]
-    else:  # the reference afresh too, on the code as it is now
-        pairs = [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
+        seeds = cfg.seeds
+        rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
+    else:
+        seeds, pairs = DEV_SEEDS, [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
         reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers)
-        rows = [(t, *relative(leaderboard_records_of(gains_of(t.params), cfg), reference, cfg.scenarios, DEV_SEEDS))
-                for t in top]  # fmt: skip
-    t, J_rel, score = min(rows, key=lambda r: (objective_of(r[1]), r[0].number))
-    return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score,
-            "objective": objective_of(J_rel), "search_value": t.value}  # fmt: skip
-
-
-def leaderboard_records_of(gains: dict, cfg: Config) -> dict:
-    """Records of ``gains`` on every scenario and dev seed via ``agents.tuned:from_file`` (the
-    gains written to a temporary file named by ``$ROBOSYNC_GAINS``, which worker processes inherit)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "gains.json"
-        path.write_text(json.dumps({"gains": gains}))
-        old = os.environ.get(tuned.GAINS_ENV_VAR)
-        os.environ[tuned.GAINS_ENV_VAR] = str(path)
-        try:
-            pairs = [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
-            return leaderboard_records("agents.tuned:from_file", pairs, cfg.overrides, cfg.workers)
-        finally:
-            if old is None:
-                del os.environ[tuned.GAINS_ENV_VAR]
-            else:
-                os.environ[tuned.GAINS_ENV_VAR] = old
+        rows = []
+        for t in top:
+            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers)
+            J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
+            rows.append((t, J_rel, score, max(r["peak_speed"] for r in records.values())))
+    t, J_rel, score, peak = min(rows, key=lambda r: (objective_of(r[1], r[3]), r[0].number))
+    return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score, "peak_speed": peak,
+            "seeds": list(seeds), "objective": objective_of(J_rel, peak), "search_value": t.value}  # fmt: skip
 
 
 def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
@@ -430,6 +457,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "rho = (2 z w, w^2); coupling = K_scale * the scenario's K_cp",
         "objective": OBJECTIVE,
         "worst_cap": WORST_CAP,
+        "speed_cap": SPEED_CAP,
         "study": cfg.study,
         "storage": redact(cfg.storage),
         "sampler": cfg.sampler,
@@ -438,11 +466,12 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "overrides": cfg.overrides,
         "trial": best["trial"],
         "search_objective": best["search_value"],
-        "dev_seeds": list(DEV_SEEDS),
-        "dev_objective": best["objective"],
-        "dev_score": best["score"],
-        "dev_worst": {"scenario": max(J_rel, key=J_rel.get), "J_rel": max(J_rel.values())},
-        "dev_J_rel": J_rel,
+        "seeds": best["seeds"],
+        "objective_value": best["objective"],
+        "score": best["score"],
+        "worst": {"scenario": max(J_rel, key=J_rel.get), "J_rel": max(J_rel.values())},
+        "J_rel": J_rel,
+        "peak_speed": best["peak_speed"],
         "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
         "trial_wall_s": round(trial_s, 1),
         "study_wall_s": round(span, 1),
@@ -526,7 +555,8 @@ def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     doc = summary(study, cfg, confirm(study, cfg), run_wall_s)
     _write_atomic(out / "gains.json", json.dumps(doc, indent=2) + "\n")
-    title = f"study {cfg.study}: {', '.join(cfg.scenarios)}; seeds {', '.join(map(str, cfg.seeds))}"
+    which = ", ".join(cfg.scenarios) if len(cfg.scenarios) <= 3 else f"{len(cfg.scenarios)} scenarios"
+    title = f"study {cfg.study}: {which}, seeds {','.join(map(str, cfg.seeds))}"
     _write_atomic(out / "history.png", history_png(study, title))
     png = importance_png(study, title)
     if png is not None:
@@ -613,18 +643,28 @@ def _params_of(path: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     _optuna()
-    for cfg in configs(args):
-        start = time.perf_counter()
-        try:
-            study, ran = optimize(cfg)
-        except KeyboardInterrupt:
-            print(f"interrupted: finished trials are kept in {redact(cfg.storage)}; re-run with the same "
-                  f"--storage and --study {cfg.study} to continue", file=sys.stderr)  # fmt: skip
-            return 130
-        doc = write_outputs(study, cfg, time.perf_counter() - start)
-        worst = doc["dev_worst"]
-        print(f"{cfg.study}: ran {ran} trial(s) ({doc['trials']['complete']} complete, {doc['trials']['pruned']} "
-              f"pruned in all); best trial {doc['trial']}: dev score {doc['dev_score']:.4g}, worst "
-              f"{worst['scenario']} {worst['J_rel']:.3g}, objective {doc['dev_objective']:.4g}; "
-              f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip
+    cfgs = configs(args)
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill ends like Ctrl-C: finished trials stay
+    try:
+        for cfg in cfgs:
+            start = time.perf_counter()
+            try:
+                study, ran = optimize(cfg)
+            except KeyboardInterrupt:
+                print(f"interrupted: finished trials are kept in {redact(cfg.storage)}; re-run with the same "
+                      f"--storage and --study {cfg.study} to continue", file=sys.stderr)  # fmt: skip
+                return 130
+            doc = write_outputs(study, cfg, time.perf_counter() - start)
+            print(report_line(cfg, doc, ran))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+def report_line(cfg: Config, doc: dict, ran: int) -> str:
+    """What a finished study prints: trials, the winner's score and worst scenario, its gains."""
+    worst, trials = doc["worst"], doc["trials"]
+    return (f"{cfg.study}: ran {ran} trial(s) ({trials['complete']} complete, {trials['pruned']} pruned in all); "
+            f"best trial {doc['trial']}: score {doc['score']:.4g} on seeds {','.join(map(str, doc['seeds']))}, "
+            f"worst {worst['scenario']} {worst['J_rel']:.3g}, objective {doc['objective_value']:.4g}; "
+            f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip

@@ -3,6 +3,7 @@ scorer against the leaderboard's path, and the committed tuned policies."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -10,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 optuna = pytest.importorskip("optuna")
@@ -18,7 +20,7 @@ from agents import tuned  # noqa: E402
 from agents.reference import ReferenceController  # noqa: E402
 from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
-from baselines.evaluate import episode_metrics, evaluate_episode  # noqa: E402
+from baselines.evaluate import METRICS, episode_metrics, evaluate_episode  # noqa: E402
 from baselines.rollout import rollout  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 from envs.robosync.scenario import PRESETS  # noqa: E402
@@ -45,27 +47,40 @@ def _finished(trials) -> dict[int, float]:
 def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, capsys):
     assert main(["tune", *TINY, "--trials", "3", "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "gains.json").read_text())
-    assert doc["trials"]["complete"] == 3 and doc["search_seeds"] == [0] and doc["dev_seeds"] == [0, 1, 2, 3, 4]
-    assert set(doc["dev_J_rel"]) == {"nominal"} and doc["dev_score"] == pytest.approx(doc["dev_J_rel"]["nominal"])
+    assert doc["trials"]["complete"] == 3 and doc["search_seeds"] == [0] and doc["seeds"] == [0, 1, 2, 3, 4]
+    assert set(doc["J_rel"]) == {"nominal"} and doc["score"] == pytest.approx(doc["J_rel"]["nominal"])
     assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
     assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
     trials = _trials(str(tmp_path / "study.journal"), "tune")
     first = trials[0]
     assert first.params == PAPER and first.user_attrs["J_rel"] == {"nominal": 1.0}  # the reference, bitwise
     assert first.value == 1.0 / tune.WORST_CAP
-    assert "dev score" in capsys.readouterr().out
+    assert f"score {doc['score']:.4g} on seeds 0,1,2,3,4" in capsys.readouterr().out
 
 
-def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path):
+def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
     gains = tune.gains_of({"p": 700.0, "w": 22.0, "z": 0.8, "K_scale": 0.4})
-    cfg = tune.Config(scenarios=("noisy",), seeds=(0,), trials=1, storage="", study="", out="",
-                      overrides={"duration": 1.5})  # fmt: skip
-    via_leaderboard = tune.leaderboard_records_of(gains, cfg)
-    assert sorted(via_leaderboard) == [("noisy", s) for s in range(5)]
-    for seed in (0, 3):
-        assert tune.episode(gains, "noisy", seed, {"duration": 1.5})["J"] == via_leaderboard[("noisy", seed)]["J"]
+    (tmp_path / "gains.json").write_text(json.dumps({"gains": gains}))
+    monkeypatch.setenv(tuned.GAINS_ENV_VAR, str(tmp_path / "gains.json"))
+    pairs = [("noisy", 0), ("ring16", 3)]
+    ours = tune.episodes(gains, pairs, {"duration": 1.5}, workers=2)
+    for scenario, seed in pairs:
+        theirs = evaluate_episode("agents.tuned:from_file", scenario, seed, duration=1.5)
+        assert {k: ours[(scenario, seed)][k] for k in METRICS} == {k: theirs[k] for k in METRICS}
+        assert 0 < ours[(scenario, seed)]["peak_speed"] < tune.DIVERGENCE_SPEED
     ref = evaluate_episode("reference", "noisy", 3, duration=1.5)
     assert tune.episode(tune.gains_of(PAPER), "noisy", 3, {"duration": 1.5})["J"] == ref["J"]
+
+
+def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
+    from baselines.rollout import Rollout
+
+    t = np.arange(1, 4) * 1e-3
+    q = np.zeros((3, 2, 2))
+    q[1, 1, 0], q[2, 1, 0] = 0.01, 0.07  # 10 then 60 rad/s on robot 1, joint 1
+    r = Rollout(t, q, np.zeros((3, 2)), q * 0, q * 0, np.zeros((3, 2), bool), False, 0.0, 1.0, np.zeros((2, 2)))
+    assert tune.peak_speed(r) == pytest.approx(60.0)
+    assert tune.peak_speed(dataclasses.replace(r, diverged=True)) == tune.DIVERGENCE_SPEED
 
 
 def test_objective_penalizes_the_worst_scenario():
@@ -73,6 +88,9 @@ def test_objective_penalizes_the_worst_scenario():
     assert tune.objective_of({"a": 0.1, "b": 0.4}) == pytest.approx(0.2)
     # same score 0.2, but one scenario at 0.8 > 0.5: paid for by 0.8 / 0.5
     assert tune.objective_of({"a": 0.05, "b": 0.8}) == pytest.approx(0.2 * 0.8 / 0.5)
+    # arms faster than half the divergence speed: paid for by (peak / cap)^2
+    assert tune.objective_of({"a": 0.2}, peak_speed=tune.SPEED_CAP) == pytest.approx(0.2)
+    assert tune.objective_of({"a": 0.2}, peak_speed=2 * tune.SPEED_CAP) == pytest.approx(0.8)
 
 
 def _wait_for(predicate, timeout: float, what: str) -> None:
@@ -170,7 +188,7 @@ def test_tuned_loads_the_committed_suite_gains():
     for name in ("nominal", "ring16"):
         env = robosync_v0.parallel_env(name, duration=1.5)
         _assert_controller_has(tuned.make(env), env, doc["gains"])
-    assert doc["gains"] == tune.gains_of(doc["params"]) and set(doc["dev_J_rel"]) == set(SUITES["v0"].names)
+    assert doc["gains"] == tune.gains_of(doc["params"]) and set(doc["J_rel"]) == set(SUITES["v0"].names)
     assert tuned.make.version() == tuned.gains_version(doc["gains"])
 
 
