@@ -69,3 +69,30 @@ def test_help_shows_each_option_s_docstring(capsys):
         main(["train", "--help"])
     out = capsys.readouterr().out
     assert "slot decisions to train for" in out and "ppo or sac (default 'ppo')" in out
+
+
+def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
+    """Ctrl-C (SIGINT) during training: the run saves what it learned and says it was interrupted."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "baselines.cli", "train", "--scenarios", "nominal", "--num-envs", "8",
+           "--total-timesteps", "10000000", "--n-steps", "8", "--batch-size", "128", "--duration", "0.5",
+           "--reward-start", "0.1", "--eval-every", "0", "--eval-seeds", "0", "--eval-scenarios", "nominal",
+           "--save-every", "256", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 240
+    while not (out / "model.zip").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert (out / "model.zip").exists(), proc.stdout.read().decode()[-2000:] if proc.poll() is not None else "no save"
+    proc.send_signal(signal.SIGINT)
+    text = proc.communicate(timeout=240)[0].decode()
+    assert proc.returncode == 0, text[-2000:]
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["interrupted"] is True and 0 < meta["timesteps"] < 10_000_000
+    assert "interrupted: saving the model learned so far" in text
+    env = robosync_v0.parallel_env("nominal", duration=0.05)
+    assert len(rollout(env, load(out)(env), seed=0).t) == 50
