@@ -2,7 +2,8 @@
 
 A factory takes the env and returns a policy with ``reset(seed=None)`` and ``act(observations:
 dict) -> dict``. **Loading a policy imports and runs its code**: evaluate only code you trust.
-Nothing is unpickled.
+The leaderboard itself unpickles nothing; the learned built-ins (``ppo-gains``, ``ppo-torque``)
+load the committed stable-baselines3 models, which does.
 
 A factory may carry attributes the leaderboard reads: ``privileged = True`` (it reads the true
 state or parameters), ``scenario_aware = True`` (it is configured per scenario, e.g. by
@@ -43,6 +44,10 @@ BUILTIN = {
     "oracle": PolicyEntry(
         "agents.classical:make_oracle", description="computed torque on the true state and model", version=2
     ),
+    "ppo-gains": PolicyEntry(
+        "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)"
+    ),
+    "ppo-torque": PolicyEntry("agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 
