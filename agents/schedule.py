@@ -30,7 +30,7 @@ import numpy as np
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, ControllerBank, controller_step
 from envs.robosync.task import resolve_scenario, split_reset_options
-from envs.robosync.vector import charge_failures, check_reward_start, delay_rewards
+from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import (
     REWARD,
     W_SYNC,
@@ -195,7 +195,7 @@ def gain_observations(obs, Kn, est, acc, action, steps, ccfg, gobs):
             g[17] = 1.0 if on else 0.0
 
 
-class GainsCore:
+class GainsCore(Core):
     """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``GAIN_OBS`` observation;
     jointly one ``(4,)`` action for all robots (``per_robot=True``: ``(l, 4)``) and the robots'
     observations concatenated. A step is one decision period of ``decision_dt`` seconds."""
@@ -288,13 +288,7 @@ class GainsCore:
         rewards = delay_rewards(self.acc[:, 0, 4].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 
-    def terminated(self) -> np.ndarray:
-        return self.world.diverged
-
-    def truncated(self) -> np.ndarray:
-        return self.world.truncated & ~self.world.diverged
-
     def info_values(self) -> dict:
-        w = self.world
-        return {"t": w.t, "tracking_error": w.tracking_error.copy(), "sync_error": w.sync_error.copy(),
-                "gains": self.gains.copy(), "diverged": w.diverged}  # fmt: skip
+        info = self.task_info()
+        diverged = info.pop("diverged")
+        return {**info, "gains": self.gains.copy(), "diverged": diverged}

@@ -74,7 +74,24 @@ def info_dict(values: dict) -> dict:
     return out
 
 
-class TorqueCore:
+class Core:
+    """What every core shares: the episode ends and the task's infos of its ``world``."""
+
+    world: World
+
+    def terminated(self) -> np.ndarray:
+        return self.world.diverged
+
+    def truncated(self) -> np.ndarray:
+        return self.world.truncated & ~self.world.diverged
+
+    def task_info(self) -> dict:
+        w = self.world
+        return {"t": w.t, "tracking_error": w.tracking_error.copy(), "sync_error": w.sync_error.copy(),
+                "diverged": w.diverged}  # fmt: skip
+
+
+class TorqueCore(Core):
     """``N`` envs of the torque task: per robot a ``(2,)`` torque action, the per-agent observation of
     the PettingZoo env; jointly ``(2 l,)`` and the observation of ``RoboSync-v0``.
 
@@ -122,17 +139,12 @@ class TorqueCore:
         rewards = delay_rewards(self.world.reward.copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost)
 
-    def terminated(self) -> np.ndarray:
-        return self.world.diverged
-
-    def truncated(self) -> np.ndarray:
-        return self.world.truncated & ~self.world.diverged
-
     def info_values(self) -> dict:
         w = self.world
-        return {"t": w.t, "tracking_error": w.tracking_error.copy(), "sync_error": w.sync_error.copy(),
-                "applied_torque": w.applied.copy(), "saturated": w.saturated, "controller_on": w.reward_on,
-                "diverged": w.diverged}  # fmt: skip
+        info = self.task_info()
+        diverged = info.pop("diverged")
+        return {**info, "applied_torque": w.applied.copy(), "saturated": w.saturated, "controller_on": w.reward_on,
+                "diverged": diverged}  # fmt: skip
 
 
 class BatchedVectorEnv(VectorEnv):
