@@ -48,6 +48,8 @@ BUILTIN = {
         "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)"
     ),
     "ppo-torque": PolicyEntry("agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"),
+    "tuned": PolicyEntry("agents.tuned:make", description="the reference controller, gains tuned on the dev seeds"),
+    "tuned-per-scenario": PolicyEntry("agents.tuned:make_per_scenario", description="one tuned gain set per scenario"),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 

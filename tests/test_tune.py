@@ -196,8 +196,8 @@ def test_tuned_per_scenario_picks_the_scenarios_own_gains():
     assert tuned.make_per_scenario.scenario_aware is True
     gains = {name: tuned.read_gains(tuned.per_scenario_file(name)) for name in SUITES["v0"].names}
     assert len({json.dumps(g) for g in gains.values()}) > 1  # not one set copied eight times
-    for name in ("noisy", "paper"):
-        env = robosync_v0.parallel_env(name, duration=1.5)
+    for name, short in (("noisy", {}), ("paper", {"t_on": 0.5})):
+        env = robosync_v0.parallel_env(name, duration=1.5, **short)
         _assert_controller_has(tuned.make_per_scenario(env), env, gains[name])
     with pytest.raises(ValueError, match="no tuned gains for scenario 'custom'"):
         tuned.make_per_scenario(robosync_v0.parallel_env(PRESETS["nominal"]().with_overrides(name="custom")))
