@@ -1,8 +1,8 @@
 """Tune the paper's controller's gains with Optuna, scored by the leaderboard's own code.
 
-``robosync tune [--scenarios all|a,b] [--seeds dev|0,1,2] [--trials N] [--storage URL] [--study NAME]
-[--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario] [--confirm N]
-[--warm-start gains.json]``. Needs the ``[tune]`` extra (``pip install 'robosync[tune]'``).
+``robosync tune [--scenarios all|a,b] [--seeds dev|0,1,2] [--trials N] [--storage URL]
+[--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
+[--confirm N] [--warm-start gains.json]``. Needs the ``[tune]`` extra (``pip install 'robosync[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -14,23 +14,24 @@
 | ``K_scale`` coupling factor, log | 0.01-3 | ``K_cp`` = K_scale x the scenario's |
 
 With kappa as ``(s + a)^3`` the observer's error dynamics are ``(s + L a)^3``: ``L`` and ``a``
-enter only as their product, so searching both would spend the sampler on a flat ridge; ``p = L a``
-is the one observer parameter (``a`` stays the paper's 20). ``(rho1, rho2)`` are stable only
+enter only as their product, so searching both would spend the sampler on a flat ridge;
+``p = L a`` is the one observer parameter (``a`` stays the paper's 20). ``(rho1, rho2)`` are stable only
 together (a cone in that plane); bandwidth and damping are independent, and ``w`` is a scale, so
 it is searched on a log axis, as ``p`` and ``K_scale`` are. The paper's gains are ``p = 400,
 w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 
-**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x max(1, peak / 50 rad/s)^2``,
-where ``J_rel`` and
-``score`` are the leaderboard's (``baselines.scoring``'s ratio of mean J and geometric mean,
-on the records of ``baselines.evaluate.episode_metrics``; the reference's J per scenario and seed
-is computed once per study by the leaderboard's ``run_episodes`` and kept in the study's user
-attributes). The first factor guards against trading one scenario badly for the others: a set worse than
-half the reference's error anywhere pays for it in proportion. The second keeps a margin to
-divergence: ``peak`` is the fastest joint in any episode of the trial, and an episode ends as
-diverged (J = 1 rad) above 100 rad/s. High-bandwidth sets drive the arms through the initial
-transient at 60-100 rad/s (the paper's gains: 15-40), and on seeds the search never saw, some
-robots then cross the limit; a set that stays below half of it pays nothing.
+**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x max(1, peak / 50
+rad/s)^2``, where ``J_rel`` and ``score`` are the leaderboard's (``baselines.scoring``'s ratio of
+mean J and geometric mean, on the records of ``baselines.evaluate.episode_metrics``; the
+reference's J per scenario and seed is computed once per study by the leaderboard's
+``run_episodes`` and kept in the study's user attributes). The first factor guards against
+trading one scenario badly for the others: a set worse than half the reference's error anywhere
+pays for it in proportion. The second keeps a margin to divergence: ``peak`` is the fastest
+joint in any episode of the trial, and an episode ends as diverged (J = 1 rad) above 100 rad/s.
+High-bandwidth sets drive the arms through the initial transient at 60-100 rad/s (the paper's
+gains: 15-40), and on seeds the search never saw some robots then cross the limit; a set that
+stays below half of it pays nothing. (Squared, it still loses to a 10x better J_rel in a
+one-scenario study.)
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
@@ -43,12 +44,12 @@ past N). Ctrl-C (or SIGTERM) keeps every finished trial. Storage: a path is an O
 file (default ``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
 
 **Outputs** in ``--out``: ``gains.json`` (the best gains, their parameters, the study, the
-objective, the score and per-scenario ``J_rel`` on all five dev seeds (``seeds``; the searched
-ones with ``--confirm 0``), trial counts and wall time), ``history.png`` (objective per trial, best so far) and
-``importance.png`` (Optuna's PED-ANOVA parameter importances). The best ``--confirm`` trials are
-re-scored on all five dev seeds and the best there wins. ``--per-scenario``: one study per scenario
-(``NAME-<scenario>``), outputs in ``DIR/<scenario>/``. Tuning uses only the dev seeds 0-4; the
-test seeds score the leaderboard.
+objective, the score, per-scenario ``J_rel`` and peak joint speed on all five dev seeds
+(``seeds``; the searched ones with ``--confirm 0``), trial counts and wall time),
+``history.png`` (objective per trial, best so far) and ``importance.png`` (Optuna's PED-ANOVA
+parameter importances). The best ``--confirm`` trials are re-scored on all five dev seeds and
+the best there wins. ``--per-scenario``: one study per scenario (``NAME-<scenario>``), outputs in
+``DIR/<scenario>/``. Tuning uses only the dev seeds 0-4; the test seeds score the leaderboard.
 """
 
 from __future__ import annotations
