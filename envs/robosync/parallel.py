@@ -171,8 +171,8 @@ class RoboSyncParallelEnv(ParallelEnv):
             self._np_random = np.random.default_rng(seed)
         self.task.reset(self._np_random, options)
         self.agents = list(self.possible_agents)
-        obs, track, sync, _ = self.task.compute()
-        return dict(zip(self.agents, obs)), dict(zip(self.agents, self.task.infos(track, sync)))
+        obs, _, info_list = self.task.outputs()
+        return dict(zip(self.agents, obs)), dict(zip(self.agents, info_list))
 
     def step(self, actions):
         agents = self.agents

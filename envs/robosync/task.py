@@ -86,7 +86,7 @@ class SyncTask:
         """``(2 l + 6,)`` float32: every robot's measured q, then y_d, dy_d, ddy_d (then true dq)."""
         return self.world.joint_observation()[0]
 
-    def infos(self, track=None, sync=None) -> list[dict]:
+    def infos(self) -> list[dict]:
         """Per-robot info dicts (``t``, ``tracking_error``, ``sync_error``, ``applied_torque``,
         ``saturated``, ``controller_on``, ``diverged``) after the last step (or reset)."""
         return self.outputs()[2]

@@ -348,7 +348,6 @@ class World:
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
         self.episodes: list[Episode | None] = [None] * N
         self.robots: list[list] = [[] for _ in range(N)]  # per env: the robots of each parameter segment
-        self._all = np.ones(N, dtype=bool)
 
     # --- episodes ----------------------------------------------------------------------------
     def reset_env(self, e: int, rng: np.random.Generator, q0=None, dq0=None) -> None:
