@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.reference import scenario_of
 from envs.robosync.dynamics import bias_torque, mass_matrix
-from envs.robosync.parallel import agent_names, read_observations
+from envs.robosync.layout import agent_names, read_observations
 
 
 def coupled_reference(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
