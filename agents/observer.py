@@ -57,10 +57,16 @@ def hold_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     ``w(t_k + s) = w_k + (w_{k+1} - w_k) s / dt``:
     ``x_{k+1} = Ad x_k + G0 w_k + G1 (w_{k+1} - w_k)`` (G0 alone is the zero-order hold)."""
     n, m = B.shape
+    E = scipy.linalg.expm(hold_matrix(A, B, dt))
+    return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+
+
+def hold_matrix(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
+    """The augmented matrix whose ``expm`` holds ``Ad``, ``G0``, ``G1`` of :func:`hold_discretize`."""
+    n, m = B.shape
     aug = np.zeros((n + 2 * m, n + 2 * m))
     aug[:n, :n], aug[:n, n : n + m], aug[n : n + m, n + m :] = A * dt, B * dt, np.eye(m)
-    E = scipy.linalg.expm(aug)
-    return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+    return aug
 
 
 _BLAS = None
@@ -95,10 +101,7 @@ class Discretizer:
             if len(self._cache) + len(missing) > self.max_size:  # start afresh: every gain asked is computed now
                 self._cache.clear()
                 missing = list(dict.fromkeys(keys))
-            aug = np.zeros((len(missing), 7, 7))
-            for r, (L, kap, h) in enumerate(missing):
-                A, B = continuous_matrices(L, kap)
-                aug[r, :3, :3], aug[r, :3, 3:5], aug[r, 3:5, 5:] = A * h, B * h, np.eye(2)
+            aug = np.stack([hold_matrix(*continuous_matrices(L, kap), h) for L, kap, h in missing])
             with _one_blas_thread():  # OpenBLAS threads on tiny matrices cost 100x on a busy machine
                 E = scipy.linalg.expm(aug)
             for r, key in enumerate(missing):

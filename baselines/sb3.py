@@ -121,8 +121,7 @@ class RobotVecEnv(VecEnv):
             per_robot[done_env] = core.robot_observations()[done_env]
             if self.features is None:
                 obs = self._flat(per_robot, done_env)
-            else:  # the features' memory restarts for the reset envs only
-                self.features.q_prev[done_env] = per_robot[done_env][:, :, 0:2]
+            else:  # the features' memory restarts for the reset envs only (``fresh``)
                 obs[np.repeat(done_env, self.l)] = self._flat(per_robot, done_env)[np.repeat(done_env, self.l)]
         return obs, rewards, np.repeat(done_env, self.l), infos
 

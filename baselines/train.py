@@ -369,11 +369,11 @@ def train(args: Args) -> Path:
     plan = check(args)
     import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
 
-    make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
+    venv = make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
-    scales = [1.0 / max(scorer.reference[s], 1e-6) ** 2 for s in plan["train"]] if args.scale_rewards else None
-    venv = make_vec_env(args, plan["train"], scales)
+    if args.scale_rewards:
+        venv.reward_scales = [1.0 / max(scorer.reference[s], 1e-6) ** 2 for s in plan["train"]]
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", saved_args(args))

@@ -34,14 +34,11 @@ class Simulator:
         torque limit, plus the perturbations), then measure. Divergence sets ``diverged`` and
         leaves the last finite state."""
         w = self.world
-        if w.n_envs == 1:
-            w.step(np.asarray(command, dtype=np.float64).reshape(1, self.n, 2))
-        else:
-            full = np.zeros((w.n_envs, self.n, 2))
-            full[self.e] = command
-            active = np.zeros(w.n_envs, dtype=bool)
-            active[self.e] = True
-            w.step(full, active)
+        full = np.zeros((w.n_envs, self.n, 2))
+        full[self.e] = command
+        active = np.zeros(w.n_envs, dtype=bool)
+        active[self.e] = True
+        w.step(full, active)
 
     # --- the arrays of env e ------------------------------------------------------------------
     @property
