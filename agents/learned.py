@@ -5,7 +5,7 @@ so they enter the leaderboard like any policy.
   policy reads the 18 quantities its controller has (``agents.schedule``) and sets that robot's
   ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. The
   observation and the controller step are the very kernels the training env runs
-  (``gain_observations``, ``scheduled_step``), so the policy sees in evaluation what it saw in
+  (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
 * torque mode (``TorquePolicy``): pure joint torques from :func:`torque_features`, a fixed-size
   per-robot view of the position-only observation (own error to y_d, its change over one control
@@ -28,16 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.loop import ACC_COLS, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
-from agents.schedule import (
-    GAIN_OBS,
-    base_gains,
-    check_decision_dt,
-    gain_observations,
-    gain_schedule,
-    read_obs,
-    scheduled_step,
-)
+from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
@@ -47,22 +40,16 @@ TORQUE_OBS = 12
 """size of the per-robot torque-mode features"""
 
 
-def coupling_weights(scenario) -> np.ndarray:
-    """Rows of K_cp normalized to sum 1 (zero rows stay zero)."""
-    K = scenario.coupling_array
-    ksum = K.sum(1)
-    return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
-
-
-def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray) -> np.ndarray:
+def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray, control_dt: float) -> np.ndarray:
     """Per-robot torque-mode features ``(l, 12)`` from per-agent observations ``obs`` (l, width) and the
-    measured q one control period earlier ``q_prev`` (l, 2): ``[q - y_d (2), q - q_prev (2) x 1000,
-    y_d, dy_d, ddy_d (6), sum_j Kn_ij (q_i - q_j) (2)]``."""
-    q = obs[:, 0:2].astype(np.float64)
-    ref = obs[0, 2:8].astype(np.float64)
+    measured q one control period earlier ``q_prev`` (l, 2): ``[q - y_d (2), (q - q_prev) / control_dt
+    (2), y_d, dy_d, ddy_d (6), sum_j Kn_ij (q_i - q_j) (2)]``."""
+    layout = ObsLayout(len(obs))
+    q = obs[:, layout.own_q].astype(np.float64)
+    ref = obs[0, layout.reference].astype(np.float64)
     out = np.empty((len(q), TORQUE_OBS), dtype=np.float32)
     out[:, 0:2] = q - ref[0:2]
-    out[:, 2:4] = (q - q_prev) * 1000.0
+    out[:, 2:4] = (q - q_prev) * (1.0 / control_dt)  # 1 / 1e-3 is 1000.0 exactly, as the committed model saw
     out[:, 4:10] = ref
     out[:, 10:12] = Kn.sum(1)[:, None] * q - Kn @ q
     return out
@@ -101,8 +88,8 @@ class GainScheduledPolicy:
         self.base, kappa = base_gains(base)
         self.bank = ControllerBank(scenario, 1, **({} if kappa is None else {"kappa": kappa}))
         self.K0 = scenario.coupling_array
-        self.Kn = coupling_weights(scenario)
-        self.acc = np.zeros((1, self.n, 6))
+        self.Kn = scenario.coupling_weights
+        self.acc = np.zeros((1, self.n, ACC_COLS))
         self.action = np.zeros((1, self.n, 4))
         self.gobs = np.zeros((1, self.n, GAIN_OBS), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
@@ -126,14 +113,14 @@ class GainScheduledPolicy:
         obs = np.stack([observations[a] for a in self.agents])[None]
         if self.steps % self.steps_per_decision == 0:
             b = self.bank
-            gain_observations(obs, self.Kn, b.est, self.acc, self.action, b.steps, b.ccfg, self.gobs)
+            gain_observations(obs, self.Kn, b.bundle, self.acc, self.action, self.gobs)
             action, _ = self.model.predict(self.normalize(self.gobs[0]), deterministic=True)
             action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 4), -1.0, 1.0)
             self.action[0] = action
             self._set(action)
             self.acc[:] = 0.0
         read_obs(obs[0], self._y, self._r)
-        scheduled_step(0, self._y, self._r, *self.bank.arrays(), self.acc, self._tau)
+        scheduled_step_one(self._y, self._r, self.bank.bundle, self.acc, self._tau)
         self.steps += 1
         return dict(zip(self.agents, self._tau.astype(np.float32)))
 
@@ -147,7 +134,8 @@ class TorquePolicy:
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
-        self.Kn = coupling_weights(scenario)
+        self.Kn = scenario.coupling_weights
+        self.dt = scenario.control_dt
         self.reset()
 
     def reset(self, seed=None) -> None:
@@ -155,8 +143,8 @@ class TorquePolicy:
 
     def act(self, observations: dict) -> dict:
         obs = np.stack([observations[a] for a in self.agents])
-        q = obs[:, 0:2].astype(np.float64)
-        feats = torque_features(obs, q if self._q_prev is None else self._q_prev, self.Kn)
+        q = obs[:, ObsLayout.own_q].astype(np.float64)
+        feats = torque_features(obs, q if self._q_prev is None else self._q_prev, self.Kn, self.dt)
         self._q_prev = q
         action, _ = self.model.predict(self.normalize(feats), deterministic=True)
         tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0) * self.limit

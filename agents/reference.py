@@ -9,13 +9,16 @@ limit, ``t_on`` and the control period, and its own torques. Never the true robo
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names
-from envs.robosync.scenario import Scenario, coupling_matrix
+from envs.robosync.scenario import Scenario, parse_coupling
+from envs.robosync.world import clip_torque, switched_on
 
 DEFAULT_RHO = (20.0, 100.0)  # rho1 (velocity), rho2 (position) of eq. (15): (s + 10)^2
 
@@ -29,48 +32,64 @@ def scenario_of(env) -> Scenario:
 
 
 def resolve_coupling(coupling, n: int) -> np.ndarray:
-    """A coupling override: an (n, n) matrix, a scalar K (complete graph) or (K, graph)."""
-    if isinstance(coupling, (int, float)):
-        return coupling_matrix(n, float(coupling))
-    if isinstance(coupling, tuple) and len(coupling) == 2 and isinstance(coupling[1], str):
-        return coupling_matrix(n, float(coupling[0]), coupling[1])
-    K = np.asarray(coupling, dtype=float)
-    if K.shape != (n, n) or not np.all(np.isfinite(K)) or np.any(K < 0) or np.any(np.diag(K) != 0):
-        raise ValueError(f"coupling must be an ({n}, {n}) matrix, >= 0 with zero diagonal, a scalar K or (K, graph)")
-    return K
+    """A coupling override: an (n, n) matrix, a scalar K (complete graph) or (K, graph), parsed and
+    checked as ``Scenario.coupling`` is (``envs.robosync.scenario.parse_coupling``)."""
+    return parse_coupling(coupling, n, "coupling")
+
+
+class BankArrays(NamedTuple):
+    """The arrays of a :class:`ControllerBank` that :func:`controller_step` reads and writes, as one
+    bundle (passed to kernels as a plain tuple, ``ControllerBank.bundle``)."""
+
+    est: np.ndarray
+    y_prev: np.ndarray
+    u: np.ndarray
+    Ad: np.ndarray
+    G: np.ndarray
+    rho: np.ndarray
+    K: np.ndarray
+    steps: np.ndarray
+    started: np.ndarray
+    P_nominal: np.ndarray
+    ccfg: np.ndarray
+
+
+LIMIT, DT, T_ON, EXTENDED = range(4)
+"""the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0)"""
 
 
 @numba.njit(cache=True)
-def controller_step(e, y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau):
-    """One control period of env ``e``'s controllers, all robots: the observer (13) advanced to
-    the measurement ``y`` (l, 2) (started at it on the first call), then eqs. (6), (15), (14) with
-    the reference rows ``ref`` (3, 2) into ``tau`` (l, 2); the observer's input term
-    ``beta_e(y) tau_applied`` for the torque the plant will receive (zero before t_on, saturated)
-    is held for the next period. Gains per robot: ``Ad``, ``G`` (observer), ``rho`` (15), row
-    ``K[e, i]`` (6)."""
+def controller_step(e, y, ref, b, tau):
+    """One control period of env ``e``'s controllers (bundle ``b``: :class:`BankArrays`), all robots:
+    the observer (13) advanced to the measurement ``y`` (l, 2) (started at it on the first call),
+    then eqs. (6), (15), (14) with the reference rows ``ref`` (3, 2) into ``tau`` (l, 2); the
+    observer's input term ``beta_e(y) tau_applied`` for the torque the plant will receive (the
+    plant's own rules: zero before t_on, saturated) is held for the next period. Gains per robot:
+    ``Ad``, ``G`` (observer), ``rho`` (15), row ``K[e, i]`` (6)."""
     n = y.shape[0]
-    x = est[e]
-    if started[e]:
+    x, u, y_prev = b.est[e], b.u, b.y_prev
+    if b.started[e]:
         for i in range(n):
             for k in range(2):
                 c = 2 * i + k
-                advance_channel(x, c, Ad[e, i], G[e, i], y_prev[e, c], y[i, k], u[e, c])
+                advance_channel(x, c, b.Ad[e, i], b.G[e, i], y_prev[e, c], y[i, k], u[e, c])
     else:
         x[:, :] = 0.0
         for i in range(n):
             for k in range(2):
                 x[0, 2 * i + k] = y[i, k]
         u[e, :] = 0.0
-        started[e] = True
+        b.started[e] = True
     for i in range(n):
         for k in range(2):
             y_prev[e, 2 * i + k] = y[i, k]
-    limit, dt, t_on, extended_state = ccfg[0], ccfg[1], ccfg[2], ccfg[3] != 0.0
-    on = steps[e] * dt >= t_on - 1e-12
-    Ke = K[e]
+    ccfg = b.ccfg
+    limit, extended_state = ccfg[LIMIT], ccfg[EXTENDED] != 0.0
+    on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
+    Ke = b.K[e]
     v = np.empty(2)
     for i in range(n):
-        rho1, rho2 = rho[e, i, 0], rho[e, i, 1]
+        rho1, rho2 = b.rho[e, i, 0], b.rho[e, i, 1]
         for k in range(2):
             cy, cz = 0.0, 0.0
             for j in range(n):
@@ -81,15 +100,15 @@ def controller_step(e, y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_
             v[k] = ref[2, k] - rho1 * (x[1, 2 * i + k] - dy_ref) - rho2 * (y[i, k] - y_ref)  # (15)
             if extended_state:
                 v[k] -= x[2, 2 * i + k]
-        m11, m12, m22 = mass_matrix(y[i, 1], P_nominal)  # beta_e^-1 = M_nominal(y)
+        m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y)
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
         tau[i, 1] = m12 * v[0] + m22 * v[1]
-        a0 = min(max(tau[i, 0], -limit), limit) if on else 0.0
-        a1 = min(max(tau[i, 1], -limit), limit) if on else 0.0
+        a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
+        a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
         det = m11 * m22 - m12 * m12
         u[e, 2 * i] = (m22 * a0 - m12 * a1) / det
         u[e, 2 * i + 1] = (m11 * a1 - m12 * a0) / det
-    steps[e] += 1
+    b.steps[e] += 1
 
 
 def check_rho(rho) -> np.ndarray:
@@ -127,6 +146,20 @@ class ControllerBank:
         _, self.kappa = check_gains(L, kappa)
         self.set_gains(L=np.full((N, l), float(L)), rho=rho, K=resolve_coupling(
             scenario.coupling_array if coupling is None else coupling, l))  # fmt: skip
+        self.bundle = tuple(BankArrays(*(getattr(self, f) for f in BankArrays._fields)))
+
+    def replicate(self, n_envs: int) -> ControllerBank:
+        """A fresh bank of ``n_envs`` envs, each with env 0's gains (copied, so bitwise the same) and
+        no episode started: the batched form of a one-env controller."""
+        bank = ControllerBank.__new__(ControllerBank)
+        bank.n_envs, bank.n, bank.dt, bank.kappa = int(n_envs), self.n, self.dt, self.kappa
+        bank.P_nominal, bank.ccfg = self.P_nominal, self.ccfg
+        for name in ("est", "y_prev", "u", "steps", "started"):
+            setattr(bank, name, np.zeros((bank.n_envs, *getattr(self, name).shape[1:]), getattr(self, name).dtype))
+        for name in ("Ad", "G", "L", "rho", "K"):
+            setattr(bank, name, np.repeat(getattr(self, name)[:1], bank.n_envs, axis=0))
+        bank.bundle = tuple(BankArrays(*(getattr(bank, f) for f in BankArrays._fields)))
+        return bank
 
     def set_gains(self, L=None, rho=None, K=None, envs=None) -> None:
         """Set gains (``None`` keeps one) for all envs or those selected by ``envs`` (index or mask):
@@ -156,16 +189,12 @@ class ControllerBank:
         self.steps[sel] = 0
         self.started[sel] = False
 
-    def arrays(self) -> tuple:
-        """The arguments of :func:`controller_step` after ``ref``."""
-        return (self.est, self.y_prev, self.u, self.Ad, self.G, self.rho, self.K, self.steps, self.started,
-                self.P_nominal, self.ccfg)  # fmt: skip
 
 
 @numba.njit(cache=True)
-def _act_one(y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg):
+def _act_one(y, ref, bt):
     tau = np.empty((y.shape[0], 2))
-    controller_step(0, y, ref, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
+    controller_step(0, y, ref, BankArrays(*bt), tau)
     return tau
 
 
@@ -189,7 +218,6 @@ class ReferenceController:
         self.t_on = scenario.t_on
         self.bank = ControllerBank(scenario, 1, L=L, kappa=kappa, rho=rho, coupling=coupling,
                                    extended_state=extended_state)  # fmt: skip
-        self._arrays = self.bank.arrays()
         self.reset()
 
     def set_gains(self, L=None, kappa=None, rho=None, coupling=None) -> None:
@@ -239,7 +267,12 @@ class ReferenceController:
     def torque(self, y: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """One control period: observer update with ``y``, then the commanded torque ``(l, 2)``."""
         return _act_one(np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(ref, dtype=np.float64),
-                        *self._arrays)  # fmt: skip
+                        self.bank.bundle)  # fmt: skip
+
+    def batched(self, n_envs: int) -> ControllerBank:
+        """The batched form: this controller (its gains, no episode) for ``n_envs`` envs, which the
+        compiled closed loop (``agents.loop``) runs bitwise as this object runs in the env."""
+        return self.bank.replicate(n_envs)
 
 
 def make(env, **overrides) -> ReferenceController:

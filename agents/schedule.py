@@ -27,24 +27,21 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from agents import loop
+from agents.loop import ACC_COLS, ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS
 from agents.observer import DEFAULT_L
-from agents.reference import DEFAULT_RHO, ControllerBank, controller_step
+from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
+from envs.robosync.layout import DY_D, OWN_Q, Y_D
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
-from envs.robosync.world import (
-    REWARD,
-    W_SYNC,
-    W_U,
-    World,
-    env_step,
-    episode_over,
-    noise_ready,
-    observe,
-)
+from envs.robosync.world import W_SYNC, W_U, World, switched_on
 
 GAIN_NAMES = ("L", "rho1", "rho2", "K_scale")
 DEFAULT_GAINS = np.array([DEFAULT_L, DEFAULT_RHO[0], DEFAULT_RHO[1], 1.0])
 """the paper's gains: ``L = 20``, ``rho = (20, 100)``, the scenario's coupling"""
+G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = (
+    0, 2, 4, 6, 8, 10, 12, 16, 17)  # fmt: skip
+"""where each row of the table above starts in the per-robot observation"""
 GAIN_OBS = 18
 """size of the per-robot gains-mode observation"""
 
@@ -90,109 +87,36 @@ def check_decision_dt(decision_dt: float, control_dt: float) -> int:
 
 
 @numba.njit(cache=True)
-def scheduled_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc, tau):
-    """One control period of env ``e``'s controllers from the measurement ``y`` and reference rows
-    ``r`` as an agent reads them (float32 observations): the innovation ``y - z1^`` and saturation
-    statistics of the decision period into ``acc``, then :func:`controller_step` into ``tau``,
-    rounded to float32 as an action is. The gains envs and ``agents.learned`` both step with it."""
-    n = y.shape[0]
-    if started[e]:
-        for i in range(n):
-            for k in range(2):
-                c = 2 * i + k
-                d = y[i, k] - (est[e, 0, c] + ccfg[1] * est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
-                acc[e, i, 2 + k] += d * d
-    on = steps[e] * ccfg[1] >= ccfg[2] - 1e-12
-    controller_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, tau)
-    limit = ccfg[0]
-    for i in range(n):
-        sat = False
-        for k in range(2):
-            tau[i, k] = np.float32(tau[i, k])
-            if on and (tau[i, k] > limit or tau[i, k] < -limit):
-                sat = True
-        if sat:
-            acc[e, i, 1] += 1.0
-    acc[e, 0, 5] += 1.0
-
-
-@numba.njit(cache=True)
-def read_obs(o, y, r):
-    """Measured positions ``y`` (l, 2) and reference rows ``r`` (3, 2) from per-agent observations ``o``."""
-    for i in range(y.shape[0]):
-        for k in range(2):
-            y[i, k] = o[i, k]
-    for row in range(3):
-        for k in range(2):
-            r[row, k] = o[0, 2 + 2 * row + k]
-
-
-@numba.njit(cache=True)
-def _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
-             est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
-    """Up to ``left[e]`` control steps of env ``e``: the controller reads the observation as the
-    PettingZoo env hands it (float32), its torque is applied as a float32 action would be."""
-    n = state.shape[1]
-    tau = np.empty((n, 2))
-    y = np.empty((n, 2))
-    r = np.empty((3, 2))
-    while left[e] > 0 and not episode_over(e, flags, cfg) and noise_ready(e, flags, cfg):
-        read_obs(obs[e], y, r)
-        scheduled_step(e, y, r, est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc, tau)
-        env_step(e, tau, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
-        observe(e, state, ref, cyclic, obs, False)
-        total = 0.0
-        for i in range(n):
-            total += state[e, i, REWARD]
-            acc[e, i, 0] += state[e, i, REWARD]
-        acc[e, 0, 4] += total
-        left[e] -= 1
-
-
-@numba.njit(cache=True)
-def _run_serial(left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
-                est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
-    for e in range(state.shape[0]):
-        _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
-                 est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc)  # fmt: skip
-
-
-@numba.njit(cache=True, parallel=True)
-def _run_parallel(left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
-                  est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc):  # fmt: skip
-    for e in numba.prange(state.shape[0]):
-        _run_env(e, left, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg,
-                 est, y_prev, u, Ad, G, rho, K, steps, started, P_nominal, ccfg, acc)  # fmt: skip
-
-
-@numba.njit(cache=True)
-def gain_observations(obs, Kn, est, acc, action, steps, ccfg, gobs):
+def gain_observations(obs, Kn, bt, acc, action, gobs):
     """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS), from
-    the agents' observations ``obs`` (N, l, width), the controllers' estimates and statistics."""
+    the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``) and the
+    period's statistics ``acc``."""
+    b = BankArrays(*bt)
     N, n = obs.shape[0], obs.shape[1]
+    est = b.est
     for e in range(N):
-        count = max(acc[e, 0, 5], 1.0)
-        on = steps[e] * ccfg[1] >= ccfg[2] - 1e-12
+        count = max(acc[e, 0, ACC_STEPS], 1.0)
+        on = switched_on(b.steps[e], b.ccfg[DT], b.ccfg[T_ON])
         for i in range(n):
             g = gobs[e, i]
             for k in range(2):
                 c = 2 * i + k
-                y = np.float64(obs[e, i, k])
-                g[k] = y - obs[e, 0, 2 + k]
-                g[2 + k] = est[e, 1, c] - obs[e, 0, 4 + k]
-                g[4 + k] = est[e, 2, c]
-                g[6 + k] = np.sqrt(acc[e, i, 2 + k] / count)
+                y = np.float64(obs[e, i, OWN_Q + k])
+                g[G_TRACK + k] = y - obs[e, 0, Y_D + k]
+                g[G_VELOCITY + k] = est[e, 1, c] - obs[e, 0, DY_D + k]
+                g[G_ETA + k] = est[e, 2, c]
+                g[G_INNOVATION + k] = np.sqrt(acc[e, i, ACC_INNOVATION + k] / count)
                 dy, dz = 0.0, 0.0
                 for j in range(n):
                     if Kn[i, j] != 0.0:
-                        dy += Kn[i, j] * (y - obs[e, j, k])
+                        dy += Kn[i, j] * (y - obs[e, j, OWN_Q + k])
                         dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, 2 * j + k])
-                g[8 + k] = dy
-                g[10 + k] = dz
+                g[G_DISAGREE_Y + k] = dy
+                g[G_DISAGREE_Z + k] = dz
             for m in range(4):
-                g[12 + m] = action[e, i, m]
-            g[16] = acc[e, i, 1] / count
-            g[17] = 1.0 if on else 0.0
+                g[G_ACTION + m] = action[e, i, m]
+            g[G_SATURATED] = acc[e, i, ACC_SATURATED] / count
+            g[G_ON] = 1.0 if on else 0.0
 
 
 class GainsCore(Core):
@@ -219,7 +143,7 @@ class GainsCore(Core):
         self.K0 = self.scenario.coupling_array
         self.action = np.zeros((N, l, 4))
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
-        self.acc = np.zeros((N, l, 6))  # reward, saturated steps, innovation^2 (2), [robot 0:] step total, steps
+        self.acc = np.zeros((N, l, ACC_COLS))
         self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
@@ -256,20 +180,11 @@ class GainsCore(Core):
             self._apply(idx, actions[idx])
         self.acc[idx] = 0.0
         left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
-        w, b = self.world, self.bank
-        kernel = _run_parallel if self.n_envs >= 16 else _run_serial
-        while True:
-            kernel(left, w.state, w.ref, w.flags, w.obs, w.tables, w.seg_steps, w.pert, w.levels, w.traj, w.noise,
-                   w.Kn, w.cyclic, w.cfg, *b.arrays(), self.acc)  # fmt: skip
-            waiting = (left > 0) & ~w.done
-            if not waiting.any():
-                break
-            w.refill_where_needed(waiting)
+        loop.run(self.world, self.bank, left, self.acc)
         self._observe()
 
     def _observe(self) -> None:
-        b = self.bank
-        gain_observations(self.world.obs, self.world.Kn, b.est, self.acc, self.action, b.steps, b.ccfg, self.gobs)
+        gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, self.acc, self.action, self.gobs)
 
     def robot_observations(self) -> np.ndarray:
         return self.gobs.copy()
@@ -279,13 +194,13 @@ class GainsCore(Core):
 
     def robot_rewards(self) -> np.ndarray:
         """Per robot: its reward summed over the period (zero for periods ending before ``reward_start``)."""
-        rewards = delay_rewards(self.acc[:, :, 0].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.acc[:, :, ACC_REWARD].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost)
 
     def joint_rewards(self) -> np.ndarray:
         """Per env: the sum over the period's steps of the sum over robots (the order a loop over
         the PettingZoo env adds them in)."""
-        rewards = delay_rewards(self.acc[:, 0, 4].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.acc[:, 0, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 
     def info_values(self) -> dict:

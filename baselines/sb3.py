@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from envs.robosync.layout import ObsLayout
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0")
@@ -48,9 +49,10 @@ class TorqueFeatures:
     def __init__(self, core):
         import gymnasium
 
-        from agents.learned import TORQUE_OBS, coupling_weights
+        from agents.learned import TORQUE_OBS
 
-        self.Kn = coupling_weights(core.scenario)
+        self.Kn = core.scenario.coupling_weights
+        self.dt = core.scenario.control_dt
         self.q_prev = np.zeros((core.n_envs, core.n_robots, 2))
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (TORQUE_OBS,), np.float32)
 
@@ -58,9 +60,9 @@ class TorqueFeatures:
         """Features of ``obs`` (N, l, width); envs in ``fresh`` just reset (their previous q is their q)."""
         from agents.learned import torque_features
 
-        q = obs[:, :, 0:2].astype(np.float64)
+        q = obs[:, :, ObsLayout.own_q].astype(np.float64)
         self.q_prev[fresh] = q[fresh]
-        out = np.stack([torque_features(obs[e], self.q_prev[e], self.Kn) for e in range(len(obs))])
+        out = np.stack([torque_features(obs[e], self.q_prev[e], self.Kn, self.dt) for e in range(len(obs))])
         self.q_prev = q
         return out
 

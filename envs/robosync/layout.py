@@ -17,6 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 OBSERVE_MODES = ("position", "full_state")
+OWN_Q, Y_D, DY_D, DDY_D, OTHERS = 0, 2, 4, 6, 8
+"""where each block of the per-agent observation starts (2 numbers each; OTHERS: 2 per other robot).
+Compiled kernels read these constants; Python readers use the slices of :class:`ObsLayout`."""
 
 
 @dataclass(frozen=True)
@@ -27,17 +30,17 @@ class ObsLayout:
     full_state: bool = False
 
     # --- per-agent observation ----------------------------------------------------------------
-    own_q = slice(0, 2)
+    own_q = slice(OWN_Q, OWN_Q + 2)
     """own measured q [rad]"""
-    y_d = slice(2, 4)
+    y_d = slice(Y_D, Y_D + 2)
     """desired output [rad]"""
-    dy_d = slice(4, 6)
+    dy_d = slice(DY_D, DY_D + 2)
     """its derivative [rad/s]"""
-    ddy_d = slice(6, 8)
+    ddy_d = slice(DDY_D, DDY_D + 2)
     """its second derivative [rad/s^2]"""
-    reference = slice(2, 8)
+    reference = slice(Y_D, DDY_D + 2)
     """y_d, dy_d, ddy_d as one block (reshape to (3, 2))"""
-    OTHERS = 8
+    OTHERS = OTHERS
     """first index of the other robots' measured q, in cyclic order i+1, i+2, ..."""
 
     @property

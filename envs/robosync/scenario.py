@@ -46,6 +46,23 @@ def coupling_matrix(n_robots: int, K: float, graph: str = "complete") -> np.ndar
     return K * A
 
 
+def parse_coupling(coupling, n_robots: int, what: str = "Scenario.coupling") -> np.ndarray:
+    """K_cp ``(n, n)`` float64 from a scalar K (complete graph), ``(K, graph)`` or a matrix; ValueError
+    naming ``what`` unless it is ``(n, n)``, finite, >= 0 with a zero diagonal."""
+    K = coupling
+    if isinstance(K, (int, float)):
+        K = coupling_matrix(n_robots, float(K))
+    elif isinstance(K, tuple) and len(K) == 2 and isinstance(K[1], str):
+        K = coupling_matrix(n_robots, float(K[0]), K[1])
+    K = np.asarray(K, dtype=float)
+    if K.shape != (n_robots, n_robots):
+        raise ValueError(f"{what} must be ({n_robots}, {n_robots}) for {n_robots} robots (a matrix, a scalar K or "
+                         f"(K, graph)), got shape {K.shape}")  # fmt: skip
+    if not np.all(np.isfinite(K)) or np.any(K < 0) or np.any(np.diag(K) != 0):
+        raise ValueError(f"{what} must be finite, >= 0 with a zero diagonal, got {K.tolist()}")
+    return K
+
+
 def _check_n_robots(where: str, n) -> None:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"{where}: n_robots must be an integer >= 1, got {n!r}")
@@ -351,16 +368,7 @@ class Scenario:
             raise TypeError(f"Scenario.robots must be a non-empty sequence of ArmParams, got {robots!r}")
         object.__setattr__(self, "robots", tuple(robots))
         n = len(robots)
-        K = self.coupling
-        if isinstance(K, (int, float)):
-            K = coupling_matrix(n, float(K))
-        elif isinstance(K, tuple) and len(K) == 2 and isinstance(K[1], str):
-            K = coupling_matrix(n, float(K[0]), K[1])
-        K = np.asarray(K, dtype=float)
-        if K.shape != (n, n):
-            raise ValueError(f"Scenario.coupling must be ({n}, {n}) for {n} robots, got shape {K.shape}")
-        if not np.all(np.isfinite(K)) or np.any(K < 0) or np.any(np.diag(K) != 0):
-            raise ValueError(f"Scenario.coupling must be finite, >= 0 with a zero diagonal, got {K.tolist()}")
+        K = parse_coupling(self.coupling, n)
         object.__setattr__(self, "coupling", tuple(tuple(row) for row in K.tolist()))
         if not isinstance(self.trajectory, (Trajectory, RandomTrajectory)):
             raise TypeError(f"Scenario.trajectory must be a Trajectory or RandomTrajectory, got {self.trajectory!r}")
@@ -412,6 +420,14 @@ class Scenario:
     def coupling_array(self) -> np.ndarray:
         """K_cp as a float64 ``(l, l)`` array."""
         return np.array(self.coupling)
+
+    @property
+    def coupling_weights(self) -> np.ndarray:
+        """``Kn``: the rows of K_cp normalized to sum 1 (a robot without neighbours keeps a zero row):
+        the weights of the neighbour disagreement in the reward and in the gains observation."""
+        K = self.coupling_array
+        ksum = K.sum(1)
+        return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
 
     @property
     def substeps(self) -> int:

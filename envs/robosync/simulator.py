@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from envs.robosync.scenario import Scenario
-from envs.robosync.world import World, check_initial_state  # noqa: F401 - re-exported
+from envs.robosync.world import World, check_initial_state, switched_on  # noqa: F401 - re-exported
 
 
 class Simulator:
@@ -92,7 +92,7 @@ class Simulator:
     @property
     def controller_on(self) -> bool:
         """Whether a command issued now is applied (t >= t_on)."""
-        return self.t >= self.scenario.t_on - 1e-12
+        return bool(switched_on(self.step_count, self.scenario.control_dt, self.scenario.t_on))
 
     @property
     def robots(self) -> list:

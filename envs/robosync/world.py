@@ -26,12 +26,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from envs.robosync.dynamics import N_PARAMS, param_table, rk4_robot
-from envs.robosync.layout import OBSERVE_MODES, ObsLayout
+from envs.robosync.layout import OBSERVE_MODES, OTHERS, OWN_Q, Y_D, ObsLayout
 from envs.robosync.scenario import (
     DIVERGENCE_SPEED,
     PERTURBATION_KINDS,
@@ -86,6 +87,45 @@ def change_steps(scenario: Scenario) -> tuple[list, np.ndarray]:
     return changes, np.array(steps, dtype=np.int64)
 
 
+class WorldArrays(NamedTuple):
+    """The arrays of a :class:`World` that the kernels read and write, as one bundle (shapes in the
+    module docstring). Python passes it as a plain tuple (``World.bundle``), which numba dispatches
+    as fast as positional arrays; a kernel rebuilds the names with ``WorldArrays(*wt)``. A new
+    array is a new field here and in ``World.__init__``, nowhere else."""
+
+    state: np.ndarray
+    ref: np.ndarray
+    flags: np.ndarray
+    obs: np.ndarray
+    tables: np.ndarray
+    seg_steps: np.ndarray
+    pert: np.ndarray
+    levels: np.ndarray
+    traj: np.ndarray
+    noise: np.ndarray
+    Kn: np.ndarray
+    cyclic: np.ndarray
+    cfg: np.ndarray
+
+
+# --- the plant's rules, one function each (the controllers and the envs call these) ---------
+@numba.njit(cache=True)
+def switched_on(step, dt, t_on):
+    """The ``t_on`` gate: whether a command issued at control step ``step`` (time ``step dt``) is
+    applied; before ``t_on`` the plant gets zero torque whatever is commanded (to 1e-12 s)."""
+    return step * dt >= t_on - 1e-12
+
+
+@numba.njit(cache=True)
+def clip_torque(c, limit):
+    """``(applied, saturated)``: the commanded torque ``c`` clipped to ``+-limit``."""
+    if c > limit:
+        return limit, True
+    if c < -limit:
+        return -limit, True
+    return c, False
+
+
 # --- kernels ---------------------------------------------------------------------------------
 @numba.njit(cache=True)
 def segment(seg_steps, step):
@@ -124,9 +164,10 @@ def external_torque(e, t, pert, levels, out):
 
 
 @numba.njit(cache=True)
-def task_terms(e, state, ref, Kn, cfg, reward_on):
+def task_terms(e, w, reward_on):
     """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j Kn_ij |q_i - q_j|^2)`` from the true q, and the
     reward ``-dt (track^2 + w_sync sync^2 + w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
+    state, ref, Kn, cfg = w.state, w.ref, w.Kn, w.cfg
     n = state.shape[1]
     s = state[e]
     for i in range(n):
@@ -147,9 +188,10 @@ def task_terms(e, state, ref, Kn, cfg, reward_on):
 
 
 @numba.njit(cache=True)
-def measure(e, state, flags, noise, cfg):
+def measure(e, w):
     """The measured q of env ``e``: true q, plus the next noise sample, quantized by the encoder."""
-    s = state[e]
+    flags, noise, cfg = w.flags, w.noise, w.cfg
+    s = w.state[e]
     use_noise = cfg[C_NOISE] != 0.0
     res = cfg[C_RESOLUTION]
     cur = flags[e, CURSOR]
@@ -166,36 +208,35 @@ def measure(e, state, flags, noise, cfg):
 
 
 @numba.njit(cache=True)
-def trajectory_at(e, t, traj, ref):
+def trajectory_at(e, t, w):
     """``y_d, dy_d, ddy_d`` of env ``e`` at ``t`` into ``ref[e]``."""
-    ref[e, :, :] = _sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
+    traj = w.traj
+    w.ref[e, :, :] = _sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
 
 
 @numba.njit(cache=True)
-def env_step(e, command, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg):
+def env_step(e, command, w):
     """One control period of env ``e`` under the commanded torque ``command`` (l, 2) [N m]: zero
     before t_on, clipped to the limit (``SATURATED``), plus the perturbations, RK4 substeps; a
     non-finite result restores the state and, like a joint above the speed bound, sets ``DIVERGED``.
     Then the measurement, y_d at the new time and the task terms."""
+    state, flags, cfg = w.state, w.flags, w.cfg
     n = state.shape[1]
     s = state[e]
     step = flags[e, STEP]
     dt = cfg[C_DT]
     t = step * dt
-    table = tables[e, segment(seg_steps, step)]
-    on = t >= cfg[C_TON] - 1e-12
+    table = w.tables[e, segment(w.seg_steps, step)]
+    on = switched_on(step, dt, cfg[C_TON])
     flags[e, REWARD_ON] = 1 if on else 0
-    external_torque(e, t, pert, levels, s[:, PERT : PERT + 2])
+    external_torque(e, t, w.pert, w.levels, s[:, PERT : PERT + 2])
     limit = cfg[C_LIMIT]
     for i in range(n):
         sat = False
         for k in range(2):
-            c = command[i, k] if on else 0.0
-            if c > limit:
-                c, sat = limit, True
-            elif c < -limit:
-                c, sat = -limit, True
+            c, clipped = clip_torque(command[i, k] if on else 0.0, limit)
             s[i, APPLIED + k] = c
+            sat = sat or clipped
         s[i, SATURATED] = 1.0 if sat else 0.0
     x_prev = s[:, X : X + 4].copy()
     h, n_sub = cfg[C_H], int(cfg[C_NSUB])
@@ -214,75 +255,76 @@ def env_step(e, command, state, ref, flags, tables, seg_steps, pert, levels, tra
         flags[e, DIVERGED] = 1
     step += 1
     flags[e, STEP] = step
-    measure(e, state, flags, noise, cfg)
-    trajectory_at(e, step * dt, traj, ref)
-    task_terms(e, state, ref, Kn, cfg, on)
+    measure(e, w)
+    trajectory_at(e, step * dt, w)
+    task_terms(e, w, on)
 
 
 @numba.njit(cache=True)
-def observe(e, state, ref, cyclic, obs, full_state):
+def observe(e, w):
     """Per-agent observations of env ``e`` (layout: ``ObsLayout``) into ``obs[e]``."""
-    n = state.shape[1]
-    s = state[e]
-    o = obs[e]
+    n = w.state.shape[1]
+    s = w.state[e]
+    o = w.obs[e]
+    ref, cyclic = w.ref, w.cyclic
+    velocities = OTHERS + 2 * (n - 1)  # full_state: the true dq of robots i, i+1, ... after the others' q
     for i in range(n):
         for k in range(2):
-            o[i, k] = s[i, MEASURED + k]
+            o[i, OWN_Q + k] = s[i, MEASURED + k]
             for r in range(3):
-                o[i, 2 + 2 * r + k] = ref[e, r, k]
+                o[i, Y_D + 2 * r + k] = ref[e, r, k]  # y_d, dy_d, ddy_d
         for m in range(1, n):
             j = cyclic[i, m]
-            o[i, 6 + 2 * m] = s[j, MEASURED]
-            o[i, 7 + 2 * m] = s[j, MEASURED + 1]
-        if full_state:
+            o[i, OTHERS + 2 * (m - 1)] = s[j, MEASURED]
+            o[i, OTHERS + 2 * (m - 1) + 1] = s[j, MEASURED + 1]
+        if w.cfg[C_FULL] != 0.0:
             for m in range(n):
                 j = cyclic[i, m]
-                o[i, 2 * n + 6 + 2 * m] = s[j, X + 2]
-                o[i, 2 * n + 7 + 2 * m] = s[j, X + 3]
+                o[i, velocities + 2 * m] = s[j, X + 2]
+                o[i, velocities + 2 * m + 1] = s[j, X + 3]
 
 
 @numba.njit(cache=True)
-def episode_over(e, flags, cfg):
-    return flags[e, DIVERGED] != 0 or flags[e, STEP] >= int(cfg[C_NSTEPS])
+def episode_over(e, w):
+    return w.flags[e, DIVERGED] != 0 or w.flags[e, STEP] >= int(w.cfg[C_NSTEPS])
 
 
 @numba.njit(cache=True)
-def noise_ready(e, flags, cfg):
+def noise_ready(e, w):
     """Whether env ``e`` has a noise sample for its next measurement (always, without noise)."""
-    return cfg[C_NOISE] == 0.0 or flags[e, CURSOR] < flags[e, FILLED]
+    return w.cfg[C_NOISE] == 0.0 or w.flags[e, CURSOR] < w.flags[e, FILLED]
 
 
 @numba.njit(cache=True)
-def _step_serial(active, command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn,
-                 cyclic, cfg):  # fmt: skip
-    full = cfg[C_FULL] != 0.0
-    for e in range(state.shape[0]):
+def _step_serial(active, command, wt):
+    w = WorldArrays(*wt)
+    for e in range(w.state.shape[0]):
         if active[e]:
-            env_step(e, command[e], state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
-            observe(e, state, ref, cyclic, obs, full)
+            env_step(e, command[e], w)
+            observe(e, w)
 
 
 @numba.njit(cache=True, parallel=True)
-def _step_parallel(active, command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn,
-                   cyclic, cfg):  # fmt: skip
-    full = cfg[C_FULL] != 0.0
-    for e in numba.prange(state.shape[0]):
+def _step_parallel(active, command, wt):
+    w = WorldArrays(*wt)
+    for e in numba.prange(w.state.shape[0]):
         if active[e]:
-            env_step(e, command[e], state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
-            observe(e, state, ref, cyclic, obs, full)
+            env_step(e, command[e], w)
+            observe(e, w)
 
 
 @numba.njit(cache=True)
-def _step_one(command, state, ref, flags, obs, tables, seg_steps, pert, levels, traj, noise, Kn, cyclic, cfg):
+def _step_one(command, wt):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
     its episode is not over) and True."""
+    w = WorldArrays(*wt)
     for i in range(command.shape[0]):
         for k in range(2):
             if not np.isfinite(command[i, k]):
                 return False
-    if not episode_over(0, flags, cfg):
-        env_step(0, command, state, ref, flags, tables, seg_steps, pert, levels, traj, noise, Kn, cfg)
-        observe(0, state, ref, cyclic, obs, cfg[C_FULL] != 0.0)
+    if not episode_over(0, w):
+        env_step(0, command, w)
+        observe(0, w)
     return True
 
 
@@ -318,8 +360,7 @@ class World:
         self.layout = ObsLayout(l, full_state=observe == "full_state")
         self.w_sync, self.w_u = float(w_sync), float(w_u)
         self.K = scenario.coupling_array
-        ksum = self.K.sum(1)
-        self.Kn = np.divide(self.K, ksum[:, None], out=np.zeros_like(self.K), where=ksum[:, None] > 0)
+        self.Kn = scenario.coupling_weights
         self.cyclic = (np.arange(l)[:, None] + np.arange(l)[None, :]) % l  # row i: i, i+1, ...
         cfg = np.zeros(N_CFG)
         cfg[C_LIMIT], cfg[C_DT], cfg[C_H] = scenario.torque_limit, scenario.control_dt, scenario.physics_dt
@@ -348,6 +389,13 @@ class World:
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
         self.episodes: list[Episode | None] = [None] * N
         self.robots: list[list] = [[] for _ in range(N)]  # per env: the robots of each parameter segment
+        self._bundle()
+
+    def _bundle(self) -> None:
+        """``self.arrays`` (named) and ``self.bundle`` (the plain tuple the kernels take): rebuilt
+        whenever an array is replaced (the random levels grow with a longer episode)."""
+        self.arrays = WorldArrays(*(getattr(self, f) for f in WorldArrays._fields))
+        self.bundle = tuple(self.arrays)
 
     # --- episodes ----------------------------------------------------------------------------
     def reset_env(self, e: int, rng: np.random.Generator, q0=None, dq0=None) -> None:
@@ -366,10 +414,11 @@ class World:
         self._drawn[e] = 0
         if self.scenario.sensor_noise:
             self.refill_noise(e)
-        measure(e, self.state, self.flags, self.noise, self.cfg)
-        trajectory_at(e, 0.0, self.traj, self.ref)
-        task_terms(e, self.state, self.ref, self.Kn, self.cfg, False)
-        observe(e, self.state, self.ref, self.cyclic, self.obs, self.layout.full_state)
+        w = self.arrays
+        measure(e, w)
+        trajectory_at(e, 0.0, w)
+        task_terms(e, w, False)
+        observe(e, w)
 
     def _tabulate(self, e: int, episode: Episode) -> None:
         robots = list(episode.robots)
@@ -399,6 +448,7 @@ class World:
                     grown = np.zeros((self.n_envs, self.levels.shape[1], needed, 2))
                     grown[:, :, : self.levels.shape[2]] = self.levels
                     self.levels = grown
+                    self._bundle()
                 pert[k, P_NLEV] = len(lv)
                 self.levels[e, k, :needed] = lv[:needed]
         tr = episode.trajectory
@@ -445,16 +495,14 @@ class World:
         active = ~self.done if active is None else active & ~self.done
         self.refill_where_needed(active)
         kernel = _step_parallel if self.n_envs >= PARALLEL_FROM else _step_serial
-        kernel(active, command, self.state, self.ref, self.flags, self.obs, self.tables, self.seg_steps, self.pert,
-               self.levels, self.traj, self.noise, self.Kn, self.cyclic, self.cfg)  # fmt: skip
+        kernel(active, command, self.bundle)
 
     def step_one(self, command: np.ndarray) -> bool:
         """The one-env world's step under ``command`` (l, 2) float64: False, with nothing applied, if
         a command is not finite (the caller names it), else True."""
         if self.scenario.sensor_noise:
             self.refill_where_needed()
-        return _step_one(command, self.state, self.ref, self.flags, self.obs, self.tables, self.seg_steps, self.pert,
-                         self.levels, self.traj, self.noise, self.Kn, self.cyclic, self.cfg)  # fmt: skip
+        return _step_one(command, self.bundle)
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
         """Env ``e``'s perturbation torques (l, 2) at time ``t`` [N m]."""

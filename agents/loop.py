@@ -1,0 +1,177 @@
+"""The closed loop, compiled: the reference controller and the plants of ``N`` envs in one call.
+
+One loop serves everything that runs the paper's controller over a batched world: the gains envs
+(``agents.schedule.GainsCore``, a decision period at a time) and the leaderboard's batched
+evaluation (``baselines.protocol.rollout``, whole episodes with every step recorded). Per control
+step and env: the controller reads the agents' observation as the PettingZoo env hands it
+(float32), :func:`scheduled_step` runs the observer and eqs. (6), (14), (15) and rounds the torque
+to float32 as an action is, the world's :func:`env_step` applies it. So env ``e`` of the loop is,
+bit for bit, the controller acting through ``robosync_v0.parallel_env`` on that episode.
+
+A recorded run (``Recording`` with ``T > 0`` steps) stops an env whose command is not finite
+(``bad[e] = 1``, nothing applied), as the env's action check would stop the per-step episode.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from agents.reference import DT, LIMIT, T_ON, BankArrays, controller_step
+from envs.robosync.layout import OWN_Q, Y_D
+from envs.robosync.world import (
+    APPLIED,
+    PARALLEL_FROM,
+    PERT,
+    REWARD,
+    SATURATED,
+    STEP,
+    X,
+    WorldArrays,
+    clip_torque,
+    env_step,
+    episode_over,
+    noise_ready,
+    observe,
+    switched_on,
+)
+
+# columns of the per-robot statistics ``acc`` (N, l, ACC_COLS) of a decision period; STEP_TOTAL and
+# STEPS are kept in robot 0's row (they are per env)
+ACC_REWARD, ACC_SATURATED, ACC_INNOVATION, ACC_STEP_TOTAL, ACC_STEPS = 0, 1, 2, 4, 5
+ACC_COLS = 6
+
+
+class Recording(NamedTuple):
+    """What a recorded run keeps of every control step (time after the step), per env: ``q`` (N, T,
+    l, 2) true positions, ``y_d`` (N, T, 2), ``applied`` and ``pert`` (N, T, l, 2) [N m],
+    ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env stopped
+    before applying it). ``T = 0``: nothing recorded, nothing stopped."""
+
+    q: np.ndarray
+    y_d: np.ndarray
+    applied: np.ndarray
+    pert: np.ndarray
+    saturated: np.ndarray
+    bad: np.ndarray
+
+    @classmethod
+    def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0) -> Recording:
+        N, T, l = n_envs, n_steps, n_robots
+        return cls(np.zeros((N, T, l, 2)), np.zeros((N, T, 2)), np.zeros((N, T, l, 2)), np.zeros((N, T, l, 2)),
+                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64))  # fmt: skip
+
+
+@numba.njit(cache=True)
+def read_obs(o, y, r):
+    """Measured positions ``y`` (l, 2) and reference rows ``r`` (3, 2) from per-agent observations
+    ``o`` (l, width) (``envs.robosync.layout``)."""
+    for i in range(y.shape[0]):
+        for k in range(2):
+            y[i, k] = o[i, OWN_Q + k]
+    for row in range(3):
+        for k in range(2):
+            r[row, k] = o[0, Y_D + 2 * row + k]
+
+
+@numba.njit(cache=True)
+def scheduled_step(e, y, r, b, acc, tau):
+    """One control period of env ``e``'s controllers (bundle ``b``) from the measurement ``y`` and
+    reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
+    saturation counts of the decision period into ``acc``, then :func:`controller_step` into ``tau``,
+    rounded to float32 as an action is. The loop and ``agents.learned`` both step with it."""
+    n = y.shape[0]
+    ccfg = b.ccfg
+    if b.started[e]:
+        for i in range(n):
+            for k in range(2):
+                c = 2 * i + k
+                d = y[i, k] - (b.est[e, 0, c] + ccfg[DT] * b.est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
+                acc[e, i, ACC_INNOVATION + k] += d * d
+    on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
+    controller_step(e, y, r, b, tau)
+    for i in range(n):
+        sat = False
+        for k in range(2):
+            tau[i, k] = np.float32(tau[i, k])
+            sat = sat or (on and clip_torque(tau[i, k], ccfg[LIMIT])[1])
+        if sat:
+            acc[e, i, ACC_SATURATED] += 1.0
+    acc[e, 0, ACC_STEPS] += 1.0
+
+
+@numba.njit(cache=True)
+def scheduled_step_one(y, r, bt, acc, tau):
+    """:func:`scheduled_step` of env 0 from Python (``bt``: ``ControllerBank.bundle``)."""
+    scheduled_step(0, y, r, BankArrays(*bt), acc, tau)
+
+
+@numba.njit(cache=True)
+def _record(e, w, rec):
+    k = w.flags[e, STEP] - 1
+    s = w.state[e]
+    for i in range(s.shape[0]):
+        for c in range(2):
+            rec.q[e, k, i, c] = s[i, X + c]
+            rec.applied[e, k, i, c] = s[i, APPLIED + c]
+            rec.pert[e, k, i, c] = s[i, PERT + c]
+        rec.saturated[e, k, i] = s[i, SATURATED] != 0.0
+    for c in range(2):
+        rec.y_d[e, k, c] = w.ref[e, 0, c]
+
+
+@numba.njit(cache=True)
+def _run_env(e, left, w, b, acc, rec):
+    """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
+    is used up: the caller refills and calls again)."""
+    n = w.state.shape[1]
+    tau = np.empty((n, 2))
+    y = np.empty((n, 2))
+    r = np.empty((3, 2))
+    recording = rec.q.shape[1] > 0
+    while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
+        read_obs(w.obs[e], y, r)
+        scheduled_step(e, y, r, b, acc, tau)
+        if recording and not np.all(np.isfinite(tau)):
+            rec.bad[e] = 1
+            break
+        env_step(e, tau, w)
+        observe(e, w)
+        total = 0.0
+        for i in range(n):
+            total += w.state[e, i, REWARD]
+            acc[e, i, ACC_REWARD] += w.state[e, i, REWARD]
+        acc[e, 0, ACC_STEP_TOTAL] += total
+        if recording:
+            _record(e, w, rec)
+        left[e] -= 1
+
+
+@numba.njit(cache=True)
+def _run_serial(left, wt, bt, acc, rec):
+    w, b = WorldArrays(*wt), BankArrays(*bt)
+    for e in range(w.state.shape[0]):
+        _run_env(e, left, w, b, acc, rec)
+
+
+@numba.njit(cache=True, parallel=True)
+def _run_parallel(left, wt, bt, acc, rec):
+    w, b = WorldArrays(*wt), BankArrays(*bt)
+    for e in numba.prange(w.state.shape[0]):
+        _run_env(e, left, w, b, acc, rec)
+
+
+def run(world, bank, left: np.ndarray, acc: np.ndarray, rec: Recording | None = None) -> None:
+    """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
+    ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
+    between kernel calls. ``acc`` (N, l, ACC_COLS) gathers the period's statistics; ``rec`` records."""
+    rec = Recording.empty(world.n_envs, world.n) if rec is None else rec
+    kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
+    while True:
+        kernel(left, world.bundle, bank.bundle, acc, rec)
+        waiting = (left > 0) & ~world.done & (rec.bad == 0)
+        if not waiting.any():
+            return
+        world.refill_where_needed(waiting)
