@@ -56,6 +56,15 @@ class ZeroTorque:
     def act(self, observations: dict) -> dict:
         return {a: np.zeros(2, dtype=np.float32) for a in self.agents}
 
+    def batched(self, n_envs: int) -> _BatchedZero:
+        """The batched form: ``act`` of ``(N, l, width)`` observations is zeros ``(N, l, 2)``."""
+        return _BatchedZero()
+
+
+class _BatchedZero:
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((*obs.shape[:2], 2), dtype=np.float32)
+
 
 class PDController:
     """PD with finite-difference velocity, the coupling (6) and nominal gravity compensation.
@@ -182,3 +191,4 @@ def make_oracle(env, **gains) -> ComputedTorqueOracle:
 
 
 make_oracle.privileged = True
+make_zero.batched = True

@@ -28,8 +28,8 @@ from envs.robosync.world import (
     REWARD,
     SATURATED,
     STEP,
-    X,
     WorldArrays,
+    X,
     clip_torque,
     env_step,
     episode_over,
@@ -48,7 +48,8 @@ class Recording(NamedTuple):
     """What a recorded run keeps of every control step (time after the step), per env: ``q`` (N, T,
     l, 2) true positions, ``y_d`` (N, T, 2), ``applied`` and ``pert`` (N, T, l, 2) [N m],
     ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env stopped
-    before applying it). ``T = 0``: nothing recorded, nothing stopped."""
+    before applying it) and ``bad_tau`` (N, l, 2) that command. ``T = 0``: nothing recorded, nothing
+    stopped."""
 
     q: np.ndarray
     y_d: np.ndarray
@@ -56,12 +57,13 @@ class Recording(NamedTuple):
     pert: np.ndarray
     saturated: np.ndarray
     bad: np.ndarray
+    bad_tau: np.ndarray
 
     @classmethod
     def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0) -> Recording:
         N, T, l = n_envs, n_steps, n_robots
         return cls(np.zeros((N, T, l, 2)), np.zeros((N, T, 2)), np.zeros((N, T, l, 2)), np.zeros((N, T, l, 2)),
-                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64))  # fmt: skip
+                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64), np.zeros((N, l, 2)))  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -136,6 +138,7 @@ def _run_env(e, left, w, b, acc, rec):
         scheduled_step(e, y, r, b, acc, tau)
         if recording and not np.all(np.isfinite(tau)):
             rec.bad[e] = 1
+            rec.bad_tau[e] = tau
             break
         env_step(e, tau, w)
         observe(e, w)

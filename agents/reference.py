@@ -283,3 +283,6 @@ def make(env, **overrides) -> ReferenceController:
 def make_no_eso(env) -> ReferenceController:
     """The ablation without the extended state (eta^ = 0 in the control law)."""
     return ReferenceController.from_env(env, extended_state=False)
+
+
+make.batched = make_no_eso.batched = True  # their policies run as batched worlds (ReferenceController.batched)

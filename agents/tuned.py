@@ -129,3 +129,4 @@ make.version = lambda: gains_version(read_gains(SUITE_GAINS))
 make_per_scenario.version = _per_scenario_version
 make_per_scenario.scenario_aware = True
 from_file.version = _from_file_version
+make.batched = make_per_scenario.batched = from_file.batched = True  # ReferenceController.batched

@@ -40,7 +40,9 @@ import numpy as np
 
 from baselines.policies import load_policy
 from baselines.rollout import (
+    BadAction,
     Rollout,
+    batched_rollouts,
     rollout,
     saturated_fraction,
     sync_rms,
@@ -141,22 +143,63 @@ def check_scenario(scenario, overrides: dict | None = None, suite=None) -> Scena
     return sc
 
 
-def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, overrides: dict) -> dict:
+def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, overrides: dict,
+                metrics=episode_metrics) -> dict:  # fmt: skip
     """The record of one episode of ``factory``'s policy on the checked ``scenario`` (overrides
-    already applied; ``name`` and ``overrides`` are recorded). A policy that breaks gives a
-    failed record, never an exception."""
+    already applied; ``name`` and ``overrides`` are recorded), step by step through the PettingZoo
+    env. A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
+    (default :func:`episode_metrics`)."""
     env = robosync_v0.parallel_env(scenario)
-    record = {"policy": spec, "scenario": name, "seed": seed, "overrides": dict(overrides)}
+    record = _record(spec, name, seed, overrides)
     start = time.perf_counter()
     try:
         r = rollout(env, factory(env), seed)
     except Exception as exc:  # the policy's code broke: record it, the run goes on
         record.update(failed_metrics(), error=f"{type(exc).__name__}: {exc}")
     else:
-        record.update(episode_metrics(r), error=None)
+        record.update(metrics(r), error=None)
     record["wall_s"] = round(time.perf_counter() - start, 3)
     env.close()
     return record
+
+
+def _record(spec: str, name: str, seed: int, overrides: dict) -> dict:
+    return {"policy": spec, "scenario": name, "seed": seed, "overrides": dict(overrides)}
+
+
+def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrides: dict,
+               metrics=episode_metrics) -> list[dict]:  # fmt: skip
+    """The records of ``factory``'s policy on every seed of ``seeds``: as one batched world when the
+    policy has a batched form (``baselines.rollout``), else one :func:`run_episode` per seed. Both
+    give the same records, bit for bit, but ``wall_s`` (a batched run's share of the wall time)."""
+    seeds = [int(s) for s in seeds]
+    batch = None
+    if getattr(factory, "batched", False) and seeds:
+        env = robosync_v0.parallel_env(scenario)
+        start = time.perf_counter()
+        try:
+            policy = factory(env)
+            batch = policy.batched(len(seeds)) if hasattr(policy, "batched") else None
+            results = None if batch is None else batched_rollouts(scenario, batch, seeds)
+        except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone
+            error = f"{type(exc).__name__}: {exc}"
+            return [{**_record(spec, name, seed, overrides), **failed_metrics(), "error": error, "wall_s": 0.0}
+                    for seed in seeds]  # fmt: skip
+        finally:
+            env.close()
+    if batch is None:
+        return [run_episode(spec, factory, name, scenario, seed, overrides, metrics) for seed in seeds]
+    wall = round((time.perf_counter() - start) / len(seeds), 3)
+    records = []
+    for seed, r in zip(seeds, results):
+        record = _record(spec, name, seed, overrides)
+        if isinstance(r, BadAction):
+            record.update(failed_metrics(), error=f"ValueError: {r}")
+        else:
+            record.update(metrics(r), error=None)
+        record["wall_s"] = wall
+        records.append(record)
+    return records
 
 
 def evaluate_episode(policy_spec: str, scenario, seed: int, **overrides) -> dict:

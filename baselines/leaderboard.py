@@ -48,7 +48,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from baselines.evaluate import SEED_SETS, check_scenario, check_seed, parse_seeds, run_episode
+from baselines.evaluate import SEED_SETS, check_scenario, check_seed, parse_seeds, run_policy
 from baselines.policies import BUILTIN, describe, load_policy
 from baselines.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.scoring import REFERENCE, summarize
@@ -98,31 +98,42 @@ def _factory(spec: str):
     return _FACTORIES[spec]
 
 
-def _job(spec: str, name: str, scenario, seed: int, overrides: dict) -> dict:
-    return run_episode(spec, _factory(spec), name, scenario, seed, overrides)
+def _job(spec: str, name: str, scenario, seeds: tuple, overrides: dict) -> list[dict]:
+    return run_policy(spec, _factory(spec), name, scenario, seeds, overrides)
+
+
+def tasks(jobs, factories: dict) -> list[tuple[str, str, tuple]]:
+    """``(policy, scenario, seeds)`` tasks for the ``(policy, scenario, seed)`` jobs: all seeds of a
+    scenario in one task for a policy with a batched form (one world), a seed per task otherwise."""
+    grouped: dict = {}
+    for spec, name, seed in jobs:
+        key = (spec, name) if getattr(factories[spec], "batched", False) else (spec, name, seed)
+        grouped.setdefault(key, []).append(check_seed(seed))
+    return [(key[0], key[1], tuple(seeds)) for key, seeds in grouped.items()]
 
 
 def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict | None = None):
-    """Yield the record of each ``(policy, scenario, seed)`` job as it finishes; ``workers`` > 1
-    maps them over spawned processes (each loads a policy once and numba's on-disk cache of the
-    kernels). ``policies``: already loaded factories by spec (the others are loaded here)."""
+    """Yield the record of each ``(policy, scenario, seed)`` job as its task finishes (:func:`tasks`);
+    ``workers`` > 1 maps the tasks over spawned processes (each loads a policy once and numba's
+    on-disk cache of the kernels). ``policies``: already loaded factories by spec (the others are
+    loaded here)."""
     jobs = list(jobs)
     scenarios = checked_scenarios([s for _, s, _ in jobs], overrides, suite)
     for spec, factory in (policies or {}).items():
         _FACTORIES[spec] = factory
-    if workers <= 1 or len(jobs) <= 1:
-        for spec, name, seed in jobs:
-            yield run_episode(spec, _factory(spec), name, scenarios[name], check_seed(seed), overrides)
+    work = tasks(jobs, {spec: _factory(spec) for spec in dict.fromkeys(spec for spec, _, _ in jobs)})
+    if workers <= 1 or len(work) <= 1:
+        for spec, name, seeds in work:
+            yield from _job(spec, name, scenarios[name], seeds, overrides)
         return
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding tqdm's thread
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(work)), mp_context=ctx)
     try:
-        pending = {pool.submit(_job, spec, name, scenarios[name], check_seed(seed), overrides)
-                   for spec, name, seed in jobs}  # fmt: skip
+        pending = {pool.submit(_job, spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
-                yield fut.result()
+                yield from fut.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

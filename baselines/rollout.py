@@ -1,4 +1,12 @@
-"""Run one episode of a policy in the PettingZoo env and record what evaluation and plots need."""
+"""Run episodes of a policy and record what evaluation and plots need: one episode per step through
+the PettingZoo env (any policy), or every seed of a scenario as one batched world (the built-ins'
+batched forms), bitwise the same.
+
+A policy has a batched form when its factory says ``batched = True`` and the policy it builds has
+``batched(n_envs)``, which returns either an ``agents.reference.ControllerBank`` (run by the compiled
+closed loop of ``agents.loop``) or an object whose ``act(obs)`` maps the per-agent observations
+``(N, l, width)`` float32 of ``N`` envs to torques ``(N, l, 2)`` (run step by step over the world).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.robosync.parallel import RoboSyncParallelEnv
+from agents import loop
+from agents.reference import ControllerBank
+from envs.robosync.layout import agent_names
+from envs.robosync.parallel import RoboSyncParallelEnv, explain_actions
+from envs.robosync.world import World
 
 
 @dataclass
@@ -55,6 +67,61 @@ def rollout(env: RoboSyncParallelEnv, policy, seed: int, progress=None) -> Rollo
         progress(k % 500)
     return Rollout(t[:k], q[:k], y_d[:k], applied[:k], pert[:k], sat[:k], bool(sim.diverged),
                    env.scenario.t_on, env.scenario.duration, env.scenario.coupling_array)  # fmt: skip
+
+
+class BadAction(ValueError):
+    """A batched policy's command was not finite: the error the env's action check raises."""
+
+
+def batched_rollouts(scenario, batch, seeds) -> list:
+    """Each seed's episode of the batched policy ``batch`` (module docstring) on ``scenario``, as
+    :func:`rollout` records it: a :class:`Rollout`, or the :class:`BadAction` that ended it."""
+    seeds = [int(s) for s in seeds]
+    N, l, T = len(seeds), scenario.n_robots, scenario.n_steps
+    world = World(scenario, N)
+    for e, seed in enumerate(seeds):
+        world.reset_env(e, np.random.default_rng(seed))  # what env.reset(seed=seed) does
+    rec = loop.Recording.empty(N, l, T)
+    if isinstance(batch, ControllerBank):
+        loop.run(world, batch, np.full(N, T, dtype=np.int64), np.zeros((N, l, loop.ACC_COLS)), rec)
+    else:
+        _run_python(world, batch, rec)
+    out = []
+    agents = agent_names(l)
+    for e in range(N):
+        if rec.bad[e]:
+            try:
+                explain_actions(dict(zip(agents, rec.bad_tau[e].astype(np.float32))), agents, (2,))
+            except ValueError as exc:
+                out.append(BadAction(str(exc)))
+            continue
+        k = int(world.step_count[e])
+        t = np.arange(1, k + 1) * scenario.control_dt
+        out.append(Rollout(t, rec.q[e, :k], rec.y_d[e, :k], rec.applied[e, :k], rec.pert[e, :k],
+                           rec.saturated[e, :k], bool(world.diverged[e]), scenario.t_on, scenario.duration,
+                           scenario.coupling_array))  # fmt: skip
+    return out
+
+
+def _run_python(world: World, batch, rec) -> None:
+    """Step ``world`` under ``batch.act`` until every episode ends, recording each step."""
+    N = world.n_envs
+    rows = np.arange(N)
+    while True:
+        live = ~world.done & (rec.bad == 0)
+        if not live.any():
+            return
+        command = np.asarray(batch.act(world.obs), dtype=np.float32).astype(np.float64)
+        bad = live & ~np.isfinite(command).reshape(N, -1).all(axis=1)
+        rec.bad[bad], rec.bad_tau[bad] = 1, command[bad]
+        live &= rec.bad == 0
+        world.step(command, live)
+        k = world.step_count[live] - 1
+        rec.q[rows[live], k] = world.x[live, :, :2]
+        rec.y_d[rows[live], k] = world.ref[live, 0]
+        rec.applied[rows[live], k] = world.applied[live]
+        rec.pert[rows[live], k] = world.perturbation[live]
+        rec.saturated[rows[live], k] = world.saturated[live]
 
 
 def window(r: Rollout, start: float, stop: float) -> np.ndarray:

@@ -51,6 +51,19 @@ def ratio(a, b):
     return float(out) if out.ndim == 0 else out
 
 
+def J_rel(policy_J, reference_J) -> float:
+    """A scenario's ratio: the policy's mean J over the seeds / the reference's over the same seeds."""
+    return ratio(mean(policy_J), mean(reference_J))
+
+
+def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, float]:
+    """Per-scenario ``J_rel`` and the score (geometric mean) from the policy's and the reference's
+    records keyed ``(scenario, seed)``: the leaderboard's rules, for tuning and training's dev score."""
+    rel = {s: J_rel([records[(s, seed)]["J"] for seed in seeds], [reference[(s, seed)]["J"] for seed in seeds])
+           for s in scenarios}  # fmt: skip
+    return rel, geometric_mean(rel.values())
+
+
 def geometric_mean(values) -> float:
     """Geometric mean; 0 if any value is 0."""
     values = list(values)
@@ -109,8 +122,8 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
     for p in policies:
         per = {}
         for s in scenarios:
-            J_rel = ratio(means[p][s]["J"], means[REFERENCE][s]["J"])
-            per[s] = {**means[p][s], "J_rel": J_rel, "J_rel_ci": intervals[p][1][s], "worse": J_rel > 1.0}
+            rel = J_rel(J[p][s], J[REFERENCE][s])
+            per[s] = {**means[p][s], "J_rel": rel, "J_rel_ci": intervals[p][1][s], "worse": rel > 1.0}
         worst = max(scenarios, key=lambda s: per[s]["J_rel"])
         flags = markers.get(p, {})
         entries.append({

@@ -225,8 +225,9 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
 
 # --- evaluation ------------------------------------------------------------------------------
 class DevScore:
-    """The leaderboard's score of a policy factory on the dev seeds: per scenario mean J / the
-    reference's mean J, geometric mean over scenarios (``baselines.evaluate``, ``baselines.scoring``)."""
+    """The leaderboard's score of a policy factory on the dev seeds (``baselines.scoring``'s ``J_rel``
+    and geometric mean on ``baselines.evaluate.run_policy``'s records: the leaderboard's path, the
+    reference as batched worlds)."""
 
     def __init__(self, scenarios: list[str], seeds, progress: bool = True, also=()):
         from baselines.policies import load_policy
@@ -235,23 +236,22 @@ class DevScore:
         self.reference = self._J(load_policy("reference"), "reference", progress, [*scenarios, *also])
 
     def _J(self, factory, spec: str, progress: bool = False, scenarios=None) -> dict:
+        """Per scenario: the J of each dev seed."""
         from tqdm import tqdm
 
-        from baselines.evaluate import check_scenario, run_episode
-        from baselines.scoring import mean
+        from baselines.evaluate import check_scenario, run_policy
 
         out = {}
-        jobs = [(s, seed) for s in dict.fromkeys(scenarios or self.scenarios) for seed in self.seeds]
-        for s, seed in tqdm(jobs, desc=f"dev episodes ({spec})", unit="episode", disable=not progress, leave=False):
-            sc = check_scenario(s, {})
-            out.setdefault(s, []).append(run_episode(spec, factory, s, sc, seed, {})["J"])
-        return {s: mean(v) for s, v in out.items()}
+        for s in tqdm(list(dict.fromkeys(scenarios or self.scenarios)), desc=f"dev scenarios ({spec})",
+                      unit="scenario", disable=not progress, leave=False):  # fmt: skip
+            out[s] = [r["J"] for r in run_policy(spec, factory, s, check_scenario(s, {}), self.seeds, {})]
+        return out
 
     def __call__(self, factory, spec: str = "learned") -> tuple[float, dict]:
-        from baselines.scoring import geometric_mean, ratio
+        from baselines.scoring import J_rel, geometric_mean
 
         J = self._J(factory, spec)
-        rel = {s: ratio(J[s], self.reference[s]) for s in self.scenarios}
+        rel = {s: J_rel(J[s], self.reference[s]) for s in self.scenarios}
         return geometric_mean(rel.values()), rel
 
 
@@ -373,7 +373,9 @@ def train(args: Args) -> Path:
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
     if args.scale_rewards:
-        venv.reward_scales = [1.0 / max(scorer.reference[s], 1e-6) ** 2 for s in plan["train"]]
+        from baselines.scoring import mean
+
+        venv.reward_scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", saved_args(args))

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import json
 import math
@@ -74,12 +75,10 @@ from pathlib import Path
 import numpy as np
 
 from agents import tuned
-from baselines.evaluate import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds
+from baselines.evaluate import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.leaderboard import check_scenarios, run_episodes
-from baselines.rollout import rollout
-from baselines.scoring import REFERENCE, geometric_mean, mean, ratio
+from baselines.scoring import REFERENCE, geometric_mean, relative
 from baselines.store import write_atomic as _write_atomic
-from envs import robosync_v0
 from envs.robosync.scenario import DIVERGENCE_SPEED
 from envs.robosync.suites import SUITES
 
@@ -151,38 +150,42 @@ def peak_speed(r) -> float:
     return float(np.abs(np.diff(r.q, axis=0)).max() / (r.t[1] - r.t[0]))
 
 
-def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, float]:
-    """Per-scenario ``J_rel`` and the score by the leaderboard's scoring rules (``baselines.scoring``:
-    ratio of the mean J over the seeds, geometric mean), from records keyed ``(scenario, seed)``."""
-    J_rel = {s: ratio(mean(records[(s, seed)]["J"] for seed in seeds), mean(reference[(s, seed)]["J"] for seed in seeds))
-             for s in scenarios}  # fmt: skip
-    return J_rel, geometric_mean(J_rel.values())
-
-
-def episode(gains: dict, scenario: str, seed: int, overrides: dict) -> dict:
-    """The leaderboard's metrics of one episode of the reference controller with ``gains``, and its
-    ``peak_speed``."""
-    env = robosync_v0.parallel_env(check_scenario(scenario, overrides))  # the suite's, as the leaderboard runs it
-    try:
-        r = rollout(env, tuned.controller(env, gains), seed)
-    finally:
-        env.close()
+def trial_metrics(r) -> dict:
+    """The leaderboard's metrics of an episode and its ``peak_speed``."""
     return {**episode_metrics(r), "peak_speed": peak_speed(r)}
 
 
+def gains_factory(gains: dict):
+    """A policy factory of the reference controller with ``gains`` (batched, as ``tuned`` is)."""
+    factory = functools.partial(tuned.controller, gains=gains)
+    factory.batched = True
+    return factory
+
+
+def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict) -> list[dict]:
+    sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
+    return run_policy("tuned", gains_factory(gains), scenario, sc, seeds, overrides, trial_metrics)
+
+
 def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
-    """``(scenario, seed) -> episode(gains, ...)`` for each pair, over ``workers`` spawned processes."""
-    pairs = list(pairs)
-    if workers <= 1:
-        return {pair: episode(gains, *pair, overrides) for pair in pairs}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pair: pool.submit(episode, gains, *pair, overrides) for pair in pairs}
-        return {pair: f.result() for pair, f in futures.items()}
+    """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
+    ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.evaluate.run_policy``,
+    the leaderboard's path), the scenarios over ``workers`` spawned processes."""
+    by_scenario: dict = {}
+    for s, seed in pairs:
+        by_scenario.setdefault(s, []).append(seed)
+    jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
+    if workers <= 1 or len(jobs) <= 1:
+        results = [_scenario_records(gains, s, seeds, overrides) for s, seeds in jobs]
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides) for s, seeds in jobs]
+            results = [f.result() for f in futures]
+    return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
 
 def leaderboard_records(spec: str, pairs, overrides: dict, workers: int) -> dict:
-    """``(scenario, seed) -> record`` of ``evaluate_episode(spec, scenario, seed)`` for each pair:
-    the leaderboard's own path (and process pool)."""
+    """``(scenario, seed) -> record`` of ``spec`` for each pair: the leaderboard's own path (and process pool)."""
     jobs = [(spec, s, seed) for s, seed in pairs]
     return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers)}
 
@@ -309,8 +312,7 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     gains = gains_of(suggest(trial))
     records, done = {}, []
     for step, s in enumerate(cfg.scenarios):
-        for seed in cfg.seeds:
-            records[(s, seed)] = episode(gains, s, seed, cfg.overrides)
+        records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1))
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
         peak = max(r["peak_speed"] for r in records.values())

@@ -69,7 +69,7 @@ def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
         assert {k: ours[(scenario, seed)][k] for k in METRICS} == {k: theirs[k] for k in METRICS}
         assert 0 < ours[(scenario, seed)]["peak_speed"] < tune.DIVERGENCE_SPEED
     ref = evaluate_episode("reference", "noisy", 3, duration=1.5)
-    assert tune.episode(tune.gains_of(PAPER), "noisy", 3, {"duration": 1.5})["J"] == ref["J"]
+    assert tune.episodes(tune.gains_of(PAPER), [("noisy", 3)], {"duration": 1.5}, 1)[("noisy", 3)]["J"] == ref["J"]
 
 
 def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
