@@ -1,11 +1,12 @@
-"""Shared helpers of the environment tests: short episodes of every preset, bitwise comparison,
-checkers whose warnings count."""
+"""Shared helpers of the environment tests: short episodes of every preset, bitwise comparison, a batch
+stepped in lockstep with single envs, checkers whose warnings count."""
 
 from __future__ import annotations
 
 import contextlib
 import warnings
 
+import gymnasium
 import numpy as np
 import pytest
 
@@ -55,6 +56,54 @@ def _assert_identical(a, b, path: str = "") -> None:
     else:
         assert type(a) is type(b), f"{path}: {type(a)} != {type(b)}"
         assert np.array(a).tobytes() == np.array(b).tobytes(), f"{path}: {a!r} != {b!r}"
+
+
+def _batch_and_singles(env_id: str, n: int, scenario: str, overrides: dict) -> tuple:
+    """``gymnasium.make_vec(env_id, num_envs=n)`` and ``n`` single envs (unwrapped) of the same arguments."""
+    vec = gymnasium.make_vec(f"envs:{env_id}", num_envs=n, scenario=scenario, **overrides)
+    singles = [gymnasium.make(f"envs:{env_id}", scenario=scenario, **overrides).unwrapped for _ in range(n)]
+    return vec, singles
+
+
+def _lockstep(vec, singles, n_steps: int, rng: np.random.Generator, pending=None, seed: int | None = None) -> list:
+    """With ``seed``, first reset the batch with it and single env i with ``seed + i``. Then step the batch
+    and the singles with the same random actions (uniform over the action space); a single env whose
+    episode ended is reset (no seed) where the batch autoresets (NEXT_STEP). Env i's observation,
+    reward, episode end and every info of the single env are the single env's, bitwise. Returns which
+    singles are due a reset."""
+    if seed is not None:
+        obs, _ = vec.reset(seed=seed)
+        for i, env in enumerate(singles):
+            _assert_identical(obs[i], env.reset(seed=seed + i)[0], f"env {i}: first observation")
+    space = vec.single_action_space
+    pending = [False] * len(singles) if pending is None else pending
+    for _ in range(n_steps):
+        actions = rng.uniform(space.low, space.high, vec.action_space.shape).astype(np.float32)
+        obs, rewards, terminated, truncated, infos = vec.step(actions)
+        for i, env in enumerate(singles):
+            if pending[i]:
+                (s_obs, s_info), s_rew, s_term, s_trunc = env.reset(), 0.0, False, False
+                pending[i] = False
+            else:
+                s_obs, s_rew, s_term, s_trunc, s_info = env.step(actions[i])
+                pending[i] = s_term or s_trunc
+            _assert_identical(obs[i], s_obs, f"env {i}: observation")
+            assert (rewards[i], terminated[i], truncated[i]) == (s_rew, s_term, s_trunc), f"env {i}"
+            for key, value in s_info.items():
+                _assert_identical(np.asarray(infos[key][i]), np.asarray(value), f"env {i}: info[{key!r}]")
+    return pending
+
+
+@pytest.fixture
+def batch_and_singles():
+    """``batch_and_singles(env_id, n, scenario, overrides)``: a batch of ``n`` envs and ``n`` single envs."""
+    return _batch_and_singles
+
+
+@pytest.fixture
+def lockstep():
+    """``lockstep(vec, singles, n_steps, rng, pending=None, seed=None)``: step both, asserting env i is single env i."""
+    return _lockstep
 
 
 @pytest.fixture

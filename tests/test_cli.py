@@ -35,12 +35,40 @@ def test_bad_input_is_one_clear_line(tmp_path, capsys):
     assert "Hurwitz" in capsys.readouterr().err
 
 
-def test_bench_reports_ratios_to_acrobot(capsys):
-    assert main(["bench", "--steps", "300", "--rounds", "1", "--json"]) == 0
+BENCH_ROBOTS = {
+    "Acrobot-v1": 1,
+    "parallel, 4 robots": 4,
+    "parallel, 16 robots": 16,
+    "parallel, 4 robots, reference controller": 4,
+    "batched torque env, 1 x 4 robots": 4,
+    "batched torque env, 64 x 4 robots": 256,
+    "batched torque env, 1024 x 4 robots": 4096,
+    "bare RK4 kernel, 1024 x 4 robots": 4096,
+    "gains env, one env (decisions)": 1,
+    "batched gains env, 64 envs (decisions)": 1,
+}
+"""robots per step of each case of ``robosync bench --no-vmas`` (the gains cases count decisions)"""
+
+
+def test_bench_derived_figures_are_those_of_its_measured_ones(capsys):
+    """Robot-steps/s, the ratios to Acrobot-v1 and the other ratios are the quotients they name."""
+    assert main(["bench", "--steps", "100", "--rounds", "1", "--no-vmas", "--json"]) == 0  # the smallest budget
     res = json.loads(capsys.readouterr().out)
-    assert res["ratio_to_acrobot"]["Acrobot-v1"] == 1.0
-    assert all(v > 0 for v in res["steps_per_s"].values())
-    assert res["reference_act_us"] > 0
+    sps, robot = res["steps_per_s"], res["robot_steps_per_s"]
+    assert list(sps) == list(robot) == list(BENCH_ROBOTS)
+    assert all(0 < v < float("inf") for v in sps.values())
+    assert {k: robot[k] / sps[k] for k in sps} == pytest.approx(BENCH_ROBOTS)
+    to_acrobot = {k: v / sps["Acrobot-v1"] for k, v in sps.items() if "decisions" not in k}
+    assert res["ratio_to_acrobot"] == pytest.approx(to_acrobot)
+    b1024, bare = robot["batched torque env, 1024 x 4 robots"], robot["bare RK4 kernel, 1024 x 4 robots"]
+    one, batch = sps["gains env, one env (decisions)"], sps["batched gains env, 64 envs (decisions)"]
+    expected = {"batched 1024 / bare kernel (robot-steps)": b1024 / bare,
+                "batched gains 64 / one-env gains (decisions)": batch / one}  # fmt: skip
+    assert res["ratios"] == pytest.approx(expected)
+    step_us = 1e6 / sps["parallel, 4 robots, reference controller"]
+    assert res["env_step_us_4_robots"] == pytest.approx(step_us)
+    assert res["reference_act_us"] > 0 and res["act_over_step"] == pytest.approx(res["reference_act_us"] / step_us)
+    assert (res["steps"], res["rounds"]) == (100, 1)
 
 
 def test_help_lists_every_command(capsys):

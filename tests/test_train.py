@@ -7,9 +7,14 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
+
 from agents.learned import load  # noqa: E402
+from agents.schedule import base_gains, gain_schedule  # noqa: E402
 from baselines.cli import main  # noqa: E402
 from baselines.rollout import rollout  # noqa: E402
+from baselines.sb3 import robot_vec_env  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 
 
@@ -19,6 +24,14 @@ def _train(out, *extra):
             "--eval-seeds", "0", "--eval-scenarios", "nominal", "--save-every", "256", "--out", str(out), *extra]  # fmt: skip
     assert main(args) == 0
     return out
+
+
+def _as_trained(run, venv):
+    """The model saved in ``run`` and ``venv`` (one env, one slot per robot) behind the saved
+    observation normalization, frozen: what the model saw in training, through SB3's own code."""
+    normalized = VecNormalize.load(str(run / "vecnormalize.pkl"), venv)
+    normalized.training = False
+    return PPO.load(run / "model.zip", device="cpu"), normalized
 
 
 @pytest.fixture(scope="module")
@@ -38,19 +51,51 @@ def test_train_writes_checkpoints_curve_and_metadata(gains_run):
     assert list((gains_run / "tb").iterdir()), "TensorBoard events"
 
 
-def test_saved_gains_model_is_a_leaderboard_policy(gains_run):
+def test_gains_policy_sets_the_model_s_gains_on_the_training_observations(gains_run):
+    """In the PettingZoo env the loaded policy's gains, every decision, are the gain schedule of the
+    model's action on the training env's observation of the same episode, and both run the same plant."""
+    run = gains_run / "best"
+    args = json.loads((run / "args.json").read_text())
+    base = base_gains(args["base"])[0]  # None: the paper's gains
     env = robosync_v0.parallel_env("nominal", duration=0.3)
-    policy = load(gains_run / "best")(env)
-    r = rollout(env, policy, seed=0)
-    assert len(r.t) == 300 and not r.diverged
-    assert policy.gains.shape == (4, 4) and np.all(policy.gains > 0)
+    policy = load(run)(env)
+    model, venv = _as_trained(run, robot_vec_env("RoboSyncGains-v0", 1, seed=0, scenario="nominal", duration=0.3,
+                                                 decision_dt=args["decision_dt"], gain_range=args["gain_range"],
+                                                 base=args["base"]))  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    features = venv.reset()
+    decisions = env.scenario.n_steps // policy.steps_per_decision
+    for _ in range(decisions):
+        np.testing.assert_array_equal(env.state(), venv.venv.core.world.x[0])  # the same plant at each decision
+        action, _ = model.predict(features, deterministic=True)
+        for _ in range(policy.steps_per_decision):
+            obs, *_ = env.step(policy.act(obs))
+        np.testing.assert_array_equal(policy.gains, gain_schedule(action, args["gain_range"], base))
+        features, *_ = venv.step(action)
+    assert decisions == 6 and not env.agents and not env.task.sim.diverged
 
 
-def test_torque_mode_trains_and_plays(tmp_path):
+def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_path):
+    """A torque model trained on 4 robots plays ring16 (the features do not depend on l): every step
+    the policy's torques are the model's action on the training env's features, times the torque limit."""
     out = _train(tmp_path / "torque", "--mode", "torque")
-    env = robosync_v0.parallel_env("ring16", duration=0.05)  # features do not depend on l
-    r = rollout(env, load(out)(env), seed=1)
-    assert len(r.t) == 50 and np.all(np.abs(r.applied) <= env.scenario.torque_limit)
+    env = robosync_v0.parallel_env("ring16", duration=0.05)
+    policy = load(out)(env)
+    training = robot_vec_env("RoboSync-v0", 1, seed=1, torque_features=True, normalize_actions=False,
+                             scenario="ring16", duration=0.05)  # fmt: skip
+    model, venv = _as_trained(out, training)
+    obs, _ = env.reset(seed=1)
+    policy.reset(seed=1)
+    features = venv.reset()
+    limit = env.scenario.torque_limit
+    for _ in range(env.scenario.n_steps):
+        action, _ = model.predict(features, deterministic=True)
+        tau = np.stack(list(policy.act(obs).values()))
+        np.testing.assert_array_equal(tau, (action.astype(np.float64) * limit).astype(np.float32))
+        obs, *_ = env.step(dict(zip(env.agents, tau)))
+        features, *_ = venv.step(tau)  # N m (normalize_actions=False): the same float32 torques
+    assert env.scenario.n_steps == 50 and not env.agents
 
 
 def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):

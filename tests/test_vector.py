@@ -16,53 +16,17 @@ from envs.robosync.vector import RoboSyncVectorEnv
 N = 8
 
 
-def _episode_pair(scenario, overrides, seed=10):
-    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=N, scenario=scenario, **overrides)
-    singles = [gymnasium.make("envs:RoboSync-v0", scenario=scenario, **overrides).unwrapped for _ in range(N)]
-    return vec, singles
-
-
-def _lockstep(vec, singles, n_steps, rng, assert_identical, pending=None):
-    """Step the batch and the singles with the same random actions; a single env whose episode ended
-    is reset (no seed) where the batch autoresets (NEXT_STEP)."""
-    lim = singles[0].scenario.torque_limit
-    pending = [False] * N if pending is None else pending
-    for _ in range(n_steps):
-        actions = rng.uniform(-lim, lim, vec.action_space.shape).astype(np.float32)
-        obs, rewards, terminated, truncated, infos = vec.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:
-                s_obs, s_info = env.reset()
-                pending[i] = False
-                assert rewards[i] == 0.0 and not terminated[i] and not truncated[i]
-            else:
-                s_obs, s_rew, s_term, s_trunc, s_info = env.step(actions[i])
-                assert abs(rewards[i] - s_rew) <= 1e-12 * max(1.0, abs(s_rew))
-                assert (terminated[i], truncated[i]) == (s_term, s_trunc)
-                pending[i] = s_term or s_trunc
-            assert_identical(obs[i], s_obs)
-            for key in ("tracking_error", "sync_error", "applied_torque", "saturated"):
-                assert_identical(infos[key][i], s_info[key])
-            assert infos["t"][i] == s_info["t"] and infos["diverged"][i] == s_info["diverged"]
-    return pending
-
-
 @pytest.mark.parametrize("scenario", list(PRESETS))
-def test_env_i_is_the_single_env_seeded_s_plus_i(scenario, short, assert_identical):
-    overrides = short(scenario, 0.08)
-    vec, singles = _episode_pair(scenario, overrides)
-    obs, infos = vec.reset(seed=10)
-    for i, env in enumerate(singles):
-        assert_identical(obs[i], env.reset(seed=10 + i)[0])
+def test_env_i_is_the_single_env_seeded_s_plus_i(scenario, short, batch_and_singles, lockstep):
+    vec, singles = batch_and_singles("RoboSync-v0", N, scenario, short(scenario, 0.08))
     n = singles[0].scenario.n_steps
-    _lockstep(vec, singles, 2 * n + 3, np.random.default_rng(0), assert_identical)  # two episodes and a bit
+    lockstep(vec, singles, 2 * n + 3, np.random.default_rng(0), seed=10)  # two episodes and a bit
 
 
-def test_a_diverged_env_ends_alone_and_noise_streams_stay_aligned(assert_identical):
+def test_a_diverged_env_ends_alone_and_noise_streams_stay_aligned(assert_identical, batch_and_singles, lockstep):
     """Env 2 of a noisy batch diverges on its first step; it autoresets alone, the others go on, and
     its next episode (noise included) is the single env's."""
-    overrides = {"duration": 0.05}
-    vec, singles = _episode_pair("noisy", overrides)
+    vec, singles = batch_and_singles("RoboSync-v0", N, "noisy", {"duration": 0.05})
     vec.reset(seed=5)
     for i, env in enumerate(singles):
         env.reset(seed=5 + i)
@@ -80,7 +44,7 @@ def test_a_diverged_env_ends_alone_and_noise_streams_stay_aligned(assert_identic
         s_obs, _, s_term, _, _ = env.step(actions[i])
         assert_identical(obs[i], s_obs)
         pending[i] = s_term
-    _lockstep(vec, singles, 60, np.random.default_rng(1), assert_identical, pending)
+    lockstep(vec, singles, 60, np.random.default_rng(1), pending)
 
 
 def test_zero_gain_action_of_the_vector_env_is_the_reference_controller():
