@@ -1,5 +1,5 @@
 """Batches of ``PARALLEL_FROM`` envs or more step on every core (the numba ``prange`` kernels
-``world._step_parallel`` and ``schedule._run_parallel``): env i of such a batch is the single env
+``world._step_parallel`` and ``loop._run_parallel``): env i of such a batch is the single env
 seeded s + i, bit for bit, under sensor noise (a noise block refilled mid-episode, in the gains mode
 mid-decision) and across an autoreset."""
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents import schedule
+from agents import loop
 from envs.robosync import world
 from envs.robosync.world import NOISE_BLOCK, PARALLEL_FROM
 
@@ -45,7 +45,7 @@ def test_torque_batch_on_every_core_is_the_single_env(short, batch_and_singles, 
 
 def test_gains_batch_on_every_core_is_the_single_env(short, batch_and_singles, lockstep, calls):
     vec, singles = batch_and_singles("RoboSyncGains-v0", N, "noisy", short("noisy", DURATION))
-    parallel = calls(schedule, "_run_parallel")
+    parallel = calls(loop, "_run_parallel")
     steps = singles[0].scenario.n_steps // singles[0].steps_per_decision + 2  # an episode, the autoreset, one more
     lockstep(vec, singles, steps, np.random.default_rng(0), seed=3)
     assert parallel, f"a gains batch of {N} envs did not run with the parallel kernel"
