@@ -34,7 +34,8 @@ from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observ
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
-RESULTS = Path(__file__).resolve().parents[1] / "baselines" / "results"
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+"""the committed models (``ppo-gains``, ``ppo-torque``), beside the code that loads them"""
 MODEL_FILES = ("args.json", "model.zip", "vecnormalize.pkl")
 TORQUE_OBS = 12
 """size of the per-robot torque-mode features"""
@@ -197,19 +198,19 @@ _COMMITTED: dict = {}
 
 def _committed(name: str):
     if name not in _COMMITTED:
-        _COMMITTED[name] = load(RESULTS / name)
+        _COMMITTED[name] = load(ARTIFACTS / name)
     return _COMMITTED[name]
 
 
 def make_ppo_gains(env):
-    """Built-in ``ppo-gains``: the committed per-robot gains model (``baselines/results/ppo-gains``)."""
+    """Built-in ``ppo-gains``: the committed per-robot gains model (``agents/artifacts/ppo-gains``)."""
     return _committed("ppo-gains")(env)
 
 
 def make_ppo_torque(env):
-    """Built-in ``ppo-torque``: the committed torque model (``baselines/results/ppo-torque``)."""
+    """Built-in ``ppo-torque``: the committed torque model (``agents/artifacts/ppo-torque``)."""
     return _committed("ppo-torque")(env)
 
 
-make_ppo_gains.version = lambda: files_version(RESULTS / "ppo-gains")
-make_ppo_torque.version = lambda: files_version(RESULTS / "ppo-torque")
+make_ppo_gains.version = lambda: files_version(ARTIFACTS / "ppo-gains")
+make_ppo_torque.version = lambda: files_version(ARTIFACTS / "ppo-torque")

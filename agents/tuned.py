@@ -10,8 +10,8 @@ robot count). The factories:
 
 | factory | gains | leaderboard name |
 |---|---|---|
-| ``make`` | ``baselines/results/tuned/gains.json`` (one set for the whole suite) | ``tuned`` |
-| ``make_per_scenario`` | ``baselines/results/tuned/per-scenario/<scenario>/gains.json`` | ``tuned-per-scenario`` |
+| ``make`` | ``agents/artifacts/tuned/gains.json`` (one set for the whole suite) | ``tuned`` |
+| ``make_per_scenario`` | ``agents/artifacts/tuned/per-scenario/<scenario>/gains.json`` | ``tuned-per-scenario`` |
 | ``from_file`` | the file named by ``$ROBOSYNC_GAINS`` (or a ``gains=`` argument) | ``agents.tuned:from_file`` |
 
 ``make_per_scenario`` picks its set by ``env.scenario.name``: it knows which scenario it is in,
@@ -38,9 +38,10 @@ import numpy as np
 from agents.reference import ReferenceController, scenario_of
 
 GAINS_ENV_VAR = "ROBOSYNC_GAINS"
-RESULTS = Path(__file__).resolve().parents[1] / "baselines" / "results" / "tuned"
-SUITE_GAINS = RESULTS / "gains.json"
-PER_SCENARIO = RESULTS / "per-scenario"
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
+"""the committed gain sets, beside the code that loads them"""
+SUITE_GAINS = ARTIFACTS / "gains.json"
+PER_SCENARIO = ARTIFACTS / "per-scenario"
 GAIN_KEYS = ("L", "kappa", "rho", "K_scale")
 
 

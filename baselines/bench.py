@@ -42,6 +42,12 @@ def add_parser(p) -> None:
     p.add_argument(
         "--soak", action="store_true", help="1e6 steps of the single and the batched env; memory at start and end"
     )
+    p.add_argument(
+        "--eval",
+        action="store_true",
+        help="instead: the reference and tuned rows of the v0 board (test seeds) and a tune trial (3 dev seeds), "
+        "per-step path against batched worlds, records compared",
+    )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -226,6 +232,44 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     }
 
 
+def evaluation() -> dict:
+    """Wall seconds of the per-step path (one episode at a time through the PettingZoo env) and of the
+    batched one (each scenario's seeds as one world) for the ``reference`` and ``tuned`` rows of the
+    v0 board and for one tune trial (the tuned gains, 3 dev seeds), in one process, interleaved per
+    scenario so both see the same load; the records are checked equal (but ``wall_s``)."""
+    from agents.tuned import SUITE_GAINS, read_gains
+    from baselines.protocol.episodes import SEED_SETS, check_scenario, run_episode, run_policy
+    from baselines.protocol.policies import load_policy
+    from baselines.tune import gains_factory
+    from envs.robosync.suites import SUITES
+
+    jobs = {
+        "board rows reference + tuned (160 episodes)": [
+            (p, load_policy(p), SEED_SETS["test"]) for p in ("reference", "tuned")
+        ],
+        "tune trial (8 scenarios x 3 dev seeds)": [("trial", gains_factory(read_gains(SUITE_GAINS)), (0, 1, 2))],
+    }
+    run_policy("reference", load_policy("reference"), "nominal", check_scenario("nominal", {"duration": 1.5}), [0], {})
+    out = {}
+    for label, policies in jobs.items():
+        per_step = batched = 0.0
+        for name in tqdm(SUITES["v0"].names, desc=label, unit="scenario"):
+            sc = check_scenario(name, {})
+            for spec, factory, seeds in policies:
+                t0 = time.perf_counter()
+                alone = [run_episode(spec, factory, name, sc, seed, {}) for seed in seeds]
+                t1 = time.perf_counter()
+                together = run_policy(spec, factory, name, sc, seeds, {})
+                t2 = time.perf_counter()
+                per_step, batched = per_step + t1 - t0, batched + t2 - t1
+                for a, b in zip(alone, together):
+                    a.pop("wall_s"), b.pop("wall_s")
+                    if a != b:
+                        raise AssertionError(f"{spec} on {name} seed {a['seed']}: batched record differs")
+        out[label] = {"per_step_s": per_step, "batched_s": batched, "speedup": per_step / batched}
+    return out
+
+
 def _rss_mb() -> float:
     with open(f"/proc/{os.getpid()}/status") as f:
         for line in f:
@@ -263,6 +307,15 @@ def soak(steps: int = 1_000_000) -> dict:
 def run(args) -> int:
     if args.steps < 100 or args.rounds < 1:
         raise ValueError(f"--steps must be >= 100 and --rounds >= 1, got {args.steps}, {args.rounds}")
+    if args.eval:
+        res = evaluation()
+        if args.json:
+            print(json.dumps(res, indent=2))
+        else:
+            for k, v in res.items():
+                print(f"{k}: per-step {v['per_step_s']:.1f} s, batched {v['batched_s']:.1f} s, "
+                      f"{v['speedup']:.1f}x (records equal)")  # fmt: skip
+        return 0
     if args.soak:
         res = soak()
         if args.json:

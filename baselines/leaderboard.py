@@ -48,11 +48,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from baselines.evaluate import SEED_SETS, check_scenario, check_seed, parse_seeds, run_policy
-from baselines.policies import BUILTIN, describe, load_policy
-from baselines.report import OUTPUTS, terminal_summary, write_outputs
-from baselines.scoring import REFERENCE, summarize
-from baselines.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
+from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, parse_seeds, run_policy
+from baselines.protocol.policies import BUILTIN, describe, load_policy
+from baselines.protocol.report import OUTPUTS, terminal_summary, write_outputs
+from baselines.protocol.scoring import REFERENCE, summarize
+from baselines.protocol.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
 from envs.robosync.suites import SUITES, Suite
 
 __all__ = ["REFERENCE", "RESULTS", "SEED_SETS", "check_scenarios", "leaderboard", "parse_seeds", "run_episodes",

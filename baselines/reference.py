@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.reference import ReferenceController
-from baselines.outputs import output_folder, write_atomic
-from baselines.rollout import Rollout, rollout, sync_rms, tracking_rms, window
+from baselines.protocol.outputs import output_folder, write_atomic
+from baselines.protocol.rollout import Rollout, rollout, sync_rms, tracking_rms, window
 from envs import robosync_v0
 
 

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.outputs import write_atomic
-from baselines.policies import load_policy
+from baselines.protocol.outputs import write_atomic
+from baselines.protocol.policies import load_policy
 from envs import robosync_v0
 from envs.robosync.scenario import Perturbation
 

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.outputs import output_folder, write_atomic
+from baselines.protocol.outputs import output_folder, write_atomic
 
 MODES = ("gains", "torque")
 ALGOS = ("ppo", "sac")
@@ -148,7 +148,7 @@ def _names(text: str, what: str, torque: bool = False) -> list[str]:
 
 
 def _dev_seeds(text: str) -> tuple[int, ...]:
-    from baselines.evaluate import SEED_SETS, parse_seeds
+    from baselines.protocol.episodes import SEED_SETS, parse_seeds
 
     seeds = parse_seeds(text)
     outside = [s for s in seeds if s not in SEED_SETS["dev"]]
@@ -225,12 +225,12 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
 
 # --- evaluation ------------------------------------------------------------------------------
 class DevScore:
-    """The leaderboard's score of a policy factory on the dev seeds (``baselines.scoring``'s ``J_rel``
-    and geometric mean on ``baselines.evaluate.run_policy``'s records: the leaderboard's path, the
+    """The leaderboard's score of a policy factory on the dev seeds (``baselines.protocol.scoring``'s ``J_rel``
+    and geometric mean on ``baselines.protocol.episodes.run_policy``'s records: the leaderboard's path, the
     reference as batched worlds)."""
 
     def __init__(self, scenarios: list[str], seeds, progress: bool = True, also=()):
-        from baselines.policies import load_policy
+        from baselines.protocol.policies import load_policy
 
         self.scenarios, self.seeds = scenarios, tuple(seeds)
         self.reference = self._J(load_policy("reference"), "reference", progress, [*scenarios, *also])
@@ -239,7 +239,7 @@ class DevScore:
         """Per scenario: the J of each dev seed."""
         from tqdm import tqdm
 
-        from baselines.evaluate import check_scenario, run_policy
+        from baselines.protocol.episodes import check_scenario, run_policy
 
         out = {}
         for s in tqdm(list(dict.fromkeys(scenarios or self.scenarios)), desc=f"dev scenarios ({spec})",
@@ -248,7 +248,7 @@ class DevScore:
         return out
 
     def __call__(self, factory, spec: str = "learned") -> tuple[float, dict]:
-        from baselines.scoring import J_rel, geometric_mean
+        from baselines.protocol.scoring import J_rel, geometric_mean
 
         J = self._J(factory, spec)
         rel = {s: J_rel(J[s], self.reference[s]) for s in self.scenarios}
@@ -257,7 +257,7 @@ class DevScore:
 
 def tuned_dev_score() -> float | None:
     """The committed ``tuned`` gain set's dev score, if its file records one (for the curve)."""
-    path = Path(__file__).resolve().parent / "results" / "tuned" / "gains.json"
+    from agents.tuned import SUITE_GAINS as path
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -373,7 +373,7 @@ def train(args: Args) -> Path:
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
     if args.scale_rewards:
-        from baselines.scoring import mean
+        from baselines.protocol.scoring import mean
 
         venv.reward_scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"

@@ -21,8 +21,8 @@ it is searched on a log axis, as ``p`` and ``K_scale`` are. The paper's gains ar
 w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 
 **Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x max(1, peak / 50
-rad/s)^2``, where ``J_rel`` and ``score`` are the leaderboard's (``baselines.scoring``'s ratio of
-mean J and geometric mean, on the records of ``baselines.evaluate.episode_metrics``; the
+rad/s)^2``, where ``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of
+mean J and geometric mean, on the records of ``baselines.protocol.episodes.episode_metrics``; the
 reference's J per scenario and seed is computed once per study by the leaderboard's
 ``run_episodes`` and kept in the study's user attributes). The first factor guards against
 trading one scenario badly for the others: a set worse than half the reference's error anywhere
@@ -75,10 +75,10 @@ from pathlib import Path
 import numpy as np
 
 from agents import tuned
-from baselines.evaluate import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.leaderboard import check_scenarios, run_episodes
-from baselines.scoring import REFERENCE, geometric_mean, relative
-from baselines.store import write_atomic as _write_atomic
+from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
+from baselines.protocol.scoring import REFERENCE, geometric_mean, relative
+from baselines.protocol.store import write_atomic as _write_atomic
 from envs.robosync.scenario import DIVERGENCE_SPEED
 from envs.robosync.suites import SUITES
 
@@ -169,7 +169,7 @@ def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict)
 
 def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
     """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
-    ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.evaluate.run_policy``,
+    ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
     the leaderboard's path), the scenarios over ``workers`` spawned processes."""
     by_scenario: dict = {}
     for s, seed in pairs:

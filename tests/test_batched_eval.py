@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.evaluate import check_scenario, run_episode, run_policy
-from baselines.policies import load_policy
+from baselines.protocol.episodes import check_scenario, run_episode, run_policy
+from baselines.protocol.policies import load_policy
 
 BOARD = Path(__file__).resolve().parents[1] / "baselines/results/leaderboard/results.jsonl"
 BATCHED = ("reference", "reference-no-eso", "tuned", "tuned-per-scenario", "zero")

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 import baselines.leaderboard as lb
-from baselines.evaluate import METRICS, SEED_SETS, evaluate_episode
-from baselines.policies import BUILTIN, describe
-from baselines.report import write_outputs
-from baselines.store import scenario_version
+from baselines.protocol.episodes import METRICS, SEED_SETS, evaluate_episode
+from baselines.protocol.policies import BUILTIN, describe
+from baselines.protocol.report import write_outputs
+from baselines.protocol.store import scenario_version
 from envs.robosync.suites import SUITES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,8 +24,8 @@ SUITE = SUITES["v0"]
 RERUN = "re-run `robosync leaderboard --out baselines/results/leaderboard` and commit it"
 KEYS = """
 import json
-from baselines.policies import BUILTIN, describe
-from baselines.store import scenario_version
+from baselines.protocol.policies import BUILTIN, describe
+from baselines.protocol.store import scenario_version
 from envs.robosync.suites import SUITES
 from envs.robosync.scenario import PRESETS
 print(json.dumps({"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITES["v0"], {}),

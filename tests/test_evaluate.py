@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from baselines.cli import main
-from baselines.evaluate import DIVERGED_COST, METRICS, SETTLE, episode_metrics, evaluate_episode
-from baselines.policies import BUILTIN, is_privileged, load_policy
-from baselines.rollout import Rollout
+from baselines.protocol.episodes import DIVERGED_COST, METRICS, SETTLE, episode_metrics, evaluate_episode
+from baselines.protocol.policies import BUILTIN, is_privileged, load_policy
+from baselines.protocol.rollout import Rollout
 
 SHORT = {"duration": 1.5}
 

@@ -3,7 +3,7 @@
 A few short episodes of every scenario of suite v0 (plus three variants that bring a switch-on,
 a perturbation, a parameter change and random disturbances inside the short window) under every
 built-in policy, two seeds each, are recorded through the documented API only
-(``baselines.rollout.rollout`` and the policy interface) and reduced to sha256 checksums of the
+(``baselines.protocol.rollout.rollout`` and the policy interface) and reduced to sha256 checksums of the
 true positions ``q``, the applied torques, the observations and the commanded actions (whole
 episode, and per eighth of it to say where a change starts), with the final ``q`` kept as
 numbers to say how large a change is. ``golden_rollouts.json`` stores them with the versions
@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.evaluate import episode_metrics
-from baselines.policies import BUILTIN, load_policy
-from baselines.rollout import rollout
-from baselines.scoring import SCORING_VERSION
+from baselines.protocol.episodes import episode_metrics
+from baselines.protocol.policies import BUILTIN, load_policy
+from baselines.protocol.rollout import rollout
+from baselines.protocol.scoring import SCORING_VERSION
 from envs import robosync_v0
 from envs.robosync.scenario import ParameterChange, Perturbation, RandomPerturbations
 from envs.robosync.suites import ENV_VERSION, SUITES

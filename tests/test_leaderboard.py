@@ -8,11 +8,11 @@ import math
 import pytest
 
 import baselines.leaderboard as lb
-from baselines import report
 from baselines.cli import main
-from baselines.evaluate import DIVERGED_COST, METRICS
-from baselines.policies import describe
-from baselines.scoring import geometric_mean
+from baselines.protocol import report
+from baselines.protocol.episodes import DIVERGED_COST, METRICS
+from baselines.protocol.policies import describe
+from baselines.protocol.scoring import geometric_mean
 
 SHORT = {"duration": 1.5}
 POLICIES = ["zero", "oracle"]
@@ -115,26 +115,27 @@ def test_rerun_evaluates_nothing_and_gives_identical_outputs(uninterrupted):
 
 def test_interrupted_run_resumes_to_identical_outputs(tmp_path, monkeypatch, uninterrupted):
     full, board = uninterrupted
-    calls = []
-    real = lb.run_episode
+    finished = []
+    real = lb.run_policy
 
-    def interrupt_at_the_fifth(*args, **kwargs):
-        calls.append(args)
-        if len(calls) == 5:
+    def interrupt_at_the_fifth_task(*args, **kwargs):
+        if len(finished) == 4:
             raise KeyboardInterrupt
-        return real(*args, **kwargs)
+        records = real(*args, **kwargs)
+        finished.append(len(records))
+        return records
 
-    monkeypatch.setattr(lb, "run_episode", interrupt_at_the_fifth)
+    monkeypatch.setattr(lb, "run_policy", interrupt_at_the_fifth_task)
     out = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         run(out)
     stored = (out / lb.RESULTS).read_text().splitlines()
-    assert len(stored) == 4  # the four finished episodes are on disk
+    assert len(stored) == sum(finished) > 4  # the four finished tasks' episodes are on disk (batched: several each)
     with (out / lb.RESULTS).open("a") as f:
         f.write('{"policy": "zero", "scen')  # and a write cut in the middle
-    monkeypatch.setattr(lb, "run_episode", real)
+    monkeypatch.setattr(lb, "run_policy", real)
     resumed = run(out)
-    assert resumed["evaluated"] == board["evaluated"] - 4
+    assert resumed["evaluated"] == board["evaluated"] - sum(finished)
     assert outputs(out) == outputs(full)
 
 
@@ -227,7 +228,7 @@ def test_a_failing_policy_prints_its_count_and_first_error(tmp_path, monkeypatch
 
 
 def test_each_policy_is_loaded_once_per_run(tmp_path, monkeypatch):
-    import baselines.policies as policies
+    import baselines.protocol.policies as policies
 
     loads, versions = [], []
     real = policies.load_policy

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from baselines import report
-from baselines.evaluate import METRICS
-from baselines.scoring import summarize
+from baselines.protocol import report
+from baselines.protocol.episodes import METRICS
+from baselines.protocol.scoring import summarize
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "baselines/results/leaderboard/leaderboard.html"

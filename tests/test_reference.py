@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from agents.reference import ReferenceController
+from baselines.protocol.rollout import rollout, sync_rms, tracking_rms, window
 from baselines.reference import phase_metrics, phases
-from baselines.rollout import rollout, sync_rms, tracking_rms, window
 from envs import ArmParams, Scenario, robosync_v0
 
 

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 from agents.learned import load  # noqa: E402
 from agents.schedule import base_gains, gain_schedule  # noqa: E402
 from baselines.cli import main  # noqa: E402
-from baselines.rollout import rollout  # noqa: E402
+from baselines.protocol.rollout import rollout  # noqa: E402
 from baselines.sb3 import robot_vec_env  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 

@@ -20,8 +20,8 @@ from agents import tuned  # noqa: E402
 from agents.reference import ReferenceController  # noqa: E402
 from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
-from baselines.evaluate import METRICS, episode_metrics, evaluate_episode  # noqa: E402
-from baselines.rollout import rollout  # noqa: E402
+from baselines.protocol.episodes import METRICS, episode_metrics, evaluate_episode  # noqa: E402
+from baselines.protocol.rollout import rollout  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 from envs.robosync.scenario import PRESETS  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
@@ -73,7 +73,7 @@ def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
 
 
 def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
-    from baselines.rollout import Rollout
+    from baselines.protocol.rollout import Rollout
 
     t = np.arange(1, 4) * 1e-3
     q = np.zeros((3, 2, 2))

@@ -1,6 +1,6 @@
 """The leaderboard's outputs: Markdown, CSV, JSON, a PNG chart and a self-contained HTML page.
 
-Every output is a pure function of the board (``baselines.scoring.summarize``), written
+Every output is a pure function of the board (``baselines.protocol.scoring.summarize``), written
 atomically by :func:`write_outputs`, so the same records give the same files, byte for byte.
 """
 
@@ -14,9 +14,9 @@ import json
 import math
 from pathlib import Path
 
-from baselines.evaluate import METRICS, SEED_SETS
-from baselines.outputs import write_atomic
-from baselines.scoring import REFERENCE
+from baselines.protocol.episodes import METRICS, SEED_SETS
+from baselines.protocol.outputs import write_atomic
+from baselines.protocol.scoring import REFERENCE
 
 OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.png", "leaderboard.html")
 WORSE = "▲"

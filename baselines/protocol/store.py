@@ -9,7 +9,7 @@ A record is re-used only while its ``policy_version`` and ``scenario_version`` a
 ones. Both are built from explicit versions, never from hashes of whole packages, so a comment
 or a refactor that keeps behaviour re-scores nothing:
 
-* ``policy_version`` (``baselines.policies.policy_version``): ``v<N>`` for a built-in policy,
+* ``policy_version`` (``baselines.protocol.policies.policy_version``): ``v<N>`` for a built-in policy,
   a factory's ``version()`` or its module file's hash for any other;
 * ``scenario_version``: the env's ``ENV_VERSION``, the suite's name and ``version``, the
   ``SCORING_VERSION`` of the episode metrics and, if any, a hash of the overrides.
@@ -27,8 +27,8 @@ import os
 import sys
 from pathlib import Path
 
-from baselines.outputs import write_atomic
-from baselines.scoring import SCORING_VERSION
+from baselines.protocol.outputs import write_atomic
+from baselines.protocol.scoring import SCORING_VERSION
 from envs.robosync.suites import ENV_VERSION
 
 RESULTS = "results.jsonl"

@@ -1,6 +1,6 @@
 """The leaderboard's score: J ratios to the reference, their geometric mean, bootstrap intervals.
 
-Per episode ``J`` comes from ``baselines.evaluate`` (``min(e_track + e_sync, 1 rad)``, 1 rad for
+Per episode ``J`` comes from ``baselines.protocol.episodes`` (``min(e_track + e_sync, 1 rad)``, 1 rad for
 a failed or diverged episode). Per scenario, ``J_rel`` = the policy's mean J over the seeds /
 the reference's mean J over the same seeds (a ratio of means, so a seed where both are tiny does
 not dominate). ``score`` = geometric mean of ``J_rel`` over the scenarios: the reference is
@@ -25,11 +25,11 @@ import math
 
 import numpy as np
 
-from baselines.evaluate import METRICS
+from baselines.protocol.episodes import METRICS
 from envs.robosync.suites import ENV_VERSION, SUITES
 
 SCORING_VERSION = 1
-"""Version of the scoring rules: the episode metrics and J of ``baselines.evaluate`` (window,
+"""Version of the scoring rules: the episode metrics and J of ``baselines.protocol.episodes`` (window,
 cap, failure cost) and the aggregation here; stored episodes are keyed by it."""
 REFERENCE = "reference"
 REPLICATES = 2000

@@ -1,0 +1,223 @@
+"""Episodes and their metrics: the evaluation protocol every job runs episodes through.
+
+One owner for: the seed splits (``SEED_SETS``), the metric window, the per-episode metrics and ``J``
+(:func:`episode_metrics`), the failed record, the checks of seeds and scenarios, and the two ways an
+episode runs: :func:`run_episode` (one episode, per step, through the PettingZoo env: any policy) and
+:func:`run_policy` (every seed of a scenario; one batched world when the policy has a batched form,
+bitwise the per-step records). The leaderboard, ``robosync evaluate``, ``robosync tune`` and
+``robosync train`` import these; scores are ``baselines.protocol.scoring``'s.
+Metrics over the window ``[t_on + 1 s, duration]`` of the true positions and applied torques
+(the leaderboard's, per episode):
+
+| metric | meaning | unit |
+|---|---|---|
+| ``e_track`` | RMS of ``q - y_d`` over robots, joints and time | rad |
+| ``e_sync`` | RMS of ``q_i - q_j`` over unordered pairs i < j, joints and time | rad |
+| ``e_max`` | largest ``abs(q - y_d)`` over robots, joints and time | rad |
+| ``u_rms`` | RMS of the applied motor torque | N m |
+| ``saturated`` | fraction of robot-steps with a joint at the torque limit | - |
+| ``diverged`` | the episode ended by divergence | bool |
+| ``J`` | ``min(e_track + e_sync, DIVERGED_COST)``; ``DIVERGED_COST`` = 1 rad if diverged | rad |
+
+A diverged episode costs 1 rad, and every episode's J is capped there, so that failing never
+scores better than staying finite with more than 1 rad RMS of error (a 10 N m step under PD
+does that on ``paper``): 1 rad is the cost of failure, whichever way it fails. The raw
+``e_track`` and ``e_sync`` stay uncapped beside it.
+
+A policy whose factory or ``act`` raises, or that returns a bad action (NaN, wrong shape,
+missing agent: the env raises), gives a record with ``error`` set, ``diverged = True`` and
+``J = DIVERGED_COST``; the other metrics are None. An unknown policy or scenario, a negative
+seed, or overrides that leave the window empty raise ValueError instead: those are the
+caller's mistakes (``check_scenario`` and ``check_seed``, which the leaderboard shares).
+
+Loading a policy imports and runs its code: evaluate only code you trust.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from baselines.protocol.policies import load_policy
+from baselines.protocol.rollout import (
+    BadAction,
+    Rollout,
+    batched_rollouts,
+    rollout,
+    saturated_fraction,
+    sync_rms,
+    torque_rms,
+    tracking_max,
+    tracking_rms,
+    window,
+)
+from envs import robosync_v0
+from envs.robosync.scenario import Scenario
+
+METRICS = ("e_track", "e_sync", "e_max", "u_rms", "saturated", "diverged", "J")
+DIVERGED_COST = 1.0
+"""J of a diverged or failed episode, and the cap of every episode's J [rad]"""
+SETTLE = 1.0
+"""[s] after t_on before the metric window starts"""
+SEED_SETS = {"dev": tuple(range(5)), "test": tuple(range(1000, 1010))}
+"""``dev`` for tuning and training, ``test`` for the leaderboard"""
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def episode_metrics(r: Rollout) -> dict:
+    """The metrics of a recorded episode over ``[t_on + SETTLE, duration]`` (None where the
+    window holds no step, e.g. after an early divergence)."""
+    mask = window(r, r.t_on + SETTLE, math.inf)
+    e_track = tracking_rms(r, mask)
+    e_sync = sync_rms(r, mask) if mask.any() else math.nan  # sync_rms of no steps is 0
+    out = {
+        "e_track": e_track,
+        "e_sync": e_sync,
+        "e_max": tracking_max(r, mask),
+        "u_rms": torque_rms(r, mask),
+        "saturated": saturated_fraction(r, mask),
+    }
+    out = {k: _finite_or_none(v) for k, v in out.items()}
+    J = e_track + e_sync
+    out["diverged"] = bool(r.diverged or not math.isfinite(J))
+    out["J"] = DIVERGED_COST if out["diverged"] else min(float(J), DIVERGED_COST)
+    return out
+
+
+def failed_metrics() -> dict:
+    """The metrics recorded for an episode the policy broke."""
+    return {**dict.fromkeys(METRICS[:5]), "diverged": True, "J": DIVERGED_COST}
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an int, or ValueError unless it is an integer >= 0."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``dev``, ``test``, a comma list ``1000,1001`` or a range ``0-4`` (inclusive); each seed
+    passes :func:`check_seed`."""
+    if text in SEED_SETS:
+        return SEED_SETS[text]
+    seeds = []
+    try:
+        for part in text.split(","):
+            lo, dash, hi = part.strip().partition("-")
+            seeds.extend(range(int(lo), int(hi) + 1) if dash else [int(lo)])
+        seeds = [check_seed(s) for s in seeds]
+    except ValueError:
+        seeds = []
+    if not seeds:
+        raise ValueError(
+            f"--seeds must be {' or '.join(SEED_SETS)}, a list like 1000,1001 or a range 0-4; got {text!r}"
+        )
+    return tuple(dict.fromkeys(seeds))
+
+
+def check_scenario(scenario, overrides: dict | None = None, suite=None) -> Scenario:
+    """The scenario an episode runs: ``scenario`` (a name of ``suite``'s scenarios, or of the
+    presets when ``suite`` is None; or a Scenario) with the env keyword ``overrides``, validated
+    by the env itself. ValueError for an unknown name, a bad override or an empty metric window
+    ``[t_on + SETTLE, duration]``."""
+    overrides = dict(overrides or {})
+    if isinstance(scenario, Scenario):
+        base = scenario
+    else:
+        base = suite.scenario(scenario) if suite is not None else Scenario.preset(scenario)
+    try:
+        env = robosync_v0.parallel_env(base, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"scenario {base.name!r} with overrides {overrides}: {exc}") from None
+    sc = env.scenario
+    env.close()
+    if sc.t_on + SETTLE >= sc.duration:
+        raise ValueError(
+            f"scenario {base.name!r}: the metric window [t_on + {SETTLE} s, duration] = "
+            f"[{sc.t_on + SETTLE}, {sc.duration}] s is empty; use a duration > {sc.t_on + SETTLE} s"
+        )
+    return sc
+
+
+def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, overrides: dict,
+                metrics=episode_metrics) -> dict:  # fmt: skip
+    """The record of one episode of ``factory``'s policy on the checked ``scenario`` (overrides
+    already applied; ``name`` and ``overrides`` are recorded), step by step through the PettingZoo
+    env. A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
+    (default :func:`episode_metrics`)."""
+    env = robosync_v0.parallel_env(scenario)
+    record = _record(spec, name, seed, overrides)
+    start = time.perf_counter()
+    try:
+        r = rollout(env, factory(env), seed)
+    except Exception as exc:  # the policy's code broke: record it, the run goes on
+        record.update(failed_metrics(), error=f"{type(exc).__name__}: {exc}")
+    else:
+        record.update(metrics(r), error=None)
+    record["wall_s"] = round(time.perf_counter() - start, 3)
+    env.close()
+    return record
+
+
+def _record(spec: str, name: str, seed: int, overrides: dict) -> dict:
+    return {"policy": spec, "scenario": name, "seed": seed, "overrides": dict(overrides)}
+
+
+def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrides: dict,
+               metrics=episode_metrics) -> list[dict]:  # fmt: skip
+    """The records of ``factory``'s policy on every seed of ``seeds``: as one batched world when the
+    policy has a batched form (``baselines.protocol.rollout``), else one :func:`run_episode` per seed. Both
+    give the same records, bit for bit, but ``wall_s`` (a batched run's share of the wall time)."""
+    seeds = [int(s) for s in seeds]
+    batch = None
+    if getattr(factory, "batched", False) and seeds:
+        env = robosync_v0.parallel_env(scenario)
+        start = time.perf_counter()
+        try:
+            policy = factory(env)
+            batch = policy.batched(len(seeds)) if hasattr(policy, "batched") else None
+            results = None if batch is None else batched_rollouts(scenario, batch, seeds)
+        except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone
+            error = f"{type(exc).__name__}: {exc}"
+            return [{**_record(spec, name, seed, overrides), **failed_metrics(), "error": error, "wall_s": 0.0}
+                    for seed in seeds]  # fmt: skip
+        finally:
+            env.close()
+    if batch is None:
+        return [run_episode(spec, factory, name, scenario, seed, overrides, metrics) for seed in seeds]
+    wall = round((time.perf_counter() - start) / len(seeds), 3)
+    records = []
+    for seed, r in zip(seeds, results):
+        record = _record(spec, name, seed, overrides)
+        if isinstance(r, BadAction):
+            record.update(failed_metrics(), error=f"ValueError: {r}")
+        else:
+            record.update(metrics(r), error=None)
+        record["wall_s"] = wall
+        records.append(record)
+    return records
+
+
+def evaluate_episode(policy_spec: str, scenario, seed: int, **overrides) -> dict:
+    """Run ``policy_spec`` (built-in name or ``package.module:factory``) on ``scenario`` (a
+    preset name or a Scenario) with ``seed`` (and env keyword ``overrides``) and return its
+    record: ``policy, scenario, seed, overrides``, the ``METRICS``, ``error`` (None or the
+    message) and ``wall_s``. Pure in its arguments (all picklable), so episodes map over
+    processes.
+
+    >>> rec = evaluate_episode("zero", "nominal", 0, duration=1.5)
+    >>> rec["J"] > 0.1, rec["u_rms"], rec["error"]
+    (True, 0.0, None)
+    """
+    sc = check_scenario(scenario, overrides)
+    seed = check_seed(seed)
+    name = scenario.name if isinstance(scenario, Scenario) else scenario
+    return run_episode(policy_spec, load_policy(policy_spec), name, sc, seed, overrides)
+
+
