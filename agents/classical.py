@@ -19,15 +19,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.reference import scenario_of
+from agents.reference import coupled_reference, scenario_of
 from envs.robosync.dynamics import bias_torque, mass_matrix
 from envs.robosync.layout import agent_names, read_observations
 
 
-def coupled_reference(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (6): ``y_ref`` and ``dy_ref`` ``(l, 2)`` from positions and velocities ``(l, 2)``."""
-    deg = K.sum(1)[:, None]
-    return ref[0] - (deg * y - K @ y), ref[1] - (deg * dy - K @ dy)
+def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (6) (``agents.reference.coupled_reference``): ``y_ref`` and ``dy_ref`` ``(l, 2)`` from positions
+    and velocities ``(l, 2)``."""
+    y_ref, dy_ref = np.empty_like(y), np.empty_like(y)
+    coupled_reference(K, np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(dy, dtype=np.float64),
+                      np.ascontiguousarray(ref, dtype=np.float64), y_ref, dy_ref)  # fmt: skip
+    return y_ref, dy_ref
 
 
 def model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -117,7 +120,7 @@ class PDController:
             self.velocity = self._a * self.velocity + (1.0 - self._a) * (y - self._y_prev) / self.dt
         self._y_prev = y
         dy = self.velocity
-        y_ref, dy_ref = coupled_reference(self.K, y, dy, ref)
+        y_ref, dy_ref = coupled(self.K, y, dy, ref)
         v = ref[2] - self.Kd * (dy - dy_ref) - self.Kp * (y - y_ref)
         tau = model_torque(y, np.zeros_like(y), v, self.P_nominal)  # at dq = 0 the bias is g(q) alone
         return dict(zip(self.agents, tau.astype(np.float32)))
@@ -167,7 +170,7 @@ class ComputedTorqueOracle:
         _, ref = read_observations(observations, self.agents)
         x = self.env.state()
         q, dq = x[:, :2], x[:, 2:]
-        y_ref, dy_ref = coupled_reference(self.K, q, dq, ref)
+        y_ref, dy_ref = coupled(self.K, q, dq, ref)
         v = ref[2] - self.Kd * (dq - dy_ref) - self.Kp * (q - y_ref)
         tau = model_torque(q, dq, v, self.sim.table.T)
         if self.cancel_perturbation:

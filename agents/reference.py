@@ -59,6 +59,23 @@ LIMIT, DT, T_ON, EXTENDED = range(4)
 
 
 @numba.njit(cache=True)
+def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
+    """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, 2): ``y_ref,i = y_d - sum_j K_ij
+    (y_i - y_j)``, ``dy_ref,i = dy_d - sum_j K_ij (dy_i - dy_j)`` from positions ``y`` and velocities
+    (or their estimates) ``dy`` (l, 2) and the reference rows ``ref`` (3, 2). The reference controller
+    and the classical baselines all couple through it."""
+    n = y.shape[0]
+    for i in range(n):
+        for k in range(2):
+            cy, cz = 0.0, 0.0
+            for j in range(n):
+                cy += K[i, j] * (y[i, k] - y[j, k])
+                cz += K[i, j] * (dy[i, k] - dy[j, k])
+            y_ref[i, k] = ref[0, k] - cy
+            dy_ref[i, k] = ref[1, k] - cz
+
+
+@numba.njit(cache=True)
 def controller_step(e, y, ref, b, tau):
     """One control period of env ``e``'s controllers (bundle ``b``: :class:`BankArrays`), all robots:
     the observer (13) advanced to the measurement ``y`` (l, 2) (started at it on the first call),
@@ -86,18 +103,14 @@ def controller_step(e, y, ref, b, tau):
     ccfg = b.ccfg
     limit, extended_state = ccfg[LIMIT], ccfg[EXTENDED] != 0.0
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
-    Ke = b.K[e]
+    z2 = x[1].reshape(n, 2)  # the velocity estimates, robot by joint
+    y_ref, dy_ref = np.empty((n, 2)), np.empty((n, 2))
+    coupled_reference(b.K[e], y, z2, ref, y_ref, dy_ref)  # (6)
     v = np.empty(2)
     for i in range(n):
         rho1, rho2 = b.rho[e, i, 0], b.rho[e, i, 1]
         for k in range(2):
-            cy, cz = 0.0, 0.0
-            for j in range(n):
-                cy += Ke[i, j] * (y[i, k] - y[j, k])
-                cz += Ke[i, j] * (x[1, 2 * i + k] - x[1, 2 * j + k])
-            y_ref = ref[0, k] - cy  # (6)
-            dy_ref = ref[1, k] - cz
-            v[k] = ref[2, k] - rho1 * (x[1, 2 * i + k] - dy_ref) - rho2 * (y[i, k] - y_ref)  # (15)
+            v[k] = ref[2, k] - rho1 * (z2[i, k] - dy_ref[i, k]) - rho2 * (y[i, k] - y_ref[i, k])  # (15)
             if extended_state:
                 v[k] -= x[2, 2 * i + k]
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y)
@@ -188,7 +201,6 @@ class ControllerBank:
         sel = slice(None) if envs is None else envs
         self.steps[sel] = 0
         self.started[sel] = False
-
 
 
 @numba.njit(cache=True)

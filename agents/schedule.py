@@ -126,7 +126,8 @@ class GainsCore(Core):
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
-                 failure_cost: float = 0.0, base: dict | None = None, **overrides):  # fmt: skip
+                 failure_cost: float = 0.0, base: dict | None = None, sync_error: str = "coupling",
+                 **overrides):  # fmt: skip
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
@@ -136,7 +137,7 @@ class GainsCore(Core):
         self.decision_dt = float(decision_dt)
         self.gain_range = check_gain_range(gain_range)
         self.per_robot = bool(per_robot)
-        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u)
+        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
         self.base, kappa = base_gains(base)
         self.bank = ControllerBank(self.scenario, n_envs, **({} if kappa is None else {"kappa": kappa}))
         self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots

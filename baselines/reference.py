@@ -19,7 +19,7 @@ import numpy as np
 
 from agents.reference import ReferenceController
 from baselines.protocol.outputs import output_folder, write_atomic
-from baselines.protocol.rollout import Rollout, rollout, sync_rms, tracking_rms, window
+from baselines.protocol.rollout import Rollout, pair_differences, rollout, sync_rms, tracking_rms, window
 from envs import robosync_v0
 
 
@@ -114,9 +114,8 @@ def plot(r: Rollout, out: Path, title: str) -> list[Path]:
     ]  # fmt: skip
     e = r.q - r.y_d[:, None]
     track = np.sqrt((e * e).mean(axis=(1, 2)))
-    i, j = np.triu_indices(n, 1)
-    d = r.q[:, i] - r.q[:, j]
-    sync = np.sqrt((d * d).mean(axis=(1, 2))) if len(i) else np.zeros_like(track)
+    d = pair_differences(r.q)
+    sync = np.sqrt((d * d).mean(axis=(1, 2))) if d.shape[1] else np.zeros_like(track)
     fig, ax = plt.subplots(figsize=(9, 3.6))
     _shade(ax, r)
     ax.semilogy(r.t, np.maximum(track, 1e-9), lw=1, label="tracking RMS $|q - y_d|$")

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.protocol.outputs import output_folder, write_atomic
+from envs.robosync.world import SYNC_ERRORS
 
 MODES = ("gains", "torque")
 ALGOS = ("ppo", "sac")
@@ -76,6 +77,9 @@ class Args:
     outweighed the errors once rewards were scaled, and the policy lowered the gains under noise)"""
     failure_cost: float = 1.0
     """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
+    sync_error: str = "pairs"
+    """the synchronization error of the reward: pairs (every other robot, what the score's e_sync
+    measures) or coupling (the coupled neighbours, the envs' default; the committed models' runs)"""
     log_std_init: float = -1.0
     """initial log std of the Gaussian policy (exp(-1) = 0.37: gains explored within x/1.7 of the reference)"""
     learning_rate: float = 1e-3
@@ -165,6 +169,8 @@ def check(args: Args) -> dict:
         raise ValueError(f"unknown --mode {args.mode!r}; valid: {', '.join(MODES)}")
     if args.algo not in ALGOS:
         raise ValueError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
+    if args.sync_error not in SYNC_ERRORS:
+        raise ValueError(f"unknown --sync-error {args.sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
     for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -213,7 +219,7 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
     for k, name in enumerate(names):
         sc = SUITES["v0"].scenario(name)
         kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
-                  **_overrides(args, name))  # fmt: skip
+                  sync_error=args.sync_error, **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
                                 decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), **kw)  # fmt: skip
@@ -258,6 +264,7 @@ class DevScore:
 def tuned_dev_score() -> float | None:
     """The committed ``tuned`` gain set's dev score, if its file records one (for the curve)."""
     from agents.tuned import SUITE_GAINS as path
+
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):

@@ -230,21 +230,37 @@ def test_random_trajectory_stays_in_the_documented_ranges():
         assert np.all((np.array(traj.frequency) >= 0.2) & (np.array(traj.frequency) <= 1.0))
 
 
-def test_perturbation_shapes_and_windows():
+def _kernel_torque(p: Perturbation, times) -> np.ndarray:
+    """The world kernel's perturbation torques ``(len(times), l, 2)`` of a nominal episode with ``p`` alone."""
+    from envs.robosync.world import World
+
+    sc = dataclasses.replace(Scenario.preset("nominal"), perturbations=(p,), duration=4.0)
+    world = World(sc)
+    world.reset_env(0, np.random.default_rng(0))
+    return np.array([world.external_torque(0, t) for t in times])
+
+
+def test_perturbation_shapes_and_windows_as_the_kernel_applies_them():
     amp = (2.0, -1.0)
     step = Perturbation("step", start=1.0, stop=3.0, amplitude=amp)
-    pulse = Perturbation("pulse", start=1.0, stop=3.0, amplitude=amp)
+    pulse = Perturbation("pulse", start=1.0, stop=3.0, amplitude=amp, robots=(1,))
     sine = Perturbation("sinusoid", start=1.0, stop=3.0, amplitude=amp, frequency=0.25)
     rand = Perturbation("random", start=1.0, stop=3.0, amplitude=amp, period=0.5, seed=4)
     for p in (step, pulse, sine, rand):
-        assert p.torque(0.999) is None and p.torque(3.0) is None
-    np.testing.assert_array_equal(step.torque(2.9), amp)
-    np.testing.assert_allclose(pulse.torque(2.0), amp)  # the top of the half sine
-    np.testing.assert_allclose(sine.torque(2.0), np.array(amp) * np.sin(2 * np.pi * 0.25))
-    levels = [rand.torque(t) for t in (1.0, 1.2, 1.5, 2.9)]
+        np.testing.assert_array_equal(_kernel_torque(p, (0.999, 3.0)), 0.0)  # [start, stop)
+    np.testing.assert_array_equal(_kernel_torque(step, (1.0, 2.9)), np.broadcast_to(amp, (2, 4, 2)))
+    top = _kernel_torque(pulse, (2.0, 1.5))
+    np.testing.assert_allclose(top[0, 1], amp)  # the top of the half sine, on robot 1 only
+    np.testing.assert_allclose(top[1, 1], np.array(amp) * np.sin(np.pi / 4))
+    assert not top[:, [0, 2, 3]].any()
+    np.testing.assert_allclose(
+        _kernel_torque(sine, (2.0,))[0], np.broadcast_to(np.array(amp) * np.sin(np.pi / 2), (4, 2))
+    )
+    levels = _kernel_torque(rand, (1.0, 1.2, 1.5, 2.9))[:, 0]
     np.testing.assert_array_equal(levels[0], levels[1])  # held within a period
     assert not np.array_equal(levels[1], levels[2]) and np.all(np.abs(levels) <= np.abs(amp))
-    np.testing.assert_array_equal(rand.torque(1.7), dataclasses.replace(rand).torque(1.7))  # seeded
+    np.testing.assert_array_equal(levels[2], np.array(amp) * rand._levels[1])  # the seeded table, period 1
+    np.testing.assert_array_equal(_kernel_torque(dataclasses.replace(rand), (1.7,))[0, 0], levels[2])  # seeded
 
 
 # --- presets -------------------------------------------------------------------------------------

@@ -139,3 +139,28 @@ def test_ppo_on_robot_vec_env_is_reproducible():
         buffers.append((model.rollout_buffer.observations.copy(), model.rollout_buffer.actions.copy()))
     np.testing.assert_array_equal(buffers[0][0], buffers[1][0])
     np.testing.assert_array_equal(buffers[0][1], buffers[1][1])
+
+
+def test_the_pairs_sync_error_is_the_scores_and_coupling_the_neighbours():
+    from baselines.protocol.rollout import pair_differences
+    from envs.robosync.vector import TorqueCore
+
+    rng = np.random.default_rng(0)
+    ring = {k: TorqueCore("ring16", 2, sync_error=k, duration=0.2) for k in ("pairs", "coupling")}
+    for core in ring.values():
+        for e in range(2):
+            core.reset(e, np.random.default_rng(e))
+        core.step(rng.uniform(-5, 5, (2, 16, 2)), np.ones(2, dtype=bool))
+    q = ring["pairs"].world.x[:, :, :2]
+    for e in range(2):
+        d = pair_differences(q[e][None])
+        score = np.mean(d * d)  # e_sync^2 of this step
+        np.testing.assert_allclose(np.mean(ring["pairs"].world.sync_error[e] ** 2), 2 * score, rtol=1e-12)
+        assert not np.isclose(np.mean(ring["coupling"].world.sync_error[e] ** 2), 2 * score, rtol=1e-3)
+    complete = {k: TorqueCore("nominal", 1, sync_error=k, duration=0.2) for k in ("pairs", "coupling")}
+    for core in complete.values():
+        core.reset(0, np.random.default_rng(3))
+        core.step(np.full((1, 4, 2), 2.0), np.ones(1, dtype=bool))
+    np.testing.assert_allclose(complete["pairs"].world.reward, complete["coupling"].world.reward, rtol=1e-14)
+    with pytest.raises(ValueError, match="unknown sync_error 'all'; valid: coupling, pairs"):
+        TorqueCore("nominal", 1, sync_error="all")

@@ -135,11 +135,16 @@ def tracking_rms(r: Rollout, mask: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
 
 
+def pair_differences(q: np.ndarray) -> np.ndarray:
+    """``q_i - q_j`` over the unordered pairs i < j: ``(T, pairs, 2)`` from positions ``(T, l, 2)``. The
+    score's synchronization error (``e_sync``, the reference run's errors plot) is its RMS."""
+    i, j = np.triu_indices(q.shape[1], 1)
+    return q[:, i] - q[:, j]
+
+
 def sync_rms(r: Rollout, mask: np.ndarray) -> float:
     """RMS of ``q_i - q_j`` over unordered pairs i < j, joints and the masked steps [rad]."""
-    q = r.q[mask]
-    i, j = np.triu_indices(q.shape[1], 1)
-    d = q[:, i] - q[:, j]
+    d = pair_differences(r.q[mask])
     return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
 
 

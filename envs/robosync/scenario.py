@@ -206,20 +206,6 @@ class Perturbation:
         n = int(math.ceil((min(self.stop, 1e6) - self.start) / self.period)) + 1
         return np.random.default_rng(self.seed).uniform(-1.0, 1.0, (min(n, 100_000), 2))
 
-    def torque(self, t: float) -> np.ndarray | None:
-        """Joint torque ``(2,)`` at time ``t``, or None outside the window."""
-        if not self.start <= t < self.stop:
-            return None
-        amp = np.asarray(self.amplitude)
-        if self.kind == "step":
-            return amp
-        if self.kind == "pulse":
-            return amp * math.sin(math.pi * (t - self.start) / (self.stop - self.start))
-        if self.kind == "sinusoid":
-            return amp * math.sin(2 * math.pi * self.frequency * (t - self.start))
-        levels = self._levels
-        return amp * levels[min(int((t - self.start) / self.period), len(levels) - 1)]
-
 
 @dataclass(frozen=True)
 class RandomPerturbations:

@@ -100,11 +100,11 @@ class TorqueCore(Core):
 
     def __init__(self, scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
                  w_u: float = W_U, normalize_actions: bool = False, reward_start: float = 0.0,
-                 failure_cost: float = 0.0, **overrides):  # fmt: skip
+                 failure_cost: float = 0.0, sync_error: str = "coupling", **overrides):  # fmt: skip
         self.scenario = resolve_scenario(scenario, overrides)
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
-        self.world = World(self.scenario, n_envs, observe=observe, w_sync=w_sync, w_u=w_u)
+        self.world = World(self.scenario, n_envs, observe=observe, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
         self.n_envs, self.n_robots = self.world.n_envs, self.scenario.n_robots
         self.normalize_actions = bool(normalize_actions)
         lim = np.float32(1.0 if self.normalize_actions else self.scenario.torque_limit)

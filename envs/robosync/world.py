@@ -62,8 +62,24 @@ W_SYNC = 1.0
 """weight of the synchronization term in the reward"""
 W_U = 0.01
 """weight of the normalized torque term in the reward"""
+SYNC_ERRORS = ("coupling", "pairs")
+"""The per-robot synchronization error ``sqrt(sum_j W_ij |q_i - q_j|^2)`` of the reward and of
+``infos["sync_error"]``, by its weights ``W``: ``coupling`` (the default) ``W = Kn``, the rows of
+K_cp normalized (the coupled neighbours); ``pairs`` ``W_ij = 1 / (l - 1)`` for every other robot, so
+that the mean over robots of its square is twice (joints) the mean over the unordered pairs of the
+leaderboard's ``e_sync``: what the score measures (on the complete graph with one K the two agree)."""
 NOISE_BLOCK = 256
 """measurements of noise drawn per generator call"""
+
+
+def sync_weights(scenario: Scenario, sync_error: str = "coupling") -> np.ndarray:
+    """The weights ``W`` (l, l) of the synchronization error named ``sync_error`` (:data:`SYNC_ERRORS`)."""
+    if sync_error == "coupling":
+        return scenario.coupling_weights
+    if sync_error == "pairs":
+        l = scenario.n_robots
+        return (np.ones((l, l)) - np.eye(l)) / max(l - 1, 1)
+    raise ValueError(f"unknown sync_error {sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
 
 
 def check_initial_state(name: str, value, n_robots: int) -> np.ndarray:
@@ -103,7 +119,7 @@ class WorldArrays(NamedTuple):
     levels: np.ndarray
     traj: np.ndarray
     noise: np.ndarray
-    Kn: np.ndarray
+    sync_w: np.ndarray
     cyclic: np.ndarray
     cfg: np.ndarray
 
@@ -165,9 +181,10 @@ def external_torque(e, t, pert, levels, out):
 
 @numba.njit(cache=True)
 def task_terms(e, w, reward_on):
-    """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j Kn_ij |q_i - q_j|^2)`` from the true q, and the
-    reward ``-dt (track^2 + w_sync sync^2 + w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
-    state, ref, Kn, cfg = w.state, w.ref, w.Kn, w.cfg
+    """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j W_ij |q_i - q_j|^2)`` from the true q (``W``: the
+    world's ``sync_w``, see :data:`SYNC_ERRORS`), and the reward ``-dt (track^2 + w_sync sync^2 +
+    w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
+    state, ref, Kn, cfg = w.state, w.ref, w.sync_w, w.cfg
     n = state.shape[1]
     s = state[e]
     for i in range(n):
@@ -346,7 +363,7 @@ class World:
     """
 
     def __init__(self, scenario: Scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
-                 w_u: float = W_U, noise_block: int = NOISE_BLOCK):  # fmt: skip
+                 w_u: float = W_U, noise_block: int = NOISE_BLOCK, sync_error: str = "coupling"):  # fmt: skip
         if observe not in OBSERVE_MODES:
             raise ValueError(f"unknown observe mode {observe!r}; valid modes: {', '.join(OBSERVE_MODES)}")
         for name, w in (("w_sync", w_sync), ("w_u", w_u)):
@@ -361,6 +378,7 @@ class World:
         self.w_sync, self.w_u = float(w_sync), float(w_u)
         self.K = scenario.coupling_array
         self.Kn = scenario.coupling_weights
+        self.sync_w = sync_weights(scenario, sync_error)
         self.cyclic = (np.arange(l)[:, None] + np.arange(l)[None, :]) % l  # row i: i, i+1, ...
         cfg = np.zeros(N_CFG)
         cfg[C_LIMIT], cfg[C_DT], cfg[C_H] = scenario.torque_limit, scenario.control_dt, scenario.physics_dt
