@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.loop import ACC_COLS, read_obs, scheduled_step_one
+from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
 from envs.robosync.layout import ObsLayout, agent_names
@@ -90,7 +90,7 @@ class GainScheduledPolicy:
         self.bank = ControllerBank(scenario, 1, **({} if kappa is None else {"kappa": kappa}))
         self.K0 = scenario.coupling_array
         self.Kn = scenario.coupling_weights
-        self.acc = np.zeros((1, self.n, ACC_COLS))
+        self.period = Period.zeros(1, self.n)
         self.action = np.zeros((1, self.n, 4))
         self.gobs = np.zeros((1, self.n, GAIN_OBS), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
@@ -101,7 +101,7 @@ class GainScheduledPolicy:
         """Forget the episode (deterministic: ``seed`` is not used)."""
         self.bank.reset()
         self.steps = 0
-        self.acc[:] = 0.0
+        self.period.clear()
         self.action[:] = 0.0
         self._set(np.zeros((self.n, 4)))
 
@@ -114,14 +114,14 @@ class GainScheduledPolicy:
         obs = np.stack([observations[a] for a in self.agents])[None]
         if self.steps % self.steps_per_decision == 0:
             b = self.bank
-            gain_observations(obs, self.Kn, b.bundle, self.acc, self.action, self.gobs)
+            gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
             action, _ = self.model.predict(self.normalize(self.gobs[0]), deterministic=True)
             action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 4), -1.0, 1.0)
             self.action[0] = action
             self._set(action)
-            self.acc[:] = 0.0
+            self.period.clear()
         read_obs(obs[0], self._y, self._r)
-        scheduled_step_one(self._y, self._r, self.bank.bundle, self.acc, self._tau)
+        scheduled_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
         self.steps += 1
         return dict(zip(self.agents, self._tau.astype(np.float32)))
 

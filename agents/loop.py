@@ -38,10 +38,26 @@ from envs.robosync.world import (
     switched_on,
 )
 
-# columns of the per-robot statistics ``acc`` (N, l, ACC_COLS) of a decision period; STEP_TOTAL and
-# STEPS are kept in robot 0's row (they are per env)
-ACC_REWARD, ACC_SATURATED, ACC_INNOVATION, ACC_STEP_TOTAL, ACC_STEPS = 0, 1, 2, 4, 5
-ACC_COLS = 6
+ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: 2, one per joint)
+ACC_STEP_TOTAL, ACC_STEPS = 0, 1  # columns of Period.env
+
+
+class Period(NamedTuple):
+    """What a decision period gathers: per robot (N, l, 4) its summed reward, the steps with a
+    saturated joint and the summed squared innovation per joint; per env (N, 2) the sum over the
+    steps of the sum over robots of the reward (the order a loop over the PettingZoo env adds them
+    in) and the steps taken. Passed to kernels as a plain tuple."""
+
+    robot: np.ndarray
+    env: np.ndarray
+
+    @classmethod
+    def zeros(cls, n_envs: int, n_robots: int) -> Period:
+        return cls(np.zeros((n_envs, n_robots, 4)), np.zeros((n_envs, 2)))
+
+    def clear(self, envs=slice(None)) -> None:
+        self.robot[envs] = 0.0
+        self.env[envs] = 0.0
 
 
 class Recording(NamedTuple):
@@ -79,10 +95,10 @@ def read_obs(o, y, r):
 
 
 @numba.njit(cache=True)
-def scheduled_step(e, y, r, b, acc, tau):
+def scheduled_step(e, y, r, b, p, tau):
     """One control period of env ``e``'s controllers (bundle ``b``) from the measurement ``y`` and
     reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
-    saturation counts of the decision period into ``acc``, then :func:`controller_step` into ``tau``,
+    saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step` into ``tau``,
     rounded to float32 as an action is. The loop and ``agents.learned`` both step with it."""
     n = y.shape[0]
     ccfg = b.ccfg
@@ -91,7 +107,7 @@ def scheduled_step(e, y, r, b, acc, tau):
             for k in range(2):
                 c = 2 * i + k
                 d = y[i, k] - (b.est[e, 0, c] + ccfg[DT] * b.est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
-                acc[e, i, ACC_INNOVATION + k] += d * d
+                p.robot[e, i, ACC_INNOVATION + k] += d * d
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     controller_step(e, y, r, b, tau)
     for i in range(n):
@@ -100,14 +116,14 @@ def scheduled_step(e, y, r, b, acc, tau):
             tau[i, k] = np.float32(tau[i, k])
             sat = sat or (on and clip_torque(tau[i, k], ccfg[LIMIT])[1])
         if sat:
-            acc[e, i, ACC_SATURATED] += 1.0
-    acc[e, 0, ACC_STEPS] += 1.0
+            p.robot[e, i, ACC_SATURATED] += 1.0
+    p.env[e, ACC_STEPS] += 1.0
 
 
 @numba.njit(cache=True)
-def scheduled_step_one(y, r, bt, acc, tau):
-    """:func:`scheduled_step` of env 0 from Python (``bt``: ``ControllerBank.bundle``)."""
-    scheduled_step(0, y, r, BankArrays(*bt), acc, tau)
+def scheduled_step_one(y, r, bt, pt, tau):
+    """:func:`scheduled_step` of env 0 from Python (``bt``: ``ControllerBank.bundle``, ``pt``: a Period)."""
+    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), tau)
 
 
 @numba.njit(cache=True)
@@ -125,7 +141,7 @@ def _record(e, w, rec):
 
 
 @numba.njit(cache=True)
-def _run_env(e, left, w, b, acc, rec):
+def _run_env(e, left, w, b, p, rec):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
     is used up: the caller refills and calls again)."""
     n = w.state.shape[1]
@@ -135,7 +151,7 @@ def _run_env(e, left, w, b, acc, rec):
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
         read_obs(w.obs[e], y, r)
-        scheduled_step(e, y, r, b, acc, tau)
+        scheduled_step(e, y, r, b, p, tau)
         if recording and not np.all(np.isfinite(tau)):
             rec.bad[e] = 1
             rec.bad_tau[e] = tau
@@ -145,35 +161,35 @@ def _run_env(e, left, w, b, acc, rec):
         total = 0.0
         for i in range(n):
             total += w.state[e, i, REWARD]
-            acc[e, i, ACC_REWARD] += w.state[e, i, REWARD]
-        acc[e, 0, ACC_STEP_TOTAL] += total
+            p.robot[e, i, ACC_REWARD] += w.state[e, i, REWARD]
+        p.env[e, ACC_STEP_TOTAL] += total
         if recording:
             _record(e, w, rec)
         left[e] -= 1
 
 
 @numba.njit(cache=True)
-def _run_serial(left, wt, bt, acc, rec):
-    w, b = WorldArrays(*wt), BankArrays(*bt)
+def _run_serial(left, wt, bt, pt, rec):
+    w, b, p = WorldArrays(*wt), BankArrays(*bt), Period(*pt)
     for e in range(w.state.shape[0]):
-        _run_env(e, left, w, b, acc, rec)
+        _run_env(e, left, w, b, p, rec)
 
 
 @numba.njit(cache=True, parallel=True)
-def _run_parallel(left, wt, bt, acc, rec):
-    w, b = WorldArrays(*wt), BankArrays(*bt)
+def _run_parallel(left, wt, bt, pt, rec):
+    w, b, p = WorldArrays(*wt), BankArrays(*bt), Period(*pt)
     for e in numba.prange(w.state.shape[0]):
-        _run_env(e, left, w, b, acc, rec)
+        _run_env(e, left, w, b, p, rec)
 
 
-def run(world, bank, left: np.ndarray, acc: np.ndarray, rec: Recording | None = None) -> None:
+def run(world, bank, left: np.ndarray, period: Period, rec: Recording | None = None) -> None:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
-    between kernel calls. ``acc`` (N, l, ACC_COLS) gathers the period's statistics; ``rec`` records."""
+    between kernel calls. ``period`` gathers the period's statistics; ``rec`` records."""
     rec = Recording.empty(world.n_envs, world.n) if rec is None else rec
     kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
     while True:
-        kernel(left, world.bundle, bank.bundle, acc, rec)
+        kernel(left, world.bundle, bank.bundle, tuple(period), rec)
         waiting = (left > 0) & ~world.done & (rec.bad == 0)
         if not waiting.any():
             return

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from agents import loop
-from agents.loop import ACC_COLS, ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS
+from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from envs.robosync.layout import DY_D, OWN_Q, Y_D
@@ -87,15 +87,15 @@ def check_decision_dt(decision_dt: float, control_dt: float) -> int:
 
 
 @numba.njit(cache=True)
-def gain_observations(obs, Kn, bt, acc, action, gobs):
+def gain_observations(obs, Kn, bt, pt, action, gobs):
     """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS), from
     the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``) and the
-    period's statistics ``acc``."""
-    b = BankArrays(*bt)
+    period's statistics (``agents.loop.Period``)."""
+    b, p = BankArrays(*bt), Period(*pt)
     N, n = obs.shape[0], obs.shape[1]
     est = b.est
     for e in range(N):
-        count = max(acc[e, 0, ACC_STEPS], 1.0)
+        count = max(p.env[e, ACC_STEPS], 1.0)
         on = switched_on(b.steps[e], b.ccfg[DT], b.ccfg[T_ON])
         for i in range(n):
             g = gobs[e, i]
@@ -105,7 +105,7 @@ def gain_observations(obs, Kn, bt, acc, action, gobs):
                 g[G_TRACK + k] = y - obs[e, 0, Y_D + k]
                 g[G_VELOCITY + k] = est[e, 1, c] - obs[e, 0, DY_D + k]
                 g[G_ETA + k] = est[e, 2, c]
-                g[G_INNOVATION + k] = np.sqrt(acc[e, i, ACC_INNOVATION + k] / count)
+                g[G_INNOVATION + k] = np.sqrt(p.robot[e, i, ACC_INNOVATION + k] / count)
                 dy, dz = 0.0, 0.0
                 for j in range(n):
                     if Kn[i, j] != 0.0:
@@ -115,7 +115,7 @@ def gain_observations(obs, Kn, bt, acc, action, gobs):
                 g[G_DISAGREE_Z + k] = dz
             for m in range(4):
                 g[G_ACTION + m] = action[e, i, m]
-            g[G_SATURATED] = acc[e, i, ACC_SATURATED] / count
+            g[G_SATURATED] = p.robot[e, i, ACC_SATURATED] / count
             g[G_ON] = 1.0 if on else 0.0
 
 
@@ -144,7 +144,7 @@ class GainsCore(Core):
         self.K0 = self.scenario.coupling_array
         self.action = np.zeros((N, l, 4))
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
-        self.acc = np.zeros((N, l, ACC_COLS))
+        self.period = Period.zeros(N, l)
         self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
@@ -159,7 +159,7 @@ class GainsCore(Core):
         self.bank.reset([e])
         self.action[e] = 0.0
         self._apply([e], np.zeros((1, self.n_robots, 4)))
-        self.acc[e] = 0.0
+        self.period.clear(e)
         self._observe()
 
     def joint_to_robot(self, actions: np.ndarray) -> np.ndarray:
@@ -179,13 +179,13 @@ class GainsCore(Core):
         if len(idx):
             self.action[idx] = np.clip(actions[idx], -1.0, 1.0)
             self._apply(idx, actions[idx])
-        self.acc[idx] = 0.0
+        self.period.clear(idx)
         left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
-        loop.run(self.world, self.bank, left, self.acc)
+        loop.run(self.world, self.bank, left, self.period)
         self._observe()
 
     def _observe(self) -> None:
-        gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, self.acc, self.action, self.gobs)
+        gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
 
     def robot_observations(self) -> np.ndarray:
         return self.gobs.copy()
@@ -195,13 +195,13 @@ class GainsCore(Core):
 
     def robot_rewards(self) -> np.ndarray:
         """Per robot: its reward summed over the period (zero for periods ending before ``reward_start``)."""
-        rewards = delay_rewards(self.acc[:, :, ACC_REWARD].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.period.robot[:, :, ACC_REWARD].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost)
 
     def joint_rewards(self) -> np.ndarray:
         """Per env: the sum over the period's steps of the sum over robots (the order a loop over
         the PettingZoo env adds them in)."""
-        rewards = delay_rewards(self.acc[:, 0, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
+        rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 
     def info_values(self) -> dict:

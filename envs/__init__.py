@@ -10,19 +10,8 @@
 import gymnasium
 import pettingzoo
 
-from envs.robosync import (  # noqa: F401 - re-exported
-    PRESETS,
-    ArmParams,
-    InitialState,
-    ParameterChange,
-    Perturbation,
-    RandomPerturbations,
-    RandomTrajectory,
-    Scenario,
-    Spread,
-    Trajectory,
-    coupling_matrix,
-)
+from envs.robosync import *  # noqa: F403 - the model's public names, re-exported
+from envs.robosync import __all__  # noqa: F401
 
 if "RoboSync-v0" not in gymnasium.registry:
     gymnasium.register(id="RoboSync-v0", entry_point="envs.robosync.single:RoboSyncEnv",

@@ -219,5 +219,3 @@ def evaluate_episode(policy_spec: str, scenario, seed: int, **overrides) -> dict
     seed = check_seed(seed)
     name = scenario.name if isinstance(scenario, Scenario) else scenario
     return run_episode(policy_spec, load_policy(policy_spec), name, sc, seed, overrides)
-
-

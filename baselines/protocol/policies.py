@@ -40,14 +40,18 @@ BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller"),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0"),
     "zero": PolicyEntry("agents.classical:make_zero", description="zero torque (the floor)"),
-    "pd": PolicyEntry("agents.classical:make_pd", description="PD + nominal gravity compensation"),
+    # pd v2, oracle v3: eq. (6) through the controller's own coupled_reference (a sum of K_ij (y_i - y_j) instead
+    # of deg y - K y): 2 of pd's 80 test records and 13 of the oracle's differ, in the last digits of a metric
+    "pd": PolicyEntry("agents.classical:make_pd", description="PD + nominal gravity compensation", version=2),
     "oracle": PolicyEntry(
-        "agents.classical:make_oracle", description="computed torque on the true state and model", version=2
+        "agents.classical:make_oracle", description="computed torque on the true state and model", version=3
     ),
     "ppo-gains": PolicyEntry(
         "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)"
     ),
-    "ppo-torque": PolicyEntry("agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"),
+    "ppo-torque": PolicyEntry(
+        "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"
+    ),
     "tuned": PolicyEntry("agents.tuned:make", description="the reference controller, gains tuned on the dev seeds"),
     "tuned-per-scenario": PolicyEntry("agents.tuned:make_per_scenario", description="one tuned gain set per scenario"),
 }

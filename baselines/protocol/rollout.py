@@ -83,7 +83,7 @@ def batched_rollouts(scenario, batch, seeds) -> list:
         world.reset_env(e, np.random.default_rng(seed))  # what env.reset(seed=seed) does
     rec = loop.Recording.empty(N, l, T)
     if isinstance(batch, ControllerBank):
-        loop.run(world, batch, np.full(N, T, dtype=np.int64), np.zeros((N, l, loop.ACC_COLS)), rec)
+        loop.run(world, batch, np.full(N, T, dtype=np.int64), loop.Period.zeros(N, l), rec)
     else:
         _run_python(world, batch, rec)
     out = []
