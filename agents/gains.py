@@ -16,7 +16,7 @@ from pettingzoo import ParallelEnv
 
 from agents.schedule import GAIN_NAMES, GainsCore, gain_schedule  # noqa: F401 - re-exported
 from envs.robosync.layout import agent_names
-from envs.robosync.vector import BatchedVectorEnv, check_actions
+from envs.robosync.vector import BatchedVectorEnv, check_actions, check_num_envs
 
 
 class RoboSyncGainsEnv(gymnasium.Env):
@@ -140,7 +140,7 @@ class RoboSyncGainsVectorEnv(BatchedVectorEnv):
     def __init__(self, num_envs: int = 1, scenario="paper", render_mode=None, max_episode_steps=None, **kwargs):
         if render_mode is not None:
             raise ValueError("the batched env does not render; render one env with gymnasium.make()")
-        super().__init__(GainsCore(scenario, num_envs, **kwargs))
+        super().__init__(GainsCore(scenario, check_num_envs(num_envs), **kwargs))
 
 
 class GainsParallelEnv(ParallelEnv):

@@ -11,6 +11,8 @@ import importlib
 import os
 import sys
 
+from baselines.protocol.policies import PolicyFailed, debugging
+
 COMMANDS = {
     "reference": ("baselines.reference", "run the paper's experiment with the reference controller; figures + metrics"),
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
@@ -22,11 +24,15 @@ COMMANDS = {
 }
 
 
+DEBUG_HELP = "on an error, show the full traceback instead of one line (also: ROBOSYNC_DEBUG=1)"
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported (none when it is None)."""
     parser = argparse.ArgumentParser(
         prog="robosync", description="robosync: benchmark controllers that synchronize robot arms."
     )
+    parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         if name == command:
@@ -34,7 +40,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             p = sub.add_parser(name, help=help_, description=mod.__doc__,
                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
             mod.add_parser(p)
-            p.set_defaults(_run=mod.run)
+            p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
+            p.set_defaults(_run=mod.run, _parser=p)
         else:
             sub.add_parser(name, help=help_, add_help=False)
     return parser
@@ -43,17 +50,27 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if a in COMMANDS), None)
-    args = build_parser(command).parse_args(argv)
+    args, extra = build_parser(command).parse_known_args(argv)
+    if extra:  # a subcommand's mistake is answered with that subcommand's usage, not the top-level one
+        args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    previous = os.environ.get("ROBOSYNC_DEBUG")
+    if getattr(args, "debug", False):
+        os.environ["ROBOSYNC_DEBUG"] = "1"  # spawned workers inherit it
     try:
         return int(args._run(args) or 0)
     except BrokenPipeError:  # `robosync ... | head`: the reader left; not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (ValueError, TypeError, OSError, ImportError) as exc:  # bad input: one line (ROBOSYNC_DEBUG=1: traceback)
-        if os.environ.get("ROBOSYNC_DEBUG") or (isinstance(exc, ImportError) and exc.name not in RL_EXTRA):
+    except (ValueError, TypeError, OSError, ImportError, PolicyFailed) as exc:  # bad input: one line
+        if debugging() or (isinstance(exc, ImportError) and exc.name not in RL_EXTRA):
             raise
         print(f"robosync {args.command}: error: {_user_message(exc)}", file=sys.stderr)
         return 2
+    finally:
+        if previous is None:
+            os.environ.pop("ROBOSYNC_DEBUG", None)
+        else:
+            os.environ["ROBOSYNC_DEBUG"] = previous
 
 
 RL_EXTRA = ("stable_baselines3", "torch")
@@ -64,6 +81,8 @@ def _user_message(exc: Exception) -> str:
     if isinstance(exc, ImportError):
         return (f"this needs {exc.name}, which is not installed; install the [rl] extra (CPU torch first): "
                 "pip install torch==2.13.0 && pip install -e '.[rl]'")  # fmt: skip
+    if isinstance(exc, PolicyFailed):
+        return f"{exc}; --debug shows the traceback"
     if isinstance(exc, OSError) and exc.filename:
         return f"{exc.filename}: {exc.strerror or exc}; expected a path you can read or write"
     return str(exc)

@@ -1,5 +1,7 @@
 """``robosync evaluate --policy NAME|package.module:factory --scenario S --seed N [--json]``: one
 episode of a policy, its metrics printed (``baselines.protocol.episodes`` defines them and runs it).
+A policy that raises ends the command with one line naming it, the error and the policy's own
+file:line (exit status 2; ``--debug`` shows the full traceback).
 
 Loading a policy imports and runs its code: evaluate only code you trust.
 """
@@ -10,6 +12,7 @@ import argparse
 import json
 
 from baselines.protocol.episodes import METRICS, evaluate_episode
+from baselines.protocol.policies import BUILTIN, PolicyFailed
 from envs.robosync.scenario import PRESETS
 
 
@@ -26,8 +29,8 @@ def format_record(record: dict) -> str:
 
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policy", required=True, help="built-in name (reference, reference-no-eso, zero, pd, "
-                        "oracle) or package.module:factory (imports and runs that code)")  # fmt: skip
+    parser.add_argument("--policy", required=True, help=f"built-in name ({', '.join(BUILTIN)}) or "
+                        "package.module:factory (imports and runs that code)")  # fmt: skip
     parser.add_argument("--scenario", required=True, help=f"a preset: {', '.join(PRESETS)}")
     parser.add_argument("--seed", type=int, default=0, help="episode seed, an integer >= 0 (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="override the episode length [s]")
@@ -38,5 +41,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("duration", args.duration), ("n_robots", args.n_robots)) if v is not None}
     record = evaluate_episode(args.policy, args.scenario, args.seed, **overrides)
-    print(json.dumps(record) if args.json else format_record(record))
-    return 1 if record["error"] else 0
+    if args.json or not record["error"]:
+        print(json.dumps(record) if args.json else format_record(record))
+    if record["error"]:
+        raise PolicyFailed(f"policy {args.policy} failed on {args.scenario} seed {args.seed}: {record['error']}")
+    return 0

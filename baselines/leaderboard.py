@@ -7,9 +7,11 @@
 Defaults: every built-in policy, every scenario of suite v0, the ``test`` seeds 1000-1009, all
 cores, the folder ``./leaderboard``. The reference controller is always evaluated: every score
 is relative to it. A run writes ``leaderboard.md``, ``.csv``, ``.json``, ``.png`` (the chart) and
-``.html`` (a sortable page, self-contained) into the folder, prints the table, the failed
-episodes of any policy whose episodes fail, and, when the output is not a terminal, a progress
-line every 5 %.
+``.html`` (a sortable page, self-contained) into the folder, prints the table and, when the
+output is not a terminal, a progress line every 5 %. A policy whose episodes fail is scored 1 rad
+on them; the run then ends with one line per such policy (how many failed, the first error and
+the line of the policy's code that raised it; ``--debug`` raises it with its traceback) and exit
+status 2.
 
 **Score.** Per episode ``J = min(e_track + e_sync, 1 rad)`` over ``[t_on + 1 s, duration]``
 (1 rad if it diverged or the policy failed). Per scenario, ``J_rel`` = the policy's mean J over
@@ -33,7 +35,9 @@ scoring rules' version, and the policy's (a built-in's version number; for anoth
 factory's ``version()``, else a hash of its module's source file). A changed policy or scenario
 is re-evaluated, never silently re-used; a comment or refactor that keeps behaviour re-uses
 everything. Episodes are deterministic in the seed, so a resumed run gives the same outputs as
-an uninterrupted one.
+an uninterrupted one. The episodes the committed board holds under the current versions (every
+built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
+again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
 """
 
 from __future__ import annotations
@@ -42,14 +46,13 @@ import argparse
 import multiprocessing
 import os
 import sys
-import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from tqdm import tqdm
-
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, parse_seeds, run_policy
+from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import BUILTIN, describe, load_policy
+from baselines.protocol.progress import Progress
 from baselines.protocol.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.protocol.scoring import REFERENCE, summarize
 from baselines.protocol.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
@@ -57,8 +60,6 @@ from envs.robosync.suites import SUITES, Suite
 
 __all__ = ["REFERENCE", "RESULTS", "SEED_SETS", "check_scenarios", "leaderboard", "parse_seeds", "run_episodes",
            "summarize", "write_atomic"]  # fmt: skip
-PROGRESS_STEP = 0.05
-"""fraction of the episodes between two progress lines when the output is not a terminal"""
 
 
 # --- arguments ---------------------------------------------------------------------------------
@@ -138,44 +139,23 @@ def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-class Progress:
-    """Episodes done: a tqdm bar on a terminal, else a line on stdout every ``PROGRESS_STEP``
-    of the total (``enabled``: None chooses by whether stdout is a terminal)."""
-
-    def __init__(self, total: int, enabled: bool | None):
-        self.total, self.done, self.start = total, 0, time.monotonic()
-        tty = sys.stdout.isatty()
-        self.bar = tqdm(total=total, desc="episodes", unit="ep") if (enabled or (enabled is None and tty)) else None
-        self.lines = enabled is None and not tty and total > 0
-        self.next_line = PROGRESS_STEP
-
-    def update(self) -> None:
-        self.done += 1
-        if self.bar is not None:
-            self.bar.update()
-        elif self.lines and self.done / self.total >= self.next_line - 1e-12:
-            elapsed = time.monotonic() - self.start
-            left = elapsed / self.done * (self.total - self.done)
-            print(f"episodes {self.done}/{self.total} ({100 * self.done / self.total:.0f}%), {elapsed:.0f} s, "
-                  f"about {left:.0f} s left", flush=True)  # fmt: skip
-            while self.next_line <= self.done / self.total + 1e-12:
-                self.next_line += PROGRESS_STEP
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def _cost(scenario) -> float:
     return scenario.n_robots * scenario.duration
 
 
+COMMITTED = Path(__file__).resolve().parent / "results" / "leaderboard" / RESULTS
+"""the committed board's store: the built-ins' test-seed episodes, re-used by default"""
+
+
 def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderboard", workers: int | None = None,
-                overrides: dict | None = None, progress: bool | None = None, suite="v0") -> dict:  # fmt: skip
+                overrides: dict | None = None, progress: bool | None = None, suite="v0",
+                reuse: Path | None = COMMITTED) -> dict:  # fmt: skip
     """Evaluate what ``out/results.jsonl`` lacks, then write and return the leaderboard (the
-    JSON schema, plus ``evaluated``: the episodes run). ``policies``: built-in names or
-    ``module:factory`` specs (the reference is added first), each loaded once; ``scenarios``:
-    names in ``suite`` (default: all of them); ``progress``: see :class:`Progress`."""
+    JSON schema, plus ``evaluated``: the episodes run, and ``reused``: those copied from ``reuse``).
+    ``policies``: built-in names or ``module:factory`` specs (the reference is added first), each
+    loaded once; ``scenarios``: names in ``suite`` (default: all of them); ``progress``: see
+    :class:`Progress`; ``reuse``: a results store whose records of the same versions are copied into
+    ``out``'s instead of being evaluated again (default: the committed board's; None: none)."""
     suite = suite_named(suite)
     overrides = dict(overrides or {})
     policies = list(dict.fromkeys([REFERENCE, *policies]))
@@ -183,14 +163,15 @@ def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderbo
     checked = checked_scenarios(suite.names if scenarios is None else scenarios, overrides, suite)
     seeds = tuple(check_seed(s) for s in seeds)
     sv = scenario_version(suite, overrides)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    store = ResultStore(out / RESULTS)
+    with output_folder(out) as out:  # a path that is a file, or unwritable, stops the run here
+        store = ResultStore(out / RESULTS)
     stored = store.load()
     index = {version_key(r): r for r in stored}
     key = lambda p, s, seed: (p, s, seed, loaded[p].version, sv)  # noqa: E731
     wanted = [(p, s, seed) for p in policies for s in checked for seed in seeds]
-    missing = sorted((w for w in wanted if key(*w) not in index), key=lambda w: _cost(checked[w[1]]), reverse=True)
+    missing = [w for w in wanted if key(*w) not in index]
+    reused = _reuse(missing, key, reuse, store, index)
+    missing = sorted((w for w in missing if key(*w) not in index), key=lambda w: _cost(checked[w[1]]), reverse=True)
     bar = Progress(len(missing), progress)
     try:
         factories = {p: info.factory for p, info in loaded.items()}
@@ -203,13 +184,30 @@ def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderbo
         bar.close()
     current = {w: index[key(*w)] for w in wanted}
     kept = store.merge(stored, list(current.values()))
-    if missing or len(kept) != len(stored):
+    if missing or reused or len(kept) != len(stored):
         store.rewrite(kept)
     markers = {p: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for p, i in loaded.items()}
     board = summarize(current, policies, list(checked), seeds, markers, overrides, suite)
     write_outputs(board, out)
-    board["evaluated"] = len(missing)
+    board["evaluated"], board["reused"] = len(missing), reused
     return board
+
+
+def _reuse(missing, key, reuse, store: ResultStore, index: dict) -> int:
+    """Copy into ``store`` (and ``index``) the records of ``reuse``'s store that have the key of a
+    ``missing`` episode; returns how many. The versions in the key make a copy exactly the record
+    that evaluating the episode would give (episodes are deterministic in the seed)."""
+    if reuse is None or not missing or not Path(reuse).is_file() or Path(reuse).resolve() == store.path.resolve():
+        return 0
+    found = {version_key(r): r for r in ResultStore(reuse).load()}
+    n = 0
+    for w in missing:
+        rec = found.get(key(*w))
+        if rec is not None:
+            store.append(rec)
+            index[version_key(rec)] = rec
+            n += 1
+    return n
 
 
 def failure_lines(board: dict) -> list[str]:
@@ -238,6 +236,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         "(default ./leaderboard)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     parser.add_argument("--duration", type=float, default=None, help="override every episode's length [s] (quick runs)")
+    parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the committed "
+                        "board holds (by default they are copied into --out's store)")  # fmt: skip
 
 
 def _split(text: str) -> list[str]:
@@ -256,14 +256,17 @@ def run(args: argparse.Namespace) -> int:
     scenarios = None if args.scenarios is None else _split(args.scenarios)
     try:
         board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds), args.out, workers=args.workers,
-                            overrides=overrides, suite=args.suite)  # fmt: skip
+                            overrides=overrides, suite=args.suite, reuse=None if args.no_reuse else COMMITTED)  # fmt: skip
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
         return 130
     out = Path(args.out)
-    print(f"evaluated {board['evaluated']} episode(s); wrote {', '.join(str(out / f) for f in OUTPUTS)}")
+    n = board["reused"]
+    reused = f", re-used {n} of the committed board (--no-reuse evaluates them)" if n else ""
+    print(f"evaluated {board['evaluated']} episode(s){reused}; wrote {', '.join(str(out / f) for f in OUTPUTS)}")
     print()
     print(terminal_summary(board))
-    for line in failure_lines(board):
-        print(line)
-    return 0
+    lines = failure_lines(board)
+    for line in lines:  # a policy's own errors: one line each, on stderr; the board above is written
+        print(f"robosync leaderboard: error: {line}", file=sys.stderr)
+    return 2 if lines else 0

@@ -5,7 +5,8 @@ switched on at t_on = 5 s, a 10 N m perturbation on both joints of every robot i
 Writes to ``--out``: ``fig1_outputs.png`` (y_d and every robot's output per joint, as the paper's
 Fig. 1), ``fig2_torques.png`` (tau_pert and every robot's torque, as Fig. 2), ``errors.png``
 (tracking and synchronization error over time, log scale), ``metrics.json`` and
-``rollout.npz`` (the recorded arrays), and prints the metrics table.
+``rollout.npz`` (the recorded arrays), and prints the metrics table; while the episode runs, a
+progress bar (a line every 5 % of the steps when the output is not a terminal).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from agents.reference import ReferenceController
 from baselines.protocol.outputs import output_folder, write_atomic
+from baselines.protocol.progress import Progress
 from baselines.protocol.rollout import Rollout, rollout, sync_rms, tracking_rms, window
 from envs import robosync_v0
 
@@ -135,15 +137,15 @@ def run_reference(scenario: str = "paper", seed: int = 0, ablation: bool = False
                   overrides: dict | None = None, **gains):  # fmt: skip
     """One episode of the reference controller: ``(rollout, windows, metrics dict)``; ``overrides``
     are Scenario fields (and ``n_robots``)."""
-    from tqdm import tqdm
-
     env = robosync_v0.parallel_env(scenario, **(overrides or {}))
     if ablation:
         gains["extended_state"] = False
     ctl = ReferenceController.from_env(env, **gains)
-    with tqdm(total=env.scenario.n_steps, desc=f"{scenario} seed {seed}", unit="step", disable=None if progress else True,
-              leave=False) as bar:  # fmt: skip
+    bar = Progress(env.scenario.n_steps, None if progress else False, unit=f"{scenario} seed {seed}: steps")
+    try:
         r = rollout(env, ctl, seed, progress=bar.update)
+    finally:
+        bar.close()
     windows = phases(env.scenario, env.task.sim.episode)
     metrics = {
         "scenario": scenario,

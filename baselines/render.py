@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.protocol.outputs import write_atomic
-from baselines.protocol.policies import load_policy
+from baselines.protocol.policies import Blamed, blamed, load_policy
 from envs import robosync_v0
 from envs.robosync.scenario import Perturbation
 
@@ -39,6 +39,7 @@ def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="reference", help="built-in name or package.module:factory (default: reference)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     p.add_argument("--n-robots", type=int, help="number of robots (default: the scenario's)")
+    p.add_argument("--duration", type=float, help="episode length [s] (default: the scenario's)")
     p.add_argument("--start", type=float, default=0.0, help="first simulated time shown [s] (default 0)")
     p.add_argument("--stop", type=float, help="last simulated time shown [s] (default: the episode's end)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second of movie (default 1)")
@@ -154,7 +155,7 @@ def record(env, policy, seed: int, times: np.ndarray, panel: Panel, progress=Non
         if step % every == 0:
             _note(history, infos)
         while k < len(times) and now["t"] >= times[k] - 1e-9:
-            frames.append(panel.draw(env.render(), now["t"], now["controller_on"], history))
+            frames.append(panel.draw(env.render(), now["t"], env.task.sim.controller_on, history))
             k += 1
         if k == len(times) or not env.agents:
             return frames
@@ -221,9 +222,12 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
     title = f"{env.scenario.name} \u00b7 {policy} \u00b7 seed {seed}"
     panel = Panel(env, start, stop, size, title)
     n_steps = int(round(stop / env.scenario.control_dt))
+    context = f"on {env.scenario.name} seed {seed}"
     try:
+        with blamed(policy, context):
+            agent = Blamed(factory(env), policy, context)
         with tqdm(total=n_steps, desc=f"render {out.name}", unit="step", disable=None if progress else True) as bar:
-            frames = record(env, factory(env), seed, times, panel, progress=bar.update)
+            frames = record(env, agent, seed, times, panel, progress=bar.update)
     finally:
         env.close()
     if fmt == ".gif":
@@ -234,7 +238,7 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
+    overrides = {k: v for k, v in (("n_robots", args.n_robots), ("duration", args.duration)) if v is not None}
     out = Path(args.out)
     n = render_movie(args.scenario, args.policy, out, seed=args.seed, start=args.start, stop=args.stop,
                      speed=args.speed, fps=args.fps, size=args.size, overrides=overrides)  # fmt: skip

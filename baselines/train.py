@@ -18,7 +18,8 @@ dev seeds (``--eval-seeds``) of ``--eval-scenarios``; the best checkpoint so far
 ``args.json``, ``metadata.json`` (command, versions, seed, wall time), ``model.zip`` +
 ``vecnormalize.pkl`` (also every ``--save-every`` timesteps and on Ctrl-C), ``best/``, ``eval.csv``,
 ``curve.png`` (dev score vs env steps, with the reference = 1 and ``tuned``) and TensorBoard logs in
-``tb/`` (``charts/``, ``losses/``, ``eval/``). Enter a run on the leaderboard with
+``tb/`` (``charts/``, ``losses/``, ``eval/``). An ``--out`` that is a file or a non-empty folder is
+refused before any work; ``--overwrite`` replaces a previous run there. Enter a run on the leaderboard with
 ``ROBOSYNC_MODEL=<out>/best robosync leaderboard --policy agents.learned:make``.
 """
 
@@ -39,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.protocol.outputs import output_folder, write_atomic
+from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, write_atomic
 
 MODES = ("gains", "torque")
 ALGOS = ("ppo", "sac")
@@ -103,6 +104,8 @@ class Args:
     """checkpoint period [timesteps]"""
     out: str = ""
     """run folder (default runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS})"""
+    overwrite: bool = False
+    """replace the run in --out if it holds one (without it, a non-empty --out is refused at once)"""
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -128,7 +131,9 @@ def add_parser(p) -> None:
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
         kind = _bool if isinstance(f.default, bool) else type(f.default)
-        p.add_argument(flag, type=kind, default=f.default, help=f"{docs.get(f.name, '')} (default {f.default!r})")
+        alone = {"nargs": "?", "const": True} if kind is _bool else {}  # --overwrite alone means true
+        help_ = f"{docs.get(f.name, '')} (default {f.default!r})"
+        p.add_argument(flag, type=kind, default=f.default, help=help_, **alone)
 
 
 # --- checks ----------------------------------------------------------------------------------
@@ -367,6 +372,7 @@ def train(args: Args) -> Path:
     """Train, evaluate and save (module docstring); arguments are checked and the envs built before the
     run folder is created."""
     plan = check(args)
+    replace = args.out and check_run_folder(args.out, args.overwrite)  # before any work: nothing is lost yet
     import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
 
     venv = make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
@@ -377,6 +383,8 @@ def train(args: Args) -> Path:
 
         venv.reward_scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    if replace:
+        empty_run_folder(args.out)
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", saved_args(args))
         return _learn(args, plan, venv, scorer, out)

@@ -2,7 +2,7 @@
 
 ``robosync tune [--scenarios all|a,b] [--seeds dev|0,1,2] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
-[--confirm N] [--warm-start gains.json]``. Needs the ``[tune]`` extra (``pip install 'robosync[tune]'``).
+[--confirm N] [--warm-start gains.json]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -44,7 +44,8 @@ past N). Ctrl-C (or SIGTERM) keeps every finished trial. Storage: a path is an O
 file (default ``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
 
 **Outputs** in ``--out``: ``gains.json`` (the best gains, their parameters, the study, the
-objective, the score, per-scenario ``J_rel`` and peak joint speed on all five dev seeds
+objective on the searched seeds (``search_objective``) and on the confirmation seeds
+(``objective_value``), the score there, per-scenario ``J_rel`` and peak joint speed on all five dev seeds
 (``seeds``; the searched ones with ``--confirm 0``), trial counts and wall time),
 ``history.png`` (objective per trial, best so far) and ``importance.png`` (Optuna's PED-ANOVA
 parameter importances). The best ``--confirm`` trials are re-scored on all five dev seeds and
@@ -77,6 +78,8 @@ import numpy as np
 from agents import tuned
 from baselines.leaderboard import check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
+from baselines.protocol.outputs import output_folder
+from baselines.protocol.progress import Progress
 from baselines.protocol.scoring import REFERENCE, geometric_mean, relative
 from baselines.protocol.store import write_atomic as _write_atomic
 from envs.robosync.scenario import DIVERGENCE_SPEED
@@ -111,7 +114,9 @@ def _optuna():
     try:
         import optuna
     except ImportError:
-        raise ValueError("optuna is not installed; install the tune extra: pip install 'robosync[tune]'") from None
+        raise ValueError(
+            "this needs optuna, which is not installed; install the [tune] extra: pip install -e '.[tune]'"
+        ) from None
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # a failed trial re-raises; no log traceback
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # RDB heartbeat
     return optuna
@@ -381,19 +386,14 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
     """Run the study to ``cfg.trials`` with ``cfg.workers`` processes (this one and K - 1 spawned);
     returns the study and the number of trials this run's processes finished. KeyboardInterrupt
     stops every worker (their running trials end as FAIL; finished ones stay) and is re-raised."""
-    from tqdm import tqdm
-
     study = create_or_join(cfg)
     fail_dead_trials(study)
     count = lambda: sum(t.state.name in FINISHED for t in study.get_trials(deepcopy=False))  # noqa: E731
-    bar = tqdm(total=cfg.trials, initial=min(count(), cfg.trials), desc=cfg.study, unit="trial",
-               disable=None if progress is None else not progress)  # fmt: skip
+    bar = Progress(cfg.trials, progress, unit=f"{cfg.study}: trials", initial=count())
 
     def refresh(_=None):
-        bar.n = min(count(), cfg.trials)
         best = [t.value for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
-        bar.set_postfix(best=f"{min(best):.4g}" if best else "-")
-        bar.refresh()
+        bar.set(count(), note=f"best objective {min(best):.4g}" if best else "")
 
     ctx = multiprocessing.get_context("spawn")
     children = [ctx.Process(target=_child, args=(cfg, i), daemon=False) for i in range(1, cfg.workers)]
@@ -647,20 +647,23 @@ def _params_of(path: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     _optuna()
     cfgs = configs(args)
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill ends like Ctrl-C: finished trials stay
-    try:
-        for cfg in cfgs:
-            start = time.perf_counter()
-            try:
-                study, ran = optimize(cfg)
-            except KeyboardInterrupt:
-                print(f"interrupted: finished trials are kept in {redact(cfg.storage)}; re-run with the same "
-                      f"--storage and --study {cfg.study} to continue", file=sys.stderr)  # fmt: skip
-                return 130
-            doc = write_outputs(study, cfg, time.perf_counter() - start)
-            print(report_line(cfg, doc, ran))
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    with contextlib.ExitStack() as folders:
+        for cfg in cfgs:  # a bad --out fails here, before any trial runs; a failed run leaves no empty folder
+            folders.enter_context(output_folder(cfg.out))
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill ends like Ctrl-C: finished trials stay
+        try:
+            for cfg in cfgs:
+                start = time.perf_counter()
+                try:
+                    study, ran = optimize(cfg)
+                except KeyboardInterrupt:
+                    print(f"interrupted: finished trials are kept in {redact(cfg.storage)}; re-run with the same "
+                          f"--storage and --study {cfg.study} to continue", file=sys.stderr)  # fmt: skip
+                    return 130
+                doc = write_outputs(study, cfg, time.perf_counter() - start)
+                print(report_line(cfg, doc, ran))
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     return 0
 
 
@@ -669,5 +672,7 @@ def report_line(cfg: Config, doc: dict, ran: int) -> str:
     worst, trials = doc["worst"], doc["trials"]
     return (f"{cfg.study}: ran {ran} trial(s) ({trials['complete']} complete, {trials['pruned']} pruned in all); "
             f"best trial {doc['trial']}: score {doc['score']:.4g} on seeds {','.join(map(str, doc['seeds']))}, "
-            f"worst {worst['scenario']} {worst['J_rel']:.3g}, objective {doc['objective_value']:.4g}; "
+            f"worst {worst['scenario']} {worst['J_rel']:.3g}, objective {doc['objective_value']:.4g} there (score x "
+            f"penalties; search objective {doc['search_objective']:.4g} on the searched seeds "
+            f"{','.join(map(str, doc['search_seeds']))}); "
             f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip

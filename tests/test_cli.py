@@ -1,6 +1,7 @@
 """Smoke runs of the reference and bench jobs through the ``robosync`` entry point."""
 
 import json
+import os
 import sys
 
 import pytest
@@ -151,9 +152,114 @@ def test_evaluate_takes_n_robots(capsys):
     assert "n_robots must be an integer >= 1, got 0" in _one_line_error(capsys, "evaluate")
 
 
-def test_any_os_error_is_one_line(capsys):
-    """The CLI's fallback for jobs that do not check their paths first (here the leaderboard's)."""
-    assert main(["leaderboard", "--out", "/proc/forbidden", "--policies", "zero", "--scenarios", "nominal",
-                 "--seeds", "dev"]) == 2  # fmt: skip
-    line = _one_line_error(capsys, "leaderboard")
-    assert "/proc/forbidden: No such file or directory; expected a path you can read or write" in line
+def test_any_os_error_is_one_line(capsys, monkeypatch):
+    """The CLI's fallback for an OSError that no job checked for first."""
+    import baselines.evaluate
+
+    def unreadable(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", "/some/file")
+
+    monkeypatch.setattr(baselines.evaluate, "evaluate_episode", unreadable)
+    assert main(["evaluate", "--policy", "zero", "--scenario", "nominal"]) == 2
+    line = _one_line_error(capsys, "evaluate")
+    assert "/some/file: Permission denied; expected a path you can read or write" in line
+    assert main(["leaderboard", "--out", "/proc/forbidden", "--policies", "zero", "--scenarios", "nominal"]) == 2
+    line = _one_line_error(capsys, "leaderboard")  # the leaderboard checks its --out before any episode
+    assert "--out /proc/forbidden: cannot create or write this folder (No such file or directory)" in line
+
+
+BOOM = """import numpy as np
+
+
+class Mine:
+    def __init__(self, env):
+        self.agents = env.possible_agents
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observations):
+        return self.torques()
+
+    def torques(self):
+        raise RuntimeError("boom")
+
+
+def make(env):
+    return Mine(env)
+"""
+
+
+ONE_SHORT_EPISODE = ["--seeds", "0", "--duration", "1.5", "--workers", "1"]
+GIF = ["--out", "x.gif"]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["evaluate", "--policy", "mine:make", "--scenario", "nominal", "--duration", "1.5"],
+        ["render", "--policy", "mine:make", "--scenario", "nominal", "--duration", "2", "--stop", "0.2", *GIF],
+        ["leaderboard", "--policy", "mine:make", "--policies", "zero", "--scenarios", "nominal", *ONE_SHORT_EPISODE],
+    ],
+)
+def test_a_failing_policy_is_one_line_at_its_own_line(argv, tmp_path, monkeypatch, capsys):
+    (tmp_path / "mine.py").write_text(BOOM)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "mine", raising=False)  # this test's file, not a previous parameter's
+    assert main(argv) == 2
+    line = _one_line_error(capsys, argv[0])
+    assert "mine:make" in line and "RuntimeError: boom (at mine.py:15)" in line, line  # torques(), not act()
+    assert not (tmp_path / "x.gif").exists()
+    with pytest.raises(RuntimeError, match="boom"):
+        main([*argv, "--debug", *(["--out", "fresh"] if argv[0] == "leaderboard" else [])])  # not the stored one
+    assert "ROBOSYNC_DEBUG" not in os.environ  # --debug lasts one command
+
+
+def test_a_subcommand_mistake_gets_that_subcommands_usage(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["render", "--durration", "2"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.startswith("usage: robosync render") and "--durration 2" in err
+
+
+def test_train_checks_its_out_before_any_work(tmp_path, monkeypatch, capsys):
+    import baselines.train as train
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the reference was scored before --out was checked")
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(train, "DevScore", no_work)
+    (tmp_path / "afile").write_text("x")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "args.json").write_text("{}")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    for out, message in [
+        ("afile", "--out afile is a file; expected a run folder"),
+        ("run", "--out run holds a run already; give --overwrite to replace it"),
+        ("other", "--out other is a folder that holds other files, not a run (no args.json)"),
+    ]:
+        assert main(["train", "--total-timesteps", "10", "--out", out]) == 2
+        assert message in _one_line_error(capsys, "train")
+    assert main(["train", "--total-timesteps", "10", "--out", "other", "--overwrite"]) == 2  # never deletes those
+    _one_line_error(capsys, "train")
+    pytest.importorskip("stable_baselines3")  # past the check, train needs the [rl] extra
+    with pytest.raises(AssertionError, match="reference was scored"):  # --overwrite passes the check ...
+        main(["train", "--total-timesteps", "10", "--out", "run", "--overwrite"])
+    assert (run / "args.json").is_file()  # ... and the old run stays until the new one starts writing
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine" and (tmp_path / "afile").read_text() == "x"
+
+
+def test_leaderboard_out_a_file_and_evaluate_help_name_what_is_valid(tmp_path, capsys):
+    from baselines.protocol.policies import BUILTIN
+
+    (tmp_path / "afile").write_text("")
+    assert main(["leaderboard", "--out", str(tmp_path / "afile"), "--policies", "zero", "--scenarios", "nominal"]) == 2
+    assert f"--out {tmp_path / 'afile'}: cannot create or write this folder" in _one_line_error(capsys, "leaderboard")
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(name in text.replace("- ", "-") for name in BUILTIN), text  # every built-in, from the registry

@@ -163,7 +163,7 @@ def test_a_failing_policy_is_on_the_board_not_fatal(tmp_path, monkeypatch):
     entry = next(e for e in board["entries"] if e["policy"] == "crashy:make")
     assert entry["scenarios"]["nominal"]["J"] == DIVERGED_COST and entry["scenarios"]["nominal"]["diverged"] == 1.0
     assert board["failures"] == [{"policy": "crashy:make", "scenario": "nominal", "seed": 0,
-                                  "error": "RuntimeError: cannot build"}]  # fmt: skip
+                                  "error": f"RuntimeError: cannot build (at {tmp_path / 'crashy.py'}:2)"}]  # fmt: skip
     assert "Failed episodes" in (tmp_path / "out" / "leaderboard.md").read_text()
 
 
@@ -221,10 +221,15 @@ def test_a_failing_policy_prints_its_count_and_first_error(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path)
     argv = ["leaderboard", "--policies", "zero", "--policy", "halfway:make", "--scenarios", "nominal,disturbance",
             "--seeds", "0,1", "--duration", "1.5", "--workers", "1", "--out", "out"]  # fmt: skip
-    assert main(argv) == 0
-    printed = capsys.readouterr().out.splitlines()
-    assert printed[-1] == ("halfway:make: 2 of 4 episodes failed (scored 1 rad); first, on disturbance seed 0: "
-                           "RuntimeError: no gains for disturbance")  # fmt: skip
+    assert main(argv) == 2  # the board is written, and the exit status says a policy failed
+    assert "| halfway:make |" in capsys.readouterr().out and (tmp_path / "out" / "leaderboard.md").exists()
+    assert main(argv) == 2  # a re-run reads the stored error, with its line
+    assert capsys.readouterr().err.splitlines() == [
+        "robosync leaderboard: error: halfway:make: 2 of 4 episodes failed (scored 1 rad); first, on disturbance "
+        "seed 0: RuntimeError: no gains for disturbance (at halfway.py:6)"
+    ]
+    with pytest.raises(RuntimeError, match="no gains for disturbance"):  # --debug: the exception, its traceback
+        main([*argv, "--out", "debug", "--debug"])
 
 
 def test_each_policy_is_loaded_once_per_run(tmp_path, monkeypatch):
@@ -298,3 +303,37 @@ def test_off_a_terminal_progress_is_a_line_every_five_percent(capsys):
     quiet = lb.Progress(10, False)
     quiet.update()
     assert capsys.readouterr().out == ""
+
+
+def test_your_policy_is_ranked_on_the_committed_episodes_of_the_built_ins(tmp_path, monkeypatch, capsys):
+    """A fresh out folder evaluates only the new policy; the built-ins' records are the committed ones."""
+    (tmp_path / "mypol.py").write_text(
+        "class Zero:\n    def __init__(self, env):\n        self.agents = env.possible_agents\n\n"
+        "    def reset(self, seed=None):\n        pass\n\n"
+        "    def act(self, observations):\n        return {a: [0.0, 0.0] for a in self.agents}\n\n\n"
+        "def make(env):\n    return Zero(env)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    argv = ["leaderboard", "--policy", "mypol:make", "--scenarios", "disturbance", "--seeds", "1000,1001",
+            "--workers", "1"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    n_builtin = len(lb.BUILTIN) * 2
+    assert f"evaluated 2 episode(s), re-used {n_builtin} of the committed board" in printed
+    committed = {lb.version_key(r): r for r in map(json.loads, lb.COMMITTED.read_text().splitlines())}
+    records = [json.loads(line) for line in (tmp_path / "leaderboard" / lb.RESULTS).read_text().splitlines()]
+    builtin = [r for r in records if r["policy"] != "mypol:make"]
+    assert len(builtin) == n_builtin and all(r == committed[lb.version_key(r)] for r in builtin)
+    mine = [r for r in records if r["policy"] == "mypol:make"]
+    zero = [committed[("zero", "disturbance", s, "v1", mine[0]["scenario_version"])] for s in (1000, 1001)]
+    assert [r["J"] for r in sorted(mine, key=lambda r: r["seed"])] == [r["J"] for r in zero]  # same episodes
+    assert main([*argv, "--out", "all", "--policies", "zero", "--no-reuse"]) == 0
+    assert "evaluated 6 episode(s);" in capsys.readouterr().out
+
+
+def test_a_one_policy_board_says_so():
+    board = lb.summarize({("reference", "nominal", 0): record("reference", "nominal", 0, 0.1)}, ["reference"],
+                         ["nominal"], (0,), {}, {}, lb.suite_named("v0"))  # fmt: skip
+    text = report.terminal_summary(board)
+    assert ": 1 scenario, 1 episode per policy." in text and "One policy only: there is no pair" in text
+    assert "Every pair" not in text

@@ -149,3 +149,19 @@ def test_render_checks_the_out_path_before_the_run(out, message, capsys):
     assert main(["render", "--out", out]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize(("t_on", "first", "last"), [(0.0, True, True), (0.05, False, True)])
+def test_the_status_says_on_from_t_on(t_on, first, last):
+    from agents.classical import make_zero
+    from baselines.render import record
+
+    class Status:
+        def draw(self, arms, t, on, history):
+            seen.append(on)
+
+    seen = []
+    env = robosync_v0.parallel_env("nominal", render_mode="rgb_array", duration=0.1, t_on=t_on)
+    record(env, make_zero(env), 0, np.array([0.0, 0.1]), Status())
+    env.close()
+    assert seen == [first, last]  # at t = 0 with t_on = 0 the controller is on, not "off"

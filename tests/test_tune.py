@@ -55,7 +55,9 @@ def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, c
     first = trials[0]
     assert first.params == PAPER and first.user_attrs["J_rel"] == {"nominal": 1.0}  # the reference, bitwise
     assert first.value == 1.0 / tune.WORST_CAP
-    assert f"score {doc['score']:.4g} on seeds 0,1,2,3,4" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert f"score {doc['score']:.4g} on seeds 0,1,2,3,4" in printed
+    assert "tune: trials 3/3 (100%)" in printed  # not a terminal: a progress line per 5 % (here per trial)
 
 
 def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
@@ -149,6 +151,7 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
         (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
         (["--scenarios", "nominal", "--duration", "0.5"], "metric window"),
         (["--warm-start", "/nonexistent/gains.json"], "--warm-start /nonexistent/gains.json"),
+        (["--out", "/etc/passwd"], "--out /etc/passwd: cannot create or write this folder (/etc/passwd is a file"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
@@ -168,7 +171,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path, capsys):
 def test_without_optuna_the_error_names_the_extra(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "optuna", None)
     assert main(["tune", *TINY, "--out", str(tmp_path)]) == 2
-    assert "pip install 'robosync[tune]'" in capsys.readouterr().err
+    assert "pip install -e '.[tune]'" in capsys.readouterr().err  # a clone's install, as the README's
 
 
 # --- the committed tuned policies --------------------------------------------------------------

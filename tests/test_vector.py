@@ -88,8 +88,9 @@ def test_bad_actions_are_named_and_nothing_is_applied():
     gains.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(2, 4\)"):
         gains.step(np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="n_envs"):
-        gymnasium.make_vec("envs:RoboSync-v0", num_envs=0)
+    for env_id in ("envs:RoboSync-v0", "envs:RoboSyncGains-v0"):  # named as the caller named it
+        with pytest.raises(ValueError, match="num_envs must be an integer >= 1, got 0"):
+            gymnasium.make_vec(env_id, num_envs=0)
 
 
 def test_normalized_actions_scale_by_the_torque_limit():

@@ -25,8 +25,10 @@ does that on ``paper``): 1 rad is the cost of failure, whichever way it fails. T
 ``e_track`` and ``e_sync`` stay uncapped beside it.
 
 A policy whose factory or ``act`` raises, or that returns a bad action (NaN, wrong shape,
-missing agent: the env raises), gives a record with ``error`` set, ``diverged = True`` and
-``J = DIVERGED_COST``; the other metrics are None. An unknown policy or scenario, a negative
+missing agent: the env raises), gives a record with ``error`` set (``Type: message``, then
+`` (at path:line)``: the last line of the policy's own code in the traceback, when it raised),
+``diverged = True`` and ``J = DIVERGED_COST``; the other metrics are None (ROBOSYNC_DEBUG=1 raises
+the exception instead). An unknown policy or scenario, a negative
 seed, or overrides that leave the window empty raise ValueError instead: those are the
 caller's mistakes (``check_scenario`` and ``check_seed``, which the leaderboard shares).
 
@@ -40,7 +42,7 @@ import time
 
 import numpy as np
 
-from baselines.protocol.policies import load_policy
+from baselines.protocol.policies import debugging, failure, load_policy
 from baselines.protocol.rollout import (
     BadAction,
     Rollout,
@@ -156,8 +158,10 @@ def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, ov
     start = time.perf_counter()
     try:
         r = rollout(env, factory(env), seed)
-    except Exception as exc:  # the policy's code broke: record it, the run goes on
-        record.update(failed_metrics(), error=f"{type(exc).__name__}: {exc}")
+    except Exception as exc:  # the policy's code broke: record it, the run goes on (--debug: raise it)
+        if debugging():
+            raise
+        record.update(failed_metrics(), error=failure(exc))
     else:
         record.update(metrics(r), error=None)
     record["wall_s"] = round(time.perf_counter() - start, 3)
@@ -184,7 +188,9 @@ def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrid
             batch = policy.batched(len(seeds)) if hasattr(policy, "batched") else None
             results = None if batch is None else batched_rollouts(scenario, batch, seeds)
         except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone
-            error = f"{type(exc).__name__}: {exc}"
+            if debugging():
+                raise
+            error = failure(exc)
             return [{**_record(spec, name, seed, overrides), **failed_metrics(), "error": error, "wall_s": 0.0}
                     for seed in seeds]  # fmt: skip
         finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -60,3 +61,26 @@ def _remove_empty(folders: list[Path]) -> None:
     for p in folders:  # deepest first
         with contextlib.suppress(OSError):
             p.rmdir()  # only succeeds on an empty folder
+
+
+def check_run_folder(path: str | os.PathLike, overwrite: bool, marker: str = "args.json", flag: str = "--out") -> bool:
+    """Whether the run folder ``path`` must be emptied before a new run writes into it: False for a new
+    or empty folder, True for a finished run's (it holds ``marker``) when ``overwrite``. ValueError,
+    before any work, for a file, for a run's folder without ``overwrite`` and for any other
+    non-empty folder (its files are not a run's: robosync never deletes them)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path} is a file; expected a run folder (a new or an empty one)")
+    if not path.is_dir() or not any(path.iterdir()):
+        return False
+    if not (path / marker).is_file():
+        raise ValueError(f"{flag} {path} is a folder that holds other files, not a run (no {marker}); "
+                         f"choose a new {flag}")  # fmt: skip
+    if not overwrite:
+        raise ValueError(f"{flag} {path} holds a run already; give --overwrite to replace it, or choose a new {flag}")
+    return True
+
+
+def empty_run_folder(path: str | os.PathLike) -> None:
+    """Remove the run folder ``path`` that :func:`check_run_folder` allowed to replace."""
+    shutil.rmtree(path)

@@ -14,10 +14,13 @@ importable, as ``python -m`` does, so ``--policy mypol:make`` finds ``./mypol.py
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import os
 import sys
+import sysconfig
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,10 +84,10 @@ def load_policy(spec: str) -> Callable:
         _working_folder_importable()
     try:
         module = importlib.import_module(module_name)
-    except Exception as exc:  # any import-time failure of user code: say which and why
-        raise ValueError(
-            f"cannot import policy module {module_name!r} (from {spec!r}): {type(exc).__name__}: {exc}"
-        ) from exc
+    except Exception as exc:  # any import-time failure of user code: say which, why and where
+        if debugging():
+            raise
+        raise ValueError(f"cannot import policy module {module_name!r} (from {spec!r}): {failure(exc)}") from exc
     factory = getattr(module, attr, None)
     if not callable(factory):
         found = "not found" if factory is None else f"not callable ({type(factory).__name__})"
@@ -141,3 +144,68 @@ def is_privileged(spec: str) -> bool:
     """Whether a policy reads privileged state: its factory's ``privileged`` attribute (False when
     absent), for built-ins and specs alike. Imports the module."""
     return bool(getattr(load_policy(spec), "privileged", False))
+
+
+# --- a policy's own errors -------------------------------------------------------------------------
+_ROOT = Path(__file__).resolve().parents[2]
+NOT_THE_POLICY = (*(str(_ROOT / p) + os.sep for p in ("envs", "agents", "baselines")),
+                  *{os.path.join(sysconfig.get_paths()[k], "") for k in ("stdlib", "platstdlib", "purelib", "platlib")})  # fmt: skip
+"""folders whose frames are robosync's or a library's, never a user policy's own line"""
+
+
+def debugging() -> bool:
+    """Whether errors should surface with their full traceback (``--debug`` or ROBOSYNC_DEBUG=1)."""
+    return os.environ.get("ROBOSYNC_DEBUG", "") not in ("", "0")
+
+
+def where(exc: BaseException) -> str | None:
+    """``path:line`` of the last traceback frame of ``exc`` in the policy's own code (outside robosync
+    and the installed libraries; a SyntaxError's own file and line), relative to the working folder
+    when inside it; None when no frame is the policy's (the env rejected an action, say)."""
+    if isinstance(exc, SyntaxError) and exc.filename and exc.lineno:
+        frames = [(exc.filename, exc.lineno)]
+    else:
+        frames = [(f.filename, f.lineno) for f in traceback.extract_tb(exc.__traceback__)]
+    own = [(f, n) for f, n in frames if not f.startswith("<") and not os.path.abspath(f).startswith(NOT_THE_POLICY)]
+    if not own:
+        return None
+    path, line = own[-1]
+    rel = os.path.relpath(path)
+    return f"{path if rel.startswith(os.pardir) else rel}:{line}"
+
+
+def failure(exc: BaseException) -> str:
+    """What a record's ``error`` says of an exception: ``Type: message (at path:line)``."""
+    at = where(exc)
+    return f"{type(exc).__name__}: {exc}" + (f" (at {at})" if at else "")
+
+
+class PolicyFailed(Exception):
+    """A policy's own code raised; the message is one line naming the policy, the error and its line."""
+
+
+@contextlib.contextmanager
+def blamed(spec: str, context: str):
+    """Turn an exception of the body (a policy's code) into :class:`PolicyFailed` naming ``spec``
+    and ``context`` (e.g. ``on paper seed 0``); under :func:`debugging` it passes unchanged."""
+    try:
+        yield
+    except Exception as exc:
+        if debugging():
+            raise
+        raise PolicyFailed(f"policy {spec} failed {context}: {failure(exc)}") from exc
+
+
+class Blamed:
+    """``policy`` whose ``reset`` and ``act`` raise :class:`PolicyFailed` (see :func:`blamed`)."""
+
+    def __init__(self, policy, spec: str, context: str):
+        self.policy, self.spec, self.context = policy, spec, context
+
+    def reset(self, seed=None):
+        with blamed(self.spec, self.context):
+            return self.policy.reset(seed=seed)
+
+    def act(self, observations):
+        with blamed(self.spec, self.context):
+            return self.policy.act(observations)

@@ -72,13 +72,19 @@ def _scenarios(board: dict) -> list[str]:
 def _summary_line(board: dict) -> str:
     scenarios, seeds = _scenarios(board), board["seeds"]
     return (f"Suite {board['suite']} (version {board['suite_version']}, env v{board['env_version']}, scoring "
-            f"version {board['scoring_version']}), seeds {seeds_text(seeds)}: {len(scenarios)} scenarios, "
-            f"{len(seeds) * len(scenarios)} episodes per policy"
+            f"version {board['scoring_version']}), seeds {seeds_text(seeds)}: {_count(len(scenarios), 'scenario')}, "
+            f"{_count(len(seeds) * len(scenarios), 'episode')} per policy"
             + (f"; overrides {board['overrides']}" if board["overrides"] else "") + ".")  # fmt: skip
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
 def _separation_text(board: dict) -> str:
     pairs = board["not_separated"]
+    if len(board["entries"]) < 2:
+        return "One policy only: there is no pair to separate."
     if not pairs:
         return "Every pair of policies is separated: no two 95 % score intervals overlap."
     return "Not separated (95 % score intervals overlap): " + "; ".join(f"{a} and {b}" for a, b in pairs) + "."

@@ -147,6 +147,13 @@ class TorqueCore(Core):
                 "diverged": diverged}  # fmt: skip
 
 
+def check_num_envs(num_envs) -> int:
+    """``num_envs`` of ``gymnasium.make_vec``, checked under that name (the world calls it ``n_envs``)."""
+    if isinstance(num_envs, bool) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    return int(num_envs)
+
+
 class BatchedVectorEnv(VectorEnv):
     """A Gymnasium ``VectorEnv`` over a core (``NEXT_STEP`` autoreset); subclasses build the core."""
 
@@ -239,4 +246,4 @@ class RoboSyncVectorEnv(BatchedVectorEnv):
     def __init__(self, num_envs: int = 1, scenario="paper", render_mode=None, max_episode_steps=None, **kwargs):
         if render_mode is not None:
             raise ValueError("the batched env does not render; render one env with gymnasium.make('envs:RoboSync-v0')")
-        super().__init__(TorqueCore(scenario, num_envs, **kwargs))
+        super().__init__(TorqueCore(scenario, check_num_envs(num_envs), **kwargs))
