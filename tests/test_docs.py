@@ -90,7 +90,10 @@ def test_geometry_table_is_the_arm_defaults():
         n: getattr(defaults, n) for n in ("l1", "l2", "lc1", "lc2", "I1", "I2", "g")
     }
     text = (DOCS / "robots.md").read_text()
-    assert f"`m1 = {NOMINAL_MODEL.m1}`" in text and f"`m2 = {NOMINAL_MODEL.m2}` kg with the nominal friction" in text
+    assert (
+        f"`m1 = {NOMINAL_MODEL.m1}`,\n`m2 = {NOMINAL_MODEL.m2}` kg (`m1` differs from the default arm's {defaults.m1} kg"
+        in text
+    )
     assert f"`m1 = {defaults.m1}`, `m2 = {defaults.m2}` kg" in text
 
 
