@@ -20,12 +20,8 @@ import numpy as np
 
 from agents.reference import ReferenceController
 from baselines.protocol.outputs import output_folder, write_atomic
-<<<<<<< HEAD
-from baselines.protocol.rollout import Rollout, pair_differences, rollout, sync_rms, tracking_rms, window
-=======
 from baselines.protocol.progress import Progress
-from baselines.protocol.rollout import Rollout, rollout, sync_rms, tracking_rms, window
->>>>>>> wt-user
+from baselines.protocol.rollout import Rollout, pair_differences, rollout, sync_rms, tracking_rms, window
 from envs import robosync_v0
 
 
