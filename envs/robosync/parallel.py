@@ -11,7 +11,6 @@ from pettingzoo import ParallelEnv
 from envs.robosync.layout import agent_names, read_observations  # noqa: F401 - re-exported
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
 from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
-from envs.robosync.world import DIVERGED, STEP
 
 
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agent_set=None,
@@ -24,7 +23,11 @@ def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agen
     that does it where it is cheaper (then :func:`explain_actions` names the culprit)."""
     if not isinstance(actions, dict):
         raise ValueError(f"actions must be a dict {{agent: array of shape {shape}}}, got {type(actions).__name__}")
-    if actions.keys() != (set(agents) if agent_set is None else agent_set):
+    if list(actions) == agents:  # the usual order: no look-ups
+        values = list(actions.values())
+    elif actions.keys() == (set(agents) if agent_set is None else agent_set):
+        values = [actions[a] for a in agents]
+    else:
         missing = [a for a in agents if a not in actions]
         unknown = [a for a in actions if a not in agents]
         raise ValueError(
@@ -32,7 +35,7 @@ def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agen
             f"missing {missing}, unknown {unknown}"
         )
     try:
-        arr = np.array([actions[a] for a in agents], dtype=np.float64)
+        arr = np.array(values, dtype=np.float64)
     except (TypeError, ValueError):
         arr = None
     if arr is None or arr.shape != (len(agents), *shape) or (check_finite and not np.isfinite(arr).all()):
@@ -152,7 +155,8 @@ class RoboSyncParallelEnv(ParallelEnv):
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
         self._agent_set = set(self.possible_agents)
-        self._n_steps = self.scenario.n_steps
+        # every possible agent is live until the episode ends; copying a dict costs less than building it
+        self._all = {flag: dict.fromkeys(self.possible_agents, flag) for flag in (False, True)}
 
     def observation_space(self, agent):  # the same object on every call, as PettingZoo requires
         self._check_agent(agent)
@@ -171,8 +175,8 @@ class RoboSyncParallelEnv(ParallelEnv):
             self._np_random = np.random.default_rng(seed)
         self.task.reset(self._np_random, options)
         self.agents = list(self.possible_agents)
-        obs, _, info_list = self.task.outputs()
-        return dict(zip(self.agents, obs)), dict(zip(self.agents, info_list))
+        obs, _, infos, _, _ = self.task.outputs(self.agents)
+        return obs, infos
 
     def step(self, actions):
         agents = self.agents
@@ -182,14 +186,8 @@ class RoboSyncParallelEnv(ParallelEnv):
         task = self.task
         if not task.step(torque):
             explain_actions(actions, agents, (2,))
-        obs_arr, rew, info_list = task.outputs()
-        flags = task.world.flags[0]
-        diverged, truncated = bool(flags[DIVERGED]), int(flags[STEP]) >= self._n_steps
-        obs = dict(zip(agents, obs_arr))
-        rewards = dict(zip(agents, rew))
-        terminations = dict.fromkeys(agents, diverged)
-        truncations = dict.fromkeys(agents, truncated and not diverged)
-        infos = dict(zip(agents, info_list))
+        obs, rewards, infos, diverged, truncated = task.outputs(agents)
+        terminations, truncations = self._all[diverged].copy(), self._all[truncated and not diverged].copy()
         if diverged or truncated:
             self.agents = []
         if self.render_mode == "human" and task.sim.step_count % self._human_every == 0:

@@ -8,6 +8,8 @@ Gymnasium environments, which only translate between agent names (or one flat ve
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import gymnasium
 import numpy as np
 
@@ -62,6 +64,7 @@ class SyncTask:
         self.layout = self.world.layout
         self.n = scenario.n_robots
         self.obs_size = self.joint_obs_size = self.layout.agent_size
+        self.n_steps = scenario.n_steps
 
     def reset(self, rng: np.random.Generator, options: dict | None = None) -> None:
         q0, dq0 = split_reset_options(options)
@@ -89,19 +92,37 @@ class SyncTask:
     def infos(self) -> list[dict]:
         """Per-robot info dicts (``t``, ``tracking_error``, ``sync_error``, ``applied_torque``,
         ``saturated``, ``controller_on``, ``diverged``) after the last step (or reset)."""
-        return self.outputs()[2]
+        return list(self.outputs(range(self.n))[2].values())
 
-    def outputs(self) -> tuple[np.ndarray, list, list[dict]]:
-        """What a step hands the agents, with the fewest array calls: observations ``(l, obs_size)``
-        (a copy), rewards (a list over robots) and the info dicts."""
+    @cached_property
+    def _rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Views of env 0 that ``outputs`` reads (observations, the ``TRACK .. SATURATED`` columns
+        transposed, applied torques, flags); taken once, dropped on pickling (see ``__getstate__``)."""
         w = self.world
         s = w.state[0]
-        track, sync, reward, saturated = s[:, TRACK : SATURATED + 1].T.tolist()
-        f = w.flags[0].tolist()
-        t, on, div = f[STEP] * self.scenario.control_dt, f[REWARD_ON] != 0, f[DIVERGED] != 0
-        infos = [
-            {"t": t, "tracking_error": e, "sync_error": y, "applied_torque": u, "saturated": sat != 0.0,
-             "controller_on": on, "diverged": div}
-            for e, y, u, sat in zip(track, sync, list(s[:, APPLIED : APPLIED + 2].copy()), saturated)
-        ]  # fmt: skip
-        return w.obs[0].copy(), reward, infos
+        return w.obs[0], s[:, TRACK : SATURATED + 1].T, s[:, APPLIED : APPLIED + 2], w.flags[0]
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_rows", None)  # unpickled views would be copies, not views of the unpickled world
+        return state
+
+    def outputs(self, keys) -> tuple[dict, dict, dict, bool, bool]:
+        """What a step hands the agents, keyed by ``keys`` (one per robot, in robot order), with the
+        fewest Python and array operations: observations (rows of one copy), rewards, info dicts (each
+        ``applied_torque`` a row of one copy), whether the episode diverged and whether it reached
+        ``duration``."""
+        obs, terms, applied, flags = self._rows
+        track, sync, reward, saturated = terms.tolist()
+        f = flags.tolist()
+        on, div = f[REWARD_ON] != 0, f[DIVERGED] != 0
+        base = {"t": f[STEP] * self.scenario.control_dt, "tracking_error": 0.0, "sync_error": 0.0,
+                "applied_torque": None, "saturated": False, "controller_on": on, "diverged": div}  # fmt: skip
+        infos = {}
+        for key, e, y, u, sat in zip(keys, track, sync, applied.copy(), saturated):
+            infos[key] = info = base.copy()  # a copy and four stores cost less than a dict display
+            info["tracking_error"] = e
+            info["sync_error"] = y
+            info["applied_torque"] = u
+            info["saturated"] = sat != 0.0
+        return dict(zip(keys, obs.copy())), dict(zip(keys, reward)), infos, div, f[STEP] >= self.n_steps
