@@ -279,7 +279,7 @@ def test_without_a_version_hook_the_module_source_is_the_version(tmp_path, monke
 
 
 def test_builtin_versions_are_explicit():
-    assert describe("pd").version == "v1" and describe("oracle").privileged
+    assert describe("pd").version == "v2" and describe("oracle").version == "v3" and describe("oracle").privileged
 
 
 def test_help_leads_with_usage_and_cites_no_file_a_user_lacks(capsys):
