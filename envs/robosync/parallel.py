@@ -10,7 +10,7 @@ from pettingzoo import ParallelEnv
 
 from envs.robosync.layout import agent_names, read_observations  # noqa: F401 - re-exported
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
-from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
+from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews, resolve_scenario
 
 
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agent_set=None,
@@ -60,7 +60,7 @@ def explain_actions(
             raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
 
 
-class RoboSyncParallelEnv(ParallelEnv):
+class RoboSyncParallelEnv(TaskViews, ParallelEnv):
     """
     ## Description
 
@@ -197,13 +197,3 @@ class RoboSyncParallelEnv(ParallelEnv):
     @functools.cached_property
     def _human_every(self) -> int:
         return max(1, round(1.0 / (RENDER_FPS * self.scenario.control_dt)))
-
-    def state(self) -> np.ndarray:
-        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
-        return self.task.sim.x.copy()
-
-    def render(self):
-        return self._renderer.render(self.task.sim)
-
-    def close(self):
-        self._renderer.close()

@@ -6,10 +6,10 @@ import gymnasium
 import numpy as np
 
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
-from envs.robosync.task import W_SYNC, W_U, SyncTask, resolve_scenario
+from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews, resolve_scenario
 
 
-class RoboSyncEnv(gymnasium.Env):
+class RoboSyncEnv(TaskViews, gymnasium.Env):
     """
     ## Description
 
@@ -115,13 +115,3 @@ class RoboSyncEnv(gymnasium.Env):
         sim = self.task.sim
         return {"t": sim.t, "tracking_error": track, "sync_error": sync, "applied_torque": sim.applied.copy(),
                 "saturated": sim.saturated.copy(), "controller_on": self.task.reward_on, "diverged": sim.diverged}  # fmt: skip
-
-    def state(self) -> np.ndarray:
-        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
-        return self.task.sim.x.copy()
-
-    def render(self):
-        return self._renderer.render(self.task.sim)
-
-    def close(self):
-        self._renderer.close()

@@ -126,3 +126,18 @@ class SyncTask:
             info["applied_torque"] = u
             info["saturated"] = sat != 0.0
         return dict(zip(keys, obs.copy())), dict(zip(keys, reward)), infos, div, f[STEP] >= self.n_steps
+
+
+class TaskViews:
+    """What the single envs (PettingZoo and Gymnasium) share over their ``SyncTask`` (``self.task``)
+    and renderer (``self._renderer``): the true state, rendering and closing."""
+
+    def state(self) -> np.ndarray:
+        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
+        return self.task.sim.x.copy()
+
+    def render(self):
+        return self._renderer.render(self.task.sim)
+
+    def close(self):
+        self._renderer.close()
