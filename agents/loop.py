@@ -182,11 +182,10 @@ def _run_parallel(left, wt, bt, pt, rec):
         _run_env(e, left, w, b, p, rec)
 
 
-def run(world, bank, left: np.ndarray, period: Period, rec: Recording | None = None) -> None:
+def run(world, bank, left: np.ndarray, period: Period, rec: Recording) -> None:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
-    between kernel calls. ``period`` gathers the period's statistics; ``rec`` records."""
-    rec = Recording.empty(world.n_envs, world.n) if rec is None else rec
+    between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing)."""
     kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
     while True:
         kernel(left, world.bundle, bank.bundle, tuple(period), rec)

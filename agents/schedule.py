@@ -145,6 +145,7 @@ class GainsCore(Core):
         self.action = np.zeros((N, l, 4))
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
         self.period = Period.zeros(N, l)
+        self._unrecorded = loop.Recording.empty(N, l)  # training records nothing; made once, not per period
         self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
@@ -181,7 +182,7 @@ class GainsCore(Core):
             self._apply(idx, actions[idx])
         self.period.clear(idx)
         left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
-        loop.run(self.world, self.bank, left, self.period)
+        loop.run(self.world, self.bank, left, self.period, self._unrecorded)
         self._observe()
 
     def _observe(self) -> None:
