@@ -266,21 +266,22 @@ class DevScore:
         return geometric_mean(rel.values()), rel
 
 
-def tuned_dev_score() -> float | None:
-    """The committed ``tuned`` gain set's dev score, if its file records one (for the curve)."""
+def tuned_dev_score(scenarios, seeds) -> float | None:
+    """The committed ``tuned`` gain set's score, if its file records one on exactly these dev
+    ``scenarios`` (any order) and ``seeds``: only then is it comparable with a run's curve."""
     from agents.tuned import SUITE_GAINS as path
 
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    for key in ("dev_score", "score"):
-        if isinstance(data.get(key), (int, float)):
-            return float(data[key])
-    return None
+    same = sorted(data.get("scenarios", [])) == sorted(scenarios) and list(data.get("seeds", [])) == list(seeds)
+    return float(data["score"]) if same and isinstance(data.get("score"), (int, float)) else None
 
 
-def plot_curve(rows: list[dict], path: Path, title: str) -> None:
+def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = None) -> None:
+    """The dev score over training; ``tuned``: the committed tuned set's score on the same scenarios and
+    seeds, drawn as a line (None: not comparable, not drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -290,7 +291,6 @@ def plot_curve(rows: list[dict], path: Path, title: str) -> None:
     x = [r["timesteps"] for r in rows]
     ax.plot(x, [r["dev_score"] for r in rows], "o-", label="learned (dev seeds)")
     ax.axhline(1.0, color="k", ls="--", lw=1, label="reference = 1")
-    tuned = tuned_dev_score()
     if tuned is not None:
         ax.axhline(tuned, color="tab:green", ls=":", lw=1.5, label=f"tuned ({tuned:.3g}, dev)")
     ax.set_yscale("log")
@@ -493,7 +493,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         evaluate(model.num_timesteps)
     evals.close()
     if rows:
-        plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}")
+        plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}",
+                   tuned_dev_score(plan["eval"], plan["seeds"]))  # fmt: skip
     if args.mode == "gains" and (out / "best" / "model.zip").is_file() and set(plan["eval"]) >= {"paper", "noisy"}:
         gains_figure(out / "best", out / "gains.png")
     wall = time.perf_counter() - start

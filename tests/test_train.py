@@ -141,3 +141,13 @@ def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     assert "interrupted: saving the model learned so far" in text
     env = robosync_v0.parallel_env("nominal", duration=0.05)
     assert len(rollout(env, load(out)(env), seed=0).t) == 50
+
+
+def test_the_tuned_line_is_drawn_only_where_it_is_comparable():
+    from baselines.train import tuned_dev_score
+    from envs.robosync.suites import SUITES
+
+    suite = list(SUITES["v0"].names)
+    assert 0 < tuned_dev_score(suite[::-1], (0, 1, 2, 3, 4)) < 1  # the committed set's dev score, any order
+    assert tuned_dev_score(suite[:2], (0, 1, 2, 3, 4)) is None  # other scenarios
+    assert tuned_dev_score(suite, (0, 1)) is None  # other seeds
