@@ -141,6 +141,15 @@ def _record(e, w, rec):
 
 
 @numba.njit(cache=True)
+def record(active, wt, rec):
+    """Record the step just taken by the ``active`` envs (a step loop over the world from Python)."""
+    w = WorldArrays(*wt)
+    for e in range(w.state.shape[0]):
+        if active[e]:
+            _record(e, w, rec)
+
+
+@numba.njit(cache=True)
 def _run_env(e, left, w, b, p, rec):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
     is used up: the caller refills and calls again)."""

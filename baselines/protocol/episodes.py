@@ -44,7 +44,6 @@ import numpy as np
 
 from baselines.protocol.policies import debugging, failure, load_policy
 from baselines.protocol.rollout import (
-    BadAction,
     Rollout,
     batched_rollouts,
     rollout,
@@ -201,8 +200,8 @@ def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrid
     records = []
     for seed, r in zip(seeds, results):
         record = _record(spec, name, seed, overrides)
-        if isinstance(r, BadAction):
-            record.update(failed_metrics(), error=f"ValueError: {r}")
+        if isinstance(r, Exception):
+            record.update(failed_metrics(), error=failure(r))
         else:
             record.update(metrics(r), error=None)
         record["wall_s"] = wall

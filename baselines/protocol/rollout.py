@@ -69,13 +69,10 @@ def rollout(env: RoboSyncParallelEnv, policy, seed: int, progress=None) -> Rollo
                    env.scenario.t_on, env.scenario.duration, env.scenario.coupling_array)  # fmt: skip
 
 
-class BadAction(ValueError):
-    """A batched policy's command was not finite: the error the env's action check raises."""
-
-
 def batched_rollouts(scenario, batch, seeds) -> list:
     """Each seed's episode of the batched policy ``batch`` (module docstring) on ``scenario``, as
-    :func:`rollout` records it: a :class:`Rollout`, or the :class:`BadAction` that ended it."""
+    :func:`rollout` records it: a :class:`Rollout`, or the ValueError of the env's own action check
+    (``explain_actions``) where a command was not finite, which the per-step episode would raise."""
     seeds = [int(s) for s in seeds]
     N, l, T = len(seeds), scenario.n_robots, scenario.n_steps
     world = World(scenario, N)
@@ -93,7 +90,7 @@ def batched_rollouts(scenario, batch, seeds) -> list:
             try:
                 explain_actions(dict(zip(agents, rec.bad_tau[e].astype(np.float32))), agents, (2,))
             except ValueError as exc:
-                out.append(BadAction(str(exc)))
+                out.append(exc)
             continue
         k = int(world.step_count[e])
         t = np.arange(1, k + 1) * scenario.control_dt
@@ -106,7 +103,6 @@ def batched_rollouts(scenario, batch, seeds) -> list:
 def _run_python(world: World, batch, rec) -> None:
     """Step ``world`` under ``batch.act`` until every episode ends, recording each step."""
     N = world.n_envs
-    rows = np.arange(N)
     while True:
         live = ~world.done & (rec.bad == 0)
         if not live.any():
@@ -116,12 +112,7 @@ def _run_python(world: World, batch, rec) -> None:
         rec.bad[bad], rec.bad_tau[bad] = 1, command[bad]
         live &= rec.bad == 0
         world.step(command, live)
-        k = world.step_count[live] - 1
-        rec.q[rows[live], k] = world.x[live, :, :2]
-        rec.y_d[rows[live], k] = world.ref[live, 0]
-        rec.applied[rows[live], k] = world.applied[live]
-        rec.pert[rows[live], k] = world.perturbation[live]
-        rec.saturated[rows[live], k] = world.saturated[live]
+        loop.record(live, world.bundle, rec)
 
 
 def window(r: Rollout, start: float, stop: float) -> np.ndarray:
