@@ -376,7 +376,6 @@ class World:
         self.observe_mode = observe
         self.layout = ObsLayout(l, full_state=observe == "full_state")
         self.w_sync, self.w_u = float(w_sync), float(w_u)
-        self.K = scenario.coupling_array
         self.Kn = scenario.coupling_weights
         self.sync_w = sync_weights(scenario, sync_error)
         self.cyclic = (np.arange(l)[:, None] + np.arange(l)[None, :]) % l  # row i: i, i+1, ...
