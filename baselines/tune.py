@@ -317,7 +317,8 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     gains = gains_of(suggest(trial))
     records, done = {}, []
     for step, s in enumerate(cfg.scenarios):
-        records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1))
+        with interruptible():
+            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1))
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
         peak = max(r["peak_speed"] for r in records.values())
@@ -339,13 +340,16 @@ def started(study) -> int:
 def work(cfg: Config, index: int = 0, on_trial=None) -> int:
     """Run trials until the study has ``cfg.trials`` started; returns how many this process ran."""
     study = load(cfg, index)
-    reference = reference_cache(study, cfg, cfg.seeds)
+    with interruptible():
+        reference = reference_cache(study, cfg, cfg.seeds)
     ran = 0
     while started(study) < cfg.trials:
+        raise_pending()
         study.optimize(lambda t: objective(t, cfg, reference), n_trials=1, gc_after_trial=False)
         ran += 1
         if on_trial is not None:
             on_trial(study)
+    raise_pending()
     return ran
 
 
@@ -353,9 +357,51 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+_PENDING: list = []
+"""signals that arrived while the study's storage was being written, raised once the write is done"""
+_OPEN = [False]
+"""whether a signal may interrupt now (inside a trial's episodes)"""
+
+
+def _deferred(signum, frame):
+    if _OPEN[0]:
+        raise KeyboardInterrupt(f"signal {signum}")
+    _PENDING.append(signum)
+
+
+def raise_pending() -> None:
+    if _PENDING:
+        raise KeyboardInterrupt(f"signal {_PENDING[0]}")
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Ctrl-C and SIGTERM interrupt the body (episodes) at once; elsewhere in :func:`deferring_signals`
+    (Optuna writing a trial to its storage: a journal file's lock, a database row) they wait until the
+    write is done, so a study is never left with a half-written trial or a stale lock."""
+    raise_pending()
+    _OPEN[0] = True
+    try:
+        yield
+    finally:
+        _OPEN[0] = False
+
+
+@contextlib.contextmanager
+def deferring_signals():
+    """SIGINT and SIGTERM held outside :func:`interruptible` bodies (restored afterwards)."""
+    _PENDING.clear()
+    previous = {sig: signal.signal(sig, _deferred) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        _PENDING.clear()
+
+
 def _child(cfg: Config, index: int) -> None:
-    signal.signal(signal.SIGTERM, _interrupt)
-    with contextlib.suppress(KeyboardInterrupt):  # the parent reports the interruption
+    with contextlib.suppress(KeyboardInterrupt), deferring_signals():  # the parent reports the interruption
         work(cfg, index)
 
 
@@ -398,13 +444,15 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
     ctx = multiprocessing.get_context("spawn")
     children = [ctx.Process(target=_child, args=(cfg, i), daemon=False) for i in range(1, cfg.workers)]
     try:
-        for c in children:
-            c.start()
-        work(cfg, 0, on_trial=refresh)
-        while any(c.is_alive() for c in children):
+        with deferring_signals():
             for c in children:
-                c.join(timeout=2.0)
-            refresh()
+                c.start()
+            work(cfg, 0, on_trial=refresh)
+            while any(c.is_alive() for c in children):
+                for c in children:
+                    c.join(timeout=2.0)
+                raise_pending()
+                refresh()
     except KeyboardInterrupt:
         for c in children:
             if c.is_alive():
