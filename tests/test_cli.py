@@ -123,7 +123,7 @@ def test_reference_takes_n_robots(tmp_path):
     [
         (["--scenarios", "papr"], "--scenarios must be all or a comma-separated list of paper, nominal"),
         (["--n-robots", "-2"], "--n-robots must be >= 1 (0: each scenario's own), got -2"),
-        (["--eval-seeds", "a,b"], "--seeds must be dev or test, a list like 1000,1001 or a range 0-4"),
+        (["--eval-seeds", "a,b"], "--seeds must be train, dev, test, train:N, a list like 1000,1001 or a range 0-4"),
         (["--algo", "dqn"], "unknown --algo 'dqn'; valid: ppo, sac"),
     ],
 )

@@ -178,7 +178,7 @@ def test_seed_sets_and_bad_arguments():
     assert lb.parse_seeds("test") == tuple(range(1000, 1010)) and lb.parse_seeds("dev") == (0, 1, 2, 3, 4)
     assert lb.parse_seeds("1000,1001") == (1000, 1001) and lb.parse_seeds("0-2,2") == (0, 1, 2)
     for bad in ("", "a", "-1", "3-x"):
-        with pytest.raises(ValueError, match="--seeds must be dev or test"):
+        with pytest.raises(ValueError, match="--seeds must be train, dev, test"):
             lb.parse_seeds(bad)
     with pytest.raises(ValueError, match="unknown scenario 'papr'; suite v0 scenarios: paper"):
         lb.check_scenarios(["papr"], {})

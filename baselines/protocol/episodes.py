@@ -62,8 +62,10 @@ DIVERGED_COST = 1.0
 """J of a diverged or failed episode, and the cap of every episode's J [rad]"""
 SETTLE = 1.0
 """[s] after t_on before the metric window starts"""
-SEED_SETS = {"dev": tuple(range(5)), "test": tuple(range(1000, 1010))}
-"""``dev`` for tuning and training, ``test`` for the leaderboard"""
+SEED_SETS = {"train": tuple(range(10000, 20000)), "dev": tuple(range(5)), "test": tuple(range(1000, 1010))}
+"""The seed splits: ``train`` (a pool of 10000 seeds) is what tuning and training learn from, ``dev``
+chooses among candidates and draws curves, ``test`` scores the leaderboard and is never learned or
+chosen on. ``train:N`` names the first N train seeds."""
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -103,10 +105,20 @@ def check_seed(seed) -> int:
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """``dev``, ``test``, a comma list ``1000,1001`` or a range ``0-4`` (inclusive); each seed
-    passes :func:`check_seed`."""
+    """A split name (``train``, ``dev``, ``test``), ``train:N`` (the first N train seeds), a comma
+    list ``1000,1001`` or a range ``0-4`` (inclusive); each seed passes :func:`check_seed`.
+
+    >>> parse_seeds("train:3"), parse_seeds("0-2,7")
+    ((10000, 10001, 10002), (0, 1, 2, 7))
+    """
+    text = text.strip()
     if text in SEED_SETS:
         return SEED_SETS[text]
+    name, colon, count = text.partition(":")
+    if colon and name in SEED_SETS:
+        if not count.isdigit() or not 1 <= int(count) <= len(SEED_SETS[name]):
+            raise ValueError(f"--seeds {text!r}: the count after '{name}:' must be 1-{len(SEED_SETS[name])}")
+        return SEED_SETS[name][: int(count)]
     seeds = []
     try:
         for part in text.split(","):
@@ -117,7 +129,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         seeds = []
     if not seeds:
         raise ValueError(
-            f"--seeds must be {' or '.join(SEED_SETS)}, a list like 1000,1001 or a range 0-4; got {text!r}"
+            f"--seeds must be {', '.join(SEED_SETS)}, train:N, a list like 1000,1001 or a range 0-4; got {text!r}"
         )
     return tuple(dict.fromkeys(seeds))
 
