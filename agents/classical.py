@@ -17,6 +17,8 @@ PD's finite difference runs from t = 0, so it switches on with a settled velocit
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agents.reference import coupled_reference, scenario_of
@@ -106,7 +108,7 @@ class PDController:
         self.K = scenario.coupling_array
         self.P_nominal = np.tile(scenario.nominal.row(), (self.n, 1)).T  # (15, l), as sim.table.T
         self.dt = scenario.control_dt
-        self._a = float(np.exp(-velocity_cutoff * self.dt))
+        self._a = math.exp(-velocity_cutoff * self.dt)
         self.reset()
 
     def reset(self, seed=None) -> None:

@@ -12,7 +12,14 @@ so they enter the leaderboard like any policy.
   period, y_d and its derivatives, the coupling-weighted disagreement): RL without the paper's
   structure.
 
-Built-in ``ppo-gains`` and ``ppo-torque`` load the committed models in ``baselines/results/``;
+**Portable arithmetic.** A PPO model acts through :class:`Actor`: its mean action (what
+``predict(deterministic=True)`` returns) from the network's weights, in float64 loops of a fixed
+order, not through torch. torch's CPU kernels (MKL, oneDNN) pick code by CPU (AVX2, AVX-512) and
+differ in the last bits, which grow into different episodes; the Actor gives the same bits on
+every CPU, within 1e-5 of torch's float32 forward pass (tested). Other algorithms (SAC) act
+through ``predict``: their records reproduce on the CPU they were made on.
+
+Built-in ``ppo-gains`` and ``ppo-torque`` load the committed models in ``agents/artifacts/``;
 ``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
 Loading a model unpickles parts of it (stable-baselines3 ``load``, VecNormalize statistics): load
 only files you trust.
@@ -26,6 +33,7 @@ import os
 import pickle
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from agents.loop import Period, read_obs, scheduled_step_one
@@ -52,8 +60,69 @@ def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray, control
     out[:, 0:2] = q - ref[0:2]
     out[:, 2:4] = (q - q_prev) * (1.0 / control_dt)  # 1 / 1e-3 is 1000.0 exactly, as the committed model saw
     out[:, 4:10] = ref
-    out[:, 10:12] = Kn.sum(1)[:, None] * q - Kn @ q
+    _disagreement(Kn, q, out)
     return out
+
+
+@numba.njit(cache=True)
+def _disagreement(Kn, q, out):
+    """``out[:, 10:12] = sum_j Kn_ij (q_i - q_j)`` as ``(sum_j Kn_ij) q_i - sum_j Kn_ij q_j``, summed in
+    index order (``Kn @ q`` would go through BLAS, whose kernels differ by CPU in the last bits)."""
+    n = q.shape[0]
+    for i in range(n):
+        deg = 0.0
+        for j in range(n):
+            deg += Kn[i, j]
+        for k in range(2):
+            acc = 0.0
+            for j in range(n):
+                acc += Kn[i, j] * q[j, k]
+            out[i, 10 + k] = np.float32(deg * q[i, k] - acc)
+
+
+@numba.njit(cache=True)
+def _mlp(x, weights, biases, out):
+    """``out`` (rows, n_out) of a tanh MLP on ``x`` (rows, n_in): every layer but the last is
+    followed by tanh; sums in index order, float64."""
+    for r in range(x.shape[0]):
+        h = x[r].astype(np.float64)
+        for layer in range(len(weights)):
+            W, b = weights[layer], biases[layer]
+            nxt = np.empty(W.shape[0])
+            for i in range(W.shape[0]):
+                acc = b[i]
+                for j in range(W.shape[1]):
+                    acc += W[i, j] * h[j]
+                nxt[i] = np.tanh(acc) if layer < len(weights) - 1 else acc
+            h = nxt
+        out[r] = h
+
+
+class Actor:
+    """The mean action of a stable-baselines3 PPO (or A2C) policy with an MLP of tanh layers, from its
+    weights, the same bits on every CPU (module docstring). ``predict`` mimics the model's."""
+
+    def __init__(self, model):
+        import torch
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        policy = model.policy
+        layers = [m for m in policy.mlp_extractor.policy_net] + [policy.action_net]
+        linear = [m for m in layers if isinstance(m, torch.nn.Linear)]
+        others = [m for m in layers if not isinstance(m, (torch.nn.Linear, torch.nn.Tanh))]
+        tanh_after = [isinstance(b, torch.nn.Tanh) for a, b in zip(layers, layers[1:]) if isinstance(a, torch.nn.Linear)]
+        if (others or tanh_after != [True] * (len(linear) - 1) or policy.squash_output
+                or not isinstance(policy.pi_features_extractor, FlattenExtractor)):
+            raise ValueError(f"Actor needs an MLP policy of Linear + Tanh layers, got {layers}")
+        self.weights = numba.typed.List([m.weight.detach().double().numpy().copy() for m in linear])
+        self.biases = numba.typed.List([m.bias.detach().double().numpy().copy() for m in linear])
+        self.n_out = linear[-1].out_features
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        x = np.asarray(obs, dtype=np.float32).reshape(-1, self.weights[0].shape[1])
+        out = np.empty((len(x), self.n_out))
+        _mlp(x, self.weights, self.biases, out)
+        return out.astype(np.float32), None
 
 
 class Normalizer:
@@ -162,6 +231,8 @@ def load(path: str | os.PathLike):
         raise ValueError(f"no model.zip in {run}: give a run folder written by `robosync train`")
     args = json.loads((run / "args.json").read_text())
     model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
+    if args["algo"] == "ppo":
+        model = Actor(model)
     normalizer = Normalizer(run / "vecnormalize.pkl")
 
     def make(env):

@@ -8,21 +8,28 @@ Per robot i and joint k it estimates ``z1 = q``, ``z2 = dq`` and the lumped unce
     dz2^ = eta^ + u + L^2 kappa2 (y - z1^)
     deta^ = L^3 kappa3 (y - z1^)
 
-This is linear in ``(z1^, z2^, eta^)`` with inputs ``(y, u)``. It is discretized exactly
-(``scipy.linalg.expm`` of an augmented matrix) for the inputs the sampled loop really has: the
+This is linear in ``(z1^, z2^, eta^)`` with inputs ``(y, u)``. It is discretized exactly (the
+matrix exponential of an augmented matrix, :func:`expm`) for the inputs the sampled loop really has: the
 input term ``u`` is held over the control period (zero-order hold, as the torque is), and the
 measurement ``y`` is interpolated linearly between samples (first-order hold). The estimate at
 sample k therefore already uses ``y_k``, so the controller acts on it without a one-period
 delay. The discrete observer has poles ``exp(lambda_i dt)``: it is stable at any control period
 for any Hurwitz ``kappa`` and ``L > 0`` (forward Euler would need ``L |s_i| dt < 2``, i.e.
 dt < 5 ms at the default poles of -400 rad/s, and loses accuracy well before).
+
+The exponential is this module's own compiled :func:`expm` (scaling and squaring of a Taylor
+series, loops in a fixed order), not ``scipy.linalg.expm``: SciPy's goes through OpenBLAS, whose
+kernels differ by CPU (Haswell, SkylakeX, Sandybridge ...) in the last bits, and those bits grow
+into different episodes, so a committed record would reproduce only on the CPU it was made on.
+The tests check :func:`expm` against SciPy's to 1e-13.
 """
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
-import scipy.linalg
 
 DEFAULT_L = 20.0
 DEFAULT_KAPPA = (60.0, 1200.0, 8000.0)  # s^3 + 60 s^2 + 1200 s + 8000 = (s + 20)^3
@@ -57,7 +64,7 @@ def hold_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray
     ``w(t_k + s) = w_k + (w_{k+1} - w_k) s / dt``:
     ``x_{k+1} = Ad x_k + G0 w_k + G1 (w_{k+1} - w_k)`` (G0 alone is the zero-order hold)."""
     n, m = B.shape
-    E = scipy.linalg.expm(hold_matrix(A, B, dt))
+    E = expm(hold_matrix(A, B, dt))
     return E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
 
 
@@ -69,17 +76,101 @@ def hold_matrix(A: np.ndarray, B: np.ndarray, dt: float) -> np.ndarray:
     return aug
 
 
-_BLAS = None
+TAYLOR_TERMS = 18
+"""terms of the Taylor series of exp(X / 2^s), with s chosen so that ||X / 2^s||_1 <= 1/4: the
+remainder is below 0.25^19 / 19! (1e-29), far under a double's rounding"""
 
 
-def _one_blas_thread():
-    """A context in which OpenBLAS (LAPACK under ``expm``) runs on one thread."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
+@numba.njit(cache=True)
+def _matmul(a, b, out):
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
 
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
+
+@numba.njit(cache=True)
+def _balance(M):
+    """Powers of two ``d`` (n,) that make row and column norms of ``diag(d)^-1 M diag(d)`` alike
+    (Parlett and Reinsch's balancing, radix 2, so exact): the observer's matrices span 1 to L^3 kappa3."""
+    n = M.shape[0]
+    d = np.ones(n)
+    B = M.copy()
+    converged = False
+    while not converged:
+        converged = True
+        for i in range(n):
+            c = 0.0
+            r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(B[j, i])
+                    r += abs(B[i, j])
+            if c == 0.0 or r == 0.0:
+                continue
+            f = 1.0
+            total = c + r
+            while c < r / 2.0:
+                c, r, f = c * 2.0, r / 2.0, f * 2.0
+            while c >= r * 2.0:
+                c, r, f = c / 2.0, r * 2.0, f / 2.0
+            if c + r < 0.95 * total:
+                converged = False
+                d[i] *= f
+                for j in range(n):
+                    B[i, j] /= f
+                    B[j, i] *= f
+    return d
+
+
+@numba.njit(cache=True)
+def expm(M):
+    """``exp(M)`` of a square matrix: balancing by powers of two (:func:`_balance`), scaling by a
+    power of two, a Taylor series summed by Horner's rule, then squaring; every scaling is exact.
+    Plain loops in a fixed order, so the result is the same bits on every CPU (no BLAS, no fused
+    multiply-add); the tests compare SciPy's and exact exponentials."""
+    n = M.shape[0]
+    d = _balance(M)
+    X = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            X[i, j] = M[i, j] * d[j] / d[i]
+    norm = 0.0
+    for j in range(n):
+        col = 0.0
+        for i in range(n):
+            col += abs(X[i, j])
+        norm = max(norm, col)
+    s = 0
+    if norm > 0.25:
+        s = math.frexp(norm / 0.25)[1]  # 2^(s-1) <= norm / 0.25 < 2^s
+    X *= 0.5**s
+    E = np.eye(n)
+    T = np.empty((n, n))
+    for k in range(TAYLOR_TERMS, 0, -1):  # E <- I + X E / k
+        _matmul(X, E, T)
+        for i in range(n):
+            for j in range(n):
+                E[i, j] = (1.0 if i == j else 0.0) + T[i, j] / k
+    for _ in range(s):
+        _matmul(E, E, T)
+        E[:, :] = T
+    for i in range(n):
+        for j in range(n):
+            E[i, j] = E[i, j] * d[i] / d[j]
+    return E
+
+
+@numba.njit(cache=True)
+def expm_many(Ms):
+    """:func:`expm` of each ``Ms[r]`` (r, n, n)."""
+    out = np.empty_like(Ms)
+    for r in range(Ms.shape[0]):
+        out[r] = expm(Ms[r])
+    return out
 
 
 class Discretizer:
@@ -101,9 +192,7 @@ class Discretizer:
             if len(self._cache) + len(missing) > self.max_size:  # start afresh: every gain asked is computed now
                 self._cache.clear()
                 missing = list(dict.fromkeys(keys))
-            aug = np.stack([hold_matrix(*continuous_matrices(L, kap), h) for L, kap, h in missing])
-            with _one_blas_thread():  # OpenBLAS threads on tiny matrices cost 100x on a busy machine
-                E = scipy.linalg.expm(aug)
+            E = expm_many(np.stack([hold_matrix(*continuous_matrices(L, kap), h) for L, kap, h in missing]))
             for r, key in enumerate(missing):
                 G = np.stack([E[r, :3, 3], E[r, :3, 5], E[r, :3, 4]])  # gy0 (FOH start) | gy1 (FOH slope) | gu (ZOH)
                 self._cache[key] = (E[r, :3, :3].copy(), G)

@@ -87,3 +87,62 @@ def test_discretizer_cache_overflow_keeps_answering():
 
 
 DEFAULT_KAPPA_FOR_TEST = (60.0, 1200.0, 8000.0)
+
+
+@pytest.mark.parametrize("L", [1.0, 20.0, 39.4, 150.0, 400.0])
+@pytest.mark.parametrize("kappa", [DEFAULT_KAPPA_FOR_TEST, (3.0, 3.0, 1.0), (90.0, 2700.0, 27000.0)])
+def test_own_expm_agrees_with_scipy_on_the_observer_hold_matrices(L, kappa):
+    import scipy.linalg
+
+    from agents.observer import expm, hold_matrix
+
+    M = hold_matrix(*continuous_matrices(L, kappa), 1e-3)
+    want, got = scipy.linalg.expm(M), expm(M)
+    # norm-wise, as expm accuracy is stated: the entries span 1e-14 to 1e6 (L^3 kappa3 dt), and SciPy's
+    # small entries are off by up to 1e-4 relative; at L = 400 they part by 2e-12, and the next test, against an
+    # exact exponential, puts that on SciPy's side
+    assert np.abs(got - want).sum(0).max() <= 1e-11 * np.abs(want).sum(0).max()
+
+
+@pytest.mark.parametrize("L", [20.0, 150.0, 400.0])
+def test_own_expm_is_within_1e12_of_the_exact_exponential(L):
+    """Against a 60-digit exponential: within 1e-12 relative, entry by entry where the entry
+    is not cancellation noise (SciPy's misses the small entries by up to 1e-4 relative here)."""
+    mpmath = pytest.importorskip("mpmath")
+    from agents.observer import expm, hold_matrix
+
+    M = hold_matrix(*continuous_matrices(L, DEFAULT_KAPPA_FOR_TEST), 1e-3)
+    with mpmath.workdps(60):
+        exact = np.array(mpmath.expm(mpmath.matrix(M.tolist())).tolist(), dtype=float)
+    big = np.abs(exact) > 1e-12 * np.abs(exact).max(axis=0)
+    rel = np.abs(expm(M) - exact)[big] / np.abs(exact)[big]
+    assert rel.max() < 1e-12, rel.max()
+
+
+def test_own_expm_of_known_matrices():
+    from agents.observer import expm
+
+    np.testing.assert_array_equal(expm(np.zeros((3, 3))), np.eye(3))
+    t = 2.5  # a rotation generator: exp = [[cos, -sin], [sin, cos]], norm above the scaling threshold
+    np.testing.assert_allclose(expm(np.array([[0.0, -t], [t, 0.0]])), [[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]],
+                               rtol=0, atol=1e-14)  # fmt: skip
+    N = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]) * 7.0  # nilpotent: I + N + N^2 / 2 exactly
+    np.testing.assert_allclose(expm(N), np.eye(3) + N + N @ N / 2, rtol=0, atol=1e-12)
+
+
+def test_discretization_does_not_depend_on_the_blas_kernels(tmp_path):
+    """The discretization is the same bits whichever OpenBLAS kernel set is in use (SciPy's expm
+    is not: its Sandybridge and Haswell kernels differ in the last bits)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, hashlib; from agents.observer import DISCRETIZER; "
+            "Ad, G = DISCRETIZER.gains(np.array([20.0, 39.4, 150.0]), (60.0, 1200.0, 8000.0), 1e-3); "
+            "print(hashlib.sha256(Ad.tobytes() + G.tobytes()).hexdigest())")  # fmt: skip
+    digests = set()
+    for core in ("Prescott", "Sandybridge", "Haswell"):
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        digests.add(out.stdout.strip())
+    assert len(digests) == 1, digests

@@ -10,7 +10,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
-from agents.learned import load  # noqa: E402
+from agents.learned import Actor, load  # noqa: E402
 from agents.schedule import base_gains, gain_schedule  # noqa: E402
 from baselines.cli import main  # noqa: E402
 from baselines.protocol.rollout import rollout  # noqa: E402
@@ -27,11 +27,27 @@ def _train(out, *extra):
 
 
 def _as_trained(run, venv):
-    """The model saved in ``run`` and ``venv`` (one env, one slot per robot) behind the saved
-    observation normalization, frozen: what the model saw in training, through SB3's own code."""
+    """The model saved in ``run`` (its portable :class:`Actor`, which the next test checks against
+    torch) and ``venv`` (one env, one slot per robot) behind the saved observation normalization,
+    frozen: what the model saw in training, through SB3's own code."""
     normalized = VecNormalize.load(str(run / "vecnormalize.pkl"), venv)
     normalized.training = False
-    return PPO.load(run / "model.zip", device="cpu"), normalized
+    return Actor(PPO.load(run / "model.zip", device="cpu")), normalized
+
+
+@pytest.mark.parametrize("name", ["ppo-gains", "ppo-torque"])
+def test_the_portable_actor_is_torch_s_mean_action(name):
+    """The float64 Actor against SB3's own ``predict`` (torch, float32) on the committed models, on
+    inputs spread like normalized observations: within float32 rounding of torch's forward pass."""
+    from agents.learned import ARTIFACTS
+
+    model = PPO.load(ARTIFACTS / name / "model.zip", device="cpu")
+    x = np.random.default_rng(0).normal(0.0, 2.0, (256, model.observation_space.shape[0])).astype(np.float32)
+    want, _ = model.predict(x, deterministic=True)
+    got, _ = Actor(model).predict(x)
+    inside = np.abs(got) < 1.0  # predict clips to the action space; the policies clip to [-1, 1] themselves
+    np.testing.assert_allclose(got[inside], want[inside], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(np.clip(got, -1, 1)[~inside], want[~inside])
 
 
 @pytest.fixture(scope="module")

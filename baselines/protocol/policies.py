@@ -39,9 +39,13 @@ class PolicyEntry:
     version: int = 1
 
 
+# v2 of reference, reference-no-eso, tuned, tuned-per-scenario (and ppo-gains, which drives the same controller):
+# the observer's discretization is the package's own expm instead of SciPy's (OpenBLAS kernels differ by CPU);
+# v2 of ppo-torque (and ppo-gains): the models act through the portable float64 Actor, not torch's CPU kernels.
+# Records move in the last digits; the old ones stay in the store under v1.
 BUILTIN = {
-    "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller"),
-    "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0"),
+    "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
+    "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
     "zero": PolicyEntry("agents.classical:make_zero", description="zero torque (the floor)"),
     # pd v2, oracle v3: eq. (6) through the controller's own coupled_reference (a sum of K_ij (y_i - y_j) instead
     # of deg y - K y): 2 of pd's 80 test records and 13 of the oracle's differ, in the last digits of a metric
@@ -50,13 +54,18 @@ BUILTIN = {
         "agents.classical:make_oracle", description="computed torque on the true state and model", version=3
     ),
     "ppo-gains": PolicyEntry(
-        "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)"
+        "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)",
+        version=2,
     ),
     "ppo-torque": PolicyEntry(
-        "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"
+        "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
     ),
-    "tuned": PolicyEntry("agents.tuned:make", description="the reference controller, gains tuned on the dev seeds"),
-    "tuned-per-scenario": PolicyEntry("agents.tuned:make_per_scenario", description="one tuned gain set per scenario"),
+    "tuned": PolicyEntry(
+        "agents.tuned:make", description="the reference controller, gains tuned on the dev seeds", version=2
+    ),
+    "tuned-per-scenario": PolicyEntry(
+        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
+    ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 

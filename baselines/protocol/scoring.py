@@ -72,6 +72,22 @@ def geometric_mean(values) -> float:
     return math.exp(math.fsum(math.log(v) for v in values) / len(values))
 
 
+def elementwise(f, x: np.ndarray) -> np.ndarray:
+    """``f`` (a ``math`` function) of each element: the C library's result on every CPU. NumPy's own
+    ``np.log``/``np.exp`` take SIMD paths on CPUs with AVX-512 whose last bits differ from other
+    CPUs', and the committed board would then reproduce only where it was made."""
+    x = np.asarray(x, dtype=float)
+    return np.array([f(v) for v in x.ravel().tolist()], dtype=float).reshape(x.shape)
+
+
+def _log(x: float) -> float:
+    return math.log(x) if x > 0 else -math.inf
+
+
+def _exp(x: float) -> float:
+    return math.exp(x) if x < 709.0 else math.inf
+
+
 def _interval(samples: np.ndarray) -> list[float]:
     tail = 100 * (1 - CONFIDENCE) / 2
     lo, hi = np.percentile(samples, [tail, 100 - tail])
@@ -88,9 +104,8 @@ def bootstrap(J: dict, reference: str, scenarios, n_seeds: int) -> dict:
     out = {}
     for p, per in J.items():
         rel = {s: ratio(per[s][draws[s]].mean(axis=1), ref[s]) for s in scenarios}
-        with np.errstate(divide="ignore"):
-            logs = np.mean([np.log(rel[s]) for s in scenarios], axis=0)
-        out[p] = (_interval(np.exp(logs)), {s: _interval(rel[s]) for s in scenarios})
+        logs = np.mean([elementwise(_log, rel[s]) for s in scenarios], axis=0)
+        out[p] = (_interval(elementwise(_exp, logs)), {s: _interval(rel[s]) for s in scenarios})
     return out
 
 
