@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from agents import loop
@@ -127,16 +128,38 @@ def tracking_rms(r: Rollout, mask: np.ndarray) -> float:
 
 
 def pair_differences(q: np.ndarray) -> np.ndarray:
-    """``q_i - q_j`` over the unordered pairs i < j: ``(T, pairs, 2)`` from positions ``(T, l, 2)``. The
-    score's synchronization error (``e_sync``, the reference run's errors plot) is its RMS."""
-    i, j = np.triu_indices(q.shape[1], 1)
-    return q[:, i] - q[:, j]
+    """``q_i - q_j`` over the unordered pairs i < j in ``np.triu_indices`` order: ``(T, pairs, 2)`` from
+    positions ``(T, l, 2)``. The score's synchronization error (``e_sync``, the reference run's errors
+    plot) is its RMS."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    l = q.shape[1]
+    out = np.empty((q.shape[0], l * (l - 1) // 2, 2))
+    _pairs(q, out, False)
+    return out
+
+
+@numba.njit(cache=True)
+def _pairs(q, out, squared):
+    """``out[t, p] = q[t, i] - q[t, j]`` (squared if ``squared``) for the p-th pair i < j, row by row:
+    the elements NumPy's fancy indexing and ``*`` gave, at a fraction of the memory traffic."""
+    l = q.shape[1]
+    for t in range(q.shape[0]):
+        p = 0
+        for i in range(l):
+            for j in range(i + 1, l):
+                for k in range(2):
+                    d = q[t, i, k] - q[t, j, k]
+                    out[t, p, k] = d * d if squared else d
+                p += 1
 
 
 def sync_rms(r: Rollout, mask: np.ndarray) -> float:
     """RMS of ``q_i - q_j`` over unordered pairs i < j, joints and the masked steps [rad]."""
-    d = pair_differences(r.q[mask])
-    return float(np.sqrt(np.mean(d * d))) if d.size else 0.0
+    q = np.ascontiguousarray(r.q[mask], dtype=np.float64)
+    l = q.shape[1]
+    squares = np.empty((q.shape[0], l * (l - 1) // 2, 2))
+    _pairs(q, squares, True)
+    return float(np.sqrt(np.mean(squares))) if squares.size else 0.0
 
 
 def tracking_max(r: Rollout, mask: np.ndarray) -> float:
