@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
+from envs.robosync.blind import DeployedScenario
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, parse_coupling
@@ -23,10 +24,13 @@ from envs.robosync.world import clip_torque, switched_on
 DEFAULT_RHO = (20.0, 100.0)  # rho1 (velocity), rho2 (position) of eq. (15): (s + 10)^2
 
 
-def scenario_of(env) -> Scenario:
-    """The Scenario behind a robosync env (PettingZoo, AEC or Gymnasium, wrapped or not)."""
+def scenario_of(env) -> Scenario | DeployedScenario:
+    """The scenario behind a robosync env (PettingZoo, AEC or Gymnasium, wrapped or not): a Scenario,
+    or for a blind policy's env (``envs.robosync.blind.BlindEnv``) the DeployedScenario, which has
+    only what the controllers here read (``n_robots``, ``control_dt``, ``torque_limit``, ``t_on``,
+    ``coupling_array``, ``nominal``)."""
     for candidate in (env, getattr(env, "unwrapped", None), getattr(getattr(env, "env", None), "unwrapped", None)):
-        if isinstance(getattr(candidate, "scenario", None), Scenario):
+        if isinstance(getattr(candidate, "scenario", None), (Scenario, DeployedScenario)):
             return candidate.scenario
     raise TypeError(f"expected a robosync environment with a .scenario, got {type(env).__name__}")
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.protocol.outputs import write_atomic
-from baselines.protocol.policies import Blamed, blamed, load_policy
+from baselines.protocol.policies import Blamed, blamed, env_for, load_policy
 from envs import robosync_v0
 from envs.robosync.scenario import Perturbation
 
@@ -225,7 +225,7 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
     context = f"on {env.scenario.name} seed {seed}"
     try:
         with blamed(policy, context):
-            agent = Blamed(factory(env), policy, context)
+            agent = Blamed(factory(env_for(factory, env)), policy, context)
         with tqdm(total=n_steps, desc=f"render {out.name}", unit="step", disable=None if progress else True) as bar:
             frames = record(env, agent, seed, times, panel, progress=bar.update)
     finally:

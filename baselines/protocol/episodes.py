@@ -42,7 +42,7 @@ import time
 
 import numpy as np
 
-from baselines.protocol.policies import debugging, failure, load_policy
+from baselines.protocol.policies import debugging, env_for, failure, load_policy
 from baselines.protocol.rollout import (
     Rollout,
     batched_rollouts,
@@ -162,13 +162,14 @@ def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, ov
                 metrics=episode_metrics) -> dict:  # fmt: skip
     """The record of one episode of ``factory``'s policy on the checked ``scenario`` (overrides
     already applied; ``name`` and ``overrides`` are recorded), step by step through the PettingZoo
-    env. A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
+    env; a blind factory (neither privileged nor scenario-aware) is given the env's blind view
+    (``policies.env_for``). A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
     (default :func:`episode_metrics`)."""
     env = robosync_v0.parallel_env(scenario)
     record = _record(spec, name, seed, overrides)
     start = time.perf_counter()
     try:
-        r = rollout(env, factory(env), seed)
+        r = rollout(env, factory(env_for(factory, env)), seed)
     except Exception as exc:  # the policy's code broke: record it, the run goes on (--debug: raise it)
         if debugging():
             raise
@@ -195,7 +196,7 @@ def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrid
         env = robosync_v0.parallel_env(scenario)
         start = time.perf_counter()
         try:
-            policy = factory(env)
+            policy = factory(env_for(factory, env))
             batch = policy.batched(len(seeds)) if hasattr(policy, "batched") else None
             results = None if batch is None else batched_rollouts(scenario, batch, seeds)
         except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone

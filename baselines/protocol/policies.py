@@ -8,7 +8,8 @@ load the committed stable-baselines3 models, which does.
 A factory may carry attributes the leaderboard reads: ``privileged = True`` (it reads the true
 state or parameters), ``scenario_aware = True`` (it is configured per scenario, e.g. by
 ``env.scenario.name``) and ``version()`` (a string that changes when what it loads besides code
-changes, e.g. a model file's hash). A ``module:factory`` spec is imported with the working folder
+changes, e.g. a model file's hash). A factory with neither marker is *blind*: it is given
+:func:`env_for`'s view of the env, what a deployed controller knows (``envs.robosync.blind``). A ``module:factory`` spec is imported with the working folder
 importable, as ``python -m`` does, so ``--policy mypol:make`` finds ``./mypol.py``.
 """
 
@@ -24,6 +25,8 @@ import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+
+from envs.robosync.blind import BlindEnv
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,18 @@ def describe(spec: str) -> Policy:
     factory = load_policy(spec)
     return Policy(spec, factory, policy_version(spec, factory), bool(getattr(factory, "privileged", False)),
                   bool(getattr(factory, "scenario_aware", False)))  # fmt: skip
+
+
+def is_blind(factory: Callable) -> bool:
+    """Whether a factory declares neither ``privileged`` nor ``scenario_aware``."""
+    return not (getattr(factory, "privileged", False) or getattr(factory, "scenario_aware", False))
+
+
+def env_for(factory: Callable, env):
+    """What ``factory`` is called with: ``env`` itself for a privileged or scenario-aware factory, else
+    its :class:`~envs.robosync.blind.BlindEnv` (the agents, their spaces and the deployed scenario:
+    ``n_robots, control_dt, torque_limit, t_on, coupling_array, nominal``)."""
+    return BlindEnv(env) if is_blind(factory) else env
 
 
 def is_privileged(spec: str) -> bool:

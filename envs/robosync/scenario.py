@@ -63,6 +63,13 @@ def parse_coupling(coupling, n_robots: int, what: str = "Scenario.coupling") -> 
     return K
 
 
+def normalized_rows(K: np.ndarray) -> np.ndarray:
+    """``Kn``: the rows of a coupling matrix ``K`` (l, l) normalized to sum 1; a row without
+    neighbours stays zero."""
+    ksum = K.sum(1)
+    return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
+
+
 def _check_n_robots(where: str, n) -> None:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"{where}: n_robots must be an integer >= 1, got {n!r}")
@@ -411,9 +418,7 @@ class Scenario:
     def coupling_weights(self) -> np.ndarray:
         """``Kn``: the rows of K_cp normalized to sum 1 (a robot without neighbours keeps a zero row):
         the weights of the neighbour disagreement in the reward and in the gains observation."""
-        K = self.coupling_array
-        ksum = K.sum(1)
-        return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
+        return normalized_rows(self.coupling_array)
 
     @property
     def substeps(self) -> int:
