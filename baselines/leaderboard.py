@@ -25,7 +25,9 @@ as not separated.
 ``act(observations) -> dict`` of joint torques [N m], given as ``module:factory`` (the working
 folder is importable). Optional attributes of the factory: ``privileged = True`` (it reads the
 true state; marked †), ``scenario_aware = True`` (configured per scenario; marked ‡), and
-``version()`` (a string that changes when what it loads changes, e.g. a model file's hash).
+``version()`` (a string that changes when what it loads changes, e.g. a model file's hash). A
+factory with neither marker is given a blind view of the env (``envs.robosync.blind``: the agents,
+their spaces, the control period, torque limit, ``t_on``, coupling and nominal model, nothing more).
 Loading a policy imports and runs its code: put only code you trust on the leaderboard.
 
 **Storage.** The folder's ``results.jsonl`` keeps one record per (policy, scenario, seed),

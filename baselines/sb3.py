@@ -168,11 +168,12 @@ def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_featu
 class MixtureVecEnv(VecEnv):
     """Several robot ``VecEnv`` s (e.g. one per scenario) side by side as one: their slots concatenated.
     They must share the slot observation and action spaces; ``reward_scales`` (one per part) weigh
-    their rewards (e.g. by 1 / the reference's J^2, so every scenario counts as in a score of ratios)."""
+    their rewards (e.g. by 1 / the reference's J^2, so every scenario counts as in a score of ratios).
+    ``seed(s)`` seeds part ``k`` with ``part_seeds(s)[k]`` (default ``s + 1000 k``)."""
 
     render_mode = None
 
-    def __init__(self, parts: list[VecEnv], reward_scales=None):
+    def __init__(self, parts: list[VecEnv], reward_scales=None, part_seeds=None):
         if not parts:
             raise ValueError("a mixture needs at least one VecEnv")
         self.reward_scales = [1.0] * len(parts) if reward_scales is None else [float(x) for x in reward_scales]
@@ -183,12 +184,13 @@ class MixtureVecEnv(VecEnv):
             if p.observation_space != first.observation_space or p.action_space != first.action_space:
                 raise ValueError("the parts of a mixture must share their slot observation and action spaces")
         self.parts = parts
+        self.part_seeds = part_seeds or (lambda seed: [seed + 1000 * k for k in range(len(parts))])
         self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
         super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
 
     def seed(self, seed: int | None = None):
-        for k, p in enumerate(self.parts):
-            p.seed(None if seed is None else seed + 1000 * k)
+        for p, first in zip(self.parts, [None] * len(self.parts) if seed is None else self.part_seeds(seed)):
+            p.seed(first)
         return [seed] * self.num_envs
 
     def reset(self) -> np.ndarray:

@@ -5,7 +5,8 @@ reference controller's ``L``, ``rho1``, ``rho2`` and coupling-row scale every ``
 (``agents.schedule``; the zero action is the paper's controller). ``--mode torque``: the shared
 policy commands the robot's joint torques from position-only features (``agents.learned``). The
 training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
-on episodes seeded from ``--seed``, never the test seeds.
+on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never
+a dev or test seed.
 
 What makes it learn (see the README's "Learning"): the policy starts at the reference (zero-mean
 output, small ``--log-std-init``), observations and rewards are normalized (``VecNormalize``, saved
@@ -15,7 +16,7 @@ starts.
 Every ``--eval-every`` timesteps the leaderboard's own evaluation code scores the policy on the
 dev seeds (``--eval-seeds``) of ``--eval-scenarios``; the best checkpoint so far is kept in
 ``best/``. Writes to ``--out`` (default ``runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS}``):
-``args.json``, ``metadata.json`` (command, versions, seed, wall time), ``model.zip`` +
+``args.json``, ``metadata.json`` (command, versions, seed, the train and dev seeds used, wall time), ``model.zip`` +
 ``vecnormalize.pkl`` (also every ``--save-every`` timesteps and on Ctrl-C), ``best/``, ``eval.csv``,
 ``curve.png`` (dev score vs env steps, with the reference = 1 and ``tuned``) and TensorBoard logs in
 ``tb/`` (``charts/``, ``losses/``, ``eval/``). An ``--out`` that is a file or a non-empty folder is
@@ -60,7 +61,8 @@ class Args:
     total_timesteps: int = 200_000
     """slot decisions to train for (one robot, one decision period or control step)"""
     seed: int = 0
-    """seed of the learner and of the training episodes"""
+    """seed of the learner; it also picks the training episodes' block of train seeds (10000 + seed x
+    scenarios x num_envs onwards), so a run never sees a dev or test seed"""
     decision_dt: float = 0.05
     """gains mode: seconds between gain decisions"""
     gain_range: float = 4.0
@@ -101,7 +103,7 @@ class Args:
     eval_every: int = 100_000
     """timesteps between dev-seed evaluations (0: only at the end)"""
     eval_seeds: str = "dev"
-    """dev seeds of the evaluations (dev, or a list within 0-4)"""
+    """dev seeds of the evaluations (dev, or a list within 0-4; test seeds are refused)"""
     eval_scenarios: str = "all"
     """scenarios of the evaluations (comma-separated, or all)"""
     save_every: int = 50_000
@@ -156,16 +158,27 @@ def _names(text: str, what: str, torque: bool = False) -> list[str]:
     return chosen
 
 
-def _dev_seeds(text: str) -> tuple[int, ...]:
-    from baselines.protocol.episodes import SEED_SETS, parse_seeds
+def training_seeds(seed: int, n_parts: int, num_envs: int) -> list[range]:
+    """The train seeds the envs of each training scenario first reset with: a block of ``n_parts *
+    num_envs`` consecutive seeds of ``SEED_SETS["train"]``, the ``seed``-th such block, ``num_envs`` per
+    scenario in order (env ``e`` of scenario ``k``: ``train[(seed * n_parts + k) * num_envs + e]``).
+    Later episodes of an env go on with that env's generator. ValueError where the block runs past
+    the split.
 
-    seeds = parse_seeds(text)
-    outside = [s for s in seeds if s not in SEED_SETS["dev"]]
-    if outside:
+    >>> training_seeds(1, 2, 3)
+    [range(10006, 10009), range(10009, 10012)]
+    """
+    from baselines.protocol.episodes import SEED_SETS
+
+    pool, block = SEED_SETS["train"], n_parts * num_envs
+    if seed < 0 or (seed + 1) * block > len(pool):
         raise ValueError(
-            f"--eval-seeds must be dev seeds {SEED_SETS['dev']}: training never sees test seeds; got {outside}"
+            f"--seed {seed}: a run of {n_parts} scenario(s) x {num_envs} envs trains on the seed-th block of "
+            f"{block} train seeds ({pool[0]}-{pool[-1]}); --seed must be 0-{len(pool) // block - 1} here"
         )
-    return seeds
+    first = pool[seed * block]
+    assert pool[seed * block + block - 1] == first + block - 1  # consecutive: env e of a part resets with first + e
+    return [range(first + k * num_envs, first + (k + 1) * num_envs) for k in range(n_parts)]
 
 
 def check(args: Args) -> dict:
@@ -183,9 +196,12 @@ def check(args: Args) -> dict:
         if getattr(args, name) < 0:
             what = {"n_robots": ">= 1 (0: each scenario's own)"}.get(name, ">= 0 (0: the default)")
             raise ValueError(f"--{name.replace('_', '-')} must be {what}, got {getattr(args, name)}")
+    from baselines.protocol.episodes import check_split, parse_seeds
+
     train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
     evals = _names(args.eval_scenarios, "--eval-scenarios", torque=args.mode == "torque")
-    return {"train": train, "eval": evals, "seeds": _dev_seeds(args.eval_seeds)}
+    return {"train": train, "eval": evals, "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
+            "train_seeds": training_seeds(args.seed, len(train), args.num_envs)}  # fmt: skip
 
 
 # --- environments ----------------------------------------------------------------------------
@@ -216,22 +232,27 @@ def saved_args(args: Args) -> str:
 
 
 def make_vec_env(args: Args, names: list[str], reward_scales=None):
-    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot."""
+    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot,
+    on the train seeds of :func:`training_seeds` (also after ``seed(args.seed)``, which SB3 calls)."""
     from baselines.sb3 import MixtureVecEnv, robot_vec_env
     from envs.robosync.suites import SUITES
 
+    def part_seeds(seed: int) -> list[int]:
+        return [seeds[0] for seeds in training_seeds(seed, len(names), args.num_envs)]
+
+    first = part_seeds(args.seed)
     parts = []
     for k, name in enumerate(names):
         sc = SUITES["v0"].scenario(name)
         kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
                   sync_error=args.sync_error, **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
-            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=args.seed + 1000 * k,
+            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k],
                                 decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), **kw)  # fmt: skip
         else:
-            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=args.seed + 1000 * k, torque_features=True, **kw)
+            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=True, **kw)
         parts.append(env)
-    return MixtureVecEnv(parts, reward_scales)
+    return MixtureVecEnv(parts, reward_scales, part_seeds)
 
 
 # --- evaluation ------------------------------------------------------------------------------
@@ -361,6 +382,14 @@ def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int 
 
 
 # --- the run ---------------------------------------------------------------------------------
+def seeds_used(plan: dict) -> dict:
+    """What ``metadata.json`` records of the seeds: the train seeds the training envs first reset with
+    (their range, and per scenario) and the dev seeds of the evaluations."""
+    per = {name: [r[0], r[-1]] for name, r in zip(plan["train"], plan["train_seeds"])}
+    return {"train": [plan["train_seeds"][0][0], plan["train_seeds"][-1][-1]], "train_per_scenario": per,
+            "dev": list(plan["seeds"])}  # fmt: skip
+
+
 def metadata(args: Args, wall_s: float, timesteps: int) -> dict:
     import importlib.metadata as md
 
@@ -499,8 +528,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         gains_figure(out / "best", out / "gains.png")
     wall = time.perf_counter() - start
     write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
-                                                     "best_dev_score": best["score"], "interrupted": interrupted},
-                                                    indent=2))  # fmt: skip
+                                                     "seeds": seeds_used(plan), "best_dev_score": best["score"],
+                                                     "interrupted": interrupted}, indent=2))  # fmt: skip
     print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({model.num_timesteps} timesteps)")
     return out
 

@@ -45,6 +45,7 @@ def test_train_writes_checkpoints_curve_and_metadata(gains_run):
         assert (gains_run / name).stat().st_size > 0, name
     meta = json.loads((gains_run / "metadata.json").read_text())
     assert meta["seed"] == 0 and meta["timesteps"] >= 512 and meta["versions"]["stable-baselines3"]
+    assert meta["seeds"] == {"train": [10000, 10007], "train_per_scenario": {"nominal": [10000, 10007]}, "dev": [0]}
     rows = (gains_run / "eval.csv").read_text().splitlines()
     assert rows[0] == "timesteps,wall_s,dev_score,nominal" and len(rows) >= 3
     assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
@@ -105,8 +106,29 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
     assert main(["train", "--scenarios", "papr", "--out", str(out)]) == 2
     assert "--scenarios must be all or" in capsys.readouterr().err
     assert main(["train", "--eval-seeds", "1000", "--out", str(out)]) == 2
-    assert "never sees test seeds" in capsys.readouterr().err
+    assert "--eval-seeds must be dev seeds (0-4" in (err := capsys.readouterr().err)
+    assert "got test seed 1000 (the leaderboard's only: never learned or chosen on)" in err
+    assert main(["train", "--eval-seeds", "train:2", "--out", str(out)]) == 2
+    assert "got train seeds 10000, 10001 (what tuning and training learn from)" in capsys.readouterr().err
+    assert main(["train", "--seed", "1000", "--out", str(out)]) == 2  # 8 scenarios x 8 envs: 156 blocks of train
+    assert "--seed must be 0-155 here" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_training_episodes_are_train_seeds_after_sb3_seeds_the_env():
+    """PPO(seed=s) calls the env's seed(s): every training env still first resets with its train seed,
+    the block of ``s`` (two scenarios x two envs per block)."""
+    from baselines.train import Args, make_vec_env
+
+    args = Args(scenarios="nominal,noisy", num_envs=2, seed=3, duration=0.3)
+    venv = make_vec_env(args, ["nominal", "noisy"])
+    venv.seed(args.seed)
+    venv.reset()
+    for k, name in enumerate(["nominal", "noisy"]):
+        for e in range(2):
+            env = robosync_v0.parallel_env(name, duration=0.3)
+            env.reset(seed=10012 + 2 * k + e)
+            np.testing.assert_array_equal(venv.parts[k].core.world.x[e], env.state())
 
 
 def test_help_shows_each_option_s_docstring(capsys):

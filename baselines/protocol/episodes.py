@@ -134,6 +134,31 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
+SPLIT_USE = {"train": "what tuning and training learn from", "dev": "for choosing among candidates and for curves",
+             "test": "the leaderboard's only: never learned or chosen on"}  # fmt: skip
+
+
+def check_split(seeds, split: str, option: str) -> tuple[int, ...]:
+    """``seeds`` if each is in ``SEED_SETS[split]``, else a ValueError naming ``option`` (the flag that
+    gave them), the seeds outside and the split each belongs to.
+
+    >>> check_split(parse_seeds("0-2"), "dev", "--eval-seeds")
+    (0, 1, 2)
+    """
+    seeds = tuple(seeds)
+    outside = [s for s in seeds if s not in SEED_SETS[split]]
+    if not outside:
+        return seeds
+    by_split: dict = {}
+    for s in outside:
+        by_split.setdefault(next((k for k, v in SEED_SETS.items() if s in v), None), []).append(s)
+    found = ", ".join((f"{k} seed{'s' * (len(v) > 1)} " if k else "")
+                      + ", ".join(map(str, v)) + (f" ({SPLIT_USE[k]})" if k else " (in no split)")
+                      for k, v in by_split.items())  # fmt: skip
+    pool = SEED_SETS[split]
+    raise ValueError(f"{option} must be {split} seeds ({pool[0]}-{pool[-1]}: {SPLIT_USE[split]}); got {found}")
+
+
 def check_scenario(scenario, overrides: dict | None = None, suite=None) -> Scenario:
     """The scenario an episode runs: ``scenario`` (a name of ``suite``'s scenarios, or of the
     presets when ``suite`` is None; or a Scenario) with the env keyword ``overrides``, validated
