@@ -96,6 +96,46 @@ def test_intervals_pair_the_seeds_and_stratify_by_scenario():
     assert lo == pytest.approx(math.sqrt(2.0)) and hi == pytest.approx(math.sqrt(6.0))
 
 
+def test_iqm_is_the_mean_of_the_middle_half_of_the_paired_episode_ratios():
+    # per episode J / J_reference of the same seed: a gives 1, 2, 3, 100 and b 4, 5, 6, 0.001; the middle
+    # half of the eight (2, 3, 4, 5) has the mean 3.5, whatever the 100 or the 0.001
+    board = bootstrap_board({"reference": {"a": (1.0, 2.0, 4.0, 1.0), "b": (1.0, 1.0, 1.0, 1.0)},
+                             "p": {"a": (1.0, 4.0, 12.0, 100.0), "b": (4.0, 5.0, 6.0, 0.001)}})  # fmt: skip
+    assert entry(board, "p")["iqm"] == pytest.approx(3.5)
+    assert entry(board, "reference")["iqm"] == 1.0 and entry(board, "reference")["iqm_ci"] == [1.0, 1.0]
+    # two seeds: the middle half of two values is both, so a resample's IQM is 1, 2 or 3: the interval is [1, 3]
+    two = entry(bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (1.0, 3.0)}}), "p")
+    assert two["iqm"] == 2.0 and two["iqm_ci"] == [1.0, 3.0]
+
+
+def test_probability_of_improvement_pairs_the_episodes_and_counts_ties_half():
+    J = {"reference": {"a": (1.0, 1.0, 1.0, 1.0), "b": (2.0, 2.0, 2.0, 2.0)},
+         "dominant": {"a": (0.4, 0.9, 0.1, 0.99), "b": (1.0, 1.9, 0.2, 1.5)},
+         "tuned": {"a": (0.5, 1.0, 0.8, 1.0), "b": (2.0, 2.0, 2.0, 2.0)}}  # fmt: skip
+    board = bootstrap_board(J)
+    dominant, tuned, ref = entry(board, "dominant"), entry(board, "tuned"), entry(board, "reference")
+    assert dominant["p_improvement"] == {"reference": 1.0, "tuned": 1.0}
+    assert dominant["p_improvement_ci"] == {"reference": [1.0, 1.0], "tuned": [1.0, 1.0]}  # in every resample
+    assert ref["p_improvement"] == {"reference": 0.5, "tuned": 0.375}  # a: (0 + 1/2 + 0 + 1/2) / 4, b: four ties
+    assert tuned["p_improvement"]["reference"] == 0.625 and board["statistics"]["over"] == ["reference", "tuned"]
+    # a coin flip on two seeds: a resample holds the win twice (1), the loss twice (0) or both (1/2)
+    flip = entry(bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (0.5, 2.0)}}), "p")
+    assert flip["p_improvement"] == {"reference": 0.5} and flip["p_improvement_ci"] == {"reference": [0.0, 1.0]}
+
+
+def test_the_statistics_are_columns_of_every_output():
+    board = bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (0.5, 2.0)}})
+    md = report.to_markdown(board)
+    assert "| policy | IQM [95 % CI] | P(< reference) [95 % CI] | P(< tuned) [95 % CI] |" in md
+    assert "| p | 1.25 [0.500, 2.00] | 0.500 [0.00, 1.00] | - |" in md  # no tuned on this board
+    rows = report.to_csv(board).splitlines()
+    head, p = rows[0].split(","), next(r for r in rows if r.startswith("p,")).split(",")
+    assert dict(zip(head, p))["iqm"] == "1.25" and dict(zip(head, p))["p_improvement_reference_hi"] == "1.0"
+    assert dict(zip(head, p))["p_improvement_tuned"] == ""
+    page = report.to_html(board, b"")
+    assert "P(&lt; tuned) [95 % CI]</th>" in page and '<td data-value="1.25">1.25 [0.500, 2.00]</td>' in page
+
+
 def test_overlapping_intervals_are_not_separated():
     board = bootstrap_board({"reference": {"a": (1.0, 1.0)}, "p": {"a": (1.0, 3.0)}, "q": {"a": (2.5, 3.5)},
                              "r": {"a": (9.0, 9.5)}})  # fmt: skip
@@ -216,13 +256,13 @@ def test_a_failing_policy_prints_its_count_and_first_error(tmp_path, monkeypatch
     (tmp_path / "halfway.py").write_text(
         "from agents.classical import make_zero\n\n\ndef make(env):\n"
         "    if env.scenario.name == 'disturbance':\n        raise RuntimeError('no gains for disturbance')\n"
-        "    return make_zero(env)\n"
+        "    return make_zero(env)\n\n\nmake.scenario_aware = True  # it reads the scenario's name\n"
     )
     monkeypatch.chdir(tmp_path)
     argv = ["leaderboard", "--policies", "zero", "--policy", "halfway:make", "--scenarios", "nominal,disturbance",
             "--seeds", "0,1", "--duration", "1.5", "--workers", "1", "--out", "out"]  # fmt: skip
     assert main(argv) == 2  # the board is written, and the exit status says a policy failed
-    assert "| halfway:make |" in capsys.readouterr().out and (tmp_path / "out" / "leaderboard.md").exists()
+    assert "| halfway:make ‡ |" in capsys.readouterr().out and (tmp_path / "out" / "leaderboard.md").exists()
     assert main(argv) == 2  # a re-run reads the stored error, with its line
     assert capsys.readouterr().err.splitlines() == [
         "robosync leaderboard: error: halfway:make: 2 of 4 episodes failed (scored 1 rad); first, on disturbance "

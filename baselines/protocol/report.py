@@ -16,7 +16,7 @@ from pathlib import Path
 
 from baselines.protocol.episodes import METRICS, SEED_SETS
 from baselines.protocol.outputs import write_atomic
-from baselines.protocol.scoring import REFERENCE
+from baselines.protocol.scoring import IMPROVEMENT_OVER, REFERENCE
 
 OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.png", "leaderboard.html")
 WORSE = "▲"
@@ -27,7 +27,10 @@ LEGEND = (
     "e_sync, 1) [rad] over [t_on + 1 s, duration] (1 rad for a diverged or failed episode); per scenario the "
     f"table shows J_rel = mean J over the seeds / the reference's mean J, {WORSE} where it is above 1 (worse than "
     "the reference); **worst** is the largest J_rel. † privileged: reads the true state and parameters. "
-    "‡ scenario-aware: configured per scenario."
+    "‡ scenario-aware: configured per scenario. Beside the score: **IQM**, the mean of the middle half of the "
+    "per-episode J / J_reference (same scenario and seed), and **P(< other)**, the probability that an episode "
+    "costs less than the other policy's on the same scenario and seed (ties count 1/2), each with its 95 % "
+    "interval from the same resamples."
 )
 
 
@@ -102,6 +105,23 @@ def score_table(board: dict) -> list[str]:
     return lines
 
 
+def _p(e: dict, other: str) -> str:
+    """``P(< other)`` with its interval; ``-`` where ``other`` is not on the board."""
+    if other not in e["p_improvement"]:
+        return "-"
+    return f"{num(e['p_improvement'][other])} {_ci(e['p_improvement_ci'][other])}"
+
+
+def statistics_table(board: dict) -> list[str]:
+    """The Markdown table of the statistics beside the score: IQM and P(improvement), with intervals."""
+    lines = ["| policy | IQM [95 % CI] | " + " | ".join(f"P(< {o}) [95 % CI]" for o in IMPROVEMENT_OVER) + " |",
+             "|---|---|" + "---|" * len(IMPROVEMENT_OVER)]  # fmt: skip
+    for e in board["entries"]:
+        cells = [f"{num(e['iqm'])} {_ci(e['iqm_ci'])}", *(_p(e, o) for o in IMPROVEMENT_OVER)]
+        lines.append(f"| {name(e)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def terminal_summary(board: dict) -> str:
     """What a run prints: the summary line, the table, the separation line."""
     return "\n".join([_summary_line(board), "", *score_table(board), "", _separation_text(board)])
@@ -111,7 +131,8 @@ def to_markdown(board: dict) -> str:
     scenarios = _scenarios(board)
     lines = [f"# robosync leaderboard (suite {board['suite']})", "", _summary_line(board), LEGEND, "",
              *score_table(board)]  # fmt: skip
-    lines += ["", _separation_text(board), "", "## Raw metrics (means over the seeds)", "",
+    lines += ["", _separation_text(board), "", "## Beside the geometric mean", "", *statistics_table(board)]
+    lines += ["", "## Raw metrics (means over the seeds)", "",
               "| policy | scenario | e_track [rad] | e_sync [rad] | e_max [rad] | u_rms [N m] | saturated | diverged | "
               "J [rad] | J_rel [95 % CI] |",
               "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]  # fmt: skip
@@ -132,11 +153,14 @@ def to_markdown(board: dict) -> str:
 def to_csv(board: dict) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["policy", "privileged", "scenario_aware", "score", "score_lo", "score_hi", "worst_ratio", "scenario",
-                *METRICS, "J_rel", "J_rel_lo", "J_rel_hi", "worse"])  # fmt: skip
+    improvement = [f"p_improvement_{o}{end}" for o in IMPROVEMENT_OVER for end in ("", "_lo", "_hi")]
+    w.writerow(["policy", "privileged", "scenario_aware", "score", "score_lo", "score_hi", "worst_ratio", "iqm",
+                "iqm_lo", "iqm_hi", *improvement, "scenario", *METRICS, "J_rel", "J_rel_lo", "J_rel_hi", "worse"])  # fmt: skip
     for e in board["entries"]:
+        p = [x for o in IMPROVEMENT_OVER
+             for x in ((e["p_improvement"][o], *e["p_improvement_ci"][o]) if o in e["p_improvement"] else ("",) * 3)]  # fmt: skip
         head = [e["policy"], e["privileged"], e["scenario_aware"], repr(e["score"]), *map(repr, e["score_ci"]),
-                repr(e["worst_ratio"])]  # fmt: skip
+                repr(e["worst_ratio"]), repr(e["iqm"]), *map(repr, e["iqm_ci"]), *p]  # fmt: skip
         for s, m in e["scenarios"].items():
             w.writerow([*head, s, *(m[k] for k in METRICS), m["J_rel"], *m["J_rel_ci"], m["worse"]])
     return buf.getvalue()
@@ -215,12 +239,15 @@ def _row_class(e: dict) -> str:
 def _board_table(board: dict) -> str:
     scenarios = _scenarios(board)
     head = ['<th data-key="policy">policy</th>', '<th data-key="score">score</th>', '<th data-key="ci">95 % CI</th>',
-            '<th data-key="worst">worst</th>', *(f'<th data-key="{html.escape(s)}">{html.escape(s)}</th>'
-                                                 for s in scenarios)]  # fmt: skip
+            '<th data-key="worst">worst</th>', '<th data-key="iqm">IQM [95 % CI]</th>',
+            *(f'<th data-key="p-{o}">P(&lt; {o}) [95 % CI]</th>' for o in IMPROVEMENT_OVER),
+            *(f'<th data-key="{html.escape(s)}">{html.escape(s)}</th>' for s in scenarios)]  # fmt: skip
     rows = []
     for e in board["entries"]:
         cells = [_td(name(e)), _td(num(e["score"]), e["score"]), _td(_ci(e["score_ci"]), e["score_ci"][0], "ci"),
-                 _td(f"{num(e['worst_ratio'])} ({e['worst_scenario']})", e["worst_ratio"])]  # fmt: skip
+                 _td(f"{num(e['worst_ratio'])} ({e['worst_scenario']})", e["worst_ratio"]),
+                 _td(f"{num(e['iqm'])} {_ci(e['iqm_ci'])}", e["iqm"]),
+                 *(_td(_p(e, o), e["p_improvement"].get(o)) for o in IMPROVEMENT_OVER)]  # fmt: skip
         for s in scenarios:
             m = e["scenarios"][s]
             cells.append(_td(_cell(m), m["J_rel"], "worse" if m["worse"] else ""))

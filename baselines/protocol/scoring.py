@@ -17,6 +17,21 @@ reference's ratios are 1 in every replicate, so its interval is [1, 1]: the inte
 sure each ratio *to the reference* is. Two policies whose score intervals overlap are reported
 as not separated. With one seed per scenario nothing can be resampled and every interval is a
 point.
+
+**Beside the geometric mean** (the statistics of Agarwal et al., "Deep Reinforcement Learning at the
+Edge of the Statistical Precipice", 2021), each with its interval from the same replicates:
+
+- ``iqm``: the interquartile mean of the per-episode ratios ``J / J_reference`` of the same episode
+  (scenario and seed), pooled over every scenario's episodes: the mean of their middle half (a 25 %
+  trimmed mean, as ``rliable.metrics.aggregate_iqm``). Per episode and paired, so the reference is
+  exactly 1 as in the score; unlike the geometric mean, a quarter of the episodes at either end
+  (a few diverged seeds, or a few easy ones) moves it little.
+- ``p_improvement[other]``: the probability that the policy's episode costs less than ``other``'s on
+  the same scenario and seed, ``P(J < J_other)`` with ties counted 1/2, averaged over the scenarios
+  (each scenario has the same seeds, so this is also the mean over all episodes), against each of
+  ``IMPROVEMENT_OVER`` that is on the board. 0.5 is a coin flip; 1 means better on every episode.
+  Paired, so unlike rliable's ``probability_of_improvement`` (a Mann-Whitney count over all pairs of
+  runs) it compares only episodes that met the same robots and disturbances.
 """
 
 from __future__ import annotations
@@ -32,6 +47,17 @@ SCORING_VERSION = 1
 """Version of the scoring rules: the episode metrics and J of ``baselines.protocol.episodes`` (window,
 cap, failure cost) and the aggregation here; stored episodes are keyed by it."""
 REFERENCE = "reference"
+IMPROVEMENT_OVER = (REFERENCE, "tuned")
+"""the policies every policy's probability of improvement is measured against, where on the board"""
+IQM_CUT = 0.25
+"""the share of the episode ratios cut from each end for the interquartile mean"""
+STATISTICS = {
+    "iqm": f"mean of the middle half ({IQM_CUT:g} cut from each end) of the per-episode J / J_reference of the same "
+    "scenario and seed, pooled over the scenarios",
+    "p_improvement": "P(J < J_other) over the paired episodes (same scenario and seed), ties 1/2, mean over the "
+    "scenarios",
+}
+"""what the board's statistics beside the score are, as its JSON says"""
 REPLICATES = 2000
 BOOTSTRAP_SEED = 0
 CONFIDENCE = 0.95
@@ -78,12 +104,18 @@ def _interval(samples: np.ndarray) -> list[float]:
     return [float(lo), float(hi)]
 
 
-def bootstrap(J: dict, reference: str, scenarios, n_seeds: int) -> dict:
-    """Percentile intervals of ``J_rel`` per scenario and of the score, per policy, from
-    ``J[policy][scenario]`` (arrays over the same ``n_seeds`` seeds): ``{policy: (score_ci,
-    {scenario: J_rel_ci})}``."""
+def resamples(scenarios, n_seeds: int) -> dict:
+    """The bootstrap's draws: per scenario, ``REPLICATES`` resamples of the seed indices with replacement
+    ``(REPLICATES, n_seeds)``, from ``BOOTSTRAP_SEED``; every policy and statistic uses the same ones."""
     rng = np.random.default_rng(BOOTSTRAP_SEED)
-    draws = {s: rng.integers(0, n_seeds, size=(REPLICATES, n_seeds)) for s in scenarios}
+    return {s: rng.integers(0, n_seeds, size=(REPLICATES, n_seeds)) for s in scenarios}
+
+
+def bootstrap(J: dict, reference: str, draws: dict) -> dict:
+    """Percentile intervals of ``J_rel`` per scenario and of the score, per policy, from
+    ``J[policy][scenario]`` (arrays over the same seeds) and the :func:`resamples` ``draws``:
+    ``{policy: (score_ci, {scenario: J_rel_ci})}``."""
+    scenarios = list(draws)
     ref = {s: J[reference][s][draws[s]].mean(axis=1) for s in scenarios}
     out = {}
     for p, per in J.items():
@@ -91,6 +123,43 @@ def bootstrap(J: dict, reference: str, scenarios, n_seeds: int) -> dict:
         with np.errstate(divide="ignore"):
             logs = np.mean([np.log(rel[s]) for s in scenarios], axis=0)
         out[p] = (_interval(np.exp(logs)), {s: _interval(rel[s]) for s in scenarios})
+    return out
+
+
+def iqm(values, axis=None) -> float | np.ndarray:
+    """The interquartile mean: the mean of the middle half of ``values`` (``IQM_CUT`` of them cut from
+    each end, ``scipy.stats.trim_mean``), over ``axis`` (None: all of them).
+
+    >>> float(iqm([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0]))
+    4.5
+    """
+    from scipy.stats import trim_mean
+
+    return trim_mean(np.asarray(values, dtype=float), IQM_CUT, axis=axis)
+
+
+def improvement(J_a: np.ndarray, J_b: np.ndarray) -> np.ndarray:
+    """Per paired episode, whether ``a`` costs less than ``b``: 1, 1/2 for a tie, 0."""
+    return (J_a < J_b) + 0.5 * (J_a == J_b)
+
+
+def statistics(J: dict, reference: str, draws: dict) -> dict:
+    """``iqm`` and ``p_improvement`` over each of ``IMPROVEMENT_OVER`` on the board (module docstring),
+    with their percentile intervals over the :func:`resamples` ``draws``, per policy of ``J[policy][scenario]``
+    (arrays over the same seeds): ``{policy: {"iqm", "iqm_ci", "p_improvement", "p_improvement_ci"}}``."""
+    scenarios = list(draws)
+    out = {}
+    for p, per in J.items():
+        rel = {s: ratio(per[s], J[reference][s]) for s in scenarios}  # per episode, paired
+        replicates = np.concatenate([rel[s][draws[s]] for s in scenarios], axis=1)
+        stats = {"iqm": float(iqm(np.concatenate(list(rel.values())))), "iqm_ci": _interval(iqm(replicates, axis=1)),
+                 "p_improvement": {}, "p_improvement_ci": {}}  # fmt: skip
+        for other in (o for o in IMPROVEMENT_OVER if o in J):
+            won = {s: improvement(per[s], J[other][s]) for s in scenarios}
+            stats["p_improvement"][other] = float(np.mean([won[s].mean() for s in scenarios]))
+            samples = np.mean([won[s][draws[s]].mean(axis=1) for s in scenarios], axis=0)
+            stats["p_improvement_ci"][other] = _interval(samples)
+        out[p] = stats
     return out
 
 
@@ -115,7 +184,8 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
     seeds = [int(s) for s in seeds]
     J = {p: {s: np.array([records[(p, s, seed)]["J"] for seed in seeds], dtype=float) for s in scenarios}
          for p in policies}  # fmt: skip
-    intervals = bootstrap(J, REFERENCE, scenarios, len(seeds))
+    draws = resamples(scenarios, len(seeds))
+    intervals, stats = bootstrap(J, REFERENCE, draws), statistics(J, REFERENCE, draws)
     means = {p: {s: {k: mean(records[(p, s, seed)][k] for seed in seeds) for k in METRICS} for s in scenarios}
              for p in policies}  # fmt: skip
     entries = []
@@ -132,6 +202,7 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
             "score_ci": intervals[p][0],
             "worst_ratio": per[worst]["J_rel"],
             "worst_scenario": worst,
+            **stats[p],
             "privileged": bool(flags.get("privileged", False)),
             "scenario_aware": bool(flags.get("scenario_aware", False)),
             "failed": sum(1 for s in scenarios for seed in seeds if records[(p, s, seed)].get("error")),
@@ -156,6 +227,7 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
             "confidence": CONFIDENCE,
             "method": "percentile, seeds resampled within each scenario, paired across policies",
         },  # fmt: skip
+        "statistics": {**STATISTICS, "over": [o for o in IMPROVEMENT_OVER if o in policies]},
         "entries": entries,
         "not_separated": overlapping(entries),
         "failures": sorted(failures, key=lambda f: (f["policy"], f["scenario"], f["seed"])),
