@@ -42,7 +42,7 @@ import time
 
 import numpy as np
 
-from baselines.protocol.policies import debugging, failure, load_policy
+from baselines.protocol.policies import debugging, env_for, failure, load_policy
 from baselines.protocol.rollout import (
     Rollout,
     batched_rollouts,
@@ -134,6 +134,31 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(dict.fromkeys(seeds))
 
 
+SPLIT_USE = {"train": "what tuning and training learn from", "dev": "for choosing among candidates and for curves",
+             "test": "the leaderboard's only: never learned or chosen on"}  # fmt: skip
+
+
+def check_split(seeds, split: str, option: str) -> tuple[int, ...]:
+    """``seeds`` if each is in ``SEED_SETS[split]``, else a ValueError naming ``option`` (the flag that
+    gave them), the seeds outside and the split each belongs to.
+
+    >>> check_split(parse_seeds("0-2"), "dev", "--eval-seeds")
+    (0, 1, 2)
+    """
+    seeds = tuple(seeds)
+    outside = [s for s in seeds if s not in SEED_SETS[split]]
+    if not outside:
+        return seeds
+    by_split: dict = {}
+    for s in outside:
+        by_split.setdefault(next((k for k, v in SEED_SETS.items() if s in v), None), []).append(s)
+    found = ", ".join((f"{k} seed{'s' * (len(v) > 1)} " if k else "")
+                      + ", ".join(map(str, v)) + (f" ({SPLIT_USE[k]})" if k else " (in no split)")
+                      for k, v in by_split.items())  # fmt: skip
+    pool = SEED_SETS[split]
+    raise ValueError(f"{option} must be {split} seeds ({pool[0]}-{pool[-1]}: {SPLIT_USE[split]}); got {found}")
+
+
 def check_scenario(scenario, overrides: dict | None = None, suite=None) -> Scenario:
     """The scenario an episode runs: ``scenario`` (a name of ``suite``'s scenarios, or of the
     presets when ``suite`` is None; or a Scenario) with the env keyword ``overrides``, validated
@@ -162,13 +187,14 @@ def run_episode(spec: str, factory, name: str, scenario: Scenario, seed: int, ov
                 metrics=episode_metrics) -> dict:  # fmt: skip
     """The record of one episode of ``factory``'s policy on the checked ``scenario`` (overrides
     already applied; ``name`` and ``overrides`` are recorded), step by step through the PettingZoo
-    env. A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
+    env; a blind factory (neither privileged nor scenario-aware) is given the env's blind view
+    (``policies.env_for``). A policy that breaks gives a failed record, never an exception. ``metrics(rollout) -> dict``
     (default :func:`episode_metrics`)."""
     env = robosync_v0.parallel_env(scenario)
     record = _record(spec, name, seed, overrides)
     start = time.perf_counter()
     try:
-        r = rollout(env, factory(env), seed)
+        r = rollout(env, factory(env_for(factory, env)), seed)
     except Exception as exc:  # the policy's code broke: record it, the run goes on (--debug: raise it)
         if debugging():
             raise
@@ -195,7 +221,7 @@ def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrid
         env = robosync_v0.parallel_env(scenario)
         start = time.perf_counter()
         try:
-            policy = factory(env)
+            policy = factory(env_for(factory, env))
             batch = policy.batched(len(seeds)) if hasattr(policy, "batched") else None
             results = None if batch is None else batched_rollouts(scenario, batch, seeds)
         except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone
