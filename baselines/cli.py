@@ -21,6 +21,7 @@ COMMANDS = {
     "tune": ("baselines.tune", "tune the reference controller's gains with Optuna on the dev seeds (extra [tune])"),
     "render": ("baselines.render", "write a GIF or MP4 of one episode: the arms, the target pose and the errors"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
+    "delay": ("baselines.delay", "how a policy's J grows with the sensor delay: a table and a plot"),
 }
 
 

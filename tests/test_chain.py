@@ -10,6 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from test_docs import DOCS, table
 from test_dynamics import frictionless, random_robots, random_states
 
 from envs.robosync import chain, dynamics
@@ -60,6 +61,16 @@ def test_presets_the_paper_arm_and_one_entry_per_arm():
     np.testing.assert_array_equal(table[:, chain.GRAV], [arm4.g] * 4)
     with pytest.raises(ValueError, match=r"unknown arm preset 'arm9'; valid presets: arm2, arm3, arm4"):
         ChainParams.preset("arm9")
+
+
+def test_preset_table_in_the_docs_is_the_presets():
+    rows = table(DOCS / "robots.md", "| preset | links | m [kg] |")
+    assert [r[0] for r in rows] == list(chain.PRESETS)
+    for name, links, *columns in rows:
+        arm = ChainParams.preset(name)
+        assert int(links) == arm.n_links
+        for field, cell in zip(chain.LINK_FIELDS, columns):
+            assert tuple(float(v) for v in cell.split(",")) == getattr(arm, field), (name, field)
 
 
 @pytest.mark.parametrize(

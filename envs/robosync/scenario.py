@@ -337,6 +337,9 @@ class Scenario:
     """std of Gaussian noise on the measured positions [rad]"""
     encoder_resolution: int | None = None
     """encoder counts per revolution (quantizes the measurement), None for ideal"""
+    sensor_delay_steps: int = 0
+    """the measurement reaches the agents this many control steps late (noise and encoder applied
+    when it is taken); until that many steps have passed, the first measurement is repeated"""
     parameter_changes: tuple[ParameterChange, ...] = ()
     """time-varying true parameters (e.g. a payload step on m2)"""
     torque_limit: float = 25.0
@@ -398,6 +401,12 @@ class Scenario:
             raise ValueError(
                 f"Scenario.encoder_resolution must be None or an int >= 2 counts/rev, got {self.encoder_resolution!r}"
             )
+        d = self.sensor_delay_steps
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 0 <= d < self.n_steps:
+            raise ValueError(
+                f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
+            )
+        object.__setattr__(self, "sensor_delay_steps", int(d))
         for f, typ in (("initial_state", InitialState), ("nominal", ArmParams)):
             if not isinstance(getattr(self, f), typ):
                 raise TypeError(f"Scenario.{f} must be a {typ.__name__}, got {getattr(self, f)!r}")

@@ -5,15 +5,18 @@ tabulated as arrays (parameter tables per payload segment, perturbation windows 
 trajectory's sinusoids), so a step runs no Python per environment or robot. One step of one
 environment (:func:`env_step`) is: the parameter segment in force, the ``t_on`` gate and the
 saturation of the command, the perturbation torques, RK4 substeps (``dynamics.rk4_robot``),
-divergence, the measurement (noise, encoder), ``y_d`` and the per-robot errors and rewards. The
-kernels loop it over environments (``prange`` on both cores for large batches); the gains mode
-(``agents.gains``) calls the same :func:`env_step` inside its own kernel, after the controller.
+divergence, the measurement (noise, encoder, delay), ``y_d`` and the per-robot errors and
+rewards. The kernels loop it over environments (``prange`` on both cores for large batches);
+the gains mode (``agents.gains``) calls the same :func:`env_step` inside its own kernel, after
+the controller.
 
 Arrays (leading axes ``(n_envs, l)``): ``state`` float64 ``(N, l, STATE_COLS)`` with named
 columns (``X`` = ``[q1, q2, dq1, dq2]``, ``APPLIED``, ``PERT``, ``MEASURED``, ``TRACK``, ``SYNC``,
 ``REWARD``, ``SATURATED``); ``flags`` int64 ``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``,
 ``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, 2)`` rows ``y_d, dy_d, ddy_d``; ``obs``
-float32 ``(N, l, width)`` in the layout of ``envs.robosync.layout.ObsLayout``.
+float32 ``(N, l, width)`` in the layout of ``envs.robosync.layout.ObsLayout``; ``history``
+``(N, d + 1, l, 2)`` the last ``d + 1`` measurements, ``d`` the scenario's ``sensor_delay_steps``
+(``MEASURED`` is the oldest: what the agents see).
 
 Sensor noise comes from each environment's generator, in the single env's order (the block of
 the next ``min(noise_block, steps left)`` measurements is drawn at once; an episode that ends
@@ -119,6 +122,7 @@ class WorldArrays(NamedTuple):
     levels: np.ndarray
     traj: np.ndarray
     noise: np.ndarray
+    history: np.ndarray
     sync_w: np.ndarray
     cyclic: np.ndarray
     cfg: np.ndarray
@@ -206,12 +210,18 @@ def task_terms(e, w, reward_on):
 
 @numba.njit(cache=True)
 def measure(e, w):
-    """The measured q of env ``e``: true q, plus the next noise sample, quantized by the encoder."""
+    """Env ``e``'s measurement: true q, plus the next noise sample, quantized by the encoder, into
+    its ring of past measurements (``history``, slot ``step mod (d + 1)``); ``MEASURED`` gets the one
+    taken ``d`` control steps ago, or the first of the episode while fewer than ``d`` steps have
+    passed (``d``: the scenario's ``sensor_delay_steps``; with ``d = 0`` the one just taken)."""
     flags, noise, cfg = w.flags, w.noise, w.cfg
     s = w.state[e]
+    ring = w.history[e]
     use_noise = cfg[C_NOISE] != 0.0
     res = cfg[C_RESOLUTION]
     cur = flags[e, CURSOR]
+    step, slots = flags[e, STEP], ring.shape[0]
+    now, then = step % slots, max(step - (slots - 1), 0) % slots
     for i in range(s.shape[0]):
         for k in range(2):
             v = s[i, X + k]
@@ -219,7 +229,10 @@ def measure(e, w):
                 v = v + noise[e, cur, i, k]
             if res > 0.0:
                 v = np.rint(v / res) * res
-            s[i, MEASURED + k] = v
+            ring[now, i, k] = v
+    for i in range(s.shape[0]):
+        for k in range(2):
+            s[i, MEASURED + k] = ring[then, i, k]
     if use_noise:
         flags[e, CURSOR] = cur + 1
 
@@ -401,6 +414,7 @@ class World:
         self.traj = np.zeros((N, 4, 2, n_terms))
         self.noise_block = int(noise_block)
         self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, 2))
+        self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, 2))
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._noise_mark: list = [None] * N  # generator state before the block in use
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
