@@ -24,7 +24,7 @@ leading axis of rows ``R`` (environments x robots flattened): ``q``, ``dq``, ``u
 ``x = [q, dq]`` ``(R, 2 n)``, tables ``(R, n, LINK_COLS)``.
 
 The paper's 2-link arm is ``ChainParams.from_arm(ArmParams())``; through this generic path it
-agrees with ``envs.robosync.dynamics`` (the suite-v0 kernel, kept for its bits) to about 1e-15.
+agrees with ``envs.robosync.dynamics`` (the suite-v0 kernel, kept for its bits) to about 1e-14.
 
 >>> arm = ChainParams.preset("arm3")
 >>> P = arm.table()[None]                 # one robot: (R, n, LINK_COLS) = (1, 3, 10)
