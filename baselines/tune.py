@@ -1,6 +1,6 @@
 """Tune the paper's controller's gains with Optuna, scored by the leaderboard's own code.
 
-``robosync tune [--scenarios all|a,b] [--seeds dev|0,1,2] [--trials N] [--storage URL]
+``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
 [--confirm N] [--warm-start gains.json]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
@@ -20,18 +20,41 @@ together (a cone in that plane); bandwidth and damping are independent, and ``w`
 it is searched on a log axis, as ``p`` and ``K_scale`` are. The paper's gains are ``p = 400,
 w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 
-**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x max(1, peak / 50
-rad/s)^2``, where ``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of
-mean J and geometric mean, on the records of ``baselines.protocol.episodes.episode_metrics``; the
-reference's J per scenario and seed is computed once per study by the leaderboard's
-``run_episodes`` and kept in the study's user attributes). The first factor guards against
-trading one scenario badly for the others: a set worse than half the reference's error anywhere
-pays for it in proportion. The second keeps a margin to divergence: ``peak`` is the fastest
-joint in any episode of the trial, and an episode ends as diverged (J = 1 rad) above 100 rad/s.
-High-bandwidth sets drive the arms through the initial transient at 60-100 rad/s (the paper's
-gains: 15-40), and on seeds the search never saw some robots then cross the limit; a set that
-stays below half of it pays nothing. (Squared, it still loses to a 10x better J_rel in a
-one-scenario study.)
+**Seeds.** A trial runs its episodes on train seeds (``--seeds train:8``: 10000-10007), and for
+the margin below ``--transients`` further train seeds per scenario (10008-10039) only through the
+switch-on transient (``t_on + TRANSIENT``: the episode's first half second after the switch-on,
+bitwise its start); the best ``--confirm`` trials are re-scored on the dev seeds 0-4, which choose
+among them; the test seeds 1000-1009 (the leaderboard's) are refused, and so are dev seeds as
+search seeds. ``gains.json`` names all three: ``search_seeds``, ``transient_seeds``,
+``confirm_seeds``.
+
+**Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x margin(peak)``, where
+``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of mean J and
+geometric mean, on the records of ``baselines.protocol.episodes.episode_metrics``; the reference's J
+per scenario and seed is computed once per study by the leaderboard's ``run_episodes`` and kept in
+the study's user attributes). The first factor guards against trading one scenario badly for the
+others: a set worse than half the reference's error anywhere pays for it in proportion.
+
+The second is the **margin to divergence**. An episode ends as diverged (J = 1 rad) when a joint
+passes 100 rad/s, and every divergence of a tuned set seen (the first ``tuned-per-scenario`` on
+``ring16`` test seeds 1001 and 1008, ``disturbance`` and ``ring16`` sets on train seeds) happened
+17-25 ms after the switch-on, in the transient that stiff feedback drives through the initial
+error (the same gains hold on the other seeds: the loop is stable, the transient crosses the
+bound; it grows with the feedback's bandwidth ``w`` over its damping ``z``, hardly with the
+observer's ``p``). So closeness to divergence is the **peak joint speed**, a
+continuous distance to the bound on every episode where J only sees the cliff once a seed has
+fallen off it. ``peak`` is the fastest joint over every robot of the trial's episodes and
+transients: 40 seeds' tail, not 3 seeds' (the old ``ring16`` set peaked at 85-93 rad/s on its 3
+dev seeds and diverged on 2 of 40 train seeds), for about a quarter more time than the episodes
+alone. ``margin(v) = max(1, (100 - 50) / max(100 - v, 0.5))^2``: nothing up to half the bound,
+4x at 75 rad/s, 25x at 90, growing without bound towards 100 (a diverged episode or transient:
+10^4, so a set that diverges on any seed loses to every set that holds). The earlier guard,
+``max(1, v / 50)^2`` on 3 seeds' episodes, was worth only 3.3x at 91 rad/s: less than the 10x in
+``J_rel`` that the stiff sets won on one scenario. Why not the alternatives: a worst seed or a
+CVaR of J over seeds sees nothing until a seed diverges (J is flat up to the cliff); a perturbed
+copy of each episode (parameters a few percent off) adds less than one more seed does, the
+presets already drawing masses over 0.6-1.4x and friction over 0.5-2x per robot; a discrete-time stability margin of the linearized loop misses
+a failure that happens under saturation, at speeds, not by instability.
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
@@ -48,9 +71,10 @@ objective on the searched seeds (``search_objective``) and on the confirmation s
 (``objective_value``), the score there, per-scenario ``J_rel`` and peak joint speed on all five dev seeds
 (``seeds``; the searched ones with ``--confirm 0``), trial counts and wall time),
 ``history.png`` (objective per trial, best so far) and ``importance.png`` (Optuna's PED-ANOVA
-parameter importances). The best ``--confirm`` trials are re-scored on all five dev seeds and
-the best there wins. ``--per-scenario``: one study per scenario (``NAME-<scenario>``), outputs in
-``DIR/<scenario>/``. Tuning uses only the dev seeds 0-4; the test seeds score the leaderboard.
+parameter importances). The best ``--confirm`` trials are re-scored on the five dev seeds and the
+best there wins (its margin at the larger of its dev peak and its search peak: five seeds alone
+would forget the tail). ``--per-scenario``: one study per scenario (``NAME-<scenario>``), outputs
+in ``DIR/<scenario>/``.
 """
 
 from __future__ import annotations
@@ -92,9 +116,16 @@ KAPPA_ROOT = 20.0
 WORST_CAP = 0.5
 """a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
 SPEED_CAP = 0.5 * DIVERGENCE_SPEED
-"""[rad/s] a joint faster than this in any episode multiplies the objective by (peak / SPEED_CAP)^2"""
-OBJECTIVE = (f"score * max(1, worst J_rel / {WORST_CAP}) * max(1, peak joint speed / {SPEED_CAP:g} rad/s)^2; "
-             "score = geometric mean of J_rel over the scenarios")  # fmt: skip
+"""[rad/s] the peak joint speed up to which the margin costs nothing"""
+SPEED_FLOOR = 0.5
+"""[rad/s] the least room to the divergence bound the margin counts: a peak at or past the bound
+(a diverged episode or transient) multiplies the objective by ``((DIVERGENCE_SPEED - SPEED_CAP) /
+SPEED_FLOOR)^2`` = 10^4, so a set that diverges on any seed loses to every set that holds"""
+TRANSIENT = 0.5
+"""[s] after t_on that a transient episode runs: every peak speed seen comes within 0.25 s of the switch-on"""
+OBJECTIVE = (f"score * max(1, worst J_rel / {WORST_CAP}) * max(1, ({DIVERGENCE_SPEED:g} - {SPEED_CAP:g}) / "
+             f"max({DIVERGENCE_SPEED:g} - peak joint speed, {SPEED_FLOOR:g}) rad/s)^2 (peak over the episodes and "
+             "the transients); score = geometric mean of J_rel over the scenarios")  # fmt: skip
 ORDER = ("noisy", "saturated", "disturbance", "nominal", "heterogeneous", "payload", "ring16", "paper")
 """scenario order within a trial (pruning reads the partial objective after each)"""
 WARM_START = (
@@ -106,6 +137,10 @@ WARM_START = (
 )
 """the first trials of a new study ("rho x k" scales the bandwidth: rho = (20 k, 100 k^2))"""
 DEV_SEEDS = SEED_SETS["dev"]
+SEARCH_SEEDS = 8
+"""default number of train seeds a trial's episodes run on (``--seeds train:8``)"""
+TRANSIENTS = 32
+"""default number of further train seeds per scenario run through the switch-on transient only"""
 SUITE = SUITES["v0"]
 FINISHED = ("COMPLETE", "PRUNED")
 
@@ -135,16 +170,27 @@ def gains_of(params: dict) -> dict:
 
 
 def objective_of(J_rel: dict, peak_speed: float = 0.0) -> float:
-    """``score * max(1, worst / WORST_CAP) * max(1, peak_speed / SPEED_CAP)^2`` of per-scenario
-    ``J_rel`` and the fastest joint [rad/s] seen in the episodes.
+    """``score * max(1, worst / WORST_CAP) * margin(peak_speed)`` of per-scenario ``J_rel`` and the
+    fastest joint [rad/s] seen in the trial's episodes and transients (:func:`margin`).
 
     >>> objective_of({"a": 0.25, "b": 0.25}), round(objective_of({"a": 0.1, "b": 1.0}), 6)
     (0.25, 0.632456)
-    >>> objective_of({"a": 0.25}, peak_speed=75.0)  # 1.5x the speed cap: 2.25x
-    0.5625
+    >>> objective_of({"a": 0.25}, peak_speed=75.0)  # half-way from the cap to the bound: 4x
+    1.0
     """
-    speed = max(1.0, peak_speed / SPEED_CAP) ** 2
-    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * speed
+    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * margin(peak_speed)
+
+
+def margin(peak_speed: float) -> float:
+    """The price of a peak joint speed [rad/s]: 1 up to ``SPEED_CAP``, then the squared inverse of
+    the room left to ``DIVERGENCE_SPEED`` (room at the cap / room left), which grows without bound
+    towards the bound, floored at ``SPEED_FLOOR`` of room (a diverged episode: 10^4).
+
+    >>> margin(40.0), margin(75.0), margin(90.0), margin(100.0)
+    (1.0, 4.0, 25.0, 10000.0)
+    """
+    room = max(DIVERGENCE_SPEED - peak_speed, SPEED_FLOOR)
+    return max(1.0, (DIVERGENCE_SPEED - SPEED_CAP) / room) ** 2
 
 
 def peak_speed(r) -> float:
@@ -170,6 +216,31 @@ def gains_factory(gains: dict):
 def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict) -> list[dict]:
     sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
     return run_policy("tuned", gains_factory(gains), scenario, sc, seeds, overrides, trial_metrics)
+
+
+def transient(scenario: str, overrides: dict):
+    """The scenario as the leaderboard runs it, cut at ``t_on + TRANSIENT`` (or its own end): the
+    switch-on transient, where every divergence of a tuned set seen so far happened."""
+    sc = check_scenario(scenario, overrides)
+    return sc.with_overrides(duration=min(sc.duration, sc.t_on + TRANSIENT))
+
+
+def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict) -> float:
+    """The fastest joint [rad/s] over the switch-on transients of ``seeds`` (one batched world;
+    ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
+    if not seeds:
+        return 0.0
+    peak = lambda r: {"peak_speed": peak_speed(r)}  # noqa: E731
+    records = run_policy(
+        "tuned", gains_factory(gains), scenario, transient(scenario, overrides), seeds, overrides, peak
+    )
+    return max(record_peak(r) for r in records)
+
+
+def record_peak(record: dict) -> float:
+    """A record's peak joint speed; ``DIVERGENCE_SPEED`` for a failed one (it has none)."""
+    peak = record.get("peak_speed")
+    return DIVERGENCE_SPEED if peak is None else peak
 
 
 def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
@@ -212,11 +283,13 @@ class Config:
     workers: int = 1
     confirm: int = 3
     warm_start: tuple = ()
+    transients: tuple[int, ...] = ()
 
     def identity(self) -> dict:
         """What a study is defined by: a re-run must match it to resume."""
-        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "overrides": self.overrides,
-                "space": {k: list(v) for k, v in SPACE.items()}, "objective": OBJECTIVE}  # fmt: skip
+        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "transients": list(self.transients),
+                "overrides": self.overrides, "space": {k: list(v) for k, v in SPACE.items()},
+                "objective": OBJECTIVE}  # fmt: skip
 
 
 def open_storage(url: str, attempts: int = 5):
@@ -311,17 +384,19 @@ def _worker_id() -> str:
 
 
 def objective(trial, cfg: Config, reference: dict) -> float:
-    """Run the scenarios in order, reporting the partial objective after each (pruning point)."""
+    """Run the scenarios in order (each: its episodes on the searched seeds, then its transients),
+    reporting the partial objective after each (pruning point)."""
     optuna = _optuna()
     trial.set_user_attr("worker", _worker_id())
     gains = gains_of(suggest(trial))
-    records, done = {}, []
+    records, done, peak = {}, [], 0.0
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
             records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1))
+            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides))
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
-        peak = max(r["peak_speed"] for r in records.values())
+        peak = max(peak, *(record_peak(r) for r in records.values()))
         value = objective_of(J_rel, peak)
         trial.set_user_attr("J_rel", J_rel)
         trial.set_user_attr("score", score)
@@ -469,15 +544,18 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
 
 # --- the winner and the outputs ----------------------------------------------------------------
 def confirm(study, cfg: Config) -> dict:
-    """The best ``cfg.confirm`` complete trials re-scored on all dev seeds (the reference afresh,
-    by the leaderboard's ``run_episodes``); returns the best by objective there, as ``{"trial",
-    "params", "J_rel", "score", "peak_speed", "seeds", "objective", "search_value"}``. With
-    ``--seeds dev`` or ``--confirm 0`` the trials' own values (on the searched seeds) decide."""
+    """The best ``cfg.confirm`` complete trials re-scored on the dev seeds (the reference afresh, by
+    the leaderboard's ``run_episodes``): choosing among candidates is what dev is for. The best by
+    objective there wins, its margin counted at the larger of the dev episodes' peak speed and the
+    trial's own (over the train episodes and transients: five dev seeds alone would forget the
+    tail). Returns ``{"trial", "params", "J_rel", "score", "peak_speed", "search_peak_speed",
+    "seeds", "objective", "search_value"}``. With ``--confirm 0`` the trials' own values (on the
+    searched seeds) decide."""
     done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
     if not done:
         raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
     top = done[: max(1, cfg.confirm)]
-    if tuple(cfg.seeds) == DEV_SEEDS or cfg.confirm == 0:
+    if cfg.confirm == 0:
         seeds = cfg.seeds
         rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
     else:
@@ -487,10 +565,13 @@ def confirm(study, cfg: Config) -> dict:
         for t in top:
             records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
-            rows.append((t, J_rel, score, max(r["peak_speed"] for r in records.values())))
-    t, J_rel, score, peak = min(rows, key=lambda r: (objective_of(r[1], r[3]), r[0].number))
+            rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
+    ranked = lambda r: objective_of(r[1], max(r[3], r[0].user_attrs["peak_speed"]))  # noqa: E731
+    best = min(rows, key=lambda r: (ranked(r), r[0].number))
+    t, J_rel, score, peak = best
     return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score, "peak_speed": peak,
-            "seeds": list(seeds), "objective": objective_of(J_rel, peak), "search_value": t.value}  # fmt: skip
+            "search_peak_speed": t.user_attrs["peak_speed"], "seeds": list(seeds), "objective": ranked(best),
+            "search_value": t.value}  # fmt: skip
 
 
 def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
@@ -509,11 +590,15 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "objective": OBJECTIVE,
         "worst_cap": WORST_CAP,
         "speed_cap": SPEED_CAP,
+        "speed_floor": SPEED_FLOOR,
         "study": cfg.study,
         "storage": redact(cfg.storage),
         "sampler": cfg.sampler,
         "scenarios": list(cfg.scenarios),
         "search_seeds": list(cfg.seeds),
+        "transient_seeds": list(cfg.transients),
+        "transient_s": TRANSIENT,
+        "confirm_seeds": list(DEV_SEEDS) if cfg.confirm else [],
         "overrides": cfg.overrides,
         "trial": best["trial"],
         "search_objective": best["search_value"],
@@ -523,6 +608,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "worst": {"scenario": max(J_rel, key=J_rel.get), "J_rel": max(J_rel.values())},
         "J_rel": J_rel,
         "peak_speed": best["peak_speed"],
+        "search_peak_speed": best["search_peak_speed"],
         "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
         "trial_wall_s": round(trial_s, 1),
         "study_wall_s": round(span, 1),
@@ -619,7 +705,14 @@ def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:
 def add_parser(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
     a("--scenarios", default="all", help=f"all or a comma list of v0 presets ({', '.join(SUITE.names)})")
-    a("--seeds", default="dev", help="dev (0-4, default) or a subset such as 0,1,2 or 0-2; never the test seeds")
+    a(
+        "--seeds",
+        default=f"train:{SEARCH_SEEDS}",
+        help=f"train seeds to search on: train:N (the first N train seeds; "
+        f"default train:{SEARCH_SEEDS}), a list or a range of them; never dev (it chooses) or test (it scores)",
+    )
+    a("--transients", type=int, default=TRANSIENTS, help="train seeds per scenario, after the searched ones, run "
+      f"through the switch-on transient only, for the margin (default {TRANSIENTS})")  # fmt: skip
     a(
         "--trials",
         type=int,
@@ -639,7 +732,7 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         "--confirm",
         type=int,
         default=3,
-        help="re-score the best N trials on all dev seeds; the best there wins (default 3)",
+        help="re-score the best N trials on the dev seeds; the best there wins (default 3; 0: the search decides)",
     )
     a("--warm-start", action="append", default=[], metavar="GAINS_JSON",
       help="also enqueue the parameters of a gains.json written by robosync tune (repeatable)")  # fmt: skip
@@ -656,15 +749,12 @@ def configs(args: argparse.Namespace) -> list[Config]:
         raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(SUITE.names)}")
     overrides = {} if args.duration is None else {"duration": args.duration}
     names = sorted(check_scenarios(names, overrides), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
-    seeds = parse_seeds(args.seeds) if args.seeds.strip() else ()
-    if not seeds or not set(seeds) <= set(DEV_SEEDS):
-        raise ValueError(f"--seeds must be dev seeds ({min(DEV_SEEDS)}-{max(DEV_SEEDS)}), e.g. dev or 0,1,2; got "
-                         f"{args.seeds!r} (the test seeds {SEED_SETS['test'][0]}-{SEED_SETS['test'][-1]} score the "
-                         "leaderboard and are never tuned on)")  # fmt: skip
+    seeds = search_seeds(args.seeds)
     for flag, value, low in (
         ("--trials", args.trials, 1),
         ("--workers", args.workers, 1),
         ("--confirm", args.confirm, 0),
+        ("--transients", args.transients, 0),
     ):
         if value < low:
             raise ValueError(f"{flag} must be >= {low}, got {value}")
@@ -672,10 +762,41 @@ def configs(args: argparse.Namespace) -> list[Config]:
     storage = args.storage or str(Path(args.out) / "study.journal")
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
-                  workers=args.workers, confirm=args.confirm, warm_start=warm)  # fmt: skip
+                  workers=args.workers, confirm=args.confirm, warm_start=warm,
+                  transients=transient_seeds(seeds, args.transients))  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
+
+
+def search_seeds(text: str) -> tuple[int, ...]:
+    """The ``--seeds`` to search on, sorted: train seeds only; ValueError naming the split a seed
+    belongs to otherwise (dev chooses among the candidates, test scores the leaderboard)."""
+    seeds = parse_seeds(text) if text.strip() else ()
+    test, dev = set(seeds) & set(SEED_SETS["test"]), set(seeds) & set(DEV_SEEDS)
+    train = SEED_SETS["train"]
+    if test:
+        raise ValueError(f"--seeds {text!r} holds test seeds {sorted(test)}: the test seeds {SEED_SETS['test'][0]}-"
+                         f"{SEED_SETS['test'][-1]} score the leaderboard and are never tuned or chosen on; "
+                         f"search on train seeds, e.g. --seeds train:{SEARCH_SEEDS}")  # fmt: skip
+    if dev:
+        raise ValueError(f"--seeds {text!r} holds dev seeds {sorted(dev)}: the dev seeds {DEV_SEEDS[0]}-{DEV_SEEDS[-1]} "
+                         f"choose among the candidates (--confirm); search on train seeds, e.g. --seeds "
+                         f"train:{SEARCH_SEEDS}")  # fmt: skip
+    if not seeds or not set(seeds) <= set(train):
+        raise ValueError(f"--seeds must be train seeds ({train[0]}-{train[-1]}), e.g. train:{SEARCH_SEEDS} or "
+                         f"{train[0]}-{train[SEARCH_SEEDS - 1]}; got {text!r}")  # fmt: skip
+    return tuple(sorted(seeds))
+
+
+def transient_seeds(seeds: tuple[int, ...], count: int) -> tuple[int, ...]:
+    """The first ``count`` train seeds that are not searched on (the transients' seeds).
+
+    >>> transient_seeds((10000, 10001), 3)
+    (10002, 10003, 10004)
+    """
+    taken = set(seeds)
+    return tuple(s for s in SEED_SETS["train"] if s not in taken)[:count]
 
 
 def _params_of(path: str) -> dict:

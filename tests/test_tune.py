@@ -22,12 +22,13 @@ from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
 from baselines.protocol.episodes import METRICS, episode_metrics, evaluate_episode  # noqa: E402
 from baselines.protocol.rollout import rollout  # noqa: E402
+from baselines.protocol.scoring import relative  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 from envs.robosync.scenario import PRESETS  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--scenarios", "nominal", "--seeds", "0", "--duration", "1.5", "--confirm", "1"]
+TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1"]
 PAPER = dict(tune.WARM_START)["the paper's gains"]
 
 
@@ -47,7 +48,10 @@ def _finished(trials) -> dict[int, float]:
 def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, capsys):
     assert main(["tune", *TINY, "--trials", "3", "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "gains.json").read_text())
-    assert doc["trials"]["complete"] == 3 and doc["search_seeds"] == [0] and doc["seeds"] == [0, 1, 2, 3, 4]
+    assert (
+        doc["trials"]["complete"] == 3 and doc["search_seeds"] == [10000] and doc["transient_seeds"] == [10001, 10002]
+    )
+    assert doc["seeds"] == doc["confirm_seeds"] == [0, 1, 2, 3, 4]  # searched on train, chosen on dev
     assert set(doc["J_rel"]) == {"nominal"} and doc["score"] == pytest.approx(doc["J_rel"]["nominal"])
     assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
     assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
@@ -85,14 +89,40 @@ def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
     assert tune.peak_speed(dataclasses.replace(r, diverged=True)) == tune.DIVERGENCE_SPEED
 
 
-def test_objective_penalizes_the_worst_scenario():
+def test_objective_penalizes_the_worst_scenario_and_the_closeness_to_divergence():
     assert tune.objective_of({"a": 0.2, "b": 0.2}) == pytest.approx(0.2)
     assert tune.objective_of({"a": 0.1, "b": 0.4}) == pytest.approx(0.2)
     # same score 0.2, but one scenario at 0.8 > 0.5: paid for by 0.8 / 0.5
     assert tune.objective_of({"a": 0.05, "b": 0.8}) == pytest.approx(0.2 * 0.8 / 0.5)
-    # arms faster than half the divergence speed: paid for by (peak / cap)^2
+    # arms faster than half the divergence speed: paid for by (room at the cap / room left)^2
     assert tune.objective_of({"a": 0.2}, peak_speed=tune.SPEED_CAP) == pytest.approx(0.2)
-    assert tune.objective_of({"a": 0.2}, peak_speed=2 * tune.SPEED_CAP) == pytest.approx(0.8)
+    assert tune.objective_of({"a": 0.2}, peak_speed=75.0) == pytest.approx(0.8)
+    assert tune.objective_of({"a": 0.2}, peak_speed=tune.DIVERGENCE_SPEED) == pytest.approx(2000.0)  # diverged
+    # a 3x better J_rel at 91 rad/s loses to a third of it at 65 rad/s
+    assert tune.objective_of({"a": 0.003}, peak_speed=91.0) > tune.objective_of({"a": 0.01}, peak_speed=65.0)
+
+
+def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
+    """The first ``ring16`` per-scenario winner (3 dev seeds, 85-93 rad/s there) diverged on 2 of 10
+    test seeds. On train seeds, with the transients of more seeds, it scores a better J_rel than a
+    slower set but a worse objective: the margin sees the edge it sits on."""
+    edge = {"p": 2643.94, "w": 77.265, "z": 2.629, "K_scale": 0.05066}
+    calm = {"p": 2600.0, "w": 50.0, "z": 3.0, "K_scale": 0.1}
+    seeds, transients, short = (10000, 10001), tune.transient_seeds((10000, 10001), 16), {"duration": 1.5}
+    pairs = [("ring16", s) for s in seeds]
+    reference = tune.leaderboard_records("reference", pairs, short, 1)
+    rows = {}
+    for name, params in (("edge", edge), ("calm", calm)):
+        gains = tune.gains_of(params)
+        records = tune.episodes(gains, pairs, short, 1)
+        J_rel, _ = relative(records, reference, ["ring16"], seeds)
+        peak = max(
+            tune.transient_peak(gains, "ring16", transients, short), *(tune.record_peak(r) for r in records.values())
+        )
+        rows[name] = (J_rel, peak, tune.objective_of(J_rel, peak))
+    assert rows["edge"][0]["ring16"] < rows["calm"][0]["ring16"]  # better J_rel ...
+    assert rows["edge"][1] == tune.DIVERGENCE_SPEED > 90.0 > rows["calm"][1]  # ... at the edge: a transient diverged
+    assert rows["edge"][2] > rows["calm"][2], rows
 
 
 def _wait_for(predicate, timeout: float, what: str) -> None:
@@ -144,8 +174,12 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
     [
         (["--scenarios", "nowhere"], "unknown scenario 'nowhere'"),
         (["--scenarios", " , "], "--scenarios is empty"),
-        (["--seeds", "1000,1001"], "--seeds must be dev seeds"),
-        (["--seeds", ""], "--seeds must be dev seeds"),
+        (["--seeds", "1000,1001"], "holds test seeds [1000, 1001]: the test seeds 1000-1009 score the leaderboard"),
+        (["--seeds", "test"], "are never tuned or chosen on"),
+        (["--seeds", "0-2"], "holds dev seeds [0, 1, 2]: the dev seeds 0-4 choose among the candidates"),
+        (["--seeds", "500"], "--seeds must be train seeds (10000-19999)"),
+        (["--seeds", ""], "--seeds must be train seeds"),
+        (["--transients", "-1"], "--transients must be >= 0"),
         (["--trials", "0"], "--trials must be >= 1"),
         (["--workers", "0"], "--workers must be >= 1"),
         (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
