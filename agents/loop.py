@@ -1,8 +1,9 @@
 """The closed loop, compiled: the reference controller and the plants of ``N`` envs in one call.
 
 One loop serves everything that runs the paper's controller over a batched world: the gains envs
-(``agents.schedule.GainsCore``, a decision period at a time) and the leaderboard's batched
-evaluation (``baselines.protocol.rollout``, whole episodes with every step recorded). Per control
+(``agents.schedule.GainsCore``, a decision period at a time), the leaderboard's batched
+evaluation (``baselines.protocol.rollout``, whole episodes with every step recorded) and gain
+schedulers that reset the gains between decision periods (:func:`run_scheduled`, ``agents.adaptive``). Per control
 step and env: the controller reads the agents' observation as the PettingZoo env hands it
 (float32), :func:`scheduled_step` runs the observer and eqs. (6), (14), (15) and rounds the torque
 to float32 as an action is, the world's :func:`env_step` applies it. So env ``e`` of the loop is,
@@ -202,3 +203,19 @@ def run(world, bank, left: np.ndarray, period: Period, rec: Recording) -> None:
         if not waiting.any():
             return
         world.refill_where_needed(waiting)
+
+
+def run_scheduled(world, scheduler, rec: Recording) -> None:
+    """Run every env of ``world`` to the end of its episode under a gain scheduler: before each
+    decision period ``scheduler.decide(world.obs)`` reads the observations, the period just
+    gathered (``scheduler.period``, :class:`Period`, then cleared) and the estimates of
+    ``scheduler.bank`` (a ``ControllerBank``) and sets the bank's gains; the compiled loop then runs
+    ``scheduler.decision_steps`` control steps. Env ``e`` steps and decides as a scheduler of one
+    env acting through the PettingZoo env does (``agents.adaptive``)."""
+    while True:
+        live = ~world.done & (rec.bad == 0)
+        if not live.any():
+            return
+        scheduler.decide(world.obs)
+        scheduler.period.clear()
+        run(world, scheduler.bank, np.where(live, scheduler.decision_steps, 0).astype(np.int64), scheduler.period, rec)

@@ -99,7 +99,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import tuned
+from agents import adaptive, tuned
 from baselines.leaderboard import check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
@@ -206,16 +206,21 @@ def trial_metrics(r) -> dict:
     return {**episode_metrics(r), "peak_speed": peak_speed(r)}
 
 
-def gains_factory(gains: dict):
-    """A policy factory of the reference controller with ``gains`` (batched, as ``tuned`` is)."""
-    factory = functools.partial(tuned.controller, gains=gains)
+CONTROLLERS = {"tuned": tuned.controller, "guarded": adaptive.guarded}
+"""what a trial's gains run in: the reference controller with fixed gains (``tuned``), or one set under
+``agents.adaptive``'s torque-limit guard (``guarded``, ``--guarded``: the adaptive scheduler's regime sets)"""
+
+
+def gains_factory(gains: dict, controller: str = "tuned"):
+    """A policy factory of ``CONTROLLERS[controller]`` with ``gains`` (batched, as ``tuned`` and ``adaptive`` are)."""
+    factory = functools.partial(CONTROLLERS[controller], gains=gains)
     factory.batched = True
     return factory
 
 
-def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict) -> list[dict]:
+def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str) -> list[dict]:
     sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
-    return run_policy("tuned", gains_factory(gains), scenario, sc, seeds, overrides, trial_metrics)
+    return run_policy(controller, gains_factory(gains, controller), scenario, sc, seeds, overrides, trial_metrics)
 
 
 def transient(scenario: str, overrides: dict):
@@ -225,14 +230,14 @@ def transient(scenario: str, overrides: dict):
     return sc.with_overrides(duration=min(sc.duration, sc.t_on + TRANSIENT))
 
 
-def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict) -> float:
+def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str = "tuned") -> float:
     """The fastest joint [rad/s] over the switch-on transients of ``seeds`` (one batched world;
     ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
     if not seeds:
         return 0.0
     peak = lambda r: {"peak_speed": peak_speed(r)}  # noqa: E731
     records = run_policy(
-        "tuned", gains_factory(gains), scenario, transient(scenario, overrides), seeds, overrides, peak
+        controller, gains_factory(gains, controller), scenario, transient(scenario, overrides), seeds, overrides, peak
     )
     return max(record_peak(r) for r in records)
 
@@ -243,7 +248,7 @@ def record_peak(record: dict) -> float:
     return DIVERGENCE_SPEED if peak is None else peak
 
 
-def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
+def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned") -> dict:
     """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
     ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
     the leaderboard's path), the scenarios over ``workers`` spawned processes."""
@@ -252,10 +257,10 @@ def episodes(gains: dict, pairs, overrides: dict, workers: int) -> dict:
         by_scenario.setdefault(s, []).append(seed)
     jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
     if workers <= 1 or len(jobs) <= 1:
-        results = [_scenario_records(gains, s, seeds, overrides) for s, seeds in jobs]
+        results = [_scenario_records(gains, s, seeds, overrides, controller) for s, seeds in jobs]
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides) for s, seeds in jobs]
+            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides, controller) for s, seeds in jobs]
             results = [f.result() for f in futures]
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
@@ -284,11 +289,13 @@ class Config:
     confirm: int = 3
     warm_start: tuple = ()
     transients: tuple[int, ...] = ()
+    controller: str = "tuned"
 
     def identity(self) -> dict:
         """What a study is defined by: a re-run must match it to resume."""
         return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "transients": list(self.transients),
-                "overrides": self.overrides, "space": {k: list(v) for k, v in SPACE.items()},
+                "controller": self.controller, "overrides": self.overrides,
+                "space": {k: list(v) for k, v in SPACE.items()},
                 "objective": OBJECTIVE}  # fmt: skip
 
 
@@ -392,8 +399,8 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     records, done, peak = {}, [], 0.0
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
-            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1))
-            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides))
+            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1, cfg.controller))
+            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides, cfg.controller))
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
         peak = max(peak, *(record_peak(r) for r in records.values()))
@@ -563,7 +570,7 @@ def confirm(study, cfg: Config) -> dict:
         reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers)
         rows = []
         for t in top:
-            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers)
+            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
     ranked = lambda r: objective_of(r[1], max(r[3], r[0].user_attrs["peak_speed"]))  # noqa: E731
@@ -591,6 +598,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "worst_cap": WORST_CAP,
         "speed_cap": SPEED_CAP,
         "speed_floor": SPEED_FLOOR,
+        "controller": cfg.controller,
         "study": cfg.study,
         "storage": redact(cfg.storage),
         "sampler": cfg.sampler,
@@ -728,6 +736,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     a("--sampler", choices=("tpe", "cmaes"), default="tpe", help="Optuna sampler (default tpe, seeded)")
     a("--seed", type=int, default=0, help="sampler seed (worker i uses seed + i; default 0)")
     a("--per-scenario", action="store_true", help="one study and gain set per scenario, in DIR/<scenario>/")
+    a("--guarded", action="store_true", help="run the gains under agents.adaptive's torque-limit guard (the "
+      "adaptive scheduler's regime sets) instead of as fixed gains")  # fmt: skip
     a(
         "--confirm",
         type=int,
@@ -763,7 +773,8 @@ def configs(args: argparse.Namespace) -> list[Config]:
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
-                  transients=transient_seeds(seeds, args.transients))  # fmt: skip
+                  transients=transient_seeds(seeds, args.transients),
+                  controller="guarded" if args.guarded else "tuned")  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]

@@ -57,6 +57,9 @@ BUILTIN = {
     ),
     "tuned": PolicyEntry("agents.tuned:make", description="the reference controller, gains tuned on the dev seeds"),
     "tuned-per-scenario": PolicyEntry("agents.tuned:make_per_scenario", description="one tuned gain set per scenario"),
+    "adaptive": PolicyEntry(
+        "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)"
+    ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 

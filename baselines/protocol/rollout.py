@@ -3,8 +3,10 @@ the PettingZoo env (any policy), or every seed of a scenario as one batched worl
 batched forms), bitwise the same.
 
 A policy has a batched form when its factory says ``batched = True`` and the policy it builds has
-``batched(n_envs)``, which returns either an ``agents.reference.ControllerBank`` (run by the compiled
-closed loop of ``agents.loop``) or an object whose ``act(obs)`` maps the per-agent observations
+``batched(n_envs)``, which returns an ``agents.reference.ControllerBank`` (run by the compiled
+closed loop of ``agents.loop``), a gain scheduler over one (an object with that ``bank``, a
+``period``, ``decision_steps`` and ``decide()``: the compiled loop a decision period at a time,
+``agents.loop.run_scheduled``), or an object whose ``act(obs)`` maps the per-agent observations
 ``(N, l, width)`` float32 of ``N`` envs to torques ``(N, l, 2)`` (run step by step over the world).
 """
 
@@ -81,6 +83,8 @@ def batched_rollouts(scenario, batch, seeds) -> list:
     rec = loop.Recording.empty(N, l, T)
     if isinstance(batch, ControllerBank):
         loop.run(world, batch, np.full(N, T, dtype=np.int64), loop.Period.zeros(N, l), rec)
+    elif isinstance(getattr(batch, "bank", None), ControllerBank):
+        loop.run_scheduled(world, batch, rec)
     else:
         _run_python(world, batch, rec)
     out = []

@@ -1,0 +1,252 @@
+"""``adaptive``: a hand-written, scenario-blind gain scheduler of the paper's controller.
+
+The controller is the reference controller, eqs. (6), (13)-(15), whose gains a rule resets every
+decision period (10 ms) from what the controller itself has. It reads of the env only what a
+deployed controller knows (``agents.reference.scenario_of``: ``n_robots``, ``control_dt``,
+``torque_limit``, ``t_on``, ``coupling_array``, ``nominal``), never a scenario's name, its true
+robots or its perturbations. Two parts, applied in this order:
+
+**Regime: sensor noise, from the innovation.** Per period and robot, the RMS of the observer's
+innovation ``y_k - (z1^ + dt z2^)_{k-1}`` (``agents.loop``'s period statistics); its median over
+the robots (a disturbance hits one robot, noise all of them), then the median over the last
+``NOISE_WINDOW`` periods (a transient or a step lasts less than half of them; noise stays). On a
+quiet plant the innovation is 1e-7 to 1e-5 rad (model error the observer has not caught up with),
+under the ``noisy`` preset's sensor (1e-4 rad noise, 14-bit encoder) 1e-4 and more; the weight
+``u`` of the noisy set rises on a log scale from ``NOISE_LOW`` to ``NOISE_HIGH``. ``u`` moves by at most
+``NOISE_STEP`` per period, on a grid of that step (so the observer gains come from a few cached
+discretizations). The gains are the blend of the two sets in ``(log L, log w, z, K_scale)``:
+``L`` and the bandwidth ``w = sqrt(rho2)`` geometrically, the damping ``z = rho1 / (2 w)`` and the
+coupling factor linearly. The observer keeps its estimate through every change (``ControllerBank.set_gains``).
+
+**Guard: the command fits the torque limit.** Stiff sets drive the arms through the initial
+error at 85-100 rad/s (the fixed-gain tuned sets' divergences, all 17-25 ms after the switch-on):
+the feedback then asks for 50 times the torque the motors give, and clipping each joint on its own
+turns the command's direction. Per robot, the feedback's bandwidth is scaled by ``s`` in
+``[S_MIN, 1]`` (``rho1 s``, ``rho2 s^2``), the largest ``s`` for which the predicted feedback torque
+``M_nominal(y) (s^2 rho2 e + s rho1 de)`` stays within ``EXCESS`` times the limit in both joints, with ``e = y -
+y_ref`` and ``de = z2^ - dy_ref`` of eq. (6) at the decision. ``s`` falls at once and rises by at
+most ``RISE`` per period; with small errors (after the transient, under the disturbances of the
+suite) it is 1 and the gains are the blend's.
+
+The two sets (``agents/artifacts/adaptive/sets.json``) are tuned by ``robosync tune --guarded`` on
+train seeds, under this guard: ``quiet`` on the six scenarios without sensor noise or a low torque
+limit, ``noisy`` on ``noisy``, each chosen on the dev seeds; the board's numbers come from the test
+seeds. :func:`guarded` is one set under the guard (what ``tune --guarded`` runs).
+
+>>> from envs import robosync_v0
+>>> env = robosync_v0.parallel_env("nominal", duration=1.5)
+>>> from baselines.protocol.rollout import rollout
+>>> r = rollout(env, make(env), seed=0)
+>>> bool(r.diverged), len(r.t)
+(False, 1500)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from agents import loop
+from agents.loop import ACC_INNOVATION, ACC_STEPS, Period
+from agents.reference import ControllerBank, scenario_of
+from agents.tuned import check_gains
+from envs.robosync.dynamics import A1, A2, A3
+from envs.robosync.layout import DY_D, OWN_Q, Y_D, agent_names
+
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
+SETS = ARTIFACTS / "sets.json"
+"""the committed gain sets of the regimes, beside the code that loads them"""
+REGIMES = ("quiet", "noisy")
+DECISION_DT = 0.01
+"""[s] the decision period: gains are reset every 10 control steps"""
+NOISE_WINDOW = 10
+"""periods whose median innovation is the noise estimate (100 ms)"""
+NOISE_LOW, NOISE_HIGH = 1e-5, 1e-4
+"""[rad] innovation at which the noisy set's weight starts to rise, and where it is 1"""
+NOISE_STEP = 0.1
+"""the largest change of the noisy set's weight per period, and its grid"""
+EXCESS = 10.0
+"""how many times the torque limit the predicted feedback torque may ask for. The prediction is a bound
+(absolute values, both joints' worst); on four train seeds of ``nominal``, ``heterogeneous`` and
+``ring16`` at 1x the transient lasts 2 s (J_rel 7-17), from 8x on J_rel is the set's own, and at
+10x the peaks are 28-48 rad/s (the same set as fixed gains: 85-100)"""
+RISE = 1.25
+"""the guard's scale ``s`` grows by at most this factor per period"""
+S_MIN = 0.05
+"""the guard's smallest scale of the bandwidth"""
+
+
+def _blend_space(gains: dict) -> np.ndarray:
+    """``(log L, log w, z, K_scale)`` of a gain set (``agents.tuned`` form)."""
+    g = check_gains(gains)
+    w = np.sqrt(g["rho"][1])
+    return np.array([np.log(g["L"]), np.log(w), g["rho"][0] / (2 * w), g["K_scale"]])
+
+
+class Scheduler:
+    """The batched form: ``n_envs`` envs' controllers (``bank``, a ``ControllerBank``), the period's
+    statistics (``period``) and the rule's state; ``decide(obs)`` resets the gains from the
+    observations ``(N, l, width)`` and the period just gathered (``agents.loop.run_scheduled``).
+
+    ``sets``: ``{"quiet": gains}`` and optionally ``"noisy"`` (``agents.tuned`` form; ``kappa``
+    shared). ``trace``: keep, per decision, ``(t, L, rho1, rho2, K_scale, u, s)`` of every env
+    (arrays ``(N, l)``; ``u`` is per env) for plots."""
+
+    def __init__(self, view, n_envs: int, sets: dict, trace: bool = False):
+        quiet = check_gains(sets["quiet"], "the quiet set")
+        kappas = {tuple(check_gains(g)["kappa"]) for g in sets.values()}
+        if len(kappas) != 1:
+            raise ValueError(f"the sets must share kappa (the bank's observer polynomial), got {sorted(kappas)}")
+        self.n_envs, self.n = N, l = int(n_envs), view.n_robots
+        self.agents = agent_names(l)
+        self.coupling = np.asarray(view.coupling_array, dtype=float)
+        self.limit, self.dt = view.torque_limit, view.control_dt
+        self.decision_steps = max(1, int(round(DECISION_DT / view.control_dt)))
+        self.P = view.nominal.row()
+        self.space = {name: _blend_space(g) for name, g in sets.items()}
+        self.bank = ControllerBank(view, N, L=quiet["L"], kappa=tuple(quiet["kappa"]), rho=tuple(quiet["rho"]),
+                                   coupling=quiet["K_scale"] * self.coupling)  # fmt: skip
+        self.period = Period.zeros(N, l)
+        self.trace = [] if trace else None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every env's episode: the observer restarts, the rule starts quiet and unguarded."""
+        self.bank.reset()
+        self.period.clear()
+        self.innovation = np.zeros((self.n_envs, NOISE_WINDOW))
+        self.u = np.zeros(self.n_envs)
+        self.s = np.ones((self.n_envs, self.n))
+        self.decisions = 0
+        if self.trace is not None:
+            self.trace.clear()
+
+    # --- the rule ----------------------------------------------------------------------------------
+    def noise_weight(self) -> np.ndarray:
+        """The noisy set's weight per env after the period just gathered (module docstring)."""
+        if "noisy" not in self.space:
+            return self.u
+        count = np.maximum(self.period.env[:, ACC_STEPS], 1.0)[:, None]
+        rms = np.sqrt(self.period.robot[:, :, ACC_INNOVATION : ACC_INNOVATION + 2].mean(axis=2) / count)
+        self.innovation = np.roll(self.innovation, -1, axis=1)
+        self.innovation[:, -1] = np.median(rms, axis=1)
+        level = np.median(
+            self.innovation[:, -min(self.decisions, NOISE_WINDOW) :], axis=1
+        )  # every env decides together
+        with np.errstate(divide="ignore"):
+            target = np.clip(np.log(level / NOISE_LOW) / np.log(NOISE_HIGH / NOISE_LOW), 0.0, 1.0)
+        target = np.round(target / NOISE_STEP) * NOISE_STEP
+        return np.clip(target, self.u - NOISE_STEP, self.u + NOISE_STEP)
+
+    def blend(self, u: np.ndarray) -> np.ndarray:
+        """``(log L, log w, z, K_scale)`` per env (N, 4) for the noisy set's weights ``u`` (N,)."""
+        quiet = self.space["quiet"]
+        if "noisy" not in self.space:
+            return np.broadcast_to(quiet, (self.n_envs, 4)).copy()
+        return (1.0 - u)[:, None] * quiet + u[:, None] * self.space["noisy"]
+
+    def guard(self, obs: np.ndarray, w: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """The largest scale ``s`` (N, l) of the bandwidth ``w`` (N,) whose predicted feedback torque
+        stays within ``EXCESS`` times the limit (module docstring), rate-limited upwards; ``K`` (N, l, l) in force."""
+        y = obs[:, :, OWN_Q : OWN_Q + 2].astype(np.float64)
+        y_d = obs[:, :1, Y_D : Y_D + 2].astype(np.float64)
+        dy_d = obs[:, :1, DY_D : DY_D + 2].astype(np.float64)
+        z2 = self.bank.est[:, 1].reshape(self.n_envs, self.n, 2)
+        # eq. (6): y - y_ref = (y - y_d) + sum_j K_ij (y_i - y_j), the same for z2^ and dy_ref
+        e = y - y_d + np.einsum("nij,nijk->nik", K, y[:, :, None] - y[:, None])
+        de = z2 - dy_d + np.einsum("nij,nijk->nik", K, z2[:, :, None] - z2[:, None])
+        a = (w**2)[:, None, None] * e
+        b = (2 * z * w)[:, None, None] * de
+        Ma, Mb = self.nominal_torque(y, a), self.nominal_torque(y, b)
+        A, B, C = np.abs(Ma), np.abs(Mb), EXCESS * self.limit
+        with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
+            root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
+        target = np.clip(root.min(axis=2), S_MIN, 1.0)
+        return np.minimum(target, self.s * RISE)
+
+    def nominal_torque(self, y: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``M_nominal(y) v`` (N, l, 2) for accelerations ``v`` (N, l, 2) (eq. 14's ``beta_e^-1``)."""
+        c = np.cos(y[..., 1])
+        m11, m12, m22 = self.P[A1] + 2 * self.P[A2] * c, self.P[A3] + self.P[A2] * c, self.P[A3]
+        return np.stack([m11 * v[..., 0] + m12 * v[..., 1], m12 * v[..., 0] + m22 * v[..., 1]], axis=-1)
+
+    def decide(self, obs: np.ndarray) -> None:
+        """Reset every env's gains from the observations ``obs`` (N, l, width) and the period just
+        gathered: the regime's blend, then the guard."""
+        self.u = self.noise_weight() if self.decisions else self.u
+        x = self.blend(self.u)
+        L, w, z, K_scale = np.exp(x[:, 0]), np.exp(x[:, 1]), x[:, 2], x[:, 3]
+        K = K_scale[:, None, None] * self.coupling
+        self.s = self.guard(obs, w, z, K)
+        ws = w[:, None] * self.s
+        rho = np.stack([2 * z[:, None] * ws, ws**2], axis=-1)
+        self.bank.set_gains(L=np.repeat(L[:, None], self.n, axis=1), rho=rho, K=K)
+        if self.trace is not None:
+            t = self.bank.steps * self.dt
+            self.trace.append((t.copy(), self.bank.L.copy(), rho[..., 0].copy(), rho[..., 1].copy(),
+                               np.repeat(K_scale[:, None], self.n, axis=1), self.u.copy(), self.s.copy()))  # fmt: skip
+        self.decisions += 1
+
+
+class AdaptiveController:
+    """The per-step policy: one env's :class:`Scheduler`, deciding every ``decision_steps`` steps
+    before the step, as ``agents.loop.run_scheduled`` runs the batched form (bit for bit)."""
+
+    def __init__(self, view, sets: dict, trace: bool = False):
+        self.view, self.sets = view, sets
+        self.scheduler = Scheduler(view, 1, sets, trace=trace)
+        self._tau = np.empty((view.n_robots, 2))
+        self._y = np.empty((view.n_robots, 2))
+        self._ref = np.empty((3, 2))
+
+    def reset(self, seed=None) -> None:
+        """Forget the episode (deterministic: ``seed`` is accepted for the policy interface)."""
+        self.scheduler.reset()
+
+    def act(self, observations: dict) -> dict:
+        sch = self.scheduler
+        obs = np.stack([observations[a] for a in sch.agents])[None]
+        if sch.bank.steps[0] % sch.decision_steps == 0:
+            sch.decide(obs)
+            sch.period.clear()
+        loop.read_obs(obs[0], self._y, self._ref)
+        loop.scheduled_step_one(self._y, self._ref, sch.bank.bundle, tuple(sch.period), self._tau)
+        return dict(zip(sch.agents, self._tau.astype(np.float32)))
+
+    def batched(self, n_envs: int) -> Scheduler:
+        """The batched form: a fresh scheduler for ``n_envs`` envs (``agents.loop.run_scheduled``)."""
+        return Scheduler(self.view, n_envs, self.sets)
+
+
+def read_sets(path=SETS) -> dict:
+    """``{regime: gains}`` of a sets file (``{"sets": {"quiet": {"gains": ...}, "noisy": ...}}``)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+        sets = {name: check_gains(doc["sets"][name]["gains"], f"{path}: {name}") for name in doc["sets"]}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot read the adaptive sets {path}: {exc!r}") from None
+    if "quiet" not in sets or not set(sets) <= set(REGIMES):
+        raise ValueError(f"{path}: the sets must be quiet and optionally noisy, got {sorted(sets)}")
+    return sets
+
+
+def make(env) -> AdaptiveController:
+    """``adaptive``: the committed sets under the rule (scenario-blind)."""
+    return AdaptiveController(scenario_of(env), read_sets())
+
+
+def guarded(env, gains: dict) -> AdaptiveController:
+    """One gain set under the guard, no regime blend: what ``robosync tune --guarded`` tunes."""
+    return AdaptiveController(scenario_of(env), {"quiet": gains})
+
+
+def _version() -> str:
+    sets = read_sets()
+    return hashlib.sha256(json.dumps(sets, sort_keys=True).encode()).hexdigest()
+
+
+make.version = _version
+make.batched = True
