@@ -8,13 +8,16 @@ robots or its perturbations. Two parts, applied in this order:
 
 **Regime: sensor noise, from the innovation.** Per period and robot, the RMS of the observer's
 innovation ``y_k - (z1^ + dt z2^)_{k-1}`` (``agents.loop``'s period statistics); its median over
-the robots (a disturbance hits one robot, noise all of them), then the median over the last
-``NOISE_WINDOW`` periods (a transient or a step lasts less than half of them; noise stays). On a
-quiet plant the innovation is 1e-7 to 1e-5 rad (model error the observer has not caught up with),
-under the ``noisy`` preset's sensor (1e-4 rad noise, 14-bit encoder) 1e-4 and more; the weight
-``u`` of the noisy set rises on a log scale from ``NOISE_LOW`` to ``NOISE_HIGH``. ``u`` moves by at most
-``NOISE_STEP`` per period, on a grid of that step (so the observer gains come from a few cached
-discretizations). The gains are the blend of the two sets in ``(log L, log w, z, K_scale)``:
+the robots (a disturbance hits one robot, noise all of them), then the smallest over the last
+``NOISE_WINDOW`` periods (a transient, a step or a burst of oscillation passes; noise is in every
+period). On a quiet plant the innovation is 1e-8 to 1e-5 rad once the transient has passed (99 %
+of the periods below 1e-5 on four train seeds of every scenario but ``noisy``), under the
+``noisy`` preset's sensor (1e-4 rad noise, 14-bit encoder) never below 1.7e-4, with either set;
+the rule turns to the noisy set once the estimate passes ``NOISE_HIGH`` and back below
+``NOISE_LOW`` (a hysteresis: turning between two sets itself stirs the innovation up for a while),
+deciding only once a full window has been gathered (the switch-on transient has passed by then).
+The noisy set's weight ``u`` moves by ``NOISE_STEP`` per period while it turns (100 ms; so the
+observer gains come from eleven cached discretizations). The gains are the blend of the two sets in ``(log L, log w, z, K_scale)``:
 ``L`` and the bandwidth ``w = sqrt(rho2)`` geometrically, the damping ``z = rho1 / (2 w)`` and the
 coupling factor linearly. The observer keeps its estimate through every change (``ControllerBank.set_gains``).
 
@@ -62,12 +65,12 @@ SETS = ARTIFACTS / "sets.json"
 REGIMES = ("quiet", "noisy")
 DECISION_DT = 0.01
 """[s] the decision period: gains are reset every 10 control steps"""
-NOISE_WINDOW = 10
-"""periods whose median innovation is the noise estimate (100 ms)"""
-NOISE_LOW, NOISE_HIGH = 1e-5, 1e-4
-"""[rad] innovation at which the noisy set's weight starts to rise, and where it is 1"""
+NOISE_WINDOW = 20
+"""periods whose smallest innovation is the noise estimate (200 ms): noise is in every period"""
+NOISE_LOW, NOISE_HIGH = 1e-5, 1.5e-4
+"""[rad] the noise estimate below which the rule turns to the quiet set, and above which to the noisy one"""
 NOISE_STEP = 0.1
-"""the largest change of the noisy set's weight per period, and its grid"""
+"""the change of the noisy set's weight per period while it turns"""
 EXCESS = 10.0
 """how many times the torque limit the predicted feedback torque may ask for. The prediction is a bound
 (absolute values, both joints' worst); on four train seeds of ``nominal``, ``heterogeneous`` and
@@ -119,6 +122,7 @@ class Scheduler:
         self.period.clear()
         self.innovation = np.zeros((self.n_envs, NOISE_WINDOW))
         self.u = np.zeros(self.n_envs)
+        self.noisy = np.zeros(self.n_envs, dtype=bool)
         self.s = np.ones((self.n_envs, self.n))
         self.decisions = 0
         if self.trace is not None:
@@ -133,13 +137,11 @@ class Scheduler:
         rms = np.sqrt(self.period.robot[:, :, ACC_INNOVATION : ACC_INNOVATION + 2].mean(axis=2) / count)
         self.innovation = np.roll(self.innovation, -1, axis=1)
         self.innovation[:, -1] = np.median(rms, axis=1)
-        level = np.median(
-            self.innovation[:, -min(self.decisions, NOISE_WINDOW) :], axis=1
-        )  # every env decides together
-        with np.errstate(divide="ignore"):
-            target = np.clip(np.log(level / NOISE_LOW) / np.log(NOISE_HIGH / NOISE_LOW), 0.0, 1.0)
-        target = np.round(target / NOISE_STEP) * NOISE_STEP
-        return np.clip(target, self.u - NOISE_STEP, self.u + NOISE_STEP)
+        if self.decisions <= NOISE_WINDOW:  # every env decides together: the window fills at once
+            return self.u
+        level = self.innovation.min(axis=1)
+        self.noisy = np.where(level > NOISE_HIGH, True, np.where(level < NOISE_LOW, False, self.noisy))
+        return np.clip(np.where(self.noisy, 1.0, 0.0), self.u - NOISE_STEP, self.u + NOISE_STEP)
 
     def blend(self, u: np.ndarray) -> np.ndarray:
         """``(log L, log w, z, K_scale)`` per env (N, 4) for the noisy set's weights ``u`` (N,)."""

@@ -18,7 +18,11 @@ COMMANDS = {
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
     "leaderboard": ("baselines.leaderboard", "score policies on suite v0 against the reference controller"),
     "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
-    "tune": ("baselines.tune", "tune the reference controller's gains with Optuna on the dev seeds (extra [tune])"),
+    "tune": (
+        "baselines.tune",
+        "tune the reference controller's gains with Optuna on train seeds, chosen on dev (extra [tune])",
+    ),
+    "adaptive": ("baselines.adaptive", "plot the gains the adaptive scheduler picks over an episode of each scenario"),
     "render": ("baselines.render", "write a GIF or MP4 of one episode: the arms, the target pose and the errors"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
 }

@@ -55,8 +55,15 @@ BUILTIN = {
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)"
     ),
-    "tuned": PolicyEntry("agents.tuned:make", description="the reference controller, gains tuned on the dev seeds"),
-    "tuned-per-scenario": PolicyEntry("agents.tuned:make_per_scenario", description="one tuned gain set per scenario"),
+    # tuned v2, tuned-per-scenario v2: re-tuned on train seeds with the margin to divergence, chosen on dev
+    "tuned": PolicyEntry(
+        "agents.tuned:make",
+        description="the reference controller, gains tuned on train seeds, chosen on dev",
+        version=2,
+    ),
+    "tuned-per-scenario": PolicyEntry(
+        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
+    ),
     "adaptive": PolicyEntry(
         "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)"
     ),
