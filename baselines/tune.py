@@ -45,8 +45,9 @@ observer's ``p``). So closeness to divergence is the **peak joint speed**, a
 continuous distance to the bound on every episode where J only sees the cliff once a seed has
 fallen off it. ``peak`` is the fastest joint over every robot of the trial's episodes and
 transients: 40 seeds' tail, not 3 seeds' (the old ``ring16`` set peaked at 85-93 rad/s on its 3
-dev seeds and diverged on 2 of 40 train seeds), for about a quarter more time than the episodes
-alone. ``margin(v) = max(1, (100 - 50) / max(100 - v, 0.5))^2``: nothing up to half the bound,
+dev seeds and diverged on 2 of 40 train seeds), for a fifth more simulated time on the scenarios
+that switch on at t = 0 (``paper``'s 5 s of free oscillation before its switch-on make its
+transients cost as much as its episodes). ``margin(v) = max(1, (100 - 50) / max(100 - v, 0.5))^2``: nothing up to half the bound,
 4x at 75 rad/s, 25x at 90, growing without bound towards 100 (a diverged episode or transient:
 10^4, so a set that diverges on any seed loses to every set that holds). The earlier guard,
 ``max(1, v / 50)^2`` on 3 seeds' episodes, was worth only 3.3x at 91 rad/s: less than the 10x in

@@ -13,7 +13,7 @@ from baselines.protocol.episodes import check_scenario, run_episode, run_policy
 from baselines.protocol.policies import load_policy
 
 BOARD = Path(__file__).resolve().parents[1] / "baselines/results/leaderboard/results.jsonl"
-BATCHED = ("reference", "reference-no-eso", "tuned", "tuned-per-scenario", "zero")
+BATCHED = ("reference", "reference-no-eso", "tuned", "tuned-per-scenario", "adaptive", "zero")
 
 
 def _without_wall(records):
