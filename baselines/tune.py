@@ -2,7 +2,7 @@
 
 ``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
-[--confirm N] [--warm-start gains.json]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
+[--confirm N] [--warm-start gains.json] [--guarded]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -56,6 +56,10 @@ CVaR of J over seeds sees nothing until a seed diverges (J is flat up to the cli
 copy of each episode (parameters a few percent off) adds less than one more seed does, the
 presets already drawing masses over 0.6-1.4x and friction over 0.5-2x per robot; a discrete-time stability margin of the linearized loop misses
 a failure that happens under saturation, at speeds, not by instability.
+
+**Controllers.** A trial runs its gains as the reference controller with fixed gains (``tuned``), or
+with ``--guarded`` as one set under ``agents.adaptive``'s torque-limit guard (``guarded``): how the
+``adaptive`` scheduler's regime sets are tuned, so that each is tuned as it will run.
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
