@@ -45,7 +45,8 @@ class PolicyEntry:
 # v2 of reference, reference-no-eso, tuned, tuned-per-scenario (and ppo-gains, which drives the same controller):
 # the observer's discretization is the package's own expm instead of SciPy's (OpenBLAS kernels differ by CPU);
 # v2 of ppo-torque (and ppo-gains): the models act through the portable float64 Actor, not torch's CPU kernels.
-# Records move in the last digits; the old ones stay in the store under v1.
+# Records move in the last digits; the old ones stay in the store under v1. tuned and tuned-per-scenario also have
+# new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
@@ -64,10 +65,13 @@ BUILTIN = {
         "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
     ),
     "tuned": PolicyEntry(
-        "agents.tuned:make", description="the reference controller, gains tuned on the dev seeds", version=2
+        "agents.tuned:make", description="the reference controller, gains tuned on train seeds, chosen on dev", version=2
     ),
     "tuned-per-scenario": PolicyEntry(
         "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
+    ),
+    "adaptive": PolicyEntry(
+        "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)"
     ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
