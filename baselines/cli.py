@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (ValueError, TypeError, OSError, ImportError, PolicyFailed) as exc:  # bad input: one line
-        if debugging() or (isinstance(exc, ImportError) and exc.name not in RL_EXTRA):
+        if debugging() or (isinstance(exc, ImportError) and exc.name not in (*RL_EXTRA, "ray")):
             raise
         print(f"robosync {args.command}: error: {_user_message(exc)}", file=sys.stderr)
         return 2
@@ -78,6 +78,8 @@ RL_EXTRA = ("stable_baselines3", "torch")
 
 
 def _user_message(exc: Exception) -> str:
+    if isinstance(exc, ImportError) and exc.name == "ray":  # baselines.distributed's message names the extra
+        return str(exc)
     if isinstance(exc, ImportError):
         return (f"this needs {exc.name}, which is not installed; install the [rl] extra (CPU torch first): "
                 "pip install torch==2.13.0 && pip install -e '.[rl]'")  # fmt: skip

@@ -40,6 +40,13 @@ everything. Episodes are deterministic in the seed, so a resumed run gives the s
 an uninterrupted one. The episodes the committed board holds under the current versions (every
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
+
+**On a cluster.** ``--ray [ADDRESS]`` (the ``[ray]`` extra) runs the same tasks as Ray tasks instead
+of a process pool: ``--ray`` alone uses ``RAY_ADDRESS`` or starts a local Ray of ``--workers`` CPUs,
+``--ray auto`` the cluster that ``ray start`` runs on this machine (see ``docs/cluster.md``). This
+process stays the only writer of the store: resume, versions and failures are as above, and the
+store and board are the same as a local run's. A task whose worker dies is run again (up to
+``baselines.distributed.MAX_RETRIES`` times); one that dies on every try is recorded as failed.
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, parse_seeds, run_policy
+from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import BUILTIN, describe, load_policy
 from baselines.protocol.progress import Progress
@@ -115,16 +122,21 @@ def tasks(jobs, factories: dict) -> list[tuple[str, str, tuple]]:
     return [(key[0], key[1], tuple(seeds)) for key, seeds in grouped.items()]
 
 
-def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict | None = None):
+def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict | None = None, ray=False):
     """Yield the record of each ``(policy, scenario, seed)`` job as its task finishes (:func:`tasks`);
     ``workers`` > 1 maps the tasks over spawned processes (each loads a policy once and numba's
     on-disk cache of the kernels). ``policies``: already loaded factories by spec (the others are
-    loaded here)."""
+    loaded here). ``ray``: False, or the address of a Ray cluster (None: ``RAY_ADDRESS`` or a new
+    local Ray of ``workers`` CPUs; see ``baselines.distributed``) to run the tasks on; the records are
+    the same, and a task whose worker died on every retry gives failed records."""
     jobs = list(jobs)
     scenarios = checked_scenarios([s for _, s, _ in jobs], overrides, suite)
     for spec, factory in (policies or {}).items():
         _FACTORIES[spec] = factory
     work = tasks(jobs, {spec: _factory(spec) for spec in dict.fromkeys(spec for spec, _, _ in jobs)})
+    if ray is not False:
+        yield from _ray_episodes(work, scenarios, overrides, ray, workers)
+        return
     if workers <= 1 or len(work) <= 1:
         for spec, name, seeds in work:
             yield from _job(spec, name, scenarios[name], seeds, overrides)
@@ -141,6 +153,17 @@ def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _ray_episodes(work, scenarios: dict, overrides: dict, address: str | None, workers: int):
+    from baselines.distributed import TaskLost, connect, map_unordered
+
+    connect(address, num_cpus=workers)
+    calls = [(spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work]
+    for (spec, name, _, seeds, _), records in map_unordered(_job, calls):
+        if isinstance(records, TaskLost):
+            records = failed_records(spec, name, seeds, overrides, records.error)
+        yield from records
+
+
 def _cost(scenario) -> float:
     return scenario.n_robots * scenario.duration
 
@@ -151,13 +174,15 @@ COMMITTED = Path(__file__).resolve().parent / "results" / "leaderboard" / RESULT
 
 def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderboard", workers: int | None = None,
                 overrides: dict | None = None, progress: bool | None = None, suite="v0",
-                reuse: Path | None = COMMITTED) -> dict:  # fmt: skip
+                reuse: Path | None = COMMITTED, ray=False) -> dict:  # fmt: skip
     """Evaluate what ``out/results.jsonl`` lacks, then write and return the leaderboard (the
     JSON schema, plus ``evaluated``: the episodes run, and ``reused``: those copied from ``reuse``).
     ``policies``: built-in names or ``module:factory`` specs (the reference is added first), each
     loaded once; ``scenarios``: names in ``suite`` (default: all of them); ``progress``: see
     :class:`Progress`; ``reuse``: a results store whose records of the same versions are copied into
-    ``out``'s instead of being evaluated again (default: the committed board's; None: none)."""
+    ``out``'s instead of being evaluated again (default: the committed board's; None: none); ``ray``:
+    False (a process pool), or the Ray address to run the episodes on (:func:`run_episodes`); the
+    store and the board are the same either way."""
     suite = suite_named(suite)
     overrides = dict(overrides or {})
     policies = list(dict.fromkeys([REFERENCE, *policies]))
@@ -177,7 +202,7 @@ def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderbo
     bar = Progress(len(missing), progress)
     try:
         factories = {p: info.factory for p, info in loaded.items()}
-        for rec in run_episodes(missing, overrides, workers or default_workers(), suite, factories):
+        for rec in run_episodes(missing, overrides, workers or default_workers(), suite, factories, ray):
             rec.update(policy_version=loaded[rec["policy"]].version, scenario_version=sv)
             store.append(rec)
             index[version_key(rec)] = rec
@@ -225,6 +250,10 @@ def failure_lines(board: dict) -> list[str]:
 
 
 # --- CLI ---------------------------------------------------------------------------------------
+RAY_DEFAULT = "RAY_ADDRESS or local"
+"""what ``--ray`` alone means (``baselines.distributed.connect(None)``)"""
+
+
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default=",".join(BUILTIN),
                         help=f"comma list of built-in policies (default: all: {','.join(BUILTIN)})")  # fmt: skip
@@ -238,6 +267,10 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         "(default ./leaderboard)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     parser.add_argument("--duration", type=float, default=None, help="override every episode's length [s] (quick runs)")
+    parser.add_argument("--ray", nargs="?", const=RAY_DEFAULT, default=False, metavar="ADDRESS",
+                        help="run the episodes as Ray tasks (the [ray] extra): alone, on RAY_ADDRESS or a new local Ray "
+                             "of --workers CPUs; auto: the cluster `ray start` runs here; host:port: that head. "
+                             "The driver writes the store, as without --ray")  # fmt: skip
     parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the committed "
                         "board holds (by default they are copied into --out's store)")  # fmt: skip
 
@@ -258,7 +291,8 @@ def run(args: argparse.Namespace) -> int:
     scenarios = None if args.scenarios is None else _split(args.scenarios)
     try:
         board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds), args.out, workers=args.workers,
-                            overrides=overrides, suite=args.suite, reuse=None if args.no_reuse else COMMITTED)  # fmt: skip
+                            overrides=overrides, suite=args.suite, reuse=None if args.no_reuse else COMMITTED,
+                            ray=None if args.ray == RAY_DEFAULT else args.ray)  # fmt: skip
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
         return 130

@@ -210,6 +210,12 @@ def _record(spec: str, name: str, seed: int, overrides: dict) -> dict:
     return {"policy": spec, "scenario": name, "seed": seed, "overrides": dict(overrides)}
 
 
+def failed_records(spec: str, name: str, seeds, overrides: dict, error: str) -> list[dict]:
+    """The records of episodes that could not run (scored as failed), one per seed, with ``error``."""
+    return [{**_record(spec, name, int(seed), overrides), **failed_metrics(), "error": error, "wall_s": 0.0}
+            for seed in seeds]  # fmt: skip
+
+
 def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrides: dict,
                metrics=episode_metrics) -> list[dict]:  # fmt: skip
     """The records of ``factory``'s policy on every seed of ``seeds``: as one batched world when the
@@ -227,9 +233,7 @@ def run_policy(spec: str, factory, name: str, scenario: Scenario, seeds, overrid
         except Exception as exc:  # the policy's code broke: every seed's episode fails as it would alone
             if debugging():
                 raise
-            error = failure(exc)
-            return [{**_record(spec, name, seed, overrides), **failed_metrics(), "error": error, "wall_s": 0.0}
-                    for seed in seeds]  # fmt: skip
+            return failed_records(spec, name, seeds, overrides, failure(exc))
         finally:
             env.close()
     if batch is None:
