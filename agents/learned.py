@@ -32,6 +32,7 @@ import json
 import os
 import pickle
 from pathlib import Path
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -45,6 +46,8 @@ MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 """the committed models (``ppo-gains``, ``ppo-torque``), beside the code that loads them"""
 MODEL_FILES = ("args.json", "model.zip", "vecnormalize.pkl")
+ACTOR_FILES = ("args.json", "actor.npz")
+"""the files of an RLlib run's policy (``robosync train --backend rllib``)"""
 TORQUE_OBS = 12
 """size of the per-robot torque-mode features"""
 
@@ -98,9 +101,25 @@ def _mlp(x, weights, biases, out):
         out[r] = h
 
 
-class Actor:
+class MLPActor:
+    """The mean action of an MLP of tanh layers (linear output) from its float64 ``weights`` (out, in) and
+    ``biases``, the same bits on every CPU (module docstring). ``predict`` mimics an SB3 model's."""
+
+    def __init__(self, weights, biases):
+        self.weights = numba.typed.List([np.asarray(w, dtype=np.float64) for w in weights])
+        self.biases = numba.typed.List([np.asarray(b, dtype=np.float64) for b in biases])
+        self.n_out = self.weights[-1].shape[0]
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        x = np.asarray(obs, dtype=np.float32).reshape(-1, self.weights[0].shape[1])
+        out = np.empty((len(x), self.n_out))
+        _mlp(x, self.weights, self.biases, out)
+        return out.astype(np.float32), None
+
+
+class Actor(MLPActor):
     """The mean action of a stable-baselines3 PPO (or A2C) policy with an MLP of tanh layers, from its
-    weights, the same bits on every CPU (module docstring). ``predict`` mimics the model's."""
+    weights (:class:`MLPActor`)."""
 
     def __init__(self, model):
         import torch
@@ -114,15 +133,13 @@ class Actor:
         if (others or tanh_after != [True] * (len(linear) - 1) or policy.squash_output
                 or not isinstance(policy.pi_features_extractor, FlattenExtractor)):
             raise ValueError(f"Actor needs an MLP policy of Linear + Tanh layers, got {layers}")
-        self.weights = numba.typed.List([m.weight.detach().double().numpy().copy() for m in linear])
-        self.biases = numba.typed.List([m.bias.detach().double().numpy().copy() for m in linear])
-        self.n_out = linear[-1].out_features
+        super().__init__([m.weight.detach().double().numpy() for m in linear],
+                         [m.bias.detach().double().numpy() for m in linear])  # fmt: skip
 
-    def predict(self, obs: np.ndarray, deterministic: bool = True):
-        x = np.asarray(obs, dtype=np.float32).reshape(-1, self.weights[0].shape[1])
-        out = np.empty((len(x), self.n_out))
-        _mlp(x, self.weights, self.biases, out)
-        return out.astype(np.float32), None
+
+class _Stats(NamedTuple):
+    mean: np.ndarray
+    var: np.ndarray
 
 
 class Normalizer:
@@ -135,6 +152,13 @@ class Normalizer:
                 vn = pickle.load(f)
             if vn.norm_obs:
                 self.rms, self.clip, self.eps = vn.obs_rms, vn.clip_obs, vn.epsilon
+
+    @classmethod
+    def fixed(cls, mean, var, clip: float = 10.0, eps: float = 1e-8) -> Normalizer:
+        """The same normalization with fixed statistics (an ``actor.npz``'s)."""
+        self = cls(None)
+        self.rms, self.clip, self.eps = _Stats(np.asarray(mean), np.asarray(var)), float(clip), float(eps)
+        return self
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         if self.rms is None:
@@ -221,19 +245,42 @@ class TorquePolicy:
         return dict(zip(self.agents, tau.astype(np.float32)))
 
 
+def save_actor(path: Path, actor: MLPActor, mean, var, clip: float = 10.0) -> None:
+    """``actor.npz``: an actor's layers and its observation statistics (``robosync train --backend rllib``)."""
+    arrays = {f"W{k}": w for k, w in enumerate(actor.weights)} | {f"b{k}": b for k, b in enumerate(actor.biases)}
+    tmp = Path(path).with_suffix(".tmp.npz")
+    np.savez(tmp, layers=len(actor.weights), obs_mean=mean, obs_var=var, clip=clip, **arrays)
+    tmp.replace(path)
+
+
+def load_actor(path: Path) -> tuple[MLPActor, Normalizer]:
+    """The actor and normalizer of an ``actor.npz`` (plain arrays: nothing is unpickled)."""
+    with np.load(path, allow_pickle=False) as f:
+        n = int(f["layers"])
+        actor = MLPActor([f[f"W{k}"] for k in range(n)], [f[f"b{k}"] for k in range(n)])
+        return actor, Normalizer.fixed(f["obs_mean"], f["obs_var"], float(f["clip"]))
+
+
 def load(path: str | os.PathLike):
     """A policy factory ``make(env)`` for the model saved by ``robosync train`` in ``path`` (a run folder
-    or its ``best/`` checkpoint holding ``model.zip``, ``vecnormalize.pkl`` and ``args.json``)."""
-    from stable_baselines3 import PPO, SAC
-
+    or its ``best/`` checkpoint holding ``args.json`` and ``model.zip`` + ``vecnormalize.pkl`` (SB3) or
+    ``actor.npz`` (RLlib: the actor's layers and observation statistics, loaded without Ray or torch))."""
     run = Path(path)
-    if not (run / "model.zip").is_file():
-        raise ValueError(f"no model.zip in {run}: give a run folder written by `robosync train`")
-    args = json.loads((run / "args.json").read_text())
-    model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
-    if args["algo"] == "ppo":
-        model = Actor(model)
-    normalizer = Normalizer(run / "vecnormalize.pkl")
+    if (run / "actor.npz").is_file() and not (run / "model.zip").is_file():
+        args = json.loads((run / "args.json").read_text())
+        model, normalizer = load_actor(run / "actor.npz")
+        files = ACTOR_FILES
+    else:
+        from stable_baselines3 import PPO, SAC
+
+        if not (run / "model.zip").is_file():
+            raise ValueError(f"no model.zip or actor.npz in {run}: give a run folder written by `robosync train`")
+        args = json.loads((run / "args.json").read_text())
+        model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
+        if args["algo"] == "ppo":
+            model = Actor(model)
+        normalizer = Normalizer(run / "vecnormalize.pkl")
+        files = MODEL_FILES
 
     def make(env):
         if args["mode"] == "torque":
@@ -241,14 +288,14 @@ def load(path: str | os.PathLike):
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                    gain_range=args["gain_range"], base=args.get("base"))  # fmt: skip
 
-    make.version = lambda: files_version(run)
+    make.version = lambda: files_version(run, files)
     return make
 
 
-def files_version(run: Path) -> str:
+def files_version(run: Path, files=MODEL_FILES) -> str:
     """sha256 of a run folder's model files: the leaderboard keys stored results by it."""
     h = hashlib.sha256()
-    for name in MODEL_FILES:
+    for name in files:
         f = Path(run) / name
         h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b"missing") + b"\0")
     return h.hexdigest()
@@ -262,7 +309,13 @@ def make(env):
     return load(path)(env)
 
 
-make.version = lambda: files_version(Path(os.environ.get(MODEL_ENV_VAR, "unset")))
+def _env_model_version() -> str:
+    run = Path(os.environ.get(MODEL_ENV_VAR, "unset"))
+    rllib = (run / "actor.npz").is_file() and not (run / "model.zip").is_file()
+    return files_version(run, ACTOR_FILES if rllib else MODEL_FILES)
+
+
+make.version = _env_model_version
 
 _COMMITTED: dict = {}
 

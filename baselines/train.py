@@ -46,6 +46,7 @@ from envs.robosync.world import SYNC_ERRORS
 
 MODES = ("gains", "torque")
 ALGOS = ("ppo", "sac")
+BACKENDS = ("sb3", "rllib")
 
 
 @dataclass
@@ -112,6 +113,14 @@ class Args:
     """run folder (default runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS})"""
     overwrite: bool = False
     """replace the run in --out if it holds one (without it, a non-empty --out is refused at once)"""
+    backend: str = "sb3"
+    """sb3 (stable-baselines3, one process) or rllib (RLlib multi-agent PPO on Ray, gains mode; the [ray] extra)"""
+    num_env_runners: int = 1
+    """rllib: Ray actors that sample (each takes a CPU; 0: the driver samples)"""
+    envs_per_runner: int = 8
+    """rllib: envs each runner steps (training scenarios spread over all runners' envs)"""
+    address: str = ""
+    """rllib: the Ray cluster (auto, host:port; empty: RAY_ADDRESS, else a new local Ray)"""
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -187,6 +196,13 @@ def check(args: Args) -> dict:
         raise ValueError(f"unknown --mode {args.mode!r}; valid: {', '.join(MODES)}")
     if args.algo not in ALGOS:
         raise ValueError(f"unknown --algo {args.algo!r}; valid: {', '.join(ALGOS)}")
+    if args.backend not in BACKENDS:
+        raise ValueError(f"unknown --backend {args.backend!r}; valid: {', '.join(BACKENDS)}")
+    if args.backend == "rllib" and (args.mode, args.algo) != ("gains", "ppo"):
+        raise ValueError(f"--backend rllib trains --mode gains --algo ppo; got --mode {args.mode} --algo {args.algo}")
+    if args.num_env_runners < 0 or args.envs_per_runner < 1:
+        raise ValueError(f"--num-env-runners must be >= 0 and --envs-per-runner >= 1, got {args.num_env_runners} "
+                         f"and {args.envs_per_runner}")  # fmt: skip
     if args.sync_error not in SYNC_ERRORS:
         raise ValueError(f"unknown --sync-error {args.sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
     for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
@@ -200,8 +216,14 @@ def check(args: Args) -> dict:
 
     train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
     evals = _names(args.eval_scenarios, "--eval-scenarios", torque=args.mode == "torque")
+    # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
+    per_part = (
+        args.num_envs
+        if args.backend == "sb3"
+        else -(-max(args.num_env_runners, 1) * args.envs_per_runner // len(train))
+    )
     return {"train": train, "eval": evals, "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
-            "train_seeds": training_seeds(args.seed, len(train), args.num_envs)}  # fmt: skip
+            "train_seeds": training_seeds(args.seed, len(train), per_part)}  # fmt: skip
 
 
 # --- environments ----------------------------------------------------------------------------
@@ -394,7 +416,7 @@ def metadata(args: Args, wall_s: float, timesteps: int) -> dict:
     import importlib.metadata as md
 
     versions = {}
-    for pkg in ("robosync", "numpy", "numba", "gymnasium", "pettingzoo", "stable-baselines3", "torch"):
+    for pkg in ("robosync", "numpy", "numba", "gymnasium", "pettingzoo", "stable-baselines3", "torch", "ray"):
         try:
             versions[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -409,20 +431,34 @@ def train(args: Args) -> Path:
     run folder is created."""
     plan = check(args)
     replace = args.out and check_run_folder(args.out, args.overwrite)  # before any work: nothing is lost yet
-    import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
+    if args.backend == "rllib":
+        from baselines.distributed import require_ray
 
-    venv = make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
+        require_ray()  # without the [ray] extra the CLI names it, before anything is built
+        venv = None
+    else:
+        import stable_baselines3  # noqa: F401  (without the [rl] extra the CLI names it, before anything is built)
+
+        venv = make_vec_env(args, plan["train"])  # a bad scenario or override stops here, before the reference runs
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
+    scales = [1.0] * len(plan["train"])
     if args.scale_rewards:
         from baselines.protocol.scoring import mean
 
-        venv.reward_scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
+        scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
     name = f"{args.mode}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.backend == "rllib":
+        name = f"{args.mode}__rllib-{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     if replace:
         empty_run_folder(args.out)
     with output_folder(args.out or f"runs/{name}") as out:
         write_atomic(out / "args.json", saved_args(args))
+        if venv is None:
+            from baselines.rllib import learn
+
+            return learn(args, plan, scorer, scales, out)
+        venv.reward_scales = scales
         return _learn(args, plan, venv, scorer, out)
 
 

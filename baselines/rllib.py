@@ -1,0 +1,235 @@
+"""``robosync train --backend rllib``: multi-agent PPO (RLlib) on the PettingZoo gains env, one policy shared by every robot.
+
+Needs the ``[ray]`` extra. Every robot of every training env is an agent of RLlib's multi-agent API,
+all mapped to the one module ``shared``; ``--num-env-runners`` Ray actors sample, each stepping
+``--envs-per-runner`` envs (RLlib vectorizes multi-agent envs synchronously), on the Ray that
+``--address`` names (default: a new local one). The training task is the SB3 backend's (gains mode,
+``baselines.train``): the same scenario mixture, train seeds, reward weights and starting point
+(zero-mean output, ``--log-std-init``), and the same dev-score evaluation, curve and metadata.
+
+Two things differ, both written down in ``args.json``: observations are normalized by fixed statistics
+of the reference's own episodes on the training scenarios (:func:`observation_stats`) instead of
+running ones, and rewards by the per-scenario weights only (RLlib's PPO has no reward normalization).
+Each evaluation writes ``actor.npz`` (the actor's layers and those statistics, ``agents.learned``),
+so a run loads as a leaderboard policy without Ray or torch:
+``ROBOSYNC_MODEL=<out>/best robosync leaderboard --policy agents.learned:make``. RLlib's own
+checkpoint (``checkpoint/``, every ``--save-every`` agent steps) is for ``Algorithm.from_checkpoint``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from baselines.distributed import connect
+from baselines.protocol.outputs import write_atomic
+
+MODULE = "shared"
+ENV_NAME = "robosync_gains_train"
+
+
+def observation_stats(args, names: list[str], seeds: list[range]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance of the gains observations over the reference's episodes (zero action) of each
+    training scenario, from the first train seed of each."""
+    from agents.schedule import GainsCore
+    from baselines.train import _overrides, base_of
+    from envs.robosync.suites import SUITES
+
+    rows = []
+    for name, block in zip(names, seeds):
+        core = GainsCore(SUITES["v0"].scenario(name), 1, decision_dt=args.decision_dt, gain_range=args.gain_range,
+                         per_robot=True, base=base_of(args), **_overrides(args, name))  # fmt: skip
+        core.reset(0, np.random.default_rng(block[0]))
+        zero, one = np.zeros((1, core.n_robots, 4)), np.ones(1, dtype=bool)
+        while not (core.terminated()[0] or core.truncated()[0]):
+            core.step(zero, one)
+            rows.append(core.robot_observations()[0].astype(np.float64))
+    obs = np.concatenate(rows)
+    return obs.mean(axis=0), obs.var(axis=0)
+
+
+def env_slots(args) -> int:
+    """How many envs sample: ``--envs-per-runner`` on each runner (the driver's one when there are none)."""
+    return max(args.num_env_runners, 1) * args.envs_per_runner
+
+
+def make_train_env(config: dict):
+    """The env of one RLlib env slot: the gains parallel env of scenario ``k % n`` (``k`` this slot's index
+    over the runners), first reset with its train seed whatever seed RLlib passes, observations normalized
+    and rewards weighted as the module docstring says."""
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    from agents.gains import parallel_env
+    from agents.learned import Normalizer
+
+    k = max(config.worker_index - 1, 0) * config["envs_per_runner"] + config.vector_index
+    part = k % len(config["scenarios"])
+    normalize = Normalizer.fixed(config["obs_mean"], config["obs_var"])
+
+    class TrainEnv(ParallelPettingZooEnv):
+        first_seed = config["seeds"][part][k // len(config["scenarios"])]
+        scale = config["reward_scales"][part]
+
+        def reset(self, *, seed=None, options=None):
+            seed, self.first_seed = self.first_seed, None  # later episodes go on with the env's generator
+            obs, infos = super().reset(seed=seed, options=options)
+            return {a: normalize(o) for a, o in obs.items()}, infos
+
+        def step(self, actions):
+            obs, rewards, terminated, truncated, infos = super().step(actions)
+            return ({a: normalize(o) for a, o in obs.items()}, {a: r * self.scale for a, r in rewards.items()},
+                    terminated, truncated, infos)  # fmt: skip
+
+    return TrainEnv(parallel_env(config["scenarios"][part], **config["env_kwargs"]))
+
+
+def build(args, plan: dict, reward_scales: list[float], stats):
+    """The PPO algorithm (module docstring), its actor starting at the reference."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.tune.registry import register_env
+
+    from baselines.train import _overrides, base_of
+
+    slots = env_slots(args)
+    seeds = [list(r) for r in plan["train_seeds"]]
+    kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), reward_start=args.reward_start,
+              failure_cost=args.failure_cost, w_u=args.w_u, sync_error=args.sync_error)  # fmt: skip
+    if args.duration or args.n_robots:  # the same for every scenario of the mixture but the duration's floor
+        kw.update(_overrides(args, plan["train"][0]))
+    register_env(ENV_NAME, make_train_env)
+    env_config = {"scenarios": plan["train"], "seeds": seeds, "envs_per_runner": args.envs_per_runner,
+                  "reward_scales": reward_scales, "env_kwargs": kw, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
+    model = {"fcnet_hiddens": [64, 64], "fcnet_activation": "tanh", "vf_share_layers": False, "free_log_std": True}
+    n_robots = args.n_robots or 4
+    config = (
+        PPOConfig()
+        .environment(ENV_NAME, env_config=env_config)
+        .env_runners(
+            num_env_runners=args.num_env_runners,
+            num_envs_per_env_runner=args.envs_per_runner,
+            rollout_fragment_length=args.n_steps,
+        )  # fmt: skip
+        .multi_agent(policies={MODULE}, policy_mapping_fn=lambda agent_id, *a, **k: MODULE)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE: RLModuleSpec(model_config=model)}))
+        .training(
+            lr=args.learning_rate,
+            gamma=args.gamma,
+            lambda_=0.95,
+            clip_param=0.2,
+            num_epochs=4,
+            minibatch_size=args.batch_size,
+            entropy_coeff=0.0,
+            train_batch_size_per_learner=args.n_steps * slots * n_robots,
+        )  # fmt: skip
+        .debugging(seed=args.seed)
+    )
+    algo = config.build_algo()
+    log_std = float(args.log_std_init)
+
+    def start_at_the_reference(learner):
+        import torch
+
+        module = learner.module[MODULE]
+        with torch.no_grad():
+            last = [m for m in module.pi.modules() if isinstance(m, torch.nn.Linear)][-1]
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+            module.pi.log_std.fill_(log_std)
+
+    algo.learner_group.foreach_learner(start_at_the_reference)
+    algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group)
+    return algo
+
+
+def actor_of(module):
+    """The mean action of the shared module as an ``agents.learned.MLPActor`` (its actor encoder's
+    Linear + Tanh layers, then the policy head's mean)."""
+    import torch
+
+    from agents.learned import MLPActor
+
+    layers = [m for m in [*module.encoder.actor_encoder.modules(), *module.pi.modules()]
+              if isinstance(m, (torch.nn.Linear, torch.nn.Tanh))]  # fmt: skip
+    kinds = [type(m) for m in layers]
+    n = kinds.count(torch.nn.Linear)
+    if kinds != [torch.nn.Linear, torch.nn.Tanh] * (n - 1) + [torch.nn.Linear]:
+        raise ValueError(f"expected an MLP of Linear + Tanh layers, got {kinds}")
+    linear = [m for m in layers if isinstance(m, torch.nn.Linear)]
+    return MLPActor([m.weight.detach().double().numpy() for m in linear],
+                    [m.bias.detach().double().numpy() for m in linear])  # fmt: skip
+
+
+def agent_steps(result: dict) -> int:
+    """Agent steps (slot decisions, as the SB3 backend counts) sampled so far."""
+    steps = result["env_runners"]["num_agent_steps_sampled_lifetime"]
+    return int(sum(steps.values()) if isinstance(steps, dict) else steps)
+
+
+def learn(args, plan: dict, scorer, reward_scales: list[float], out: Path) -> Path:
+    """Train, evaluate and save as ``baselines.train._learn`` does, with RLlib (module docstring)."""
+    from tqdm import tqdm
+
+    from agents.learned import load, save_actor
+    from baselines.train import metadata, plot_curve, saved_args, seeds_used, tuned_dev_score
+
+    start = time.perf_counter()
+    connect(args.address or None, num_cpus=args.num_env_runners + 1)
+    stats = observation_stats(args, plan["train"], plan["train_seeds"])
+    algo = build(args, plan, reward_scales, stats)
+    rows, best = [], {"score": math.inf}
+    evals = open(out / "eval.csv", "w", newline="")
+    writer = csv.DictWriter(evals, ["timesteps", "wall_s", "dev_score", *plan["eval"]])
+    writer.writeheader()
+
+    def save(folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        save_actor(folder / "actor.npz", actor_of(algo.get_module(MODULE)), *stats)
+        write_atomic(folder / "args.json", saved_args(args))
+
+    def evaluate(timesteps: int) -> None:
+        save(out)
+        score, rel = scorer(load(out), "learned")
+        row = {"timesteps": timesteps, "wall_s": round(time.perf_counter() - start, 1), "dev_score": score, **rel}
+        rows.append(row)
+        writer.writerow(row)
+        evals.flush()
+        if score < best["score"]:
+            best["score"] = score
+            save(out / "best")
+        tqdm.write(f"[{timesteps} timesteps, {row['wall_s']:.0f} s] dev score {score:.3f} (best {best['score']:.3f})")
+
+    evaluate(0)  # the starting point: the reference's gains, up to the head's 1 % initial weights
+    steps, next_eval, next_save, interrupted = 0, args.eval_every or math.inf, args.save_every, False
+    try:
+        while steps < args.total_timesteps:
+            steps = agent_steps(algo.train())
+            if steps >= next_save:
+                algo.save_to_path(str((out / "checkpoint").resolve()))
+                next_save += args.save_every
+            if steps >= next_eval:
+                evaluate(steps)
+                next_eval += args.eval_every
+    except KeyboardInterrupt:
+        interrupted = True
+        tqdm.write("interrupted: saving the policy learned so far")
+    algo.save_to_path(str((out / "checkpoint").resolve()))
+    if not interrupted and rows[-1]["timesteps"] != steps:
+        evaluate(steps)
+    evals.close()
+    algo.stop()
+    plot_curve(rows, out / "curve.png", f"gains rllib ppo, seed {args.seed}: {', '.join(plan['train'])}",
+               tuned_dev_score(plan["eval"], plan["seeds"]))  # fmt: skip
+    wall = time.perf_counter() - start
+    write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, steps), "seeds": seeds_used(plan),
+                                                     "best_dev_score": best["score"], "interrupted": interrupted,
+                                                     "observation_stats": "fixed: the reference's episodes"},
+                                                    indent=2))  # fmt: skip
+    print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({steps} agent steps)")
+    return out
