@@ -125,3 +125,23 @@ def test_without_ray_the_error_names_the_extra(tmp_path, monkeypatch, capsys):
                  "--no-reuse", "--ray", "--out", str(tmp_path / "out")])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and "install the [ray] extra" in err and "pip install -e '.[ray]'" in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--mode", "torque"], "--backend rllib trains --mode gains --algo ppo; got --mode torque --algo ppo"),
+        (["--num-env-runners", "-1"], "--num-env-runners must be >= 0 and --envs-per-runner >= 1, got -1 and 8"),
+    ],
+)
+def test_train_rllib_mistakes_are_one_line_before_any_work(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--backend", "rllib", "--total-timesteps", "10", *argv]) == 2
+    assert message in capsys.readouterr().err and list(tmp_path.iterdir()) == []
+
+
+def test_train_rllib_without_ray_names_the_extra(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "ray", None)
+    assert main(["train", "--backend", "rllib", "--total-timesteps", "10"]) == 2
+    assert "install the [ray] extra" in capsys.readouterr().err and list(tmp_path.iterdir()) == []
