@@ -58,6 +58,13 @@ def env_slots(args) -> int:
     return max(args.num_env_runners, 1) * args.envs_per_runner
 
 
+def robot_slots(args, names: list[str]) -> int:
+    """Robots over all the sampling envs (env ``k`` plays scenario ``k mod n``): SB3's slots."""
+    from envs.robosync.suites import SUITES
+
+    return sum(args.n_robots or SUITES["v0"].scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
+
+
 def make_train_env(config: dict):
     """The env of one RLlib env slot: the gains parallel env of scenario ``k % n`` (``k`` this slot's index
     over the runners), first reset with its train seed whatever seed RLlib passes, observations normalized
@@ -97,7 +104,6 @@ def build(args, plan: dict, reward_scales: list[float], stats):
 
     from baselines.train import _overrides, base_of
 
-    slots = env_slots(args)
     seeds = [list(r) for r in plan["train_seeds"]]
     kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), reward_start=args.reward_start,
               failure_cost=args.failure_cost, w_u=args.w_u, sync_error=args.sync_error)  # fmt: skip
@@ -107,7 +113,6 @@ def build(args, plan: dict, reward_scales: list[float], stats):
     env_config = {"scenarios": plan["train"], "seeds": seeds, "envs_per_runner": args.envs_per_runner,
                   "reward_scales": reward_scales, "env_kwargs": kw, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
     model = {"fcnet_hiddens": [64, 64], "fcnet_activation": "tanh", "vf_share_layers": False, "free_log_std": True}
-    n_robots = args.n_robots or 4
     config = (
         PPOConfig()
         .environment(ENV_NAME, env_config=env_config)
@@ -116,7 +121,9 @@ def build(args, plan: dict, reward_scales: list[float], stats):
             num_envs_per_env_runner=args.envs_per_runner,
             rollout_fragment_length=args.n_steps,
         )  # fmt: skip
-        .multi_agent(policies={MODULE}, policy_mapping_fn=lambda agent_id, *a, **k: MODULE)
+        .multi_agent(
+            policies={MODULE}, policy_mapping_fn=lambda agent_id, *a, **k: MODULE, count_steps_by="agent_steps"
+        )
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE: RLModuleSpec(model_config=model)}))
         .training(
             lr=args.learning_rate,
@@ -126,7 +133,7 @@ def build(args, plan: dict, reward_scales: list[float], stats):
             num_epochs=4,
             minibatch_size=args.batch_size,
             entropy_coeff=0.0,
-            train_batch_size_per_learner=args.n_steps * slots * n_robots,
+            train_batch_size_per_learner=args.n_steps * robot_slots(args, plan["train"]),  # agent steps, as SB3's
         )  # fmt: skip
         .debugging(seed=args.seed)
     )
