@@ -92,7 +92,7 @@ def make_train_env(config: dict):
             return ({a: normalize(o) for a, o in obs.items()}, {a: r * self.scale for a, r in rewards.items()},
                     terminated, truncated, infos)  # fmt: skip
 
-    return TrainEnv(parallel_env(config["scenarios"][part], **config["env_kwargs"]))
+    return TrainEnv(parallel_env(config["scenarios"][part], **config["env_kwargs"][part]))
 
 
 def build(args, plan: dict, reward_scales: list[float], stats):
@@ -107,11 +107,10 @@ def build(args, plan: dict, reward_scales: list[float], stats):
     seeds = [list(r) for r in plan["train_seeds"]]
     kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), reward_start=args.reward_start,
               failure_cost=args.failure_cost, w_u=args.w_u, sync_error=args.sync_error)  # fmt: skip
-    if args.duration or args.n_robots:  # the same for every scenario of the mixture but the duration's floor
-        kw.update(_overrides(args, plan["train"][0]))
+    per_part = [{**kw, **_overrides(args, name)} for name in plan["train"]]  # --duration, --n-robots: as SB3's
     register_env(ENV_NAME, make_train_env)
     env_config = {"scenarios": plan["train"], "seeds": seeds, "envs_per_runner": args.envs_per_runner,
-                  "reward_scales": reward_scales, "env_kwargs": kw, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
+                  "reward_scales": reward_scales, "env_kwargs": per_part, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
     model = {"fcnet_hiddens": [64, 64], "fcnet_activation": "tanh", "vf_share_layers": False, "free_log_std": True}
     config = (
         PPOConfig()
