@@ -2,7 +2,7 @@
 
 ``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
-[--confirm N] [--warm-start gains.json] [--guarded]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
+[--confirm N] [--warm-start gains.json] [--guarded] [--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -68,7 +68,8 @@ stop the trial. The first trials are the paper's gains and the hand-found sets i
 the same ``--storage`` and ``--study`` continues (numbers go on, finished trials are not redone);
 ``--workers K`` runs K processes on the storage, and several ``robosync tune`` processes (or
 machines, with a PostgreSQL/MySQL URL) may share a study (at most one trial per extra process
-past N). Ctrl-C (or SIGTERM) keeps every finished trial. Storage: a path is an Optuna journal
+past N); ``--ray [ADDRESS]`` runs the trials in this process and each trial's scenarios as Ray tasks
+(``docs/cluster.md``). Ctrl-C (or SIGTERM) keeps every finished trial. Storage: a path is an Optuna journal
 file (default ``DIR/study.journal``), ``sqlite:///x.db`` or any SQLAlchemy URL an RDB.
 
 **Outputs** in ``--out``: ``gains.json`` (the best gains, their parameters, the study, the
@@ -105,7 +106,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import adaptive, tuned
-from baselines.leaderboard import check_scenarios, run_episodes
+from baselines.leaderboard import RAY_DEFAULT, check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.progress import Progress
@@ -253,15 +254,18 @@ def record_peak(record: dict) -> float:
     return DIVERGENCE_SPEED if peak is None else peak
 
 
-def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned") -> dict:
+def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned", ray=False) -> dict:
     """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
     ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
-    the leaderboard's path), the scenarios over ``workers`` spawned processes."""
+    the leaderboard's path), the scenarios over ``workers`` spawned processes, or as Ray tasks when
+    ``ray`` is an address (``baselines.distributed``; None: ``RAY_ADDRESS`` or a local Ray)."""
     by_scenario: dict = {}
     for s, seed in pairs:
         by_scenario.setdefault(s, []).append(seed)
     jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
-    if workers <= 1 or len(jobs) <= 1:
+    if ray is not False:
+        results = _ray_records(gains, jobs, overrides, controller, ray)
+    elif workers <= 1 or len(jobs) <= 1:
         results = [_scenario_records(gains, s, seeds, overrides, controller) for s, seeds in jobs]
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -270,10 +274,29 @@ def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str 
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
 
-def leaderboard_records(spec: str, pairs, overrides: dict, workers: int) -> dict:
-    """``(scenario, seed) -> record`` of ``spec`` for each pair: the leaderboard's own path (and process pool)."""
+def _ray_records(gains: dict, jobs, overrides: dict, controller: str, address) -> list[list[dict]]:
+    """Each ``(scenario, seeds)`` job's records, run as Ray tasks. A task whose worker died on every
+    retry stops the trial with a RuntimeError (Optuna records it as FAIL; the finished trials stay in
+    the storage and a re-run goes on): a lost worker is not the gains' fault, so it is not scored."""
+    from baselines.distributed import TaskLost, connect, map_unordered
+
+    connect(None if address == RAY_DEFAULT else address)
+    order = {job: i for i, job in enumerate(jobs)}
+    results: list = [None] * len(jobs)
+    for (_, s, seeds, _, _), records in map_unordered(_scenario_records, [(gains, s, seeds, overrides, controller)
+                                                                          for s, seeds in jobs]):  # fmt: skip
+        if isinstance(records, TaskLost):
+            raise RuntimeError(f"the episodes of {s} (seeds {list(seeds)}) were lost: {records.error}")
+        results[order[(s, seeds)]] = records
+    return results
+
+
+def leaderboard_records(spec: str, pairs, overrides: dict, workers: int, ray=False) -> dict:
+    """``(scenario, seed) -> record`` of ``spec`` for each pair: the leaderboard's own path (and process
+    pool, or Ray tasks: ``ray`` as in :func:`episodes`)."""
     jobs = [(spec, s, seed) for s, seed in pairs]
-    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers)}
+    ray = None if ray == RAY_DEFAULT else ray
+    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers, ray=ray)}
 
 
 # --- configuration and storage -----------------------------------------------------------------
@@ -295,6 +318,8 @@ class Config:
     warm_start: tuple = ()
     transients: tuple[int, ...] = ()
     controller: str = "tuned"
+    ray: object = False
+    """False, or where the trials' episodes run as Ray tasks (``--ray``; not part of the study's identity)"""
 
     def identity(self) -> dict:
         """What a study is defined by: a re-run must match it to resume."""
@@ -354,7 +379,7 @@ def reference_cache(study, cfg: Config, seeds) -> dict:
     cached = dict(study.user_attrs.get("reference", {}))
     missing = [(s, seed) for s in cfg.scenarios for seed in seeds if _key(s, seed) not in cached]
     if missing:
-        for (s, seed), rec in leaderboard_records(REFERENCE, missing, cfg.overrides, cfg.workers).items():
+        for (s, seed), rec in leaderboard_records(REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray).items():
             cached[_key(s, seed)] = {k: rec[k] for k in METRICS}
         study.set_user_attr("reference", cached)
     return {(s, seed): cached[_key(s, seed)] for s in cfg.scenarios for seed in seeds}
@@ -529,7 +554,9 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
         bar.set(count(), note=f"best objective {min(best):.4g}" if best else "")
 
     ctx = multiprocessing.get_context("spawn")
-    children = [ctx.Process(target=_child, args=(cfg, i), daemon=False) for i in range(1, cfg.workers)]
+    # with --ray the trials run here, one after another, and each spreads its scenarios over the cluster
+    children = [] if cfg.ray is not False else [ctx.Process(target=_child, args=(cfg, i), daemon=False)
+                                                for i in range(1, cfg.workers)]  # fmt: skip
     try:
         with deferring_signals():
             for c in children:
@@ -572,10 +599,10 @@ def confirm(study, cfg: Config) -> dict:
         rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
     else:
         seeds, pairs = DEV_SEEDS, [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
-        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers)
+        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray)
         rows = []
         for t in top:
-            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller)
+            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
     ranked = lambda r: objective_of(r[1], max(r[3], r[0].user_attrs["peak_speed"]))  # noqa: E731
@@ -736,6 +763,10 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
       "default DIR/study.journal")  # fmt: skip
     a("--study", default="tune", help="study name (default tune; --per-scenario adds -<scenario>)")
     a("--workers", type=int, default=1, help="processes running trials on the storage (default 1)")
+    a("--ray", nargs="?", const=RAY_DEFAULT, default=False, metavar="ADDRESS",
+      help="run each trial's scenarios as Ray tasks (the [ray] extra): alone, on RAY_ADDRESS or a new local Ray; "
+           "auto: the cluster `ray start` runs here; host:port: that head. Trials then run one at a time in this "
+           "process (no --workers processes); share the study across machines through an RDB --storage")  # fmt: skip
     a("--out", default="tune", help="output folder (default ./tune)")
     a("--duration", type=float, default=None, help="override every episode's length [s] (quick runs)")
     a("--sampler", choices=("tpe", "cmaes"), default="tpe", help="Optuna sampler (default tpe, seeded)")
@@ -779,7 +810,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
-                  controller="guarded" if args.guarded else "tuned")  # fmt: skip
+                  controller="guarded" if args.guarded else "tuned", ray=args.ray)  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]

@@ -119,6 +119,21 @@ def test_a_task_whose_worker_always_dies_is_recorded_as_failed(tmp_path, monkeyp
     assert kills(tmp_path) == 2 * len(SCENARIOS) * len(SEEDS)  # a try and a retry per task (one seed each)
 
 
+@pytest.mark.ray
+@needs_ray
+def test_tune_on_ray_finds_the_local_run_s_trials(tmp_path, ray_local):
+    """``robosync tune --ray``: each trial's scenarios run as Ray tasks; the study (every trial's
+    parameters and objective) and gains.json's numbers are the local run's."""
+    pytest.importorskip("optuna")
+    argv = ["tune", "--scenarios", "nominal,disturbance", "--seeds", "10000,10001", "--transients", "2",
+            "--duration", "1.5", "--confirm", "1", "--trials", "4"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--ray"]) == 0
+    keep = ("gains", "params", "search_objective", "objective_value", "score", "J_rel", "peak_speed", "trial")
+    local, on_ray = (json.loads((tmp_path / d / "gains.json").read_text()) for d in ("local", "ray"))
+    assert {k: on_ray[k] for k in keep} == {k: local[k] for k in keep}
+
+
 def test_without_ray_the_error_names_the_extra(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if it were not installed
     code = main(["leaderboard", "--policies", "zero", "--scenarios", "nominal", "--seeds", "0", "--duration", "1.5",

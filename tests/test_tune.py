@@ -156,7 +156,8 @@ def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
 
 def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
     storage = f"sqlite:///{tmp_path / 'shared.db'}"
-    cmd = _cli(*TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "12", "--confirm", "0")
+    # 40 trials (about 5 s of work): with 12, under load one process finished them all before the other had started
+    cmd = _cli(*TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "40", "--confirm", "0")
     procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]  # fmt: skip
     outs = [p.communicate(timeout=120) for p in procs]
@@ -164,7 +165,7 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
     ran = [int(o[0].split("ran ")[1].split(" ")[0]) for o in outs]
     trials = _trials(storage, "tune")
     assert all(t.state.name == "COMPLETE" for t in trials)
-    assert sum(ran) == len(trials) and 12 <= len(trials) <= 13  # at most one extra: both saw 11 started
+    assert sum(ran) == len(trials) and 40 <= len(trials) <= 41  # at most one extra: both saw 39 started
     assert min(ran) >= 1  # both worked on the study
     assert [t.number for t in trials] == list(range(len(trials)))
 
