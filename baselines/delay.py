@@ -13,13 +13,12 @@ undelayed J, writes the plot to ``--out`` and the table beside it (``.json``).
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 from pathlib import Path
 
 from baselines.protocol.episodes import check_scenario, parse_seeds, run_policy
-from baselines.protocol.outputs import write_atomic
+from baselines.protocol.outputs import save_png, write_atomic
 from baselines.protocol.policies import BUILTIN, load_policy
 
 DELAYS = (0, 1, 2, 5, 10, 20)
@@ -100,10 +99,7 @@ def plot(result: dict, path: Path) -> None:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    save_png(fig, path)
 
 
 def run(args: argparse.Namespace) -> int:

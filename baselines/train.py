@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, write_atomic
+from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, save_png, write_atomic
 from envs.robosync.world import SYNC_ERRORS
 
 MODES = ("gains", "torque")
@@ -343,18 +343,12 @@ def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = N
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    save_png(fig, path)
 
 
 def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int = 0) -> dict:
     """What the learned gains policy does: its gains over one dev episode of each scenario (mean and
     range over the robots), against the paper's fixed gains; returns the mean gains per scenario."""
-    import io
 
     import matplotlib
 
@@ -396,10 +390,7 @@ def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int 
     axes[-1].set_xlabel(f"t [s] (dev seed {seed}; band: range over the robots)")
     fig.suptitle("learned gains over an episode", fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    save_png(fig, path)
     return summary
 
 

@@ -88,7 +88,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
-import io
 import json
 import math
 import multiprocessing
@@ -108,7 +107,7 @@ import numpy as np
 from agents import adaptive, tuned
 from baselines.leaderboard import RAY_DEFAULT, check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
-from baselines.protocol.outputs import output_folder
+from baselines.protocol.outputs import output_folder, png_bytes
 from baselines.protocol.progress import Progress
 from baselines.protocol.scoring import REFERENCE, geometric_mean, relative
 from baselines.protocol.store import write_atomic as _write_atomic
@@ -718,12 +717,7 @@ def importance_png(study, title: str) -> bytes | None:
 
 
 def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig)
 
 
 def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:

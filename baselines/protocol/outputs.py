@@ -20,6 +20,23 @@ def write_atomic(path: Path, data: str | bytes) -> None:
     os.replace(tmp, path)
 
 
+def png_bytes(fig, **savefig) -> bytes:
+    """A matplotlib figure as PNG bytes (``savefig``'s keywords, e.g. ``dpi``); the figure is closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **savefig)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def save_png(fig, path: Path, **savefig) -> None:
+    """Write ``fig`` to ``path`` as PNG, atomically (:func:`png_bytes`, :func:`write_atomic`)."""
+    write_atomic(path, png_bytes(fig, **savefig))
+
+
 def _why_not(path: Path, exc: OSError) -> str:
     if isinstance(exc, (NotADirectoryError, FileExistsError)):
         blocker = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
