@@ -456,8 +456,15 @@ def work(cfg: Config, index: int = 0, on_trial=None) -> int:
     ran = 0
     while started(study) < cfg.trials:
         raise_pending()
-        study.optimize(lambda t: objective(t, cfg, reference), n_trials=1, gc_after_trial=False)
-        ran += 1
+        try:
+            study.optimize(lambda t: objective(t, cfg, reference), n_trials=1, gc_after_trial=False)
+            ran += 1
+        except ValueError as exc:
+            if not str(exc).startswith("Cannot tell a "):  # e.g. "Cannot tell a COMPLETE trial."
+                raise
+            # two processes popped the same enqueued (warm-start) trial: Optuna's queue is not atomic on
+            # SQLite (no SELECT FOR UPDATE); the other process told it first, and this run of it is a duplicate
+            # (it once failed tests/test_tune.py::test_two_processes_share_one_sqlite_study_without_losing_trials)
         if on_trial is not None:
             on_trial(study)
     raise_pending()
