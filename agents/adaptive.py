@@ -48,16 +48,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_STEPS, Period
-from agents.reference import ControllerBank, scenario_of
+from agents.reference import ControllerBank, coupled_reference, scenario_of
 from agents.tuned import check_gains
-from envs.robosync.dynamics import A1, A2, A3
-from envs.robosync.layout import DY_D, OWN_Q, Y_D, agent_names
+from envs.robosync.dynamics import mass_matrix
+from envs.robosync.layout import agent_names
 
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
 SETS = ARTIFACTS / "sets.json"
@@ -85,8 +87,36 @@ S_MIN = 0.05
 def _blend_space(gains: dict) -> np.ndarray:
     """``(log L, log w, z, K_scale)`` of a gain set (``agents.tuned`` form)."""
     g = check_gains(gains)
-    w = np.sqrt(g["rho"][1])
-    return np.array([np.log(g["L"]), np.log(w), g["rho"][0] / (2 * w), g["K_scale"]])
+    w = math.sqrt(g["rho"][1])
+    return np.array([math.log(g["L"]), math.log(w), g["rho"][0] / (2 * w), g["K_scale"]])
+
+
+def _exp(x: np.ndarray) -> np.ndarray:
+    """``exp`` of each element by the C library (NumPy's own ``np.exp`` takes an AVX-512 path whose
+    last bits differ from other CPUs')."""
+    return np.array([math.exp(v) for v in x.tolist()])
+
+
+@numba.njit(cache=True)
+def _feedback_torques(obs, est, K, w, z, P, A, B):
+    """Per env and robot, ``|M_nominal(y) w^2 (y - y_ref)|`` into ``A`` and ``|M_nominal(y) 2 z w (z2^ - dy_ref)|``
+    into ``B`` (N, l, 2): the two parts of the feedback torque of eqs. (14), (15), from the observations
+    ``obs`` (N, l, width), the observer estimates ``est`` (N, 3, 2 l), the coupling ``K`` (N, l, l) and
+    the bandwidth ``w`` and damping ``z`` (N,), with eq. (6) and M from their owners."""
+    n = obs.shape[1]
+    y, ref = np.empty((n, 2)), np.empty((3, 2))
+    y_ref, dy_ref = np.empty((n, 2)), np.empty((n, 2))
+    for e in range(obs.shape[0]):
+        loop.read_obs(obs[e], y, ref)
+        z2 = est[e, 1].reshape(n, 2)
+        coupled_reference(K[e], y, z2, ref, y_ref, dy_ref)
+        ka, kb = w[e] * w[e], 2.0 * z[e] * w[e]
+        for i in range(n):
+            m11, m12, m22 = mass_matrix(y[i, 1], P)
+            a0, a1 = ka * (y[i, 0] - y_ref[i, 0]), ka * (y[i, 1] - y_ref[i, 1])
+            b0, b1 = kb * (z2[i, 0] - dy_ref[i, 0]), kb * (z2[i, 1] - dy_ref[i, 1])
+            A[e, i, 0], A[e, i, 1] = abs(m11 * a0 + m12 * a1), abs(m12 * a0 + m22 * a1)
+            B[e, i, 0], B[e, i, 1] = abs(m11 * b0 + m12 * b1), abs(m12 * b0 + m22 * b1)
 
 
 class Scheduler:
@@ -153,34 +183,20 @@ class Scheduler:
     def guard(self, obs: np.ndarray, w: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
         """The largest scale ``s`` (N, l) of the bandwidth ``w`` (N,) whose predicted feedback torque
         stays within ``EXCESS`` times the limit (module docstring), rate-limited upwards; ``K`` (N, l, l) in force."""
-        y = obs[:, :, OWN_Q : OWN_Q + 2].astype(np.float64)
-        y_d = obs[:, :1, Y_D : Y_D + 2].astype(np.float64)
-        dy_d = obs[:, :1, DY_D : DY_D + 2].astype(np.float64)
-        z2 = self.bank.est[:, 1].reshape(self.n_envs, self.n, 2)
-        # eq. (6): y - y_ref = (y - y_d) + sum_j K_ij (y_i - y_j), the same for z2^ and dy_ref
-        e = y - y_d + np.einsum("nij,nijk->nik", K, y[:, :, None] - y[:, None])
-        de = z2 - dy_d + np.einsum("nij,nijk->nik", K, z2[:, :, None] - z2[:, None])
-        a = (w**2)[:, None, None] * e
-        b = (2 * z * w)[:, None, None] * de
-        Ma, Mb = self.nominal_torque(y, a), self.nominal_torque(y, b)
-        A, B, C = np.abs(Ma), np.abs(Mb), EXCESS * self.limit
+        A, B = np.empty((self.n_envs, self.n, 2)), np.empty((self.n_envs, self.n, 2))
+        _feedback_torques(obs, self.bank.est, K, w, z, self.P, A, B)
+        C = EXCESS * self.limit
         with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
             root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
         target = np.clip(root.min(axis=2), S_MIN, 1.0)
         return np.minimum(target, self.s * RISE)
-
-    def nominal_torque(self, y: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``M_nominal(y) v`` (N, l, 2) for accelerations ``v`` (N, l, 2) (eq. 14's ``beta_e^-1``)."""
-        c = np.cos(y[..., 1])
-        m11, m12, m22 = self.P[A1] + 2 * self.P[A2] * c, self.P[A3] + self.P[A2] * c, self.P[A3]
-        return np.stack([m11 * v[..., 0] + m12 * v[..., 1], m12 * v[..., 0] + m22 * v[..., 1]], axis=-1)
 
     def decide(self, obs: np.ndarray) -> None:
         """Reset every env's gains from the observations ``obs`` (N, l, width) and the period just
         gathered: the regime's blend, then the guard."""
         self.u = self.noise_weight() if self.decisions else self.u
         x = self.blend(self.u)
-        L, w, z, K_scale = np.exp(x[:, 0]), np.exp(x[:, 1]), x[:, 2], x[:, 3]
+        L, w, z, K_scale = _exp(x[:, 0]), _exp(x[:, 1]), x[:, 2], x[:, 3]
         K = K_scale[:, None, None] * self.coupling
         self.s = self.guard(obs, w, z, K)
         ws = w[:, None] * self.s

@@ -70,8 +70,11 @@ BUILTIN = {
     "tuned-per-scenario": PolicyEntry(
         "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
     ),
+    # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
+    # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
     "adaptive": PolicyEntry(
-        "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)"
+        "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
+        version=2,
     ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
