@@ -62,7 +62,10 @@ class RoboSyncGainsEnv(gymnasium.Env):
     ## Arguments
 
     ``gymnasium.make("envs:RoboSyncGains-v0", scenario="paper", decision_dt=0.05, gain_range=4.0,
-    per_robot=False, **overrides)``.
+    per_robot=False, **overrides)``. ``space=agents.space.TunerSpace.from_gains(base)`` makes the actions
+    the tuner's parameters (observer pole, bandwidth, damping, coupling scale) in a log box holding every
+    tuned gain set, rate-limited, with a 20-wide observation per robot (``agents.space``);
+    ``reward="log"``: per period the log of the mean cost (``agents.schedule.log_reward``).
 
     >>> import gymnasium, numpy as np
     >>> env = gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal", duration=0.2)
@@ -97,7 +100,9 @@ class RoboSyncGainsEnv(gymnasium.Env):
 
     def gains(self, action) -> dict:
         """The controller gains an action stands for (the first robot's, for a per-robot action)."""
-        g = gain_schedule(np.asarray(action, dtype=np.float64).reshape(-1, 4)[0], self.gain_range)
+        a = np.asarray(action, dtype=np.float64).reshape(-1, 4)[0]
+        space = self.core.space
+        g = gain_schedule(a, self.gain_range, self.core.base) if space is None else space.gains(a)
         return dict(zip(GAIN_NAMES, g.tolist()))
 
     def reset(self, *, seed=None, options=None):

@@ -40,6 +40,7 @@ import numpy as np
 from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
+from agents.space import InnovationHistory, TunerSpace
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
@@ -171,8 +172,10 @@ class GainScheduledPolicy:
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None):  # fmt: skip
         scenario = scenario_of(env)
+        self.space = space
+        self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n)
@@ -199,7 +202,7 @@ class GainScheduledPolicy:
         self._set(np.zeros((self.n, 4)))
 
     def _set(self, action: np.ndarray) -> None:
-        g = gain_schedule(action, self.gain_range, self.base)
+        g = gain_schedule(action, self.gain_range, self.base) if self.space is None else self.space.gains(action)
         self.gains = g
         self.bank.set_gains(L=g[:, 0], rho=g[:, 1:3], K=self.K0 * g[:, 3:4], envs=[0])
 
@@ -208,8 +211,13 @@ class GainScheduledPolicy:
         if self.steps % self.steps_per_decision == 0:
             b = self.bank
             gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
-            action, _ = self.model.predict(self.normalize(self.gobs[0]), deterministic=True)
-            action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 4), -1.0, 1.0)
+            seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
+            action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
+            action = np.asarray(action, dtype=np.float64).reshape(self.n, 4)
+            if self.space is None:
+                action = np.clip(action, -1.0, 1.0)
+            else:  # rate-limited, as in training (agents.space)
+                action = self.space.limit(self.action[0], action)
             self.action[0] = action
             self._set(action)
             self.period.clear()
@@ -282,11 +290,13 @@ def load(path: str | os.PathLike):
         normalizer = Normalizer(run / "vecnormalize.pkl")
         files = MODEL_FILES
 
+    space = TunerSpace.from_json(args["space"]) if args.get("space") else None  # absent: the paper-style schedule
+
     def make(env):
         if args["mode"] == "torque":
             return TorquePolicy(env, model, normalizer)
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
-                                   gain_range=args["gain_range"], base=args.get("base"))  # fmt: skip
+                                   gain_range=args["gain_range"], base=args.get("base"), space=space)  # fmt: skip
 
     make.version = lambda: files_version(run, files)
     return make

@@ -4,7 +4,10 @@ runs a whole decision period (controller + observer + plant) in one compiled cal
 The schedule (:func:`gain_schedule`) maps an action ``a`` in ``[-1, 1]`` per gain to
 ``default * gain_range ** a`` for ``L`` (observer), ``rho1``, ``rho2`` (feedback) and the scale of
 the robot's own row of ``K_cp`` (coupling); ``a = 0`` is the paper's controller bit for bit. Every
-user of the mapping (the gains envs, ``agents.learned``) calls it.
+user of the mapping (the gains envs, ``agents.learned``) calls it. ``GainsCore(space=...)`` takes the
+tuner's space instead (``agents.space.TunerSpace``: observer pole, bandwidth, damping and coupling
+scale in a log box that holds every tuned gain set, zero action = its base set, rate-limited) and
+then observes the innovation in decades plus its recent minimum (``agents.space``).
 
 Per-robot observation (``GAIN_OBS``, the same size whatever ``l``, so one shared policy serves every
 scenario), all from what the controller itself has, never the true state:
@@ -24,6 +27,8 @@ scenario), all from what the controller itself has, never the true state:
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -31,6 +36,7 @@ from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
+from agents.space import EXTRA_OBS, PARAM_NAMES, InnovationHistory, TunerSpace
 from envs.robosync.layout import DY_D, OWN_Q, Y_D
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
@@ -44,6 +50,20 @@ G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, 
 """where each row of the table above starts in the per-robot observation"""
 GAIN_OBS = 18
 """size of the per-robot gains-mode observation"""
+REWARDS = ("squared", "log")
+"""the gains envs' rewards: the step rewards' sum over a period, or its log (:func:`log_reward`)"""
+LOG_COST_FLOOR = 1e-12
+"""[rad^2] added to a period's mean cost before its log"""
+
+
+def log_reward(summed: np.ndarray, seconds: np.ndarray) -> np.ndarray:
+    """``log10(1 rad^2 / (c + LOG_COST_FLOOR))`` of the mean cost rate ``c = -summed / seconds`` [rad^2]
+    over a period (``summed``: the step rewards' sum, ``-dt (e^2 + w_sync e_sync^2 + ...)``). A
+    geometric-mean score rewards halving a small error as much as a large one, and so does this;
+    it is 0 at 1 rad off (the leaderboard's cost of a diverged episode), up to 12 at a perfect period."""
+    c = np.maximum(-summed, 0.0) / np.maximum(seconds, 1e-12)
+    logs = [math.log10(v + LOG_COST_FLOOR) for v in c.ravel().tolist()]  # libm: the same bits on every CPU
+    return -np.array(logs).reshape(c.shape)
 
 
 def check_gain_range(gain_range: float) -> float:
@@ -127,9 +147,14 @@ class GainsCore(Core):
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
                  failure_cost: float = 0.0, base: dict | None = None, sync_error: str = "coupling",
-                 **overrides):  # fmt: skip
+                 space: TunerSpace | None = None, reward: str = "squared", **overrides):  # fmt: skip
         import gymnasium
 
+        if space is not None and base is not None:
+            raise ValueError("give the base gains as base= (paper-style schedule) or inside space=, not both")
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; valid: {', '.join(REWARDS)}")
+        self.space, self.reward = space, reward
         self.scenario = resolve_scenario(scenario, overrides)
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
@@ -147,12 +172,16 @@ class GainsCore(Core):
         self.period = Period.zeros(N, l)
         self._unrecorded = loop.Recording.empty(N, l)  # training records nothing; made once, not per period
         self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
+        self.history = None if space is None else InnovationHistory(N, l)
+        self.obs = self.gobs if space is None else np.zeros((N, l, GAIN_OBS + EXTRA_OBS), dtype=np.float32)
+        width = self.obs.shape[2]
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
-        self.robot_observation_space = box(-np.inf, np.inf, (GAIN_OBS,), np.float32)
+        self.robot_observation_space = box(-np.inf, np.inf, (width,), np.float32)
         self.joint_action_space = box(-1.0, 1.0, (l, 4) if self.per_robot else (4,), np.float32)
-        self.joint_observation_space = box(-np.inf, np.inf, (l * GAIN_OBS,), np.float32)
-        self.action_what = f"{'per robot ' if self.per_robot else ''}log-factors in [-1, 1] of {GAIN_NAMES}"
+        self.joint_observation_space = box(-np.inf, np.inf, (l * width,), np.float32)
+        names = GAIN_NAMES if space is None else PARAM_NAMES
+        self.action_what = f"{'per robot ' if self.per_robot else ''}log-factors in [-1, 1] of {names}"
 
     def reset(self, e: int, rng: np.random.Generator, options: dict | None = None) -> None:
         q0, dq0 = split_reset_options(options)
@@ -161,7 +190,7 @@ class GainsCore(Core):
         self.action[e] = 0.0
         self._apply([e], np.zeros((1, self.n_robots, 4)))
         self.period.clear(e)
-        self._observe()
+        self._observe([e], fresh=True)
 
     def joint_to_robot(self, actions: np.ndarray) -> np.ndarray:
         if self.per_robot:
@@ -169,7 +198,7 @@ class GainsCore(Core):
         return np.repeat(actions[:, None, :], self.n_robots, axis=1)
 
     def _apply(self, envs, actions: np.ndarray) -> None:
-        g = gain_schedule(actions, self.gain_range, self.base)
+        g = gain_schedule(actions, self.gain_range, self.base) if self.space is None else self.space.gains(actions)
         self.gains[envs] = g
         self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=self.K0 * g[..., 3:4], envs=envs)
 
@@ -178,30 +207,41 @@ class GainsCore(Core):
         active = active & ~self.world.done
         idx = np.flatnonzero(active)
         if len(idx):
-            self.action[idx] = np.clip(actions[idx], -1.0, 1.0)
-            self._apply(idx, actions[idx])
+            if self.space is None:
+                self.action[idx] = np.clip(actions[idx], -1.0, 1.0)
+                self._apply(idx, actions[idx])
+            else:  # rate-limited: the gains in force approach the command (agents.space)
+                self.action[idx] = self.space.limit(self.action[idx], actions[idx])
+                self._apply(idx, self.action[idx])
         self.period.clear(idx)
         left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
         loop.run(self.world, self.bank, left, self.period, self._unrecorded)
-        self._observe()
+        self._observe(idx)
 
-    def _observe(self) -> None:
+    def _observe(self, envs, fresh: bool = False) -> None:
         gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
+        if self.history is not None:
+            self.obs[:] = self.history.observe(self.gobs, envs, fresh)
 
     def robot_observations(self) -> np.ndarray:
-        return self.gobs.copy()
+        return self.obs.copy()
 
     def joint_observations(self) -> np.ndarray:
-        return self.gobs.reshape(self.n_envs, -1).copy()
+        return self.obs.reshape(self.n_envs, -1).copy()
 
     def robot_rewards(self) -> np.ndarray:
-        """Per robot: its reward summed over the period (zero for periods ending before ``reward_start``)."""
-        rewards = delay_rewards(self.period.robot[:, :, ACC_REWARD].copy(), self.world.t, self.reward_from)
-        return charge_failures(rewards, self.world, self.failure_cost)
+        """Per robot: its reward over the period (zero for periods ending before ``reward_start``):
+        the sum of its step rewards, or with ``reward="log"`` :func:`log_reward` of them."""
+        rewards = self.period.robot[:, :, ACC_REWARD].copy()
+        if self.reward == "log":
+            rewards = log_reward(rewards, self.period.env[:, ACC_STEPS, None] * self.scenario.control_dt)
+        return charge_failures(delay_rewards(rewards, self.world.t, self.reward_from), self.world, self.failure_cost)
 
     def joint_rewards(self) -> np.ndarray:
         """Per env: the sum over the period's steps of the sum over robots (the order a loop over
-        the PettingZoo env adds them in)."""
+        the PettingZoo env adds them in); with ``reward="log"`` the sum over robots of theirs."""
+        if self.reward == "log":
+            return self.robot_rewards().sum(axis=1)
         rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 

@@ -45,6 +45,7 @@ from baselines.protocol.outputs import check_run_folder, empty_run_folder, outpu
 from envs.robosync.world import SYNC_ERRORS
 
 MODES = ("gains", "torque")
+SPACES = ("paper", "tuner")
 ALGOS = ("ppo", "sac")
 BACKENDS = ("sb3", "rllib")
 
@@ -70,6 +71,16 @@ class Args:
     """gains mode: an action of +-1 multiplies or divides a gain by this"""
     base_gains: str = ""
     """gains mode: a gains.json (robosync tune) to schedule around instead of the paper's gains"""
+    space: str = "paper"
+    """gains mode: paper (each gain = base x gain-range^a) or tuner (the tuner's observer pole, bandwidth,
+    damping and coupling scale in a log box holding every tuned set, zero action = the base gains,
+    rate-limited; agents.space)"""
+    max_step: float = 0.25
+    """gains mode, --space tuner: the largest change of an action in force per decision"""
+    reward: str = "squared"
+    """gains mode: squared (the step rewards' sum) or log (per period, log10 of 1 rad^2 over the mean cost:
+    relative, as a geometric-mean score counts, so --scale-rewards does not apply; 0 at 1 rad off, so a
+    diverged env loses what it would have earned, and --failure-cost comes on top, per second left)"""
     duration: float = 0.0
     """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
     n_robots: int = 0
@@ -203,6 +214,17 @@ def check(args: Args) -> dict:
     if args.num_env_runners < 0 or args.envs_per_runner < 1:
         raise ValueError(f"--num-env-runners must be >= 0 and --envs-per-runner >= 1, got {args.num_env_runners} "
                          f"and {args.envs_per_runner}")  # fmt: skip
+    if args.space not in SPACES:
+        raise ValueError(f"unknown --space {args.space!r}; valid: {', '.join(SPACES)}")
+    from agents.schedule import REWARDS
+
+    if args.reward not in REWARDS:
+        raise ValueError(f"unknown --reward {args.reward!r}; valid: {', '.join(REWARDS)}")
+    if args.mode != "gains" and (args.space, args.reward) != ("paper", "squared"):
+        raise ValueError(f"--space and --reward are gains-mode options; got --mode {args.mode}")
+    if args.space == "tuner" and args.backend != "sb3":
+        raise ValueError("--space tuner trains with --backend sb3")
+    space_of(args)  # a bad --max-step or a base outside the box stops here
     if args.sync_error not in SYNC_ERRORS:
         raise ValueError(f"unknown --sync-error {args.sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
     for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
@@ -248,9 +270,32 @@ def base_of(args: Args) -> dict | None:
     return read_gains(args.base_gains)
 
 
+def space_of(args: Args):
+    """The tuner space of ``--space tuner`` (``agents.space.TunerSpace`` around the base gains, the
+    paper's without ``--base-gains``), else None."""
+    if args.space != "tuner":
+        return None
+    from agents.schedule import DEFAULT_GAINS
+    from agents.space import TunerSpace
+
+    paper = {"L": DEFAULT_GAINS[0], "kappa": [60.0, 1200.0, 8000.0], "rho": DEFAULT_GAINS[1:3].tolist(), "K_scale": 1.0}
+    return TunerSpace.from_gains(base_of(args) or paper, max_step=args.max_step)
+
+
+def gains_kwargs(args: Args) -> dict:
+    """The gains env's schedule: around the base gains (paper space) or the tuner space."""
+    space = space_of(args)
+    if space is None:
+        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward}
+    return {"space": space, "reward": args.reward}
+
+
 def saved_args(args: Args) -> str:
-    """``args.json``: the arguments, and the base gain set's values (so a model loads without the file)."""
-    return json.dumps({**dataclasses.asdict(args), "base": base_of(args)}, indent=2)
+    """``args.json``: the arguments, and the base gain set's values (so a model loads without the file);
+    with ``--space tuner`` the space itself (``agents.space.TunerSpace.to_json``)."""
+    space = space_of(args)
+    extra = {"base": base_of(args)} if space is None else {"base": None, "space": space.to_json()}
+    return json.dumps({**dataclasses.asdict(args), **extra}, indent=2)
 
 
 def make_vec_env(args: Args, names: list[str], reward_scales=None):
@@ -269,8 +314,8 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
         kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
                   sync_error=args.sync_error, **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
-            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k],
-                                decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), **kw)  # fmt: skip
+            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+                                **gains_kwargs(args), **kw)  # fmt: skip
         else:
             env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=True, **kw)
         parts.append(env)
@@ -322,9 +367,10 @@ def tuned_dev_score(scenarios, seeds) -> float | None:
     return float(data["score"]) if same and isinstance(data.get("score"), (int, float)) else None
 
 
-def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = None) -> None:
+def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = None, lines: dict | None = None) -> None:
     """The dev score over training; ``tuned``: the committed tuned set's score on the same scenarios and
-    seeds, drawn as a line (None: not comparable, not drawn)."""
+    seeds, drawn as a line (None: not comparable, not drawn); ``lines``: other policies' scores on them
+    (name -> score), drawn as lines too."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -336,6 +382,8 @@ def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = N
     ax.axhline(1.0, color="k", ls="--", lw=1, label="reference = 1")
     if tuned is not None:
         ax.axhline(tuned, color="tab:green", ls=":", lw=1.5, label=f"tuned ({tuned:.3g}, dev)")
+    for (name, value), color in zip((lines or {}).items(), ("tab:purple", "tab:brown", "tab:gray")):
+        ax.axhline(value, color=color, ls="-.", lw=1.2, label=f"{name} ({value:.3g}, dev)")
     ax.set_yscale("log")
     ax.set_xlabel("slot decisions (env steps x robots)")
     ax.set_ylabel("score (geo. mean J / J_ref)")
@@ -346,9 +394,10 @@ def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = N
     save_png(fig, path)
 
 
-def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int = 0) -> dict:
-    """What the learned gains policy does: its gains over one dev episode of each scenario (mean and
-    range over the robots), against the paper's fixed gains; returns the mean gains per scenario."""
+def gains_figure(run: Path, path: Path, scenarios=None, seed: int = 0) -> dict:
+    """What the learned gains policy does: its gains over one dev episode of each scenario (default: every
+    suite v0 scenario; the mean over the robots), against the paper's gains and the zero action's;
+    returns the mean gains per scenario after the switch-on."""
 
     import matplotlib
 
@@ -357,16 +406,21 @@ def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int 
 
     from agents.learned import load
     from agents.schedule import DEFAULT_GAINS, GAIN_NAMES
+    from baselines.protocol.policies import env_for
     from envs import robosync_v0
+    from envs.robosync.suites import SUITES
 
     factory = load(run)
-    fig, axes = plt.subplots(len(GAIN_NAMES), 1, figsize=(7.0, 7.0), dpi=100, sharex=True)
-    summary = {}
-    for scenario, color in zip(scenarios, ("tab:blue", "tab:orange", "tab:green")):
+    scenarios = list(SUITES["v0"].names) if scenarios is None else list(scenarios)
+    fig, axes = plt.subplots(len(GAIN_NAMES), 1, figsize=(7.5, 8.0), dpi=100, sharex=True)
+    colors = plt.get_cmap("tab10").colors
+    summary, zero = {}, None
+    for k_s, scenario in enumerate(scenarios):
         env = robosync_v0.parallel_env(scenario)
-        policy = factory(env)
+        policy = factory(env_for(factory, env))
         obs, _ = env.reset(seed=seed)
         policy.reset(seed=seed)
+        zero = policy.gains[0].copy() if zero is None else zero
         times, gains = [], []
         while env.agents:
             decision = policy.steps % policy.steps_per_decision == 0
@@ -379,16 +433,16 @@ def gains_figure(run: Path, path: Path, scenarios=("paper", "noisy"), seed: int 
         on = np.array(times) >= env.scenario.t_on
         summary[scenario] = dict(zip(GAIN_NAMES, g[on].mean(axis=(0, 1)).round(3).tolist()))
         for k, ax in enumerate(axes):
-            ax.plot(times, g[:, :, k].mean(axis=1), color=color, lw=1.2, label=scenario)
-            ax.fill_between(times, g[:, :, k].min(axis=1), g[:, :, k].max(axis=1), color=color, alpha=0.2, lw=0)
+            ax.plot(times, g[:, :, k].mean(axis=1), color=colors[k_s % len(colors)], lw=1.1, label=scenario)
     for k, ax in enumerate(axes):
         ax.axhline(DEFAULT_GAINS[k], color="k", ls="--", lw=1, label="paper" if k == 0 else None)
+        ax.axhline(zero[k], color="0.5", ls=":", lw=1.2, label="zero action" if k == 0 else None)
         ax.set_ylabel(GAIN_NAMES[k])
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[-1].set_xlabel(f"t [s] (dev seed {seed}; band: range over the robots)")
-    fig.suptitle("learned gains over an episode", fontsize=10)
+    axes[0].legend(fontsize=7, ncol=5, loc="upper center", bbox_to_anchor=(0.5, 1.45))
+    axes[-1].set_xlabel(f"t [s] (dev seed {seed}; mean over the robots)")
+    fig.suptitle("learned gains over one episode of each scenario", fontsize=10, y=0.995)
     fig.tight_layout()
     save_png(fig, path)
     return summary
@@ -434,7 +488,7 @@ def train(args: Args) -> Path:
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
     scales = [1.0] * len(plan["train"])
-    if args.scale_rewards:
+    if args.scale_rewards and args.reward == "squared":  # a log reward is relative already
         from baselines.protocol.scoring import mean
 
         scales = [1.0 / max(mean(scorer.reference[s]), 1e-6) ** 2 for s in plan["train"]]
@@ -548,14 +602,20 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
     if not interrupted and (not rows or rows[-1]["timesteps"] != model.num_timesteps):
         evaluate(model.num_timesteps)
     evals.close()
+    lines = {}
+    if args.mode == "gains":  # the hand-written scheduler on the same dev scenarios and seeds
+        from baselines.protocol.policies import load_policy
+
+        lines["adaptive"] = scorer(load_policy("adaptive"), "adaptive")[0]
     if rows:
         plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}",
-                   tuned_dev_score(plan["eval"], plan["seeds"]))  # fmt: skip
-    if args.mode == "gains" and (out / "best" / "model.zip").is_file() and set(plan["eval"]) >= {"paper", "noisy"}:
+                   tuned_dev_score(plan["eval"], plan["seeds"]), lines)  # fmt: skip
+    if args.mode == "gains" and (out / "best" / "model.zip").is_file():
         gains_figure(out / "best", out / "gains.png")
     wall = time.perf_counter() - start
     write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
                                                      "seeds": seeds_used(plan), "best_dev_score": best["score"],
+                                                     "dev_lines": lines,
                                                      "interrupted": interrupted}, indent=2))  # fmt: skip
     print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({model.num_timesteps} timesteps)")
     return out

@@ -1,0 +1,198 @@
+"""The tuner's gains space: a box in log space that holds every tuned gain set, and safe gain changes.
+
+``robosync tune`` searches the reference controller's gains as four physical parameters: the
+observer pole ``p`` (``kappa = (3 a, 3 a^2, a^3)`` with ``a = 20``, ``L = p / a``: the observer's
+poles at ``-p``), the feedback's bandwidth ``w`` and damping ``z`` (``rho = (2 z w, w^2)``: eq. (15)
+places both poles of the error at ``-z w +- w sqrt(z^2 - 1)``) and the coupling scale ``K_scale``
+(``K_cp`` of eq. (6) times it). :class:`TunerSpace` maps an action ``a`` in ``[-1, 1]`` per parameter
+to that parameter, log-linearly in two pieces: ``a = -1`` is the box's lower end, ``a = 0`` the
+``base`` set, ``a = +1`` the upper end. The default box:
+
+| index | parameter | lower end | upper end | paper's value |
+|---|---|---:|---:|---:|
+| 0 | ``p`` observer pole [rad/s] | 200 (L = 10) | 5000 (L = 250) | 400 (L = 20) |
+| 1 | ``w`` bandwidth [rad/s] | 5 | 120 | 10 |
+| 2 | ``z`` damping | 0.5 | 4 | 1 |
+| 3 | ``K_scale`` | 0.005 | 2 | 1 |
+
+It holds the paper's gains, the suite set of ``tuned``, every per-scenario set of
+``tuned-per-scenario`` (L 40-150, w 14-79, z 1.1-2.8, K_scale 0.013-0.089) and ``adaptive``'s two
+sets (L 18 and 145). ``tests/test_space.py`` checks the committed sets against it.
+
+**Safe changes.** The gains in force move towards the commanded ones by at most ``max_step`` (in
+action units) per decision, a rate limit: from one end of a parameter's range to the other takes
+``2 / max_step`` decisions. The observer keeps its estimate across a change (it is in unscaled
+coordinates, ``agents.reference.ControllerBank.set_gains``); ``L`` is rounded to a grid of
+``L_GRID`` steps per factor e (1.6 %) through the base's ``L`` (the zero action's ``L`` is the base's), so the observer's exact discretization comes from a cache of a
+few hundred matrices, not a matrix exponential per robot and decision. Every ``exp``/``log`` here
+goes through the C library (``math``), not NumPy's SIMD paths, so a policy's gains have the same
+bits on every CPU.
+
+**Observation.** A policy in this space observes the per-robot quantities of ``agents.schedule``
+(``GAIN_OBS``) with the innovation in decades (``log10(RMS + 1e-12)``, columns 6-7: sensor noise
+is 1.7e-4 rad and up, a quiet plant's 1e-8 to 1e-5 once the transient has passed) and, in columns
+18-19, the smallest of those over the last ``HISTORY`` decisions (a disturbance's burst passes,
+noise stays), the action in force in columns 12-15.
+
+>>> space = TunerSpace.from_gains({"L": 20.0, "kappa": [60.0, 1200.0, 8000.0], "rho": [20.0, 100.0],
+...                                "K_scale": 1.0})
+>>> space.gains(np.zeros(4)).round(6).tolist()
+[20.0, 20.0, 100.0, 1.0]
+>>> space.params(np.array([-1.0, 1.0, -1.0, 1.0])).round(6).tolist()
+[200.0, 120.0, 0.5, 2.0]
+>>> space.limit(np.zeros(4), np.array([1.0, -1.0, 0.1, 2.0])).tolist()
+[0.25, -0.25, 0.1, 0.25]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from agents.observer import DEFAULT_KAPPA
+
+PARAM_NAMES = ("p", "w", "z", "K_scale")
+KAPPA_ROOT = 20.0
+"""``a`` of ``kappa = (3 a, 3 a^2, a^3)`` (the default kappa): ``L = p / a``"""
+LOWER = (200.0, 5.0, 0.5, 0.005)
+UPPER = (5000.0, 120.0, 4.0, 2.0)
+"""the default box (module docstring)"""
+MAX_STEP = 0.25
+"""the default rate limit: action units per decision"""
+L_GRID = 64
+"""``L`` is rounded to ``L_base exp(k / L_GRID)``, k an integer"""
+HISTORY = 4
+"""decisions whose smallest log innovation is observed"""
+LOG_FLOOR = 1e-12
+"""[rad] added to the RMS innovation before its log"""
+EXTRA_OBS = 2
+"""columns the tuner space adds to ``agents.schedule.GAIN_OBS``"""
+INNOVATION = slice(6, 8)
+"""the innovation's columns (``agents.schedule.G_INNOVATION``)"""
+
+
+def _exp(x: np.ndarray) -> np.ndarray:
+    return np.array([math.exp(v) for v in np.ravel(x).tolist()]).reshape(np.shape(x))
+
+
+def _log(x) -> np.ndarray:
+    return np.array([math.log(v) for v in np.ravel(x).tolist()]).reshape(np.shape(x))
+
+
+@dataclass(frozen=True)
+class TunerSpace:
+    """The box of ``(p, w, z, K_scale)`` around ``base`` (module docstring); validated on construction."""
+
+    base: tuple
+    """``(p, w, z, K_scale)`` at the zero action"""
+    lower: tuple = LOWER
+    """the parameters at ``a = -1``"""
+    upper: tuple = UPPER
+    """the parameters at ``a = +1``"""
+    max_step: float = MAX_STEP
+    """the largest change of an action in force per decision [action units]"""
+
+    def __post_init__(self):
+        for name in ("base", "lower", "upper"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 4 or not all(math.isfinite(v) and v > 0 for v in value):
+                raise ValueError(f"TunerSpace.{name} must be four finite numbers > 0 {PARAM_NAMES}, got {value}")
+            object.__setattr__(self, name, value)
+        outside = [n for n, lo, b, hi in zip(PARAM_NAMES, self.lower, self.base, self.upper) if not lo < b < hi]
+        if outside:
+            raise ValueError(f"TunerSpace: the base must lie strictly inside the box (lower < base < upper); "
+                             f"{', '.join(outside)} do not: lower {self.lower}, base {self.base}, upper {self.upper}")  # fmt: skip
+        if not (math.isfinite(self.max_step) and 0 < self.max_step <= 2):
+            raise ValueError(f"TunerSpace.max_step must be in (0, 2] action units per decision, got {self.max_step}")
+        object.__setattr__(self, "max_step", float(self.max_step))
+
+    @classmethod
+    def from_gains(cls, gains: dict, **box) -> TunerSpace:
+        """The space around a gain set (``agents.tuned`` form), which must use the default kappa."""
+        from agents.tuned import check_gains
+
+        g = check_gains(gains, "the tuner space's base")
+        if tuple(g["kappa"]) != DEFAULT_KAPPA:
+            raise ValueError(f"the tuner space's base needs kappa = {DEFAULT_KAPPA} (poles at -p), got {g['kappa']}")
+        return cls(base=tuple(to_params(g).tolist()), **box)
+
+    def to_json(self) -> dict:
+        return asdict(self) | {"base": list(self.base), "lower": list(self.lower), "upper": list(self.upper)}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> TunerSpace:
+        return cls(**doc)
+
+    def params(self, action) -> np.ndarray:
+        """``(p, w, z, K_scale)`` (..., 4) of actions (..., 4), clipped to ``[-1, 1]``."""
+        a = _check(action)
+        lo, b, hi = _log(self.lower), _log(self.base), _log(self.upper)
+        return _exp(b + np.where(a >= 0, a * (hi - b), a * (b - lo)))
+
+    def gains(self, action) -> np.ndarray:
+        """``(L, rho1, rho2, K_scale)`` (..., 4) of actions (..., 4), as ``agents.schedule.gain_schedule``
+        gives them; ``L`` on its grid (module docstring)."""
+        x = self.params(action)
+        base_L = self.base[0] / KAPPA_ROOT
+        L = base_L * _exp(np.round(_log(x[..., 0] / self.base[0]) * L_GRID) / L_GRID)
+        w, z = x[..., 1], x[..., 2]
+        return np.stack([L, 2.0 * z * w, w * w, x[..., 3]], axis=-1)
+
+    def action(self, gains: dict) -> np.ndarray:
+        """The action (4,) whose parameters are those of a gain set (``agents.tuned`` form, default kappa);
+        ValueError for a set outside the box."""
+        from agents.tuned import check_gains
+
+        x = _log(to_params(check_gains(gains)))
+        lo, b, hi = _log(self.lower), _log(self.base), _log(self.upper)
+        a = np.where(x >= b, (x - b) / (hi - b), (x - b) / (b - lo))
+        if np.any(np.abs(a) > 1.0):
+            raise ValueError(f"gain set {gains} lies outside the tuner space {self.lower} - {self.upper} {PARAM_NAMES}")
+        return a
+
+    def limit(self, in_force: np.ndarray, command) -> np.ndarray:
+        """The actions in force after a decision: ``command`` (clipped to ``[-1, 1]``) approached from
+        ``in_force`` by at most ``max_step`` each."""
+        a = _check(command)
+        return in_force + np.clip(a - in_force, -self.max_step, self.max_step)
+
+
+def _check(action) -> np.ndarray:
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape[-1:] != (4,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"tuner-space actions must be finite with a last axis of 4 {PARAM_NAMES}, got shape {a.shape}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def to_params(gains: dict) -> np.ndarray:
+    """``(p, w, z, K_scale)`` of a checked gain set (``agents.tuned`` form)."""
+    w = math.sqrt(gains["rho"][1])
+    return np.array([gains["L"] * KAPPA_ROOT, w, gains["rho"][0] / (2.0 * w), gains["K_scale"]])
+
+
+class InnovationHistory:
+    """The observation of the tuner space (module docstring) from ``agents.schedule``'s: the innovation
+    in decades and its smallest value over the last ``HISTORY`` decisions, per env and robot."""
+
+    def __init__(self, n_envs: int, n_robots: int):
+        self.log = np.zeros((n_envs, HISTORY, n_robots, 2), dtype=np.float32)
+
+    def observe(self, gobs: np.ndarray, envs, fresh: bool) -> np.ndarray:
+        """``gobs`` (N, l, GAIN_OBS) float32 -> (N, l, GAIN_OBS + EXTRA_OBS) for the envs ``envs``
+        (indices); ``fresh``: they just reset (their history restarts at this value), else it is pushed."""
+        out = np.concatenate([gobs, np.zeros((*gobs.shape[:2], EXTRA_OBS), np.float32)], axis=2)
+        raw = gobs[envs][..., INNOVATION].astype(np.float64)
+        logs = np.array([math.log10(v + LOG_FLOOR) for v in raw.ravel().tolist()]).reshape(raw.shape)
+        logs = logs.astype(np.float32)
+        if fresh:
+            self.log[envs] = logs[:, None]
+        else:
+            self.log[envs] = np.concatenate([self.log[envs][:, 1:], logs[:, None]], axis=1)
+        out[..., INNOVATION] = self.latest()
+        out[..., -EXTRA_OBS:] = self.log.min(axis=1)
+        return out
+
+    def latest(self) -> np.ndarray:
+        return self.log[:, -1]
