@@ -40,7 +40,7 @@ import numpy as np
 from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
-from agents.space import InnovationHistory, TunerSpace
+from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
@@ -176,6 +176,7 @@ class GainScheduledPolicy:
         scenario = scenario_of(env)
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
+        self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n)
@@ -200,9 +201,16 @@ class GainScheduledPolicy:
         self.period.clear()
         self.action[:] = 0.0
         self._set(np.zeros((self.n, 4)))
+        if self.guard is not None:
+            self.guard.reset([0])
 
-    def _set(self, action: np.ndarray) -> None:
-        g = gain_schedule(action, self.gain_range, self.base) if self.space is None else self.space.gains(action)
+    def _set(self, action: np.ndarray, obs: np.ndarray | None = None) -> None:
+        """The gains of ``action`` (l, 4); the guard's, if any, at the observations ``obs`` (1, l, width)."""
+        if self.space is None:
+            g = gain_schedule(action, self.gain_range, self.base)
+        else:
+            guard = None if obs is None else self.guard
+            g = guarded_gains(self.space, guard, [0], action[None], obs, self.bank, self.K0)[0]
         self.gains = g
         self.bank.set_gains(L=g[:, 0], rho=g[:, 1:3], K=self.K0 * g[:, 3:4], envs=[0])
 
@@ -219,7 +227,7 @@ class GainScheduledPolicy:
             else:  # rate-limited, as in training (agents.space)
                 action = self.space.limit(self.action[0], action)
             self.action[0] = action
-            self._set(action)
+            self._set(action, obs)
             self.period.clear()
         read_obs(obs[0], self._y, self._r)
         scheduled_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)

@@ -36,7 +36,7 @@ from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
-from agents.space import EXTRA_OBS, PARAM_NAMES, InnovationHistory, TunerSpace
+from agents.space import EXTRA_OBS, PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import DY_D, OWN_Q, Y_D
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
@@ -173,6 +173,7 @@ class GainsCore(Core):
         self._unrecorded = loop.Recording.empty(N, l)  # training records nothing; made once, not per period
         self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
         self.history = None if space is None else InnovationHistory(N, l)
+        self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
         self.obs = self.gobs if space is None else np.zeros((N, l, GAIN_OBS + EXTRA_OBS), dtype=np.float32)
         width = self.obs.shape[2]
         box = gymnasium.spaces.Box
@@ -188,7 +189,9 @@ class GainsCore(Core):
         self.world.reset_env(e, rng, q0=q0, dq0=dq0)
         self.bank.reset([e])
         self.action[e] = 0.0
-        self._apply([e], np.zeros((1, self.n_robots, 4)))
+        self._apply([e], np.zeros((1, self.n_robots, 4)), guarded=False)  # the first step sets the gains again
+        if self.guard is not None:
+            self.guard.reset([e])
         self.period.clear(e)
         self._observe([e], fresh=True)
 
@@ -197,8 +200,12 @@ class GainsCore(Core):
             return actions
         return np.repeat(actions[:, None, :], self.n_robots, axis=1)
 
-    def _apply(self, envs, actions: np.ndarray) -> None:
-        g = gain_schedule(actions, self.gain_range, self.base) if self.space is None else self.space.gains(actions)
+    def _apply(self, envs, actions: np.ndarray, guarded: bool = True) -> None:
+        if self.space is None:
+            g = gain_schedule(actions, self.gain_range, self.base)
+        else:
+            guard = self.guard if guarded else None
+            g = guarded_gains(self.space, guard, envs, actions, self.world.obs[envs], self.bank, self.K0)
         self.gains[envs] = g
         self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=self.K0 * g[..., 3:4], envs=envs)
 

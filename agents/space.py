@@ -93,6 +93,9 @@ class TunerSpace:
     """the parameters at ``a = +1``"""
     max_step: float = MAX_STEP
     """the largest change of an action in force per decision [action units]"""
+    guard: bool = False
+    """scale each robot's bandwidth down where its feedback would ask for far more torque than the
+    motors give (:class:`TorqueGuard`)"""
 
     def __post_init__(self):
         for name in ("base", "lower", "upper"):
@@ -107,6 +110,7 @@ class TunerSpace:
         if not (math.isfinite(self.max_step) and 0 < self.max_step <= 2):
             raise ValueError(f"TunerSpace.max_step must be in (0, 2] action units per decision, got {self.max_step}")
         object.__setattr__(self, "max_step", float(self.max_step))
+        object.__setattr__(self, "guard", bool(self.guard))
 
     @classmethod
     def from_gains(cls, gains: dict, **box) -> TunerSpace:
@@ -131,13 +135,14 @@ class TunerSpace:
         lo, b, hi = _log(self.lower), _log(self.base), _log(self.upper)
         return _exp(b + np.where(a >= 0, a * (hi - b), a * (b - lo)))
 
-    def gains(self, action) -> np.ndarray:
+    def gains(self, action, scale=None) -> np.ndarray:
         """``(L, rho1, rho2, K_scale)`` (..., 4) of actions (..., 4), as ``agents.schedule.gain_schedule``
-        gives them; ``L`` on its grid (module docstring)."""
+        gives them; ``L`` on its grid (module docstring); ``scale`` (...): the bandwidth ``w`` times it
+        (:class:`TorqueGuard`)."""
         x = self.params(action)
         base_L = self.base[0] / KAPPA_ROOT
         L = base_L * _exp(np.round(_log(x[..., 0] / self.base[0]) * L_GRID) / L_GRID)
-        w, z = x[..., 1], x[..., 2]
+        w, z = x[..., 1] if scale is None else x[..., 1] * scale, x[..., 2]
         return np.stack([L, 2.0 * z * w, w * w, x[..., 3]], axis=-1)
 
     def action(self, gains: dict) -> np.ndarray:
@@ -196,3 +201,49 @@ class InnovationHistory:
 
     def latest(self) -> np.ndarray:
         return self.log[:, -1]
+
+
+class TorqueGuard:
+    """``adaptive``'s torque-limit guard for the tuner space, per robot: the largest scale ``s`` in
+    ``[S_MIN, 1]`` of the bandwidth (``rho1 s``, ``rho2 s^2``) for which the feedback torque predicted
+    at the decision, ``|M_nominal(y) (s^2 w^2 e + s 2 z w de)|`` per joint (``e = y - y_ref``, ``de = z2^ -
+    dy_ref`` of eq. (6)), stays within ``EXCESS`` times the torque limit; ``s`` falls at once and rises by
+    at most ``RISE`` per decision (``agents.adaptive``'s constants). Stiff sets otherwise drive the arms
+    through a large initial error at 50-100 rad/s and can diverge within 20 ms of the switch-on; with
+    small errors ``s = 1`` and the gains are the policy's. One env's estimate ``est`` (3, 2 l) with
+    ``started`` false is read as the observer will start: ``z2^ = 0``."""
+
+    def __init__(self, view, n_envs: int):
+        self.P, self.limit = view.nominal.row(), float(view.torque_limit)
+        self.s = np.ones((int(n_envs), view.n_robots))
+
+    def reset(self, envs) -> None:
+        self.s[envs] = 1.0
+
+    def scale(self, envs, obs, est, started, K, w, z) -> np.ndarray:
+        """``s`` (len(envs), l) for the observations ``obs``, estimates ``est`` and observer flags
+        ``started`` of those envs, the coupling ``K`` (., l, l) and the bandwidth ``w`` and damping
+        ``z`` (., l) about to be set."""
+        from agents.adaptive import EXCESS, RISE, S_MIN, _feedback_torques
+
+        n = len(envs)
+        est = np.where(np.asarray(started)[:, None, None], est, 0.0)
+        A, B = np.empty((n, obs.shape[1], 2)), np.empty((n, obs.shape[1], 2))
+        _feedback_torques(obs, est, K, np.ones(n), np.full(n, 0.5), self.P, A, B)  # |M e|, |M de|
+        A, B = A * (w * w)[..., None], B * (2.0 * z * w)[..., None]
+        C = EXCESS * self.limit
+        with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
+            root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
+        self.s[envs] = np.minimum(np.clip(root.min(axis=2), S_MIN, 1.0), self.s[envs] * RISE)
+        return self.s[envs]
+
+
+def guarded_gains(space: TunerSpace, guard: TorqueGuard | None, envs, actions, obs, bank, K0) -> np.ndarray:
+    """``space.gains`` of ``actions`` (len(envs), l, 4) of the envs ``envs`` of a ``ControllerBank``
+    ``bank``, their bandwidth under ``guard`` (None: unguarded) at the observations ``obs`` (len(envs), l,
+    width); ``K0`` the scenario's coupling. The gains envs and ``agents.learned`` both set gains with it."""
+    if guard is None:
+        return space.gains(actions)
+    x = space.params(actions)
+    K = K0 * x[..., 3:4]
+    return space.gains(actions, guard.scale(envs, obs, bank.est[envs], bank.started[envs], K, x[..., 1], x[..., 2]))

@@ -77,6 +77,9 @@ class Args:
     rate-limited; agents.space)"""
     max_step: float = 0.25
     """gains mode, --space tuner: the largest change of an action in force per decision"""
+    guard: bool = False
+    """gains mode, --space tuner: under adaptive's torque-limit guard (each robot's bandwidth scaled down
+    where its feedback would ask for more than 10x the torque limit: the switch-on transient)"""
     reward: str = "squared"
     """gains mode: squared (the step rewards' sum) or log (per period, log10 of 1 rad^2 over the mean cost:
     relative, as a geometric-mean score counts, so --scale-rewards does not apply; 0 at 1 rad off, so a
@@ -279,7 +282,7 @@ def space_of(args: Args):
     from agents.space import TunerSpace
 
     paper = {"L": DEFAULT_GAINS[0], "kappa": [60.0, 1200.0, 8000.0], "rho": DEFAULT_GAINS[1:3].tolist(), "K_scale": 1.0}
-    return TunerSpace.from_gains(base_of(args) or paper, max_step=args.max_step)
+    return TunerSpace.from_gains(base_of(args) or paper, max_step=args.max_step, guard=args.guard)
 
 
 def gains_kwargs(args: Args) -> dict:
@@ -352,6 +355,17 @@ class DevScore:
         J = self._J(factory, spec)
         rel = {s: J_rel(J[s], self.reference[s]) for s in self.scenarios}
         return geometric_mean(rel.values()), rel
+
+
+def fixed_gains(gains: dict):
+    """A policy factory: the reference controller with one fixed gain set (``agents.tuned.controller``)."""
+    from agents.tuned import controller
+
+    def make(env):
+        return controller(env, gains)
+
+    make.batched = True
+    return make
 
 
 def tuned_dev_score(scenarios, seeds) -> float | None:
@@ -607,6 +621,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         from baselines.protocol.policies import load_policy
 
         lines["adaptive"] = scorer(load_policy("adaptive"), "adaptive")[0]
+        if base_of(args) is not None:  # where the policy started: its zero action, as fixed gains
+            lines["base gains"] = scorer(fixed_gains(base_of(args)), "base gains")[0]
     if rows:
         plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}",
                    tuned_dev_score(plan["eval"], plan["seeds"]), lines)  # fmt: skip

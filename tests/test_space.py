@@ -136,3 +136,22 @@ def test_a_tuner_space_run_saves_its_space(tmp_path):
     space = TunerSpace.from_json(doc["space"])
     assert doc["base"] is None and space.max_step == 0.5
     np.testing.assert_allclose(space.base, to_params(tuned.read_gains(tuned.SUITE_GAINS)))
+
+
+def test_the_guard_softens_a_stiff_set_at_the_switch_on_and_lets_it_be_after():
+    """ring16 train seed 10007 diverges in the switch-on transient under the unguarded ``adaptive`` quiet set
+    (a learned policy's zero action); under the guard the bandwidth starts scaled down, comes back to
+    the set's own within 0.5 s, and nothing diverges."""
+    quiet = adaptive.read_sets()["quiet"]
+    runs = {}
+    for guard in (False, True):
+        core = GainsCore("ring16", 1, per_robot=True, space=TunerSpace.from_gains(quiet, guard=guard), duration=1.0)
+        core.reset(0, np.random.default_rng(10007))
+        scales = []
+        while not (core.terminated() | core.truncated())[0]:
+            core.step(np.zeros((1, 16, 4)), np.ones(1, bool))
+            scales.append(None if core.guard is None else core.guard.s[0].copy())
+        runs[guard] = (core.world.diverged[0], scales)
+    assert runs[False][0] and not runs[True][0]
+    scales = np.array(runs[True][1])
+    assert scales[0].min() < 0.6 and np.all(scales[10:] == 1.0)

@@ -93,35 +93,41 @@ def test_gains_policy_sets_the_model_s_gains_on_the_training_observations(gains_
     assert decisions == 6 and not env.agents and not env.task.sim.diverged
 
 
-def test_a_tuner_space_policy_sets_the_model_s_rate_limited_gains_on_the_training_observations(tmp_path):
-    """``--space tuner --reward log``: the loaded policy (through the blind view) rate-limits the model's
-    action as the training env does, and sees the training env's 20-wide observation."""
+def test_a_tuner_space_policy_sets_the_training_env_s_guarded_rate_limited_gains(tmp_path):
+    """``--space tuner --guard --reward log``: the loaded policy (through the blind view) sees the training
+    env's 20-wide observation and sets, every decision, the gains the training env sets for the model's
+    action: rate-limited, and under the torque guard in the switch-on transient."""
     from agents.space import TunerSpace
     from baselines.protocol.policies import env_for
 
-    run = _train(tmp_path / "tuner", "--space", "tuner", "--reward", "log", "--max-step", "0.001",
-                 "--base-gains", "agents/artifacts/adaptive/quiet/gains.json", "--log-std-init", "0") / "best"  # fmt: skip
+    run = _train(tmp_path / "tuner", "--space", "tuner", "--guard", "--reward", "log", "--max-step", "0.001",
+                 "--base-gains", "agents/artifacts/adaptive/quiet/gains.json") / "best"  # fmt: skip
     args = json.loads((run / "args.json").read_text())
     space = TunerSpace.from_json(args["space"])
+    assert space.guard and space.max_step == 0.001
     env = robosync_v0.parallel_env("nominal", duration=0.3)
     factory = load(run)
     policy = factory(env_for(factory, env))
     model, venv = _as_trained(run, robot_vec_env("RoboSyncGains-v0", 1, seed=0, scenario="nominal", duration=0.3,
                                                  decision_dt=args["decision_dt"], space=space, reward="log"))  # fmt: skip
+    core = venv.venv.core
     assert venv.observation_space.shape == (20,)
     obs, _ = env.reset(seed=0)
     policy.reset(seed=0)
-    features, in_force, moved = venv.reset(), np.zeros((4, 4)), 0
+    features, in_force, held, guarded = venv.reset(), np.zeros((4, 4)), 0, 0
     for _ in range(env.scenario.n_steps // policy.steps_per_decision):
-        np.testing.assert_array_equal(env.state(), venv.venv.core.world.x[0])
+        np.testing.assert_array_equal(env.state(), core.world.x[0])
         action, _ = model.predict(features, deterministic=True)
         for _ in range(policy.steps_per_decision):
             obs, *_ = env.step(policy.act(obs))
+        features, _, done, _ = venv.step(action)
         in_force = space.limit(in_force, action)
-        np.testing.assert_array_equal(policy.gains, space.gains(in_force))
-        moved += int(np.any(np.abs(np.clip(action, -1, 1) - in_force) > 1e-12))  # the rate limit held it back
-        features, *_ = venv.step(action)
-    assert moved > 0 and not env.agents and not env.task.sim.diverged
+        if not done[0]:  # (at the end the training env has reset already)
+            np.testing.assert_array_equal(core.action[0], in_force)
+            np.testing.assert_array_equal(policy.gains, core.gains[0])
+        held += int(np.any(np.abs(np.clip(action, -1, 1) - in_force) > 1e-12))  # the rate limit held it back
+        guarded += int(np.any(policy.gains != space.gains(in_force)))  # the guard scaled the bandwidth
+    assert held > 0 and guarded > 0 and not env.agents and not env.task.sim.diverged
 
 
 def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_path):
