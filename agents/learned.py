@@ -3,7 +3,9 @@ so they enter the leaderboard like any policy.
 
 * gains mode (``GainScheduledPolicy``): every decision period each robot's slot of the shared
   policy reads the 18 quantities its controller has (``agents.schedule``) and sets that robot's
-  ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. The
+  ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. A model
+  trained with ``--space tuner`` (its ``args.json`` holds the space) acts in the tuner's space,
+  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space``. The
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.

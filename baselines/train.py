@@ -2,7 +2,10 @@
 
 ``--mode gains``: every robot of every env is a slot of one shared policy that schedules its own
 reference controller's ``L``, ``rho1``, ``rho2`` and coupling-row scale every ``--decision-dt``
-(``agents.schedule``; the zero action is the paper's controller). ``--mode torque``: the shared
+(``agents.schedule``; the zero action is the paper's controller); ``--space tuner`` gives it the tuner's
+parameters instead (observer pole, bandwidth, damping, coupling scale: ``agents.space``), around
+``--base-gains``, rate-limited by ``--max-step``, optionally under the torque guard (``--guard``), and
+``--reward log`` rewards each period with the log of its cost. ``--mode torque``: the shared
 policy commands the robot's joint torques from position-only features (``agents.learned``). The
 training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never

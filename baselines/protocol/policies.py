@@ -57,9 +57,11 @@ BUILTIN = {
     "oracle": PolicyEntry(
         "agents.classical:make_oracle", description="computed torque on the true state and model", version=3
     ),
+    # ppo-gains v3: a new model, in the tuner's space (agents/space.py) under the torque guard, zero action =
+    # adaptive's quiet set; v2 (gains = the paper's x 4^a) stays in the store under v2
     "ppo-gains": PolicyEntry(
         "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)",
-        version=2,
+        version=3,
     ),
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
