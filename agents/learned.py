@@ -300,7 +300,8 @@ def load(path: str | os.PathLike):
         normalizer = Normalizer(run / "vecnormalize.pkl")
         files = MODEL_FILES
 
-    space = TunerSpace.from_json(args["space"]) if args.get("space") else None  # absent: the paper-style schedule
+    space = args.get("space")  # a tuner run saves the space itself; "paper" or absent: the paper-style schedule
+    space = TunerSpace.from_json(space) if isinstance(space, dict) else None
 
     def make(env):
         if args["mode"] == "torque":

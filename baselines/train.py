@@ -298,7 +298,7 @@ def gains_kwargs(args: Args) -> dict:
 
 def saved_args(args: Args) -> str:
     """``args.json``: the arguments, and the base gain set's values (so a model loads without the file);
-    with ``--space tuner`` the space itself (``agents.space.TunerSpace.to_json``)."""
+    with ``--space tuner``, ``space`` is the space itself (``agents.space.TunerSpace.to_json``)."""
     space = space_of(args)
     extra = {"base": base_of(args)} if space is None else {"base": None, "space": space.to_json()}
     return json.dumps({**dataclasses.asdict(args), **extra}, indent=2)
