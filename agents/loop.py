@@ -192,11 +192,32 @@ def _run_parallel(left, wt, bt, pt, rec):
         _run_env(e, left, w, b, p, rec)
 
 
+LOOP_PARALLEL_STEPS = 2_000
+"""a loop call that runs at least this many env-steps in all goes on every core: unlike the world's
+one-step kernels (``PARALLEL_FROM``), a call here runs many control steps per env, so two envs of a
+whole episode are already worth the threads (the leaderboard's and tune's process pools set one
+thread per worker, as they already fill the cores)"""
+
+
+def _worth_threads(n_envs: int, left: np.ndarray) -> bool:
+    return n_envs >= PARALLEL_FROM or (n_envs >= 2 and int(left.sum()) >= LOOP_PARALLEL_STEPS)
+
+
+def _one_thread() -> None:
+    numba.set_num_threads(1)
+
+
+def one_thread_each() -> dict:
+    """``ProcessPoolExecutor`` keywords that give each worker one numba thread: a pool of a process
+    per core fills the cores already, and threads on top of it would only wait on each other."""
+    return {"initializer": _one_thread}
+
+
 def run(world, bank, left: np.ndarray, period: Period, rec: Recording) -> None:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
     between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing)."""
-    kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
+    kernel = _run_parallel if _worth_threads(world.n_envs, left) else _run_serial
     while True:
         kernel(left, world.bundle, bank.bundle, tuple(period), rec)
         waiting = (left > 0) & ~world.done & (rec.bad == 0)

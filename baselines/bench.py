@@ -249,7 +249,9 @@ def evaluation() -> dict:
         ],
         "tune trial (8 scenarios x 3 dev seeds)": [("trial", gains_factory(read_gains(SUITE_GAINS)), (0, 1, 2))],
     }
-    run_policy("reference", load_policy("reference"), "nominal", check_scenario("nominal", {"duration": 1.5}), [0], {})
+    run_policy(
+        "reference", load_policy("reference"), "nominal", check_scenario("nominal", {"duration": 1.5}), [0, 1], {}
+    )  # compiles both loop kernels
     out = {}
     for label, policies in jobs.items():
         per_step = batched = 0.0

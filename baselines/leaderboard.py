@@ -58,6 +58,7 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
+from agents.loop import one_thread_each
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import BUILTIN, describe, load_policy
@@ -142,7 +143,7 @@ def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict
             yield from _job(spec, name, scenarios[name], seeds, overrides)
         return
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding tqdm's thread
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(work)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(work)), mp_context=ctx, **one_thread_each())
     try:
         pending = {pool.submit(_job, spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work}
         while pending:

@@ -105,6 +105,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import adaptive, tuned
+from agents.loop import one_thread_each
 from baselines.leaderboard import RAY_DEFAULT, check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder, png_bytes
@@ -267,7 +268,9 @@ def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str 
     elif workers <= 1 or len(jobs) <= 1:
         results = [_scenario_records(gains, s, seeds, overrides, controller) for s, seeds in jobs]
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn"), **one_thread_each()
+        ) as pool:
             futures = [pool.submit(_scenario_records, gains, s, seeds, overrides, controller) for s, seeds in jobs]
             results = [f.result() for f in futures]
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
