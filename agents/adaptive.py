@@ -60,6 +60,7 @@ from agents.reference import ControllerBank, coupled_reference, scenario_of
 from agents.tuned import check_gains
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import agent_names
+from envs.robosync.scenario import require_joints
 
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
 SETS = ARTIFACTS / "sets.json"
@@ -129,6 +130,7 @@ class Scheduler:
     (arrays ``(N, l)``; ``u`` is per env) for plots."""
 
     def __init__(self, view, n_envs: int, sets: dict, trace: bool = False):
+        require_joints(view, (2,), "the adaptive scheduler (its torque guard's 2-link model)")
         quiet = check_gains(sets["quiet"], "the quiet set")
         kappas = {tuple(check_gains(g)["kappa"]) for g in sets.values()}
         if len(kappas) != 1:

@@ -22,6 +22,8 @@ import math
 import numpy as np
 
 from agents.reference import coupled_reference, scenario_of
+from envs.robosync import chain
+from envs.robosync.chain import ChainParams
 from envs.robosync.dynamics import bias_torque, mass_matrix
 from envs.robosync.layout import agent_names, read_observations
 
@@ -36,10 +38,26 @@ def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tu
 
 
 def model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (15, l)."""
+    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (15, l) of
+    the paper's 2-link arms."""
     m11, m12, m22 = mass_matrix(q[:, 1], P)
     n1, n2 = bias_torque(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], P)
     return np.stack([m11 * v[:, 0] + m12 * v[:, 1] + n1, m12 * v[:, 0] + m22 * v[:, 1] + n2], -1)
+
+
+def chain_model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, n)`` for n-link arms with link tables ``links``
+    (l, n, LINK_COLS) (``envs.robosync.chain``)."""
+    return np.einsum("rij,rj->ri", chain.mass_matrix(q, links), v) + chain.bias_torque(q, dq, links)
+
+
+def nominal_torque(nominal, y: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M_nominal(y) v + g_nominal(y)`` ``(l, n)``: the nominal model at rest (friction vanishes at
+    dq = 0, so the bias is gravity alone)."""
+    zero = np.zeros_like(y)
+    if isinstance(nominal, ChainParams):
+        return chain_model_torque(y, zero, v, np.repeat(nominal.table()[None], len(y), axis=0))
+    return model_torque(y, zero, v, np.tile(nominal.row(), (len(y), 1)).T)
 
 
 def _check_gains(Kp, Kd) -> tuple[float, float]:
@@ -52,23 +70,27 @@ def _check_gains(Kp, Kd) -> tuple[float, float]:
 class ZeroTorque:
     """Commands zero torque: the free (friction-damped) arms, the floor of the leaderboard."""
 
-    def __init__(self, n_robots: int):
+    def __init__(self, n_robots: int, n_joints: int = 2):
         self.agents = agent_names(n_robots)
+        self.n_joints = n_joints
 
     def reset(self, seed=None) -> None:
         """Stateless; ``seed`` is accepted for the policy interface."""
 
     def act(self, observations: dict) -> dict:
-        return {a: np.zeros(2, dtype=np.float32) for a in self.agents}
+        return {a: np.zeros(self.n_joints, dtype=np.float32) for a in self.agents}
 
     def batched(self, n_envs: int) -> _BatchedZero:
-        """The batched form: ``act`` of ``(N, l, width)`` observations is zeros ``(N, l, 2)``."""
-        return _BatchedZero()
+        """The batched form: ``act`` of ``(N, l, width)`` observations is zeros ``(N, l, n)``."""
+        return _BatchedZero(self.n_joints)
 
 
 class _BatchedZero:
+    def __init__(self, n_joints: int):
+        self.n_joints = n_joints
+
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((*obs.shape[:2], 2), dtype=np.float32)
+        return np.zeros((*obs.shape[:2], self.n_joints), dtype=np.float32)
 
 
 class PDController:
@@ -106,7 +128,8 @@ class PDController:
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.K = scenario.coupling_array
-        self.P_nominal = np.tile(scenario.nominal.row(), (self.n, 1)).T  # (15, l), as sim.table.T
+        self.nominal = scenario.nominal
+        self.n_joints = self.nominal.n_links
         self.dt = scenario.control_dt
         self._a = math.exp(-velocity_cutoff * self.dt)
         self.reset()
@@ -114,17 +137,17 @@ class PDController:
     def reset(self, seed=None) -> None:
         """Forget the finite-difference history (deterministic: ``seed`` is not used)."""
         self._y_prev = None
-        self.velocity = np.zeros((self.n, 2))
+        self.velocity = np.zeros((self.n, self.n_joints))
 
     def act(self, observations: dict) -> dict:
-        y, ref = read_observations(observations, self.agents)
+        y, ref = read_observations(observations, self.agents, self.n_joints)
         if self._y_prev is not None:
             self.velocity = self._a * self.velocity + (1.0 - self._a) * (y - self._y_prev) / self.dt
         self._y_prev = y
         dy = self.velocity
         y_ref, dy_ref = coupled(self.K, y, dy, ref)
         v = ref[2] - self.Kd * (dy - dy_ref) - self.Kp * (y - y_ref)
-        tau = model_torque(y, np.zeros_like(y), v, self.P_nominal)  # at dq = 0 the bias is g(q) alone
+        tau = nominal_torque(self.nominal, y, v)
         return dict(zip(self.agents, tau.astype(np.float32)))
 
 
@@ -161,6 +184,7 @@ class ComputedTorqueOracle:
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.sim = self.env.task.sim
         self.n = scenario.n_robots
+        self.n_joints = scenario.n_joints
         self.agents = agent_names(self.n)
         self.K = scenario.coupling_array
         self.cancel_perturbation = bool(cancel_perturbation)
@@ -169,12 +193,16 @@ class ComputedTorqueOracle:
         """Stateless; ``seed`` is accepted for the policy interface."""
 
     def act(self, observations: dict) -> dict:
-        _, ref = read_observations(observations, self.agents)
+        nj = self.n_joints
+        _, ref = read_observations(observations, self.agents, nj)
         x = self.env.state()
-        q, dq = x[:, :2], x[:, 2:]
+        q, dq = x[:, :nj], x[:, nj:]
         y_ref, dy_ref = coupled(self.K, q, dq, ref)
         v = ref[2] - self.Kd * (dq - dy_ref) - self.Kp * (q - y_ref)
-        tau = model_torque(q, dq, v, self.sim.table.T)
+        if self.sim.world.chain:
+            tau = chain_model_torque(q, dq, v, self.sim.table)
+        else:
+            tau = model_torque(q, dq, v, self.sim.table.T)
         if self.cancel_perturbation:
             tau = tau - self.sim.external_torque(self.sim.t)
         return dict(zip(self.agents, tau.astype(np.float32)))
@@ -182,7 +210,8 @@ class ComputedTorqueOracle:
 
 def make_zero(env) -> ZeroTorque:
     """Policy factory: zero torque."""
-    return ZeroTorque(scenario_of(env).n_robots)
+    scenario = scenario_of(env)
+    return ZeroTorque(scenario.n_robots, scenario.nominal.n_links)
 
 
 def make_pd(env, **gains) -> PDController:

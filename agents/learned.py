@@ -41,6 +41,7 @@ from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
 from envs.robosync.layout import ObsLayout, agent_names
+from envs.robosync.scenario import require_joints
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
@@ -173,6 +174,7 @@ class GainScheduledPolicy:
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
                  base: dict | None = None):  # fmt: skip
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned gains policy (its 18-number observation)")
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n)
@@ -224,6 +226,7 @@ class TorquePolicy:
 
     def __init__(self, env, model, normalizer=None):
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned torque policy (its 2-joint features)")
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)

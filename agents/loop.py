@@ -21,13 +21,9 @@ import numba
 import numpy as np
 
 from agents.reference import DT, LIMIT, T_ON, BankArrays, controller_step
-from envs.robosync.layout import OWN_Q, Y_D
+from envs.robosync.layout import obs_offsets
 from envs.robosync.world import (
-    APPLIED,
     PARALLEL_FROM,
-    PERT,
-    REWARD,
-    SATURATED,
     STEP,
     WorldArrays,
     X,
@@ -36,15 +32,16 @@ from envs.robosync.world import (
     episode_over,
     noise_ready,
     observe,
+    state_columns,
     switched_on,
 )
 
-ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: 2, one per joint)
+ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: one per joint)
 ACC_STEP_TOTAL, ACC_STEPS = 0, 1  # columns of Period.env
 
 
 class Period(NamedTuple):
-    """What a decision period gathers: per robot (N, l, 4) its summed reward, the steps with a
+    """What a decision period gathers: per robot (N, l, 2 + n) its summed reward, the steps with a
     saturated joint and the summed squared innovation per joint; per env (N, 2) the sum over the
     steps of the sum over robots of the reward (the order a loop over the PettingZoo env adds them
     in) and the steps taken. Passed to kernels as a plain tuple."""
@@ -53,8 +50,8 @@ class Period(NamedTuple):
     env: np.ndarray
 
     @classmethod
-    def zeros(cls, n_envs: int, n_robots: int) -> Period:
-        return cls(np.zeros((n_envs, n_robots, 4)), np.zeros((n_envs, 2)))
+    def zeros(cls, n_envs: int, n_robots: int, n_joints: int = 2) -> Period:
+        return cls(np.zeros((n_envs, n_robots, ACC_INNOVATION + n_joints)), np.zeros((n_envs, 2)))
 
     def clear(self, envs=slice(None)) -> None:
         self.robot[envs] = 0.0
@@ -62,11 +59,11 @@ class Period(NamedTuple):
 
 
 class Recording(NamedTuple):
-    """What a recorded run keeps of every control step (time after the step), per env: ``q`` (N, T,
-    l, 2) true positions, ``y_d`` (N, T, 2), ``applied`` and ``pert`` (N, T, l, 2) [N m],
-    ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env stopped
-    before applying it) and ``bad_tau`` (N, l, 2) that command. ``T = 0``: nothing recorded, nothing
-    stopped."""
+    """What a recorded run keeps of every control step (time after the step), per env (``n`` joints
+    per robot): ``q`` (N, T, l, n) true positions, ``y_d`` (N, T, n), ``applied`` and ``pert`` (N, T,
+    l, n) [N m], ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env
+    stopped before applying it) and ``bad_tau`` (N, l, n) that command. ``T = 0``: nothing recorded,
+    nothing stopped."""
 
     q: np.ndarray
     y_d: np.ndarray
@@ -77,22 +74,24 @@ class Recording(NamedTuple):
     bad_tau: np.ndarray
 
     @classmethod
-    def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0) -> Recording:
-        N, T, l = n_envs, n_steps, n_robots
-        return cls(np.zeros((N, T, l, 2)), np.zeros((N, T, 2)), np.zeros((N, T, l, 2)), np.zeros((N, T, l, 2)),
-                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64), np.zeros((N, l, 2)))  # fmt: skip
+    def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0, n_joints: int = 2) -> Recording:
+        N, T, l, n = n_envs, n_steps, n_robots, n_joints
+        return cls(np.zeros((N, T, l, n)), np.zeros((N, T, n)), np.zeros((N, T, l, n)), np.zeros((N, T, l, n)),
+                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64), np.zeros((N, l, n)))  # fmt: skip
 
 
 @numba.njit(cache=True)
 def read_obs(o, y, r):
-    """Measured positions ``y`` (l, 2) and reference rows ``r`` (3, 2) from per-agent observations
+    """Measured positions ``y`` (l, n) and reference rows ``r`` (3, n) from per-agent observations
     ``o`` (l, width) (``envs.robosync.layout``)."""
+    nj = y.shape[1]
+    own_q, y_d, _, _, _ = obs_offsets(nj)
     for i in range(y.shape[0]):
-        for k in range(2):
-            y[i, k] = o[i, OWN_Q + k]
+        for k in range(nj):
+            y[i, k] = o[i, own_q + k]
     for row in range(3):
-        for k in range(2):
-            r[row, k] = o[0, Y_D + 2 * row + k]
+        for k in range(nj):
+            r[row, k] = o[0, y_d + nj * row + k]
 
 
 @numba.njit(cache=True)
@@ -101,19 +100,19 @@ def scheduled_step(e, y, r, b, p, tau):
     reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
     saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step` into ``tau``,
     rounded to float32 as an action is. The loop and ``agents.learned`` both step with it."""
-    n = y.shape[0]
+    n, nj = y.shape
     ccfg = b.ccfg
     if b.started[e]:
         for i in range(n):
-            for k in range(2):
-                c = 2 * i + k
+            for k in range(nj):
+                c = nj * i + k
                 d = y[i, k] - (b.est[e, 0, c] + ccfg[DT] * b.est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
                 p.robot[e, i, ACC_INNOVATION + k] += d * d
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     controller_step(e, y, r, b, tau)
     for i in range(n):
         sat = False
-        for k in range(2):
+        for k in range(nj):
             tau[i, k] = np.float32(tau[i, k])
             sat = sat or (on and clip_torque(tau[i, k], ccfg[LIMIT])[1])
         if sat:
@@ -131,13 +130,15 @@ def scheduled_step_one(y, r, bt, pt, tau):
 def _record(e, w, rec):
     k = w.flags[e, STEP] - 1
     s = w.state[e]
+    nj = w.ref.shape[2]
+    col = state_columns(nj)
     for i in range(s.shape[0]):
-        for c in range(2):
+        for c in range(nj):
             rec.q[e, k, i, c] = s[i, X + c]
-            rec.applied[e, k, i, c] = s[i, APPLIED + c]
-            rec.pert[e, k, i, c] = s[i, PERT + c]
-        rec.saturated[e, k, i] = s[i, SATURATED] != 0.0
-    for c in range(2):
+            rec.applied[e, k, i, c] = s[i, col.APPLIED + c]
+            rec.pert[e, k, i, c] = s[i, col.PERT + c]
+        rec.saturated[e, k, i] = s[i, col.SATURATED] != 0.0
+    for c in range(nj):
         rec.y_d[e, k, c] = w.ref[e, 0, c]
 
 
@@ -154,10 +155,11 @@ def record(active, wt, rec):
 def _run_env(e, left, w, b, p, rec):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
     is used up: the caller refills and calls again)."""
-    n = w.state.shape[1]
-    tau = np.empty((n, 2))
-    y = np.empty((n, 2))
-    r = np.empty((3, 2))
+    n, nj = w.state.shape[1], w.ref.shape[2]
+    reward = state_columns(nj).REWARD
+    tau = np.empty((n, nj))
+    y = np.empty((n, nj))
+    r = np.empty((3, nj))
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
         read_obs(w.obs[e], y, r)
@@ -170,8 +172,8 @@ def _run_env(e, left, w, b, p, rec):
         observe(e, w)
         total = 0.0
         for i in range(n):
-            total += w.state[e, i, REWARD]
-            p.robot[e, i, ACC_REWARD] += w.state[e, i, REWARD]
+            total += w.state[e, i, reward]
+            p.robot[e, i, ACC_REWARD] += w.state[e, i, reward]
         p.env[e, ACC_STEP_TOTAL] += total
         if recording:
             _record(e, w, rec)

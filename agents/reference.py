@@ -16,7 +16,8 @@ import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
 from envs.robosync.blind import DeployedScenario
-from envs.robosync.dynamics import mass_matrix
+from envs.robosync.chain import WORK_COLS, ChainParams, mass_matrix_in, solve_spd
+from envs.robosync.dynamics import N_PARAMS, mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, parse_coupling
 from envs.robosync.world import clip_torque, switched_on
@@ -55,22 +56,24 @@ class BankArrays(NamedTuple):
     steps: np.ndarray
     started: np.ndarray
     P_nominal: np.ndarray
+    links_nominal: np.ndarray
     ccfg: np.ndarray
 
 
-LIMIT, DT, T_ON, EXTENDED = range(4)
-"""the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0)"""
+LIMIT, DT, T_ON, EXTENDED, CHAIN = range(5)
+"""the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0),
+nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``)"""
 
 
 @numba.njit(cache=True)
 def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
-    """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, 2): ``y_ref,i = y_d - sum_j K_ij
+    """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, n): ``y_ref,i = y_d - sum_j K_ij
     (y_i - y_j)``, ``dy_ref,i = dy_d - sum_j K_ij (dy_i - dy_j)`` from positions ``y`` and velocities
-    (or their estimates) ``dy`` (l, 2) and the reference rows ``ref`` (3, 2). The reference controller
+    (or their estimates) ``dy`` (l, n) and the reference rows ``ref`` (3, n). The reference controller
     and the classical baselines all couple through it."""
     n = y.shape[0]
     for i in range(n):
-        for k in range(2):
+        for k in range(y.shape[1]):
             cy, cz = 0.0, 0.0
             for j in range(n):
                 cy += K[i, j] * (y[i, k] - y[j, k])
@@ -82,42 +85,56 @@ def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
 @numba.njit(cache=True)
 def controller_step(e, y, ref, b, tau):
     """One control period of env ``e``'s controllers (bundle ``b``: :class:`BankArrays`), all robots:
-    the observer (13) advanced to the measurement ``y`` (l, 2) (started at it on the first call),
-    then eqs. (6), (15), (14) with the reference rows ``ref`` (3, 2) into ``tau`` (l, 2); the
+    the observer (13) advanced to the measurement ``y`` (l, n) (started at it on the first call),
+    then eqs. (6), (15), (14) with the reference rows ``ref`` (3, n) into ``tau`` (l, n); the
     observer's input term ``beta_e(y) tau_applied`` for the torque the plant will receive (the
     plant's own rules: zero before t_on, saturated) is held for the next period. Gains per robot:
-    ``Ad``, ``G`` (observer), ``rho`` (15), row ``K[e, i]`` (6)."""
-    n = y.shape[0]
+    ``Ad``, ``G`` (observer), ``rho`` (15), row ``K[e, i]`` (6). Observer channel ``n i + k`` is robot
+    i's joint k."""
+    n, nj = y.shape
     x, u, y_prev = b.est[e], b.u, b.y_prev
     if b.started[e]:
         for i in range(n):
-            for k in range(2):
-                c = 2 * i + k
+            for k in range(nj):
+                c = nj * i + k
                 advance_channel(x, c, b.Ad[e, i], b.G[e, i], y_prev[e, c], y[i, k], u[e, c])
     else:
         x[:, :] = 0.0
         for i in range(n):
-            for k in range(2):
-                x[0, 2 * i + k] = y[i, k]
+            for k in range(nj):
+                x[0, nj * i + k] = y[i, k]
         u[e, :] = 0.0
         b.started[e] = True
     for i in range(n):
-        for k in range(2):
-            y_prev[e, 2 * i + k] = y[i, k]
+        for k in range(nj):
+            y_prev[e, nj * i + k] = y[i, k]
     ccfg = b.ccfg
     limit, extended_state = ccfg[LIMIT], ccfg[EXTENDED] != 0.0
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
-    z2 = x[1].reshape(n, 2)  # the velocity estimates, robot by joint
-    y_ref, dy_ref = np.empty((n, 2)), np.empty((n, 2))
+    z2 = x[1].reshape(n, nj)  # the velocity estimates, robot by joint
+    y_ref, dy_ref = np.empty((n, nj)), np.empty((n, nj))
     coupled_reference(b.K[e], y, z2, ref, y_ref, dy_ref)  # (6)
-    v = np.empty(2)
+    v = np.empty(nj)
+    chain = ccfg[CHAIN] != 0.0
+    m = nj if chain else 0  # the chain's scratch
+    M, work, applied = np.empty((m, m)), np.zeros((m, WORK_COLS)), np.empty(m)
     for i in range(n):
         rho1, rho2 = b.rho[e, i, 0], b.rho[e, i, 1]
-        for k in range(2):
+        for k in range(nj):
             v[k] = ref[2, k] - rho1 * (z2[i, k] - dy_ref[i, k]) - rho2 * (y[i, k] - y_ref[i, k])  # (15)
             if extended_state:
-                v[k] -= x[2, 2 * i + k]
-        m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y)
+                v[k] -= x[2, nj * i + k]
+        if chain:  # beta_e^-1 = M_nominal(y) of the n-link chain; the input term by a Cholesky solve
+            mass_matrix_in(y[i], b.links_nominal, work, M)
+            for r in range(nj):
+                t = 0.0
+                for k in range(nj):
+                    t += M[r, k] * v[k]
+                tau[i, r] = t  # (14)
+                applied[r] = clip_torque(t, limit)[0] if on else 0.0
+            solve_spd(M, applied, u[e, nj * i : nj * (i + 1)])
+            continue
+        m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y), the paper's arm
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
         tau[i, 1] = m12 * v[0] + m22 * v[1]
         a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
@@ -146,13 +163,17 @@ class ControllerBank:
     def __init__(self, scenario: Scenario, n_envs: int = 1, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO,
                  coupling=None, extended_state: bool = True):  # fmt: skip
         N, l = int(n_envs), scenario.n_robots
-        self.n_envs, self.n = N, l
+        nominal = scenario.nominal
+        self.n_envs, self.n, self.n_joints = N, l, nj = N, l, nominal.n_links
         self.dt = scenario.control_dt
-        self.P_nominal = scenario.nominal.row()
-        self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state))])
-        self.est = np.zeros((N, 3, 2 * l))
-        self.y_prev = np.zeros((N, 2 * l))
-        self.u = np.zeros((N, 2 * l))
+        chain = isinstance(nominal, ChainParams)
+        self.P_nominal = np.zeros(N_PARAMS) if chain else nominal.row()
+        self.links_nominal = nominal.table() if chain else np.zeros((1, 1))
+        self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state)),
+                              float(chain)])  # fmt: skip
+        self.est = np.zeros((N, 3, nj * l))
+        self.y_prev = np.zeros((N, nj * l))
+        self.u = np.zeros((N, nj * l))
         self.Ad = np.zeros((N, l, 3, 3))
         self.G = np.zeros((N, l, 3, 3))
         self.L = np.zeros((N, l))
@@ -169,8 +190,9 @@ class ControllerBank:
         """A fresh bank of ``n_envs`` envs, each with env 0's gains (copied, so bitwise the same) and
         no episode started: the batched form of a one-env controller."""
         bank = ControllerBank.__new__(ControllerBank)
-        bank.n_envs, bank.n, bank.dt, bank.kappa = int(n_envs), self.n, self.dt, self.kappa
-        bank.P_nominal, bank.ccfg = self.P_nominal, self.ccfg
+        bank.n_envs, bank.n, bank.n_joints = int(n_envs), self.n, self.n_joints
+        bank.dt, bank.kappa = self.dt, self.kappa
+        bank.P_nominal, bank.links_nominal, bank.ccfg = self.P_nominal, self.links_nominal, self.ccfg
         for name in ("est", "y_prev", "u", "steps", "started"):
             setattr(bank, name, np.zeros((bank.n_envs, *getattr(self, name).shape[1:]), getattr(self, name).dtype))
         for name in ("Ad", "G", "L", "rho", "K"):
@@ -209,7 +231,7 @@ class ControllerBank:
 
 @numba.njit(cache=True)
 def _act_one(y, ref, bt):
-    tau = np.empty((y.shape[0], 2))
+    tau = np.empty(y.shape)
     controller_step(0, y, ref, BankArrays(*bt), tau)
     return tau
 
@@ -227,7 +249,7 @@ class ReferenceController:
                  extended_state: bool = True):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
-        self.layout = ObsLayout(self.n)
+        self.layout = ObsLayout(self.n, n_joints=scenario.nominal.n_links)
         self.extended_state = bool(extended_state)
         self.limit = scenario.torque_limit
         self.dt = scenario.control_dt
@@ -256,8 +278,8 @@ class ReferenceController:
 
     @property
     def estimate(self) -> np.ndarray:
-        """``(3, l, 2)``: ``z1^``, ``z2^``, ``eta^`` after the last measurement."""
-        return self.bank.est[0].reshape(3, self.n, 2)
+        """``(3, l, n)``: ``z1^``, ``z2^``, ``eta^`` after the last measurement."""
+        return self.bank.est[0].reshape(3, self.n, self.bank.n_joints)
 
     @classmethod
     def from_env(cls, env, **overrides) -> ReferenceController:
@@ -273,7 +295,7 @@ class ReferenceController:
         self.bank.reset()
 
     def parse(self, observations: dict) -> tuple[np.ndarray, np.ndarray]:
-        """Measured positions ``(l, 2)`` and the reference rows ``(3, 2)`` from the observations."""
+        """Measured positions ``(l, n)`` and the reference rows ``(3, n)`` from the observations."""
         return self.layout.read(observations, self.agents)
 
     def act(self, observations: dict) -> dict:
@@ -281,7 +303,7 @@ class ReferenceController:
         return dict(zip(self.agents, self.torque(y, ref).astype(np.float32)))
 
     def torque(self, y: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """One control period: observer update with ``y``, then the commanded torque ``(l, 2)``."""
+        """One control period: observer update with ``y``, then the commanded torque ``(l, n)``."""
         return _act_one(np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(ref, dtype=np.float64),
                         self.bank.bundle)  # fmt: skip
 

@@ -32,6 +32,7 @@ from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTA
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from envs.robosync.layout import DY_D, OWN_Q, Y_D
+from envs.robosync.scenario import require_joints
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import W_SYNC, W_U, World, switched_on
@@ -131,6 +132,7 @@ class GainsCore(Core):
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
+        require_joints(self.scenario, (2,), "the gains env (its 18-number observation)")
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)

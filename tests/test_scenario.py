@@ -25,6 +25,7 @@ from envs.robosync.scenario import (
     coupling_matrix,
 )
 from envs.robosync.simulator import Simulator
+from envs.robosync.suites import SUITES
 
 # --- ArmParams -----------------------------------------------------------------------------------
 
@@ -146,8 +147,10 @@ def test_other_invalid_parts_name_themselves():
         Perturbation(start=2.0, stop=1.0)
     with pytest.raises(ValueError, match="pulse.*finite stop"):
         Perturbation(kind="pulse", start=1.0)
-    with pytest.raises(ValueError, match=r"ParameterChange\.field 'm3'.*valid: m1, m2"):
-        ParameterChange(1.0, "m3", 1.5)
+    with pytest.raises(ValueError, match=r"ParameterChange\.field 'mass2' names no arm parameter; valid: m1, m2"):
+        ParameterChange(1.0, "mass2", 1.5)
+    with pytest.raises(ValueError, match=r"ParameterChange\.field 'm3' is no parameter of these 2-link robots"):
+        Scenario.preset("payload").with_overrides(parameter_changes=(ParameterChange(5.0, "m3", 1.5),))
     with pytest.raises(ValueError, match=r"ParameterChange\.factor"):
         ParameterChange(1.0, "m2", 0.0)
     with pytest.raises(ValueError, match=r"unknown coupling graph 'mesh'; valid graphs: complete, ring, chain, star"):
@@ -277,8 +280,9 @@ PRESET_TABLE = {  # robots, graph, t_on, duration, torque_limit, random robots, 
 }
 
 
-def test_presets_are_suite_v0():
-    assert list(PRESETS) == list(PRESET_TABLE)
+def test_presets_are_suite_v0_then_v1s():
+    assert list(PRESETS) == [*PRESET_TABLE, "nominal3", "ring3link", "delayed"]
+    assert list(SUITES["v0"].names) == list(PRESET_TABLE)
 
 
 @pytest.mark.parametrize("name", list(PRESET_TABLE))

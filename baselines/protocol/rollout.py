@@ -7,7 +7,8 @@ A policy has a batched form when its factory says ``batched = True`` and the pol
 closed loop of ``agents.loop``), a gain scheduler over one (an object with that ``bank``, a
 ``period``, ``decision_steps`` and ``decide()``: the compiled loop a decision period at a time,
 ``agents.loop.run_scheduled``), or an object whose ``act(obs)`` maps the per-agent observations
-``(N, l, width)`` float32 of ``N`` envs to torques ``(N, l, 2)`` (run step by step over the world).
+``(N, l, width)`` float32 of ``N`` envs to torques ``(N, l, n)`` (run step by step over the world;
+``n`` joints per robot, 2 for the paper's arms).
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from envs.robosync.world import World
 class Rollout:
     """Recorded episode; arrays over the ``T`` control steps taken (time after each step).
 
-    ``q`` (T, l, 2) true positions [rad]; ``y_d`` (T, 2) [rad]; ``applied`` (T, l, 2) motor torque
-    [N m] during the step; ``perturbation`` (T, l, 2) external torque [N m]; ``saturated`` (T, l).
+    ``q`` (T, l, n) true positions [rad]; ``y_d`` (T, n) [rad]; ``applied`` (T, l, n) motor torque
+    [N m] during the step; ``perturbation`` (T, l, n) external torque [N m]; ``saturated`` (T, l).
     """
 
     t: np.ndarray
@@ -48,12 +49,12 @@ def rollout(env: RoboSyncParallelEnv, policy, seed: int, progress=None) -> Rollo
     """Reset ``env`` and ``policy`` with ``seed`` and run to the end of the episode.
 
     ``progress``: an optional callable of the number of steps just taken (a progress bar)."""
-    n_steps, n = env.scenario.n_steps, env.scenario.n_robots
+    n_steps, n, nj = env.scenario.n_steps, env.scenario.n_robots, env.scenario.n_joints
     t = np.zeros(n_steps)
-    q = np.zeros((n_steps, n, 2))
-    y_d = np.zeros((n_steps, 2))
-    applied = np.zeros((n_steps, n, 2))
-    pert = np.zeros((n_steps, n, 2))
+    q = np.zeros((n_steps, n, nj))
+    y_d = np.zeros((n_steps, nj))
+    applied = np.zeros((n_steps, n, nj))
+    pert = np.zeros((n_steps, n, nj))
     sat = np.zeros((n_steps, n), dtype=bool)
     obs, _ = env.reset(seed=seed)
     policy.reset(seed=seed)
@@ -61,7 +62,7 @@ def rollout(env: RoboSyncParallelEnv, policy, seed: int, progress=None) -> Rollo
     k = 0
     while env.agents:
         obs, _, _, _, _ = env.step(policy.act(obs))
-        t[k], q[k], y_d[k] = sim.t, sim.x[:, :2], sim.ref[0]
+        t[k], q[k], y_d[k] = sim.t, sim.x[:, :nj], sim.ref[0]
         applied[k], pert[k], sat[k] = sim.applied, sim.perturbation, sim.saturated
         k += 1
         if progress is not None and k % 500 == 0:
@@ -81,9 +82,10 @@ def batched_rollouts(scenario, batch, seeds) -> list:
     world = World(scenario, N)
     for e, seed in enumerate(seeds):
         world.reset_env(e, np.random.default_rng(seed))  # what env.reset(seed=seed) does
-    rec = loop.Recording.empty(N, l, T)
+    nj = scenario.n_joints
+    rec = loop.Recording.empty(N, l, T, nj)
     if isinstance(batch, ControllerBank):
-        loop.run(world, batch, np.full(N, T, dtype=np.int64), loop.Period.zeros(N, l), rec)
+        loop.run(world, batch, np.full(N, T, dtype=np.int64), loop.Period.zeros(N, l, nj), rec)
     elif isinstance(getattr(batch, "bank", None), ControllerBank):
         loop.run_scheduled(world, batch, rec)
     else:
@@ -93,7 +95,7 @@ def batched_rollouts(scenario, batch, seeds) -> list:
     for e in range(N):
         if rec.bad[e]:
             try:
-                explain_actions(dict(zip(agents, rec.bad_tau[e].astype(np.float32))), agents, (2,))
+                explain_actions(dict(zip(agents, rec.bad_tau[e].astype(np.float32))), agents, (nj,))
             except ValueError as exc:
                 out.append(exc)
             continue
@@ -132,18 +134,18 @@ def tracking_rms(r: Rollout, mask: np.ndarray) -> float:
 
 
 def pair_differences(q: np.ndarray) -> np.ndarray:
-    """``q_i - q_j`` over the unordered pairs i < j in ``np.triu_indices`` order: ``(T, pairs, 2)`` from
-    positions ``(T, l, 2)``. The score's synchronization error (``e_sync``, the reference run's errors
+    """``q_i - q_j`` over the unordered pairs i < j in ``np.triu_indices`` order: ``(T, pairs, n)`` from
+    positions ``(T, l, n)``. The score's synchronization error (``e_sync``, the reference run's errors
     plot) is its RMS."""
     return _pair_buffer(q, squared=False).transpose(1, 0, 2)
 
 
 def _pair_buffer(q: np.ndarray, squared: bool) -> np.ndarray:
-    """The pair differences (or their squares) laid out ``(pairs, T, 2)`` in memory: the layout NumPy's
+    """The pair differences (or their squares) laid out ``(pairs, T, n)`` in memory: the layout NumPy's
     fancy indexing ``q[:, i] - q[:, j]`` gave them, so that a mean over them sums in the same order."""
     q = np.ascontiguousarray(q, dtype=np.float64)
     l = q.shape[1]
-    out = np.empty((l * (l - 1) // 2, q.shape[0], 2))
+    out = np.empty((l * (l - 1) // 2, q.shape[0], q.shape[2]))
     _pairs(q, out, squared)
     return out
 
@@ -157,7 +159,7 @@ def _pairs(q, out, squared):
     for i in range(l):
         for j in range(i + 1, l):
             for t in range(q.shape[0]):
-                for k in range(2):
+                for k in range(q.shape[2]):
                     d = q[t, i, k] - q[t, j, k]
                     out[p, t, k] = d * d if squared else d
             p += 1

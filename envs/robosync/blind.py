@@ -26,10 +26,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.robosync.chain import ChainParams
 from envs.robosync.dynamics import ArmParams
 from envs.robosync.scenario import Scenario, normalized_rows
 
-KNOWN = ("n_robots", "control_dt", "torque_limit", "t_on", "coupling_array", "nominal")
+KNOWN = ("n_robots", "n_joints", "control_dt", "torque_limit", "t_on", "coupling_array", "nominal")
 """what a blind policy may read of ``env.scenario``"""
 
 
@@ -57,13 +58,18 @@ class DeployedScenario:
     """switch-on time [s]: the applied torque is zero before it"""
     coupling: tuple
     """K_cp of eq. (6), (l, l) rows: the coupling graph and its gains"""
-    nominal: ArmParams
+    nominal: ArmParams | ChainParams
     """the model the controller is designed with (never the true robots)"""
 
     @classmethod
     def of(cls, scenario: Scenario) -> DeployedScenario:
         return cls(scenario.n_robots, scenario.control_dt, scenario.torque_limit, scenario.t_on, scenario.coupling,
                    scenario.nominal)  # fmt: skip
+
+    @property
+    def n_joints(self) -> int:
+        """joints per robot: those of the nominal model"""
+        return self.nominal.n_links
 
     @property
     def coupling_array(self) -> np.ndarray:

@@ -157,6 +157,29 @@ class ChainParams:
         return dataclasses.replace(self, m=times(self.m, mass), I=times(self.I, mass), Bv=times(self.Bv, friction),
                                    Bf1=times(self.Bf1, friction), Bf2=times(self.Bf2, friction))  # fmt: skip
 
+    @property
+    def link_lengths(self) -> tuple[float, ...]:
+        """Every link's length [m]: what a drawing of the arm needs."""
+        return self.l
+
+    def with_factor(self, field: str, factor: float) -> ChainParams:
+        """A copy with one parameter times ``factor`` (a parameter change): ``g``, or a link's ``m``,
+        ``l``, ``lc`` or ``I`` named with its number from 1, as ``ArmParams`` names them (``m2``:
+        the mass of link 2)."""
+        if field not in self.scalar_fields():
+            raise ValueError(f"unknown parameter {field!r} of a {self.n_links}-link arm; valid: "
+                             f"{', '.join(self.scalar_fields())}")  # fmt: skip
+        if field == "g":
+            return dataclasses.replace(self, g=self.g * factor)
+        name, k = field.rstrip("0123456789"), int(field[len(field.rstrip("0123456789")) :]) - 1
+        values = list(getattr(self, name))
+        values[k] *= factor
+        return dataclasses.replace(self, **{name: tuple(values)})
+
+    def scalar_fields(self) -> tuple[str, ...]:
+        """The names :meth:`with_factor` takes: ``m1 .. mn``, ``l1 ..``, ``lc1 ..``, ``I1 ..``, ``g``."""
+        return tuple(f"{f}{k + 1}" for f in LINK_FIELDS for k in range(self.n_links)) + ("g",)
+
     def table(self) -> np.ndarray:
         """The link table ``(n, LINK_COLS)`` float64 the kernels read (columns :data:`LINK_COLUMNS`)."""
         cols = {f: getattr(self, f) for f in LINK_FIELDS + FRICTION_FIELDS}
@@ -302,9 +325,14 @@ def rk4_chain(x, u, P, h, n_sub):
     ``h`` seconds under the held torque ``u`` (n,); ``P`` is its link table (n, LINK_COLS). The
     stages are those of ``dynamics.rk4_robot`` (velocities enter the positions analytically)."""
     n = P.shape[0]
-    work = np.zeros((n, WORK_COLS))
-    M = np.empty((n, n))
-    st = np.empty((STAGE_ROWS, n))
+    rk4_chain_in(x, u, P, h, n_sub, np.zeros((n, WORK_COLS)), np.empty((n, n)), np.empty((STAGE_ROWS, n)))
+
+
+@numba.njit(cache=True)
+def rk4_chain_in(x, u, P, h, n_sub, work, M, st):
+    """:func:`rk4_chain` with its scratch given (``work`` (n, WORK_COLS) with ``work[:, ZERO]`` = 0,
+    ``M`` (n, n), ``st`` (STAGE_ROWS, n)), so that a kernel stepping many robots allocates it once."""
+    n = P.shape[0]
     q, v = x[:n], x[n:]
     qs, vs, a1, a2, a3, a4 = st[Q_STAGE], st[V_STAGE], st[K1], st[K2], st[K3], st[K4]
     for _ in range(n_sub):
@@ -324,6 +352,26 @@ def rk4_chain(x, u, P, h, n_sub):
         for k in range(n):
             q[k] += h * (v[k] + h * (a1[k] + a2[k] + a3[k]) / 6.0)
             v[k] += h * (a1[k] + 2.0 * a2[k] + 2.0 * a3[k] + a4[k]) / 6.0
+
+
+@numba.njit(cache=True)
+def mass_matrix_in(q, P, work, M):
+    """``M(q)`` (n, n) of one robot into ``M`` (``work``: scratch (n, WORK_COLS)), for compiled controllers."""
+    _angles(q, P, work)
+    _mass_matrix(P, work, M)
+
+
+@numba.njit(cache=True)
+def gravity_in(q, P, work, out):
+    """``g(q)`` (n,) of one robot into ``out`` (``work``: scratch (n, WORK_COLS) with ``work[:, ZERO]`` = 0)."""
+    _angles(q, P, work)
+    _rnea(P, work, work[:, ZERO], work[:, ZERO], 1.0, out)
+
+
+@numba.njit(cache=True)
+def solve_spd(A, b, x):
+    """``x = A^-1 b`` for a symmetric positive definite ``A`` (overwritten by its Cholesky factor)."""
+    _cholesky_solve(A, b, x)
 
 
 # --- batched over rows R (environments x robots) ------------------------------------------------

@@ -123,6 +123,20 @@ class ArmParams:
             Bv=fr(self.Bv), Bf1=fr(self.Bf1), Bf2=fr(self.Bf2),
         )  # fmt: skip
 
+    @property
+    def n_links(self) -> int:
+        """Joints (and links) of the arm: 2."""
+        return 2
+
+    @property
+    def link_lengths(self) -> tuple[float, float]:
+        """``(l1, l2)`` [m]: what a drawing of the arm needs."""
+        return (self.l1, self.l2)
+
+    def with_factor(self, field: str, factor: float) -> ArmParams:
+        """A copy with the scalar field ``field`` (``m2``, ``I1``, ``g`` ...) times ``factor``: a parameter change."""
+        return dataclasses.replace(self, **{field: getattr(self, field) * factor})
+
     def row(self) -> np.ndarray:
         """The lumped parameter row ``P`` (``PARAM_COLUMNS``), float64 ``(15,)``."""
         m1, m2, l1, lc1, lc2 = self.m1, self.m2, self.l1, self.lc1, self.lc2

@@ -64,11 +64,13 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
     """
     ## Description
 
-    ``l`` coupled 2-DOF robot arms (paper: "Robust Synchronization of a Class of Robot
+    ``l`` coupled robot arms (paper: "Robust Synchronization of a Class of Robot
     Manipulators") must follow a desired trajectory ``y_d(t)`` and stay synchronized with each
     other, observed through their joint positions only. Each robot is an agent ``robot_i``.
-    The physics is the paper's eqs. (1), (2) with its M, C, g, integrated with RK4 at
-    ``physics_dt`` (0.25 ms) under a zero-order-hold torque held for ``control_dt`` (1 ms).
+    The physics is the paper's eqs. (1), (2) with its M, C, g (2-DOF arms; planar n-link arms
+    through ``envs.robosync.chain``), integrated with RK4 at ``physics_dt`` (0.25 ms) under a
+    zero-order-hold torque held for ``control_dt`` (1 ms). The tables below are for the paper's
+    2-DOF arms; with ``n`` joints per arm (``Scenario.n_joints``) every "2" is ``n``.
 
     ## Action Space
 
@@ -82,7 +84,7 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
 
     ## Observation Space
 
-    ``Box(-inf, inf, (2 l + 6,), float32)`` per agent (paper A.1: positions only):
+    ``Box(-inf, inf, (2 l + 6,), float32)`` per agent (``n (l + 3)`` for n joints; paper A.1: positions only):
 
     | index | observation | unit |
     |---|---|---|
@@ -131,7 +133,8 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
 
     ## Version History
 
-    * v0: initial release (suite v0 presets).
+    * v0: initial release (suite v0 presets); arms of any number of joints (suite v1) added
+      without changing the 2-DOF behaviour.
 
     ## References
 
@@ -151,7 +154,8 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
         self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         lim = np.float32(self.scenario.torque_limit)
-        self._action_space = gymnasium.spaces.Box(-lim, lim, (2,), np.float32)
+        self._action_shape = (self.scenario.n_joints,)
+        self._action_space = gymnasium.spaces.Box(-lim, lim, self._action_shape, np.float32)
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
         self._agent_set = set(self.possible_agents)
@@ -182,10 +186,10 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
         agents = self.agents
         if not agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        torque = stack_actions(actions, agents, (2,), self._agent_set, check_finite=False)
+        torque = stack_actions(actions, agents, self._action_shape, self._agent_set, check_finite=False)
         task = self.task
         if not task.step(torque):
-            explain_actions(actions, agents, (2,))
+            explain_actions(actions, agents, self._action_shape)
         obs, rewards, infos, diverged, truncated = task.outputs(agents)
         terminations, truncations = self._all[diverged].copy(), self._all[truncated and not diverged].copy()
         if diverged or truncated:

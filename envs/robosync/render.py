@@ -19,13 +19,12 @@ PALETTE = np.array([
 TARGET = np.array((170, 170, 170), dtype=np.uint8)
 
 
-def link_points(q: np.ndarray, l1: np.ndarray, l2: np.ndarray) -> np.ndarray:
-    """``(n, 3, 2)`` base, elbow and tip in metres (x right, y up; q = 0 hangs down)."""
-    base = np.zeros((len(q), 2))
-    elbow = base + l1[:, None] * np.stack([np.sin(q[:, 0]), -np.cos(q[:, 0])], 1)
-    s = q[:, 0] + q[:, 1]
-    tip = elbow + l2[:, None] * np.stack([np.sin(s), -np.cos(s)], 1)
-    return np.stack([base, elbow, tip], 1)
+def link_points(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """``(r, n + 1, 2)``: the base, every joint after it and the tip of ``r`` arms of ``n`` links, in
+    metres (x right, y up; q = 0 hangs down), from joint angles ``q`` (r, n) and link lengths (r, n)."""
+    th = np.cumsum(q, axis=1)  # absolute link angles
+    steps = lengths[:, :, None] * np.stack([np.sin(th), -np.cos(th)], -1)
+    return np.concatenate([np.zeros((len(q), 1, 2)), np.cumsum(steps, axis=1)], axis=1)
 
 
 def _segment(img: np.ndarray, a: np.ndarray, b: np.ndarray, width: float, color: np.ndarray) -> None:
@@ -41,21 +40,23 @@ def _segment(img: np.ndarray, a: np.ndarray, b: np.ndarray, width: float, color:
     img[ys[mask], xs[mask]] = color
 
 
-def draw(q: np.ndarray, q_target: np.ndarray, l1: np.ndarray, l2: np.ndarray, size: int = 400) -> np.ndarray:
-    """An ``(size, size, 3)`` uint8 frame: every arm overlaid on one base, the target pose y_d in grey."""
+def draw(q: np.ndarray, q_target: np.ndarray, lengths: np.ndarray, size: int = 400) -> np.ndarray:
+    """An ``(size, size, 3)`` uint8 frame: every arm (joint angles ``q`` (r, n), link lengths (r, n))
+    overlaid on one base, the target pose y_d (n,) in grey."""
     img = np.full((size, size, 3), 255, dtype=np.uint8)
-    reach = float(np.max(l1 + l2)) * 1.1
+    reach = float(np.max(lengths.sum(axis=1))) * 1.1
     scale = size / (2 * reach)
+    n = q.shape[1]
 
     def to_px(pts):
         return np.stack([size / 2 + pts[..., 0] * scale, size / 2 - pts[..., 1] * scale], -1)
 
-    target = to_px(link_points(q_target[None], l1[:1], l2[:1]))[0]
-    for k in range(2):
+    target = to_px(link_points(q_target[None], lengths[:1]))[0]
+    for k in range(n):
         _segment(img, target[k], target[k + 1], size / 40, TARGET)
-    arms = to_px(link_points(q, l1, l2))
+    arms = to_px(link_points(q, lengths))
     for i, pts in enumerate(arms):
-        for k in range(2):
+        for k in range(n):
             _segment(img, pts[k], pts[k + 1], size / 130, PALETTE[i % len(PALETTE)])
     _segment(img, arms[0, 0] - (size / 50, 0), arms[0, 0] + (size / 50, 0), size / 100, np.zeros(3, np.uint8))
     return img
@@ -125,9 +126,8 @@ class Renderer:
             self._viewer = self._open_viewer()
         if self._viewer is False:  # human mode without a display: warned once, nothing to draw on
             return None
-        l1 = np.array([r.l1 for r in sim.robots])
-        l2 = np.array([r.l2 for r in sim.robots])
-        frame = draw(sim.x[:, :2], sim.ref[0], l1, l2)
+        lengths = np.array([r.link_lengths for r in sim.robots])
+        frame = draw(sim.x[:, : sim.n_joints], sim.ref[0], lengths)
         if self.render_mode == "rgb_array":
             return frame
         self._viewer.show(frame, RENDER_FPS)

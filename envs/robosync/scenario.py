@@ -10,15 +10,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numba
 import numpy as np
 
+from envs.robosync.chain import ChainParams
 from envs.robosync.dynamics import ArmParams
 
 GRAPHS = ("complete", "ring", "chain", "star")
+ARM_TYPES = (ArmParams, ChainParams)
+"""what a robot is: the paper's 2-link ``ArmParams`` (suite v0's kernel) or an n-link ``ChainParams``"""
 PERTURBATION_KINDS = ("step", "pulse", "sinusoid", "random")
 
 
@@ -70,6 +74,15 @@ def normalized_rows(K: np.ndarray) -> np.ndarray:
     return np.divide(K, ksum[:, None], out=np.zeros_like(K), where=ksum[:, None] > 0)
 
 
+def require_joints(scenario, supported: tuple[int, ...], what: str) -> None:
+    """ValueError unless the robots of ``scenario`` (a Scenario or the blind view of one) have a number
+    of joints in ``supported``: for the parts that are defined for the paper's 2-link arms only."""
+    n = scenario.nominal.n_links
+    if n not in supported:
+        raise ValueError(f"{what} supports arms of {' or '.join(map(str, supported))} joints; this scenario's have {n} "
+                         "(the reference controller, pd, zero and the oracle drive arms of any number of joints)")  # fmt: skip
+
+
 def _check_n_robots(where: str, n) -> None:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"{where}: n_robots must be an integer >= 1, got {n!r}")
@@ -91,37 +104,57 @@ def coupling_graph(K: np.ndarray) -> tuple[float, str] | None:
     return None
 
 
-def _pairs(name: str, value, n: int | None = None) -> tuple:
+def _joint_rows(name: str, value, n_joints: int, n_terms: int | None = None) -> tuple:
+    """``value`` as ``n_joints`` rows of ``n_terms`` floats (a number: every entry; one number per
+    joint: one term); ValueError naming ``name`` and the shape expected."""
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
-        arr = np.full((2, n or 1), float(arr))
-    if arr.ndim == 1 and arr.shape[0] == 2:
+        arr = np.full((n_joints, n_terms or 1), float(arr))
+    if arr.ndim == 1 and arr.shape[0] == n_joints:
         arr = arr[:, None]
-    if arr.ndim != 2 or arr.shape[0] != 2 or (n is not None and arr.shape[1] != n):
-        raise ValueError(f"{name} must have shape (2, k) (joint, term), got shape {arr.shape}")
+    if arr.ndim != 2 or arr.shape[0] != n_joints or (n_terms is not None and arr.shape[1] != n_terms):
+        raise ValueError(f"{name} must have shape ({n_joints}, {n_terms or 'k'}) (joint, term), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return tuple(tuple(float(v) for v in row) for row in arr)
+
+
+def _per_joint(name: str, value) -> tuple[float, ...]:
+    """One finite float per joint from a sequence, or a number for both joints of a 2-link arm."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(2, float(arr))
+    if arr.ndim != 1 or arr.size == 0 or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a number (2 joints) or a finite sequence, one entry per joint, got {value!r}")
+    return tuple(float(v) for v in arr)
 
 
 @dataclass(frozen=True)
 class Trajectory:
     """Desired output ``y_d(t)`` per joint k: ``offset_k + sum_j amplitude_kj sin(frequency_kj t + phase_kj)``.
 
-    Smooth, with analytic first and second derivatives. Angles in rad, frequencies in rad/s."""
+    Smooth, with analytic first and second derivatives. Angles in rad, frequencies in rad/s. The
+    offset's length is the number of joints (a number: 2 joints); the other fields are
+    ``(joints, terms)``."""
 
-    offset: tuple[float, float] = (0.0, 0.0)
+    offset: tuple[float, ...] = (0.0, 0.0)
     amplitude: tuple = ((0.0,), (0.0,))
     frequency: tuple = ((1.0,), (1.0,))
     phase: tuple = ((0.0,), (0.0,))
 
     def __post_init__(self):
-        object.__setattr__(self, "offset", tuple(_pairs("Trajectory.offset", self.offset)[k][0] for k in range(2)))
-        amp = _pairs("Trajectory.amplitude", self.amplitude)
+        offset = _per_joint("Trajectory.offset", self.offset)
+        nj = len(offset)
+        object.__setattr__(self, "offset", offset)
+        amp = _joint_rows("Trajectory.amplitude", self.amplitude, nj)
         n = len(amp[0])
         object.__setattr__(self, "amplitude", amp)
-        object.__setattr__(self, "frequency", _pairs("Trajectory.frequency", self.frequency, n))
-        object.__setattr__(self, "phase", _pairs("Trajectory.phase", self.phase, n))
+        object.__setattr__(self, "frequency", _joint_rows("Trajectory.frequency", self.frequency, nj, n))
+        object.__setattr__(self, "phase", _joint_rows("Trajectory.phase", self.phase, nj, n))
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.offset)
 
     @classmethod
     def paper(cls) -> Trajectory:
@@ -134,14 +167,14 @@ class Trajectory:
         return (np.array(self.offset), np.array(self.amplitude), np.array(self.frequency), np.array(self.phase))
 
     def __call__(self, t: float) -> np.ndarray:
-        """``(3, 2)``: rows ``y_d``, ``dy_d``, ``ddy_d`` at time ``t`` [s]."""
+        """``(3, n_joints)``: rows ``y_d``, ``dy_d``, ``ddy_d`` at time ``t`` [s]."""
         return _sum_of_sines(float(t), *self._arrays)
 
 
 @numba.njit(cache=True)
 def _sum_of_sines(t, offset, amp, w, phase):
-    out = np.zeros((3, 2))
-    for k in range(2):
+    out = np.zeros((3, offset.shape[0]))
+    for k in range(offset.shape[0]):
         out[0, k] = offset[k]
         for j in range(amp.shape[1]):
             arg = w[k, j] * t + phase[k, j]
@@ -162,20 +195,21 @@ class RandomTrajectory:
     frequency: tuple[float, float] = (0.2, 1.0)
     n_terms: int = 2
 
-    def sample(self, rng: np.random.Generator) -> Trajectory:
-        k = self.n_terms
+    def sample(self, rng: np.random.Generator, n_joints: int = 2) -> Trajectory:
+        k, nj = self.n_terms, n_joints
         return Trajectory(
-            offset=tuple(rng.uniform(-self.offset, self.offset, 2)),
-            amplitude=rng.uniform(0.0, self.amplitude, (2, k)),
-            frequency=rng.uniform(*self.frequency, (2, k)),
-            phase=rng.uniform(0.0, 2 * math.pi, (2, k)),
+            offset=tuple(rng.uniform(-self.offset, self.offset, nj)),
+            amplitude=rng.uniform(0.0, self.amplitude, (nj, k)),
+            frequency=rng.uniform(*self.frequency, (nj, k)),
+            phase=rng.uniform(0.0, 2 * math.pi, (nj, k)),
         )
 
 
 @dataclass(frozen=True)
 class Perturbation:
     """External torque added to the joint torque of the robots in ``robots`` (None: all) during
-    ``[start, stop)`` [s]. ``amplitude`` [N m] per joint. Shapes over the window:
+    ``[start, stop)`` [s]. ``amplitude`` [N m] per joint (a number: both joints of a 2-link arm).
+    Shapes over the window:
 
     ``step``: constant; ``pulse``: half-sine bump; ``sinusoid``: ``sin(2 pi frequency (t - start))``;
     ``random``: piecewise constant, a fresh ``U(-1, 1)`` factor per joint every ``period`` s,
@@ -184,7 +218,7 @@ class Perturbation:
     kind: str = "step"
     start: float = 0.0
     stop: float = math.inf
-    amplitude: tuple[float, float] = (0.0, 0.0)
+    amplitude: tuple[float, ...] = (0.0, 0.0)
     robots: tuple[int, ...] | None = None
     frequency: float = 1.0
     """[Hz], sinusoid only"""
@@ -200,9 +234,7 @@ class Perturbation:
             raise ValueError(f"Perturbation window must have start < stop, got [{self.start}, {self.stop})")
         if self.kind == "pulse" and not math.isfinite(self.stop):
             raise ValueError("a pulse Perturbation needs a finite stop")
-        object.__setattr__(
-            self, "amplitude", tuple(_pairs("Perturbation.amplitude", self.amplitude)[k][0] for k in range(2))
-        )
+        object.__setattr__(self, "amplitude", _per_joint("Perturbation.amplitude", self.amplitude))
         if self.robots is not None:
             object.__setattr__(self, "robots", tuple(int(i) for i in self.robots))
         if self.frequency <= 0 or self.period <= 0:
@@ -211,7 +243,7 @@ class Perturbation:
     @cached_property
     def _levels(self) -> np.ndarray:
         n = int(math.ceil((min(self.stop, 1e6) - self.start) / self.period)) + 1
-        return np.random.default_rng(self.seed).uniform(-1.0, 1.0, (min(n, 100_000), 2))
+        return np.random.default_rng(self.seed).uniform(-1.0, 1.0, (min(n, 100_000), len(self.amplitude)))
 
 
 @dataclass(frozen=True)
@@ -225,24 +257,36 @@ class RandomPerturbations:
     horizon: float = 10.0
     max_length: float = 2.0
 
-    def sample(self, rng: np.random.Generator, n_robots: int) -> tuple[Perturbation, ...]:
+    def sample(self, rng: np.random.Generator, n_robots: int, n_joints: int = 2) -> tuple[Perturbation, ...]:
         out = []
         for _ in range(self.count):
             start = rng.uniform(0.0, self.horizon - 0.1)
             length = rng.uniform(0.1, self.max_length)
             out.append(Perturbation(
                 kind=str(rng.choice(self.kinds)), start=start, stop=start + length,
-                amplitude=tuple(rng.uniform(-self.max_amplitude, self.max_amplitude, 2)),
+                amplitude=tuple(rng.uniform(-self.max_amplitude, self.max_amplitude, n_joints)),
                 robots=(int(rng.integers(n_robots)),), frequency=float(rng.uniform(0.2, 2.0)),
                 seed=int(rng.integers(2**31)),
             ))  # fmt: skip
         return tuple(out)
 
 
+ARM_FIELDS = tuple(f.name for f in dataclasses.fields(ArmParams) if f.type in ("float", float))
+"""the scalar fields of a 2-link ``ArmParams``; an n-link ``ChainParams`` names the same per link (``m3``, ``lc3``)"""
+PARAMETER_NAME = re.compile(r"(m|l|lc|I)[1-9][0-9]*|g")
+
+
+def parameter_names(robot) -> tuple[str, ...]:
+    """The parameters a :class:`ParameterChange` may scale on ``robot``: ``m1, m2, l1, ...``, ``g``."""
+    return ARM_FIELDS if isinstance(robot, ArmParams) else robot.scalar_fields()
+
+
 @dataclass(frozen=True)
 class ParameterChange:
-    """At ``time`` [s], multiply ``ArmParams.<field>`` of the robots in ``robots`` (None: all) by ``factor``
-    (e.g. a payload: ``ParameterChange(5.0, "m2", 1.5)``)."""
+    """At ``time`` [s], multiply the parameter ``field`` of the robots in ``robots`` (None: all) by ``factor``
+    (e.g. a payload: ``ParameterChange(5.0, "m2", 1.5)``). ``field``: a scalar ``ArmParams`` field
+    (``m1``, ``m2``, ``l1``, ``l2``, ``lc1``, ``lc2``, ``I1``, ``I2``, ``g``), or for an n-link arm a
+    link's ``m``, ``l``, ``lc`` or ``I`` with its number (``m3``); the scenario checks it exists."""
 
     time: float
     field: str
@@ -250,10 +294,10 @@ class ParameterChange:
     robots: tuple[int, ...] | None = None
 
     def __post_init__(self):
-        names = [f.name for f in dataclasses.fields(ArmParams) if f.type in ("float", float)]
-        if self.field not in names:
+        if not (isinstance(self.field, str) and PARAMETER_NAME.fullmatch(self.field)):
             raise ValueError(
-                f"ParameterChange.field {self.field!r} is not a scalar ArmParams field; valid: {', '.join(names)}"
+                f"ParameterChange.field {self.field!r} names no arm parameter; valid: {', '.join(ARM_FIELDS)} "
+                "(and m3, lc3, ... on arms of more links)"
             )
         if not (math.isfinite(self.factor) and self.factor > 0):
             raise ValueError(f"ParameterChange.factor must be finite and > 0, got {self.factor}")
@@ -266,7 +310,7 @@ class Spread:
     mass: tuple[float, float] = (0.6, 1.4)
     friction: tuple[float, float] = (0.5, 2.0)
 
-    def sample(self, rng: np.random.Generator, robots) -> tuple[ArmParams, ...]:
+    def sample(self, rng: np.random.Generator, robots) -> tuple:
         n = len(robots)
         ms, fs = rng.uniform(*self.mass, n), rng.uniform(*self.friction, n)
         return tuple(r.scaled(mass=m, friction=f) for r, m, f in zip(robots, ms, fs))
@@ -281,17 +325,16 @@ class InitialState:
     dq_low: float = -1.0
     dq_high: float = 1.0
 
-    def sample(self, rng: np.random.Generator, n_robots: int) -> tuple[np.ndarray, np.ndarray]:
-        return rng.uniform(self.q_low, self.q_high, (n_robots, 2)), rng.uniform(
-            self.dq_low, self.dq_high, (n_robots, 2)
-        )
+    def sample(self, rng: np.random.Generator, n_robots: int, n_joints: int = 2) -> tuple[np.ndarray, np.ndarray]:
+        shape = (n_robots, n_joints)
+        return rng.uniform(self.q_low, self.q_high, shape), rng.uniform(self.dq_low, self.dq_high, shape)
 
 
 @dataclass(frozen=True)
 class Episode:
     """One realization of a scenario: everything random has been drawn."""
 
-    robots: tuple[ArmParams, ...]
+    robots: tuple
     trajectory: Trajectory
     perturbations: tuple[Perturbation, ...]
     q0: np.ndarray
@@ -323,8 +366,9 @@ class Scenario:
     Besides its fields, :meth:`with_overrides` (and so every env's ``**overrides``) takes
     ``n_robots``, which :meth:`resized` applies."""
 
-    robots: tuple[ArmParams, ...] = (ArmParams(),) * 4
-    """the true robots (before ``spread``)"""
+    robots: tuple = (ArmParams(),) * 4
+    """the true robots (before ``spread``): 2-link ``ArmParams`` or n-link ``ChainParams``, all of one
+    number of joints"""
     coupling: tuple = field(default_factory=lambda: coupling_matrix(4, 10.0))
     """K_cp of eq. (6): an (l, l) matrix (zero diagonal, >= 0), a scalar K (complete graph) or (K, graph)"""
     trajectory: Trajectory | RandomTrajectory = field(default_factory=Trajectory.paper)
@@ -354,20 +398,26 @@ class Scenario:
     """before t_on the applied torque is zero whatever the action [s]"""
     initial_state: InitialState = InitialState()
     """distribution of q0, dq0"""
-    nominal: ArmParams = NOMINAL_MODEL
-    """the model a model-based controller may assume"""
+    nominal: ArmParams | ChainParams = NOMINAL_MODEL
+    """the model a model-based controller may assume (as many joints as the robots)"""
     name: str = "custom"
 
     def __post_init__(self):
         robots = self.robots
-        if isinstance(robots, ArmParams) or not all(isinstance(r, ArmParams) for r in robots) or not robots:
-            raise TypeError(f"Scenario.robots must be a non-empty sequence of ArmParams, got {robots!r}")
+        if isinstance(robots, ARM_TYPES) or not robots or not all(isinstance(r, ARM_TYPES) for r in robots):
+            raise TypeError(f"Scenario.robots must be a non-empty sequence of ArmParams or ChainParams, got {robots!r}")
         object.__setattr__(self, "robots", tuple(robots))
         n = len(robots)
+        joints = sorted({r.n_links for r in robots})
+        if len(joints) > 1:
+            raise ValueError(f"Scenario.robots must all have the same number of joints, got {joints}")
+        nj = joints[0]
         K = parse_coupling(self.coupling, n)
         object.__setattr__(self, "coupling", tuple(tuple(row) for row in K.tolist()))
         if not isinstance(self.trajectory, (Trajectory, RandomTrajectory)):
             raise TypeError(f"Scenario.trajectory must be a Trajectory or RandomTrajectory, got {self.trajectory!r}")
+        if isinstance(self.trajectory, Trajectory) and self.trajectory.n_joints != nj:
+            raise ValueError(f"Scenario.trajectory has {self.trajectory.n_joints} joints, the robots {nj}")
         object.__setattr__(self, "perturbations", tuple(self.perturbations))
         for p in self.perturbations:
             if not isinstance(p, (Perturbation, RandomPerturbations)):
@@ -376,12 +426,17 @@ class Scenario:
                 )
             if isinstance(p, Perturbation) and p.robots and not all(0 <= i < n for i in p.robots):
                 raise ValueError(f"Perturbation.robots {p.robots} out of range for {n} robots")
+            if isinstance(p, Perturbation) and len(p.amplitude) != nj:
+                raise ValueError(f"Perturbation.amplitude must have one entry per joint ({nj}), got {p.amplitude}")
         object.__setattr__(self, "parameter_changes", tuple(self.parameter_changes))
         for c in self.parameter_changes:
             if not isinstance(c, ParameterChange):
                 raise TypeError(f"Scenario.parameter_changes entries must be ParameterChange, got {c!r}")
             if c.robots and not all(0 <= i < n for i in c.robots):
                 raise ValueError(f"ParameterChange.robots {c.robots} out of range for {n} robots")
+            if c.field not in parameter_names(robots[0]):
+                raise ValueError(f"ParameterChange.field {c.field!r} is no parameter of these {nj}-link robots; "
+                                 f"valid: {', '.join(parameter_names(robots[0]))}")  # fmt: skip
         for f in ("torque_limit", "physics_dt", "control_dt", "duration"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -407,9 +462,13 @@ class Scenario:
                 f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
             )
         object.__setattr__(self, "sensor_delay_steps", int(d))
-        for f, typ in (("initial_state", InitialState), ("nominal", ArmParams)):
-            if not isinstance(getattr(self, f), typ):
-                raise TypeError(f"Scenario.{f} must be a {typ.__name__}, got {getattr(self, f)!r}")
+        if not isinstance(self.initial_state, InitialState):
+            raise TypeError(f"Scenario.initial_state must be an InitialState, got {self.initial_state!r}")
+        if not isinstance(self.nominal, ARM_TYPES):
+            raise TypeError(f"Scenario.nominal must be an ArmParams or ChainParams, got {self.nominal!r}")
+        if self.nominal.n_links != nj:
+            raise ValueError(f"Scenario.nominal has {self.nominal.n_links} joints, the robots {nj}: pass a nominal "
+                             f"model of {nj} links")  # fmt: skip
         if self.spread is not None and not isinstance(self.spread, Spread):
             raise TypeError(f"Scenario.spread must be a Spread or None, got {self.spread!r}")
 
@@ -417,6 +476,11 @@ class Scenario:
     @property
     def n_robots(self) -> int:
         return len(self.robots)
+
+    @property
+    def n_joints(self) -> int:
+        """Joints per robot (2 for the paper's arms)."""
+        return self.robots[0].n_links
 
     @property
     def coupling_array(self) -> np.ndarray:
@@ -500,18 +564,57 @@ class Scenario:
 
     def realize(self, rng: np.random.Generator) -> Episode:
         """Draw the random parts of one episode, in a fixed order, from ``rng``."""
+        nj = self.n_joints
         robots = self.spread.sample(rng, self.robots) if self.spread else self.robots
-        traj = self.trajectory.sample(rng) if isinstance(self.trajectory, RandomTrajectory) else self.trajectory
+        traj = self.trajectory.sample(rng, nj) if isinstance(self.trajectory, RandomTrajectory) else self.trajectory
         perts = []
         for p in self.perturbations:
-            perts.extend(p.sample(rng, self.n_robots) if isinstance(p, RandomPerturbations) else (p,))
-        q0, dq0 = self.initial_state.sample(rng, self.n_robots)
+            perts.extend(p.sample(rng, self.n_robots, nj) if isinstance(p, RandomPerturbations) else (p,))
+        q0, dq0 = self.initial_state.sample(rng, self.n_robots, nj)
         return Episode(robots=robots, trajectory=traj, perturbations=tuple(perts), q0=q0, dq0=dq0)
 
 
-def _heterogeneous(name: str, n: int = 4, graph: str = "complete", **kw) -> Scenario:
-    return Scenario(robots=(ArmParams(),) * n, coupling=coupling_matrix(n, 10.0, graph), spread=Spread(),
-                    trajectory=RandomTrajectory(), name=name, **kw)  # fmt: skip
+CHAIN_START = InitialState(-0.5, 0.5, -0.5, 0.5)
+"""The initial states of the n-link presets, half the 2-link range: from ``U(-1, 1)`` the reference
+controller's switch-on saturates every joint and whips the light third link of ``arm3`` past the
+divergence speed (2 of 15 ``nominal3`` episodes diverged; none of 30 from this range)."""
+
+
+def _heterogeneous(name: str, n: int = 4, graph: str = "complete", arm=None, spread=None, **kw) -> Scenario:
+    """``n`` robots (the paper's arm, or the arm preset ``arm`` with its nominal model and
+    :data:`CHAIN_START`) spread as ``spread`` (default: ``Spread()``), coupled by ``graph`` with K = 10,
+    a random trajectory."""
+    if arm is not None:
+        kw.update(robots=(ChainParams.preset(arm),) * n, nominal=nominal_model(arm), initial_state=CHAIN_START)
+    else:
+        kw.update(robots=(ArmParams(),) * n)
+    return Scenario(coupling=coupling_matrix(n, 10.0, graph), spread=spread or Spread(), trajectory=RandomTrajectory(),
+                    name=name, **kw)  # fmt: skip
+
+
+def nominal_model(arm: str) -> ChainParams:
+    """The nominal model of the arm preset ``arm`` (``envs.robosync.chain.PRESETS``) in the n-link
+    presets: link 1 is 0.05 kg heavier than the true arm's, as the paper arm's nominal model is."""
+    true = ChainParams.preset(arm)
+    return dataclasses.replace(true, m=(true.m[0] + 0.05, *true.m[1:]))
+
+
+def paper_trajectory(n_joints: int) -> Trajectory:
+    """The paper's ``y_d`` on joints 1 and 2, and on each further joint k a sinusoid of 0.3 rad at
+    ``0.9 + 0.2 (k - 3)`` rad/s: ``y_d3 = 0.3 sin(0.9 t)``, ``y_d4 = 0.3 sin(1.1 t)``, ..."""
+    paper = Trajectory.paper()
+    extra = range(n_joints - 2)
+    return Trajectory(offset=paper.offset + (0.0,) * len(extra),
+                      amplitude=paper.amplitude + tuple((0.3,) for _ in extra),
+                      frequency=paper.frequency + tuple((0.9 + 0.2 * k,) for k in extra),
+                      phase=paper.phase + tuple((0.0,) for _ in extra))  # fmt: skip
+
+
+def _identical(name: str, arm: str) -> Scenario:
+    """Four identical arms of the preset ``arm`` on the paper's trajectory: ``nominal`` for n links."""
+    true = ChainParams.preset(arm)
+    return Scenario(robots=(true,) * 4, trajectory=paper_trajectory(true.n_links), nominal=nominal_model(arm),
+                    initial_state=CHAIN_START, name=name)  # fmt: skip
 
 
 PRESETS = {
@@ -535,5 +638,11 @@ PRESETS = {
         torque_limit=5.0,
         perturbations=(RandomPerturbations(count=6, max_amplitude=3.0, kinds=("step",)),),
     ),
+    # suite v1 adds these: n-link arms and a lagging sensor
+    "nominal3": lambda: _identical("nominal3", "arm3"),
+    "ring3link": lambda: _heterogeneous("ring3link", n=8, graph="ring", arm="arm3"),
+    "delayed": lambda: _heterogeneous(
+        "delayed", spread=Spread(mass=(0.9, 1.1)), sensor_delay_steps=2, sensor_noise=1e-4, encoder_resolution=2**14
+    ),
 }
-"""Suite v0, by name."""
+"""The presets by name: suite v0's eight, then those suite v1 adds (``envs.robosync.suites``)."""

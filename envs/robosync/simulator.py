@@ -16,12 +16,13 @@ from envs.robosync.world import World, check_initial_state, switched_on  # noqa:
 class Simulator:
     """Env ``e`` of a :class:`World` (its own one-env world by default).
 
-    Arrays: ``x`` (l, 4) = ``[q1, q2, dq1, dq2]``; torques (l, 2). ``t`` is the time of ``x``.
+    Arrays (``n`` joints per robot): ``x`` (l, 2 n) = ``[q, dq]``; torques (l, n). ``t`` is the time of ``x``.
     """
 
     def __init__(self, scenario: Scenario, world: World | None = None, e: int = 0):
         self.scenario = scenario
         self.n = scenario.n_robots
+        self.n_joints = scenario.n_joints
         self.world = World(scenario) if world is None else world
         self.e = e
 
@@ -30,11 +31,11 @@ class Simulator:
         self.world.reset_env(self.e, rng, q0=q0, dq0=dq0)
 
     def step(self, command: np.ndarray) -> None:
-        """Apply ``command`` (l, 2) [N m] for one control period (zero before t_on, clipped to the
+        """Apply ``command`` (l, n) [N m] for one control period (zero before t_on, clipped to the
         torque limit, plus the perturbations), then measure. Divergence sets ``diverged`` and
         leaves the last finite state."""
         w = self.world
-        full = np.zeros((w.n_envs, self.n, 2))
+        full = np.zeros((w.n_envs, self.n, self.n_joints))
         full[self.e] = command
         active = np.zeros(w.n_envs, dtype=bool)
         active[self.e] = True
@@ -101,9 +102,11 @@ class Simulator:
 
     @property
     def table(self) -> np.ndarray:
-        """The true parameter table ``(l, 15)`` in force (it follows the parameter changes)."""
-        return self.world.tables[self.e, self.world.segment_of(self.e)]
+        """The true parameter table in force (it follows the parameter changes): ``(l, 15)`` rows of the
+        2-link kernel for ``ArmParams`` robots, ``(l, n, LINK_COLS)`` link tables for ``ChainParams``."""
+        w = self.world
+        return (w.links if w.chain else w.tables)[self.e, w.segment_of(self.e)]
 
     def external_torque(self, t: float) -> np.ndarray:
-        """Sum of the perturbation torques (l, 2) at time ``t``."""
+        """Sum of the perturbation torques (l, n) at time ``t``."""
         return self.world.external_torque(self.e, t)

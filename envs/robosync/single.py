@@ -19,13 +19,14 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
     ## Action Space
 
     ``Box(-torque_limit, torque_limit, (2 l,), float32)``: ``[tau_1 of robot 0, tau_2 of robot 0,
-    tau_1 of robot 1, ...]`` [N m]; larger commands saturate. With ``normalize_actions=True`` the
+    tau_1 of robot 1, ...]`` [N m]; larger commands saturate. Arms of ``n`` joints: ``(n l,)``, the
+    ``n`` torques of each robot in turn. With ``normalize_actions=True`` the
     box is ``[-1, 1]`` and an action is a fraction of ``torque_limit`` (what stable-baselines3's
     Gaussian policies expect); the PettingZoo env and the leaderboard's policies stay in N m.
 
     ## Observation Space
 
-    ``Box(-inf, inf, (2 l + 6,), float32)``:
+    ``Box(-inf, inf, (2 l + 6,), float32)`` (``n (l + 3)`` for n joints, each "2" below an ``n``):
 
     | index | observation | unit |
     |---|---|---|
@@ -77,10 +78,11 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
         self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
         n = self.scenario.n_robots
+        self._width = self.scenario.n_joints * n
         self.normalize_actions = bool(normalize_actions)
         self._scale = self.scenario.torque_limit
         lim = np.float32(1.0 if self.normalize_actions else self.scenario.torque_limit)
-        self.action_space = gymnasium.spaces.Box(-lim, lim, (2 * n,), np.float32)
+        self.action_space = gymnasium.spaces.Box(-lim, lim, (self._width,), np.float32)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.joint_obs_size,), np.float32)
 
     def reset(self, *, seed=None, options=None):
@@ -90,14 +92,15 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
         return self.task.joint_observation(), self._info(track, sync)
 
     def step(self, action):
-        n = self.scenario.n_robots
+        n, width, nj = self.scenario.n_robots, self._width, self.scenario.n_joints
         arr = np.asarray(action, dtype=np.float64)
-        what = f"two joint torques per robot, {'in [-1, 1] x torque_limit' if self.normalize_actions else 'N m'}"
-        if arr.shape != (2 * n,):
-            raise ValueError(f"action must be a finite array of shape ({2 * n},) ({what}), got shape {arr.shape}")
+        joints = "two" if nj == 2 else str(nj)
+        what = f"{joints} joint torques per robot, {'in [-1, 1] x torque_limit' if self.normalize_actions else 'N m'}"
+        if arr.shape != (width,):
+            raise ValueError(f"action must be a finite array of shape ({width},) ({what}), got shape {arr.shape}")
         task = self.task
-        if not task.step(arr.reshape(n, 2) * self._scale if self.normalize_actions else arr.reshape(n, 2)):
-            raise ValueError(f"action must be finite, shape ({2 * n},) ({what}), got non-finite values {arr.tolist()}")
+        if not task.step(arr.reshape(n, nj) * self._scale if self.normalize_actions else arr.reshape(n, nj)):
+            raise ValueError(f"action must be finite, shape ({width},) ({what}), got non-finite values {arr.tolist()}")
         _, track, sync, rewards = task.compute()
         reward = float(rewards.sum())
         sim = task.sim

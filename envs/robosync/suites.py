@@ -65,10 +65,12 @@ def _frozen(name: str, version: int, presets: tuple[str, ...]) -> Suite:
     return Suite(name, version, {p: Scenario.preset(p) for p in presets})
 
 
+V0 = ("paper", "nominal", "heterogeneous", "disturbance", "noisy", "payload", "ring16", "saturated")
 SUITES = {
-    "v0": _frozen(
-        "v0", 1, ("paper", "nominal", "heterogeneous", "disturbance", "noisy", "payload", "ring16", "saturated")
-    ),
+    "v0": _frozen("v0", 1, V0),
+    "v1": _frozen("v1", 1, (*V0, "nominal3", "ring3link", "delayed")),
 }
 """Suites by name. ``v0``: the paper's experiment and seven variations of it (robot spread,
-disturbances, sensor noise, a payload, 16 robots on a ring, a tight torque limit)."""
+disturbances, sensor noise, a payload, 16 robots on a ring, a tight torque limit). ``v1``: v0's
+eight, four identical 3-link arms (``nominal3``), eight heterogeneous 3-link arms on a ring
+(``ring3link``) and a sensor that lags 2 ms behind, with noise (``delayed``)."""

@@ -16,19 +16,7 @@ import numpy as np
 from envs.robosync.layout import OBSERVE_MODES  # noqa: F401 - re-exported
 from envs.robosync.scenario import Scenario
 from envs.robosync.simulator import Simulator
-from envs.robosync.world import (  # noqa: F401 - W_SYNC, W_U re-exported
-    APPLIED,
-    DIVERGED,
-    REWARD,
-    REWARD_ON,
-    SATURATED,
-    STEP,
-    SYNC,
-    TRACK,
-    W_SYNC,
-    W_U,
-    World,
-)
+from envs.robosync.world import DIVERGED, REWARD_ON, STEP, W_SYNC, W_U, World  # noqa: F401 - W_SYNC, W_U re-exported
 
 RESET_OPTIONS = ("q0", "dq0")
 
@@ -71,7 +59,7 @@ class SyncTask:
         self.sim.reset(rng, q0=q0, dq0=dq0)
 
     def step(self, torque: np.ndarray) -> bool:
-        """One control period under ``torque`` (l, 2) float64; False (nothing applied) if it is not finite."""
+        """One control period under ``torque`` (l, n) float64; False (nothing applied) if it is not finite."""
         return self.world.step_one(torque)
 
     @property
@@ -82,11 +70,11 @@ class SyncTask:
         """Per-agent observations ``(l, obs_size)`` float32, tracking and synchronization errors
         ``(l,)`` [rad] and rewards ``(l,)`` after the last step (or reset); copies."""
         w = self.world
-        s = w.state[0]
-        return w.obs[0].copy(), s[:, TRACK].copy(), s[:, SYNC].copy(), s[:, REWARD].copy()
+        s, c = w.state[0], w.columns
+        return w.obs[0].copy(), s[:, c.TRACK].copy(), s[:, c.SYNC].copy(), s[:, c.REWARD].copy()
 
     def joint_observation(self) -> np.ndarray:
-        """``(2 l + 6,)`` float32: every robot's measured q, then y_d, dy_d, ddy_d (then true dq)."""
+        """``(n (l + 3),)`` float32: every robot's measured q, then y_d, dy_d, ddy_d (then true dq)."""
         return self.world.joint_observation()[0]
 
     def infos(self) -> list[dict]:
@@ -99,8 +87,8 @@ class SyncTask:
         """Views of env 0 that ``outputs`` reads (observations, the ``TRACK .. SATURATED`` columns
         transposed, applied torques, flags); taken once, dropped on pickling (see ``__getstate__``)."""
         w = self.world
-        s = w.state[0]
-        return w.obs[0], s[:, TRACK : SATURATED + 1].T, s[:, APPLIED : APPLIED + 2], w.flags[0]
+        s, c = w.state[0], w.columns
+        return w.obs[0], s[:, c.TRACK : c.SATURATED + 1].T, w.applied[0], w.flags[0]
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -133,7 +121,7 @@ class TaskViews:
     and renderer (``self._renderer``): the true state, rendering and closing."""
 
     def state(self) -> np.ndarray:
-        """The true ``(l, 4)`` float64 state ``[q1, q2, dq1, dq2]`` per robot."""
+        """The true ``(l, 2 n)`` float64 state ``[q, dq]`` per robot (``[q1, q2, dq1, dq2]`` for the paper's arms)."""
         return self.task.sim.x.copy()
 
     def render(self):

@@ -92,8 +92,8 @@ class Core:
 
 
 class TorqueCore(Core):
-    """``N`` envs of the torque task: per robot a ``(2,)`` torque action, the per-agent observation of
-    the PettingZoo env; jointly ``(2 l,)`` and the observation of ``RoboSync-v0``.
+    """``N`` envs of the torque task: per robot an ``(n,)`` torque action (``n`` joints), the per-agent
+    observation of the PettingZoo env; jointly ``(n l,)`` and the observation of ``RoboSync-v0``.
 
     ``normalize_actions=True`` takes actions in ``[-1, 1]`` (times ``torque_limit`` gives N m), the
     scale stable-baselines3 expects; the default is N m, as the PettingZoo env and the leaderboard."""
@@ -108,12 +108,13 @@ class TorqueCore(Core):
         self.n_envs, self.n_robots = self.world.n_envs, self.scenario.n_robots
         self.normalize_actions = bool(normalize_actions)
         lim = np.float32(1.0 if self.normalize_actions else self.scenario.torque_limit)
-        self.robot_action_space = gymnasium.spaces.Box(-lim, lim, (2,), np.float32)
+        nj = self.scenario.n_joints
+        self.robot_action_space = gymnasium.spaces.Box(-lim, lim, (nj,), np.float32)
         size = self.world.layout.agent_size
         self.robot_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
-        self.joint_action_space = gymnasium.spaces.Box(-lim, lim, (2 * self.n_robots,), np.float32)
+        self.joint_action_space = gymnasium.spaces.Box(-lim, lim, (nj * self.n_robots,), np.float32)
         self.joint_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
-        self.action_what = "two joint torques per robot, " + (
+        self.action_what = f"{'two' if nj == 2 else nj} joint torques per robot, " + (
             "in [-1, 1] x torque_limit" if normalize_actions else "N m"
         )
         self._scale = self.scenario.torque_limit if self.normalize_actions else 1.0
@@ -126,7 +127,7 @@ class TorqueCore(Core):
         return actions.reshape(self.n_envs, self.n_robots, -1)
 
     def step(self, actions: np.ndarray, active: np.ndarray) -> None:
-        """Advance the ``active`` envs one control period; ``actions`` (N, l, 2) already checked."""
+        """Advance the ``active`` envs one control period; ``actions`` (N, l, n) already checked."""
         self.world.step(actions * self._scale if self.normalize_actions else actions, active)
 
     def robot_observations(self) -> np.ndarray:

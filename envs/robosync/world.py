@@ -10,13 +10,19 @@ rewards. The kernels loop it over environments (``prange`` on both cores for lar
 the gains mode (``agents.gains``) calls the same :func:`env_step` inside its own kernel, after
 the controller.
 
-Arrays (leading axes ``(n_envs, l)``): ``state`` float64 ``(N, l, STATE_COLS)`` with named
-columns (``X`` = ``[q1, q2, dq1, dq2]``, ``APPLIED``, ``PERT``, ``MEASURED``, ``TRACK``, ``SYNC``,
-``REWARD``, ``SATURATED``); ``flags`` int64 ``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``,
-``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, 2)`` rows ``y_d, dy_d, ddy_d``; ``obs``
-float32 ``(N, l, width)`` in the layout of ``envs.robosync.layout.ObsLayout``; ``history``
-``(N, d + 1, l, 2)`` the last ``d + 1`` measurements, ``d`` the scenario's ``sensor_delay_steps``
-(``MEASURED`` is the oldest: what the agents see).
+Arrays (leading axes ``(n_envs, l)``, ``n`` joints per robot): ``state`` float64 ``(N, l, 5 n + 4)``
+with named columns computed from ``n`` (:func:`state_columns`: ``X`` = ``[q, dq]`` (2 n), ``APPLIED``,
+``PERT``, ``MEASURED`` (n each), ``TRACK``, ``SYNC``, ``REWARD``, ``SATURATED``); ``flags`` int64
+``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``, ``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, n)``
+rows ``y_d, dy_d, ddy_d``; ``obs`` float32 ``(N, l, width)`` in the layout of
+``envs.robosync.layout.ObsLayout``; ``history`` ``(N, d + 1, l, n)`` the last ``d + 1`` measurements,
+``d`` the scenario's ``sensor_delay_steps`` (``MEASURED`` is the oldest: what the agents see).
+
+The plant: the paper's 2-link ``ArmParams`` robots step with suite v0's kernel
+(``dynamics.rk4_robot``, parameter rows ``tables`` (N, segments, l, 15)), n-link ``ChainParams``
+robots with the generic one (``chain.rk4_chain_in``, link tables ``links`` (N, segments, l, n,
+LINK_COLS)); the unused table is a one-element stand-in. Everything else (perturbations,
+measurement, trajectory, task terms, observations) is the same code for every ``n``.
 
 Sensor noise comes from each environment's generator, in the single env's order (the block of
 the next ``min(noise_block, steps left)`` measurements is drawn at once; an episode that ends
@@ -26,7 +32,6 @@ reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whate
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from typing import NamedTuple
@@ -34,8 +39,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from envs.robosync.chain import LINK_COLS, STAGE_ROWS, WORK_COLS, ChainParams, link_table, rk4_chain_in
 from envs.robosync.dynamics import N_PARAMS, param_table, rk4_robot
-from envs.robosync.layout import OBSERVE_MODES, OTHERS, OWN_Q, Y_D, ObsLayout
+from envs.robosync.layout import OBSERVE_MODES, ObsLayout, obs_offsets
 from envs.robosync.scenario import (
     DIVERGENCE_SPEED,
     PERTURBATION_KINDS,
@@ -46,20 +52,47 @@ from envs.robosync.scenario import (
     _sum_of_sines,
 )
 
+
 # --- named columns ---------------------------------------------------------------------------
-X, APPLIED, PERT, MEASURED = 0, 4, 6, 8  # q1, q2, dq1, dq2 | applied torque (2) | perturbation (2) | measured q (2)
-TRACK, SYNC, REWARD, SATURATED = 10, 11, 12, 13
-STATE_COLS = 14
+class Columns(NamedTuple):
+    """Where each quantity of a robot's ``state`` row starts, for ``n`` joints (:func:`state_columns`)."""
+
+    X: int
+    """q (n) then dq (n) [rad, rad/s]"""
+    APPLIED: int
+    """applied torque (n) [N m]"""
+    PERT: int
+    """perturbation torque (n) [N m]"""
+    MEASURED: int
+    """measured q (n) [rad], what the agents see"""
+    TRACK: int
+    SYNC: int
+    REWARD: int
+    SATURATED: int
+    width: int
+    """columns in all"""
+
+
+@numba.njit(cache=True)
+def state_columns(n):
+    """The :class:`Columns` of a state row of robots with ``n`` joints (the paper's arms: 0, 4, 6, 8, 10-13, 14)."""
+    track = 5 * n
+    return Columns(0, 2 * n, 3 * n, 4 * n, track, track + 1, track + 2, track + 3, track + 4)
+
+
+X = 0
+"""q starts every state row, whatever the number of joints"""
 STEP, DIVERGED, REWARD_ON, CURSOR, FILLED = 0, 1, 2, 3, 4
 FLAG_COLS = 5
-# perturbation rows: kind code (-1: unused slot), window, amplitude per joint, frequency, period,
-# number of random levels, then a 0/1 mask over the robots
-P_KIND, P_START, P_STOP, P_AMP1, P_AMP2, P_FREQ, P_PERIOD, P_NLEV, P_MASK = range(9)
+# perturbation rows: kind code (-1: unused slot), window, frequency, period, number of random levels,
+# then the amplitude per joint (n) and a 0/1 mask over the robots (from P_AMP + n)
+P_KIND, P_START, P_STOP, P_FREQ, P_PERIOD, P_NLEV, P_AMP = range(7)
 KIND_CODE = {kind: code for code, kind in enumerate(PERTURBATION_KINDS)}  # step, pulse, sinusoid, random
 STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("step", "pulse", "sinusoid", "random"))
 # configuration vector
 C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
-N_CFG = 12
+C_CHAIN = 12  # 1: ChainParams robots (the generic kernel), 0: the paper's ArmParams (suite v0's)
+N_CFG = 13
 
 W_SYNC = 1.0
 """weight of the synchronization term in the reward"""
@@ -85,10 +118,11 @@ def sync_weights(scenario: Scenario, sync_error: str = "coupling") -> np.ndarray
     raise ValueError(f"unknown sync_error {sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
 
 
-def check_initial_state(name: str, value, n_robots: int) -> np.ndarray:
+def check_initial_state(name: str, value, n_robots: int, n_joints: int = 2) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
-    if arr.shape != (n_robots, 2) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"reset option {name!r} must be a finite array of shape ({n_robots}, 2), got {arr.shape}")
+    if arr.shape != (n_robots, n_joints) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"reset option {name!r} must be a finite array of shape ({n_robots}, {n_joints}) "
+                         f"(robots, joints), got {arr.shape}")  # fmt: skip
     return arr.copy()
 
 
@@ -117,6 +151,7 @@ class WorldArrays(NamedTuple):
     flags: np.ndarray
     obs: np.ndarray
     tables: np.ndarray
+    links: np.ndarray
     seg_steps: np.ndarray
     pert: np.ndarray
     levels: np.ndarray
@@ -159,28 +194,32 @@ def segment(seg_steps, step):
 
 @numba.njit(cache=True)
 def external_torque(e, t, pert, levels, out):
-    """Sum of env ``e``'s perturbation torques at time ``t`` into ``out`` (l, 2)."""
+    """Sum of env ``e``'s perturbation torques at time ``t`` into ``out`` (l, n)."""
     out[:] = 0.0
+    nj = out.shape[1]
+    mask = P_AMP + nj
     for p in range(pert.shape[1]):
         row = pert[e, p]
         kind = int(row[P_KIND])
         start, stop = row[P_START], row[P_STOP]
         if kind < 0 or not (start <= t < stop):
             continue
-        f1, f2 = row[P_AMP1], row[P_AMP2]
+        s, idx = 1.0, 0
         if kind == PULSE_KIND:
             s = math.sin(math.pi * (t - start) / (stop - start))
-            f1, f2 = f1 * s, f2 * s
         elif kind == SINUSOID_KIND:
             s = math.sin(2 * math.pi * row[P_FREQ] * (t - start))
-            f1, f2 = f1 * s, f2 * s
         elif kind == RANDOM_KIND:
             idx = min(int((t - start) / row[P_PERIOD]), int(row[P_NLEV]) - 1, levels.shape[2] - 1)
-            f1, f2 = f1 * levels[e, p, idx, 0], f2 * levels[e, p, idx, 1]
-        for i in range(out.shape[0]):
-            if row[P_MASK + i] != 0.0:
-                out[i, 0] += f1
-                out[i, 1] += f2
+        for k in range(nj):
+            f = row[P_AMP + k]  # a step: the amplitude itself
+            if kind == PULSE_KIND or kind == SINUSOID_KIND:
+                f = f * s
+            elif kind == RANDOM_KIND:
+                f = f * levels[e, p, idx, k]
+            for i in range(out.shape[0]):
+                if row[mask + i] != 0.0:
+                    out[i, k] += f
 
 
 @numba.njit(cache=True)
@@ -189,23 +228,32 @@ def task_terms(e, w, reward_on):
     world's ``sync_w``, see :data:`SYNC_ERRORS`), and the reward ``-dt (track^2 + w_sync sync^2 +
     w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
     state, ref, Kn, cfg = w.state, w.ref, w.sync_w, w.cfg
-    n = state.shape[1]
+    n, nj = state.shape[1], ref.shape[2]
+    col = state_columns(nj)
     s = state[e]
     for i in range(n):
-        e1, e2 = s[i, X] - ref[e, 0, 0], s[i, X + 1] - ref[e, 0, 1]
-        t2 = e1 * e1 + e2 * e2
+        t2 = 0.0
+        for k in range(nj):
+            d = s[i, X + k] - ref[e, 0, k]
+            t2 += d * d
         s2 = 0.0
         for j in range(n):
             if Kn[i, j] != 0.0:
-                d1, d2 = s[i, X] - s[j, X], s[i, X + 1] - s[j, X + 1]
-                s2 += Kn[i, j] * (d1 * d1 + d2 * d2)
-        s[i, TRACK] = np.sqrt(t2)
-        s[i, SYNC] = np.sqrt(s2)
+                dd = 0.0
+                for k in range(nj):
+                    d = s[i, X + k] - s[j, X + k]
+                    dd += d * d
+                s2 += Kn[i, j] * dd
+        s[i, col.TRACK] = np.sqrt(t2)
+        s[i, col.SYNC] = np.sqrt(s2)
         r = 0.0
         if reward_on:
-            u1, u2 = s[i, APPLIED] / cfg[C_LIMIT], s[i, APPLIED + 1] / cfg[C_LIMIT]
-            r = -cfg[C_DT] * (t2 + cfg[C_WSYNC] * s2 + cfg[C_WU] * (u1 * u1 + u2 * u2))
-        s[i, REWARD] = r
+            uu = 0.0
+            for k in range(nj):
+                u = s[i, col.APPLIED + k] / cfg[C_LIMIT]
+                uu += u * u
+            r = -cfg[C_DT] * (t2 + cfg[C_WSYNC] * s2 + cfg[C_WU] * uu)
+        s[i, col.REWARD] = r
 
 
 @numba.njit(cache=True)
@@ -221,9 +269,11 @@ def measure(e, w):
     res = cfg[C_RESOLUTION]
     cur = flags[e, CURSOR]
     step, slots = flags[e, STEP], ring.shape[0]
+    nj = ring.shape[2]
+    measured = state_columns(nj).MEASURED
     now, then = step % slots, max(step - (slots - 1), 0) % slots
     for i in range(s.shape[0]):
-        for k in range(2):
+        for k in range(nj):
             v = s[i, X + k]
             if use_noise:
                 v = v + noise[e, cur, i, k]
@@ -231,8 +281,8 @@ def measure(e, w):
                 v = np.rint(v / res) * res
             ring[now, i, k] = v
     for i in range(s.shape[0]):
-        for k in range(2):
-            s[i, MEASURED + k] = ring[then, i, k]
+        for k in range(nj):
+            s[i, measured + k] = ring[then, i, k]
     if use_noise:
         flags[e, CURSOR] = cur + 1
 
@@ -246,40 +296,54 @@ def trajectory_at(e, t, w):
 
 @numba.njit(cache=True)
 def env_step(e, command, w):
-    """One control period of env ``e`` under the commanded torque ``command`` (l, 2) [N m]: zero
+    """One control period of env ``e`` under the commanded torque ``command`` (l, n) [N m]: zero
     before t_on, clipped to the limit (``SATURATED``), plus the perturbations, RK4 substeps; a
     non-finite result restores the state and, like a joint above the speed bound, sets ``DIVERGED``.
     Then the measurement, y_d at the new time and the task terms."""
     state, flags, cfg = w.state, w.flags, w.cfg
-    n = state.shape[1]
+    n, nj = state.shape[1], w.ref.shape[2]
+    col = state_columns(nj)
     s = state[e]
     step = flags[e, STEP]
     dt = cfg[C_DT]
     t = step * dt
-    table = w.tables[e, segment(w.seg_steps, step)]
+    seg = segment(w.seg_steps, step)
     on = switched_on(step, dt, cfg[C_TON])
     flags[e, REWARD_ON] = 1 if on else 0
-    external_torque(e, t, w.pert, w.levels, s[:, PERT : PERT + 2])
+    external_torque(e, t, w.pert, w.levels, s[:, col.PERT : col.PERT + nj])
     limit = cfg[C_LIMIT]
     for i in range(n):
         sat = False
-        for k in range(2):
+        for k in range(nj):
             c, clipped = clip_torque(command[i, k] if on else 0.0, limit)
-            s[i, APPLIED + k] = c
+            s[i, col.APPLIED + k] = c
             sat = sat or clipped
-        s[i, SATURATED] = 1.0 if sat else 0.0
-    x_prev = s[:, X : X + 4].copy()
+        s[i, col.SATURATED] = 1.0 if sat else 0.0
+    x_prev = s[:, X : X + 2 * nj].copy()
     h, n_sub = cfg[C_H], int(cfg[C_NSUB])
     finite = True
     fastest = 0.0
+    if cfg[C_CHAIN] != 0.0:
+        links = w.links[e, seg]
+        u = np.empty(nj)
+        work, M, st = np.zeros((nj, WORK_COLS)), np.empty((nj, nj)), np.empty((STAGE_ROWS, nj))
+        for i in range(n):
+            for k in range(nj):
+                u[k] = s[i, col.APPLIED + k] + s[i, col.PERT + k]
+            rk4_chain_in(s[i, X : X + 2 * nj], u, links[i], h, n_sub, work, M, st)
+    else:
+        table = w.tables[e, seg]
+        for i in range(n):
+            rk4_robot(s[i, X : X + 4], s[i, col.APPLIED] + s[i, col.PERT], s[i, col.APPLIED + 1] + s[i, col.PERT + 1],
+                      table[i], h, n_sub)  # fmt: skip
     for i in range(n):
-        rk4_robot(s[i, X : X + 4], s[i, APPLIED] + s[i, PERT], s[i, APPLIED + 1] + s[i, PERT + 1], table[i], h, n_sub)
-        for k in range(4):
+        for k in range(2 * nj):
             if not np.isfinite(s[i, X + k]):
                 finite = False
-        fastest = max(fastest, abs(s[i, X + 2]), abs(s[i, X + 3]))
+        for k in range(nj):
+            fastest = max(fastest, abs(s[i, X + nj + k]))
     if not finite:
-        s[:, X : X + 4] = x_prev
+        s[:, X : X + 2 * nj] = x_prev
         flags[e, DIVERGED] = 1
     elif fastest > cfg[C_MAX_SPEED]:
         flags[e, DIVERGED] = 1
@@ -293,25 +357,27 @@ def env_step(e, command, w):
 @numba.njit(cache=True)
 def observe(e, w):
     """Per-agent observations of env ``e`` (layout: ``ObsLayout``) into ``obs[e]``."""
-    n = w.state.shape[1]
+    n, nj = w.state.shape[1], w.ref.shape[2]
+    measured = state_columns(nj).MEASURED
+    own_q, y_d, _, _, others = obs_offsets(nj)
     s = w.state[e]
     o = w.obs[e]
     ref, cyclic = w.ref, w.cyclic
-    velocities = OTHERS + 2 * (n - 1)  # full_state: the true dq of robots i, i+1, ... after the others' q
+    velocities = others + nj * (n - 1)  # full_state: the true dq of robots i, i+1, ... after the others' q
     for i in range(n):
-        for k in range(2):
-            o[i, OWN_Q + k] = s[i, MEASURED + k]
+        for k in range(nj):
+            o[i, own_q + k] = s[i, measured + k]
             for r in range(3):
-                o[i, Y_D + 2 * r + k] = ref[e, r, k]  # y_d, dy_d, ddy_d
+                o[i, y_d + nj * r + k] = ref[e, r, k]  # y_d, dy_d, ddy_d
         for m in range(1, n):
             j = cyclic[i, m]
-            o[i, OTHERS + 2 * (m - 1)] = s[j, MEASURED]
-            o[i, OTHERS + 2 * (m - 1) + 1] = s[j, MEASURED + 1]
+            for k in range(nj):
+                o[i, others + nj * (m - 1) + k] = s[j, measured + k]
         if w.cfg[C_FULL] != 0.0:
             for m in range(n):
                 j = cyclic[i, m]
-                o[i, velocities + 2 * m] = s[j, X + 2]
-                o[i, velocities + 2 * m + 1] = s[j, X + 3]
+                for k in range(nj):
+                    o[i, velocities + nj * m + k] = s[j, X + nj + k]
 
 
 @numba.njit(cache=True)
@@ -349,7 +415,7 @@ def _step_one(command, wt):
     its episode is not over) and True."""
     w = WorldArrays(*wt)
     for i in range(command.shape[0]):
-        for k in range(2):
+        for k in range(command.shape[1]):
             if not np.isfinite(command[i, k]):
                 return False
     if not episode_over(0, w):
@@ -370,9 +436,10 @@ class World:
     """The true plants of ``n_envs`` episodes of one scenario, with observations and rewards.
 
     ``reset_env(e, rng)`` draws env ``e``'s episode from ``rng`` (which keeps driving its sensor
-    noise); ``step(command)`` advances every active env one control period. Views: ``x`` (N, l, 4),
-    ``applied``, ``perturbation``, ``measured`` (N, l, 2), ``tracking_error``, ``sync_error``,
-    ``reward`` (N, l), ``saturated`` (N, l) bool, ``t``, ``step_count``, ``diverged``, ``done`` (N,).
+    noise); ``step(command)`` advances every active env one control period. Views (``n`` joints per
+    robot): ``x`` (N, l, 2 n) = ``[q, dq]``, ``applied``, ``perturbation``, ``measured`` (N, l, n),
+    ``tracking_error``, ``sync_error``, ``reward`` (N, l), ``saturated`` (N, l) bool, ``t``,
+    ``step_count``, ``diverged``, ``done`` (N,).
     """
 
     def __init__(self, scenario: Scenario, n_envs: int = 1, observe: str = "position", w_sync: float = W_SYNC,
@@ -386,8 +453,11 @@ class World:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         self.scenario = scenario
         self.n_envs, self.n = N, l = int(n_envs), scenario.n_robots
+        self.n_joints = nj = scenario.n_joints
+        self.columns = state_columns(nj)
+        self.chain = isinstance(scenario.robots[0], ChainParams)
         self.observe_mode = observe
-        self.layout = ObsLayout(l, full_state=observe == "full_state")
+        self.layout = ObsLayout(l, full_state=observe == "full_state", n_joints=nj)
         self.w_sync, self.w_u = float(w_sync), float(w_u)
         self.Kn = scenario.coupling_weights
         self.sync_w = sync_weights(scenario, sync_error)
@@ -398,23 +468,27 @@ class World:
         cfg[C_RESOLUTION] = 2 * np.pi / scenario.encoder_resolution if scenario.encoder_resolution else 0.0
         cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, self.w_sync, self.w_u
         cfg[C_FULL], cfg[C_NSTEPS] = float(self.layout.full_state), scenario.n_steps
+        cfg[C_CHAIN] = float(self.chain)
         self.cfg = cfg
         self._changes, self.seg_steps = change_steps(scenario)
         n_pert = sum(p.count if isinstance(p, RandomPerturbations) else 1 for p in scenario.perturbations)
         traj = scenario.trajectory
         n_terms = traj.n_terms if isinstance(traj, RandomTrajectory) else len(traj.amplitude[0])
-        self.state = np.zeros((N, l, STATE_COLS))
+        segments = len(self._changes) + 1
+        self.state = np.zeros((N, l, self.columns.width))
         self.flags = np.zeros((N, FLAG_COLS), dtype=np.int64)
-        self.ref = np.zeros((N, 3, 2))
+        self.ref = np.zeros((N, 3, nj))
         self.obs = np.zeros((N, l, self.layout.agent_size), dtype=np.float32)
-        self.tables = np.zeros((N, len(self._changes) + 1, l, N_PARAMS))
-        self.pert = np.full((N, max(n_pert, 1), P_MASK + l), 0.0)
+        # the plant's parameters: rows of the v0 kernel for ArmParams robots, link tables for ChainParams
+        self.tables = np.zeros((N, segments, l, N_PARAMS) if not self.chain else (1, 1, 1, N_PARAMS))
+        self.links = np.zeros((N, segments, l, nj, LINK_COLS) if self.chain else (1, 1, 1, 1, LINK_COLS))
+        self.pert = np.full((N, max(n_pert, 1), P_AMP + nj + l), 0.0)
         self.pert[:, :, P_KIND] = -1.0
-        self.levels = np.zeros((N, max(n_pert, 1), 1, 2))
-        self.traj = np.zeros((N, 4, 2, n_terms))
+        self.levels = np.zeros((N, max(n_pert, 1), 1, nj))
+        self.traj = np.zeros((N, 4, nj, n_terms))
         self.noise_block = int(noise_block)
-        self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, 2))
-        self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, 2))
+        self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, nj))
+        self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, nj))
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._noise_mark: list = [None] * N  # generator state before the block in use
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
@@ -435,12 +509,13 @@ class World:
         self.rngs[e] = rng
         episode = self.scenario.realize(rng)
         self.episodes[e] = episode
-        q = episode.q0 if q0 is None else check_initial_state("q0", q0, self.n)
-        dq = episode.dq0 if dq0 is None else check_initial_state("dq0", dq0, self.n)
+        nj = self.n_joints
+        q = episode.q0 if q0 is None else check_initial_state("q0", q0, self.n, nj)
+        dq = episode.dq0 if dq0 is None else check_initial_state("dq0", dq0, self.n, nj)
         self._tabulate(e, episode)
         s = self.state[e]
         s[:] = 0.0
-        s[:, X : X + 2], s[:, X + 2 : X + 4] = q, dq
+        s[:, X : X + nj], s[:, X + nj : X + 2 * nj] = q, dq
         self.flags[e] = 0
         self._drawn[e] = 0
         if self.scenario.sensor_noise:
@@ -454,29 +529,33 @@ class World:
     def _tabulate(self, e: int, episode: Episode) -> None:
         robots = list(episode.robots)
         segments = [list(robots)]
-        self.tables[e, 0] = param_table(robots)
-        for c_idx, c in enumerate(self._changes):
+        for c in self._changes:
             for i in range(self.n) if c.robots is None else c.robots:
-                robots[i] = dataclasses.replace(robots[i], **{c.field: getattr(robots[i], c.field) * c.factor})
+                robots[i] = robots[i].with_factor(c.field, c.factor)
             segments.append(list(robots))
-            self.tables[e, c_idx + 1] = param_table(robots)
+        for seg, rows in enumerate(segments):
+            if self.chain:
+                self.links[e, seg] = link_table(rows)
+            else:
+                self.tables[e, seg] = param_table(rows)
         self.robots[e] = segments
         pert = self.pert[e]
         pert[:] = 0.0
         pert[:, P_KIND] = -1.0
         horizon = self.scenario.duration
+        nj, mask = self.n_joints, P_AMP + self.n_joints
         for k, p in enumerate(episode.perturbations):
             pert[k, P_KIND], pert[k, P_START], pert[k, P_STOP] = KIND_CODE[p.kind], p.start, p.stop
-            pert[k, P_AMP1], pert[k, P_AMP2] = p.amplitude
+            pert[k, P_AMP : P_AMP + nj] = p.amplitude
             pert[k, P_FREQ], pert[k, P_PERIOD] = p.frequency, p.period
-            pert[k, P_MASK : P_MASK + self.n] = 1.0 if p.robots is None else 0.0
+            pert[k, mask : mask + self.n] = 1.0 if p.robots is None else 0.0
             if p.robots is not None:
-                pert[k, [P_MASK + i for i in p.robots]] = 1.0
+                pert[k, [mask + i for i in p.robots]] = 1.0
             if p.kind == "random":
                 lv = p._levels
                 needed = min(len(lv), int((min(p.stop, horizon) - p.start) / p.period) + 2)
                 if needed > self.levels.shape[2]:
-                    grown = np.zeros((self.n_envs, self.levels.shape[1], needed, 2))
+                    grown = np.zeros((self.n_envs, self.levels.shape[1], needed, nj))
                     grown[:, :, : self.levels.shape[2]] = self.levels
                     self.levels = grown
                     self._bundle()
@@ -494,7 +573,7 @@ class World:
         count = max(1, min(self.noise_block, left))
         self._drawn[e] += count
         self._noise_mark[e] = (rng.bit_generator.state, count)
-        self.noise[e, :count] = rng.normal(0.0, self.scenario.sensor_noise, (count, self.n, 2))
+        self.noise[e, :count] = rng.normal(0.0, self.scenario.sensor_noise, (count, self.n, self.n_joints))
         self.flags[e, CURSOR], self.flags[e, FILLED] = 0, count
 
     def refill_where_needed(self, envs=None) -> None:
@@ -517,27 +596,27 @@ class World:
         state, _ = mark
         rng = self.rngs[e]
         rng.bit_generator.state = state
-        rng.normal(0.0, self.scenario.sensor_noise, (int(self.flags[e, CURSOR]), self.n, 2))
+        rng.normal(0.0, self.scenario.sensor_noise, (int(self.flags[e, CURSOR]), self.n, self.n_joints))
 
     # --- stepping ----------------------------------------------------------------------------
     def step(self, command: np.ndarray, active: np.ndarray | None = None) -> None:
         """Advance the envs in ``active`` (all by default) one control period under ``command``
-        (N, l, 2) float64 [N m]; envs whose episode is over are left as they are."""
+        (N, l, n) float64 [N m]; envs whose episode is over are left as they are."""
         active = ~self.done if active is None else active & ~self.done
         self.refill_where_needed(active)
         kernel = _step_parallel if self.n_envs >= PARALLEL_FROM else _step_serial
         kernel(active, command, self.bundle)
 
     def step_one(self, command: np.ndarray) -> bool:
-        """The one-env world's step under ``command`` (l, 2) float64: False, with nothing applied, if
+        """The one-env world's step under ``command`` (l, n) float64: False, with nothing applied, if
         a command is not finite (the caller names it), else True."""
         if self.scenario.sensor_noise:
             self.refill_where_needed()
         return _step_one(command, self.bundle)
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
-        """Env ``e``'s perturbation torques (l, 2) at time ``t`` [N m]."""
-        out = np.zeros((self.n, 2))
+        """Env ``e``'s perturbation torques (l, n) at time ``t`` [N m]."""
+        out = np.zeros((self.n, self.n_joints))
         external_torque(e, float(t), self.pert, self.levels, out)
         return out
 
@@ -549,35 +628,38 @@ class World:
     # --- views -------------------------------------------------------------------------------
     @property
     def x(self) -> np.ndarray:
-        return self.state[:, :, X : X + 4]
+        return self.state[:, :, X : X + 2 * self.n_joints]
 
     @property
     def applied(self) -> np.ndarray:
-        return self.state[:, :, APPLIED : APPLIED + 2]
+        return self._block(self.columns.APPLIED)
 
     @property
     def perturbation(self) -> np.ndarray:
-        return self.state[:, :, PERT : PERT + 2]
+        return self._block(self.columns.PERT)
 
     @property
     def measured(self) -> np.ndarray:
-        return self.state[:, :, MEASURED : MEASURED + 2]
+        return self._block(self.columns.MEASURED)
+
+    def _block(self, start: int) -> np.ndarray:
+        return self.state[:, :, start : start + self.n_joints]
 
     @property
     def saturated(self) -> np.ndarray:
-        return self.state[:, :, SATURATED] != 0.0
+        return self.state[:, :, self.columns.SATURATED] != 0.0
 
     @property
     def tracking_error(self) -> np.ndarray:
-        return self.state[:, :, TRACK]
+        return self.state[:, :, self.columns.TRACK]
 
     @property
     def sync_error(self) -> np.ndarray:
-        return self.state[:, :, SYNC]
+        return self.state[:, :, self.columns.SYNC]
 
     @property
     def reward(self) -> np.ndarray:
-        return self.state[:, :, REWARD]
+        return self.state[:, :, self.columns.REWARD]
 
     @property
     def step_count(self) -> np.ndarray:
@@ -604,8 +686,8 @@ class World:
         return self.flags[:, REWARD_ON] != 0
 
     def joint_observation(self) -> np.ndarray:
-        """``(N, 2 l + 6)`` float32: every robot's measured q, y_d, dy_d, ddy_d (then true dq)."""
+        """``(N, n (l + 3))`` float32: every robot's measured q, y_d, dy_d, ddy_d (then true dq)."""
         parts = [self.measured.reshape(self.n_envs, -1), self.ref.reshape(self.n_envs, -1)]
         if self.layout.full_state:
-            parts.append(self.x[:, :, 2:].reshape(self.n_envs, -1))
+            parts.append(self.x[:, :, self.n_joints :].reshape(self.n_envs, -1))
         return np.concatenate(parts, axis=1).astype(np.float32)
