@@ -8,8 +8,9 @@ machine is shared, and every case of a round sees the same load.
 
 Cases: the PettingZoo env (4 and 16 robots, random torques; 4 robots with the reference
 controller in the loop), the batched torque env (``gymnasium.make_vec("envs:RoboSync-v0")``) at
-``N = 1, 64, 1024`` envs of 4 robots, a bare loop of the same RK4 kernel over ``1024 x 4`` robots
-(on every core, as the batched env), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
+``N = 1, 64, 1024`` envs of 4 robots, the same at ``N = 1024`` with 3-link arms (``nominal3``: the
+generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure), a bare loop of the
+same RK4 kernel over ``1024 x 4`` robots (on every core, as the batched env), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
 installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
 ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
 memory at the start and the end.
@@ -31,6 +32,7 @@ from envs import robosync_v0
 from envs.robosync.dynamics import rk4_robot
 
 SCENARIOS = (("parallel, 4 robots", "nominal"), ("parallel, 16 robots", "ring16"))
+THREE_LINK = "batched torque env, 1024 x 4 3-link robots"
 BATCH_SIZES = (1, 64, 1024)
 LONG = 1e6  # [s] episodes that do not end inside a timing
 
@@ -96,11 +98,11 @@ def _steps_for(n_envs: int, budget: int) -> int:
     return max(20, budget * 4 // (n_envs * 4))
 
 
-def _batched(n_envs: int, steps: int, rng: np.random.Generator) -> float:
-    """Env steps/s of the batched torque env (nominal, 4 robots, random torques)."""
-    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario="nominal", duration=LONG)
+def _batched(n_envs: int, steps: int, rng: np.random.Generator, scenario: str = "nominal") -> float:
+    """Env steps/s of the batched torque env (``scenario``: nominal, 4 robots; random torques)."""
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario=scenario, duration=LONG)
     vec.reset(seed=0)
-    actions = rng.uniform(-1, 1, (8, n_envs, 8)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (8, *vec.action_space.shape)).astype(np.float32)
     vec.step(actions[0])
     start = time.perf_counter()
     for k in range(steps):
@@ -179,6 +181,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     _acrobot(200, rng)
     for n in BATCH_SIZES:
         _batched(n, 2, rng)
+    _batched(1024, 2, rng, "nominal3")
     _bare(8, 2, rng)
     _gains(None, 2, rng)
     _gains(64, 64, rng)
@@ -201,6 +204,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
         act_us.append(act * 1e6)
         for n in BATCH_SIZES:
             add(f"batched torque env, {n} x 4 robots", _batched(n, _steps_for(n, steps // 2), rng), 4 * n)
+        add(THREE_LINK, _batched(1024, _steps_for(1024, steps // 2), rng, "nominal3"), 4096)
         add("bare RK4 kernel, 1024 x 4 robots", _bare(4096, _steps_for(1024, steps // 2), rng), 4096)
         if use_vmas:
             add("VMAS transport, 1024 envs x 4 agents", _vmas(max(20, steps // 400)), 4096)
@@ -212,6 +216,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     b1024 = robot["batched torque env, 1024 x 4 robots"]
     ratios = {
         "batched 1024 / bare kernel (robot-steps)": b1024 / robot["bare RK4 kernel, 1024 x 4 robots"],
+        "batched 1024, 3-link / 2-link arms (robot-steps)": robot[THREE_LINK] / b1024,
         "batched gains 64 / one-env gains (decisions)": med["batched gains env, 64 envs (decisions)"]
         / med["gains env, one env (decisions)"],
     }

@@ -224,7 +224,7 @@ def test_seed_sets_and_bad_arguments():
         lb.check_scenarios(["papr"], {})
     with pytest.raises(ValueError, match="metric window .* is empty"):
         lb.check_scenarios(["nominal"], {"duration": 0.5})
-    with pytest.raises(ValueError, match="unknown suite 'v9'; suites: v0"):
+    with pytest.raises(ValueError, match="unknown suite 'v9'; suites: v0, v1"):
         lb.leaderboard(["zero"], ["nominal"], (0,), "unused", suite="v9")
     with pytest.raises(ValueError, match="seed must be an integer >= 0, got -1"):
         lb.leaderboard(["zero"], ["nominal"], (-1,), "unused")
@@ -245,7 +245,7 @@ def test_cli_smoke_and_errors(tmp_path, capsys):
     )
     assert main(["leaderboard", "--suite", "v9", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
-        "robosync leaderboard: error: unknown suite 'v9'; suites: v0"
+        "robosync leaderboard: error: unknown suite 'v9'; suites: v0, v1"
     ]
     assert main(["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)

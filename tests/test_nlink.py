@@ -14,7 +14,7 @@ from agents import classical, reference
 from baselines.protocol.policies import load_policy
 from baselines.protocol.rollout import batched_rollouts, rollout
 from envs import robosync_v0
-from envs.robosync.chain import ChainParams, energy, link_table, rk4_chain
+from envs.robosync.chain import ChainParams, energy, link_table, rk4_chain, rk4_chain3
 from envs.robosync.render import link_points
 from envs.robosync.scenario import ParameterChange, Perturbation, Scenario
 from envs.robosync.suites import SUITES
@@ -71,6 +71,21 @@ def test_the_world_steps_a_3_link_arm_with_rk4_chain_and_conserves_its_energy():
             rk4_chain(x[r], np.zeros(3), P[r], sc.physics_dt, sc.substeps)
     np.testing.assert_array_equal(world.x[0], x)
     assert np.max(np.abs(energy(x, P) - e0) / e0) < 1e-8
+
+
+def test_the_unrolled_3_link_kernel_is_the_generic_one_bit_for_bit():
+    """``rk4_chain3`` (what the world steps 3-link arms with) against ``rk4_chain`` over random arms,
+    states and torques, friction on: the same bits after 50 control periods."""
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        arm = ChainParams.preset("arm3").scaled(mass=rng.uniform(0.6, 1.4), friction=rng.uniform(0.5, 2.0))
+        P, u = arm.table(), rng.uniform(-5, 5, 3)
+        a = np.concatenate([rng.uniform(-3, 3, 3), rng.uniform(-5, 5, 3)])
+        b = a.copy()
+        for _ in range(50):
+            rk4_chain(a, u, P, 2.5e-4, 4)
+            rk4_chain3(b, *u, P, 2.5e-4, 4)
+        np.testing.assert_array_equal(a, b)
 
 
 def test_a_3_link_scenario_runs_through_the_pettingzoo_env():

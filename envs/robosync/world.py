@@ -20,8 +20,8 @@ rows ``y_d, dy_d, ddy_d``; ``obs`` float32 ``(N, l, width)`` in the layout of
 
 The plant: the paper's 2-link ``ArmParams`` robots step with suite v0's kernel
 (``dynamics.rk4_robot``, parameter rows ``tables`` (N, segments, l, 15)), n-link ``ChainParams``
-robots with the generic one (``chain.rk4_chain_in``, link tables ``links`` (N, segments, l, n,
-LINK_COLS)); the unused table is a one-element stand-in. Everything else (perturbations,
+robots with the generic one (``chain.rk4_chain_in``; 3 links ``chain.rk4_chain3``, the same
+operations unrolled; link tables ``links`` (N, segments, l, n, LINK_COLS)); the unused table is a one-element stand-in. Everything else (perturbations,
 measurement, trajectory, task terms, observations) is the same code for every ``n``.
 
 Sensor noise comes from each environment's generator, in the single env's order (the block of
@@ -39,7 +39,15 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from envs.robosync.chain import LINK_COLS, STAGE_ROWS, WORK_COLS, ChainParams, link_table, rk4_chain_in
+from envs.robosync.chain import (
+    LINK_COLS,
+    STAGE_ROWS,
+    WORK_COLS,
+    ChainParams,
+    link_table,
+    rk4_chain3,
+    rk4_chain_in,
+)
 from envs.robosync.dynamics import N_PARAMS, param_table, rk4_robot
 from envs.robosync.layout import OBSERVE_MODES, ObsLayout, obs_offsets
 from envs.robosync.scenario import (
@@ -325,12 +333,18 @@ def env_step(e, command, w):
     fastest = 0.0
     if cfg[C_CHAIN] != 0.0:
         links = w.links[e, seg]
-        u = np.empty(nj)
-        work, M, st = np.zeros((nj, WORK_COLS)), np.empty((nj, nj)), np.empty((STAGE_ROWS, nj))
-        for i in range(n):
-            for k in range(nj):
-                u[k] = s[i, col.APPLIED + k] + s[i, col.PERT + k]
-            rk4_chain_in(s[i, X : X + 2 * nj], u, links[i], h, n_sub, work, M, st)
+        a, p = col.APPLIED, col.PERT
+        if nj == 3:  # the generic kernel unrolled: the same bits
+            for i in range(n):
+                rk4_chain3(s[i, X : X + 6], s[i, a] + s[i, p], s[i, a + 1] + s[i, p + 1], s[i, a + 2] + s[i, p + 2],
+                           links[i], h, n_sub)  # fmt: skip
+        else:
+            u = np.empty(nj)
+            work, M, st = np.zeros((nj, WORK_COLS)), np.empty((nj, nj)), np.empty((STAGE_ROWS, nj))
+            for i in range(n):
+                for k in range(nj):
+                    u[k] = s[i, a + k] + s[i, p + k]
+                rk4_chain_in(s[i, X : X + 2 * nj], u, links[i], h, n_sub, work, M, st)
     else:
         table = w.tables[e, seg]
         for i in range(n):
