@@ -40,6 +40,8 @@ everything. Episodes are deterministic in the seed, so a resumed run gives the s
 an uninterrupted one. The episodes the committed board holds under the current versions (every
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
+Suite v1's committed board (``baselines/results/leaderboard-v1``) is re-used the same way under
+``--suite v1``.
 
 **On a cluster.** ``--ray [ADDRESS]`` (the ``[ray]`` extra) runs the same tasks as Ray tasks instead
 of a process pool: ``--ray`` alone uses ``RAY_ADDRESS`` or starts a local Ray of ``--workers`` CPUs,
@@ -168,8 +170,10 @@ def _cost(scenario) -> float:
     return scenario.n_robots * scenario.duration
 
 
-COMMITTED = Path(__file__).resolve().parent / "results" / "leaderboard" / RESULTS
-"""the committed board's store: the built-ins' test-seed episodes, re-used by default"""
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_DIR / "leaderboard-v1" / RESULTS}
+"""each suite's committed board's store: the built-ins' test-seed episodes, re-used by default"""
+COMMITTED = COMMITTED_STORES["v0"]
 
 
 def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderboard", workers: int | None = None,
@@ -271,8 +275,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         help="run the episodes as Ray tasks (the [ray] extra): alone, on RAY_ADDRESS or a new local Ray "
                              "of --workers CPUs; auto: the cluster `ray start` runs here; host:port: that head. "
                              "The driver writes the store, as without --ray")  # fmt: skip
-    parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the committed "
-                        "board holds (by default they are copied into --out's store)")  # fmt: skip
+    parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the suite's "
+                        "committed board holds (by default they are copied into --out's store)")  # fmt: skip
 
 
 def _split(text: str) -> list[str]:
@@ -291,7 +295,8 @@ def run(args: argparse.Namespace) -> int:
     scenarios = None if args.scenarios is None else _split(args.scenarios)
     try:
         board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds), args.out, workers=args.workers,
-                            overrides=overrides, suite=args.suite, reuse=None if args.no_reuse else COMMITTED,
+                            overrides=overrides, suite=args.suite,
+                            reuse=None if args.no_reuse else COMMITTED_STORES.get(args.suite),
                             ray=None if args.ray == RAY_DEFAULT else args.ray)  # fmt: skip
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
