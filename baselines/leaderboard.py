@@ -40,8 +40,8 @@ everything. Episodes are deterministic in the seed, so a resumed run gives the s
 an uninterrupted one. The episodes the committed board holds under the current versions (every
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
-Suite v1's committed board (``baselines/results/leaderboard-v1``) is re-used the same way under
-``--suite v1``.
+Under ``--suite v1``, suite v1's committed board (its six built-ins that drive arms of any
+number of joints) is re-used the same way.
 
 **On a cluster.** ``--ray [ADDRESS]`` (the ``[ray]`` extra) runs the same tasks as Ray tasks instead
 of a process pool: ``--ray`` alone uses ``RAY_ADDRESS`` or starts a local Ray of ``--workers`` CPUs,

@@ -428,35 +428,18 @@ def _acceleration3(q0, q1, q2, v0, v1, v2, u0, u1, u2, P):
     b0 = u0 - t0 - _friction(P, 0, v0)
     b1 = u1 - t1 - _friction(P, 1, v1)
     b2 = u2 - t2 - _friction(P, 2, v2)
-    # Cholesky solve (_cholesky_solve's order; r: 1 / the factor's diagonal)
+    # Cholesky solve in _cholesky_solve's order (r: 1 / the factor's diagonal), forward then back
     r0 = 1.0 / math.sqrt(D0)
     l10, l20 = M01 * r0, M02 * r0
-    d = D1
-    d -= l10 * l10
-    r1 = 1.0 / math.sqrt(d)
-    v = M12
-    v -= l20 * l10
-    l21 = v * r1
-    d = D2
-    d -= l20 * l20
-    d -= l21 * l21
-    r2 = 1.0 / math.sqrt(d)
+    r1 = 1.0 / math.sqrt(D1 - l10 * l10)
+    l21 = (M12 - l20 * l10) * r1
+    r2 = 1.0 / math.sqrt(D2 - l20 * l20 - l21 * l21)
     x0 = b0 * r0
-    v = b1
-    v -= l10 * x0
-    x1 = v * r1
-    v = b2
-    v -= l20 * x0
-    v -= l21 * x1
-    x2 = v * r2
+    x1 = (b1 - l10 * x0) * r1
+    x2 = (b2 - l20 * x0 - l21 * x1) * r2
     x2 = x2 * r2
-    v = x1
-    v -= l21 * x2
-    x1 = v * r1
-    v = x0
-    v -= l10 * x1
-    v -= l20 * x2
-    x0 = v * r0
+    x1 = (x1 - l21 * x2) * r1
+    x0 = (x0 - l10 * x1 - l20 * x2) * r0
     return x0, x1, x2
 
 
