@@ -91,10 +91,10 @@ def plot(r: Rollout, out: Path, title: str) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = r.q.shape[1]
+    n, joints = r.q.shape[1:]
 
     def per_joint(robots, ref, ref_label, ylabel, what, name):
-        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        fig, axes = plt.subplots(joints, 1, figsize=(9, 3 * joints), sharex=True)
         for k, ax in enumerate(axes):
             _shade(ax, r)
             for i in range(n):

@@ -196,3 +196,18 @@ def test_2_joint_policies_refuse_3_link_arms_by_name(policy):
 def test_the_gains_env_refuses_3_link_arms():
     with pytest.raises(ValueError, match=r"the gains env .* supports arms of 2 joints; this scenario's have 3"):
         gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal3")
+
+
+def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch):
+    """The entry docs/scenarios.md shows: four 4-link arms, the reference controller tracking them
+    through the PettingZoo env, and the batched loop bitwise the per-step episode."""
+    from envs.robosync import scenario as scenario_module
+
+    monkeypatch.setitem(scenario_module.PRESETS, "nominal4", lambda: scenario_module._identical("nominal4", "arm4"))
+    sc = Scenario.preset("nominal4").with_overrides(duration=1.5)
+    assert (sc.n_joints, sc.n_robots) == (4, 4)
+    env = robosync_v0.parallel_env(sc)
+    r = rollout(env, reference.make(env), seed=0)
+    assert not r.diverged and np.max(np.abs(r.q[-1] - r.y_d[-1])) < 0.05
+    batched = batched_rollouts(sc, reference.make(env).batched(1), (0,))[0]
+    np.testing.assert_array_equal(batched.q, r.q)
