@@ -29,8 +29,8 @@ from envs.robosync.layout import agent_names, read_observations
 
 
 def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (6) (``agents.reference.coupled_reference``): ``y_ref`` and ``dy_ref`` ``(l, 2)`` from positions
-    and velocities ``(l, 2)``."""
+    """Eq. (6) (``agents.reference.coupled_reference``): ``y_ref`` and ``dy_ref`` ``(l, n)`` from positions
+    and velocities ``(l, n)``."""
     y_ref, dy_ref = np.empty_like(y), np.empty_like(y)
     coupled_reference(K, np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(dy, dtype=np.float64),
                       np.ascontiguousarray(ref, dtype=np.float64), y_ref, dy_ref)  # fmt: skip

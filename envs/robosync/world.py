@@ -518,7 +518,7 @@ class World:
 
     # --- episodes ----------------------------------------------------------------------------
     def reset_env(self, e: int, rng: np.random.Generator, q0=None, dq0=None) -> None:
-        """Start env ``e``'s next episode, drawn from ``rng`` (``q0``, ``dq0`` (l, 2) override the draw)."""
+        """Start env ``e``'s next episode, drawn from ``rng`` (``q0``, ``dq0`` (l, n) override the draw)."""
         self._rewind_noise(e)
         self.rngs[e] = rng
         episode = self.scenario.realize(rng)
