@@ -23,6 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from envs.robosync.layout import ObsLayout
+from envs.robosync.scenario import require_joints
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0")
@@ -51,6 +52,7 @@ class TorqueFeatures:
 
         from agents.learned import TORQUE_OBS
 
+        require_joints(core.scenario, (2,), "the torque features of robot_vec_env")
         self.Kn = core.scenario.coupling_weights
         self.dt = core.scenario.control_dt
         self.q_prev = np.zeros((core.n_envs, core.n_robots, 2))

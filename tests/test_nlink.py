@@ -211,3 +211,15 @@ def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch
     assert not r.diverged and np.max(np.abs(r.q[-1] - r.y_d[-1])) < 0.05
     batched = batched_rollouts(sc, reference.make(env).batched(1), (0,))[0]
     np.testing.assert_array_equal(batched.q, r.q)
+
+
+def test_the_torque_features_refuse_3_link_arms_and_the_plain_robot_slots_take_them():
+    from baselines.sb3 import robot_vec_env
+
+    with pytest.raises(ValueError, match=r"torque features of robot_vec_env supports arms of 2 joints"):
+        robot_vec_env("RoboSync-v0", 2, scenario="nominal3", torque_features=True)
+    venv = robot_vec_env("RoboSync-v0", 2, scenario="nominal3")
+    assert venv.observation_space.shape == (21,) and venv.action_space.shape == (3,)
+    obs = venv.reset()
+    obs, *_ = venv.step(np.zeros((8, 3), np.float32))
+    assert obs.shape == (8, 21)
