@@ -44,6 +44,7 @@ from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
 from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
+from envs.robosync.scenario import require_joints
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
@@ -176,6 +177,7 @@ class GainScheduledPolicy:
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
                  base: dict | None = None, space: TunerSpace | None = None):  # fmt: skip
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned gains policy (its per-robot gains-mode observation)")
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
@@ -242,6 +244,7 @@ class TorquePolicy:
 
     def __init__(self, env, model, normalizer=None):
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned torque policy (its 2-joint features)")
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
