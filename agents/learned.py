@@ -3,7 +3,9 @@ so they enter the leaderboard like any policy.
 
 * gains mode (``GainScheduledPolicy``): every decision period each robot's slot of the shared
   policy reads the 18 quantities its controller has (``agents.schedule``) and sets that robot's
-  ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. The
+  ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. A model
+  trained with ``--space tuner`` (its ``args.json`` holds the space) acts in the tuner's space,
+  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space``. The
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
@@ -40,6 +42,7 @@ import numpy as np
 from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
+from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import require_joints
 
@@ -172,9 +175,12 @@ class GainScheduledPolicy:
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None):  # fmt: skip
         scenario = scenario_of(env)
-        require_joints(scenario, (2,), "the learned gains policy (its 18-number observation)")
+        require_joints(scenario, (2,), "the learned gains policy (its per-robot gains-mode observation)")
+        self.space = space
+        self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
+        self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n)
@@ -199,9 +205,16 @@ class GainScheduledPolicy:
         self.period.clear()
         self.action[:] = 0.0
         self._set(np.zeros((self.n, 4)))
+        if self.guard is not None:
+            self.guard.reset([0])
 
-    def _set(self, action: np.ndarray) -> None:
-        g = gain_schedule(action, self.gain_range, self.base)
+    def _set(self, action: np.ndarray, obs: np.ndarray | None = None) -> None:
+        """The gains of ``action`` (l, 4); the guard's, if any, at the observations ``obs`` (1, l, width)."""
+        if self.space is None:
+            g = gain_schedule(action, self.gain_range, self.base)
+        else:
+            guard = None if obs is None else self.guard
+            g = guarded_gains(self.space, guard, [0], action[None], obs, self.bank, self.K0)[0]
         self.gains = g
         self.bank.set_gains(L=g[:, 0], rho=g[:, 1:3], K=self.K0 * g[:, 3:4], envs=[0])
 
@@ -210,10 +223,15 @@ class GainScheduledPolicy:
         if self.steps % self.steps_per_decision == 0:
             b = self.bank
             gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
-            action, _ = self.model.predict(self.normalize(self.gobs[0]), deterministic=True)
-            action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 4), -1.0, 1.0)
+            seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
+            action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
+            action = np.asarray(action, dtype=np.float64).reshape(self.n, 4)
+            if self.space is None:
+                action = np.clip(action, -1.0, 1.0)
+            else:  # rate-limited, as in training (agents.space)
+                action = self.space.limit(self.action[0], action)
             self.action[0] = action
-            self._set(action)
+            self._set(action, obs)
             self.period.clear()
         read_obs(obs[0], self._y, self._r)
         scheduled_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
@@ -285,11 +303,14 @@ def load(path: str | os.PathLike):
         normalizer = Normalizer(run / "vecnormalize.pkl")
         files = MODEL_FILES
 
+    space = args.get("space")  # a tuner run saves the space itself; "paper" or absent: the paper-style schedule
+    space = TunerSpace.from_json(space) if isinstance(space, dict) else None
+
     def make(env):
         if args["mode"] == "torque":
             return TorquePolicy(env, model, normalizer)
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
-                                   gain_range=args["gain_range"], base=args.get("base"))  # fmt: skip
+                                   gain_range=args["gain_range"], base=args.get("base"), space=space)  # fmt: skip
 
     make.version = lambda: files_version(run, files)
     return make
