@@ -7,10 +7,12 @@ so they enter the leaderboard like any policy.
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
-* torque mode (``TorquePolicy``): pure joint torques from :func:`torque_features`, a fixed-size
-  per-robot view of the position-only observation (own error to y_d, its change over one control
-  period, y_d and its derivatives, the coupling-weighted disagreement): RL without the paper's
-  structure.
+* torque mode (``TorquePolicy``): pure joint torques from a fixed-size per-robot view of the
+  position-only observation (:class:`TorqueView`): RL without the paper's structure. Feature set 1
+  (:func:`torque_features`): own error to y_d, its change over one control period, y_d and its
+  derivatives, the coupling-weighted disagreement. Feature set 2 adds a memory: a low-passed finite
+  difference velocity and the coupling's sums of both disagreements (what a PD with the coupling (6) reads).
+* residual mode (``agents.residual.ResidualPolicy``): a bounded torque added to the reference controller's.
 
 **Portable arithmetic.** A PPO model acts through :class:`Actor`: its mean action (what
 ``predict(deterministic=True)`` returns) from the network's weights, in float64 loops of a fixed
@@ -19,7 +21,7 @@ differ in the last bits, which grow into different episodes; the Actor gives the
 every CPU, within 1e-5 of torch's float32 forward pass (tested). Other algorithms (SAC) act
 through ``predict``: their records reproduce on the CPU they were made on.
 
-Built-in ``ppo-gains`` and ``ppo-torque`` load the committed models in ``agents/artifacts/``;
+Built-in ``ppo-gains``, ``ppo-torque`` and ``ppo-residual`` load the committed models in ``agents/artifacts/``;
 ``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
 Loading a model unpickles parts of it (stable-baselines3 ``load``, VecNormalize statistics): load
 only files you trust.
@@ -38,18 +40,22 @@ import numba
 import numpy as np
 
 from agents.loop import Period, read_obs, scheduled_step_one
-from agents.reference import ControllerBank, scenario_of
+from agents.reference import ControllerBank, coupled_reference, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-"""the committed models (``ppo-gains``, ``ppo-torque``), beside the code that loads them"""
+"""the committed models (``ppo-gains``, ``ppo-torque``, ``ppo-residual``), beside the code that loads them"""
 MODEL_FILES = ("args.json", "model.zip", "vecnormalize.pkl")
 ACTOR_FILES = ("args.json", "actor.npz")
 """the files of an RLlib run's policy (``robosync train --backend rllib``)"""
 TORQUE_OBS = 12
-"""size of the per-robot torque-mode features"""
+"""size of the per-robot torque-mode features of set 1"""
+TORQUE_OBS_2 = 16
+"""size of feature set 2 (:class:`TorqueView`)"""
+VELOCITY_CUTOFF = 500.0
+"""[rad/s]: the low-pass of feature set 2's finite-difference velocity (that of the ``pd`` baseline)"""
 
 
 def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray, control_dt: float) -> np.ndarray:
@@ -81,6 +87,70 @@ def _disagreement(Kn, q, out):
             for j in range(n):
                 acc += Kn[i, j] * q[j, k]
             out[i, 10 + k] = np.float32(deg * q[i, k] - acc)
+
+
+@numba.njit(cache=True)
+def _coupling_sums(K, q, w, out_q, out_w):
+    """``out_q[e, i] = sum_j K_ij (q_i - q_j)`` and the same of ``w`` (N, l, 2), eq. (6)'s sums
+    (``coupled_reference`` with a zero reference gives their negatives)."""
+    zero = np.zeros((3, 2))
+    for e in range(q.shape[0]):
+        coupled_reference(K, q[e], w[e], zero, out_q[e], out_w[e])
+        for i in range(q.shape[1]):
+            for k in range(2):
+                out_q[e, i, k] = -out_q[e, i, k]
+                out_w[e, i, k] = -out_w[e, i, k]
+
+
+class TorqueView:
+    """Per-robot torque-mode features of ``n_envs`` envs and the memory they need; ``version`` 1:
+    :func:`torque_features` (12); version 2 (16, per robot):
+
+    | index | quantity | unit |
+    |---|---|---|
+    | 0-1 | ``q - y_d`` (measured) | rad |
+    | 2-3 | ``w - dy_d``, ``w``: finite difference of q low-passed at ``VELOCITY_CUTOFF`` (0 on the first sample) | rad/s |
+    | 4-9 | ``y_d``, ``dy_d``, ``ddy_d`` | rad, rad/s, rad/s^2 |
+    | 10-11 | ``sum_j K_ij (q_i - q_j)`` (the scenario's ``K_cp``) | rad |
+    | 12-13 | ``sum_j K_ij (w_i - w_j)`` | rad/s |
+    | 14-15 | ``q`` (measured) | rad |
+
+    ``reset(envs)`` forgets the memory of those envs (their next sample is a first one)."""
+
+    def __init__(self, n_envs: int, scenario, version: int = 2):
+        if version not in (1, 2):
+            raise ValueError(f"torque feature set must be 1 or 2, got {version!r}")
+        self.version, self.size = version, TORQUE_OBS if version == 1 else TORQUE_OBS_2
+        self.K, self.Kn, self.dt = scenario.coupling_array, scenario.coupling_weights, scenario.control_dt
+        self.a = np.exp(-VELOCITY_CUTOFF * self.dt)
+        n = scenario.n_robots
+        self.q_prev, self.w = np.zeros((n_envs, n, 2)), np.zeros((n_envs, n, 2))
+        self.fresh = np.ones(n_envs, dtype=bool)
+
+    def reset(self, envs=slice(None)) -> None:
+        self.fresh[envs] = True
+
+    def __call__(self, obs: np.ndarray, envs=None) -> np.ndarray:
+        """Features ``(N, l, size)`` float32 of per-agent observations ``obs`` (N, l, width); ``envs``
+        (a mask): only those envs' features, and only their memory moves on."""
+        sel = slice(None) if envs is None else np.flatnonzero(envs)
+        obs = obs[sel]
+        q = obs[:, :, ObsLayout.own_q].astype(np.float64)
+        fresh = self.fresh[sel]
+        q_prev = np.where(fresh[:, None, None], q, self.q_prev[sel])
+        if self.version == 1:
+            out = np.stack([torque_features(obs[e], q_prev[e], self.Kn, self.dt) for e in range(len(obs))])
+        else:
+            ref = obs[:, :, ObsLayout.reference].astype(np.float64)
+            w = self.a * self.w[sel] + (1.0 - self.a) * (q - q_prev) * (1.0 / self.dt)
+            w[fresh] = 0.0
+            sq, sw = np.empty_like(q), np.empty_like(q)
+            _coupling_sums(self.K, q, w, sq, sw)
+            out = np.concatenate([q - ref[..., 0:2], w - ref[..., 2:4], ref, sq, sw, q], axis=-1).astype(np.float32)
+            self.w[sel] = w
+        self.q_prev[sel] = q
+        self.fresh[sel] = False
+        return out
 
 
 @numba.njit(cache=True)
@@ -220,26 +290,24 @@ class GainScheduledPolicy:
 
 
 class TorquePolicy:
-    """The shared torque policy of every robot (module docstring), actions in [-1, 1] x torque limit."""
+    """The shared torque policy of every robot (module docstring), actions in [-1, 1] x torque limit,
+    on the features of :class:`TorqueView` (``features``: its version)."""
 
-    def __init__(self, env, model, normalizer=None):
+    def __init__(self, env, model, normalizer=None, features: int = 1):
         scenario = scenario_of(env)
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
-        self.Kn = scenario.coupling_weights
-        self.dt = scenario.control_dt
+        self.view = TorqueView(1, scenario, features)
         self.reset()
 
     def reset(self, seed=None) -> None:
-        self._q_prev = None
+        self.view.reset()
 
     def act(self, observations: dict) -> dict:
         obs = np.stack([observations[a] for a in self.agents])
-        q = obs[:, ObsLayout.own_q].astype(np.float64)
-        feats = torque_features(obs, q if self._q_prev is None else self._q_prev, self.Kn, self.dt)
-        self._q_prev = q
+        feats = self.view(obs[None])[0]
         action, _ = self.model.predict(self.normalize(feats), deterministic=True)
         tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0) * self.limit
         return dict(zip(self.agents, tau.astype(np.float32)))
@@ -284,7 +352,12 @@ def load(path: str | os.PathLike):
 
     def make(env):
         if args["mode"] == "torque":
-            return TorquePolicy(env, model, normalizer)
+            return TorquePolicy(env, model, normalizer, features=args.get("torque_features", 1))
+        if args["mode"] == "residual":
+            from agents.residual import ResidualPolicy
+
+            return ResidualPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
+                                  residual_limit=args["residual_limit"])  # fmt: skip
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                    gain_range=args["gain_range"], base=args.get("base"))  # fmt: skip
 
@@ -336,5 +409,11 @@ def make_ppo_torque(env):
     return _committed("ppo-torque")(env)
 
 
+def make_ppo_residual(env):
+    """Built-in ``ppo-residual``: the committed residual-torque model (``agents/artifacts/ppo-residual``)."""
+    return _committed("ppo-residual")(env)
+
+
 make_ppo_gains.version = lambda: files_version(ARTIFACTS / "ppo-gains")
+make_ppo_residual.version = lambda: files_version(ARTIFACTS / "ppo-residual")
 make_ppo_torque.version = lambda: files_version(ARTIFACTS / "ppo-torque")

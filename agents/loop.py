@@ -9,6 +9,9 @@ step and env: the controller reads the agents' observation as the PettingZoo env
 to float32 as an action is, the world's :func:`env_step` applies it. So env ``e`` of the loop is,
 bit for bit, the controller acting through ``robosync_v0.parallel_env`` on that episode.
 
+A residual (``run(..., residual=...)``, ``agents.residual``) adds a torque per robot to the
+controller's before the rounding; the observer is then fed the total applied torque.
+
 A recorded run (``Recording`` with ``T > 0`` steps) stops an env whose command is not finite
 (``bad[e] = 1``, nothing applied), as the env's action check would stop the per-step episode.
 """
@@ -21,6 +24,7 @@ import numba
 import numpy as np
 
 from agents.reference import DT, LIMIT, T_ON, BankArrays, controller_step
+from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import OWN_Q, Y_D
 from envs.robosync.world import (
     APPLIED,
@@ -95,12 +99,37 @@ def read_obs(o, y, r):
             r[row, k] = o[0, Y_D + 2 * row + k]
 
 
+NO_RESIDUAL = np.zeros((0, 2))
+"""the residual of the plain controller: none (``add_residual`` skips a robot whose residual is exactly 0)"""
+
+
 @numba.njit(cache=True)
-def scheduled_step(e, y, r, b, p, tau):
+def add_residual(e, y, res, on, b, tau):
+    """Add the residual torques ``res`` (l, 2) [N m] to the controller's ``tau`` (l, 2) of env ``e`` and
+    feed the observer the total it will apply: the input term ``beta_e(y) tau_applied`` of
+    :func:`controller_step`, recomputed from the saturated (and ``t_on``-gated, ``on``) sum. A robot whose
+    residual is exactly zero is left as the controller made it, bit for bit."""
+    limit = b.ccfg[LIMIT]
+    for i in range(res.shape[0]):
+        if res[i, 0] == 0.0 and res[i, 1] == 0.0:
+            continue
+        tau[i, 0] += res[i, 0]
+        tau[i, 1] += res[i, 1]
+        m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)
+        a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
+        a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
+        det = m11 * m22 - m12 * m12
+        b.u[e, 2 * i] = (m22 * a0 - m12 * a1) / det  # beta_e(y) = M_nominal(y)^-1
+        b.u[e, 2 * i + 1] = (m11 * a1 - m12 * a0) / det
+
+
+@numba.njit(cache=True)
+def scheduled_step(e, y, r, b, p, res, tau):
     """One control period of env ``e``'s controllers (bundle ``b``) from the measurement ``y`` and
     reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
-    saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step` into ``tau``,
-    rounded to float32 as an action is. The loop and ``agents.learned`` both step with it."""
+    saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step`
+    (plus the residual torques ``res`` (l, 2), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
+    float32 as an action is. The loop and ``agents.learned`` both step with it."""
     n = y.shape[0]
     ccfg = b.ccfg
     if b.started[e]:
@@ -111,6 +140,7 @@ def scheduled_step(e, y, r, b, p, tau):
                 p.robot[e, i, ACC_INNOVATION + k] += d * d
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     controller_step(e, y, r, b, tau)
+    add_residual(e, y, res, on, b, tau)
     for i in range(n):
         sat = False
         for k in range(2):
@@ -124,7 +154,13 @@ def scheduled_step(e, y, r, b, p, tau):
 @numba.njit(cache=True)
 def scheduled_step_one(y, r, bt, pt, tau):
     """:func:`scheduled_step` of env 0 from Python (``bt``: ``ControllerBank.bundle``, ``pt``: a Period)."""
-    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), tau)
+    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), NO_RESIDUAL, tau)
+
+
+@numba.njit(cache=True)
+def residual_step_one(y, r, bt, pt, res, tau):
+    """:func:`scheduled_step` of env 0 with the residual torques ``res`` (l, 2) [N m] (``agents.residual``)."""
+    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), res, tau)
 
 
 @numba.njit(cache=True)
@@ -151,9 +187,9 @@ def record(active, wt, rec):
 
 
 @numba.njit(cache=True)
-def _run_env(e, left, w, b, p, rec):
+def _run_env(e, left, w, b, p, rec, res):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
-    is used up: the caller refills and calls again)."""
+    is used up: the caller refills and calls again); ``res`` (N, l, 2): residual torques, or (N, 0, 2): none."""
     n = w.state.shape[1]
     tau = np.empty((n, 2))
     y = np.empty((n, 2))
@@ -161,7 +197,7 @@ def _run_env(e, left, w, b, p, rec):
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
         read_obs(w.obs[e], y, r)
-        scheduled_step(e, y, r, b, p, tau)
+        scheduled_step(e, y, r, b, p, res[e], tau)
         if recording and not np.all(np.isfinite(tau)):
             rec.bad[e] = 1
             rec.bad_tau[e] = tau
@@ -179,26 +215,28 @@ def _run_env(e, left, w, b, p, rec):
 
 
 @numba.njit(cache=True)
-def _run_serial(left, wt, bt, pt, rec):
+def _run_serial(left, wt, bt, pt, rec, res):
     w, b, p = WorldArrays(*wt), BankArrays(*bt), Period(*pt)
     for e in range(w.state.shape[0]):
-        _run_env(e, left, w, b, p, rec)
+        _run_env(e, left, w, b, p, rec, res)
 
 
 @numba.njit(cache=True, parallel=True)
-def _run_parallel(left, wt, bt, pt, rec):
+def _run_parallel(left, wt, bt, pt, rec, res):
     w, b, p = WorldArrays(*wt), BankArrays(*bt), Period(*pt)
     for e in numba.prange(w.state.shape[0]):
-        _run_env(e, left, w, b, p, rec)
+        _run_env(e, left, w, b, p, rec, res)
 
 
-def run(world, bank, left: np.ndarray, period: Period, rec: Recording) -> None:
+def run(world, bank, left: np.ndarray, period: Period, rec: Recording, residual: np.ndarray | None = None) -> None:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
-    between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing)."""
+    between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing);
+    ``residual`` (N, l, 2) [N m], held over the call, is added to the controllers' torques (None: none)."""
     kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
+    res = np.zeros((world.n_envs, 0, 2)) if residual is None else residual
     while True:
-        kernel(left, world.bundle, bank.bundle, tuple(period), rec)
+        kernel(left, world.bundle, bank.bundle, tuple(period), rec, res)
         waiting = (left > 0) & ~world.done & (rec.bad == 0)
         if not waiting.any():
             return

@@ -9,7 +9,8 @@ same step from its own generator. ``seed(s)`` (which ``PPO(seed=...)`` calls) se
 with ``s + e`` at the next reset, so a seeded run is reproducible.
 
 Torque mode takes actions in ``[-1, 1]`` (times the torque limit: SB3's Gaussian policies want a
-normalized box); pass ``normalize_actions=False`` for N m. Gains mode is per robot (``(4,)`` each).
+normalized box); pass ``normalize_actions=False`` for N m. Gains mode is per robot (``(4,)`` each), and
+so is the residual mode (``RoboSyncResidual-v0``: ``(2,)`` each, in ``[-1, 1]`` x ``residual_limit``).
 
 >>> from baselines.sb3 import robot_vec_env
 >>> venv = robot_vec_env("RoboSyncGains-v0", 2, scenario="nominal", duration=0.2)
@@ -22,10 +23,10 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from envs.robosync.layout import ObsLayout
 from envs.robosync.vector import TorqueCore, check_actions
 
-ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0")
+ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0", "RoboSyncResidual-v0")
+"""``RoboSyncResidual-v0`` (``agents.residual``) exists as these slots only, not in Gymnasium's registry"""
 
 
 def make_core(env_id: str, num_envs: int, **kwargs):
@@ -35,6 +36,10 @@ def make_core(env_id: str, num_envs: int, **kwargs):
     if env_id == "RoboSync-v0":
         kwargs.setdefault("normalize_actions", True)
         return TorqueCore(kwargs.pop("scenario", "paper"), num_envs, **kwargs)
+    if env_id == "RoboSyncResidual-v0":
+        from agents.residual import ResidualCore
+
+        return ResidualCore(kwargs.pop("scenario", "paper"), num_envs, **kwargs)
     from agents.schedule import GainsCore
 
     if kwargs.pop("per_robot", True) is not True:
@@ -43,28 +48,26 @@ def make_core(env_id: str, num_envs: int, **kwargs):
 
 
 class TorqueFeatures:
-    """Torque-mode slot observations of a fixed size (``agents.learned.torque_features``), with the
-    one-period memory of the measured q they need."""
+    """Torque-mode slot observations of a fixed size (``agents.learned.TorqueView`` of feature set
+    ``version``), with the memory they need."""
 
-    def __init__(self, core):
+    def __init__(self, core, version: int = 1):
         import gymnasium
 
-        from agents.learned import TORQUE_OBS
+        from agents.learned import TorqueView
 
-        self.Kn = core.scenario.coupling_weights
-        self.dt = core.scenario.control_dt
-        self.q_prev = np.zeros((core.n_envs, core.n_robots, 2))
-        self.space = gymnasium.spaces.Box(-np.inf, np.inf, (TORQUE_OBS,), np.float32)
+        self.view = TorqueView(core.n_envs, core.scenario, version)
+        self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 
     def __call__(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
-        """Features of ``obs`` (N, l, width); envs in ``fresh`` just reset (their previous q is their q)."""
-        from agents.learned import torque_features
+        """Features of ``obs`` (N, l, width); envs in ``fresh`` just reset (their memory restarts)."""
+        self.view.reset(fresh)
+        return self.view(obs)
 
-        q = obs[:, :, ObsLayout.own_q].astype(np.float64)
-        self.q_prev[fresh] = q[fresh]
-        out = np.stack([torque_features(obs[e], self.q_prev[e], self.Kn, self.dt) for e in range(len(obs))])
-        self.q_prev = q
-        return out
+    def restart(self, obs: np.ndarray, envs: np.ndarray) -> np.ndarray:
+        """Features ``(n, l, size)`` of the envs in the mask ``envs`` alone, which just reset; the others' memory stays."""
+        self.view.reset(envs)
+        return self.view(obs, envs)
 
 
 class RobotVecEnv(VecEnv):
@@ -123,8 +126,8 @@ class RobotVecEnv(VecEnv):
             per_robot[done_env] = core.robot_observations()[done_env]
             if self.features is None:
                 obs = self._flat(per_robot, done_env)
-            else:  # the features' memory restarts for the reset envs only (``fresh``)
-                obs[np.repeat(done_env, self.l)] = self._flat(per_robot, done_env)[np.repeat(done_env, self.l)]
+            else:  # the features' memory restarts for the reset envs only
+                obs[np.repeat(done_env, self.l)] = self.features.restart(per_robot, done_env).reshape(-1, obs.shape[1])
         return obs, rewards, np.repeat(done_env, self.l), infos
 
     def close(self) -> None:
@@ -153,16 +156,17 @@ class RobotVecEnv(VecEnv):
         return per_robot.reshape(self.num_envs, -1)
 
 
-def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_features: bool = False,
+def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_features: int = 0,
                   **kwargs) -> RobotVecEnv:  # fmt: skip
     """A parameter-sharing SB3 ``VecEnv`` of ``num_envs`` batched envs of ``env_id``, one slot per
     robot; ``kwargs`` go to the env (``scenario``, Scenario overrides, ``decision_dt``, ...).
-    ``torque_features=True`` (torque mode): slots observe ``agents.learned.torque_features``, the
-    same size whatever ``l``."""
+    ``torque_features=1`` (or True) or ``2`` (torque mode): slots observe that feature set of
+    ``agents.learned.TorqueView``, the same size whatever ``l``; 0: the per-agent observation."""
     core = make_core(env_id, num_envs, **kwargs)
     if torque_features and env_id != "RoboSync-v0":
         raise ValueError("torque_features applies to RoboSync-v0 only")
-    return RobotVecEnv(core, seed=seed, features=TorqueFeatures(core) if torque_features else None)
+    features = TorqueFeatures(core, int(torque_features)) if torque_features else None
+    return RobotVecEnv(core, seed=seed, features=features)
 
 
 class MixtureVecEnv(VecEnv):

@@ -2,7 +2,9 @@
 
 ``--mode gains``: every robot of every env is a slot of one shared policy that schedules its own
 reference controller's ``L``, ``rho1``, ``rho2`` and coupling-row scale every ``--decision-dt``
-(``agents.schedule``; the zero action is the paper's controller). ``--mode torque``: the shared
+(``agents.schedule``; the zero action is the paper's controller). ``--mode residual``: the shared policy
+adds a bounded torque (``--residual-limit``) to the reference controller's every ``--decision-dt``
+(``agents.residual``; the zero action is the paper's controller). ``--mode torque``: the shared
 policy commands the robot's joint torques from position-only features (``agents.learned``). The
 training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never
@@ -44,7 +46,7 @@ import numpy as np
 from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, save_png, write_atomic
 from envs.robosync.world import SYNC_ERRORS
 
-MODES = ("gains", "torque")
+MODES = ("gains", "torque", "residual")
 ALGOS = ("ppo", "sac")
 BACKENDS = ("sb3", "rllib")
 
@@ -65,7 +67,9 @@ class Args:
     """seed of the learner; it also picks the training episodes' block of train seeds (10000 + seed x
     scenarios x num_envs onwards), so a run never sees a dev or test seed"""
     decision_dt: float = 0.05
-    """gains mode: seconds between gain decisions"""
+    """gains and residual modes: seconds between decisions (the action is held in between)"""
+    residual_limit: float = 1.0
+    """residual mode: the largest residual torque per joint [N m] (an action of +-1)"""
     gain_range: float = 4.0
     """gains mode: an action of +-1 multiplies or divides a gain by this"""
     base_gains: str = ""
@@ -88,6 +92,19 @@ class Args:
     """initial log std of the Gaussian policy (exp(-1) = 0.37: gains explored within x/1.7 of the reference)"""
     learning_rate: float = 1e-3
     """optimizer step size"""
+    teacher: str = ""
+    """torque mode: a built-in policy to clone before RL (behaviour cloning with DAgger, baselines.imitate; e.g. pd)"""
+    bc_rounds: int = 4
+    """behaviour cloning: DAgger rounds (round 0: the teacher drives; then the student, the teacher labels)"""
+    bc_steps: int = 3000
+    """behaviour cloning: control steps of every training env per round"""
+    bc_epochs: int = 10
+    """behaviour cloning: passes over the data gathered so far, per round"""
+    torque_features: int = 2
+    """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model)"""
+    zero_init: bool = False
+    """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
+    mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
     sde: bool = False
     """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
     steady offset instead of a per-decision jitter"""
@@ -205,13 +222,25 @@ def check(args: Args) -> dict:
                          f"and {args.envs_per_runner}")  # fmt: skip
     if args.sync_error not in SYNC_ERRORS:
         raise ValueError(f"unknown --sync-error {args.sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
-    for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every"):
+    for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every", "bc_rounds", "bc_steps",
+                 "bc_epochs"):  # fmt: skip
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     for name in ("eval_every", "n_robots", "duration"):
         if getattr(args, name) < 0:
             what = {"n_robots": ">= 1 (0: each scenario's own)"}.get(name, ">= 0 (0: the default)")
             raise ValueError(f"--{name.replace('_', '-')} must be {what}, got {getattr(args, name)}")
+    if args.teacher:
+        from baselines.protocol.policies import BUILTIN, is_privileged
+
+        if args.mode != "torque" or not args.normalize or args.algo != "ppo":
+            raise ValueError("--teacher clones a torque policy before PPO: give --mode torque --algo ppo --normalize")
+        if args.teacher not in BUILTIN or is_privileged(args.teacher):
+            blind = [n for n in BUILTIN if not is_privileged(n)]
+            raise ValueError(f"--teacher must be a built-in policy that is not privileged ({', '.join(blind)}), "
+                             f"got {args.teacher!r}")  # fmt: skip
+    if args.torque_features not in (1, 2):
+        raise ValueError(f"--torque-features must be 1 or 2, got {args.torque_features}")
     from baselines.protocol.episodes import check_split, parse_seeds
 
     train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
@@ -271,8 +300,11 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k],
                                 decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), **kw)  # fmt: skip
+        elif args.mode == "residual":
+            env = robot_vec_env("RoboSyncResidual-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+                                residual_limit=args.residual_limit, **kw)  # fmt: skip
         else:
-            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=True, **kw)
+            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=args.torque_features, **kw)
         parts.append(env)
     return MixtureVecEnv(parts, reward_scales, part_seeds)
 
@@ -487,7 +519,16 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size, gamma=args.gamma,
                     learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},
                     seed=args.seed, device="cpu", verbose=0)  # fmt: skip
+    if args.zero_init and args.algo == "ppo":
+        with torch.no_grad():
+            model.policy.action_net.weight.zero_()
+            model.policy.action_net.bias.zero_()
     model.set_logger(configure(str(out / "tb"), ["tensorboard"]))
+    cloned = []
+    if args.teacher:
+        from baselines.imitate import clone
+
+        cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write)
     rows: list[dict] = []
     best = {"score": math.inf}
     evals = open(out / "eval.csv", "w", newline="")
@@ -538,6 +579,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         def _on_training_end(self):
             self.bar.close()
 
+    if args.teacher:
+        evaluate(0)  # the cloned policy, before RL
     interrupted = False
     try:
         model.learn(args.total_timesteps, callback=Callback())
@@ -556,7 +599,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
     wall = time.perf_counter() - start
     write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
                                                      "seeds": seeds_used(plan), "best_dev_score": best["score"],
-                                                     "interrupted": interrupted}, indent=2))  # fmt: skip
+                                                     "behaviour_cloning": cloned, "interrupted": interrupted},
+                                                    indent=2))  # fmt: skip
     print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({model.num_timesteps} timesteps)")
     return out
 

@@ -64,6 +64,10 @@ BUILTIN = {
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
     ),
+    "ppo-residual": PolicyEntry(
+        "agents.learned:make_ppo_residual",
+        description="PPO, a bounded torque added to the reference controller's (learned)",
+    ),
     "tuned": PolicyEntry(
         "agents.tuned:make", description="the reference controller, gains tuned on train seeds, chosen on dev", version=2
     ),

@@ -1,0 +1,52 @@
+"""Behaviour cloning before RL (``robosync train --mode torque --teacher pd``, ``baselines.imitate``)."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.learned import TorquePolicy, load  # noqa: E402
+from baselines.cli import main  # noqa: E402
+from baselines.protocol.policies import load_policy  # noqa: E402
+from envs import robosync_v0  # noqa: E402
+
+
+def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
+    """Two DAgger rounds on ``nominal`` and no RL to speak of (64 steps at a learning rate of 1e-9): on the
+    first training episode (train seed 10000), driven by the ``pd`` teacher, the student's torques are
+    the teacher's to a few percent of the torque limit; the run records the rounds and scores the clone
+    before RL (timestep 0)."""
+    out = tmp_path / "run"
+    args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal", "--num-envs", "2",
+            "--bc-rounds", "2", "--bc-steps", "400", "--bc-epochs", "400", "--total-timesteps", "64", "--n-steps", "8",
+            "--batch-size", "64", "--duration", "0.4", "--reward-start", "0.1", "--eval-every", "0",
+            "--eval-seeds", "0", "--eval-scenarios", "nominal", "--learning-rate", "1e-9", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    meta = json.loads((out / "metadata.json").read_text())
+    rounds = meta["behaviour_cloning"]
+    assert [r["samples"] for r in rounds] == [3200, 6400] and rounds[-1]["mse"] < 0.005
+    assert (out / "eval.csv").read_text().splitlines()[1].startswith("0,")
+    env = robosync_v0.parallel_env("nominal", duration=0.4)
+    student, teacher = load(out)(env), load_policy("pd")(env)
+    assert isinstance(student, TorquePolicy) and student.view.version == 2
+    obs, _ = env.reset(seed=10000)
+    student.reset()
+    teacher.reset()
+    gaps = []
+    while env.agents:
+        mine, theirs = student.act(obs), teacher.act(obs)
+        limit = env.scenario.torque_limit
+        gaps += [np.abs(mine[a] - np.clip(theirs[a], -limit, limit)).mean() / limit for a in env.agents]
+        obs, *_ = env.step(theirs)
+    assert np.mean(gaps) < 0.05, np.mean(gaps)
+
+
+def test_a_teacher_must_be_a_blind_built_in_and_torque_mode(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--mode", "torque", "--teacher", "oracle", "--out", str(out)]) == 2
+    assert "--teacher must be a built-in policy that is not privileged" in capsys.readouterr().err
+    assert main(["train", "--mode", "gains", "--teacher", "pd", "--out", str(out)]) == 2
+    assert "--teacher clones a torque policy before PPO" in capsys.readouterr().err
+    assert not out.exists()
