@@ -5,7 +5,9 @@ reference controller's ``L``, ``rho1``, ``rho2`` and coupling-row scale every ``
 (``agents.schedule``; the zero action is the paper's controller). ``--mode residual``: the shared policy
 adds a bounded torque (``--residual-limit``) to the reference controller's every ``--decision-dt``
 (``agents.residual``; the zero action is the paper's controller). ``--mode torque``: the shared
-policy commands the robot's joint torques from position-only features (``agents.learned``). The
+policy commands the robot's joint torques from position-only features (``agents.learned``);
+``--teacher pd`` first clones a teacher's torques (behaviour cloning with DAgger, ``baselines.imitate``)
+and scores the clone before RL (timestep 0 of the curve). The
 training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never
 a dev or test seed.

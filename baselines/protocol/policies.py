@@ -61,8 +61,11 @@ BUILTIN = {
         "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)",
         version=2,
     ),
+    # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
-        "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
+        "agents.learned:make_ppo_torque",
+        description="joint torques from positions (learned: pd cloned with DAgger, then PPO; best dev checkpoint)",
+        version=3,
     ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
