@@ -50,3 +50,25 @@ def test_a_teacher_must_be_a_blind_built_in_and_torque_mode(tmp_path, capsys):
     assert main(["train", "--mode", "gains", "--teacher", "pd", "--out", str(out)]) == 2
     assert "--teacher clones a torque policy before PPO" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_feature_set_2_holds_what_the_pd_teacher_reads():
+    """Along a pd episode of ring16 (sensor noise off, 16 robots on a ring): the low-passed velocity of
+    the features is the pd's own velocity estimate, and the coupling sums are eq. (6)'s, so the teacher's
+    torque is a function of the student's inputs."""
+    from agents.classical import PDController
+    from agents.learned import TorqueView
+
+    env = robosync_v0.parallel_env("ring16", duration=0.05)
+    pd, view = PDController(env.scenario), TorqueView(1, env.scenario, 2)
+    obs, _ = env.reset(seed=3)
+    pd.reset()
+    K = env.scenario.coupling_array
+    while env.agents:
+        action = pd.act(obs)
+        f = view(np.stack([obs[a] for a in env.agents])[None])[0].astype(np.float64)
+        q, dy_d = f[:, 14:16], f[:, 6:8]
+        np.testing.assert_allclose(f[:, 2:4] + dy_d, pd.velocity, rtol=1e-5, atol=1e-4)
+        sums = K.sum(axis=1)[:, None] * q - K @ q
+        np.testing.assert_allclose(f[:, 10:12], sums, rtol=1e-5, atol=1e-5)
+        obs, *_ = env.step(action)

@@ -99,7 +99,9 @@ def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_
     out = _train(tmp_path / "torque", "--mode", "torque")
     env = robosync_v0.parallel_env("ring16", duration=0.05)
     policy = load(out)(env)
-    training = robot_vec_env("RoboSync-v0", 1, seed=1, torque_features=True, normalize_actions=False,
+    features = json.loads((out / "args.json").read_text())["torque_features"]
+    assert features == 2  # the default: a low-passed velocity, K-weighted disagreements (agents.learned.TorqueView)
+    training = robot_vec_env("RoboSync-v0", 1, seed=1, torque_features=features, normalize_actions=False,
                              scenario="ring16", duration=0.05)  # fmt: skip
     model, venv = _as_trained(out, training)
     obs, _ = env.reset(seed=1)
