@@ -42,7 +42,8 @@ import numpy as np
 from agents.loop import Period, read_obs, scheduled_step_one
 from agents.reference import ControllerBank, coupled_reference, scenario_of
 from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
-from envs.robosync.layout import ObsLayout, agent_names
+from envs.robosync.layout import DDY_D, Y_D, ObsLayout, agent_names
+from envs.robosync.scenario import require_joints
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
@@ -141,7 +142,7 @@ class TorqueView:
         if self.version == 1:
             out = np.stack([torque_features(obs[e], q_prev[e], self.Kn, self.dt) for e in range(len(obs))])
         else:
-            ref = obs[:, :, ObsLayout.reference].astype(np.float64)
+            ref = obs[:, :, Y_D : DDY_D + 2].astype(np.float64)  # y_d, dy_d, ddy_d of the 2-joint arms
             w = self.a * self.w[sel] + (1.0 - self.a) * (q - q_prev) * (1.0 / self.dt)
             w[fresh] = 0.0
             sq, sw = np.empty_like(q), np.empty_like(q)
@@ -243,6 +244,7 @@ class GainScheduledPolicy:
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
                  base: dict | None = None):  # fmt: skip
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned gains policy (its 18-number observation)")
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n)
@@ -295,6 +297,7 @@ class TorquePolicy:
 
     def __init__(self, env, model, normalizer=None, features: int = 1):
         scenario = scenario_of(env)
+        require_joints(scenario, (2,), "the learned torque policy (its 2-joint features)")
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)

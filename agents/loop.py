@@ -25,13 +25,9 @@ import numpy as np
 
 from agents.reference import DT, LIMIT, T_ON, BankArrays, controller_step
 from envs.robosync.dynamics import mass_matrix
-from envs.robosync.layout import OWN_Q, Y_D
+from envs.robosync.layout import obs_offsets
 from envs.robosync.world import (
-    APPLIED,
     PARALLEL_FROM,
-    PERT,
-    REWARD,
-    SATURATED,
     STEP,
     WorldArrays,
     X,
@@ -40,15 +36,16 @@ from envs.robosync.world import (
     episode_over,
     noise_ready,
     observe,
+    state_columns,
     switched_on,
 )
 
-ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: 2, one per joint)
+ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: one per joint)
 ACC_STEP_TOTAL, ACC_STEPS = 0, 1  # columns of Period.env
 
 
 class Period(NamedTuple):
-    """What a decision period gathers: per robot (N, l, 4) its summed reward, the steps with a
+    """What a decision period gathers: per robot (N, l, 2 + n) its summed reward, the steps with a
     saturated joint and the summed squared innovation per joint; per env (N, 2) the sum over the
     steps of the sum over robots of the reward (the order a loop over the PettingZoo env adds them
     in) and the steps taken. Passed to kernels as a plain tuple."""
@@ -57,8 +54,8 @@ class Period(NamedTuple):
     env: np.ndarray
 
     @classmethod
-    def zeros(cls, n_envs: int, n_robots: int) -> Period:
-        return cls(np.zeros((n_envs, n_robots, 4)), np.zeros((n_envs, 2)))
+    def zeros(cls, n_envs: int, n_robots: int, n_joints: int = 2) -> Period:
+        return cls(np.zeros((n_envs, n_robots, ACC_INNOVATION + n_joints)), np.zeros((n_envs, 2)))
 
     def clear(self, envs=slice(None)) -> None:
         self.robot[envs] = 0.0
@@ -66,11 +63,11 @@ class Period(NamedTuple):
 
 
 class Recording(NamedTuple):
-    """What a recorded run keeps of every control step (time after the step), per env: ``q`` (N, T,
-    l, 2) true positions, ``y_d`` (N, T, 2), ``applied`` and ``pert`` (N, T, l, 2) [N m],
-    ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env stopped
-    before applying it) and ``bad_tau`` (N, l, 2) that command. ``T = 0``: nothing recorded, nothing
-    stopped."""
+    """What a recorded run keeps of every control step (time after the step), per env (``n`` joints
+    per robot): ``q`` (N, T, l, n) true positions, ``y_d`` (N, T, n), ``applied`` and ``pert`` (N, T,
+    l, n) [N m], ``saturated`` (N, T, l) bool; ``bad`` (N,) 1 where the command was not finite (the env
+    stopped before applying it) and ``bad_tau`` (N, l, n) that command. ``T = 0``: nothing recorded,
+    nothing stopped."""
 
     q: np.ndarray
     y_d: np.ndarray
@@ -81,22 +78,24 @@ class Recording(NamedTuple):
     bad_tau: np.ndarray
 
     @classmethod
-    def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0) -> Recording:
-        N, T, l = n_envs, n_steps, n_robots
-        return cls(np.zeros((N, T, l, 2)), np.zeros((N, T, 2)), np.zeros((N, T, l, 2)), np.zeros((N, T, l, 2)),
-                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64), np.zeros((N, l, 2)))  # fmt: skip
+    def empty(cls, n_envs: int, n_robots: int, n_steps: int = 0, n_joints: int = 2) -> Recording:
+        N, T, l, n = n_envs, n_steps, n_robots, n_joints
+        return cls(np.zeros((N, T, l, n)), np.zeros((N, T, n)), np.zeros((N, T, l, n)), np.zeros((N, T, l, n)),
+                   np.zeros((N, T, l), dtype=np.bool_), np.zeros(N, dtype=np.int64), np.zeros((N, l, n)))  # fmt: skip
 
 
 @numba.njit(cache=True)
 def read_obs(o, y, r):
-    """Measured positions ``y`` (l, 2) and reference rows ``r`` (3, 2) from per-agent observations
+    """Measured positions ``y`` (l, n) and reference rows ``r`` (3, n) from per-agent observations
     ``o`` (l, width) (``envs.robosync.layout``)."""
+    nj = y.shape[1]
+    own_q, y_d, _, _, _ = obs_offsets(nj)
     for i in range(y.shape[0]):
-        for k in range(2):
-            y[i, k] = o[i, OWN_Q + k]
+        for k in range(nj):
+            y[i, k] = o[i, own_q + k]
     for row in range(3):
-        for k in range(2):
-            r[row, k] = o[0, Y_D + 2 * row + k]
+        for k in range(nj):
+            r[row, k] = o[0, y_d + nj * row + k]
 
 
 NO_RESIDUAL = np.zeros((0, 2))
@@ -130,12 +129,12 @@ def scheduled_step(e, y, r, b, p, res, tau):
     saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step`
     (plus the residual torques ``res`` (l, 2), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
     float32 as an action is. The loop and ``agents.learned`` both step with it."""
-    n = y.shape[0]
+    n, nj = y.shape
     ccfg = b.ccfg
     if b.started[e]:
         for i in range(n):
-            for k in range(2):
-                c = 2 * i + k
+            for k in range(nj):
+                c = nj * i + k
                 d = y[i, k] - (b.est[e, 0, c] + ccfg[DT] * b.est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
                 p.robot[e, i, ACC_INNOVATION + k] += d * d
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
@@ -143,7 +142,7 @@ def scheduled_step(e, y, r, b, p, res, tau):
     add_residual(e, y, res, on, b, tau)
     for i in range(n):
         sat = False
-        for k in range(2):
+        for k in range(nj):
             tau[i, k] = np.float32(tau[i, k])
             sat = sat or (on and clip_torque(tau[i, k], ccfg[LIMIT])[1])
         if sat:
@@ -167,13 +166,15 @@ def residual_step_one(y, r, bt, pt, res, tau):
 def _record(e, w, rec):
     k = w.flags[e, STEP] - 1
     s = w.state[e]
+    nj = w.ref.shape[2]
+    col = state_columns(nj)
     for i in range(s.shape[0]):
-        for c in range(2):
+        for c in range(nj):
             rec.q[e, k, i, c] = s[i, X + c]
-            rec.applied[e, k, i, c] = s[i, APPLIED + c]
-            rec.pert[e, k, i, c] = s[i, PERT + c]
-        rec.saturated[e, k, i] = s[i, SATURATED] != 0.0
-    for c in range(2):
+            rec.applied[e, k, i, c] = s[i, col.APPLIED + c]
+            rec.pert[e, k, i, c] = s[i, col.PERT + c]
+        rec.saturated[e, k, i] = s[i, col.SATURATED] != 0.0
+    for c in range(nj):
         rec.y_d[e, k, c] = w.ref[e, 0, c]
 
 
@@ -190,10 +191,11 @@ def record(active, wt, rec):
 def _run_env(e, left, w, b, p, rec, res):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
     is used up: the caller refills and calls again); ``res`` (N, l, 2): residual torques, or (N, 0, 2): none."""
-    n = w.state.shape[1]
-    tau = np.empty((n, 2))
-    y = np.empty((n, 2))
-    r = np.empty((3, 2))
+    n, nj = w.state.shape[1], w.ref.shape[2]
+    reward = state_columns(nj).REWARD
+    tau = np.empty((n, nj))
+    y = np.empty((n, nj))
+    r = np.empty((3, nj))
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
         read_obs(w.obs[e], y, r)
@@ -206,8 +208,8 @@ def _run_env(e, left, w, b, p, rec, res):
         observe(e, w)
         total = 0.0
         for i in range(n):
-            total += w.state[e, i, REWARD]
-            p.robot[e, i, ACC_REWARD] += w.state[e, i, REWARD]
+            total += w.state[e, i, reward]
+            p.robot[e, i, ACC_REWARD] += w.state[e, i, reward]
         p.env[e, ACC_STEP_TOTAL] += total
         if recording:
             _record(e, w, rec)
@@ -228,12 +230,33 @@ def _run_parallel(left, wt, bt, pt, rec, res):
         _run_env(e, left, w, b, p, rec, res)
 
 
+LOOP_PARALLEL_STEPS = 2_000
+"""a loop call that runs at least this many env-steps in all goes on every core: unlike the world's
+one-step kernels (``PARALLEL_FROM``), a call here runs many control steps per env, so two envs of a
+whole episode are already worth the threads (the leaderboard's and tune's process pools set one
+thread per worker, as they already fill the cores)"""
+
+
+def _worth_threads(n_envs: int, left: np.ndarray) -> bool:
+    return n_envs >= PARALLEL_FROM or (n_envs >= 2 and int(left.sum()) >= LOOP_PARALLEL_STEPS)
+
+
+def _one_thread() -> None:
+    numba.set_num_threads(1)
+
+
+def one_thread_each() -> dict:
+    """``ProcessPoolExecutor`` keywords that give each worker one numba thread: a pool of a process
+    per core fills the cores already, and threads on top of it would only wait on each other."""
+    return {"initializer": _one_thread}
+
+
 def run(world, bank, left: np.ndarray, period: Period, rec: Recording, residual: np.ndarray | None = None) -> None:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
     between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing);
     ``residual`` (N, l, 2) [N m], held over the call, is added to the controllers' torques (None: none)."""
-    kernel = _run_parallel if world.n_envs >= PARALLEL_FROM else _run_serial
+    kernel = _run_parallel if _worth_threads(world.n_envs, left) else _run_serial
     res = np.zeros((world.n_envs, 0, 2)) if residual is None else residual
     while True:
         kernel(left, world.bundle, bank.bundle, tuple(period), rec, res)

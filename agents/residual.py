@@ -35,6 +35,7 @@ from agents.loop import ACC_REWARD, ACC_STEP_TOTAL, Period, read_obs, residual_s
 from agents.reference import ControllerBank, scenario_of
 from agents.schedule import GAIN_OBS, check_decision_dt, gain_observations
 from envs.robosync.layout import agent_names
+from envs.robosync.scenario import require_joints
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import W_SYNC, W_U, World, switched_on
@@ -45,6 +46,17 @@ R_APPLIED, R_RESIDUAL = 12, 14
 """where the applied torque and the residual in force start in the observation"""
 DEFAULT_RESIDUAL_LIMIT = 1.0
 """[N m]: the largest residual per joint (a = +-1)"""
+
+
+def check_arms(scenario) -> None:
+    """ValueError unless the robots are the paper's 2-link arms (closed-form nominal model): the residual's
+    observation and its observer input term are defined for them."""
+    from envs.robosync.chain import ChainParams
+
+    require_joints(scenario, (2,), "the residual mode (its 18-number observation)")
+    if isinstance(scenario.nominal, ChainParams):
+        raise ValueError("the residual mode supports the paper's 2-link arms (ArmParams); this scenario's nominal "
+                         "model is a ChainParams")  # fmt: skip
 
 
 def check_residual_limit(residual_limit: float, torque_limit: float) -> float:
@@ -85,6 +97,7 @@ class ResidualCore(Core):
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
+        check_arms(self.scenario)
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
@@ -154,6 +167,7 @@ class ResidualPolicy:
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT):  # fmt: skip
         scenario = scenario_of(env)
+        check_arms(scenario)
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)

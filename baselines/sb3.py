@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from envs.robosync.scenario import require_joints
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0", "RoboSyncResidual-v0")
@@ -56,6 +57,7 @@ class TorqueFeatures:
 
         from agents.learned import TorqueView
 
+        require_joints(core.scenario, (2,), "the torque features of robot_vec_env")
         self.view = TorqueView(core.n_envs, core.scenario, version)
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 

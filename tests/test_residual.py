@@ -129,6 +129,10 @@ def test_bad_residual_settings_are_clear_errors():
         residual_torque([np.nan, 0.0], 1.0)
     with pytest.raises(ValueError, match="decision_dt"):
         ResidualCore("nominal", 1, decision_dt=0.0015)
+    with pytest.raises(ValueError, match="the residual mode .* supports arms of 2 joints; this scenario's have 3"):
+        ResidualCore("nominal3", 1)
+    with pytest.raises(ValueError, match="supports arms of 2 joints"):
+        ResidualPolicy(robosync_v0.parallel_env("nominal3"), Model(zero))
 
 
 def test_train_residual_mode_gives_a_policy_of_the_board(tmp_path):
