@@ -63,8 +63,15 @@ BUILTIN = {
         "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)",
         version=3,
     ),
+    # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
-        "agents.learned:make_ppo_torque", description="PPO, joint torques from positions (learned)", version=2
+        "agents.learned:make_ppo_torque",
+        description="joint torques from positions (learned: pd cloned with DAgger, then PPO; best dev checkpoint)",
+        version=3,
+    ),
+    "ppo-residual": PolicyEntry(
+        "agents.learned:make_ppo_residual",
+        description="PPO, a bounded torque added to the reference controller's (learned)",
     ),
     "tuned": PolicyEntry(
         "agents.tuned:make", description="the reference controller, gains tuned on train seeds, chosen on dev", version=2
