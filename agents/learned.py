@@ -203,9 +203,15 @@ class Actor(MLPActor):
         layers = [m for m in policy.mlp_extractor.policy_net] + [policy.action_net]
         linear = [m for m in layers if isinstance(m, torch.nn.Linear)]
         others = [m for m in layers if not isinstance(m, (torch.nn.Linear, torch.nn.Tanh))]
-        tanh_after = [isinstance(b, torch.nn.Tanh) for a, b in zip(layers, layers[1:]) if isinstance(a, torch.nn.Linear)]
-        if (others or tanh_after != [True] * (len(linear) - 1) or policy.squash_output
-                or not isinstance(policy.pi_features_extractor, FlattenExtractor)):
+        tanh_after = [
+            isinstance(b, torch.nn.Tanh) for a, b in zip(layers, layers[1:]) if isinstance(a, torch.nn.Linear)
+        ]
+        if (
+            others
+            or tanh_after != [True] * (len(linear) - 1)
+            or policy.squash_output
+            or not isinstance(policy.pi_features_extractor, FlattenExtractor)
+        ):
             raise ValueError(f"Actor needs an MLP policy of Linear + Tanh layers, got {layers}")
         super().__init__([m.weight.detach().double().numpy() for m in linear],
                          [m.bias.detach().double().numpy() for m in linear])  # fmt: skip

@@ -16,7 +16,10 @@ from baselines.protocol.policies import PolicyFailed, debugging
 COMMANDS = {
     "reference": ("baselines.reference", "run the paper's experiment with the reference controller; figures + metrics"),
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
-    "leaderboard": ("baselines.leaderboard", "score policies on a suite (v0 by default, --suite v1) against the reference controller"),
+    "leaderboard": (
+        "baselines.leaderboard",
+        "score policies on a suite (v0 by default, --suite v1) against the reference controller",
+    ),
     "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
     "tune": (
         "baselines.tune",

@@ -22,8 +22,9 @@ def _without(records, *keys):
 
 
 def test_the_built_in_controllers_are_blind_and_only_the_marked_ones_are_not():
-    assert {"reference", "reference-no-eso", "zero", "pd", "tuned", "ppo-gains", "ppo-torque",
-            "ppo-residual"} <= set(BLIND)
+    assert {"reference", "reference-no-eso", "zero", "pd", "tuned", "ppo-gains", "ppo-torque", "ppo-residual"} <= set(
+        BLIND
+    )
     assert not {"oracle", "tuned-per-scenario"} & set(BLIND)
 
 

@@ -74,7 +74,9 @@ def test_a_comment_in_any_module_or_a_new_preset_leaves_the_committed_store_vali
     """Versions, not bytes: a copy of the packages with a comment added to every module and a
     preset added to the registry gives the committed store's keys and the same suite."""
     for package in ("envs", "agents", "baselines"):
-        shutil.copytree(ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))  # results too:
+        shutil.copytree(
+            ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__")
+        )  # results too:
         # the learned built-ins are versioned by their committed model files
     edited = 0
     for f in tmp_path.rglob("*.py"):

@@ -60,7 +60,8 @@ BUILTIN = {
     # ppo-gains v3: a new model, in the tuner's space (agents/space.py) under the torque guard, zero action =
     # adaptive's quiet set; v2 (gains = the paper's x 4^a) stays in the store under v2
     "ppo-gains": PolicyEntry(
-        "agents.learned:make_ppo_gains", description="PPO, per-robot gains of the reference controller (learned)",
+        "agents.learned:make_ppo_gains",
+        description="PPO, per-robot gains of the reference controller (learned)",
         version=3,
     ),
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
@@ -74,7 +75,9 @@ BUILTIN = {
         description="PPO, a bounded torque added to the reference controller's (learned)",
     ),
     "tuned": PolicyEntry(
-        "agents.tuned:make", description="the reference controller, gains tuned on train seeds, chosen on dev", version=2
+        "agents.tuned:make",
+        description="the reference controller, gains tuned on train seeds, chosen on dev",
+        version=2,
     ),
     "tuned-per-scenario": PolicyEntry(
         "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
@@ -82,7 +85,8 @@ BUILTIN = {
     # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
     # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
     "adaptive": PolicyEntry(
-        "agents.adaptive:make", description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
+        "agents.adaptive:make",
+        description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
         version=2,
     ),
 }
