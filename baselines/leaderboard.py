@@ -63,7 +63,7 @@ from pathlib import Path
 from agents.loop import one_thread_each
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
-from baselines.protocol.policies import BUILTIN, describe, load_policy
+from baselines.protocol.policies import BUILTIN, builtins_for, describe, load_policy
 from baselines.protocol.progress import Progress
 from baselines.protocol.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.protocol.scoring import REFERENCE, summarize
@@ -260,8 +260,9 @@ RAY_DEFAULT = "RAY_ADDRESS or local"
 
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policies", default=",".join(BUILTIN),
-                        help=f"comma list of built-in policies (default: all: {','.join(BUILTIN)})")  # fmt: skip
+    parser.add_argument("--policies", default=None,
+                        help=f"comma list of built-in policies (default: every built-in that runs the suite; on v0 all: "
+                             f"{','.join(BUILTIN)})")  # fmt: skip
     parser.add_argument("--policy", action="append", default=[], metavar="MODULE:FACTORY",
                         help="add a policy factory, e.g. mypol:make for ./mypol.py (repeatable; imports and runs "
                              "its code)")  # fmt: skip
@@ -284,8 +285,22 @@ def _split(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+def default_policies(suite: str) -> tuple[list[str], str]:
+    """The built-ins a plain ``--suite`` run scores (those that run every scenario of ``suite``; an
+    unknown suite gets all, and its name is refused later) and a line naming those left out."""
+    names = builtins_for(suite) if suite in SUITES else list(BUILTIN)
+    left_out = [f"{n} (runs {'/'.join(BUILTIN[n].suites)} only)" for n in BUILTIN if n not in names]
+    note = f"suite {suite}: leaving out {', '.join(left_out)}; name them in --policies to score them anyway"
+    return names, note if left_out else ""
+
+
 def run(args: argparse.Namespace) -> int:
-    names = _split(args.policies)
+    if args.policies is None:
+        names, note = default_policies(args.suite)
+        if note:
+            print(note, file=sys.stderr)
+    else:
+        names = _split(args.policies)
     unknown = [n for n in names if n not in BUILTIN]
     if unknown:
         raise ValueError(f"unknown built-in policy {', '.join(unknown)}; valid: {', '.join(BUILTIN)} "

@@ -11,7 +11,7 @@ import baselines.leaderboard as lb
 from baselines.cli import main
 from baselines.protocol import report
 from baselines.protocol.episodes import DIVERGED_COST, METRICS
-from baselines.protocol.policies import describe
+from baselines.protocol.policies import BUILTIN, describe
 from baselines.protocol.scoring import geometric_mean
 
 SHORT = {"duration": 1.5}
@@ -377,3 +377,14 @@ def test_a_one_policy_board_says_so():
     text = report.terminal_summary(board)
     assert ": 1 scenario, 1 episode per policy." in text and "One policy only: there is no pair" in text
     assert "Every pair" not in text
+
+
+def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and_names_the_others():
+    from baselines.leaderboard import default_policies
+
+    names, note = default_policies("v0")
+    assert names == list(BUILTIN) and note == ""
+    names, note = default_policies("v1")
+    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned"]  # the committed v1 board's rows
+    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "tuned-per-scenario", "adaptive"):
+        assert f"{left} (runs v0 only)" in note

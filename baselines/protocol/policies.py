@@ -40,6 +40,9 @@ class PolicyEntry:
     target: str
     description: str = ""
     version: int = 1
+    suites: tuple[str, ...] = ()
+    """the suites it can run (empty: every one): the 2-joint-only policies list ``v0`` alone, and
+    ``robosync leaderboard --suite v1`` leaves them out unless named"""
 
 
 # v2 of reference, reference-no-eso, tuned, tuned-per-scenario (and ppo-gains, which drives the same controller):
@@ -47,6 +50,9 @@ class PolicyEntry:
 # v2 of ppo-torque (and ppo-gains): the models act through the portable float64 Actor, not torch's CPU kernels.
 # Records move in the last digits; the old ones stay in the store under v1. tuned and tuned-per-scenario also have
 # new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
+V0_ONLY = ("v0",)
+"""the suites of the policies defined for the paper's 2-link arms (networks of the 2-joint observation,
+the guard's 2-link model) or for v0's scenarios only (``tuned-per-scenario``'s gain sets)"""
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
@@ -63,16 +69,19 @@ BUILTIN = {
         "agents.learned:make_ppo_gains",
         description="PPO, per-robot gains of the reference controller (learned)",
         version=3,
+        suites=V0_ONLY,
     ),
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque",
         description="joint torques from positions (learned: pd cloned with DAgger, then PPO; best dev checkpoint)",
         version=3,
+        suites=V0_ONLY,
     ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
         description="PPO, a bounded torque added to the reference controller's (learned)",
+        suites=V0_ONLY,
     ),
     "tuned": PolicyEntry(
         "agents.tuned:make",
@@ -80,7 +89,7 @@ BUILTIN = {
         version=2,
     ),
     "tuned-per-scenario": PolicyEntry(
-        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2
+        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2, suites=V0_ONLY
     ),
     # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
     # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
@@ -88,9 +97,15 @@ BUILTIN = {
         "agents.adaptive:make",
         description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
         version=2,
+        suites=V0_ONLY,
     ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
+
+
+def builtins_for(suite: str) -> list[str]:
+    """The built-in policies that run every scenario of ``suite``, in the registry's order."""
+    return [name for name, entry in BUILTIN.items() if not entry.suites or suite in entry.suites]
 
 
 def resolve(spec: str) -> str:
