@@ -13,6 +13,7 @@ The joint (Gymnasium, one agent) observation is every robot's measured q in robo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -41,10 +42,16 @@ class _Block:
     def __init__(self, index: int, doc: str):
         self.index, self.__doc__ = index, doc
 
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
     def __get__(self, layout, owner=None) -> slice:
         n = 2 if layout is None else layout.n_joints
         start = obs_offsets(n)[self.index]
-        return slice(start, start + n)
+        block = slice(start, start + n)
+        if layout is not None:  # once per layout: a controller reads it every step (a frozen dataclass: no setattr)
+            layout.__dict__[self.name] = block
+        return block
 
 
 @dataclass(frozen=True)
@@ -62,7 +69,7 @@ class ObsLayout:
     dy_d = _Block(2, "its derivative [rad/s]")
     ddy_d = _Block(3, "its second derivative [rad/s^2]")
 
-    @property
+    @cached_property
     def reference(self) -> slice:
         """y_d, dy_d, ddy_d as one block (reshape to (3, n_joints))"""
         return slice(self.y_d.start, self.ddy_d.stop)
