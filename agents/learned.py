@@ -41,9 +41,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from agents.loop import Period, read_obs, scheduled_step_one
-from agents.reference import ControllerBank, coupled_reference, scenario_of
-from agents.schedule import GAIN_OBS, base_gains, check_decision_dt, gain_observations, gain_schedule
+from agents.loop import read_obs, scheduled_step_one
+from agents.reference import coupled_reference, scenario_of
+from agents.schedule import GAIN_OBS, ControllerPolicy, base_gains, gain_observations, gain_schedule
 from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import DDY_D, Y_D, ObsLayout, agent_names
 from envs.robosync.scenario import require_joints
@@ -247,7 +247,7 @@ class Normalizer:
         return np.clip(z, -self.clip, self.clip).astype(np.float32)
 
 
-class GainScheduledPolicy:
+class GainScheduledPolicy(ControllerPolicy):
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
@@ -257,29 +257,18 @@ class GainScheduledPolicy:
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
-        self.n = scenario.n_robots
-        self.agents = agent_names(self.n)
-        self.layout = ObsLayout(self.n)
-        self.model, self.normalize = model, normalizer or (lambda o: o)
-        self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
-        self.bank = ControllerBank(scenario, 1, **({} if kappa is None else {"kappa": kappa}))
+        self._setup(scenario, model, normalizer, decision_dt, 4, **({} if kappa is None else {"kappa": kappa}))
+        self.layout = ObsLayout(self.n)
         self.K0 = scenario.coupling_array
-        self.Kn = scenario.coupling_weights
-        self.period = Period.zeros(1, self.n)
-        self.action = np.zeros((1, self.n, 4))
         self.gobs = np.zeros((1, self.n, GAIN_OBS), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
-        self._y, self._r, self._tau = np.empty((self.n, 2)), np.empty((3, 2)), np.empty((self.n, 2))
         self.reset()
 
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is not used)."""
-        self.bank.reset()
-        self.steps = 0
-        self.period.clear()
-        self.action[:] = 0.0
+        super().reset()
         self._set(np.zeros((self.n, 4)))
         if self.guard is not None:
             self.guard.reset([0])

@@ -33,8 +33,7 @@ import numpy as np
 from agents import loop
 from agents.loop import ACC_REWARD, ACC_STEP_TOTAL, Period, read_obs, residual_step_one
 from agents.reference import ControllerBank, scenario_of
-from agents.schedule import GAIN_OBS, check_decision_dt, gain_observations
-from envs.robosync.layout import agent_names
+from agents.schedule import GAIN_OBS, ControllerPolicy, check_decision_dt, gain_observations
 from envs.robosync.scenario import require_joints
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
@@ -159,7 +158,7 @@ class ResidualCore(Core):
         return {**info, "residual": self.residual.copy(), "diverged": diverged}
 
 
-class ResidualPolicy:
+class ResidualPolicy(ControllerPolicy):
     """Every robot's reference controller plus the shared residual policy ``model`` (``predict`` on the
     normalized observations of all robots), acting through the PettingZoo env as :class:`ResidualCore`
     trains it: the same observation kernel, the same controller step (``agents.loop.scheduled_step``)."""
@@ -168,28 +167,17 @@ class ResidualPolicy:
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT):  # fmt: skip
         scenario = scenario_of(env)
         check_arms(scenario)
-        self.n = scenario.n_robots
-        self.agents = agent_names(self.n)
-        self.model, self.normalize = model, normalizer or (lambda o: o)
-        self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
         self.limit, self.dt, self.t_on = scenario.torque_limit, scenario.control_dt, scenario.t_on
         self.residual_limit = check_residual_limit(residual_limit, self.limit)
-        self.bank = ControllerBank(scenario, 1)
-        self.Kn = scenario.coupling_weights
-        self.period = Period.zeros(1, self.n)
-        self.action = np.zeros((1, self.n, 2))
+        self._setup(scenario, model, normalizer, decision_dt, 2)
         self.residual = np.zeros((self.n, 2))
         self.applied = np.zeros((1, self.n, 2))
         self.robs = np.zeros((1, self.n, RESIDUAL_OBS), dtype=np.float32)
-        self._y, self._r, self._tau = np.empty((self.n, 2)), np.empty((3, 2)), np.empty((self.n, 2))
         self.reset()
 
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is not used)."""
-        self.bank.reset()
-        self.steps = 0
-        self.period.clear()
-        self.action[:] = 0.0
+        super().reset()
         self.residual[:] = 0.0
         self.applied[:] = 0.0
 

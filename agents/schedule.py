@@ -37,7 +37,7 @@ from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTA
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from agents.space import EXTRA_OBS, PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
-from envs.robosync.layout import DY_D, OWN_Q, Y_D
+from envs.robosync.layout import DY_D, OWN_Q, Y_D, agent_names
 from envs.robosync.scenario import require_joints
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
@@ -105,6 +105,32 @@ def check_decision_dt(decision_dt: float, control_dt: float) -> int:
     if not (np.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio):
         raise ValueError(f"decision_dt ({decision_dt}) must be a positive multiple of control_dt ({control_dt})")
     return int(round(ratio))
+
+
+class ControllerPolicy:
+    """What the per-step policies that drive every robot's reference controller through the
+    PettingZoo env share (``agents.learned.GainScheduledPolicy``, ``agents.residual.ResidualPolicy``):
+    the agents, the model and its normalizer, the decision period in control steps, a one-env
+    controller bank, the period's statistics, the action in force ``(1, l, width)`` and the scratch
+    of a control step."""
+
+    def _setup(self, scenario, model, normalizer, decision_dt: float, width: int, **bank) -> None:
+        self.n = scenario.n_robots
+        self.agents = agent_names(self.n)
+        self.model, self.normalize = model, normalizer or (lambda o: o)
+        self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
+        self.bank = ControllerBank(scenario, 1, **bank)
+        self.Kn = scenario.coupling_weights
+        self.period = Period.zeros(1, self.n)
+        self.action = np.zeros((1, self.n, width))
+        self._y, self._r, self._tau = np.empty((self.n, 2)), np.empty((3, 2)), np.empty((self.n, 2))
+
+    def reset(self, seed=None) -> None:
+        """Forget the episode (deterministic: ``seed`` is not used)."""
+        self.bank.reset()
+        self.steps = 0
+        self.period.clear()
+        self.action[:] = 0.0
 
 
 @numba.njit(cache=True)
