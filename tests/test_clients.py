@@ -1,6 +1,6 @@
 """The PettingZoo env's real clients keep working: SuperSuit's vector route into stable-baselines3
 and TorchRL's PettingZooWrapper (BenchMARL's route). Skipped, saying so, where they are not
-installed (they are not among the test extras: `pip install supersuit torchrl` to run these)."""
+installed (both are among the test extras)."""
 
 import warnings
 

@@ -1,0 +1,67 @@
+"""Compile and cache the package's numba kernels now: ``python -m baselines.warm``.
+
+The kernels (the plants, the observer, the controllers' per-step code) compile on their first call
+and are cached beside the sources (``cache=True``), so a fresh clone's or install's first episode of
+each kind costs seconds of compiling. This runs one short episode of every built-in policy on a
+2-link and a 3-link scenario, on the batched path (one and several envs) and the per-step path, and
+steps the PettingZoo and the batched Gymnasium env, so that what follows (the tests, a tune or a
+leaderboard run on several processes) starts from a warm cache instead of compiling the same
+kernels in every process. Nothing is written but numba's cache.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+SCENARIOS = ("nominal", "nominal3")
+"""a 2-link and a 3-link scenario: the two plant kernels (the paper's arm, the unrolled 3-link chain)"""
+DURATION = 1.2
+"""seconds: the shortest episode whose metric window is not empty"""
+
+
+def warm() -> list[str]:
+    """Run what compiles the kernels; returns what it ran, one line each."""
+    from baselines.protocol.episodes import check_scenario, run_episode, run_policy
+    from baselines.protocol.policies import BUILTIN, load_policy
+    from envs import robosync_v0
+
+    done = []
+    for name in SCENARIOS:
+        scenario = check_scenario(name, {"duration": DURATION})
+        for spec, entry in BUILTIN.items():
+            if entry.suites and scenario.n_joints != 2:
+                continue  # the 2-joint-only policies (they refuse a 3-link arm)
+            factory = load_policy(spec)
+            start = time.perf_counter()
+            run_policy(spec, factory, name, scenario, [0, 1], {})  # batched (where it can be), two envs
+            run_episode(spec, factory, name, scenario, 0, {})  # the per-step path
+            done.append(f"{spec:20s} {name:10s} {time.perf_counter() - start:6.1f} s")
+        env = robosync_v0.parallel_env(name, duration=0.01)
+        env.reset(seed=0)
+        while env.agents:
+            env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents})
+    import gymnasium
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        venv = gymnasium.make_vec("envs:RoboSync-v0", num_envs=16, scenario="nominal", duration=0.01)
+        venv.reset(seed=0)
+        for _ in range(3):
+            venv.step(venv.action_space.sample())
+        venv.close()
+    return done
+
+
+def main() -> int:
+    start = time.perf_counter()
+    for line in warm():
+        print(line, flush=True)
+    print(f"kernels compiled and cached in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
