@@ -26,7 +26,7 @@ error at 85-100 rad/s (the fixed-gain tuned sets' divergences, all 17-25 ms afte
 the feedback then asks for 50 times the torque the motors give, and clipping each joint on its own
 turns the command's direction. Per robot, the feedback's bandwidth is scaled by ``s`` in
 ``[S_MIN, 1]`` (``rho1 s``, ``rho2 s^2``), the largest ``s`` for which the predicted feedback torque
-``M_nominal(y) (s^2 rho2 e + s rho1 de)`` stays within ``EXCESS`` times the limit in both joints, with ``e = y -
+``M_nominal(y) (s^2 rho2 e + s rho1 de)`` stays within ``EXCESS`` times the limit in every joint, with ``e = y -
 y_ref`` and ``de = z2^ - dy_ref`` of eq. (6) at the decision. ``s`` falls at once and rises by at
 most ``RISE`` per period; with small errors (after the transient, under the disturbances of the
 suite) it is 1 and the gains are the blend's.
@@ -56,11 +56,11 @@ import numpy as np
 
 from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_STEPS, Period
-from agents.reference import ControllerBank, coupled_reference, scenario_of
+from agents.reference import CHAIN, ControllerBank, coupled_reference, scenario_of
 from agents.tuned import check_gains
+from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import agent_names
-from envs.robosync.scenario import require_joints
 
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
 SETS = ARTIFACTS / "sets.json"
@@ -76,7 +76,7 @@ NOISE_STEP = 0.1
 """the change of the noisy set's weight per period while it turns"""
 EXCESS = 10.0
 """how many times the torque limit the predicted feedback torque may ask for. The prediction is a bound
-(absolute values, both joints' worst); on four train seeds of ``nominal``, ``heterogeneous`` and
+(absolute values, every joint's worst); on four train seeds of ``nominal``, ``heterogeneous`` and
 ``ring16`` at 1x the transient lasts 2 s (J_rel 7-17), from 8x on J_rel is the set's own, and at
 10x the peaks are 28-48 rad/s (the same set as fixed gains: 85-100)"""
 RISE = 1.25
@@ -99,20 +99,36 @@ def _exp(x: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _feedback_torques(obs, est, K, w, z, P, A, B):
+def _feedback_torques(obs, est, K, w, z, P, links, chain, A, B):
     """Per env and robot, ``|M_nominal(y) w^2 (y - y_ref)|`` into ``A`` and ``|M_nominal(y) 2 z w (z2^ - dy_ref)|``
-    into ``B`` (N, l, 2): the two parts of the feedback torque of eqs. (14), (15), from the observations
-    ``obs`` (N, l, width), the observer estimates ``est`` (N, 3, 2 l), the coupling ``K`` (N, l, l) and
-    the bandwidth ``w`` and damping ``z`` (N,), with eq. (6) and M from their owners."""
-    n = obs.shape[1]
-    y, ref = np.empty((n, 2)), np.empty((3, 2))
-    y_ref, dy_ref = np.empty((n, 2)), np.empty((n, 2))
+    into ``B`` (N, l, n): the two parts of the feedback torque of eqs. (14), (15), from the observations
+    ``obs`` (N, l, width), the observer estimates ``est`` (N, 3, n l), the coupling ``K`` (N, l, l) and
+    the bandwidth ``w`` and damping ``z`` (N,), with eq. (6) and M from their owners. The nominal model is
+    the reference controller's (``ControllerBank``): the paper's 2-link arm ``P`` in closed form, or with
+    ``chain`` the n-link chain ``links`` (``envs.robosync.chain.mass_matrix_in``)."""
+    n, nj = A.shape[1], A.shape[2]
+    y, ref = np.empty((n, nj)), np.empty((3, nj))
+    y_ref, dy_ref = np.empty((n, nj)), np.empty((n, nj))
+    m = nj if chain else 0  # the chain's scratch
+    M, work = np.empty((m, m)), np.zeros((m, WORK_COLS))
+    a, b = np.empty(nj), np.empty(nj)
     for e in range(obs.shape[0]):
         loop.read_obs(obs[e], y, ref)
-        z2 = est[e, 1].reshape(n, 2)
+        z2 = est[e, 1].reshape(n, nj)
         coupled_reference(K[e], y, z2, ref, y_ref, dy_ref)
         ka, kb = w[e] * w[e], 2.0 * z[e] * w[e]
         for i in range(n):
+            if chain:
+                mass_matrix_in(y[i], links, work, M)
+                for k in range(nj):
+                    a[k], b[k] = ka * (y[i, k] - y_ref[i, k]), kb * (z2[i, k] - dy_ref[i, k])
+                for r in range(nj):
+                    ta, tb = 0.0, 0.0
+                    for k in range(nj):
+                        ta += M[r, k] * a[k]
+                        tb += M[r, k] * b[k]
+                    A[e, i, r], B[e, i, r] = abs(ta), abs(tb)
+                continue
             m11, m12, m22 = mass_matrix(y[i, 1], P)
             a0, a1 = ka * (y[i, 0] - y_ref[i, 0]), ka * (y[i, 1] - y_ref[i, 1])
             b0, b1 = kb * (z2[i, 0] - dy_ref[i, 0]), kb * (z2[i, 1] - dy_ref[i, 1])
@@ -130,7 +146,6 @@ class Scheduler:
     (arrays ``(N, l)``; ``u`` is per env) for plots."""
 
     def __init__(self, view, n_envs: int, sets: dict, trace: bool = False):
-        require_joints(view, (2,), "the adaptive scheduler (its torque guard's 2-link model)")
         quiet = check_gains(sets["quiet"], "the quiet set")
         kappas = {tuple(check_gains(g)["kappa"]) for g in sets.values()}
         if len(kappas) != 1:
@@ -140,11 +155,11 @@ class Scheduler:
         self.coupling = np.asarray(view.coupling_array, dtype=float)
         self.limit, self.dt = view.torque_limit, view.control_dt
         self.decision_steps = max(1, int(round(DECISION_DT / view.control_dt)))
-        self.P = view.nominal.row()
         self.space = {name: _blend_space(g) for name, g in sets.items()}
         self.bank = ControllerBank(view, N, L=quiet["L"], kappa=tuple(quiet["kappa"]), rho=tuple(quiet["rho"]),
                                    coupling=quiet["K_scale"] * self.coupling)  # fmt: skip
-        self.period = Period.zeros(N, l)
+        self.nj = self.bank.n_joints
+        self.period = Period.zeros(N, l, self.nj)
         self.trace = [] if trace else None
         self.reset()
 
@@ -166,7 +181,7 @@ class Scheduler:
         if "noisy" not in self.space:
             return self.u
         count = np.maximum(self.period.env[:, ACC_STEPS], 1.0)[:, None]
-        rms = np.sqrt(self.period.robot[:, :, ACC_INNOVATION : ACC_INNOVATION + 2].mean(axis=2) / count)
+        rms = np.sqrt(self.period.robot[:, :, ACC_INNOVATION : ACC_INNOVATION + self.nj].mean(axis=2) / count)
         self.innovation = np.roll(self.innovation, -1, axis=1)
         self.innovation[:, -1] = np.median(rms, axis=1)
         if self.decisions <= NOISE_WINDOW:  # every env decides together: the window fills at once
@@ -185,8 +200,9 @@ class Scheduler:
     def guard(self, obs: np.ndarray, w: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
         """The largest scale ``s`` (N, l) of the bandwidth ``w`` (N,) whose predicted feedback torque
         stays within ``EXCESS`` times the limit (module docstring), rate-limited upwards; ``K`` (N, l, l) in force."""
-        A, B = np.empty((self.n_envs, self.n, 2)), np.empty((self.n_envs, self.n, 2))
-        _feedback_torques(obs, self.bank.est, K, w, z, self.P, A, B)
+        bank = self.bank
+        A, B = np.empty((self.n_envs, self.n, self.nj)), np.empty((self.n_envs, self.n, self.nj))
+        _feedback_torques(obs, bank.est, K, w, z, bank.P_nominal, bank.links_nominal, bank.ccfg[CHAIN] != 0.0, A, B)
         C = EXCESS * self.limit
         with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
             root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
@@ -218,9 +234,10 @@ class AdaptiveController:
     def __init__(self, view, sets: dict, trace: bool = False):
         self.view, self.sets = view, sets
         self.scheduler = Scheduler(view, 1, sets, trace=trace)
-        self._tau = np.empty((view.n_robots, 2))
-        self._y = np.empty((view.n_robots, 2))
-        self._ref = np.empty((3, 2))
+        nj = self.scheduler.nj
+        self._tau = np.empty((view.n_robots, nj))
+        self._y = np.empty((view.n_robots, nj))
+        self._ref = np.empty((3, nj))
 
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is accepted for the policy interface)."""

@@ -65,6 +65,15 @@ LIMIT, DT, T_ON, EXTENDED, CHAIN = range(5)
 nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``)"""
 
 
+def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(P_nominal, links_nominal, chain)`` of a nominal model, as the compiled controllers take it: the
+    paper's 2-link arm (``ArmParams``) as its parameter row, closed form (``chain`` False), or an n-link
+    chain (``ChainParams``) as its link table (``chain`` True); the other array is a placeholder."""
+    chain = isinstance(nominal, ChainParams)
+    P = np.zeros(N_PARAMS) if chain else nominal.row()
+    return P, nominal.table() if chain else np.zeros((1, 1)), chain
+
+
 @numba.njit(cache=True)
 def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
     """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, n): ``y_ref,i = y_d - sum_j K_ij
@@ -166,9 +175,7 @@ class ControllerBank:
         nominal = scenario.nominal
         self.n_envs, self.n, self.n_joints = N, l, nj = N, l, nominal.n_links
         self.dt = scenario.control_dt
-        chain = isinstance(nominal, ChainParams)
-        self.P_nominal = np.zeros(N_PARAMS) if chain else nominal.row()
-        self.links_nominal = nominal.table() if chain else np.zeros((1, 1))
+        self.P_nominal, self.links_nominal, chain = nominal_arrays(nominal)
         self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state)),
                               float(chain)])  # fmt: skip
         self.est = np.zeros((N, 3, nj * l))

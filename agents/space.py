@@ -32,7 +32,9 @@ bits on every CPU.
 (``GAIN_OBS``) with the innovation in decades (``log10(RMS + 1e-12)``, columns 6-7: sensor noise
 is 1.7e-4 rad and up, a quiet plant's 1e-8 to 1e-5 once the transient has passed) and, in columns
 18-19, the smallest of those over the last ``HISTORY`` decisions (a disturbance's burst passes,
-noise stays), the action in force in columns 12-15.
+noise stays), the action in force in columns 12-15. Those are the columns of the paper's 2-joint
+arms; for ``n`` joints each per-joint block has ``n`` columns (``agents.schedule.gain_offsets``), the
+innovation's are :func:`innovation_columns` and the history adds :func:`extra_obs` = ``n`` at the end.
 
 >>> space = TunerSpace.from_gains({"L": 20.0, "kappa": [60.0, 1200.0, 8000.0], "rho": [20.0, 100.0],
 ...                                "K_scale": 1.0})
@@ -68,9 +70,20 @@ HISTORY = 4
 LOG_FLOOR = 1e-12
 """[rad] added to the RMS innovation before its log"""
 EXTRA_OBS = 2
-"""columns the tuner space adds to ``agents.schedule.GAIN_OBS``"""
+"""columns the tuner space adds to ``agents.schedule.GAIN_OBS`` (the paper's 2-joint arms: :func:`extra_obs`)"""
 INNOVATION = slice(6, 8)
-"""the innovation's columns (``agents.schedule.G_INNOVATION``)"""
+"""the innovation's columns (``agents.schedule.G_INNOVATION``) for 2 joints (:func:`innovation_columns`)"""
+
+
+def extra_obs(n_joints: int = 2) -> int:
+    """Columns the tuner space adds to the gains observation of arms of ``n_joints`` joints: the smallest
+    recent log innovation of each joint."""
+    return int(n_joints)
+
+
+def innovation_columns(n_joints: int = 2) -> slice:
+    """The innovation's columns of the gains observation of arms of ``n_joints`` joints."""
+    return slice(3 * n_joints, 4 * n_joints)
 
 
 def _exp(x: np.ndarray) -> np.ndarray:
@@ -181,22 +194,25 @@ class InnovationHistory:
     """The observation of the tuner space (module docstring) from ``agents.schedule``'s: the innovation
     in decades and its smallest value over the last ``HISTORY`` decisions, per env and robot."""
 
-    def __init__(self, n_envs: int, n_robots: int):
-        self.log = np.zeros((n_envs, HISTORY, n_robots, 2), dtype=np.float32)
+    def __init__(self, n_envs: int, n_robots: int, n_joints: int = 2):
+        self.n_joints = int(n_joints)
+        self.columns = innovation_columns(self.n_joints)
+        self.log = np.zeros((n_envs, HISTORY, n_robots, self.n_joints), dtype=np.float32)
 
     def observe(self, gobs: np.ndarray, envs, fresh: bool) -> np.ndarray:
-        """``gobs`` (N, l, GAIN_OBS) float32 -> (N, l, GAIN_OBS + EXTRA_OBS) for the envs ``envs``
-        (indices); ``fresh``: they just reset (their history restarts at this value), else it is pushed."""
-        out = np.concatenate([gobs, np.zeros((*gobs.shape[:2], EXTRA_OBS), np.float32)], axis=2)
-        raw = gobs[envs][..., INNOVATION].astype(np.float64)
+        """``gobs`` (N, l, gain_obs_size(n)) float32 -> (N, l, gain_obs_size(n) + extra_obs(n)) for the envs
+        ``envs`` (indices); ``fresh``: they just reset (their history restarts at this value), else it is pushed."""
+        extra = extra_obs(self.n_joints)
+        out = np.concatenate([gobs, np.zeros((*gobs.shape[:2], extra), np.float32)], axis=2)
+        raw = gobs[envs][..., self.columns].astype(np.float64)
         logs = np.array([math.log10(v + LOG_FLOOR) for v in raw.ravel().tolist()]).reshape(raw.shape)
         logs = logs.astype(np.float32)
         if fresh:
             self.log[envs] = logs[:, None]
         else:
             self.log[envs] = np.concatenate([self.log[envs][:, 1:], logs[:, None]], axis=1)
-        out[..., INNOVATION] = self.latest()
-        out[..., -EXTRA_OBS:] = self.log.min(axis=1)
+        out[..., self.columns] = self.latest()
+        out[..., -extra:] = self.log.min(axis=1)
         return out
 
     def latest(self) -> np.ndarray:
@@ -210,11 +226,14 @@ class TorqueGuard:
     dy_ref`` of eq. (6)), stays within ``EXCESS`` times the torque limit; ``s`` falls at once and rises by
     at most ``RISE`` per decision (``agents.adaptive``'s constants). Stiff sets otherwise drive the arms
     through a large initial error at 50-100 rad/s and can diverge within 20 ms of the switch-on; with
-    small errors ``s = 1`` and the gains are the policy's. One env's estimate ``est`` (3, 2 l) with
+    small errors ``s = 1`` and the gains are the policy's. One env's estimate ``est`` (3, n l) with
     ``started`` false is read as the observer will start: ``z2^ = 0``."""
 
     def __init__(self, view, n_envs: int):
-        self.P, self.limit = view.nominal.row(), float(view.torque_limit)
+        from agents.reference import nominal_arrays
+
+        self.P, self.links, self.chain = nominal_arrays(view.nominal)
+        self.n_joints, self.limit = view.nominal.n_links, float(view.torque_limit)
         self.s = np.ones((int(n_envs), view.n_robots))
 
     def reset(self, envs) -> None:
@@ -228,8 +247,9 @@ class TorqueGuard:
 
         n = len(envs)
         est = np.where(np.asarray(started)[:, None, None], est, 0.0)
-        A, B = np.empty((n, obs.shape[1], 2)), np.empty((n, obs.shape[1], 2))
-        _feedback_torques(obs, est, K, np.ones(n), np.full(n, 0.5), self.P, A, B)  # |M e|, |M de|
+        A, B = np.empty((n, obs.shape[1], self.n_joints)), np.empty((n, obs.shape[1], self.n_joints))
+        # |M e|, |M de|
+        _feedback_torques(obs, est, K, np.ones(n), np.full(n, 0.5), self.P, self.links, self.chain, A, B)
         A, B = A * (w * w)[..., None], B * (2.0 * z * w)[..., None]
         C = EXCESS * self.limit
         with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint

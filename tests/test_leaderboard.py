@@ -385,6 +385,8 @@ def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and
     names, note = default_policies("v0")
     assert names == list(BUILTIN) and note == ""
     names, note = default_policies("v1")
-    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned"]  # the committed v1 board's rows
-    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "tuned-per-scenario", "adaptive"):
+    # the committed v1 board's rows, and adaptive (its guard's torque prediction is generic in the joints)
+    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned", "adaptive"]
+    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "tuned-per-scenario"):
         assert f"{left} (runs v0 only)" in note
+    assert "adaptive" not in note

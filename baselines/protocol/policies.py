@@ -97,7 +97,6 @@ BUILTIN = {
         "agents.adaptive:make",
         description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
         version=2,
-        suites=V0_ONLY,
     ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
