@@ -47,7 +47,8 @@ class RoboSyncGainsEnv(gymnasium.Env):
     ``Box(-inf, inf, (18 l,), float32)``: per robot, in robot order, the 18 quantities the
     controller itself has (``agents.schedule``: tracking and velocity-estimate errors, ``eta^``,
     RMS innovation, coupling disagreement, the gains in force, saturation, controller on); never
-    the true state.
+    the true state. 18 for the paper's 2-joint arms; arms of ``n`` joints have ``6 n + 6``
+    (``agents.schedule.gain_obs_size``: the per-joint quantities once per joint).
 
     ## Rewards
 
@@ -158,8 +159,8 @@ class GainsParallelEnv(ParallelEnv):
     ## Spaces
 
     Action ``Box(-1, 1, (4,), float32)`` per agent (log-factors, ``a = 0``: the paper's gains);
-    observation ``Box(-inf, inf, (18,), float32)`` per agent (``agents.schedule``), the same size
-    whatever ``l``. Reward per agent: its own reward summed over the period.
+    observation ``Box(-inf, inf, (18,), float32)`` per agent (``agents.schedule``; ``6 n + 6`` for arms
+    of ``n`` joints), the same size whatever ``l``. Reward per agent: its own reward summed over the period.
 
     >>> from agents import gains
     >>> env = gains.parallel_env("nominal", duration=0.1)

@@ -2,10 +2,11 @@
 so they enter the leaderboard like any policy.
 
 * gains mode (``GainScheduledPolicy``): every decision period each robot's slot of the shared
-  policy reads the 18 quantities its controller has (``agents.schedule``) and sets that robot's
+  policy reads the 18 quantities its controller has (``agents.schedule``; ``6 n + 6`` for arms of
+  ``n`` joints) and sets that robot's
   ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. A model
   trained with ``--space tuner`` (its ``args.json`` holds the space) acts in the tuner's space,
-  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space``. The
+  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space`` (``7 n + 6``). The
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
@@ -14,6 +15,11 @@ so they enter the leaderboard like any policy.
   (:func:`torque_features`): own error to y_d, its change over one control period, y_d and its
   derivatives, the coupling-weighted disagreement. Feature set 2 adds a memory: a low-passed finite
   difference velocity and the coupling's sums of both disagreements (what a PD with the coupling (6) reads).
+  Every feature is per joint, so arms of ``n`` joints have ``6 n`` and ``8 n`` (:func:`torque_obs_size`).
+
+A model's observation size depends on the joint count: a model trained for arms of one joint count
+refuses a scenario of another (:func:`check_model_joints`: ``args.json``'s ``n_joints``, 2 when absent,
+and the model's input width), with a ValueError naming both.
 * residual mode (``agents.residual.ResidualPolicy``): a bounded torque added to the reference controller's.
 
 **Portable arithmetic.** A PPO model acts through :class:`Actor`: its mean action (what
@@ -43,10 +49,9 @@ import numpy as np
 
 from agents.loop import read_obs, scheduled_step_one
 from agents.reference import coupled_reference, scenario_of
-from agents.schedule import GAIN_OBS, ControllerPolicy, base_gains, gain_observations, gain_schedule
-from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
-from envs.robosync.layout import DDY_D, Y_D, ObsLayout, agent_names
-from envs.robosync.scenario import require_joints
+from agents.schedule import ControllerPolicy, base_gains, gain_obs_size, gain_observations, gain_schedule
+from agents.space import InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
+from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
@@ -55,53 +60,96 @@ MODEL_FILES = ("args.json", "model.zip", "vecnormalize.pkl")
 ACTOR_FILES = ("args.json", "actor.npz")
 """the files of an RLlib run's policy (``robosync train --backend rllib``)"""
 TORQUE_OBS = 12
-"""size of the per-robot torque-mode features of set 1"""
+"""size of the per-robot torque-mode features of set 1 for the paper's 2-joint arms"""
 TORQUE_OBS_2 = 16
-"""size of feature set 2 (:class:`TorqueView`)"""
+"""size of feature set 2 (:class:`TorqueView`) for the paper's 2-joint arms"""
+TORQUE_PER_JOINT = {1: 6, 2: 8}
+"""per feature set, its numbers per joint: every feature is a per-joint quantity (:func:`torque_obs_size`)"""
+
+
+def torque_obs_size(version: int, n_joints: int = 2) -> int:
+    """Size of the per-robot torque features of set ``version`` for arms of ``n_joints`` joints (12 and 16
+    for 2)."""
+    return TORQUE_PER_JOINT[version] * int(n_joints)
+
+
+def check_model_joints(trained: int, scenario, what: str) -> None:
+    """ValueError unless a model trained for arms of ``trained`` joints is given a scenario of such arms:
+    its observation (gains, residual, torque features) has a size set by the joint count."""
+    n = scenario.nominal.n_links
+    if int(trained) != n:
+        raise ValueError(f"{what} was trained for arms of {int(trained)} joints; this scenario's arms have {n} "
+                         f"joints (its observation has another size): train a model on {n}-joint arms")  # fmt: skip
+
+
+def model_width(model) -> int | None:
+    """The observation width a model takes (an :class:`MLPActor`'s first layer, an SB3 model's
+    observation space), or None where it cannot be told."""
+    if isinstance(model, MLPActor):
+        return int(model.weights[0].shape[1])
+    shape = getattr(getattr(model, "observation_space", None), "shape", None)
+    return int(np.prod(shape)) if shape else None
+
+
+def check_model_width(model, width_of, scenario, what: str) -> None:
+    """ValueError naming both joint counts when ``model`` takes another observation width than the one
+    ``width_of(n)`` gives for this scenario's ``n`` joints (a model trained for another joint count)."""
+    width, n = model_width(model), scenario.nominal.n_links
+    if width is None or width == width_of(n):
+        return
+    trained = [k for k in range(1, 33) if width_of(k) == width]
+    if trained:
+        check_model_joints(trained[0], scenario, what)
+    raise ValueError(f"{what} takes observations of {width} numbers; this scenario's arms of {n} joints give "
+                     f"{width_of(n)}")  # fmt: skip
+
+
 VELOCITY_CUTOFF = 500.0
 """[rad/s]: the low-pass of feature set 2's finite-difference velocity (that of the ``pd`` baseline)"""
 
 
 def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray, control_dt: float) -> np.ndarray:
-    """Per-robot torque-mode features ``(l, 12)`` from per-agent observations ``obs`` (l, width) and the
-    measured q one control period earlier ``q_prev`` (l, 2): ``[q - y_d (2), (q - q_prev) / control_dt
-    (2), y_d, dy_d, ddy_d (6), sum_j Kn_ij (q_i - q_j) (2)]``."""
-    layout = ObsLayout(len(obs))
+    """Per-robot torque-mode features ``(l, 6 n)`` from per-agent observations ``obs`` (l, width) and the
+    measured q one control period earlier ``q_prev`` (l, n), ``n`` joints: ``[q - y_d (n), (q - q_prev) /
+    control_dt (n), y_d, dy_d, ddy_d (3 n), sum_j Kn_ij (q_i - q_j) (n)]`` (``n = 2``: 12 numbers)."""
+    nj = q_prev.shape[1]
+    layout = ObsLayout(len(obs), n_joints=nj)
     q = obs[:, layout.own_q].astype(np.float64)
     ref = obs[0, layout.reference].astype(np.float64)
-    out = np.empty((len(q), TORQUE_OBS), dtype=np.float32)
-    out[:, 0:2] = q - ref[0:2]
-    out[:, 2:4] = (q - q_prev) * (1.0 / control_dt)  # 1 / 1e-3 is 1000.0 exactly, as the committed model saw
-    out[:, 4:10] = ref
+    out = np.empty((len(q), torque_obs_size(1, nj)), dtype=np.float32)
+    out[:, 0:nj] = q - ref[0:nj]
+    out[:, nj : 2 * nj] = (q - q_prev) * (1.0 / control_dt)  # 1 / 1e-3 is 1000.0 exactly, as the committed model saw
+    out[:, 2 * nj : 5 * nj] = ref
     _disagreement(Kn, q, out)
     return out
 
 
 @numba.njit(cache=True)
 def _disagreement(Kn, q, out):
-    """``out[:, 10:12] = sum_j Kn_ij (q_i - q_j)`` as ``(sum_j Kn_ij) q_i - sum_j Kn_ij q_j``, summed in
+    """``out[:, 5 n : 6 n] = sum_j Kn_ij (q_i - q_j)`` as ``(sum_j Kn_ij) q_i - sum_j Kn_ij q_j``, summed in
     index order (``Kn @ q`` would go through BLAS, whose kernels differ by CPU in the last bits)."""
-    n = q.shape[0]
+    n, nj = q.shape
     for i in range(n):
         deg = 0.0
         for j in range(n):
             deg += Kn[i, j]
-        for k in range(2):
+        for k in range(nj):
             acc = 0.0
             for j in range(n):
                 acc += Kn[i, j] * q[j, k]
-            out[i, 10 + k] = np.float32(deg * q[i, k] - acc)
+            out[i, 5 * nj + k] = np.float32(deg * q[i, k] - acc)
 
 
 @numba.njit(cache=True)
 def _coupling_sums(K, q, w, out_q, out_w):
-    """``out_q[e, i] = sum_j K_ij (q_i - q_j)`` and the same of ``w`` (N, l, 2), eq. (6)'s sums
+    """``out_q[e, i] = sum_j K_ij (q_i - q_j)`` and the same of ``w`` (N, l, n), eq. (6)'s sums
     (``coupled_reference`` with a zero reference gives their negatives)."""
-    zero = np.zeros((3, 2))
+    nj = q.shape[2]
+    zero = np.zeros((3, nj))
     for e in range(q.shape[0]):
         coupled_reference(K, q[e], w[e], zero, out_q[e], out_w[e])
         for i in range(q.shape[1]):
-            for k in range(2):
+            for k in range(nj):
                 out_q[e, i, k] = -out_q[e, i, k]
                 out_w[e, i, k] = -out_w[e, i, k]
 
@@ -119,16 +167,19 @@ class TorqueView:
     | 12-13 | ``sum_j K_ij (w_i - w_j)`` | rad/s |
     | 14-15 | ``q`` (measured) | rad |
 
-    ``reset(envs)`` forgets the memory of those envs (their next sample is a first one)."""
+    The tables are those of the paper's 2-joint arms; with ``n`` joints every two-row block has ``n``
+    rows (:func:`torque_obs_size`: ``6 n`` and ``8 n`` numbers). ``reset(envs)`` forgets the memory of those envs (their next sample is a first one)."""
 
     def __init__(self, n_envs: int, scenario, version: int = 2):
         if version not in (1, 2):
             raise ValueError(f"torque feature set must be 1 or 2, got {version!r}")
-        self.version, self.size = version, TORQUE_OBS if version == 1 else TORQUE_OBS_2
+        n, nj = scenario.n_robots, scenario.nominal.n_links
+        self.n_joints = nj
+        self.version, self.size = version, torque_obs_size(version, nj)
         self.K, self.Kn, self.dt = scenario.coupling_array, scenario.coupling_weights, scenario.control_dt
         self.a = np.exp(-VELOCITY_CUTOFF * self.dt)
-        n = scenario.n_robots
-        self.q_prev, self.w = np.zeros((n_envs, n, 2)), np.zeros((n_envs, n, 2))
+        self.layout = ObsLayout(n, n_joints=nj)
+        self.q_prev, self.w = np.zeros((n_envs, n, nj)), np.zeros((n_envs, n, nj))
         self.fresh = np.ones(n_envs, dtype=bool)
 
     def reset(self, envs=slice(None)) -> None:
@@ -139,18 +190,20 @@ class TorqueView:
         (a mask): only those envs' features, and only their memory moves on."""
         sel = slice(None) if envs is None else np.flatnonzero(envs)
         obs = obs[sel]
-        q = obs[:, :, ObsLayout.own_q].astype(np.float64)
+        q = obs[:, :, self.layout.own_q].astype(np.float64)
+        nj = self.n_joints
         fresh = self.fresh[sel]
         q_prev = np.where(fresh[:, None, None], q, self.q_prev[sel])
         if self.version == 1:
             out = np.stack([torque_features(obs[e], q_prev[e], self.Kn, self.dt) for e in range(len(obs))])
         else:
-            ref = obs[:, :, Y_D : DDY_D + 2].astype(np.float64)  # y_d, dy_d, ddy_d of the 2-joint arms
+            ref = obs[:, :, self.layout.reference].astype(np.float64)  # y_d, dy_d, ddy_d
             w = self.a * self.w[sel] + (1.0 - self.a) * (q - q_prev) * (1.0 / self.dt)
             w[fresh] = 0.0
             sq, sw = np.empty_like(q), np.empty_like(q)
             _coupling_sums(self.K, q, w, sq, sw)
-            out = np.concatenate([q - ref[..., 0:2], w - ref[..., 2:4], ref, sq, sw, q], axis=-1).astype(np.float32)
+            out = np.concatenate([q - ref[..., 0:nj], w - ref[..., nj : 2 * nj], ref, sq, sw, q], axis=-1)
+            out = out.astype(np.float32)
             self.w[sel] = w
         self.q_prev[sel] = q
         self.fresh[sel] = False
@@ -253,16 +306,20 @@ class GainScheduledPolicy(ControllerPolicy):
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
                  base: dict | None = None, space: TunerSpace | None = None):  # fmt: skip
         scenario = scenario_of(env)
-        require_joints(scenario, (2,), "the learned gains policy (its per-robot gains-mode observation)")
+        nj = scenario.nominal.n_links
+
+        def width_of(n: int) -> int:
+            return gain_obs_size(n) + (0 if space is None else extra_obs(n))
+
+        check_model_width(model, width_of, scenario, "this gains model")
         self.space = space
-        self.history = None if space is None else InnovationHistory(1, scenario.n_robots)
+        self.history = None if space is None else InnovationHistory(1, scenario.n_robots, nj)
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
         self._setup(scenario, model, normalizer, decision_dt, 4, **({} if kappa is None else {"kappa": kappa}))
-        self.layout = ObsLayout(self.n)
         self.K0 = scenario.coupling_array
-        self.gobs = np.zeros((1, self.n, GAIN_OBS), dtype=np.float32)
+        self.gobs = np.zeros((1, self.n, gain_obs_size(nj)), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
         self.reset()
 
@@ -310,8 +367,8 @@ class TorquePolicy:
 
     def __init__(self, env, model, normalizer=None, features: int = 1):
         scenario = scenario_of(env)
-        require_joints(scenario, (2,), "the learned torque policy (its 2-joint features)")
-        self.n = scenario.n_robots
+        check_model_width(model, lambda n: torque_obs_size(features, n), scenario, "this torque model")
+        self.n, self.n_joints = scenario.n_robots, scenario.nominal.n_links
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
@@ -325,7 +382,7 @@ class TorquePolicy:
         obs = np.stack([observations[a] for a in self.agents])
         feats = self.view(obs[None])[0]
         action, _ = self.model.predict(self.normalize(feats), deterministic=True)
-        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, 2), -1.0, 1.0) * self.limit
+        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, self.n_joints), -1.0, 1.0) * self.limit
         return dict(zip(self.agents, tau.astype(np.float32)))
 
 
@@ -370,6 +427,7 @@ def load(path: str | os.PathLike):
     space = TunerSpace.from_json(space) if isinstance(space, dict) else None
 
     def make(env):
+        check_model_joints(args.get("n_joints", 2), scenario_of(env), f"the model in {run}")
         if args["mode"] == "torque":
             return TorquePolicy(env, model, normalizer, features=args.get("torque_features", 1))
         if args["mode"] == "residual":

@@ -9,8 +9,12 @@ tuner's space instead (``agents.space.TunerSpace``: observer pole, bandwidth, da
 scale in a log box that holds every tuned gain set, zero action = its base set, rate-limited) and
 then observes the innovation in decades plus its recent minimum (``agents.space``).
 
-Per-robot observation (``GAIN_OBS``, the same size whatever ``l``, so one shared policy serves every
-scenario), all from what the controller itself has, never the true state:
+Per-robot observation (``GAIN_OBS`` = 18 for the paper's 2-joint arms, the same size whatever ``l``, so
+one shared policy serves every scenario), all from what the controller itself has, never the true state.
+The table is that of 2 joints; for arms of ``n`` joints each two-row block of a per-joint quantity
+(rows 0-11) has ``n`` rows, one per joint, and the rest follows: ``gain_obs_size(n) = 6 n + 6``
+numbers, where each block starts given by :func:`gain_offsets` (so the 2-joint layout is this table,
+bit for bit, and a model sees the observation of the joint count it was trained for):
 
 | index | quantity | unit |
 |---|---|---|
@@ -36,9 +40,8 @@ from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
-from agents.space import EXTRA_OBS, PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
-from envs.robosync.layout import DY_D, OWN_Q, Y_D, agent_names
-from envs.robosync.scenario import require_joints
+from agents.space import PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
+from envs.robosync.layout import agent_names, obs_offsets
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import W_SYNC, W_U, World, switched_on
@@ -46,11 +49,28 @@ from envs.robosync.world import W_SYNC, W_U, World, switched_on
 GAIN_NAMES = ("L", "rho1", "rho2", "K_scale")
 DEFAULT_GAINS = np.array([DEFAULT_L, DEFAULT_RHO[0], DEFAULT_RHO[1], 1.0])
 """the paper's gains: ``L = 20``, ``rho = (20, 100)``, the scenario's coupling"""
-G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = (
-    0, 2, 4, 6, 8, 10, 12, 16, 17)  # fmt: skip
-"""where each row of the table above starts in the per-robot observation"""
-GAIN_OBS = 18
-"""size of the per-robot gains-mode observation"""
+GAIN_ACTION_WIDTH = 4
+"""columns of the action in force (or, in the residual mode, of its applied torque and residual)"""
+
+
+@numba.njit(cache=True)
+def gain_offsets(n_joints):
+    """Where each block of the per-robot gains observation starts for arms of ``n_joints`` joints:
+    ``(track, velocity, eta, innovation, disagreement of y, of z2^, action, saturated, on)``; the
+    first six blocks have ``n_joints`` numbers each, the action ``GAIN_ACTION_WIDTH``."""
+    n = n_joints
+    return 0, n, 2 * n, 3 * n, 4 * n, 5 * n, 6 * n, 6 * n + GAIN_ACTION_WIDTH, 6 * n + GAIN_ACTION_WIDTH + 1
+
+
+def gain_obs_size(n_joints: int = 2) -> int:
+    """Size of the per-robot gains-mode observation of arms of ``n_joints`` joints (18 for 2)."""
+    return gain_offsets(n_joints)[-1] + 1
+
+
+G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = gain_offsets(2)
+"""where each row of the table above starts in the per-robot observation of the paper's 2-joint arms"""
+GAIN_OBS = gain_obs_size(2)
+"""size of the per-robot gains-mode observation of the paper's 2-joint arms (:func:`gain_obs_size`)"""
 REWARDS = ("squared", "log")
 """the gains envs' rewards: the step rewards' sum over a period, or its log (:func:`log_reward`)"""
 LOG_COST_FLOOR = 1e-12
@@ -120,10 +140,11 @@ class ControllerPolicy:
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.steps_per_decision = check_decision_dt(decision_dt, scenario.control_dt)
         self.bank = ControllerBank(scenario, 1, **bank)
+        self.n_joints = nj = self.bank.n_joints
         self.Kn = scenario.coupling_weights
-        self.period = Period.zeros(1, self.n)
+        self.period = Period.zeros(1, self.n, nj)
         self.action = np.zeros((1, self.n, width))
-        self._y, self._r, self._tau = np.empty((self.n, 2)), np.empty((3, 2)), np.empty((self.n, 2))
+        self._y, self._r, self._tau = np.empty((self.n, nj)), np.empty((3, nj)), np.empty((self.n, nj))
 
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is not used)."""
@@ -135,39 +156,44 @@ class ControllerPolicy:
 
 @numba.njit(cache=True)
 def gain_observations(obs, Kn, bt, pt, action, gobs):
-    """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, GAIN_OBS), from
-    the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``) and the
-    period's statistics (``agents.loop.Period``)."""
+    """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, gain_obs_size(n)), from
+    the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``; ``n`` joints
+    per robot) and the period's statistics (``agents.loop.Period``); ``action`` (N, l, GAIN_ACTION_WIDTH)."""
     b, p = BankArrays(*bt), Period(*pt)
     N, n = obs.shape[0], obs.shape[1]
     est = b.est
+    nj = est.shape[2] // n
+    own_q, y_d, dy_d, _, _ = obs_offsets(nj)
+    g_track, g_velocity, g_eta, g_innovation, g_disagree_y, g_disagree_z, g_action, g_saturated, g_on = (
+        gain_offsets(nj))  # fmt: skip
     for e in range(N):
         count = max(p.env[e, ACC_STEPS], 1.0)
         on = switched_on(b.steps[e], b.ccfg[DT], b.ccfg[T_ON])
         for i in range(n):
             g = gobs[e, i]
-            for k in range(2):
-                c = 2 * i + k
-                y = np.float64(obs[e, i, OWN_Q + k])
-                g[G_TRACK + k] = y - obs[e, 0, Y_D + k]
-                g[G_VELOCITY + k] = est[e, 1, c] - obs[e, 0, DY_D + k]
-                g[G_ETA + k] = est[e, 2, c]
-                g[G_INNOVATION + k] = np.sqrt(p.robot[e, i, ACC_INNOVATION + k] / count)
+            for k in range(nj):
+                c = nj * i + k
+                y = np.float64(obs[e, i, own_q + k])
+                g[g_track + k] = y - obs[e, 0, y_d + k]
+                g[g_velocity + k] = est[e, 1, c] - obs[e, 0, dy_d + k]
+                g[g_eta + k] = est[e, 2, c]
+                g[g_innovation + k] = np.sqrt(p.robot[e, i, ACC_INNOVATION + k] / count)
                 dy, dz = 0.0, 0.0
                 for j in range(n):
                     if Kn[i, j] != 0.0:
-                        dy += Kn[i, j] * (y - obs[e, j, OWN_Q + k])
-                        dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, 2 * j + k])
-                g[G_DISAGREE_Y + k] = dy
-                g[G_DISAGREE_Z + k] = dz
-            for m in range(4):
-                g[G_ACTION + m] = action[e, i, m]
-            g[G_SATURATED] = p.robot[e, i, ACC_SATURATED] / count
-            g[G_ON] = 1.0 if on else 0.0
+                        dy += Kn[i, j] * (y - obs[e, j, own_q + k])
+                        dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, nj * j + k])
+                g[g_disagree_y + k] = dy
+                g[g_disagree_z + k] = dz
+            for m in range(GAIN_ACTION_WIDTH):
+                g[g_action + m] = action[e, i, m]
+            g[g_saturated] = p.robot[e, i, ACC_SATURATED] / count
+            g[g_on] = 1.0 if on else 0.0
 
 
 class GainsCore(Core):
-    """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``GAIN_OBS`` observation;
+    """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``gain_obs_size(n)`` observation
+    (``n`` joints per arm; tuner space: ``n`` more, ``agents.space``);
     jointly one ``(4,)`` action for all robots (``per_robot=True``: ``(l, 4)``) and the robots'
     observations concatenated. A step is one decision period of ``decision_dt`` seconds."""
 
@@ -183,7 +209,6 @@ class GainsCore(Core):
             raise ValueError(f"unknown reward {reward!r}; valid: {', '.join(REWARDS)}")
         self.space, self.reward = space, reward
         self.scenario = resolve_scenario(scenario, overrides)
-        require_joints(self.scenario, (2,), "the gains env (its per-robot observation of 2-joint quantities)")
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
@@ -197,12 +222,14 @@ class GainsCore(Core):
         self.K0 = self.scenario.coupling_array
         self.action = np.zeros((N, l, 4))
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
-        self.period = Period.zeros(N, l)
-        self._unrecorded = loop.Recording.empty(N, l)  # training records nothing; made once, not per period
-        self.gobs = np.zeros((N, l, GAIN_OBS), dtype=np.float32)
-        self.history = None if space is None else InnovationHistory(N, l)
+        self.n_joints = nj = self.bank.n_joints
+        self.period = Period.zeros(N, l, nj)
+        self._unrecorded = loop.Recording.empty(N, l, n_joints=nj)  # training records nothing; made once
+        self.gobs = np.zeros((N, l, gain_obs_size(nj)), dtype=np.float32)
+        self.history = None if space is None else InnovationHistory(N, l, nj)
         self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
-        self.obs = self.gobs if space is None else np.zeros((N, l, GAIN_OBS + EXTRA_OBS), dtype=np.float32)
+        width = gain_obs_size(nj) + extra_obs(nj)
+        self.obs = self.gobs if space is None else np.zeros((N, l, width), dtype=np.float32)
         width = self.obs.shape[2]
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)

@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from envs.robosync.scenario import require_joints
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0", "RoboSyncResidual-v0")
@@ -57,7 +56,6 @@ class TorqueFeatures:
 
         from agents.learned import TorqueView
 
-        require_joints(core.scenario, (2,), "the torque features of robot_vec_env")
         self.view = TorqueView(core.n_envs, core.scenario, version)
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 

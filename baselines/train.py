@@ -64,7 +64,8 @@ class Args:
     algo: str = "ppo"
     """ppo or sac"""
     scenarios: str = "all"
-    """training mixture: comma-separated suite v0 presets, or all (torque mode: 4-robot ones)"""
+    """training mixture: comma-separated suite v1 presets (all of one joint count: a model is trained for
+    one), or all (suite v0's; torque mode: its 4-robot ones)"""
     num_envs: int = 8
     """batched envs per training scenario"""
     total_timesteps: int = 200_000
@@ -142,7 +143,7 @@ class Args:
     eval_seeds: str = "dev"
     """dev seeds of the evaluations (dev, or a list within 0-4; test seeds are refused)"""
     eval_scenarios: str = "all"
-    """scenarios of the evaluations (comma-separated, or all)"""
+    """scenarios of the evaluations (comma-separated, or all: suite v0's; of the training scenarios' joint count)"""
     save_every: int = 50_000
     """checkpoint period [timesteps]"""
     out: str = ""
@@ -188,13 +189,24 @@ def add_parser(p) -> None:
 
 
 # --- checks ----------------------------------------------------------------------------------
+TRAIN_SUITE = "v1"
+"""the suite whose scenarios a run may name (``all`` is suite v0's eight)"""
+
+
+def suite_scenario(name: str):
+    """A training or dev scenario by name (``TRAIN_SUITE``; v1 holds v0's eight unchanged)."""
+    from envs.robosync.suites import SUITES
+
+    return SUITES[TRAIN_SUITE].scenario(name)
+
+
 def _names(text: str, what: str, torque: bool = False) -> list[str]:
     from envs.robosync.suites import SUITES
 
-    suite = SUITES["v0"]
-    names = list(suite.names)
+    v0 = SUITES["v0"]
+    names = list(SUITES[TRAIN_SUITE].names)
     if text == "all":
-        chosen = [n for n in names if not (torque and suite.scenario(n).n_robots != 4)]
+        chosen = [n for n in v0.names if not (torque and v0.scenario(n).n_robots != 4)]
     else:
         chosen = [s.strip() for s in text.split(",") if s.strip()]
     unknown = [n for n in chosen if n not in names]
@@ -275,25 +287,29 @@ def check(args: Args) -> dict:
 
     train = _names(args.scenarios, "--scenarios", torque=args.mode == "torque")
     evals = _names(args.eval_scenarios, "--eval-scenarios", torque=args.mode == "torque")
+    joints = {name: suite_scenario(name).n_joints for name in [*train, *evals]}
+    if len(set(joints.values())) > 1:
+        raise ValueError("a model is trained for one joint count (its observation's size depends on it): "
+                         f"--scenarios and --eval-scenarios mix arms of {sorted(set(joints.values()))} joints "
+                         f"({', '.join(f'{k}: {v}' for k, v in joints.items())})")  # fmt: skip
     # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
     per_part = (
         args.num_envs
         if args.backend == "sb3"
         else -(-max(args.num_env_runners, 1) * args.envs_per_runner // len(train))
     )
-    return {"train": train, "eval": evals, "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
+    return {"train": train, "eval": evals, "n_joints": joints[train[0]], "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
             "train_seeds": training_seeds(args.seed, len(train), per_part)}  # fmt: skip
 
 
 # --- environments ----------------------------------------------------------------------------
 def _overrides(args: Args, name: str) -> dict:
-    from envs.robosync.suites import SUITES
 
     over = {}
     if args.n_robots:
         over["n_robots"] = args.n_robots
     if args.duration:
-        sc = SUITES["v0"].scenario(name)
+        sc = suite_scenario(name)
         over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
     return over
 
@@ -332,6 +348,7 @@ def saved_args(args: Args) -> str:
     with ``--space tuner``, ``space`` is the space itself (``agents.space.TunerSpace.to_json``)."""
     space = space_of(args)
     extra = {"base": base_of(args)} if space is None else {"base": None, "space": space.to_json()}
+    extra["n_joints"] = suite_scenario(_names(args.scenarios, "--scenarios", args.mode == "torque")[0]).n_joints
     return json.dumps({**dataclasses.asdict(args), **extra}, indent=2)
 
 
@@ -339,7 +356,6 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
     """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot,
     on the train seeds of :func:`training_seeds` (also after ``seed(args.seed)``, which SB3 calls)."""
     from baselines.sb3 import MixtureVecEnv, robot_vec_env
-    from envs.robosync.suites import SUITES
 
     def part_seeds(seed: int) -> list[int]:
         return [seeds[0] for seeds in training_seeds(seed, len(names), args.num_envs)]
@@ -347,7 +363,7 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None):
     first = part_seeds(args.seed)
     parts = []
     for k, name in enumerate(names):
-        sc = SUITES["v0"].scenario(name)
+        sc = suite_scenario(name)
         kw = dict(scenario=sc, reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
                   sync_error=args.sync_error, **_overrides(args, name))  # fmt: skip
         if args.mode == "gains":
@@ -675,7 +691,7 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
         plot_curve(rows, out / "curve.png", f"{args.mode} {args.algo}, seed {args.seed}: {', '.join(plan['train'])}",
                    tuned_dev_score(plan["eval"], plan["seeds"]), lines)  # fmt: skip
     if args.mode == "gains" and (out / "best" / "model.zip").is_file():
-        gains_figure(out / "best", out / "gains.png")
+        gains_figure(out / "best", out / "gains.png", plan["eval"])
     wall = time.perf_counter() - start
     write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, model.num_timesteps),
                                                      "seeds": seeds_used(plan), "best_dev_score": best["score"],

@@ -122,7 +122,7 @@ def test_the_reference_controller_tracks_and_synchronizes_3_link_arms():
     assert policy.estimate.shape == (3, 4, 3)
 
 
-@pytest.mark.parametrize("policy", ["reference", "pd", "zero", "tuned"])
+@pytest.mark.parametrize("policy", ["reference", "pd", "zero", "tuned", "adaptive"])
 def test_batched_3_link_episodes_are_the_per_step_ones_bit_for_bit(policy):
     sc = SUITES["v1"].scenario("ring3link", duration=0.3)
     factory = load_policy(policy)
@@ -186,16 +186,90 @@ def test_mismatched_joints_name_themselves():
         env.reset(seed=0, options={"q0": np.zeros((4, 2))})
 
 
-@pytest.mark.parametrize("policy", ["ppo-gains", "ppo-torque", "adaptive"])
-def test_2_joint_policies_refuse_3_link_arms_by_name(policy):
+@pytest.mark.parametrize("policy", ["ppo-gains", "ppo-torque", "ppo-residual"])
+def test_models_trained_for_2_joints_refuse_3_link_arms_naming_both_counts(policy):
     env = robosync_v0.parallel_env("nominal3", duration=0.01)
-    with pytest.raises(ValueError, match=r"supports arms of 2 joints; this scenario's have 3"):
+    with pytest.raises(ValueError, match=r"trained for arms of 2 joints; this scenario's arms have 3 joints"):
         load_policy(policy)(env)
 
 
-def test_the_gains_env_refuses_3_link_arms():
-    with pytest.raises(ValueError, match=r"the gains env .* supports arms of 2 joints; this scenario's have 3"):
-        gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal3")
+def test_a_model_of_another_input_width_names_the_joint_count_it_was_made_for():
+    """Without args.json (a model handed over directly) the width of its input tells its joint count."""
+    from agents.learned import MLPActor, TorquePolicy
+
+    env = robosync_v0.parallel_env("nominal3", duration=0.01)
+    actor = MLPActor([np.zeros((2, 16))], [np.zeros(2)])  # feature set 2 of 2-joint arms: 16 inputs
+    with pytest.raises(ValueError, match=r"trained for arms of 2 joints; this scenario's arms have 3 joints"):
+        TorquePolicy(env, actor, features=2)
+    TorquePolicy(env, MLPActor([np.zeros((3, 24))], [np.zeros(3)]), features=2)  # 8 n = 24: accepted
+
+
+def test_the_adaptive_guard_predicts_the_torque_through_the_chain_model_as_through_the_2_link_one():
+    """The guard's feedback torques ``|M_nominal(y) ...|`` of a 2-link scenario given with its nominal
+    model as a ChainParams (the n-joint path: the chain's mass matrix) agree with the closed form to 1e-12."""
+    from agents import adaptive
+
+    v0 = Scenario.preset("heterogeneous").with_overrides(duration=0.3)
+    seen = {}
+    for label, sc in (("arm", v0), ("chain", as_chain(v0))):
+        env = robosync_v0.parallel_env(sc)
+        policy = adaptive.make(env)
+        obs, _ = env.reset(seed=2)
+        for _ in range(150):
+            obs, *_ = env.step(policy.act(obs))
+        sch = policy.scheduler
+        x = sch.blend(sch.u)
+        w, z = adaptive._exp(x[:, 1]), x[:, 2]
+        o = np.stack([obs[a] for a in sch.agents])[None]
+        A, B = np.empty((1, sch.n, 2)), np.empty((1, sch.n, 2))
+        bank = sch.bank
+        adaptive._feedback_torques(o, bank.est, x[:, 3, None, None] * sch.coupling, w, z, bank.P_nominal,
+                                   bank.links_nominal, bank.ccfg[reference.CHAIN] != 0.0, A, B)  # fmt: skip
+        seen[label] = A, B
+    assert np.all(seen["arm"][0] > 0) and np.all(seen["arm"][1] > 0)
+    for a, b in zip(seen["arm"], seen["chain"]):
+        np.testing.assert_allclose(b, a, rtol=1e-12)
+
+
+def test_adaptive_scores_3_link_arms_without_diverging():
+    from agents import adaptive
+
+    env = robosync_v0.parallel_env("nominal3", duration=3.0)
+    r = rollout(env, adaptive.make(env), seed=1000)
+    late = r.t >= 2.5
+    assert not r.diverged and np.max(np.abs(r.q[late] - r.y_d[late][:, None])) < 0.01
+
+
+def test_the_gains_observation_repeats_its_per_joint_columns_per_joint():
+    """2 joints: the committed 18-number layout; 3 joints: 24, each per-joint block 3 wide, read from what
+    the controller has (here the tracking error against the observation itself)."""
+    from agents import gains
+    from agents.schedule import G_ACTION, G_INNOVATION, G_ON, GAIN_OBS, gain_obs_size, gain_offsets
+
+    assert (GAIN_OBS, G_INNOVATION, G_ACTION, G_ON) == (18, 6, 12, 17)
+    assert tuple(gain_offsets(3)) == (0, 3, 6, 9, 12, 15, 18, 22, 23) and gain_obs_size(3) == 24
+    env = gains.parallel_env("nominal3", duration=0.2)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space("robot_0").shape == (24,) and env.action_space("robot_0").shape == (4,)
+    inner = robosync_v0.parallel_env("nominal3", duration=0.2)
+    q_obs, _ = inner.reset(seed=0)
+    for _ in range(3):
+        obs, rewards, *_ = env.step({a: np.full(4, 0.2, np.float32) for a in env.agents})
+    assert all(np.isfinite(r) for r in rewards.values())
+    g = obs["robot_1"]
+    assert g[G_ON + 6] == 1.0 and np.all(g[18:22] == np.float32(0.2))  # on (t_on = 0), the action in force
+    assert np.all(g[9:12] > 0)  # the RMS innovation of each of the 3 joints
+    tuner = gymnasium.make("envs:RoboSyncGains-v0", scenario="nominal3", duration=0.2, per_robot=True,
+                           space=_tuner_space())  # fmt: skip
+    o, _ = tuner.reset(seed=0)
+    assert o.shape == (4 * 27,)  # 24 + the 3 joints' smallest recent log innovation
+
+
+def _tuner_space():
+    from agents.space import TunerSpace
+
+    return TunerSpace.from_gains({"L": 20.0, "kappa": [60.0, 1200.0, 8000.0], "rho": [20.0, 100.0], "K_scale": 1.0},
+                                 guard=True)  # fmt: skip
 
 
 def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch):
@@ -213,11 +287,24 @@ def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch
     np.testing.assert_array_equal(batched.q, r.q)
 
 
-def test_the_torque_features_refuse_3_link_arms_and_the_plain_robot_slots_take_them():
+def test_the_torque_features_of_3_link_arms_are_per_joint_and_the_plain_robot_slots_take_them():
+    from agents.learned import TORQUE_OBS, TORQUE_OBS_2, TorqueView, torque_obs_size
     from baselines.sb3 import robot_vec_env
 
-    with pytest.raises(ValueError, match=r"torque features of robot_vec_env supports arms of 2 joints"):
-        robot_vec_env("RoboSync-v0", 2, scenario="nominal3", torque_features=True)
+    assert (torque_obs_size(1), torque_obs_size(2)) == (TORQUE_OBS, TORQUE_OBS_2) == (12, 16)
+    for features, size in ((1, 18), (2, 24)):
+        venv = robot_vec_env("RoboSync-v0", 2, scenario="nominal3", torque_features=features)
+        assert venv.observation_space.shape == (size,) and venv.action_space.shape == (3,)
+        venv.reset()
+        obs, *_ = venv.step(np.zeros((8, 3), np.float32))
+        assert obs.shape == (8, size) and np.all(np.isfinite(obs))
+    env = robosync_v0.parallel_env("nominal3", duration=0.01)
+    o, _ = env.reset(seed=0)
+    raw = np.stack([o[a] for a in env.agents])[None]
+    f = TorqueView(1, env.scenario, 2)(raw)[0]
+    np.testing.assert_array_equal(f[:, 0:3], (raw[0, :, 0:3].astype(np.float64) - raw[0, 0, 3:6]).astype(np.float32))
+    np.testing.assert_array_equal(f[:, 21:24], raw[0, :, 0:3])  # the measured q, last
+    assert np.all(f[:, 3:6] == -raw[0, 0, 6:9])  # w = 0 on the first sample: w - dy_d
     venv = robot_vec_env("RoboSync-v0", 2, scenario="nominal3")
     assert venv.observation_space.shape == (21,) and venv.action_space.shape == (3,)
     obs = venv.reset()

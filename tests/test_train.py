@@ -170,6 +170,27 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_gains_scheduler_trains_on_3_link_arms_and_its_model_refuses_2_link_ones(tmp_path, capsys):
+    """A few hundred PPO steps of ``robosync train`` on ``nominal3`` (24-number observation per robot):
+    the model loads, acts on 3-link arms and refuses the 2-link ones naming both counts; a mixture of
+    joint counts is refused before anything is written."""
+    run = tmp_path / "g3"
+    args = ["train", "--scenarios", "nominal3", "--num-envs", "2", "--total-timesteps", "256", "--n-steps", "32",
+            "--batch-size", "64", "--duration", "0.3", "--reward-start", "0.1", "--eval-every", "0", "--eval-seeds",
+            "0", "--eval-scenarios", "nominal3", "--save-every", "256", "--out", str(run)]  # fmt: skip
+    assert main(args) == 0
+    saved = json.loads((run / "args.json").read_text())
+    assert saved["n_joints"] == 3 and PPO.load(run / "model.zip", device="cpu").observation_space.shape == (24,)
+    env = robosync_v0.parallel_env("nominal3", duration=0.2)
+    r = rollout(env, load(run)(env), seed=0)
+    assert r.q.shape[1:] == (4, 3) and np.all(np.isfinite(r.q))
+    with pytest.raises(ValueError, match=r"trained for arms of 3 joints; this scenario's arms have 2 joints"):
+        load(run)(robosync_v0.parallel_env("nominal", duration=0.2))
+    out = tmp_path / "mixed"
+    assert main(["train", "--scenarios", "nominal,nominal3", "--out", str(out)]) == 2
+    assert "mix arms of [2, 3] joints" in capsys.readouterr().err and not out.exists()
+
+
 def test_training_episodes_are_train_seeds_after_sb3_seeds_the_env():
     """PPO(seed=s) calls the env's seed(s): every training env still first resets with its train seed,
     the block of ``s`` (two scenarios x two envs per block)."""
