@@ -23,7 +23,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from agents.reference import DT, LIMIT, T_ON, BankArrays, controller_step
+from agents.reference import CHAIN, DT, LIMIT, T_ON, BankArrays, chain_input_term, controller_step
+from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import obs_offsets
 from envs.robosync.world import (
@@ -104,16 +105,30 @@ NO_RESIDUAL = np.zeros((0, 2))
 
 @numba.njit(cache=True)
 def add_residual(e, y, res, on, b, tau):
-    """Add the residual torques ``res`` (l, 2) [N m] to the controller's ``tau`` (l, 2) of env ``e`` and
+    """Add the residual torques ``res`` (l, n) [N m] to the controller's ``tau`` (l, n) of env ``e`` and
     feed the observer the total it will apply: the input term ``beta_e(y) tau_applied`` of
-    :func:`controller_step`, recomputed from the saturated (and ``t_on``-gated, ``on``) sum. A robot whose
-    residual is exactly zero is left as the controller made it, bit for bit."""
+    :func:`controller_step`, recomputed from the saturated (and ``t_on``-gated, ``on``) sum (the paper
+    arm's closed form, or the n-link chain's ``chain_input_term``). A robot whose residual is exactly
+    zero is left as the controller made it, bit for bit."""
+    if res.shape[0] == 0:
+        return
     limit = b.ccfg[LIMIT]
+    nj = tau.shape[1]
+    chain = b.ccfg[CHAIN] != 0.0
+    m = nj if chain else 0  # the chain's scratch
+    M, work, applied = np.empty((m, m)), np.zeros((m, WORK_COLS)), np.empty(m)
     for i in range(res.shape[0]):
-        if res[i, 0] == 0.0 and res[i, 1] == 0.0:
+        zero = True
+        for k in range(nj):
+            zero = zero and res[i, k] == 0.0
+        if zero:
             continue
-        tau[i, 0] += res[i, 0]
-        tau[i, 1] += res[i, 1]
+        for k in range(nj):
+            tau[i, k] += res[i, k]
+        if chain:
+            mass_matrix_in(y[i], b.links_nominal, work, M)
+            chain_input_term(M, tau[i], on, limit, applied, b.u[e, nj * i : nj * (i + 1)])
+            continue
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)
         a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
         a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
@@ -127,7 +142,7 @@ def scheduled_step(e, y, r, b, p, res, tau):
     """One control period of env ``e``'s controllers (bundle ``b``) from the measurement ``y`` and
     reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
     saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step`
-    (plus the residual torques ``res`` (l, 2), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
+    (plus the residual torques ``res`` (l, n), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
     float32 as an action is. The loop and ``agents.learned`` both step with it."""
     n, nj = y.shape
     ccfg = b.ccfg
@@ -158,7 +173,7 @@ def scheduled_step_one(y, r, bt, pt, tau):
 
 @numba.njit(cache=True)
 def residual_step_one(y, r, bt, pt, res, tau):
-    """:func:`scheduled_step` of env 0 with the residual torques ``res`` (l, 2) [N m] (``agents.residual``)."""
+    """:func:`scheduled_step` of env 0 with the residual torques ``res`` (l, n) [N m] (``agents.residual``)."""
     scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), res, tau)
 
 
@@ -190,7 +205,7 @@ def record(active, wt, rec):
 @numba.njit(cache=True)
 def _run_env(e, left, w, b, p, rec, res):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
-    is used up: the caller refills and calls again); ``res`` (N, l, 2): residual torques, or (N, 0, 2): none."""
+    is used up: the caller refills and calls again); ``res`` (N, l, n): residual torques, or (N, 0, n): none."""
     n, nj = w.state.shape[1], w.ref.shape[2]
     reward = state_columns(nj).REWARD
     tau = np.empty((n, nj))
@@ -255,9 +270,9 @@ def run(world, bank, left: np.ndarray, period: Period, rec: Recording, residual:
     """Run the closed loop of ``bank``'s controllers on ``world`` until every env has taken its
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
     between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing);
-    ``residual`` (N, l, 2) [N m], held over the call, is added to the controllers' torques (None: none)."""
+    ``residual`` (N, l, n) [N m], held over the call, is added to the controllers' torques (None: none)."""
     kernel = _run_parallel if _worth_threads(world.n_envs, left) else _run_serial
-    res = np.zeros((world.n_envs, 0, 2)) if residual is None else residual
+    res = np.zeros((world.n_envs, 0, bank.n_joints)) if residual is None else residual
     while True:
         kernel(left, world.bundle, bank.bundle, tuple(period), rec, res)
         waiting = (left > 0) & ~world.done & (rec.bad == 0)

@@ -92,6 +92,16 @@ def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
 
 
 @numba.njit(cache=True)
+def chain_input_term(M, tau, on, limit, applied, u):
+    """The observer's input term ``beta_e(y) tau_applied = M_nominal(y)^-1 tau_applied`` of one robot of
+    an n-link chain into ``u`` (n,): ``tau`` (n,) gated by ``on`` and saturated at ``limit`` (the plant's
+    rules) into ``applied``, then a Cholesky solve with ``M = M_nominal(y)`` (overwritten)."""
+    for r in range(tau.shape[0]):
+        applied[r] = clip_torque(tau[r], limit)[0] if on else 0.0
+    solve_spd(M, applied, u)
+
+
+@numba.njit(cache=True)
 def controller_step(e, y, ref, b, tau):
     """One control period of env ``e``'s controllers (bundle ``b``: :class:`BankArrays`), all robots:
     the observer (13) advanced to the measurement ``y`` (l, n) (started at it on the first call),
@@ -140,8 +150,7 @@ def controller_step(e, y, ref, b, tau):
                 for k in range(nj):
                     t += M[r, k] * v[k]
                 tau[i, r] = t  # (14)
-                applied[r] = clip_torque(t, limit)[0] if on else 0.0
-            solve_spd(M, applied, u[e, nj * i : nj * (i + 1)])
+            chain_input_term(M, tau[i], on, limit, applied, u[e, nj * i : nj * (i + 1)])
             continue
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y), the paper's arm
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)

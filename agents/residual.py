@@ -1,6 +1,6 @@
 """Residual torques: a policy adds a bounded torque to the reference controller's, batched.
 
-Per robot, every ``decision_dt`` the policy picks ``a`` in ``[-1, 1]^2`` and the residual
+Per robot, every ``decision_dt`` the policy picks ``a`` in ``[-1, 1]^n`` (``n`` joints) and the residual
 ``a * residual_limit`` [N m] is held (action repeat) and added to the torque the paper's controller
 commands at every control step; the observer is fed the total applied torque, so ``eta^`` does not
 absorb the residual as a disturbance (``agents.loop.add_residual``). ``a = 0`` is the reference
@@ -24,6 +24,10 @@ the true state or the scenario's name). Rows 0-11 and 16-17 are those of the gai
 | 14-15 | the residual in force / residual_limit | - |
 | 16 | fraction of the period's steps with a saturated joint | - |
 | 17 | 1 once the controller is on (t >= t_on), else 0 | - |
+
+The table is that of the paper's 2-joint arms. With ``n`` joints every two-row block has ``n`` rows
+(:func:`residual_obs_size`: ``8 n + 2``; the applied torque from ``6 n``, the residual from ``7 n``),
+and the observer's input term is the n-link chain's (``agents.loop.add_residual``).
 """
 
 from __future__ import annotations
@@ -33,29 +37,24 @@ import numpy as np
 from agents import loop
 from agents.loop import ACC_REWARD, ACC_STEP_TOTAL, Period, read_obs, residual_step_one
 from agents.reference import ControllerBank, scenario_of
-from agents.schedule import GAIN_OBS, ControllerPolicy, check_decision_dt, gain_observations
-from envs.robosync.scenario import require_joints
+from agents.schedule import GAIN_OBS, ControllerPolicy, check_decision_dt, gain_obs_size, gain_observations
 from envs.robosync.task import resolve_scenario, split_reset_options
 from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
 from envs.robosync.world import W_SYNC, W_U, World, switched_on
 
 RESIDUAL_OBS = GAIN_OBS
-"""size of the per-robot residual-mode observation (the table above)"""
+"""size of the per-robot residual-mode observation of the paper's 2-joint arms (the table above)"""
 R_APPLIED, R_RESIDUAL = 12, 14
-"""where the applied torque and the residual in force start in the observation"""
+"""where the applied torque and the residual in force start in the observation of 2-joint arms"""
+
+
+def residual_obs_size(n_joints: int = 2) -> int:
+    """Size of the per-robot residual-mode observation of arms of ``n_joints`` joints (18 for 2)."""
+    return gain_obs_size(n_joints, 2 * n_joints)
+
+
 DEFAULT_RESIDUAL_LIMIT = 1.0
 """[N m]: the largest residual per joint (a = +-1)"""
-
-
-def check_arms(scenario) -> None:
-    """ValueError unless the robots are the paper's 2-link arms (closed-form nominal model): the residual's
-    observation and its observer input term are defined for them."""
-    from envs.robosync.chain import ChainParams
-
-    require_joints(scenario, (2,), "the residual mode (its 18-number observation)")
-    if isinstance(scenario.nominal, ChainParams):
-        raise ValueError("the residual mode supports the paper's 2-link arms (ArmParams); this scenario's nominal "
-                         "model is a ChainParams")  # fmt: skip
 
 
 def check_residual_limit(residual_limit: float, torque_limit: float) -> float:
@@ -66,29 +65,30 @@ def check_residual_limit(residual_limit: float, torque_limit: float) -> float:
     return float(residual_limit)
 
 
-def residual_torque(action, residual_limit: float) -> np.ndarray:
-    """The residual [N m] of actions ``(..., 2)`` in ``[-1, 1]`` (clipped): ``a * residual_limit``.
+def residual_torque(action, residual_limit: float, n_joints: int = 2) -> np.ndarray:
+    """The residual [N m] of actions ``(..., n_joints)`` in ``[-1, 1]`` (clipped): ``a * residual_limit``.
 
     >>> residual_torque([[0.0, -2.0]], 0.5).tolist()
     [[0.0, -0.5]]
     """
     a = np.asarray(action, dtype=np.float64)
-    if a.shape[-1:] != (2,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"residual actions must be finite with a last axis of 2 (joints), got shape {a.shape}")
+    if a.shape[-1:] != (n_joints,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"residual actions must be finite with a last axis of {n_joints} (joints), got shape "
+                         f"{a.shape}")  # fmt: skip
     return np.clip(a, -1.0, 1.0) * residual_limit
 
 
 def observe(obs, Kn, bank, period, applied, action, limit, out) -> None:
-    """The per-robot observations (module docstring) of every env into ``out`` (N, l, RESIDUAL_OBS):
-    ``applied`` (N, l, 2) [N m] the torque of the last control step, ``action`` (N, l, 2) the residual
+    """The per-robot observations (module docstring) of every env into ``out`` (N, l, residual_obs_size(n)):
+    ``applied`` (N, l, n) [N m] the torque of the last control step, ``action`` (N, l, n) the residual
     action in force, ``limit`` the torque limit."""
     extra = np.concatenate([applied / limit, action], axis=-1)
     gain_observations(obs, Kn, bank.bundle, tuple(period), extra, out)
 
 
 class ResidualCore(Core):
-    """``N`` envs of the residual task: per robot a ``(2,)`` action in ``[-1, 1]`` (the residual over
-    ``residual_limit``) and the ``RESIDUAL_OBS`` observation; a step is one decision period."""
+    """``N`` envs of the residual task: per robot an ``(n,)`` action in ``[-1, 1]`` (the residual over
+    ``residual_limit``, ``n`` joints) and the ``residual_obs_size(n)`` observation; a step is one decision period."""
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT, w_sync: float = W_SYNC, w_u: float = W_U,
@@ -96,7 +96,6 @@ class ResidualCore(Core):
         import gymnasium
 
         self.scenario = resolve_scenario(scenario, overrides)
-        check_arms(self.scenario)
         self.reward_from = check_reward_start(reward_start, self.scenario)
         self.failure_cost = float(failure_cost)
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
@@ -105,14 +104,15 @@ class ResidualCore(Core):
         self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
         self.bank = ControllerBank(self.scenario, n_envs)
         self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
-        self.action = np.zeros((N, l, 2))
-        self.residual = np.zeros((N, l, 2))
-        self.period = Period.zeros(N, l)
-        self._unrecorded = loop.Recording.empty(N, l)
-        self.robs = np.zeros((N, l, RESIDUAL_OBS), dtype=np.float32)
+        self.n_joints = nj = self.bank.n_joints
+        self.action = np.zeros((N, l, nj))
+        self.residual = np.zeros((N, l, nj))
+        self.period = Period.zeros(N, l, nj)
+        self._unrecorded = loop.Recording.empty(N, l, n_joints=nj)
+        self.robs = np.zeros((N, l, residual_obs_size(nj)), dtype=np.float32)
         box = gymnasium.spaces.Box
-        self.robot_action_space = box(-1.0, 1.0, (2,), np.float32)
-        self.robot_observation_space = box(-np.inf, np.inf, (RESIDUAL_OBS,), np.float32)
+        self.robot_action_space = box(-1.0, 1.0, (nj,), np.float32)
+        self.robot_observation_space = box(-np.inf, np.inf, (residual_obs_size(nj),), np.float32)
         self.action_what = f"residual torques in [-1, 1] x residual_limit ({self.residual_limit} N m)"
 
     def reset(self, e: int, rng: np.random.Generator, options: dict | None = None) -> None:
@@ -125,12 +125,12 @@ class ResidualCore(Core):
         self._observe()
 
     def step(self, actions: np.ndarray, active: np.ndarray) -> None:
-        """One decision period for the ``active`` envs; ``actions`` (N, l, 2) already checked."""
+        """One decision period for the ``active`` envs; ``actions`` (N, l, n) already checked."""
         active = active & ~self.world.done
         idx = np.flatnonzero(active)
         if len(idx):
             self.action[idx] = np.clip(actions[idx], -1.0, 1.0)
-            self.residual[idx] = residual_torque(actions[idx], self.residual_limit)
+            self.residual[idx] = residual_torque(actions[idx], self.residual_limit, self.n_joints)
         self.period.clear(idx)
         left = np.where(active, self.steps_per_decision, 0).astype(np.int64)
         loop.run(self.world, self.bank, left, self.period, self._unrecorded, residual=self.residual)
@@ -165,14 +165,17 @@ class ResidualPolicy(ControllerPolicy):
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT):  # fmt: skip
+        from agents.learned import check_model_width
+
         scenario = scenario_of(env)
-        check_arms(scenario)
+        check_model_width(model, residual_obs_size, scenario, "this residual model")
         self.limit, self.dt, self.t_on = scenario.torque_limit, scenario.control_dt, scenario.t_on
         self.residual_limit = check_residual_limit(residual_limit, self.limit)
-        self._setup(scenario, model, normalizer, decision_dt, 2)
-        self.residual = np.zeros((self.n, 2))
-        self.applied = np.zeros((1, self.n, 2))
-        self.robs = np.zeros((1, self.n, RESIDUAL_OBS), dtype=np.float32)
+        nj = scenario.nominal.n_links
+        self._setup(scenario, model, normalizer, decision_dt, nj)
+        self.residual = np.zeros((self.n, nj))
+        self.applied = np.zeros((1, self.n, nj))
+        self.robs = np.zeros((1, self.n, residual_obs_size(nj)), dtype=np.float32)
         self.reset()
 
     def reset(self, seed=None) -> None:
@@ -186,9 +189,9 @@ class ResidualPolicy(ControllerPolicy):
         if self.steps % self.steps_per_decision == 0:
             observe(obs[None], self.Kn, self.bank, self.period, self.applied, self.action, self.limit, self.robs)
             action, _ = self.model.predict(self.normalize(self.robs[0]), deterministic=True)
-            action = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
+            action = np.asarray(action, dtype=np.float64).reshape(self.n, self.n_joints)
             self.action[0] = np.clip(action, -1.0, 1.0)
-            self.residual[:] = residual_torque(action, self.residual_limit)
+            self.residual[:] = residual_torque(action, self.residual_limit, self.n_joints)
             self.period.clear()
         read_obs(obs, self._y, self._r)
         residual_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self.residual, self._tau)

@@ -54,20 +54,23 @@ GAIN_ACTION_WIDTH = 4
 
 
 @numba.njit(cache=True)
-def gain_offsets(n_joints):
+def gain_offsets(n_joints, action_width):
     """Where each block of the per-robot gains observation starts for arms of ``n_joints`` joints:
     ``(track, velocity, eta, innovation, disagreement of y, of z2^, action, saturated, on)``; the
-    first six blocks have ``n_joints`` numbers each, the action ``GAIN_ACTION_WIDTH``."""
-    n = n_joints
-    return 0, n, 2 * n, 3 * n, 4 * n, 5 * n, 6 * n, 6 * n + GAIN_ACTION_WIDTH, 6 * n + GAIN_ACTION_WIDTH + 1
+    first six blocks have ``n_joints`` numbers each, the action ``action_width`` (the gains mode's
+    ``GAIN_ACTION_WIDTH``; the residual mode's applied torque and residual, ``2 n_joints``)."""
+    n, a = n_joints, action_width
+    return 0, n, 2 * n, 3 * n, 4 * n, 5 * n, 6 * n, 6 * n + a, 6 * n + a + 1
 
 
-def gain_obs_size(n_joints: int = 2) -> int:
+def gain_obs_size(n_joints: int = 2, action_width: int = GAIN_ACTION_WIDTH) -> int:
     """Size of the per-robot gains-mode observation of arms of ``n_joints`` joints (18 for 2)."""
-    return gain_offsets(n_joints)[-1] + 1
+    return gain_offsets(n_joints, action_width)[-1] + 1
 
 
-G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = gain_offsets(2)
+G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = gain_offsets(
+    2, GAIN_ACTION_WIDTH
+)
 """where each row of the table above starts in the per-robot observation of the paper's 2-joint arms"""
 GAIN_OBS = gain_obs_size(2)
 """size of the per-robot gains-mode observation of the paper's 2-joint arms (:func:`gain_obs_size`)"""
@@ -158,14 +161,16 @@ class ControllerPolicy:
 def gain_observations(obs, Kn, bt, pt, action, gobs):
     """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, gain_obs_size(n)), from
     the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``; ``n`` joints
-    per robot) and the period's statistics (``agents.loop.Period``); ``action`` (N, l, GAIN_ACTION_WIDTH)."""
+    per robot) and the period's statistics (``agents.loop.Period``); ``action`` (N, l, GAIN_ACTION_WIDTH) (the
+    residual mode: its (N, l, 2 n) of applied torque and residual)."""
     b, p = BankArrays(*bt), Period(*pt)
     N, n = obs.shape[0], obs.shape[1]
     est = b.est
     nj = est.shape[2] // n
     own_q, y_d, dy_d, _, _ = obs_offsets(nj)
+    width = action.shape[2]
     g_track, g_velocity, g_eta, g_innovation, g_disagree_y, g_disagree_z, g_action, g_saturated, g_on = (
-        gain_offsets(nj))  # fmt: skip
+        gain_offsets(nj, width))  # fmt: skip
     for e in range(N):
         count = max(p.env[e, ACC_STEPS], 1.0)
         on = switched_on(b.steps[e], b.ccfg[DT], b.ccfg[T_ON])
@@ -185,7 +190,7 @@ def gain_observations(obs, Kn, bt, pt, action, gobs):
                         dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, nj * j + k])
                 g[g_disagree_y + k] = dy
                 g[g_disagree_z + k] = dz
-            for m in range(GAIN_ACTION_WIDTH):
+            for m in range(width):
                 g[g_action + m] = action[e, i, m]
             g[g_saturated] = p.robot[e, i, ACC_SATURATED] / count
             g[g_on] = 1.0 if on else 0.0

@@ -247,7 +247,7 @@ def test_the_gains_observation_repeats_its_per_joint_columns_per_joint():
     from agents.schedule import G_ACTION, G_INNOVATION, G_ON, GAIN_OBS, gain_obs_size, gain_offsets
 
     assert (GAIN_OBS, G_INNOVATION, G_ACTION, G_ON) == (18, 6, 12, 17)
-    assert tuple(gain_offsets(3)) == (0, 3, 6, 9, 12, 15, 18, 22, 23) and gain_obs_size(3) == 24
+    assert tuple(gain_offsets(3, 4)) == (0, 3, 6, 9, 12, 15, 18, 22, 23) and gain_obs_size(3) == 24
     env = gains.parallel_env("nominal3", duration=0.2)
     obs, _ = env.reset(seed=0)
     assert env.observation_space("robot_0").shape == (24,) and env.action_space("robot_0").shape == (4,)

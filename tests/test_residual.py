@@ -24,8 +24,13 @@ class Model:
         return self.f(obs).astype(np.float32), None
 
 
+def joints(obs):
+    """The joint count of residual observations (``residual_obs_size(n) = 8 n + 2``)."""
+    return (obs.shape[1] - 2) // 8
+
+
 def zero(obs):
-    return np.zeros((len(obs), 2))
+    return np.zeros((len(obs), joints(obs)))
 
 
 def feedback(obs):  # a residual that depends on what the policy observes, its own residual included
@@ -33,13 +38,14 @@ def feedback(obs):  # a residual that depends on what the policy observes, its o
 
 
 def _scenario(name, duration):
-    return dataclasses.replace(SUITES["v0"].scenario(name), duration=duration)
+    return dataclasses.replace(SUITES["v1"].scenario(name), duration=duration)
 
 
-@pytest.mark.parametrize("name", ["paper", "saturated"])
+@pytest.mark.parametrize("name", ["paper", "saturated", "nominal3"])
 def test_the_zero_residual_is_the_reference_controller_bit_for_bit(name):
     """Every torque of the zero-residual policy equals the reference controller's (paper: off until
-    t_on = 5 s, then on; saturated: the 5 N m limit binds), and the batched core's plant equals the env's."""
+    t_on = 5 s, then on; saturated: the 5 N m limit binds; nominal3: 3-link arms), and the batched core's
+    plant equals the env's."""
     sc = _scenario(name, 5.5)
     env = robosync_v0.parallel_env(sc)
     policy, reference = ResidualPolicy(env, Model(zero)), ReferenceController.from_env(env)
@@ -53,7 +59,7 @@ def test_the_zero_residual_is_the_reference_controller_bit_for_bit(name):
         for agent in env.agents:
             np.testing.assert_array_equal(a[agent], b[agent])
         if steps % core.steps_per_decision == 0:
-            core.step(np.zeros((2, sc.n_robots, 2)), np.ones(2, dtype=bool))
+            core.step(np.zeros((2, sc.n_robots, sc.n_joints)), np.ones(2, dtype=bool))
         obs, *_ = env.step(a)
         steps += 1
     np.testing.assert_array_equal(core.world.x[0], env.state())
@@ -129,10 +135,46 @@ def test_bad_residual_settings_are_clear_errors():
         residual_torque([np.nan, 0.0], 1.0)
     with pytest.raises(ValueError, match="decision_dt"):
         ResidualCore("nominal", 1, decision_dt=0.0015)
-    with pytest.raises(ValueError, match="the residual mode .* supports arms of 2 joints; this scenario's have 3"):
-        ResidualCore("nominal3", 1)
-    with pytest.raises(ValueError, match="supports arms of 2 joints"):
-        ResidualPolicy(robosync_v0.parallel_env("nominal3"), Model(zero))
+    with pytest.raises(ValueError, match="last axis of 3"):
+        residual_torque(np.zeros((4, 2)), 1.0, 3)
+
+
+def test_on_3_link_arms_the_policy_is_the_core_and_the_observer_is_told_the_total_torque():
+    """ring3link, a residual that depends on the observation: the per-step policy and the batched core see
+    the same 26-number observations and reach the same state bit for bit, and the observer's input term u
+    is M_nominal(y)^-1 of the applied torque (the chain's mass matrix)."""
+    from agents.residual import residual_obs_size
+    from envs.robosync.chain import mass_matrix as chain_mass_matrix
+
+    def feedback3(obs):  # 3 joints: the applied torque from 18, the residual from 21
+        return np.tanh(40.0 * obs[:, 0:3] + 0.5 * obs[:, 21:24] - obs[:, 18:21])
+
+    sc = _scenario("ring3link", 0.4)
+    env = robosync_v0.parallel_env(sc)
+    policy = ResidualPolicy(env, Model(feedback3), residual_limit=2.0)
+    core = ResidualCore(sc, 1, residual_limit=2.0)
+    assert residual_obs_size(3) == 26 and core.robot_observation_space.shape == (26,)
+    assert core.robot_action_space.shape == (3,)
+    obs, _ = env.reset(seed=4)
+    core.reset(0, np.random.default_rng(4))
+    seen = []
+    while env.agents:
+        decision = policy.steps % policy.steps_per_decision == 0
+        action = policy.act(obs)
+        if decision:
+            seen.append(policy.robs[0].copy())
+        obs, *_ = env.step(action)
+    for want in seen:
+        got = core.robot_observations()[0]
+        np.testing.assert_array_equal(got, want)
+        core.step(feedback3(got)[None].astype(np.float32).astype(np.float64), np.ones(1, dtype=bool))
+    assert np.abs(core.residual).max() > 0.5
+    np.testing.assert_array_equal(core.world.x[0], env.state())
+    bank, l = core.bank, sc.n_robots
+    y = bank.y_prev[0].reshape(l, 3)
+    M = chain_mass_matrix(y, np.repeat(bank.links_nominal[None], l, axis=0))
+    np.testing.assert_allclose(np.einsum("ijk,ik->ij", M, bank.u[0].reshape(l, 3)), core.world.applied[0],
+                               rtol=1e-6, atol=1e-9)  # fmt: skip
 
 
 def test_train_residual_mode_gives_a_policy_of_the_board(tmp_path):
