@@ -37,12 +37,11 @@ def observation_stats(args, names: list[str], seeds: list[range]) -> tuple[np.nd
     """Mean and variance of the gains observations over the reference's episodes (zero action) of each
     training scenario, from the first train seed of each."""
     from agents.schedule import GainsCore
-    from baselines.train import _overrides, base_of
-    from envs.robosync.suites import SUITES
+    from baselines.train import _overrides, base_of, suite_scenario
 
     rows = []
     for name, block in zip(names, seeds):
-        core = GainsCore(SUITES["v0"].scenario(name), 1, decision_dt=args.decision_dt, gain_range=args.gain_range,
+        core = GainsCore(suite_scenario(name), 1, decision_dt=args.decision_dt, gain_range=args.gain_range,
                          per_robot=True, base=base_of(args), **_overrides(args, name))  # fmt: skip
         core.reset(0, np.random.default_rng(block[0]))
         zero, one = np.zeros((1, core.n_robots, 4)), np.ones(1, dtype=bool)
@@ -60,9 +59,9 @@ def env_slots(args) -> int:
 
 def robot_slots(args, names: list[str]) -> int:
     """Robots over all the sampling envs (env ``k`` plays scenario ``k mod n``): SB3's slots."""
-    from envs.robosync.suites import SUITES
+    from baselines.train import suite_scenario
 
-    return sum(args.n_robots or SUITES["v0"].scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
+    return sum(args.n_robots or suite_scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
 
 
 def make_train_env(config: dict):

@@ -272,6 +272,26 @@ def _tuner_space():
                                  guard=True)  # fmt: skip
 
 
+def test_an_arm_preset_is_one_entry_of_chain_presets_and_a_scenario_of_it_runs_the_reference(monkeypatch):
+    """Without ``arm4`` in ``envs.robosync.chain.PRESETS`` no 4-link arm exists; its one entry there (the
+    line chain.py holds) is all the world, the layout, the nominal model, the trajectory and the reference
+    controller need: four of them track y_d and the batched loop is the per-step episode bit for bit."""
+    from envs.robosync import chain
+    from envs.robosync import scenario as scenario_module
+
+    entry = chain.PRESETS["arm4"]
+    monkeypatch.delitem(chain.PRESETS, "arm4")
+    with pytest.raises(ValueError, match="unknown arm preset 'arm4'"):
+        scenario_module._identical("four", "arm4")
+    monkeypatch.setitem(chain.PRESETS, "arm4", entry)
+    sc = scenario_module._identical("four", "arm4").with_overrides(duration=1.5)
+    assert (sc.n_joints, sc.n_robots, sc.nominal.n_links, len(sc.trajectory.amplitude)) == (4, 4, 4, 4)
+    env = robosync_v0.parallel_env(sc)
+    r = rollout(env, reference.make(env), seed=1)
+    assert not r.diverged and np.max(np.abs(r.q[-1] - r.y_d[-1])) < 0.05
+    np.testing.assert_array_equal(batched_rollouts(sc, reference.make(env).batched(1), (1,))[0].q, r.q)
+
+
 def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch):
     """The entry docs/scenarios.md shows: four 4-link arms, the reference controller tracking them
     through the PettingZoo env, and the batched loop bitwise the per-step episode."""
