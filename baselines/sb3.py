@@ -10,7 +10,7 @@ with ``s + e`` at the next reset, so a seeded run is reproducible.
 
 Torque mode takes actions in ``[-1, 1]`` (times the torque limit: SB3's Gaussian policies want a
 normalized box); pass ``normalize_actions=False`` for N m. Gains mode is per robot (``(4,)`` each), and
-so is the residual mode (``RoboSyncResidual-v0``: ``(2,)`` each, in ``[-1, 1]`` x ``residual_limit``).
+so is the residual mode (``RoboSyncResidual-v0``: ``(n,)`` each for ``n`` joints, in ``[-1, 1]`` x ``residual_limit``).
 
 >>> from baselines.sb3 import robot_vec_env
 >>> venv = robot_vec_env("RoboSyncGains-v0", 2, scenario="nominal", duration=0.2)

@@ -51,8 +51,8 @@ class PolicyEntry:
 # Records move in the last digits; the old ones stay in the store under v1. tuned and tuned-per-scenario also have
 # new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
 V0_ONLY = ("v0",)
-"""the suites of the policies defined for the paper's 2-link arms (networks of the 2-joint observation,
-the guard's 2-link model) or for v0's scenarios only (``tuned-per-scenario``'s gain sets)"""
+"""the suites of the policies defined for the paper's 2-link arms (networks trained on the 2-joint
+observation) or for v0's scenarios only (``tuned-per-scenario``'s gain sets)"""
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
