@@ -65,6 +65,15 @@ LIMIT, DT, T_ON, EXTENDED, CHAIN = range(5)
 nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``)"""
 
 
+def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(P_nominal, links_nominal, chain)`` of a nominal model, as the compiled controllers take it: the
+    paper's 2-link arm (``ArmParams``) as its parameter row, closed form (``chain`` False), or an n-link
+    chain (``ChainParams``) as its link table (``chain`` True); the other array is a placeholder."""
+    chain = isinstance(nominal, ChainParams)
+    P = np.zeros(N_PARAMS) if chain else nominal.row()
+    return P, nominal.table() if chain else np.zeros((1, 1)), chain
+
+
 @numba.njit(cache=True)
 def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
     """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, n): ``y_ref,i = y_d - sum_j K_ij
@@ -80,6 +89,16 @@ def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
                 cz += K[i, j] * (dy[i, k] - dy[j, k])
             y_ref[i, k] = ref[0, k] - cy
             dy_ref[i, k] = ref[1, k] - cz
+
+
+@numba.njit(cache=True)
+def chain_input_term(M, tau, on, limit, applied, u):
+    """The observer's input term ``beta_e(y) tau_applied = M_nominal(y)^-1 tau_applied`` of one robot of
+    an n-link chain into ``u`` (n,): ``tau`` (n,) gated by ``on`` and saturated at ``limit`` (the plant's
+    rules) into ``applied``, then a Cholesky solve with ``M = M_nominal(y)`` (overwritten)."""
+    for r in range(tau.shape[0]):
+        applied[r] = clip_torque(tau[r], limit)[0] if on else 0.0
+    solve_spd(M, applied, u)
 
 
 @numba.njit(cache=True)
@@ -131,8 +150,7 @@ def controller_step(e, y, ref, b, tau):
                 for k in range(nj):
                     t += M[r, k] * v[k]
                 tau[i, r] = t  # (14)
-                applied[r] = clip_torque(t, limit)[0] if on else 0.0
-            solve_spd(M, applied, u[e, nj * i : nj * (i + 1)])
+            chain_input_term(M, tau[i], on, limit, applied, u[e, nj * i : nj * (i + 1)])
             continue
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y), the paper's arm
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
@@ -166,9 +184,7 @@ class ControllerBank:
         nominal = scenario.nominal
         self.n_envs, self.n, self.n_joints = N, l, nj = N, l, nominal.n_links
         self.dt = scenario.control_dt
-        chain = isinstance(nominal, ChainParams)
-        self.P_nominal = np.zeros(N_PARAMS) if chain else nominal.row()
-        self.links_nominal = nominal.table() if chain else np.zeros((1, 1))
+        self.P_nominal, self.links_nominal, chain = nominal_arrays(nominal)
         self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state)),
                               float(chain)])  # fmt: skip
         self.est = np.zeros((N, 3, nj * l))

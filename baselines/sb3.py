@@ -10,7 +10,7 @@ with ``s + e`` at the next reset, so a seeded run is reproducible.
 
 Torque mode takes actions in ``[-1, 1]`` (times the torque limit: SB3's Gaussian policies want a
 normalized box); pass ``normalize_actions=False`` for N m. Gains mode is per robot (``(4,)`` each), and
-so is the residual mode (``RoboSyncResidual-v0``: ``(2,)`` each, in ``[-1, 1]`` x ``residual_limit``).
+so is the residual mode (``RoboSyncResidual-v0``: ``(n,)`` each for ``n`` joints, in ``[-1, 1]`` x ``residual_limit``).
 
 >>> from baselines.sb3 import robot_vec_env
 >>> venv = robot_vec_env("RoboSyncGains-v0", 2, scenario="nominal", duration=0.2)
@@ -23,7 +23,6 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from envs.robosync.scenario import require_joints
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0", "RoboSyncResidual-v0")
@@ -57,7 +56,6 @@ class TorqueFeatures:
 
         from agents.learned import TorqueView
 
-        require_joints(core.scenario, (2,), "the torque features of robot_vec_env")
         self.view = TorqueView(core.n_envs, core.scenario, version)
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 
