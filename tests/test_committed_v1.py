@@ -9,7 +9,7 @@ import pytest
 
 import baselines.leaderboard as lb
 from baselines.protocol.episodes import METRICS, SEED_SETS, evaluate_episode
-from baselines.protocol.policies import describe
+from baselines.protocol.policies import builtins_for, describe
 from baselines.protocol.report import write_outputs
 from baselines.protocol.store import scenario_version
 from envs.robosync.suites import SUITES
@@ -17,7 +17,7 @@ from envs.robosync.suites import SUITES
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "baselines/results/leaderboard-v1"
 SUITE = SUITES["v1"]
-POLICIES = ("reference", "reference-no-eso", "zero", "pd", "oracle", "tuned")
+POLICIES = tuple(builtins_for("v1"))
 """the built-ins that drive arms of any number of joints: the v1 board's rows"""
 RERUN = (f"re-run `robosync leaderboard --suite v1 --policies {','.join(POLICIES)} --no-reuse "
          "--out baselines/results/leaderboard-v1` and commit it")  # fmt: skip
