@@ -476,9 +476,20 @@ def _committed(name: str):
     return _COMMITTED[name]
 
 
+PPO_GAINS = {2: "ppo-gains", 3: "ppo-gains-3link"}
+"""``ppo-gains``'s committed models by the arms' joint count: the paper's 2-link arms (trained on suite
+v0's eight scenarios) and 3-link arms (trained on ``nominal3`` and ``ring3link``); the observation's
+size is set by the joint count, so each arm type has its own network"""
+
+
 def make_ppo_gains(env):
-    """Built-in ``ppo-gains``: the committed per-robot gains model (``agents/artifacts/ppo-gains``)."""
-    return _committed("ppo-gains")(env)
+    """Built-in ``ppo-gains``: the committed per-robot gains model for the scenario's arms
+    (``agents/artifacts/ppo-gains`` for 2 joints, ``ppo-gains-3link`` for 3; :data:`PPO_GAINS`)."""
+    n = scenario_of(env).nominal.n_links
+    if n not in PPO_GAINS:
+        raise ValueError(f"ppo-gains has models for arms of {sorted(PPO_GAINS)} joints; this scenario's arms have {n} "
+                         f"joints: train one with `robosync train --mode gains` on {n}-joint arms")  # fmt: skip
+    return _committed(PPO_GAINS[n])(env)
 
 
 def make_ppo_torque(env):
@@ -491,6 +502,6 @@ def make_ppo_residual(env):
     return _committed("ppo-residual")(env)
 
 
-make_ppo_gains.version = lambda: files_version(ARTIFACTS / "ppo-gains")
+make_ppo_gains.version = lambda: " ".join(files_version(ARTIFACTS / PPO_GAINS[n]) for n in sorted(PPO_GAINS))
 make_ppo_residual.version = lambda: files_version(ARTIFACTS / "ppo-residual")
 make_ppo_torque.version = lambda: files_version(ARTIFACTS / "ppo-torque")

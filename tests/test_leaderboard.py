@@ -385,8 +385,9 @@ def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and
     names, note = default_policies("v0")
     assert names == list(BUILTIN) and note == ""
     names, note = default_policies("v1")
-    # the committed v1 board's rows, and adaptive (its guard's torque prediction is generic in the joints)
-    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned", "adaptive"]
-    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "tuned-per-scenario"):
+    # the committed v1 board's rows: adaptive (its guard's torque prediction is generic in the joints) and
+    # ppo-gains (a model per joint count) among them
+    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "ppo-gains", "tuned", "adaptive"]
+    for left in ("ppo-torque", "ppo-residual", "tuned-per-scenario"):
         assert f"{left} (runs v0 only)" in note
-    assert "adaptive" not in note
+    assert "adaptive" not in note and "ppo-gains" not in note

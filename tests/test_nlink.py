@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import gymnasium
 import numpy as np
@@ -186,11 +187,31 @@ def test_mismatched_joints_name_themselves():
         env.reset(seed=0, options={"q0": np.zeros((4, 2))})
 
 
-@pytest.mark.parametrize("policy", ["ppo-gains", "ppo-torque", "ppo-residual"])
+@pytest.mark.parametrize("policy", ["ppo-torque", "ppo-residual"])
 def test_models_trained_for_2_joints_refuse_3_link_arms_naming_both_counts(policy):
     env = robosync_v0.parallel_env("nominal3", duration=0.01)
     with pytest.raises(ValueError, match=r"trained for arms of 2 joints; this scenario's arms have 3 joints"):
         load_policy(policy)(env)
+
+
+def test_ppo_gains_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others():
+    from agents.learned import ARTIFACTS, PPO_GAINS, check_model_joints
+    from envs.robosync import scenario as scenario_module
+
+    make = load_policy("ppo-gains")
+    for n, scenario in ((2, "nominal"), (3, "nominal3")):
+        args = json.loads((ARTIFACTS / PPO_GAINS[n] / "args.json").read_text())
+        check_model_joints(args.get("n_joints", 2), Scenario.preset(scenario), PPO_GAINS[n])  # the model's own count
+        env = robosync_v0.parallel_env(scenario, duration=0.05)
+        obs, _ = env.reset(seed=0)
+        policy = make(env)
+        for _ in range(20):
+            actions = policy.act(obs)
+            assert all(a.shape == (n,) and np.isfinite(a).all() for a in actions.values())
+            obs, *_ = env.step(actions)
+    four = scenario_module._identical("four", "arm4")
+    with pytest.raises(ValueError, match=r"ppo-gains has models for arms of \[2, 3\] joints; this scenario's arms have 4"):
+        make(robosync_v0.parallel_env(four, duration=0.01))
 
 
 def test_a_model_of_another_input_width_names_the_joint_count_it_was_made_for():

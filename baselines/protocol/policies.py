@@ -67,9 +67,8 @@ BUILTIN = {
     # adaptive's quiet set; v2 (gains = the paper's x 4^a) stays in the store under v2
     "ppo-gains": PolicyEntry(
         "agents.learned:make_ppo_gains",
-        description="PPO, per-robot gains of the reference controller (learned)",
+        description="PPO, per-robot gains of the reference controller (learned; a model per joint count)",
         version=3,
-        suites=V0_ONLY,
     ),
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
