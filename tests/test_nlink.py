@@ -210,7 +210,9 @@ def test_ppo_gains_drives_each_arm_with_the_model_of_its_joint_count_and_refuses
             assert all(a.shape == (n,) and np.isfinite(a).all() for a in actions.values())
             obs, *_ = env.step(actions)
     four = scenario_module._identical("four", "arm4")
-    with pytest.raises(ValueError, match=r"ppo-gains has models for arms of \[2, 3\] joints; this scenario's arms have 4"):
+    with pytest.raises(
+        ValueError, match=r"ppo-gains has models for arms of \[2, 3\] joints; this scenario's arms have 4"
+    ):
         make(robosync_v0.parallel_env(four, duration=0.01))
 
 
