@@ -476,32 +476,35 @@ def _committed(name: str):
     return _COMMITTED[name]
 
 
-PPO_GAINS = {2: "ppo-gains", 3: "ppo-gains-3link"}
-"""``ppo-gains``'s committed models by the arms' joint count: the paper's 2-link arms (trained on suite
-v0's eight scenarios) and 3-link arms (trained on ``nominal3`` and ``ring3link``); the observation's
-size is set by the joint count, so each arm type has its own network"""
+COMMITTED_MODELS = {
+    "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
+    "ppo-torque": {2: "ppo-torque"},
+    "ppo-residual": {2: "ppo-residual"},
+}
+"""The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
+the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
+models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``."""
 
 
-def make_ppo_gains(env):
-    """Built-in ``ppo-gains``: the committed per-robot gains model for the scenario's arms
-    (``agents/artifacts/ppo-gains`` for 2 joints, ``ppo-gains-3link`` for 3; :data:`PPO_GAINS`)."""
-    n = scenario_of(env).nominal.n_links
-    if n not in PPO_GAINS:
-        raise ValueError(f"ppo-gains has models for arms of {sorted(PPO_GAINS)} joints; this scenario's arms have {n} "
-                         f"joints: train one with `robosync train --mode gains` on {n}-joint arms")  # fmt: skip
-    return _committed(PPO_GAINS[n])(env)
+def _builtin(name: str, what: str):
+    """The factory of the learned built-in ``name``: the committed model of the scenario's joint count.
+    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records."""
+    models = COMMITTED_MODELS[name]
+
+    def make(env):
+        n = scenario_of(env).nominal.n_links
+        if n not in models:
+            raise ValueError(f"{name} has models for arms of {sorted(models)} joints; this scenario's arms have {n} "
+                             f"joints: train one with `robosync train` on {n}-joint arms")  # fmt: skip
+        return _committed(models[n])(env)
+
+    make.__name__ = make.__qualname__ = "make_" + name.replace("-", "_")
+    make.__doc__ = (f"Built-in ``{name}``: {what}, the committed model for the scenario's joint count "
+                    f"(``agents/artifacts/``: {', '.join(f'{models[n]} for {n} joints' for n in sorted(models))}).")  # fmt: skip
+    make.version = lambda: " ".join(files_version(ARTIFACTS / models[n]) for n in sorted(models))
+    return make
 
 
-def make_ppo_torque(env):
-    """Built-in ``ppo-torque``: the committed torque model (``agents/artifacts/ppo-torque``)."""
-    return _committed("ppo-torque")(env)
-
-
-def make_ppo_residual(env):
-    """Built-in ``ppo-residual``: the committed residual-torque model (``agents/artifacts/ppo-residual``)."""
-    return _committed("ppo-residual")(env)
-
-
-make_ppo_gains.version = lambda: " ".join(files_version(ARTIFACTS / PPO_GAINS[n]) for n in sorted(PPO_GAINS))
-make_ppo_residual.version = lambda: files_version(ARTIFACTS / "ppo-residual")
-make_ppo_torque.version = lambda: files_version(ARTIFACTS / "ppo-torque")
+make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
+make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
+make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")

@@ -190,18 +190,18 @@ def test_mismatched_joints_name_themselves():
 @pytest.mark.parametrize("policy", ["ppo-torque", "ppo-residual"])
 def test_models_trained_for_2_joints_refuse_3_link_arms_naming_both_counts(policy):
     env = robosync_v0.parallel_env("nominal3", duration=0.01)
-    with pytest.raises(ValueError, match=r"trained for arms of 2 joints; this scenario's arms have 3 joints"):
+    with pytest.raises(ValueError, match=rf"{policy} has models for arms of \[2\] joints; this scenario's arms have 3"):
         load_policy(policy)(env)
 
 
 def test_ppo_gains_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others():
-    from agents.learned import ARTIFACTS, PPO_GAINS, check_model_joints
+    from agents.learned import ARTIFACTS, COMMITTED_MODELS, check_model_joints
     from envs.robosync import scenario as scenario_module
 
-    make = load_policy("ppo-gains")
+    make, models = load_policy("ppo-gains"), COMMITTED_MODELS["ppo-gains"]
     for n, scenario in ((2, "nominal"), (3, "nominal3")):
-        args = json.loads((ARTIFACTS / PPO_GAINS[n] / "args.json").read_text())
-        check_model_joints(args.get("n_joints", 2), Scenario.preset(scenario), PPO_GAINS[n])  # the model's own count
+        args = json.loads((ARTIFACTS / models[n] / "args.json").read_text())
+        check_model_joints(args.get("n_joints", 2), Scenario.preset(scenario), models[n])  # the model's own count
         env = robosync_v0.parallel_env(scenario, duration=0.05)
         obs, _ = env.reset(seed=0)
         policy = make(env)
