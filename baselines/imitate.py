@@ -32,13 +32,13 @@ def _teachers(spec: str, part) -> list:
 
 
 def _labels(part, teachers) -> np.ndarray:
-    """The teachers' torques for the part's current observations, per slot (n_envs * l, 2) in [-1, 1]."""
+    """The teachers' torques for the part's current observations, per slot (n_envs * l, n) in [-1, 1]."""
     from envs.robosync.layout import agent_names
 
     obs, agents = part.core.world.obs, agent_names(part.l)
     limit = part.core.scenario.torque_limit
     tau = np.stack([np.stack(list(t.act(dict(zip(agents, obs[e]))).values())) for e, t in enumerate(teachers)])
-    return np.clip(tau.reshape(-1, 2).astype(np.float64) / limit, -1.0, 1.0)
+    return np.clip(tau.reshape(-1, tau.shape[-1]).astype(np.float64) / limit, -1.0, 1.0)
 
 
 def rollout(venv, teacher: str, steps: int, student=None) -> tuple[np.ndarray, np.ndarray]:

@@ -43,6 +43,21 @@ def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
     assert np.mean(gaps) < 0.05, np.mean(gaps)
 
 
+def test_the_teacher_labels_3_link_arms_with_3_torques_per_robot(tmp_path):
+    """DAgger on ``nominal3``: the teacher's torques are labelled per joint (3 a robot, 4 robots, 2 envs),
+    and the clone commands 3-link arms."""
+    out = tmp_path / "run"
+    args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal3", "--num-envs", "2",
+            "--bc-rounds", "1", "--bc-steps", "100", "--bc-epochs", "2", "--total-timesteps", "64", "--n-steps", "8",
+            "--batch-size", "64", "--duration", "0.4", "--reward-start", "0.1", "--eval-every", "0",
+            "--eval-seeds", "0", "--eval-scenarios", "nominal3", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert [r["samples"] for r in json.loads((out / "metadata.json").read_text())["behaviour_cloning"]] == [800]
+    env = robosync_v0.parallel_env("nominal3", duration=0.05)
+    obs, _ = env.reset(seed=0)
+    assert {a.shape for a in load(out)(env).act(obs).values()} == {(3,)}
+
+
 def test_a_teacher_must_be_a_blind_built_in_and_torque_mode(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", "--mode", "torque", "--teacher", "oracle", "--out", str(out)]) == 2
