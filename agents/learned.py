@@ -479,7 +479,7 @@ def _committed(name: str):
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque"},
-    "ppo-residual": {2: "ppo-residual"},
+    "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint

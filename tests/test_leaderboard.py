@@ -387,7 +387,8 @@ def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and
     names, note = default_policies("v1")
     # the committed v1 board's rows: adaptive (its guard's torque prediction is generic in the joints) and
     # ppo-gains (a model per joint count) among them
-    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "ppo-gains", "tuned", "adaptive"]
-    for left in ("ppo-torque", "ppo-residual", "tuned-per-scenario"):
+    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "ppo-gains", "ppo-residual", "tuned",
+                     "adaptive"]  # fmt: skip
+    for left in ("ppo-torque", "tuned-per-scenario"):
         assert f"{left} (runs v0 only)" in note
-    assert "adaptive" not in note and "ppo-gains" not in note
+    assert not {"adaptive", "ppo-gains", "ppo-residual"} & set(note.replace(",", " ").replace("(", " ").split())

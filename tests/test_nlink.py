@@ -187,18 +187,19 @@ def test_mismatched_joints_name_themselves():
         env.reset(seed=0, options={"q0": np.zeros((4, 2))})
 
 
-@pytest.mark.parametrize("policy", ["ppo-torque", "ppo-residual"])
+@pytest.mark.parametrize("policy", ["ppo-torque"])
 def test_models_trained_for_2_joints_refuse_3_link_arms_naming_both_counts(policy):
     env = robosync_v0.parallel_env("nominal3", duration=0.01)
     with pytest.raises(ValueError, match=rf"{policy} has models for arms of \[2\] joints; this scenario's arms have 3"):
         load_policy(policy)(env)
 
 
-def test_ppo_gains_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others():
+@pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual"])
+def test_a_learned_built_in_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others(name):
     from agents.learned import ARTIFACTS, COMMITTED_MODELS, check_model_joints
     from envs.robosync import scenario as scenario_module
 
-    make, models = load_policy("ppo-gains"), COMMITTED_MODELS["ppo-gains"]
+    make, models = load_policy(name), COMMITTED_MODELS[name]
     for n, scenario in ((2, "nominal"), (3, "nominal3")):
         args = json.loads((ARTIFACTS / models[n] / "args.json").read_text())
         check_model_joints(args.get("n_joints", 2), Scenario.preset(scenario), models[n])  # the model's own count
@@ -211,7 +212,7 @@ def test_ppo_gains_drives_each_arm_with_the_model_of_its_joint_count_and_refuses
             obs, *_ = env.step(actions)
     four = scenario_module._identical("four", "arm4")
     with pytest.raises(
-        ValueError, match=r"ppo-gains has models for arms of \[2, 3\] joints; this scenario's arms have 4"
+        ValueError, match=rf"{name} has models for arms of \[2, 3\] joints; this scenario's arms have 4"
     ):
         make(robosync_v0.parallel_env(four, duration=0.01))
 

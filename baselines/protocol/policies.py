@@ -79,8 +79,7 @@ BUILTIN = {
     ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
-        description="PPO, a bounded torque added to the reference controller's (learned)",
-        suites=V0_ONLY,
+        description="PPO, a bounded torque added to the reference controller's (learned; a model per joint count)",
     ),
     "tuned": PolicyEntry(
         "agents.tuned:make",
