@@ -121,17 +121,32 @@ KAPPA_ROOT = 20.0
 """``a`` of kappa = (s + a)^3 (the paper's), so L = p / a"""
 WORST_CAP = 0.5
 """a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
-SPEED_CAP = 0.5 * DIVERGENCE_SPEED
-"""[rad/s] the peak joint speed up to which the margin costs nothing"""
-SPEED_FLOOR = 0.5
-"""[rad/s] the least room to the divergence bound the margin counts: a peak at or past the bound
-(a diverged episode or transient) multiplies the objective by ``((DIVERGENCE_SPEED - SPEED_CAP) /
-SPEED_FLOOR)^2`` = 10^4, so a set that diverges on any seed loses to every set that holds"""
+SPEED_CAP = 80.0
+"""[rad/s] default ``--speed-cap``: the fastest joint a set may reach over the seeds it is priced on at
+no cost (the trial's 8 + 32 train seeds per scenario in the search, 40 + ``--tail`` more when a
+candidate is confirmed); past it the margin grows tenfold per fifth of the room left (:func:`margin`).
+The 20 rad/s of room below the divergence bound: the peak over 400 train seeds' transients was seen
+up to 16 rad/s above the peak over their first 240 and up to 21 above their first 40
+(``docs/evaluation.md``)"""
+DIVERGED_PRICE = 1e4
+"""the margin of a peak at or past the divergence bound (a diverged episode or transient): a set that
+diverges on any seed loses to every set that holds"""
+TAIL = 400
+"""default ``--tail``: further train seeds per scenario run through the switch-on transient for
+each confirmation candidate, so that the peak a set is chosen by spans 440 seeds, not 40"""
 TRANSIENT = 0.5
 """[s] after t_on that a transient episode runs: every peak speed seen comes within 0.25 s of the switch-on"""
-OBJECTIVE = (f"score * max(1, worst J_rel / {WORST_CAP}) * max(1, ({DIVERGENCE_SPEED:g} - {SPEED_CAP:g}) / "
-             f"max({DIVERGENCE_SPEED:g} - peak joint speed, {SPEED_FLOOR:g}) rad/s)^2 (peak over the episodes and "
-             "the transients); score = geometric mean of J_rel over the scenarios")  # fmt: skip
+
+
+def objective_text(cap: float = SPEED_CAP) -> str:
+    """The objective, in words (part of a study's identity: another cap is another study)."""
+    return (f"score * max(1, worst J_rel / {WORST_CAP}) * margin(peak), margin(v) = 1 up to {cap:g} rad/s, "
+            f"then 10^(4 (v - {cap:g}) / ({DIVERGENCE_SPEED:g} - {cap:g})), {DIVERGED_PRICE:g} at or past "
+            f"{DIVERGENCE_SPEED:g} (peak: the fastest joint over the episodes and the transients); "
+            "score = geometric mean of J_rel over the scenarios")  # fmt: skip
+
+
+OBJECTIVE = objective_text()
 ORDER = ("noisy", "saturated", "disturbance", "nominal", "heterogeneous", "payload", "ring16", "paper")
 """scenario order within a trial (pruning reads the partial objective after each)"""
 WARM_START = (
@@ -175,28 +190,36 @@ def gains_of(params: dict) -> dict:
             "K_scale": params["K_scale"]}  # fmt: skip
 
 
-def objective_of(J_rel: dict, peak_speed: float = 0.0) -> float:
-    """``score * max(1, worst / WORST_CAP) * margin(peak_speed)`` of per-scenario ``J_rel`` and the
+def objective_of(J_rel: dict, peak_speed: float = 0.0, cap: float = SPEED_CAP) -> float:
+    """``score * max(1, worst / WORST_CAP) * margin(peak_speed, cap)`` of per-scenario ``J_rel`` and the
     fastest joint [rad/s] seen in the trial's episodes and transients (:func:`margin`).
 
     >>> objective_of({"a": 0.25, "b": 0.25}), round(objective_of({"a": 0.1, "b": 1.0}), 6)
     (0.25, 0.632456)
-    >>> objective_of({"a": 0.25}, peak_speed=75.0)  # half-way from the cap to the bound: 4x
-    1.0
+    >>> objective_of({"a": 0.25}, peak_speed=85.0)  # a quarter of the room past the cap: 10x
+    2.5
     """
-    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * margin(peak_speed)
+    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * margin(peak_speed, cap)
 
 
-def margin(peak_speed: float) -> float:
-    """The price of a peak joint speed [rad/s]: 1 up to ``SPEED_CAP``, then the squared inverse of
-    the room left to ``DIVERGENCE_SPEED`` (room at the cap / room left), which grows without bound
-    towards the bound, floored at ``SPEED_FLOOR`` of room (a diverged episode: 10^4).
+def margin(peak_speed: float, cap: float = SPEED_CAP) -> float:
+    """The price of a peak joint speed [rad/s]: nothing up to ``cap``, then tenfold for every fifth of
+    the room from the cap to ``DIVERGENCE_SPEED`` (10x per 5 rad/s with the default cap 80), reaching
+    ``DIVERGED_PRICE`` at the bound (a diverged episode or transient). A cap, not a soft slope: a set
+    is free to use the speed it has room for, and a set past the cap loses to one within it unless
+    it is ten times better per 5 rad/s.
 
-    >>> margin(40.0), margin(75.0), margin(90.0), margin(100.0)
-    (1.0, 4.0, 25.0, 10000.0)
+    >>> margin(40.0), margin(80.0), margin(85.0), margin(90.0), margin(100.0), margin(130.0)
+    (1.0, 1.0, 10.0, 100.0, 10000.0, 10000.0)
+    >>> margin(75.0, cap=50.0), margin(50.0, cap=50.0)
+    (100.0, 1.0)
     """
-    room = max(DIVERGENCE_SPEED - peak_speed, SPEED_FLOOR)
-    return max(1.0, (DIVERGENCE_SPEED - SPEED_CAP) / room) ** 2
+    if not 0.0 < cap < DIVERGENCE_SPEED:
+        raise ValueError(f"the speed cap must be in (0, {DIVERGENCE_SPEED:g}) rad/s, got {cap}")
+    if peak_speed >= DIVERGENCE_SPEED:
+        return DIVERGED_PRICE
+    past = max(peak_speed - cap, 0.0) / (DIVERGENCE_SPEED - cap)
+    return float(DIVERGED_PRICE**past)
 
 
 def peak_speed(r) -> float:
@@ -320,6 +343,11 @@ class Config:
     warm_start: tuple = ()
     transients: tuple[int, ...] = ()
     controller: str = "tuned"
+    speed_cap: float = SPEED_CAP
+    """[rad/s] where the margin starts (``--speed-cap``; part of the objective, so of the study's identity)"""
+    tail: int = TAIL
+    """train seeds per scenario past the transients' run through the transient for each confirmation
+    candidate (``--tail``; the choice, not the search: not part of the identity)"""
     ray: object = False
     """False, or where the trials' episodes run as Ray tasks (``--ray``; not part of the study's identity)"""
 
@@ -328,7 +356,7 @@ class Config:
         return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "transients": list(self.transients),
                 "controller": self.controller, "overrides": self.overrides,
                 "space": {k: list(v) for k, v in SPACE.items()},
-                "objective": OBJECTIVE}  # fmt: skip
+                "objective": objective_text(self.speed_cap)}  # fmt: skip
 
 
 def open_storage(url: str, attempts: int = 5):
@@ -436,7 +464,7 @@ def objective(trial, cfg: Config, reference: dict) -> float:
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
         peak = max(peak, *(record_peak(r) for r in records.values()))
-        value = objective_of(J_rel, peak)
+        value = objective_of(J_rel, peak, cfg.speed_cap)
         trial.set_user_attr("J_rel", J_rel)
         trial.set_user_attr("score", score)
         trial.set_user_attr("peak_speed", peak)
@@ -591,14 +619,32 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
 
 
 # --- the winner and the outputs ----------------------------------------------------------------
+def tail_seeds(cfg: Config) -> tuple[int, ...]:
+    """The confirmation's tail: the ``cfg.tail`` train seeds after the searched and the transients' seeds.
+
+    >>> tail_seeds(Config(("nominal",), (10000,), 1, "", "s", "", {}, transients=(10001, 10002), tail=2))
+    (10003, 10004)
+    """
+    return transient_seeds(cfg.seeds, len(cfg.transients) + cfg.tail)[len(cfg.transients) :]
+
+
+def tail_peaks(gains: dict, cfg: Config) -> dict:
+    """``scenario ->`` the fastest joint [rad/s] over the switch-on transients of :func:`tail_seeds`."""
+    seeds = tail_seeds(cfg)
+    return {s: transient_peak(gains, s, seeds, cfg.overrides, cfg.controller) for s in cfg.scenarios}
+
+
 def confirm(study, cfg: Config) -> dict:
     """The best ``cfg.confirm`` complete trials re-scored on the dev seeds (the reference afresh, by
-    the leaderboard's ``run_episodes``): choosing among candidates is what dev is for. The best by
-    objective there wins, its margin counted at the larger of the dev episodes' peak speed and the
-    trial's own (over the train episodes and transients: five dev seeds alone would forget the
-    tail). Returns ``{"trial", "params", "J_rel", "score", "peak_speed", "search_peak_speed",
-    "seeds", "objective", "search_value"}``. With ``--confirm 0`` the trials' own values (on the
-    searched seeds) decide."""
+    the leaderboard's ``run_episodes``): choosing among candidates is what dev is for. Each candidate
+    also runs ``cfg.tail`` further train seeds per scenario through the switch-on transient
+    (:func:`tail_seeds`). The best by objective wins, its margin counted at the largest of the dev
+    episodes' peak speed, the trial's own (over its train episodes and transients) and the tail's:
+    the cap then bounds the peak over 40 + ``tail`` train seeds per scenario, and a candidate whose
+    few searched seeds happened to run slow (the winner's curse of a search that prices the peak)
+    is caught before it is chosen. Returns ``{"trial", "params", "J_rel", "score", "peak_speed",
+    "search_peak_speed", "tail_peak_speed", "tail_peaks", "seeds", "objective", "search_value"}``. With
+    ``--confirm 0`` the trials' own values (on the searched seeds) decide, still with the tail."""
     done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
     if not done:
         raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
@@ -614,11 +660,15 @@ def confirm(study, cfg: Config) -> dict:
             records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
-    ranked = lambda r: objective_of(r[1], max(r[3], r[0].user_attrs["peak_speed"]))  # noqa: E731
+    tails = {r[0].number: tail_peaks(gains_of(r[0].params), cfg) if cfg.tail else {} for r in rows}
+    tail = lambda r: max(tails[r[0].number].values(), default=0.0)  # noqa: E731
+    worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r))  # noqa: E731
+    ranked = lambda r: objective_of(r[1], worst(r), cfg.speed_cap)  # noqa: E731
     best = min(rows, key=lambda r: (ranked(r), r[0].number))
     t, J_rel, score, peak = best
     return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score, "peak_speed": peak,
-            "search_peak_speed": t.user_attrs["peak_speed"], "seeds": list(seeds), "objective": ranked(best),
+            "search_peak_speed": t.user_attrs["peak_speed"], "tail_peak_speed": tail(best),
+            "tail_peaks": tails[t.number], "seeds": list(seeds), "objective": ranked(best),
             "search_value": t.value}  # fmt: skip
 
 
@@ -635,10 +685,10 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "params": best["params"],
         "parametrization": f"kappa = (3a, 3a^2, a^3), a = {KAPPA_ROOT}, L = p / a (observer poles at -p); "
         "rho = (2 z w, w^2); coupling = K_scale * the scenario's K_cp",
-        "objective": OBJECTIVE,
+        "objective": objective_text(cfg.speed_cap),
         "worst_cap": WORST_CAP,
-        "speed_cap": SPEED_CAP,
-        "speed_floor": SPEED_FLOOR,
+        "speed_cap": cfg.speed_cap,
+        "diverged_price": DIVERGED_PRICE,
         "controller": cfg.controller,
         "study": cfg.study,
         "storage": redact(cfg.storage),
@@ -647,6 +697,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "search_seeds": list(cfg.seeds),
         "transient_seeds": list(cfg.transients),
         "transient_s": TRANSIENT,
+        "tail_seeds": _span(tail_seeds(cfg)) if cfg.tail else [],
         "confirm_seeds": list(DEV_SEEDS) if cfg.confirm else [],
         "overrides": cfg.overrides,
         "trial": best["trial"],
@@ -658,11 +709,18 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "J_rel": J_rel,
         "peak_speed": best["peak_speed"],
         "search_peak_speed": best["search_peak_speed"],
+        "tail_peak_speed": best["tail_peak_speed"],
+        "tail_peaks": best["tail_peaks"],
         "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
         "trial_wall_s": round(trial_s, 1),
         "study_wall_s": round(span, 1),
         "last_run_wall_s": round(run_wall_s, 1),
     }
+
+
+def _span(seeds: tuple[int, ...]) -> list[int]:
+    """``[first, last]`` of a run of consecutive seeds (the tail's 200 would fill a page)."""
+    return [seeds[0], seeds[-1]] if seeds else []
 
 
 def history_png(study, title: str) -> bytes:
@@ -784,6 +842,13 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         default=3,
         help="re-score the best N trials on the dev seeds; the best there wins (default 3; 0: the search decides)",
     )
+    a("--speed-cap", type=float, default=SPEED_CAP, metavar="RAD_S",
+      help=f"the peak joint speed [rad/s] over a trial's episodes and transients (and a candidate's --tail) that "
+           f"costs nothing; past it the objective grows 10x per fifth of the room to {DIVERGENCE_SPEED:g} "
+           f"(default {SPEED_CAP:g}; part of the study's identity)")  # fmt: skip
+    a("--tail", type=int, default=TAIL, help="train seeds per scenario, after the transients', run through the "
+      f"switch-on transient for each confirmation candidate; their peak counts in its margin (default {TAIL}; "
+      "0: none)")  # fmt: skip
     a("--warm-start", action="append", default=[], metavar="GAINS_JSON",
       help="also enqueue the parameters of a gains.json written by robosync tune (repeatable)")  # fmt: skip
 
@@ -805,16 +870,21 @@ def configs(args: argparse.Namespace) -> list[Config]:
         ("--workers", args.workers, 1),
         ("--confirm", args.confirm, 0),
         ("--transients", args.transients, 0),
+        ("--tail", args.tail, 0),
     ):
         if value < low:
             raise ValueError(f"{flag} must be >= {low}, got {value}")
+    if not 0.0 < args.speed_cap < DIVERGENCE_SPEED:
+        raise ValueError(f"--speed-cap must be between 0 and {DIVERGENCE_SPEED:g} rad/s (the divergence bound), "
+                         f"got {args.speed_cap:g}")  # fmt: skip
     warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
     storage = args.storage or str(Path(args.out) / "study.journal")
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
-                  controller="guarded" if args.guarded else "tuned", ray=args.ray)  # fmt: skip
+                  controller="guarded" if args.guarded else "tuned", ray=args.ray,
+                  speed_cap=args.speed_cap, tail=args.tail)  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
@@ -893,6 +963,8 @@ def report_line(cfg: Config, doc: dict, ran: int) -> str:
     return (f"{cfg.study}: ran {ran} trial(s) ({trials['complete']} complete, {trials['pruned']} pruned in all); "
             f"best trial {doc['trial']}: score {doc['score']:.4g} on seeds {','.join(map(str, doc['seeds']))}, "
             f"worst {worst['scenario']} {worst['J_rel']:.3g}, objective {doc['objective_value']:.4g} there (score x "
-            f"penalties; search objective {doc['search_objective']:.4g} on the searched seeds "
+            f"penalties; peak {max(doc['peak_speed'], doc['search_peak_speed'], doc['tail_peak_speed']):.1f} rad/s over "
+            f"dev, search and tail, cap {doc['speed_cap']:g}; search objective {doc['search_objective']:.4g} on the "
+            "searched seeds "
             f"{','.join(map(str, doc['search_seeds']))}); "
             f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip

@@ -28,7 +28,8 @@ from envs.robosync.scenario import PRESETS  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1"]
+TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1",
+        "--tail", "2"]  # fmt: skip
 PAPER = dict(tune.WARM_START)["the paper's gains"]
 
 
@@ -52,6 +53,8 @@ def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, c
         doc["trials"]["complete"] == 3 and doc["search_seeds"] == [10000] and doc["transient_seeds"] == [10001, 10002]
     )
     assert doc["seeds"] == doc["confirm_seeds"] == [0, 1, 2, 3, 4]  # searched on train, chosen on dev
+    assert doc["tail_seeds"] == [10003, 10004] and set(doc["tail_peaks"]) == {"nominal"}  # after the transients
+    assert doc["peak_speed"] <= doc["speed_cap"] == tune.SPEED_CAP
     assert set(doc["J_rel"]) == {"nominal"} and doc["score"] == pytest.approx(doc["J_rel"]["nominal"])
     assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
     assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
@@ -94,12 +97,66 @@ def test_objective_penalizes_the_worst_scenario_and_the_closeness_to_divergence(
     assert tune.objective_of({"a": 0.1, "b": 0.4}) == pytest.approx(0.2)
     # same score 0.2, but one scenario at 0.8 > 0.5: paid for by 0.8 / 0.5
     assert tune.objective_of({"a": 0.05, "b": 0.8}) == pytest.approx(0.2 * 0.8 / 0.5)
-    # arms faster than half the divergence speed: paid for by (room at the cap / room left)^2
+    # nothing up to the cap (80 rad/s): the earlier suite set's 75 rad/s is free
+    assert tune.SPEED_CAP == 80.0
+    assert tune.objective_of({"a": 0.2}, peak_speed=75.0) == pytest.approx(0.2)
     assert tune.objective_of({"a": 0.2}, peak_speed=tune.SPEED_CAP) == pytest.approx(0.2)
-    assert tune.objective_of({"a": 0.2}, peak_speed=75.0) == pytest.approx(0.8)
+    # past it, 10x per 5 rad/s, and a divergence costs 10^4
+    assert tune.objective_of({"a": 0.2}, peak_speed=85.0) == pytest.approx(2.0)
+    assert tune.objective_of({"a": 0.2}, peak_speed=90.0) == pytest.approx(20.0)
     assert tune.objective_of({"a": 0.2}, peak_speed=tune.DIVERGENCE_SPEED) == pytest.approx(2000.0)  # diverged
-    # a 3x better J_rel at 91 rad/s loses to a third of it at 65 rad/s
-    assert tune.objective_of({"a": 0.003}, peak_speed=91.0) > tune.objective_of({"a": 0.01}, peak_speed=65.0)
+    # a 3x better J_rel at 88 rad/s (the old ring16 set's dev peaks: 85-93) loses to a third of it at 79 rad/s
+    assert tune.objective_of({"a": 0.003}, peak_speed=88.0) > tune.objective_of({"a": 0.01}, peak_speed=79.0)
+    # another cap moves the knee
+    assert tune.objective_of({"a": 0.2}, peak_speed=75.0, cap=50.0) == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("cap", [60.0, 80.0, 90.0])
+def test_the_margin_is_one_to_the_cap_then_grows_monotonically_to_the_diverged_price(cap):
+    speeds = np.linspace(0.0, 120.0, 241)
+    m = np.array([tune.margin(v, cap) for v in speeds])
+    assert (m[speeds <= cap] == 1.0).all()
+    assert (np.diff(m) >= 0).all() and (np.diff(m[(speeds > cap) & (speeds <= 100.0)]) > 0).all()
+    assert m[speeds >= 100.0].tolist() == [tune.DIVERGED_PRICE] * int((speeds >= 100.0).sum())
+    assert tune.margin(100.0 - 1e-9, cap) == pytest.approx(tune.DIVERGED_PRICE)  # continuous at the bound
+    assert tune.margin(cap + (100.0 - cap) / 4, cap) == pytest.approx(10.0)  # 10x per fifth of the room
+    with pytest.raises(ValueError):
+        tune.margin(50.0, 100.0)
+
+
+def test_the_tail_seeds_follow_the_transients_and_never_overlap_search_dev_or_test():
+    cfg = tune.Config(("ring16",), (10000, 10001), 1, "", "s", "", {}, transients=tune.transient_seeds((10000, 10001), 4),
+                      tail=5)  # fmt: skip
+    tail = tune.tail_seeds(cfg)
+    assert tail == (10006, 10007, 10008, 10009, 10010)
+    assert not set(tail) & ({*cfg.seeds, *cfg.transients} | set(tune.DEV_SEEDS) | set(tune.SEED_SETS["test"]))
+    assert tune.tail_seeds(dataclasses.replace(cfg, tail=0)) == ()
+
+
+def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow(tmp_path, monkeypatch):
+    """Two complete trials: the better one on the search seeds peaks past the cap on the tail's seeds
+    (faked: the tail's transients are the only thing replaced), so the other one wins, and gains.json
+    names the tail."""
+    cfg = tune.Config(("nominal",), (10000,), 2, str(tmp_path / "s.journal"), "t", str(tmp_path), {},
+                      confirm=2, transients=(10001,), tail=3)  # fmt: skip
+    optuna = tune._optuna()
+    study = optuna.create_study(study_name="t", storage=tune.open_storage(cfg.storage))
+    for params, value in (({"p": 800.0, "w": 40.0, "z": 2.0, "K_scale": 0.1}, 0.1),
+                          ({"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0}, 0.3)):  # fmt: skip
+        study.enqueue_trial(params)
+        trial = study.ask()
+        tune.suggest(trial)
+        trial.set_user_attr("J_rel", {"nominal": value})
+        trial.set_user_attr("score", value)
+        trial.set_user_attr("peak_speed", 60.0)
+        study.tell(trial, value)
+    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: 99.0 if gains["rho"][1] > 1000 else 50.0)
+    best = tune.confirm(study, cfg)  # the dev seeds' episodes are real: the paper's gains score J_rel 1 there
+    assert best["trial"] == 1 and best["tail_peak_speed"] == 50.0 and best["J_rel"]["nominal"] == pytest.approx(1.0)
+    doc = tune.summary(study, cfg, best, 0.0)
+    assert doc["tail_seeds"] == [10002, 10004] and doc["tail_peaks"] == {"nominal": 50.0} and doc["speed_cap"] == 80.0
+    # without the tail the faster set would have won on its searched seeds
+    assert tune.confirm(study, dataclasses.replace(cfg, tail=0))["trial"] == 0
 
 
 def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
@@ -181,6 +238,9 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
         (["--seeds", "500"], "--seeds must be train seeds (10000-19999)"),
         (["--seeds", ""], "--seeds must be train seeds"),
         (["--transients", "-1"], "--transients must be >= 0"),
+        (["--tail", "-1"], "--tail must be >= 0"),
+        (["--speed-cap", "100"], "--speed-cap must be between 0 and 100 rad/s"),
+        (["--speed-cap", "0"], "--speed-cap must be between 0 and 100 rad/s"),
         (["--trials", "0"], "--trials must be >= 1"),
         (["--workers", "0"], "--workers must be >= 1"),
         (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
