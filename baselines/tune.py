@@ -2,7 +2,8 @@
 
 ``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
-[--confirm N] [--warm-start gains.json] [--guarded] [--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
+[--confirm N] [--speed-cap RAD_S] [--tail N] [--suite v0|v1] [--warm-start gains.json] [--guarded]
+[--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -47,11 +48,24 @@ fallen off it. ``peak`` is the fastest joint over every robot of the trial's epi
 transients: 40 seeds' tail, not 3 seeds' (the old ``ring16`` set peaked at 85-93 rad/s on its 3
 dev seeds and diverged on 2 of 40 train seeds), for a fifth more simulated time on the scenarios
 that switch on at t = 0 (``paper``'s 5 s of free oscillation before its switch-on make its
-transients cost as much as its episodes). ``margin(v) = max(1, (100 - 50) / max(100 - v, 0.5))^2``: nothing up to half the bound,
-4x at 75 rad/s, 25x at 90, growing without bound towards 100 (a diverged episode or transient:
-10^4, so a set that diverges on any seed loses to every set that holds). The earlier guard,
-``max(1, v / 50)^2`` on 3 seeds' episodes, was worth only 3.3x at 91 rad/s: less than the 10x in
-``J_rel`` that the stiff sets won on one scenario. Why not the alternatives: a worst seed or a
+transients cost as much as its episodes).
+
+``margin(v)`` is a **cap**: 1 up to ``--speed-cap`` (default 80 rad/s), then ``10^(4 (v - cap) /
+(100 - cap))`` (10x per 5 rad/s past 80), 10^4 at or past the bound (a diverged episode or
+transient: a set that diverges on any seed loses to every set that holds). Below the cap a set
+may use all the speed it has room for: the price is the tail, not the speed. The cap leaves 20 rad/s
+of room because the peak is a maximum over sampled seeds and unseen seeds can go past it: over the
+transients of 400 train seeds the peak of a set rose by up to 21 rad/s over its first 40 seeds'
+and up to 16 over its first 240 (``docs/evaluation.md``). So the chosen set's peak is counted over
+more than the search's 40 seeds: each confirmation candidate also runs ``--tail`` (default 400)
+further train seeds per scenario through the transient, and is priced at the peak over its
+search, its dev episodes and its tail (440 train seeds per scenario): a candidate that looked slow
+only because its 40 searched seeds were lucky (the search prefers exactly those) is caught there.
+The earlier margins: ``max(1, 50 / max(100 - v, 0.5))^2`` from 50 rad/s (4x at 75) cost the one
+suite set that must serve every scenario half its bandwidth (the earlier ``tuned`` at 75 rad/s on
+240 train seeds lost to a 64 rad/s set with twice its score); ``max(1, v / 50)^2`` on 3 seeds'
+episodes was worth only 3.3x at 91 rad/s, less than the 10x in ``J_rel`` that the stiff sets won
+on one scenario. Why not the alternatives: a worst seed or a
 CVaR of J over seeds sees nothing until a seed diverges (J is flat up to the cliff); a perturbed
 copy of each episode (parameters a few percent off) adds less than one more seed does, the
 presets already drawing masses over 0.6-1.4x and friction over 0.5-2x per robot; a discrete-time stability margin of the linearized loop misses
@@ -806,7 +820,10 @@ def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:
 # --- CLI ---------------------------------------------------------------------------------------
 def add_parser(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
-    a("--scenarios", default="all", help=f"all or a comma list of v0 presets ({', '.join(SUITE.names)})")
+    a("--scenarios", default="all", help=f"all (the --suite's scenarios) or a comma list of them (v0: "
+      f"{', '.join(SUITE.names)}; v1 adds {', '.join(n for n in SUITES['v1'].names if n not in SUITE.names)})")  # fmt: skip
+    a("--suite", choices=sorted(SUITES), default="v0", help="the suite whose scenarios --scenarios names (default v0; "
+      "v1's 3-link and delayed-sensor scenarios run as the leaderboard's --suite v1 runs them)")  # fmt: skip
     a(
         "--seeds",
         default=f"train:{SEARCH_SEEDS}",
@@ -855,15 +872,18 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
 
 def configs(args: argparse.Namespace) -> list[Config]:
     """The studies an invocation asks for (one, or one per scenario); ValueError for bad input."""
+    suite = SUITES[getattr(args, "suite", "v0")]
     names = (
-        list(SUITE.names)
+        list(suite.names)
         if args.scenarios.strip() == "all"
         else [s.strip() for s in args.scenarios.split(",") if s.strip()]
     )
     if not names:
-        raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(SUITE.names)}")
+        raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(suite.names)}")
     overrides = {} if args.duration is None else {"duration": args.duration}
-    names = sorted(check_scenarios(names, overrides), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
+    names = sorted(
+        check_scenarios(names, overrides, suite.name), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER)
+    )
     seeds = search_seeds(args.seeds)
     for flag, value, low in (
         ("--trials", args.trials, 1),

@@ -321,3 +321,17 @@ def test_from_file_reads_the_env_var_or_the_argument_and_versions_by_gains(tmp_p
     path.write_text(json.dumps({"gains": {**gains, "rho": [1.0]}}))
     with pytest.raises(ValueError, match="rho must be 2 finite number"):
         tuned.from_file(env)
+
+
+def test_suite_v1_scenarios_are_tuned_only_with_suite_v1():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    tune.add_parser(parser)
+    (cfg,) = tune.configs(parser.parse_args(["--suite", "v1", "--scenarios", "nominal3,delayed,noisy"]))
+    assert cfg.scenarios == ("noisy", "nominal3", "delayed")  # ORDER first, then the suite's others
+    with pytest.raises(ValueError, match="nominal3"):
+        tune.configs(parser.parse_args(["--scenarios", "nominal3"]))
+    per = tune.configs(parser.parse_args(["--suite", "v1", "--per-scenario", "--out", "o"]))
+    assert [c.scenarios for c in per][-3:] == [("nominal3",), ("ring3link",), ("delayed",)] and len(per) == 11
+    assert tune.configs(parser.parse_args([]))[0].scenarios == tuple(tune.ORDER)  # v0 stays the default
