@@ -642,27 +642,53 @@ def tail_seeds(cfg: Config) -> tuple[int, ...]:
     return transient_seeds(cfg.seeds, len(cfg.transients) + cfg.tail)[len(cfg.transients) :]
 
 
-def tail_peaks(gains: dict, cfg: Config) -> dict:
-    """``scenario ->`` the fastest joint [rad/s] over the switch-on transients of :func:`tail_seeds`."""
-    seeds = tail_seeds(cfg)
-    return {s: transient_peak(gains, s, seeds, cfg.overrides, cfg.controller) for s in cfg.scenarios}
+def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
+    """``scenario ->`` the fastest joint [rad/s] over the switch-on transients of :func:`tail_seeds`,
+    the scenarios in ``cfg.scenarios``' order; once one passes ``stop`` the rest are not run (a
+    candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
+    seeds, peaks = tail_seeds(cfg), {}
+    for s in cfg.scenarios:
+        peaks[s] = transient_peak(gains, s, seeds, cfg.overrides, cfg.controller)
+        if peaks[s] > stop:
+            break
+    return peaks
+
+
+LOOK = 5
+"""the confirmation looks at up to ``LOOK x --confirm`` of the best trials to find ``--confirm`` that
+hold the cap over their tail"""
 
 
 def confirm(study, cfg: Config) -> dict:
-    """The best ``cfg.confirm`` complete trials re-scored on the dev seeds (the reference afresh, by
-    the leaderboard's ``run_episodes``): choosing among candidates is what dev is for. Each candidate
-    also runs ``cfg.tail`` further train seeds per scenario through the switch-on transient
-    (:func:`tail_seeds`). The best by objective wins, its margin counted at the largest of the dev
-    episodes' peak speed, the trial's own (over its train episodes and transients) and the tail's:
-    the cap then bounds the peak over 40 + ``tail`` train seeds per scenario, and a candidate whose
-    few searched seeds happened to run slow (the winner's curse of a search that prices the peak)
-    is caught before it is chosen. Returns ``{"trial", "params", "J_rel", "score", "peak_speed",
-    "search_peak_speed", "tail_peak_speed", "tail_peaks", "seeds", "objective", "search_value"}``. With
-    ``--confirm 0`` the trials' own values (on the searched seeds) decide, still with the tail."""
+    """The winner: the best complete trials, by search value, that hold the speed cap over a tail of
+    ``cfg.tail`` further train seeds per scenario run through the switch-on transient
+    (:func:`tail_seeds`), re-scored on the dev seeds (the reference afresh, by the leaderboard's
+    ``run_episodes``): choosing among candidates is what dev is for. Down the ranking, each trial
+    runs its tail until ``cfg.confirm`` trials hold the cap (peak over the search and the tail at
+    most ``cfg.speed_cap``), at most ``LOOK x cfg.confirm`` trials looked at; if none holds, the
+    ``cfg.confirm`` best priced at their tail are the candidates. The best by objective on dev wins,
+    its margin counted at the largest of the dev episodes' peak speed, the trial's own (its train
+    episodes and transients) and the tail's: the cap then bounds the peak over 40 + ``tail`` train
+    seeds per scenario, and a trial whose searched seeds happened to run slow (the winner's curse of
+    a search that prices the peak) is caught before it is chosen. Returns ``{"trial", "params",
+    "J_rel", "score", "peak_speed", "search_peak_speed", "tail_peak_speed", "tail_peaks", "seeds",
+    "objective", "search_value", "looked_at"}``. With ``--confirm 0`` the trial's own values (on the
+    searched seeds) decide among the trials that hold the cap over the tail, one of them wanted."""
     done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
     if not done:
         raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
-    top = done[: max(1, cfg.confirm)]
+    want = max(1, cfg.confirm)
+    tails, held, looked = {}, [], []
+    for t in done[: LOOK * want]:
+        tails[t.number] = tail_peaks(gains_of(t.params), cfg, stop=cfg.speed_cap) if cfg.tail else {}
+        looked.append(t)
+        if max([t.user_attrs["peak_speed"], *tails[t.number].values()]) <= cfg.speed_cap:
+            held.append(t)
+            if len(held) == want:
+                break
+    tail = lambda t: max(tails[t.number].values(), default=0.0)  # noqa: E731
+    searched = lambda t: objective_of(t.user_attrs["J_rel"], max(t.user_attrs["peak_speed"], tail(t)), cfg.speed_cap)  # noqa: E731
+    top = held or sorted(looked, key=lambda t: (searched(t), t.number))[:want]
     if cfg.confirm == 0:
         seeds = cfg.seeds
         rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
@@ -674,16 +700,14 @@ def confirm(study, cfg: Config) -> dict:
             records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
-    tails = {r[0].number: tail_peaks(gains_of(r[0].params), cfg) if cfg.tail else {} for r in rows}
-    tail = lambda r: max(tails[r[0].number].values(), default=0.0)  # noqa: E731
-    worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r))  # noqa: E731
+    worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r[0]))  # noqa: E731
     ranked = lambda r: objective_of(r[1], worst(r), cfg.speed_cap)  # noqa: E731
     best = min(rows, key=lambda r: (ranked(r), r[0].number))
     t, J_rel, score, peak = best
     return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score, "peak_speed": peak,
-            "search_peak_speed": t.user_attrs["peak_speed"], "tail_peak_speed": tail(best),
+            "search_peak_speed": t.user_attrs["peak_speed"], "tail_peak_speed": tail(t),
             "tail_peaks": tails[t.number], "seeds": list(seeds), "objective": ranked(best),
-            "search_value": t.value}  # fmt: skip
+            "search_value": t.value, "looked_at": len(looked)}  # fmt: skip
 
 
 def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
@@ -725,6 +749,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "search_peak_speed": best["search_peak_speed"],
         "tail_peak_speed": best["tail_peak_speed"],
         "tail_peaks": best["tail_peaks"],
+        "tail_looked_at": best["looked_at"],
         "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
         "trial_wall_s": round(trial_s, 1),
         "study_wall_s": round(span, 1),

@@ -335,3 +335,48 @@ def test_suite_v1_scenarios_are_tuned_only_with_suite_v1():
     per = tune.configs(parser.parse_args(["--suite", "v1", "--per-scenario", "--out", "o"]))
     assert [c.scenarios for c in per][-3:] == [("nominal3",), ("ring3link",), ("delayed",)] and len(per) == 11
     assert tune.configs(parser.parse_args([]))[0].scenarios == tuple(tune.ORDER)  # v0 stays the default
+
+
+def _study_of(tmp_path, trials):
+    """A study of complete trials ``(params, J_rel of nominal, search peak)``, told in order."""
+    optuna = tune._optuna()
+    study = optuna.create_study(study_name="t", storage=tune.open_storage(str(tmp_path / "s.journal")))
+    for params, value, peak in trials:
+        study.enqueue_trial(params)
+        trial = study.ask()
+        tune.suggest(trial)
+        trial.set_user_attr("J_rel", {"nominal": value})
+        trial.set_user_attr("score", value)
+        trial.set_user_attr("peak_speed", peak)
+        study.tell(trial, value)
+    return study
+
+
+def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_over_its_tail(tmp_path, monkeypatch):
+    ws = (40.0, 30.0, 20.0, 10.0)
+    study = _study_of(tmp_path, [({"p": 800.0, "w": w, "z": 2.0, "K_scale": 0.1}, 0.1 * (i + 1), 60.0)
+                                 for i, w in enumerate(ws)])  # fmt: skip
+    cfg = tune.Config(("nominal",), (10000,), 4, str(tmp_path / "s.journal"), "t", str(tmp_path), {}, confirm=0,
+                      transients=(10001,), tail=3)  # fmt: skip
+    ran = []
+
+    def fake(gains, s, seeds, *a):
+        ran.append(gains["rho"][1])
+        return 90.0 if gains["rho"][1] > 500 else 70.0  # w 40 and 30 run past the cap on their tail
+
+    monkeypatch.setattr(tune, "transient_peak", fake)
+    best = tune.confirm(study, cfg)
+    assert best["trial"] == 2 and best["looked_at"] == 3 and best["tail_peak_speed"] == 70.0
+    assert best["objective"] == pytest.approx(0.3) and ran == [1600.0, 900.0, 400.0]  # the 4th never ran
+    # none holds: the best priced at its tail (every one 100x here, so the search's order decides)
+    monkeypatch.setattr(tune, "transient_peak", lambda *a: 90.0)
+    best = tune.confirm(study, cfg)
+    assert best["trial"] == 0 and best["objective"] == pytest.approx(0.1 * 100) and best["looked_at"] == 4
+
+
+def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
+    cfg = tune.Config(("noisy", "saturated", "ring16"), (10000,), 1, "", "s", "", {}, transients=(10001,), tail=2)
+    peaks = {"noisy": 60.0, "saturated": 85.0, "ring16": 99.0}
+    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: peaks[s])
+    assert tune.tail_peaks({}, cfg, stop=80.0) == {"noisy": 60.0, "saturated": 85.0}
+    assert tune.tail_peaks({}, cfg) == peaks
