@@ -50,6 +50,8 @@ class PolicyEntry:
 # v2 of ppo-torque (and ppo-gains): the models act through the portable float64 Actor, not torch's CPU kernels.
 # Records move in the last digits; the old ones stay in the store under v1. tuned and tuned-per-scenario also have
 # new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
+# v3 of tuned and tuned-per-scenario: gains re-tuned under the speed cap (80 rad/s over 440 train seeds per scenario)
+# that replaced the margin from 50 rad/s (issue 15).
 V0_ONLY = ("v0",)
 """the suites of the policies defined for the paper's 2-link arms (networks of the 2-joint observation,
 the guard's 2-link model) or for v0's scenarios only (``tuned-per-scenario``'s gain sets)"""
@@ -86,10 +88,10 @@ BUILTIN = {
     "tuned": PolicyEntry(
         "agents.tuned:make",
         description="the reference controller, gains tuned on train seeds, chosen on dev",
-        version=2,
+        version=3,
     ),
     "tuned-per-scenario": PolicyEntry(
-        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=2, suites=V0_ONLY
+        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=3, suites=V0_ONLY
     ),
     # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
     # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
