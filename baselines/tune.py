@@ -330,12 +330,12 @@ def _ray_records(gains: dict, jobs, overrides: dict, controller: str, address) -
     return results
 
 
-def leaderboard_records(spec: str, pairs, overrides: dict, workers: int, ray=False) -> dict:
+def leaderboard_records(spec: str, pairs, overrides: dict, workers: int, ray=False, suite: str = "v0") -> dict:
     """``(scenario, seed) -> record`` of ``spec`` for each pair: the leaderboard's own path (and process
-    pool, or Ray tasks: ``ray`` as in :func:`episodes`)."""
+    pool, or Ray tasks: ``ray`` as in :func:`episodes`), the scenarios of ``suite``."""
     jobs = [(spec, s, seed) for s, seed in pairs]
     ray = None if ray == RAY_DEFAULT else ray
-    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers, ray=ray)}
+    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers, suite=suite, ray=ray)}
 
 
 # --- configuration and storage -----------------------------------------------------------------
@@ -357,6 +357,8 @@ class Config:
     warm_start: tuple = ()
     transients: tuple[int, ...] = ()
     controller: str = "tuned"
+    suite: str = "v0"
+    """the suite the scenarios are of (``--suite``; its scenarios are the presets of the same names)"""
     speed_cap: float = SPEED_CAP
     """[rad/s] where the margin starts (``--speed-cap``; part of the objective, so of the study's identity)"""
     tail: int = TAIL
@@ -423,7 +425,9 @@ def reference_cache(study, cfg: Config, seeds) -> dict:
     cached = dict(study.user_attrs.get("reference", {}))
     missing = [(s, seed) for s in cfg.scenarios for seed in seeds if _key(s, seed) not in cached]
     if missing:
-        for (s, seed), rec in leaderboard_records(REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray).items():
+        for (s, seed), rec in leaderboard_records(
+            REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray, cfg.suite
+        ).items():
             cached[_key(s, seed)] = {k: rec[k] for k in METRICS}
         study.set_user_attr("reference", cached)
     return {(s, seed): cached[_key(s, seed)] for s in cfg.scenarios for seed in seeds}
@@ -694,7 +698,7 @@ def confirm(study, cfg: Config) -> dict:
         rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
     else:
         seeds, pairs = DEV_SEEDS, [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
-        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray)
+        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
         rows = []
         for t in top:
             records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
@@ -929,7 +933,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
                   controller="guarded" if args.guarded else "tuned", ray=args.ray,
-                  speed_cap=args.speed_cap, tail=args.tail)  # fmt: skip
+                  speed_cap=args.speed_cap, tail=args.tail, suite=suite.name)  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
