@@ -385,6 +385,7 @@ def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and
     names, note = default_policies("v0")
     assert names == list(BUILTIN) and note == ""
     names, note = default_policies("v1")
-    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned"]  # the committed v1 board's rows
-    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "tuned-per-scenario", "adaptive"):
+    # the committed v1 board's rows, and tuned-per-scenario, which has sets for v1's three new scenarios (issue 15)
+    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "tuned", "tuned-per-scenario"]
+    for left in ("ppo-gains", "ppo-torque", "ppo-residual", "adaptive"):
         assert f"{left} (runs v0 only)" in note

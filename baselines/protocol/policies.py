@@ -91,7 +91,7 @@ BUILTIN = {
         version=3,
     ),
     "tuned-per-scenario": PolicyEntry(
-        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=3, suites=V0_ONLY
+        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=3
     ),
     # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
     # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
