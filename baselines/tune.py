@@ -24,10 +24,11 @@ w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 **Seeds.** A trial runs its episodes on train seeds (``--seeds train:8``: 10000-10007), and for
 the margin below ``--transients`` further train seeds per scenario (10008-10039) only through the
 switch-on transient (``t_on + TRANSIENT``: the episode's first half second after the switch-on,
-bitwise its start); the best ``--confirm`` trials are re-scored on the dev seeds 0-4, which choose
-among them; the test seeds 1000-1009 (the leaderboard's) are refused, and so are dev seeds as
-search seeds. ``gains.json`` names all three: ``search_seeds``, ``transient_seeds``,
-``confirm_seeds``.
+bitwise its start); candidates run ``--tail`` more (10040-10439 by default) through the same
+transient; the best ``--confirm`` trials that hold the speed cap there are re-scored on the dev
+seeds 0-4, which choose among them; the test seeds 1000-1009 (the leaderboard's) are refused, and
+so are dev seeds as search seeds. ``gains.json`` names them all: ``search_seeds``,
+``transient_seeds``, ``tail_seeds`` (first and last), ``confirm_seeds``.
 
 **Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x margin(peak)``, where
 ``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of mean J and
