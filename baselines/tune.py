@@ -2,7 +2,8 @@
 
 ``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
 [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
-[--confirm N] [--warm-start gains.json] [--guarded] [--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
+[--confirm N] [--speed-cap RAD_S] [--tail N] [--suite v0|v1] [--warm-start gains.json] [--guarded]
+[--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -23,10 +24,11 @@ w = 10, z = 1, K_scale = 1`` exactly (their trial scores 1.00).
 **Seeds.** A trial runs its episodes on train seeds (``--seeds train:8``: 10000-10007), and for
 the margin below ``--transients`` further train seeds per scenario (10008-10039) only through the
 switch-on transient (``t_on + TRANSIENT``: the episode's first half second after the switch-on,
-bitwise its start); the best ``--confirm`` trials are re-scored on the dev seeds 0-4, which choose
-among them; the test seeds 1000-1009 (the leaderboard's) are refused, and so are dev seeds as
-search seeds. ``gains.json`` names all three: ``search_seeds``, ``transient_seeds``,
-``confirm_seeds``.
+bitwise its start); candidates run ``--tail`` more (10040-10439 by default) through the same
+transient; the best ``--confirm`` trials that hold the speed cap there are re-scored on the dev
+seeds 0-4, which choose among them; the test seeds 1000-1009 (the leaderboard's) are refused, and
+so are dev seeds as search seeds. ``gains.json`` names them all: ``search_seeds``,
+``transient_seeds``, ``tail_seeds`` (first and last), ``confirm_seeds``.
 
 **Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x margin(peak)``, where
 ``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of mean J and
@@ -47,11 +49,24 @@ fallen off it. ``peak`` is the fastest joint over every robot of the trial's epi
 transients: 40 seeds' tail, not 3 seeds' (the old ``ring16`` set peaked at 85-93 rad/s on its 3
 dev seeds and diverged on 2 of 40 train seeds), for a fifth more simulated time on the scenarios
 that switch on at t = 0 (``paper``'s 5 s of free oscillation before its switch-on make its
-transients cost as much as its episodes). ``margin(v) = max(1, (100 - 50) / max(100 - v, 0.5))^2``: nothing up to half the bound,
-4x at 75 rad/s, 25x at 90, growing without bound towards 100 (a diverged episode or transient:
-10^4, so a set that diverges on any seed loses to every set that holds). The earlier guard,
-``max(1, v / 50)^2`` on 3 seeds' episodes, was worth only 3.3x at 91 rad/s: less than the 10x in
-``J_rel`` that the stiff sets won on one scenario. Why not the alternatives: a worst seed or a
+transients cost as much as its episodes).
+
+``margin(v)`` is a **cap**: 1 up to ``--speed-cap`` (default 80 rad/s), then ``10^(4 (v - cap) /
+(100 - cap))`` (10x per 5 rad/s past 80), 10^4 at or past the bound (a diverged episode or
+transient: a set that diverges on any seed loses to every set that holds). Below the cap a set
+may use all the speed it has room for: the price is the tail, not the speed. The cap leaves 20 rad/s
+of room because the peak is a maximum over sampled seeds and unseen seeds can go past it: over the
+transients of 400 train seeds the peak of a set rose by up to 21 rad/s over its first 40 seeds'
+and up to 16 over its first 240 (``docs/evaluation.md``). So the chosen set's peak is counted over
+more than the search's 40 seeds: each confirmation candidate also runs ``--tail`` (default 400)
+further train seeds per scenario through the transient, and is priced at the peak over its
+search, its dev episodes and its tail (440 train seeds per scenario): a candidate that looked slow
+only because its 40 searched seeds were lucky (the search prefers exactly those) is caught there.
+The earlier margins: ``max(1, 50 / max(100 - v, 0.5))^2`` from 50 rad/s (4x at 75) cost the one
+suite set that must serve every scenario half its bandwidth (the earlier ``tuned`` at 75 rad/s on
+240 train seeds lost to a 64 rad/s set with twice its score); ``max(1, v / 50)^2`` on 3 seeds'
+episodes was worth only 3.3x at 91 rad/s, less than the 10x in ``J_rel`` that the stiff sets won
+on one scenario. Why not the alternatives: a worst seed or a
 CVaR of J over seeds sees nothing until a seed diverges (J is flat up to the cliff); a perturbed
 copy of each episode (parameters a few percent off) adds less than one more seed does, the
 presets already drawing masses over 0.6-1.4x and friction over 0.5-2x per robot; a discrete-time stability margin of the linearized loop misses
@@ -121,17 +136,32 @@ KAPPA_ROOT = 20.0
 """``a`` of kappa = (s + a)^3 (the paper's), so L = p / a"""
 WORST_CAP = 0.5
 """a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
-SPEED_CAP = 0.5 * DIVERGENCE_SPEED
-"""[rad/s] the peak joint speed up to which the margin costs nothing"""
-SPEED_FLOOR = 0.5
-"""[rad/s] the least room to the divergence bound the margin counts: a peak at or past the bound
-(a diverged episode or transient) multiplies the objective by ``((DIVERGENCE_SPEED - SPEED_CAP) /
-SPEED_FLOOR)^2`` = 10^4, so a set that diverges on any seed loses to every set that holds"""
+SPEED_CAP = 80.0
+"""[rad/s] default ``--speed-cap``: the fastest joint a set may reach over the seeds it is priced on at
+no cost (the trial's 8 + 32 train seeds per scenario in the search, 40 + ``--tail`` more when a
+candidate is confirmed); past it the margin grows tenfold per fifth of the room left (:func:`margin`).
+The 20 rad/s of room below the divergence bound: the peak over 400 train seeds' transients was seen
+up to 16 rad/s above the peak over their first 240 and up to 21 above their first 40
+(``docs/evaluation.md``)"""
+DIVERGED_PRICE = 1e4
+"""the margin of a peak at or past the divergence bound (a diverged episode or transient): a set that
+diverges on any seed loses to every set that holds"""
+TAIL = 400
+"""default ``--tail``: further train seeds per scenario run through the switch-on transient for
+each confirmation candidate, so that the peak a set is chosen by spans 440 seeds, not 40"""
 TRANSIENT = 0.5
 """[s] after t_on that a transient episode runs: every peak speed seen comes within 0.25 s of the switch-on"""
-OBJECTIVE = (f"score * max(1, worst J_rel / {WORST_CAP}) * max(1, ({DIVERGENCE_SPEED:g} - {SPEED_CAP:g}) / "
-             f"max({DIVERGENCE_SPEED:g} - peak joint speed, {SPEED_FLOOR:g}) rad/s)^2 (peak over the episodes and "
-             "the transients); score = geometric mean of J_rel over the scenarios")  # fmt: skip
+
+
+def objective_text(cap: float = SPEED_CAP) -> str:
+    """The objective, in words (part of a study's identity: another cap is another study)."""
+    return (f"score * max(1, worst J_rel / {WORST_CAP}) * margin(peak), margin(v) = 1 up to {cap:g} rad/s, "
+            f"then 10^(4 (v - {cap:g}) / ({DIVERGENCE_SPEED:g} - {cap:g})), {DIVERGED_PRICE:g} at or past "
+            f"{DIVERGENCE_SPEED:g} (peak: the fastest joint over the episodes and the transients); "
+            "score = geometric mean of J_rel over the scenarios")  # fmt: skip
+
+
+OBJECTIVE = objective_text()
 ORDER = ("noisy", "saturated", "disturbance", "nominal", "heterogeneous", "payload", "ring16", "paper")
 """scenario order within a trial (pruning reads the partial objective after each)"""
 WARM_START = (
@@ -175,28 +205,36 @@ def gains_of(params: dict) -> dict:
             "K_scale": params["K_scale"]}  # fmt: skip
 
 
-def objective_of(J_rel: dict, peak_speed: float = 0.0) -> float:
-    """``score * max(1, worst / WORST_CAP) * margin(peak_speed)`` of per-scenario ``J_rel`` and the
+def objective_of(J_rel: dict, peak_speed: float = 0.0, cap: float = SPEED_CAP) -> float:
+    """``score * max(1, worst / WORST_CAP) * margin(peak_speed, cap)`` of per-scenario ``J_rel`` and the
     fastest joint [rad/s] seen in the trial's episodes and transients (:func:`margin`).
 
     >>> objective_of({"a": 0.25, "b": 0.25}), round(objective_of({"a": 0.1, "b": 1.0}), 6)
     (0.25, 0.632456)
-    >>> objective_of({"a": 0.25}, peak_speed=75.0)  # half-way from the cap to the bound: 4x
-    1.0
+    >>> objective_of({"a": 0.25}, peak_speed=85.0)  # a quarter of the room past the cap: 10x
+    2.5
     """
-    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * margin(peak_speed)
+    return geometric_mean(J_rel.values()) * max(1.0, max(J_rel.values()) / WORST_CAP) * margin(peak_speed, cap)
 
 
-def margin(peak_speed: float) -> float:
-    """The price of a peak joint speed [rad/s]: 1 up to ``SPEED_CAP``, then the squared inverse of
-    the room left to ``DIVERGENCE_SPEED`` (room at the cap / room left), which grows without bound
-    towards the bound, floored at ``SPEED_FLOOR`` of room (a diverged episode: 10^4).
+def margin(peak_speed: float, cap: float = SPEED_CAP) -> float:
+    """The price of a peak joint speed [rad/s]: nothing up to ``cap``, then tenfold for every fifth of
+    the room from the cap to ``DIVERGENCE_SPEED`` (10x per 5 rad/s with the default cap 80), reaching
+    ``DIVERGED_PRICE`` at the bound (a diverged episode or transient). A cap, not a soft slope: a set
+    is free to use the speed it has room for, and a set past the cap loses to one within it unless
+    it is ten times better per 5 rad/s.
 
-    >>> margin(40.0), margin(75.0), margin(90.0), margin(100.0)
-    (1.0, 4.0, 25.0, 10000.0)
+    >>> margin(40.0), margin(80.0), margin(85.0), margin(90.0), margin(100.0), margin(130.0)
+    (1.0, 1.0, 10.0, 100.0, 10000.0, 10000.0)
+    >>> margin(75.0, cap=50.0), margin(50.0, cap=50.0)
+    (100.0, 1.0)
     """
-    room = max(DIVERGENCE_SPEED - peak_speed, SPEED_FLOOR)
-    return max(1.0, (DIVERGENCE_SPEED - SPEED_CAP) / room) ** 2
+    if not 0.0 < cap < DIVERGENCE_SPEED:
+        raise ValueError(f"the speed cap must be in (0, {DIVERGENCE_SPEED:g}) rad/s, got {cap}")
+    if peak_speed >= DIVERGENCE_SPEED:
+        return DIVERGED_PRICE
+    past = max(peak_speed - cap, 0.0) / (DIVERGENCE_SPEED - cap)
+    return float(DIVERGED_PRICE**past)
 
 
 def peak_speed(r) -> float:
@@ -293,12 +331,12 @@ def _ray_records(gains: dict, jobs, overrides: dict, controller: str, address) -
     return results
 
 
-def leaderboard_records(spec: str, pairs, overrides: dict, workers: int, ray=False) -> dict:
+def leaderboard_records(spec: str, pairs, overrides: dict, workers: int, ray=False, suite: str = "v0") -> dict:
     """``(scenario, seed) -> record`` of ``spec`` for each pair: the leaderboard's own path (and process
-    pool, or Ray tasks: ``ray`` as in :func:`episodes`)."""
+    pool, or Ray tasks: ``ray`` as in :func:`episodes`), the scenarios of ``suite``."""
     jobs = [(spec, s, seed) for s, seed in pairs]
     ray = None if ray == RAY_DEFAULT else ray
-    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers, ray=ray)}
+    return {(r["scenario"], r["seed"]): r for r in run_episodes(jobs, overrides, workers, suite=suite, ray=ray)}
 
 
 # --- configuration and storage -----------------------------------------------------------------
@@ -320,6 +358,13 @@ class Config:
     warm_start: tuple = ()
     transients: tuple[int, ...] = ()
     controller: str = "tuned"
+    suite: str = "v0"
+    """the suite the scenarios are of (``--suite``; its scenarios are the presets of the same names)"""
+    speed_cap: float = SPEED_CAP
+    """[rad/s] where the margin starts (``--speed-cap``; part of the objective, so of the study's identity)"""
+    tail: int = TAIL
+    """train seeds per scenario past the transients' run through the transient for each confirmation
+    candidate (``--tail``; the choice, not the search: not part of the identity)"""
     ray: object = False
     """False, or where the trials' episodes run as Ray tasks (``--ray``; not part of the study's identity)"""
 
@@ -328,7 +373,7 @@ class Config:
         return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "transients": list(self.transients),
                 "controller": self.controller, "overrides": self.overrides,
                 "space": {k: list(v) for k, v in SPACE.items()},
-                "objective": OBJECTIVE}  # fmt: skip
+                "objective": objective_text(self.speed_cap)}  # fmt: skip
 
 
 def open_storage(url: str, attempts: int = 5):
@@ -381,7 +426,9 @@ def reference_cache(study, cfg: Config, seeds) -> dict:
     cached = dict(study.user_attrs.get("reference", {}))
     missing = [(s, seed) for s in cfg.scenarios for seed in seeds if _key(s, seed) not in cached]
     if missing:
-        for (s, seed), rec in leaderboard_records(REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray).items():
+        for (s, seed), rec in leaderboard_records(
+            REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray, cfg.suite
+        ).items():
             cached[_key(s, seed)] = {k: rec[k] for k in METRICS}
         study.set_user_attr("reference", cached)
     return {(s, seed): cached[_key(s, seed)] for s in cfg.scenarios for seed in seeds}
@@ -436,7 +483,7 @@ def objective(trial, cfg: Config, reference: dict) -> float:
         done.append(s)
         J_rel, score = relative(records, reference, done, cfg.seeds)
         peak = max(peak, *(record_peak(r) for r in records.values()))
-        value = objective_of(J_rel, peak)
+        value = objective_of(J_rel, peak, cfg.speed_cap)
         trial.set_user_attr("J_rel", J_rel)
         trial.set_user_attr("score", score)
         trial.set_user_attr("peak_speed", peak)
@@ -591,35 +638,81 @@ def optimize(cfg: Config, progress: bool | None = None) -> tuple[object, int]:
 
 
 # --- the winner and the outputs ----------------------------------------------------------------
+def tail_seeds(cfg: Config) -> tuple[int, ...]:
+    """The confirmation's tail: the ``cfg.tail`` train seeds after the searched and the transients' seeds.
+
+    >>> tail_seeds(Config(("nominal",), (10000,), 1, "", "s", "", {}, transients=(10001, 10002), tail=2))
+    (10003, 10004)
+    """
+    return transient_seeds(cfg.seeds, len(cfg.transients) + cfg.tail)[len(cfg.transients) :]
+
+
+def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
+    """``scenario ->`` the fastest joint [rad/s] over the switch-on transients of :func:`tail_seeds`,
+    the scenarios in ``cfg.scenarios``' order; once one passes ``stop`` the rest are not run (a
+    candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
+    seeds, peaks = tail_seeds(cfg), {}
+    for s in cfg.scenarios:
+        peaks[s] = transient_peak(gains, s, seeds, cfg.overrides, cfg.controller)
+        if peaks[s] > stop:
+            break
+    return peaks
+
+
+LOOK = 5
+"""the confirmation looks at up to ``LOOK x --confirm`` of the best trials to find ``--confirm`` that
+hold the cap over their tail"""
+
+
 def confirm(study, cfg: Config) -> dict:
-    """The best ``cfg.confirm`` complete trials re-scored on the dev seeds (the reference afresh, by
-    the leaderboard's ``run_episodes``): choosing among candidates is what dev is for. The best by
-    objective there wins, its margin counted at the larger of the dev episodes' peak speed and the
-    trial's own (over the train episodes and transients: five dev seeds alone would forget the
-    tail). Returns ``{"trial", "params", "J_rel", "score", "peak_speed", "search_peak_speed",
-    "seeds", "objective", "search_value"}``. With ``--confirm 0`` the trials' own values (on the
-    searched seeds) decide."""
+    """The winner: the best complete trials, by search value, that hold the speed cap over a tail of
+    ``cfg.tail`` further train seeds per scenario run through the switch-on transient
+    (:func:`tail_seeds`), re-scored on the dev seeds (the reference afresh, by the leaderboard's
+    ``run_episodes``): choosing among candidates is what dev is for. Down the ranking, each trial
+    runs its tail until ``cfg.confirm`` trials hold the cap (peak over the search and the tail at
+    most ``cfg.speed_cap``), at most ``LOOK x cfg.confirm`` trials looked at; if none holds, the
+    ``cfg.confirm`` best priced at their tail are the candidates. The best by objective on dev wins,
+    its margin counted at the largest of the dev episodes' peak speed, the trial's own (its train
+    episodes and transients) and the tail's: the cap then bounds the peak over 40 + ``tail`` train
+    seeds per scenario, and a trial whose searched seeds happened to run slow (the winner's curse of
+    a search that prices the peak) is caught before it is chosen. Returns ``{"trial", "params",
+    "J_rel", "score", "peak_speed", "search_peak_speed", "tail_peak_speed", "tail_peaks", "seeds",
+    "objective", "search_value", "looked_at"}``. With ``--confirm 0`` the trial's own values (on the
+    searched seeds) decide among the trials that hold the cap over the tail, one of them wanted."""
     done = sorted((t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"), key=lambda t: t.value)
     if not done:
         raise ValueError(f"study {cfg.study!r} has no complete trial yet (all pruned or failed); run more --trials")
-    top = done[: max(1, cfg.confirm)]
+    want = max(1, cfg.confirm)
+    tails, held, looked = {}, [], []
+    for t in done[: LOOK * want]:
+        tails[t.number] = tail_peaks(gains_of(t.params), cfg, stop=cfg.speed_cap) if cfg.tail else {}
+        looked.append(t)
+        if max([t.user_attrs["peak_speed"], *tails[t.number].values()]) <= cfg.speed_cap:
+            held.append(t)
+            if len(held) == want:
+                break
+    tail = lambda t: max(tails[t.number].values(), default=0.0)  # noqa: E731
+    searched = lambda t: objective_of(t.user_attrs["J_rel"], max(t.user_attrs["peak_speed"], tail(t)), cfg.speed_cap)  # noqa: E731
+    top = held or sorted(looked, key=lambda t: (searched(t), t.number))[:want]
     if cfg.confirm == 0:
         seeds = cfg.seeds
         rows = [(t, t.user_attrs["J_rel"], t.user_attrs["score"], t.user_attrs["peak_speed"]) for t in top]
     else:
         seeds, pairs = DEV_SEEDS, [(s, seed) for s in cfg.scenarios for seed in DEV_SEEDS]
-        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray)
+        reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
         rows = []
         for t in top:
             records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
-    ranked = lambda r: objective_of(r[1], max(r[3], r[0].user_attrs["peak_speed"]))  # noqa: E731
+    worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r[0]))  # noqa: E731
+    ranked = lambda r: objective_of(r[1], worst(r), cfg.speed_cap)  # noqa: E731
     best = min(rows, key=lambda r: (ranked(r), r[0].number))
     t, J_rel, score, peak = best
     return {"trial": t.number, "params": dict(t.params), "J_rel": J_rel, "score": score, "peak_speed": peak,
-            "search_peak_speed": t.user_attrs["peak_speed"], "seeds": list(seeds), "objective": ranked(best),
-            "search_value": t.value}  # fmt: skip
+            "search_peak_speed": t.user_attrs["peak_speed"], "tail_peak_speed": tail(t),
+            "tail_peaks": tails[t.number], "seeds": list(seeds), "objective": ranked(best),
+            "search_value": t.value, "looked_at": len(looked)}  # fmt: skip
 
 
 def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
@@ -635,10 +728,10 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "params": best["params"],
         "parametrization": f"kappa = (3a, 3a^2, a^3), a = {KAPPA_ROOT}, L = p / a (observer poles at -p); "
         "rho = (2 z w, w^2); coupling = K_scale * the scenario's K_cp",
-        "objective": OBJECTIVE,
+        "objective": objective_text(cfg.speed_cap),
         "worst_cap": WORST_CAP,
-        "speed_cap": SPEED_CAP,
-        "speed_floor": SPEED_FLOOR,
+        "speed_cap": cfg.speed_cap,
+        "diverged_price": DIVERGED_PRICE,
         "controller": cfg.controller,
         "study": cfg.study,
         "storage": redact(cfg.storage),
@@ -647,6 +740,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "search_seeds": list(cfg.seeds),
         "transient_seeds": list(cfg.transients),
         "transient_s": TRANSIENT,
+        "tail_seeds": _span(tail_seeds(cfg)) if cfg.tail else [],
         "confirm_seeds": list(DEV_SEEDS) if cfg.confirm else [],
         "overrides": cfg.overrides,
         "trial": best["trial"],
@@ -658,11 +752,19 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "J_rel": J_rel,
         "peak_speed": best["peak_speed"],
         "search_peak_speed": best["search_peak_speed"],
+        "tail_peak_speed": best["tail_peak_speed"],
+        "tail_peaks": best["tail_peaks"],
+        "tail_looked_at": best["looked_at"],
         "trials": {**{k.lower(): v for k, v in states.items()}, "total": len(trials)},
         "trial_wall_s": round(trial_s, 1),
         "study_wall_s": round(span, 1),
         "last_run_wall_s": round(run_wall_s, 1),
     }
+
+
+def _span(seeds: tuple[int, ...]) -> list[int]:
+    """``[first, last]`` of a run of consecutive seeds (the tail's 200 would fill a page)."""
+    return [seeds[0], seeds[-1]] if seeds else []
 
 
 def history_png(study, title: str) -> bytes:
@@ -748,7 +850,10 @@ def write_outputs(study, cfg: Config, run_wall_s: float) -> dict:
 # --- CLI ---------------------------------------------------------------------------------------
 def add_parser(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
-    a("--scenarios", default="all", help=f"all or a comma list of v0 presets ({', '.join(SUITE.names)})")
+    a("--scenarios", default="all", help=f"all (the --suite's scenarios) or a comma list of them (v0: "
+      f"{', '.join(SUITE.names)}; v1 adds {', '.join(n for n in SUITES['v1'].names if n not in SUITE.names)})")  # fmt: skip
+    a("--suite", choices=sorted(SUITES), default="v0", help="the suite whose scenarios --scenarios names (default v0; "
+      "v1's 3-link and delayed-sensor scenarios run as the leaderboard's --suite v1 runs them)")  # fmt: skip
     a(
         "--seeds",
         default=f"train:{SEARCH_SEEDS}",
@@ -784,37 +889,52 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         default=3,
         help="re-score the best N trials on the dev seeds; the best there wins (default 3; 0: the search decides)",
     )
+    a("--speed-cap", type=float, default=SPEED_CAP, metavar="RAD_S",
+      help=f"the peak joint speed [rad/s] over a trial's episodes and transients (and a candidate's --tail) that "
+           f"costs nothing; past it the objective grows 10x per fifth of the room to {DIVERGENCE_SPEED:g} "
+           f"(default {SPEED_CAP:g}; part of the study's identity)")  # fmt: skip
+    a("--tail", type=int, default=TAIL, help="train seeds per scenario, after the transients', run through the "
+      f"switch-on transient for each confirmation candidate; their peak counts in its margin (default {TAIL}; "
+      "0: none)")  # fmt: skip
     a("--warm-start", action="append", default=[], metavar="GAINS_JSON",
       help="also enqueue the parameters of a gains.json written by robosync tune (repeatable)")  # fmt: skip
 
 
 def configs(args: argparse.Namespace) -> list[Config]:
     """The studies an invocation asks for (one, or one per scenario); ValueError for bad input."""
+    suite = SUITES[getattr(args, "suite", "v0")]
     names = (
-        list(SUITE.names)
+        list(suite.names)
         if args.scenarios.strip() == "all"
         else [s.strip() for s in args.scenarios.split(",") if s.strip()]
     )
     if not names:
-        raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(SUITE.names)}")
+        raise ValueError(f"--scenarios is empty: give all or a comma list of {', '.join(suite.names)}")
     overrides = {} if args.duration is None else {"duration": args.duration}
-    names = sorted(check_scenarios(names, overrides), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER))
+    names = sorted(
+        check_scenarios(names, overrides, suite.name), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER)
+    )
     seeds = search_seeds(args.seeds)
     for flag, value, low in (
         ("--trials", args.trials, 1),
         ("--workers", args.workers, 1),
         ("--confirm", args.confirm, 0),
         ("--transients", args.transients, 0),
+        ("--tail", args.tail, 0),
     ):
         if value < low:
             raise ValueError(f"{flag} must be >= {low}, got {value}")
+    if not 0.0 < args.speed_cap < DIVERGENCE_SPEED:
+        raise ValueError(f"--speed-cap must be between 0 and {DIVERGENCE_SPEED:g} rad/s (the divergence bound), "
+                         f"got {args.speed_cap:g}")  # fmt: skip
     warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
     storage = args.storage or str(Path(args.out) / "study.journal")
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
-                  controller="guarded" if args.guarded else "tuned", ray=args.ray)  # fmt: skip
+                  controller="guarded" if args.guarded else "tuned", ray=args.ray,
+                  speed_cap=args.speed_cap, tail=args.tail, suite=suite.name)  # fmt: skip
     if not args.per_scenario:
         return [base]
     return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
@@ -893,6 +1013,8 @@ def report_line(cfg: Config, doc: dict, ran: int) -> str:
     return (f"{cfg.study}: ran {ran} trial(s) ({trials['complete']} complete, {trials['pruned']} pruned in all); "
             f"best trial {doc['trial']}: score {doc['score']:.4g} on seeds {','.join(map(str, doc['seeds']))}, "
             f"worst {worst['scenario']} {worst['J_rel']:.3g}, objective {doc['objective_value']:.4g} there (score x "
-            f"penalties; search objective {doc['search_objective']:.4g} on the searched seeds "
+            f"penalties; peak {max(doc['peak_speed'], doc['search_peak_speed'], doc['tail_peak_speed']):.1f} rad/s over "
+            f"dev, search and tail, cap {doc['speed_cap']:g}; search objective {doc['search_objective']:.4g} on the "
+            "searched seeds "
             f"{','.join(map(str, doc['search_seeds']))}); "
             f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip

@@ -385,10 +385,11 @@ def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and
     names, note = default_policies("v0")
     assert names == list(BUILTIN) and note == ""
     names, note = default_policies("v1")
-    # the committed v1 board's rows: adaptive (its guard's torque prediction is generic in the joints) and
-    # ppo-gains (a model per joint count) among them
+    # the committed v1 board's rows: adaptive (its guard's torque prediction is generic in the joints),
+    # ppo-gains and ppo-residual (a model per joint count) and tuned-per-scenario (sets for v1's new scenarios)
     assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "ppo-gains", "ppo-residual", "tuned",
-                     "adaptive"]  # fmt: skip
-    for left in ("ppo-torque", "tuned-per-scenario"):
+                     "tuned-per-scenario", "adaptive"]  # fmt: skip
+    for left in ("ppo-torque",):
         assert f"{left} (runs v0 only)" in note
-    assert not {"adaptive", "ppo-gains", "ppo-residual"} & set(note.replace(",", " ").replace("(", " ").split())
+    words = set(note.replace(",", " ").replace("(", " ").split())
+    assert not {"adaptive", "ppo-gains", "ppo-residual", "tuned-per-scenario"} & words

@@ -28,7 +28,8 @@ from envs.robosync.scenario import PRESETS  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1"]
+TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1",
+        "--tail", "2"]  # fmt: skip
 PAPER = dict(tune.WARM_START)["the paper's gains"]
 
 
@@ -52,6 +53,8 @@ def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, c
         doc["trials"]["complete"] == 3 and doc["search_seeds"] == [10000] and doc["transient_seeds"] == [10001, 10002]
     )
     assert doc["seeds"] == doc["confirm_seeds"] == [0, 1, 2, 3, 4]  # searched on train, chosen on dev
+    assert doc["tail_seeds"] == [10003, 10004] and set(doc["tail_peaks"]) == {"nominal"}  # after the transients
+    assert doc["peak_speed"] <= doc["speed_cap"] == tune.SPEED_CAP
     assert set(doc["J_rel"]) == {"nominal"} and doc["score"] == pytest.approx(doc["J_rel"]["nominal"])
     assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
     assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
@@ -94,12 +97,66 @@ def test_objective_penalizes_the_worst_scenario_and_the_closeness_to_divergence(
     assert tune.objective_of({"a": 0.1, "b": 0.4}) == pytest.approx(0.2)
     # same score 0.2, but one scenario at 0.8 > 0.5: paid for by 0.8 / 0.5
     assert tune.objective_of({"a": 0.05, "b": 0.8}) == pytest.approx(0.2 * 0.8 / 0.5)
-    # arms faster than half the divergence speed: paid for by (room at the cap / room left)^2
+    # nothing up to the cap (80 rad/s): the earlier suite set's 75 rad/s is free
+    assert tune.SPEED_CAP == 80.0
+    assert tune.objective_of({"a": 0.2}, peak_speed=75.0) == pytest.approx(0.2)
     assert tune.objective_of({"a": 0.2}, peak_speed=tune.SPEED_CAP) == pytest.approx(0.2)
-    assert tune.objective_of({"a": 0.2}, peak_speed=75.0) == pytest.approx(0.8)
+    # past it, 10x per 5 rad/s, and a divergence costs 10^4
+    assert tune.objective_of({"a": 0.2}, peak_speed=85.0) == pytest.approx(2.0)
+    assert tune.objective_of({"a": 0.2}, peak_speed=90.0) == pytest.approx(20.0)
     assert tune.objective_of({"a": 0.2}, peak_speed=tune.DIVERGENCE_SPEED) == pytest.approx(2000.0)  # diverged
-    # a 3x better J_rel at 91 rad/s loses to a third of it at 65 rad/s
-    assert tune.objective_of({"a": 0.003}, peak_speed=91.0) > tune.objective_of({"a": 0.01}, peak_speed=65.0)
+    # a 3x better J_rel at 88 rad/s (the old ring16 set's dev peaks: 85-93) loses to a third of it at 79 rad/s
+    assert tune.objective_of({"a": 0.003}, peak_speed=88.0) > tune.objective_of({"a": 0.01}, peak_speed=79.0)
+    # another cap moves the knee
+    assert tune.objective_of({"a": 0.2}, peak_speed=75.0, cap=50.0) == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("cap", [60.0, 80.0, 90.0])
+def test_the_margin_is_one_to_the_cap_then_grows_monotonically_to_the_diverged_price(cap):
+    speeds = np.linspace(0.0, 120.0, 241)
+    m = np.array([tune.margin(v, cap) for v in speeds])
+    assert (m[speeds <= cap] == 1.0).all()
+    assert (np.diff(m) >= 0).all() and (np.diff(m[(speeds > cap) & (speeds <= 100.0)]) > 0).all()
+    assert m[speeds >= 100.0].tolist() == [tune.DIVERGED_PRICE] * int((speeds >= 100.0).sum())
+    assert tune.margin(100.0 - 1e-9, cap) == pytest.approx(tune.DIVERGED_PRICE)  # continuous at the bound
+    assert tune.margin(cap + (100.0 - cap) / 4, cap) == pytest.approx(10.0)  # 10x per fifth of the room
+    with pytest.raises(ValueError):
+        tune.margin(50.0, 100.0)
+
+
+def test_the_tail_seeds_follow_the_transients_and_never_overlap_search_dev_or_test():
+    cfg = tune.Config(("ring16",), (10000, 10001), 1, "", "s", "", {}, transients=tune.transient_seeds((10000, 10001), 4),
+                      tail=5)  # fmt: skip
+    tail = tune.tail_seeds(cfg)
+    assert tail == (10006, 10007, 10008, 10009, 10010)
+    assert not set(tail) & ({*cfg.seeds, *cfg.transients} | set(tune.DEV_SEEDS) | set(tune.SEED_SETS["test"]))
+    assert tune.tail_seeds(dataclasses.replace(cfg, tail=0)) == ()
+
+
+def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow(tmp_path, monkeypatch):
+    """Two complete trials: the better one on the search seeds peaks past the cap on the tail's seeds
+    (faked: the tail's transients are the only thing replaced), so the other one wins, and gains.json
+    names the tail."""
+    cfg = tune.Config(("nominal",), (10000,), 2, str(tmp_path / "s.journal"), "t", str(tmp_path), {},
+                      confirm=2, transients=(10001,), tail=3)  # fmt: skip
+    optuna = tune._optuna()
+    study = optuna.create_study(study_name="t", storage=tune.open_storage(cfg.storage))
+    for params, value in (({"p": 800.0, "w": 40.0, "z": 2.0, "K_scale": 0.1}, 0.1),
+                          ({"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0}, 0.3)):  # fmt: skip
+        study.enqueue_trial(params)
+        trial = study.ask()
+        tune.suggest(trial)
+        trial.set_user_attr("J_rel", {"nominal": value})
+        trial.set_user_attr("score", value)
+        trial.set_user_attr("peak_speed", 60.0)
+        study.tell(trial, value)
+    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: 99.0 if gains["rho"][1] > 1000 else 50.0)
+    best = tune.confirm(study, cfg)  # the dev seeds' episodes are real: the paper's gains score J_rel 1 there
+    assert best["trial"] == 1 and best["tail_peak_speed"] == 50.0 and best["J_rel"]["nominal"] == pytest.approx(1.0)
+    doc = tune.summary(study, cfg, best, 0.0)
+    assert doc["tail_seeds"] == [10002, 10004] and doc["tail_peaks"] == {"nominal": 50.0} and doc["speed_cap"] == 80.0
+    # without the tail the faster set would have won on its searched seeds
+    assert tune.confirm(study, dataclasses.replace(cfg, tail=0))["trial"] == 0
 
 
 def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
@@ -181,6 +238,9 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
         (["--seeds", "500"], "--seeds must be train seeds (10000-19999)"),
         (["--seeds", ""], "--seeds must be train seeds"),
         (["--transients", "-1"], "--transients must be >= 0"),
+        (["--tail", "-1"], "--tail must be >= 0"),
+        (["--speed-cap", "100"], "--speed-cap must be between 0 and 100 rad/s"),
+        (["--speed-cap", "0"], "--speed-cap must be between 0 and 100 rad/s"),
         (["--trials", "0"], "--trials must be >= 1"),
         (["--workers", "0"], "--workers must be >= 1"),
         (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
@@ -261,3 +321,62 @@ def test_from_file_reads_the_env_var_or_the_argument_and_versions_by_gains(tmp_p
     path.write_text(json.dumps({"gains": {**gains, "rho": [1.0]}}))
     with pytest.raises(ValueError, match="rho must be 2 finite number"):
         tuned.from_file(env)
+
+
+def test_suite_v1_scenarios_are_tuned_only_with_suite_v1():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    tune.add_parser(parser)
+    (cfg,) = tune.configs(parser.parse_args(["--suite", "v1", "--scenarios", "nominal3,delayed,noisy"]))
+    assert cfg.scenarios == ("noisy", "nominal3", "delayed")  # ORDER first, then the suite's others
+    with pytest.raises(ValueError, match="nominal3"):
+        tune.configs(parser.parse_args(["--scenarios", "nominal3"]))
+    per = tune.configs(parser.parse_args(["--suite", "v1", "--per-scenario", "--out", "o"]))
+    assert [c.scenarios for c in per][-3:] == [("nominal3",), ("ring3link",), ("delayed",)] and len(per) == 11
+    assert tune.configs(parser.parse_args([]))[0].scenarios == tuple(tune.ORDER)  # v0 stays the default
+
+
+def _study_of(tmp_path, trials):
+    """A study of complete trials ``(params, J_rel of nominal, search peak)``, told in order."""
+    optuna = tune._optuna()
+    study = optuna.create_study(study_name="t", storage=tune.open_storage(str(tmp_path / "s.journal")))
+    for params, value, peak in trials:
+        study.enqueue_trial(params)
+        trial = study.ask()
+        tune.suggest(trial)
+        trial.set_user_attr("J_rel", {"nominal": value})
+        trial.set_user_attr("score", value)
+        trial.set_user_attr("peak_speed", peak)
+        study.tell(trial, value)
+    return study
+
+
+def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_over_its_tail(tmp_path, monkeypatch):
+    ws = (40.0, 30.0, 20.0, 10.0)
+    study = _study_of(tmp_path, [({"p": 800.0, "w": w, "z": 2.0, "K_scale": 0.1}, 0.1 * (i + 1), 60.0)
+                                 for i, w in enumerate(ws)])  # fmt: skip
+    cfg = tune.Config(("nominal",), (10000,), 4, str(tmp_path / "s.journal"), "t", str(tmp_path), {}, confirm=0,
+                      transients=(10001,), tail=3)  # fmt: skip
+    ran = []
+
+    def fake(gains, s, seeds, *a):
+        ran.append(gains["rho"][1])
+        return 90.0 if gains["rho"][1] > 500 else 70.0  # w 40 and 30 run past the cap on their tail
+
+    monkeypatch.setattr(tune, "transient_peak", fake)
+    best = tune.confirm(study, cfg)
+    assert best["trial"] == 2 and best["looked_at"] == 3 and best["tail_peak_speed"] == 70.0
+    assert best["objective"] == pytest.approx(0.3) and ran == [1600.0, 900.0, 400.0]  # the 4th never ran
+    # none holds: the best priced at its tail (every one 100x here, so the search's order decides)
+    monkeypatch.setattr(tune, "transient_peak", lambda *a: 90.0)
+    best = tune.confirm(study, cfg)
+    assert best["trial"] == 0 and best["objective"] == pytest.approx(0.1 * 100) and best["looked_at"] == 4
+
+
+def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
+    cfg = tune.Config(("noisy", "saturated", "ring16"), (10000,), 1, "", "s", "", {}, transients=(10001,), tail=2)
+    peaks = {"noisy": 60.0, "saturated": 85.0, "ring16": 99.0}
+    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: peaks[s])
+    assert tune.tail_peaks({}, cfg, stop=80.0) == {"noisy": 60.0, "saturated": 85.0}
+    assert tune.tail_peaks({}, cfg) == peaks
