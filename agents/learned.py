@@ -478,7 +478,7 @@ def _committed(name: str):
 
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
-    "ppo-torque": {2: "ppo-torque"},
+    "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:

@@ -33,7 +33,7 @@ def warm() -> list[str]:
         scenario = check_scenario(name, {"duration": DURATION})
         for spec, entry in BUILTIN.items():
             if entry.suites and scenario.n_joints != 2:
-                continue  # the 2-joint-only policies (they refuse a 3-link arm)
+                continue  # a policy defined for suite v0 only (none of the built-ins at present)
             factory = load_policy(spec)
             start = time.perf_counter()
             run_policy(spec, factory, name, scenario, [0, 1], {})  # batched (where it can be), two envs

@@ -379,17 +379,18 @@ def test_a_one_policy_board_says_so():
     assert "Every pair" not in text
 
 
-def test_a_plain_suite_v1_run_scores_the_builtins_that_drive_three_link_arms_and_names_the_others():
-    from baselines.leaderboard import default_policies
+def test_a_plain_suite_run_scores_the_builtins_that_run_every_one_of_its_scenarios_and_names_the_others(
+    monkeypatch,
+):
+    import dataclasses
 
-    names, note = default_policies("v0")
-    assert names == list(BUILTIN) and note == ""
+    from baselines.leaderboard import default_policies
+    from baselines.protocol import policies
+
+    # every built-in drives suite v1's arms (the learned ones with a model per joint count): the v1 board's rows
+    assert default_policies("v0") == (list(BUILTIN), "") and default_policies("v1") == (list(BUILTIN), "")
+    monkeypatch.setitem(policies.BUILTIN, "ppo-torque", dataclasses.replace(BUILTIN["ppo-torque"], suites=("v0",)))
     names, note = default_policies("v1")
-    # the committed v1 board's rows: adaptive (its guard's torque prediction is generic in the joints),
-    # ppo-gains and ppo-residual (a model per joint count) and tuned-per-scenario (sets for v1's new scenarios)
-    assert names == ["reference", "reference-no-eso", "zero", "pd", "oracle", "ppo-gains", "ppo-residual", "tuned",
-                     "tuned-per-scenario", "adaptive"]  # fmt: skip
-    for left in ("ppo-torque",):
-        assert f"{left} (runs v0 only)" in note
-    words = set(note.replace(",", " ").replace("(", " ").split())
-    assert not {"adaptive", "ppo-gains", "ppo-residual", "tuned-per-scenario"} & words
+    assert "ppo-torque" not in names and len(names) == len(BUILTIN) - 1
+    assert note == "suite v1: leaving out ppo-torque (runs v0 only); name them in --policies to score them anyway"
+    assert default_policies("v0") == (list(BUILTIN), "")

@@ -187,14 +187,7 @@ def test_mismatched_joints_name_themselves():
         env.reset(seed=0, options={"q0": np.zeros((4, 2))})
 
 
-@pytest.mark.parametrize("policy", ["ppo-torque"])
-def test_models_trained_for_2_joints_refuse_3_link_arms_naming_both_counts(policy):
-    env = robosync_v0.parallel_env("nominal3", duration=0.01)
-    with pytest.raises(ValueError, match=rf"{policy} has models for arms of \[2\] joints; this scenario's arms have 3"):
-        load_policy(policy)(env)
-
-
-@pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual"])
+@pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual", "ppo-torque"])
 def test_a_learned_built_in_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others(name):
     from agents.learned import ARTIFACTS, COMMITTED_MODELS, check_model_joints
     from envs.robosync import scenario as scenario_module

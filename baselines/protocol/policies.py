@@ -41,8 +41,8 @@ class PolicyEntry:
     description: str = ""
     version: int = 1
     suites: tuple[str, ...] = ()
-    """the suites it can run (empty: every one): the 2-joint-only policies list ``v0`` alone, and
-    ``robosync leaderboard --suite v1`` leaves them out unless named"""
+    """the suites it can run (empty: every one, as every built-in now); ``robosync leaderboard --suite X``
+    leaves a policy that does not list ``X`` out unless named"""
 
 
 # v2 of reference, reference-no-eso, tuned, tuned-per-scenario (and ppo-gains, which drives the same controller):
@@ -52,9 +52,6 @@ class PolicyEntry:
 # new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
 # v3 of tuned and tuned-per-scenario: gains re-tuned under the speed cap (80 rad/s over 440 train seeds per scenario)
 # that replaced the margin from 50 rad/s (issue 15).
-V0_ONLY = ("v0",)
-"""the suites of the policies defined for the paper's 2-link arms only (``ppo-torque``: a network trained
-on the 2-joint observation, and no 3-link model of it)"""
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
@@ -75,9 +72,8 @@ BUILTIN = {
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque",
-        description="joint torques from positions (learned: pd cloned with DAgger, then PPO; best dev checkpoint)",
+        description="joint torques from positions (learned: pd cloned with DAgger; a model per joint count)",
         version=3,
-        suites=V0_ONLY,
     ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
