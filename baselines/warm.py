@@ -25,15 +25,13 @@ DURATION = 1.2
 def warm() -> list[str]:
     """Run what compiles the kernels; returns what it ran, one line each."""
     from baselines.protocol.episodes import check_scenario, run_episode, run_policy
-    from baselines.protocol.policies import BUILTIN, load_policy
+    from baselines.protocol.policies import builtins_for, load_policy
     from envs import robosync_v0
 
     done = []
     for name in SCENARIOS:
         scenario = check_scenario(name, {"duration": DURATION})
-        for spec, entry in BUILTIN.items():
-            if entry.suites and scenario.n_joints != 2:
-                continue  # a policy defined for suite v0 only (none of the built-ins at present)
+        for spec in builtins_for("v1"):  # the built-ins that run both scenarios (suite v1 holds them)
             factory = load_policy(spec)
             start = time.perf_counter()
             run_policy(spec, factory, name, scenario, [0, 1], {})  # batched (where it can be), two envs
