@@ -35,12 +35,17 @@ from __future__ import annotations
 import numpy as np
 
 from agents import loop
-from agents.loop import ACC_REWARD, ACC_STEP_TOTAL, Period, read_obs, residual_step_one
-from agents.reference import ControllerBank, scenario_of
-from agents.schedule import GAIN_OBS, ControllerPolicy, check_decision_dt, gain_obs_size, gain_observations
-from envs.robosync.task import resolve_scenario, split_reset_options
-from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
-from envs.robosync.world import W_SYNC, W_U, World, switched_on
+from agents.loop import ACC_REWARD, read_obs, residual_step_one
+from agents.reference import scenario_of
+from agents.schedule import (
+    GAIN_OBS,
+    ControllerCore,
+    ControllerPolicy,
+    gain_obs_size,
+    gain_observations,
+)
+from envs.robosync.vector import charge_failures, delay_rewards
+from envs.robosync.world import W_SYNC, W_U, switched_on
 
 RESIDUAL_OBS = GAIN_OBS
 """size of the per-robot residual-mode observation of the paper's 2-joint arms (the table above)"""
@@ -86,29 +91,21 @@ def observe(obs, Kn, bank, period, applied, action, limit, out) -> None:
     gain_observations(obs, Kn, bank.bundle, tuple(period), extra, out)
 
 
-class ResidualCore(Core):
+class ResidualCore(ControllerCore):
     """``N`` envs of the residual task: per robot an ``(n,)`` action in ``[-1, 1]`` (the residual over
     ``residual_limit``, ``n`` joints) and the ``residual_obs_size(n)`` observation; a step is one decision period."""
+
+    INFO = "residual"
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT, w_sync: float = W_SYNC, w_u: float = W_U,
                  reward_start: float = 0.0, failure_cost: float = 0.0, sync_error: str = "coupling", **overrides):  # fmt: skip
         import gymnasium
 
-        self.scenario = resolve_scenario(scenario, overrides)
-        self.reward_from = check_reward_start(reward_start, self.scenario)
-        self.failure_cost = float(failure_cost)
-        self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
-        self.decision_dt = float(decision_dt)
+        self._setup(scenario, overrides, n_envs, decision_dt, None, w_sync, w_u, reward_start, failure_cost, sync_error)
+        N, l, nj = self.n_envs, self.n_robots, self.n_joints
         self.residual_limit = check_residual_limit(residual_limit, self.scenario.torque_limit)
-        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
-        self.bank = ControllerBank(self.scenario, n_envs)
-        self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
-        self.n_joints = nj = self.bank.n_joints
-        self.action = np.zeros((N, l, nj))
         self.residual = np.zeros((N, l, nj))
-        self.period = Period.zeros(N, l, nj)
-        self._unrecorded = loop.Recording.empty(N, l, n_joints=nj)
         self.robs = np.zeros((N, l, residual_obs_size(nj)), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (nj,), np.float32)
@@ -116,10 +113,7 @@ class ResidualCore(Core):
         self.action_what = f"residual torques in [-1, 1] x residual_limit ({self.residual_limit} N m)"
 
     def reset(self, e: int, rng: np.random.Generator, options: dict | None = None) -> None:
-        q0, dq0 = split_reset_options(options)
-        self.world.reset_env(e, rng, q0=q0, dq0=dq0)
-        self.bank.reset([e])
-        self.action[e] = 0.0
+        self._reset_episode(e, rng, options)
         self.residual[e] = 0.0
         self.period.clear(e)
         self._observe()
@@ -147,15 +141,6 @@ class ResidualCore(Core):
         """Per robot: its reward summed over the period (zero for periods ending before ``reward_start``)."""
         rewards = delay_rewards(self.period.robot[:, :, ACC_REWARD].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost)
-
-    def joint_rewards(self) -> np.ndarray:
-        rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
-        return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
-
-    def info_values(self) -> dict:
-        info = self.task_info()
-        diverged = info.pop("diverged")
-        return {**info, "residual": self.residual.copy(), "diverged": diverged}
 
 
 class ResidualPolicy(ControllerPolicy):

@@ -196,11 +196,58 @@ def gain_observations(obs, Kn, bt, pt, action, gobs):
             g[g_on] = 1.0 if on else 0.0
 
 
-class GainsCore(Core):
+class ControllerCore(Core):
+    """What the batched training cores that run every robot's reference controller share
+    (:class:`GainsCore`, ``agents.residual.ResidualCore``): the scenario and its reward window, the
+    decision period, the world, the controller bank, the period's statistics, the action in force
+    ``(N, l, width)`` (``width=None``: one per joint) and the (unused) recording; and the first steps of a reset."""
+
+    INFO: str
+    """the name of the attribute that ``info_values`` reports (the gains or the residual in force)"""
+
+    def _setup(self, scenario, overrides: dict, n_envs: int, decision_dt: float, width: int | None, w_sync: float,
+               w_u: float, reward_start: float, failure_cost: float, sync_error: str, **bank) -> None:  # fmt: skip
+        self.scenario = resolve_scenario(scenario, overrides)
+        self.reward_from = check_reward_start(reward_start, self.scenario)
+        self.failure_cost = float(failure_cost)
+        self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
+        self.decision_dt = float(decision_dt)
+        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
+        self.bank = ControllerBank(self.scenario, n_envs, **bank)
+        self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
+        self.n_joints = nj = self.bank.n_joints
+        self.action = np.zeros((N, l, nj if width is None else width))
+        self.period = Period.zeros(N, l, nj)
+        self._unrecorded = loop.Recording.empty(N, l, n_joints=nj)  # training records nothing; made once
+
+    def _reset_episode(self, e: int, rng: np.random.Generator, options: dict | None) -> None:
+        """Env ``e``'s new episode: the world drawn from ``rng`` (``options``: ``q0``, ``dq0``), its
+        controllers restarted, no action in force."""
+        q0, dq0 = split_reset_options(options)
+        self.world.reset_env(e, rng, q0=q0, dq0=dq0)
+        self.bank.reset([e])
+        self.action[e] = 0.0
+
+    def joint_rewards(self) -> np.ndarray:
+        """Per env: the sum over the period's steps of the sum over robots (the order a loop over
+        the PettingZoo env adds them in)."""
+        rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
+        return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
+
+    def info_values(self) -> dict:
+        """The task's infos and the core's action in force, under ``INFO`` (its attribute's name)."""
+        info = self.task_info()
+        diverged = info.pop("diverged")
+        return {**info, self.INFO: getattr(self, self.INFO).copy(), "diverged": diverged}
+
+
+class GainsCore(ControllerCore):
     """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``gain_obs_size(n)`` observation
     (``n`` joints per arm; tuner space: ``n`` more, ``agents.space``);
     jointly one ``(4,)`` action for all robots (``per_robot=True``: ``(l, 4)``) and the robots'
     observations concatenated. A step is one decision period of ``decision_dt`` seconds."""
+
+    INFO = "gains"
 
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
@@ -213,23 +260,14 @@ class GainsCore(Core):
         if reward not in REWARDS:
             raise ValueError(f"unknown reward {reward!r}; valid: {', '.join(REWARDS)}")
         self.space, self.reward = space, reward
-        self.scenario = resolve_scenario(scenario, overrides)
-        self.reward_from = check_reward_start(reward_start, self.scenario)
-        self.failure_cost = float(failure_cost)
-        self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
-        self.decision_dt = float(decision_dt)
         self.gain_range = check_gain_range(gain_range)
         self.per_robot = bool(per_robot)
-        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
         self.base, kappa = base_gains(base)
-        self.bank = ControllerBank(self.scenario, n_envs, **({} if kappa is None else {"kappa": kappa}))
-        self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
+        self._setup(scenario, overrides, n_envs, decision_dt, 4, w_sync, w_u, reward_start, failure_cost, sync_error,
+                    **({} if kappa is None else {"kappa": kappa}))  # fmt: skip
+        N, l, nj = self.n_envs, self.n_robots, self.n_joints
         self.K0 = self.scenario.coupling_array
-        self.action = np.zeros((N, l, 4))
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
-        self.n_joints = nj = self.bank.n_joints
-        self.period = Period.zeros(N, l, nj)
-        self._unrecorded = loop.Recording.empty(N, l, n_joints=nj)  # training records nothing; made once
         self.gobs = np.zeros((N, l, gain_obs_size(nj)), dtype=np.float32)
         self.history = None if space is None else InnovationHistory(N, l, nj)
         self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
@@ -245,10 +283,7 @@ class GainsCore(Core):
         self.action_what = f"{'per robot ' if self.per_robot else ''}log-factors in [-1, 1] of {names}"
 
     def reset(self, e: int, rng: np.random.Generator, options: dict | None = None) -> None:
-        q0, dq0 = split_reset_options(options)
-        self.world.reset_env(e, rng, q0=q0, dq0=dq0)
-        self.bank.reset([e])
-        self.action[e] = 0.0
+        self._reset_episode(e, rng, options)
         self._apply([e], np.zeros((1, self.n_robots, 4)), guarded=False)  # the first step sets the gains again
         if self.guard is not None:
             self.guard.reset([e])
@@ -309,10 +344,4 @@ class GainsCore(Core):
         the PettingZoo env adds them in); with ``reward="log"`` the sum over robots of theirs."""
         if self.reward == "log":
             return self.robot_rewards().sum(axis=1)
-        rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
-        return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
-
-    def info_values(self) -> dict:
-        info = self.task_info()
-        diverged = info.pop("diverged")
-        return {**info, "gains": self.gains.copy(), "diverged": diverged}
+        return super().joint_rewards()

@@ -24,23 +24,28 @@ def params(robots) -> dict:
 def paper_M(q, p):
     m1, m2, l1, lc1, lc2, I1, I2 = (p[k] for k in ("m1", "m2", "l1", "lc1", "lc2", "I1", "I2"))
     c2 = np.cos(q[:, 1])
-    M11 = m1 * lc1**2 + m2 * l1**2 + m2 * lc2**2 + I1 + I2 + 2 * m2 * l1 * lc2 * c2
-    M12 = m2 * lc2**2 + m2 * l1 * lc2 * c2 + I2
-    M22 = m2 * lc2**2 + I2 + 0 * c2
-    return np.stack([np.stack([M11, M12], -1), np.stack([M12, M22], -1)], -2)
+    M = np.empty((len(q), 2, 2))  # filled by entry: half the time of stacking, and DOP853 calls it 40 000 times a test
+    M[:, 0, 0] = m1 * lc1**2 + m2 * l1**2 + m2 * lc2**2 + I1 + I2 + 2 * m2 * l1 * lc2 * c2
+    M[:, 0, 1] = M[:, 1, 0] = m2 * lc2**2 + m2 * l1 * lc2 * c2 + I2
+    M[:, 1, 1] = m2 * lc2**2 + I2
+    return M
 
 
 def paper_C(q, dq, p):
     h = p["m2"] * p["l1"] * p["lc2"] * np.sin(q[:, 1])
-    C11, C12 = -h * dq[:, 1], -h * (dq[:, 0] + dq[:, 1])
-    C21, C22 = h * dq[:, 0], 0 * h
-    return np.stack([np.stack([C11, C12], -1), np.stack([C21, C22], -1)], -2)
+    C = np.zeros((len(q), 2, 2))  # C22 = 0
+    C[:, 0, 0], C[:, 0, 1] = -h * dq[:, 1], -h * (dq[:, 0] + dq[:, 1])
+    C[:, 1, 0] = h * dq[:, 0]
+    return C
 
 
 def paper_g(q, p):
     m1, m2, l1, lc1, lc2, g = (p[k] for k in ("m1", "m2", "l1", "lc1", "lc2", "g"))
     s12 = np.sin(q[:, 0] + q[:, 1])
-    return np.stack([g * np.sin(q[:, 0]) * (m1 * lc1 + m2 * l1) + m2 * g * s12 * lc2, m2 * g * lc2 * s12], -1)
+    out = np.empty((len(q), 2))
+    out[:, 0] = g * np.sin(q[:, 0]) * (m1 * lc1 + m2 * l1) + m2 * g * s12 * lc2
+    out[:, 1] = m2 * g * lc2 * s12
+    return out
 
 
 def paper_friction(dq, p):
@@ -57,7 +62,7 @@ def paper_potential(q, p):
 def paper_derivative(x, u, p):
     """Eq. (1): ``ddq = M^-1 (u - C dq - g - p(dq))``, as ``dx/dt`` of ``x = [q, dq]`` (n, 4)."""
     q, dq = x[:, :2], x[:, 2:]
-    rhs = u - np.einsum("nij,nj->ni", paper_C(q, dq, p), dq) - paper_g(q, p) - paper_friction(dq, p)
+    rhs = u - (paper_C(q, dq, p) @ dq[..., None])[..., 0] - paper_g(q, p) - paper_friction(dq, p)
     return np.concatenate([dq, np.linalg.solve(paper_M(q, p), rhs[..., None])[..., 0]], axis=1)
 
 
