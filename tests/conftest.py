@@ -4,6 +4,7 @@ stepped in lockstep with single envs, checkers whose warnings count."""
 from __future__ import annotations
 
 import contextlib
+import os
 import warnings
 
 import gymnasium
@@ -122,3 +123,16 @@ def assert_identical():
 def only_expected_warnings():
     """``with only_expected_warnings(): check_env(env)``."""
     return _only_expected_warnings
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_a_test_folder(tmp_path_factory):
+    """stable-baselines3 makes an (empty) ``SB3-<time>`` folder in the system's temp folder for every
+    model that learns without a logger of its own (the client tests' models): here, in pytest's."""
+    old = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3"))
+    yield
+    if old is None:
+        os.environ.pop("SB3_LOGDIR", None)
+    else:
+        os.environ["SB3_LOGDIR"] = old
