@@ -15,8 +15,18 @@ robot count). The factories:
 | ``from_file`` | the file named by ``$ROBOSYNC_GAINS`` (or a ``gains=`` argument) | ``agents.tuned:from_file`` |
 
 ``make_per_scenario`` picks its set by ``env.scenario.name``: it knows which scenario it is in,
-which a deployed controller does not (``scenario_aware = True``, the leaderboard marks it). Each
-factory's ``version()`` is a hash of the gains it loads, so a re-tuned set is re-evaluated.
+which a deployed controller does not (``scenario_aware = True``, the leaderboard marks it).
+
+**How a set runs** is the file's ``"controller"``, which ``robosync tune`` writes (``baselines.tune.CONTROLLERS``):
+``"guarded"`` (``tune --guarded``) runs the set under ``agents.adaptive``'s torque-limit guard
+(:func:`agents.adaptive.guarded`: one set, no regime blend, the guard softening the bandwidth while
+the predicted feedback torque would pass the limit), as it was tuned; ``"tuned"``, or no
+``"controller"`` (files written before tune had ``--guarded``), runs it as fixed gains
+(:func:`controller`); any other value is an error. The rule is :func:`policy_of`'s, and every factory
+here follows it, so ``tuned-per-scenario`` may hold fixed and guarded sets side by side. Both kinds
+have a batched form (``ReferenceController.batched``, ``AdaptiveController.batched``). Each
+factory's ``version()`` is a hash of the gains it loads and, for a guarded set, of its controller,
+so a re-tuned set, or the same gains under the guard, is re-evaluated.
 
 >>> from envs import robosync_v0
 >>> env = robosync_v0.parallel_env("nominal", duration=1.0)
@@ -43,6 +53,9 @@ ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
 SUITE_GAINS = ARTIFACTS / "gains.json"
 PER_SCENARIO = ARTIFACTS / "per-scenario"
 GAIN_KEYS = ("L", "kappa", "rho", "K_scale")
+FIXED, GUARDED = "tuned", "guarded"
+CONTROLLER_KINDS = (FIXED, GUARDED)
+"""a gains.json's ``"controller"``: fixed gains, or one set under ``agents.adaptive``'s guard"""
 
 
 def check_gains(gains, where: str = "gains") -> dict:
@@ -61,21 +74,45 @@ def check_gains(gains, where: str = "gains") -> dict:
     return out
 
 
-def read_gains(path: str | os.PathLike) -> dict:
-    """The checked gain set of a ``gains.json`` (its ``"gains"`` object)."""
-    path = Path(path)
+def _read_doc(path: Path) -> dict:
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot read a gains file {path}: {exc}") from None
     if not isinstance(doc, dict) or "gains" not in doc:
         raise ValueError(f"{path}: expected a JSON object with a 'gains' entry, as robosync tune writes")
-    return check_gains(doc["gains"], str(path))
+    return doc
+
+
+def read_gains(path: str | os.PathLike) -> dict:
+    """The checked gain set of a ``gains.json`` (its ``"gains"`` object)."""
+    path = Path(path)
+    return check_gains(_read_doc(path)["gains"], str(path))
+
+
+def read_set(path: str | os.PathLike) -> tuple[str, dict]:
+    """``(controller, gains)`` of a ``gains.json``: how its set runs (one of ``CONTROLLER_KINDS``; the
+    module docstring's rule) and its checked gain set."""
+    path = Path(path)
+    doc = _read_doc(path)
+    kind = doc.get("controller", FIXED)
+    if kind not in CONTROLLER_KINDS:
+        raise ValueError(f"{path}: 'controller' must be one of {', '.join(map(repr, CONTROLLER_KINDS))} (as robosync "
+                         f"tune writes; absent means {FIXED!r}), got {kind!r}")  # fmt: skip
+    return kind, check_gains(doc["gains"], str(path))
 
 
 def gains_version(gains: dict) -> str:
     """sha256 of a gain set's values (not of the file: notes beside the gains do not re-score)."""
     return hashlib.sha256(json.dumps(check_gains(gains), sort_keys=True).encode()).hexdigest()
+
+
+def set_version(kind: str, gains: dict) -> str:
+    """The version of a set run as ``kind``: :func:`gains_version` for fixed gains (the hash the sets had
+    before the guarded kind), a hash of it and the kind otherwise (the same gains under the guard behave
+    differently)."""
+    own = gains_version(gains)
+    return own if kind == FIXED else hashlib.sha256(f"{kind}:{own}".encode()).hexdigest()
 
 
 def controller(env, gains: dict) -> ReferenceController:
@@ -85,9 +122,24 @@ def controller(env, gains: dict) -> ReferenceController:
     return ReferenceController.from_env(env, L=g["L"], kappa=tuple(g["kappa"]), rho=tuple(g["rho"]), coupling=K)
 
 
-def make(env) -> ReferenceController:
+def policy_of(env, path: str | os.PathLike):
+    """The policy for ``env`` of the ``gains.json`` at ``path``, run as its ``"controller"`` says: a
+    :class:`ReferenceController` with fixed gains, or ``agents.adaptive.guarded``'s ``AdaptiveController``."""
+    kind, gains = read_set(path)
+    if kind == FIXED:
+        return controller(env, gains)
+    from agents.adaptive import guarded  # agents.adaptive imports this module (check_gains)
+
+    return guarded(env, gains)
+
+
+def _file_version(path: str | os.PathLike) -> str:
+    return set_version(*read_set(path))
+
+
+def make(env):
     """``tuned``: one committed gain set for the whole suite."""
-    return controller(env, read_gains(SUITE_GAINS))
+    return policy_of(env, SUITE_GAINS)
 
 
 def per_scenario_file(name: str) -> Path:
@@ -99,9 +151,10 @@ def per_scenario_file(name: str) -> Path:
     return path
 
 
-def make_per_scenario(env) -> ReferenceController:
-    """``tuned-per-scenario``: the committed gain set of ``env.scenario.name`` (scenario-aware)."""
-    return controller(env, read_gains(per_scenario_file(scenario_of(env).name)))
+def make_per_scenario(env):
+    """``tuned-per-scenario``: the committed gain set of ``env.scenario.name`` (scenario-aware), fixed or
+    guarded as its file says."""
+    return policy_of(env, per_scenario_file(scenario_of(env).name))
 
 
 def _gains_path(gains=None) -> Path:
@@ -111,23 +164,23 @@ def _gains_path(gains=None) -> Path:
     return Path(path)
 
 
-def from_file(env, gains: str | os.PathLike | None = None) -> ReferenceController:
-    """The gains of the file ``gains``, else of ``$ROBOSYNC_GAINS``:
+def from_file(env, gains: str | os.PathLike | None = None):
+    """The set of the file ``gains``, else of ``$ROBOSYNC_GAINS``, fixed or guarded as it says:
     ``ROBOSYNC_GAINS=out/gains.json robosync leaderboard --policy agents.tuned:from_file``."""
-    return controller(env, read_gains(_gains_path(gains)))
+    return policy_of(env, _gains_path(gains))
 
 
 def _from_file_version() -> str:
-    return gains_version(read_gains(_gains_path())) if os.environ.get(GAINS_ENV_VAR) else "unset"
+    return _file_version(_gains_path()) if os.environ.get(GAINS_ENV_VAR) else "unset"
 
 
 def _per_scenario_version() -> str:
     files = sorted(PER_SCENARIO.glob("*/gains.json"))
-    return hashlib.sha256("".join(f.parent.name + gains_version(read_gains(f)) for f in files).encode()).hexdigest()
+    return hashlib.sha256("".join(f.parent.name + _file_version(f) for f in files).encode()).hexdigest()
 
 
-make.version = lambda: gains_version(read_gains(SUITE_GAINS))
+make.version = lambda: _file_version(SUITE_GAINS)
 make_per_scenario.version = _per_scenario_version
 make_per_scenario.scenario_aware = True
 from_file.version = _from_file_version
-make.batched = make_per_scenario.batched = from_file.batched = True  # ReferenceController.batched
+make.batched = make_per_scenario.batched = from_file.batched = True  # Reference- and AdaptiveController.batched

@@ -250,7 +250,7 @@ def trial_metrics(r) -> dict:
     return {**episode_metrics(r), "peak_speed": peak_speed(r)}
 
 
-CONTROLLERS = {"tuned": tuned.controller, "guarded": adaptive.guarded}
+CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
 """what a trial's gains run in: the reference controller with fixed gains (``tuned``), or one set under
 ``agents.adaptive``'s torque-limit guard (``guarded``, ``--guarded``: the adaptive scheduler's regime sets)"""
 

@@ -3,6 +3,7 @@ records bit for bit, for each built-in with a batched form, and the committed le
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -44,6 +45,28 @@ def test_a_full_scenario_reproduces_the_committed_records():
         got = run_policy(spec, load_policy(spec), scenario, check_scenario(scenario, {}), seeds, {})
         keep = ("J", "e_track", "e_sync", "e_max", "u_rms", "saturated", "diverged", "error")
         assert [{k: r[k] for k in keep} for r in got] == [{k: r[k] for k in keep} for r in want]
+
+
+def test_a_guarded_tuned_per_scenario_set_runs_batched_as_per_step(tmp_path, monkeypatch):
+    """A per-scenario set tuned with ``--guarded`` runs under the guard in the batched world too (the
+    scheduler's form), with the per-step records."""
+    from agents import adaptive, tuned
+
+    monkeypatch.setattr(tuned, "PER_SCENARIO", tmp_path)
+    (tmp_path / "noisy").mkdir()
+    doc = {"gains": adaptive.read_sets()["quiet"], "controller": tuned.GUARDED}
+    (tmp_path / "noisy" / "gains.json").write_text(json.dumps(doc))
+    spec, factory, overrides = "tuned-per-scenario", load_policy("tuned-per-scenario"), {"duration": 1.6}
+    sc = check_scenario("noisy", overrides)
+    from envs import robosync_v0
+
+    assert isinstance(factory(robosync_v0.parallel_env(sc)).batched(2), adaptive.Scheduler)
+    seeds = [7, 10000, 3]
+    batched = run_policy(spec, factory, "noisy", sc, seeds, overrides)
+    alone = [run_episode(spec, factory, "noisy", sc, s, overrides) for s in seeds]
+    assert _without_wall(batched) == _without_wall(alone)
+    fixed = run_policy("tuned", functools.partial(tuned.controller, gains=doc["gains"]), "noisy", sc, seeds, overrides)
+    assert [r["J"] for r in fixed] != [r["J"] for r in batched]
 
 
 class NaNAfter:

@@ -16,7 +16,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from agents import tuned  # noqa: E402
+from agents import adaptive, tuned  # noqa: E402
 from agents.reference import ReferenceController  # noqa: E402
 from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
@@ -290,15 +290,42 @@ def test_tuned_loads_the_committed_suite_gains():
     assert tuned.make.version() == tuned.gains_version(doc["gains"])
 
 
+def _assert_runs_as(policy, env, kind: str, gains: dict) -> None:
+    """``policy`` runs ``gains`` as ``kind`` says: fixed gains (:func:`_assert_controller_has`), or under
+    the guard, bitwise ``agents.adaptive.guarded``'s episode, which differs from the fixed gains' one."""
+    if kind == tuned.FIXED:
+        _assert_controller_has(policy, env, gains)
+        return
+    q = [rollout(env, c, 0).q for c in (policy, adaptive.guarded(env, gains), tuned.controller(env, gains))]
+    assert np.array_equal(q[0], q[1]) and not np.array_equal(q[0], q[2])
+
+
 def test_tuned_per_scenario_picks_the_scenarios_own_gains():
     assert tuned.make_per_scenario.scenario_aware is True
-    gains = {name: tuned.read_gains(tuned.per_scenario_file(name)) for name in SUITES["v0"].names}
-    assert len({json.dumps(g) for g in gains.values()}) > 1  # not one set copied eight times
+    sets = {name: tuned.read_set(tuned.per_scenario_file(name)) for name in SUITES["v0"].names}
+    assert len({json.dumps(g) for _, g in sets.values()}) > 1  # not one set copied eight times
     for name, short in (("noisy", {}), ("paper", {"t_on": 0.5})):
         env = robosync_v0.parallel_env(name, duration=1.5, **short)
-        _assert_controller_has(tuned.make_per_scenario(env), env, gains[name])
+        _assert_runs_as(tuned.make_per_scenario(env), env, *sets[name])
     with pytest.raises(ValueError, match="no tuned gains for scenario 'custom'"):
         tuned.make_per_scenario(robosync_v0.parallel_env(PRESETS["nominal"]().with_overrides(name="custom")))
+
+
+def test_a_guarded_per_scenario_set_runs_under_the_guard_and_versions_by_its_controller(tmp_path, monkeypatch):
+    gains = adaptive.read_sets()["quiet"]  # stiff: tuned under the guard
+    monkeypatch.setattr(tuned, "PER_SCENARIO", tmp_path)
+    path = tmp_path / "ring16" / "gains.json"
+    path.parent.mkdir()
+    env = robosync_v0.parallel_env("ring16", duration=1.2)
+    versions = {}
+    for kind, doc in (("guarded", {"controller": "guarded"}), ("tuned", {"controller": "tuned"}), ("absent", {})):
+        path.write_text(json.dumps({"gains": gains, **doc}))
+        versions[kind] = tuned.make_per_scenario.version()
+        _assert_runs_as(tuned.make_per_scenario(env), env, doc.get("controller", tuned.FIXED), gains)
+    assert versions["guarded"] != versions["tuned"] == versions["absent"]
+    path.write_text(json.dumps({"gains": gains, "controller": "gaurded"}))
+    with pytest.raises(ValueError, match="'controller' must be one of 'tuned', 'guarded'.*got 'gaurded'"):
+        tuned.make_per_scenario(env)
 
 
 def test_from_file_reads_the_env_var_or_the_argument_and_versions_by_gains(tmp_path, monkeypatch):
