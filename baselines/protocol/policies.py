@@ -52,6 +52,9 @@ class PolicyEntry:
 # new gains (issue 15: tuned on train seeds with a margin to divergence, chosen on dev).
 # v3 of tuned and tuned-per-scenario: gains re-tuned under the speed cap (80 rad/s over 440 train seeds per scenario)
 # that replaced the margin from 50 rad/s (issue 15).
+# v4 of tuned-per-scenario: nine of its eleven sets are guarded sets (robosync tune --per-scenario --guarded), run
+# under agents.adaptive's torque-limit guard as their gains.json's "controller" says; paper and saturated keep v3's
+# fixed sets (issue 15).
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
@@ -85,7 +88,9 @@ BUILTIN = {
         version=3,
     ),
     "tuned-per-scenario": PolicyEntry(
-        "agents.tuned:make_per_scenario", description="one tuned gain set per scenario", version=3
+        "agents.tuned:make_per_scenario",
+        description="one tuned gain set per scenario, fixed or under the torque guard",
+        version=4,
     ),
     # adaptive v2: the guard's torque prediction through coupled_reference and mass_matrix (compiled, libm)
     # instead of NumPy (einsum, np.cos, np.exp: CPU-dependent last bits); records move in the last digits
