@@ -16,7 +16,7 @@ to that parameter, log-linearly in two pieces: ``a = -1`` is the box's lower end
 | 3 | ``K_scale`` | 0.005 | 2 | 1 |
 
 It holds the paper's gains, the suite set of ``tuned``, every per-scenario set of
-``tuned-per-scenario`` (L 40-150, w 14-79, z 1.1-2.8, K_scale 0.013-0.089) and ``adaptive``'s two
+``tuned-per-scenario`` (L 11-147, w 65-79, z 1.2-3.0, K_scale 0.010-0.086) and ``adaptive``'s two
 sets (L 18 and 145). ``tests/test_space.py`` checks the committed sets against it.
 
 **Safe changes.** The gains in force move towards the commanded ones by at most ``max_step`` (in
