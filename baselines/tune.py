@@ -1,7 +1,7 @@
 """Tune the paper's controller's gains with Optuna, scored by the leaderboard's own code.
 
-``robosync tune [--scenarios all|a,b] [--seeds train:8] [--transients 32] [--trials N] [--storage URL]
-[--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
+``robosync tune [--scenarios all|a,b] [--seeds train:8] [--seeds-for SCENARIO=SEEDS] [--transients 32]
+[--trials N] [--storage URL] [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
 [--confirm N] [--speed-cap RAD_S] [--tail N] [--suite v0|v1] [--warm-start gains.json] [--guarded]
 [--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
@@ -28,7 +28,13 @@ bitwise its start); candidates run ``--tail`` more (10040-10439 by default) thro
 transient; the best ``--confirm`` trials that hold the speed cap there are re-scored on the dev
 seeds 0-4, which choose among them; the test seeds 1000-1009 (the leaderboard's) are refused, and
 so are dev seeds as search seeds. ``gains.json`` names them all: ``search_seeds``,
-``transient_seeds``, ``tail_seeds`` (first and last), ``confirm_seeds``.
+``transient_seeds``, ``tail_seeds`` (first and last), ``confirm_seeds``. ``--seeds-for
+SCENARIO=SEEDS`` (repeatable; train seeds, as ``--seeds``) searches one scenario's episodes on its
+own seeds (``search_seeds_for`` in ``gains.json``): for a scenario whose mean J is made by rare
+episodes, as ``saturated``'s is by the few where the torque limit binds (on about 1 train seed in
+27, none of 10000-10007), a handful of seeds never shows the sampler what it is scored on. Its
+transients and tail stay the shared ones (they may then overlap its own seeds: a transient run twice
+adds nothing to the peak, nor takes anything from it).
 
 **Objective** (lower is better): ``score x max(1, worst J_rel / 0.5) x margin(peak)``, where
 ``J_rel`` and ``score`` are the leaderboard's (``baselines.protocol.scoring``'s ratio of mean J and
@@ -367,11 +373,23 @@ class Config:
     candidate (``--tail``; the choice, not the search: not part of the identity)"""
     ray: object = False
     """False, or where the trials' episodes run as Ray tasks (``--ray``; not part of the study's identity)"""
+    seeds_for: tuple = ()
+    """``((scenario, seeds), ...)``: scenarios searched on their own train seeds instead of ``seeds``
+    (``--seeds-for``; part of the identity when given)"""
+
+    def seeds_of(self, scenario: str) -> tuple[int, ...]:
+        """The train seeds ``scenario``'s episodes are searched on: its ``--seeds-for``, else ``seeds``."""
+        return dict(self.seeds_for).get(scenario, self.seeds)
+
+    def pairs(self) -> list[tuple[str, int]]:
+        """Every searched ``(scenario, seed)``."""
+        return [(s, seed) for s in self.scenarios for seed in self.seeds_of(s)]
 
     def identity(self) -> dict:
         """What a study is defined by: a re-run must match it to resume."""
-        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), "transients": list(self.transients),
-                "controller": self.controller, "overrides": self.overrides,
+        own = {"seeds_for": {s: list(seeds) for s, seeds in self.seeds_for}} if self.seeds_for else {}
+        return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), **own,
+                "transients": list(self.transients), "controller": self.controller, "overrides": self.overrides,
                 "space": {k: list(v) for k, v in SPACE.items()},
                 "objective": objective_text(self.speed_cap)}  # fmt: skip
 
@@ -420,18 +438,18 @@ def _key(scenario: str, seed: int) -> str:
     return f"{scenario}/{seed}"
 
 
-def reference_cache(study, cfg: Config, seeds) -> dict:
-    """The reference's records ``(scenario, seed) -> record`` for ``seeds``, computed once per
-    study (the leaderboard's ``evaluate_episode``) and kept in its user attributes."""
+def reference_cache(study, cfg: Config) -> dict:
+    """The reference's records ``(scenario, seed) -> record`` for the searched pairs (``cfg.pairs()``),
+    computed once per study (the leaderboard's ``evaluate_episode``) and kept in its user attributes."""
     cached = dict(study.user_attrs.get("reference", {}))
-    missing = [(s, seed) for s in cfg.scenarios for seed in seeds if _key(s, seed) not in cached]
+    missing = [(s, seed) for s, seed in cfg.pairs() if _key(s, seed) not in cached]
     if missing:
         for (s, seed), rec in leaderboard_records(
             REFERENCE, missing, cfg.overrides, cfg.workers, cfg.ray, cfg.suite
         ).items():
             cached[_key(s, seed)] = {k: rec[k] for k in METRICS}
         study.set_user_attr("reference", cached)
-    return {(s, seed): cached[_key(s, seed)] for s in cfg.scenarios for seed in seeds}
+    return {(s, seed): cached[_key(s, seed)] for s, seed in cfg.pairs()}
 
 
 def create_or_join(cfg: Config):
@@ -453,7 +471,7 @@ def create_or_join(cfg: Config):
             raise ValueError(f"study {cfg.study!r} in this storage was made for {study.user_attrs['identity']}; "
                              f"this run asks {cfg.identity()}: use another --study or the same settings") from None  # fmt: skip
         return study
-    reference_cache(study, cfg, cfg.seeds)
+    reference_cache(study, cfg)
     for name, params in (*WARM_START, *cfg.warm_start):
         study.enqueue_trial(params, user_attrs={"warm_start": name}, skip_if_exists=True)
     study.set_user_attr("identity", cfg.identity())
@@ -478,10 +496,10 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     records, done, peak = {}, [], 0.0
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
-            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds], cfg.overrides, 1, cfg.controller))
+            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds_of(s)], cfg.overrides, 1, cfg.controller))
             peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides, cfg.controller))
         done.append(s)
-        J_rel, score = relative(records, reference, done, cfg.seeds)
+        J_rel, score = searched_relative(records, reference, done, cfg)
         peak = max(peak, *(record_peak(r) for r in records.values()))
         value = objective_of(J_rel, peak, cfg.speed_cap)
         trial.set_user_attr("J_rel", J_rel)
@@ -493,6 +511,12 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     return value
 
 
+def searched_relative(records: dict, reference: dict, scenarios, cfg: Config) -> tuple[dict, float]:
+    """Per-scenario ``J_rel`` (each over its own searched seeds, ``cfg.seeds_of``) and their geometric mean."""
+    J_rel = {s: relative(records, reference, [s], cfg.seeds_of(s))[0][s] for s in scenarios}
+    return J_rel, geometric_mean(J_rel.values())
+
+
 def started(study) -> int:
     """Trials finished (complete or pruned) or running: what counts towards ``--trials``."""
     return sum(t.state.name in (*FINISHED, "RUNNING") for t in study.get_trials(deepcopy=False))
@@ -502,7 +526,7 @@ def work(cfg: Config, index: int = 0, on_trial=None) -> int:
     """Run trials until the study has ``cfg.trials`` started; returns how many this process ran."""
     study = load(cfg, index)
     with interruptible():
-        reference = reference_cache(study, cfg, cfg.seeds)
+        reference = reference_cache(study, cfg)
     ran = 0
     while started(study) < cfg.trials:
         raise_pending()
@@ -738,6 +762,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "sampler": cfg.sampler,
         "scenarios": list(cfg.scenarios),
         "search_seeds": list(cfg.seeds),
+        **({"search_seeds_for": {s: list(seeds) for s, seeds in cfg.seeds_for}} if cfg.seeds_for else {}),
         "transient_seeds": list(cfg.transients),
         "transient_s": TRANSIENT,
         "tail_seeds": _span(tail_seeds(cfg)) if cfg.tail else [],
@@ -860,6 +885,9 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         help=f"train seeds to search on: train:N (the first N train seeds; "
         f"default train:{SEARCH_SEEDS}), a list or a range of them; never dev (it chooses) or test (it scores)",
     )
+    a("--seeds-for", action="append", default=[], metavar="SCENARIO=SEEDS",
+      help="search SCENARIO on its own train seeds (as --seeds: train:N, a list or a range) instead of --seeds, "
+           "e.g. saturated=train:128 for a scenario whose cost is rare episodes; repeatable")  # fmt: skip
     a("--transients", type=int, default=TRANSIENTS, help="train seeds per scenario, after the searched ones, run "
       f"through the switch-on transient only, for the margin (default {TRANSIENTS})")  # fmt: skip
     a(
@@ -915,6 +943,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
         check_scenarios(names, overrides, suite.name), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER)
     )
     seeds = search_seeds(args.seeds)
+    own = seeds_for(getattr(args, "seeds_for", []), names)
     for flag, value, low in (
         ("--trials", args.trials, 1),
         ("--workers", args.workers, 1),
@@ -934,10 +963,33 @@ def configs(args: argparse.Namespace) -> list[Config]:
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
                   controller="guarded" if args.guarded else "tuned", ray=args.ray,
-                  speed_cap=args.speed_cap, tail=args.tail, suite=suite.name)  # fmt: skip
+                  speed_cap=args.speed_cap, tail=args.tail, suite=suite.name, seeds_for=own)  # fmt: skip
     if not args.per_scenario:
         return [base]
-    return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s)) for s in names]
+    return [replace(base, scenarios=(s,), study=f"{args.study}-{s}", out=str(Path(args.out) / s),
+                    seeds=base.seeds_of(s), seeds_for=()) for s in names]  # fmt: skip
+
+
+def seeds_for(texts, scenarios) -> tuple:
+    """``--seeds-for SCENARIO=SEEDS`` (repeatable) as ``((scenario, seeds), ...)`` in ``scenarios``'
+    order; ValueError for a malformed one, a scenario not searched or given twice, or seeds that
+    :func:`search_seeds` refuses."""
+    own = {}
+    for text in texts:
+        name, sep, seeds = text.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"--seeds-for {text!r}: expected SCENARIO=SEEDS, e.g. saturated=train:32")
+        if name not in scenarios:
+            raise ValueError(f"--seeds-for {text!r}: {name!r} is not among the searched scenarios "
+                             f"({', '.join(scenarios)})")  # fmt: skip
+        if name in own:
+            raise ValueError(f"--seeds-for names {name!r} twice; give its seeds once")
+        try:
+            own[name] = search_seeds(seeds)
+        except ValueError as exc:
+            raise ValueError(f"--seeds-for {name}: {str(exc).replace('--seeds ', '', 1)}") from None
+    return tuple((s, own[s]) for s in scenarios if s in own)
 
 
 def search_seeds(text: str) -> tuple[int, ...]:

@@ -3,6 +3,7 @@ scorer against the leaderboard's path, and the committed tuned policies."""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import signal
@@ -31,6 +32,12 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--scenarios", "nominal", "--seeds", "10000", "--transients", "2", "--duration", "1.5", "--confirm", "1",
         "--tail", "2"]  # fmt: skip
 PAPER = dict(tune.WARM_START)["the paper's gains"]
+
+
+def tune_args(argv: list[str]):
+    parser = argparse.ArgumentParser()
+    tune.add_parser(parser)
+    return parser.parse_args(argv)
 
 
 def _cli(*args: str) -> list[str]:
@@ -237,6 +244,11 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
         (["--seeds", "0-2"], "holds dev seeds [0, 1, 2]: the dev seeds 0-4 choose among the candidates"),
         (["--seeds", "500"], "--seeds must be train seeds (10000-19999)"),
         (["--seeds", ""], "--seeds must be train seeds"),
+        (["--seeds-for", "saturated"], "--seeds-for 'saturated': expected SCENARIO=SEEDS"),
+        (["--scenarios", "nominal", "--seeds-for", "noisy=train:4"], "'noisy' is not among the searched scenarios"),
+        (["--seeds-for", "noisy=10001", "--seeds-for", "noisy=10002"], "--seeds-for names 'noisy' twice"),
+        (["--seeds-for", "saturated=1004"], "--seeds-for saturated: '1004' holds test seeds [1004]"),
+        (["--seeds-for", "saturated=1"], "--seeds-for saturated: '1' holds dev seeds [1]"),
         (["--transients", "-1"], "--transients must be >= 0"),
         (["--tail", "-1"], "--tail must be >= 0"),
         (["--speed-cap", "100"], "--speed-cap must be between 0 and 100 rad/s"),
@@ -380,3 +392,28 @@ def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
     monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: peaks[s])
     assert tune.tail_peaks({}, cfg, stop=80.0) == {"noisy": 60.0, "saturated": 85.0}
     assert tune.tail_peaks({}, cfg) == peaks
+
+
+def test_seeds_for_searches_a_scenario_on_its_own_seeds_and_records_them(tmp_path):
+    """``--seeds-for noisy=10005,10006``: noisy's episodes (and the reference's, cached) run on its own
+    seeds, nominal's on ``--seeds``; each J_rel is over its own seeds, as ``relative`` gives it."""
+    argv = ["--scenarios", "nominal,noisy", "--seeds", "10000", "--seeds-for", "noisy=10005,10006", "--transients", "1",
+            "--duration", "1.5", "--confirm", "0", "--tail", "0", "--trials", "2", "--out", str(tmp_path)]  # fmt: skip
+    assert main(["tune", *argv]) == 0
+    doc = json.loads((tmp_path / "gains.json").read_text())
+    assert doc["search_seeds"] == [10000] and doc["search_seeds_for"] == {"noisy": [10005, 10006]}
+    study = optuna.load_study(study_name="tune", storage=tune.open_storage(str(tmp_path / "study.journal")))
+    assert set(study.user_attrs["reference"]) == {"nominal/10000", "noisy/10005", "noisy/10006"}
+    assert study.user_attrs["identity"]["seeds_for"] == {"noisy": [10005, 10006]}
+    t = next(t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE" and t.params != PAPER)
+    cfg = tune.configs(tune_args(argv))[0]
+    records = tune.episodes(tune.gains_of(t.params), cfg.pairs(), cfg.overrides, 1)
+    reference = tune.reference_cache(study, cfg)
+    for s in ("nominal", "noisy"):
+        assert t.user_attrs["J_rel"][s] == relative(records, reference, [s], cfg.seeds_of(s))[0][s]
+    assert cfg.seeds_of("noisy") == (10005, 10006) and cfg.seeds_of("nominal") == (10000,)
+    # per scenario, each study searches its scenario's own seeds
+    per = tune.configs(tune_args([*argv, "--per-scenario"]))
+    assert {c.scenarios[0]: c.seeds for c in per} == {"nominal": (10000,), "noisy": (10005, 10006)}
+    # a study made without --seeds-for is not resumed with it
+    assert main(["tune", *argv[:4], *argv[6:], "--study", "tune"]) == 2
