@@ -1068,5 +1068,13 @@ def report_line(cfg: Config, doc: dict, ran: int) -> str:
             f"penalties; peak {max(doc['peak_speed'], doc['search_peak_speed'], doc['tail_peak_speed']):.1f} rad/s over "
             f"dev, search and tail, cap {doc['speed_cap']:g}; search objective {doc['search_objective']:.4g} on the "
             "searched seeds "
-            f"{','.join(map(str, doc['search_seeds']))}); "
+            f"{','.join(map(str, doc['search_seeds']))}"
+            f"{''.join(f', {s} on {_range(v)}' for s, v in doc.get('search_seeds_for', {}).items())}); "
             f"gains {json.dumps(doc['gains'])}; wrote {Path(cfg.out) / 'gains.json'}")  # fmt: skip
+
+
+def _range(seeds: list[int]) -> str:
+    """``10100-10131`` for a run of consecutive seeds, else the list."""
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(map(str, seeds))

@@ -394,12 +394,13 @@ def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
     assert tune.tail_peaks({}, cfg) == peaks
 
 
-def test_seeds_for_searches_a_scenario_on_its_own_seeds_and_records_them(tmp_path):
+def test_seeds_for_searches_a_scenario_on_its_own_seeds_and_records_them(tmp_path, capsys):
     """``--seeds-for noisy=10005,10006``: noisy's episodes (and the reference's, cached) run on its own
     seeds, nominal's on ``--seeds``; each J_rel is over its own seeds, as ``relative`` gives it."""
     argv = ["--scenarios", "nominal,noisy", "--seeds", "10000", "--seeds-for", "noisy=10005,10006", "--transients", "1",
             "--duration", "1.5", "--confirm", "0", "--tail", "0", "--trials", "2", "--out", str(tmp_path)]  # fmt: skip
     assert main(["tune", *argv]) == 0
+    assert "on the searched seeds 10000, noisy on 10005,10006)" in capsys.readouterr().out
     doc = json.loads((tmp_path / "gains.json").read_text())
     assert doc["search_seeds"] == [10000] and doc["search_seeds_for"] == {"noisy": [10005, 10006]}
     study = optuna.load_study(study_name="tune", storage=tune.open_storage(str(tmp_path / "study.journal")))
