@@ -962,7 +962,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
-                  controller="guarded" if args.guarded else "tuned", ray=args.ray,
+                  controller=tuned.GUARDED if args.guarded else tuned.FIXED, ray=args.ray,
                   speed_cap=args.speed_cap, tail=args.tail, suite=suite.name, seeds_for=own)  # fmt: skip
     if not args.per_scenario:
         return [base]
