@@ -16,6 +16,7 @@ from pettingzoo import ParallelEnv
 
 from agents.schedule import GAIN_NAMES, GainsCore, gain_schedule  # noqa: F401 - re-exported
 from envs.robosync.layout import agent_names
+from envs.robosync.parallel import AgentSpaces, stack_actions
 from envs.robosync.vector import BatchedVectorEnv, check_actions, check_num_envs
 
 
@@ -149,7 +150,7 @@ class RoboSyncGainsVectorEnv(BatchedVectorEnv):
         super().__init__(GainsCore(scenario, check_num_envs(num_envs), **kwargs))
 
 
-class GainsParallelEnv(ParallelEnv):
+class GainsParallelEnv(AgentSpaces, ParallelEnv):
     """
     ## Description
 
@@ -181,31 +182,18 @@ class GainsParallelEnv(ParallelEnv):
         self.render_mode = None
         self.possible_agents = agent_names(self.scenario.n_robots)
         self.agents = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._obs_space, self._action_space = self.core.robot_observation_space, self.core.robot_action_space
         self._np_random = np.random.default_rng()
         self._one = np.ones(1, dtype=bool)
 
-    def observation_space(self, agent):
-        self._check_agent(agent)
-        return self.core.robot_observation_space
-
-    def action_space(self, agent):
-        self._check_agent(agent)
-        return self.core.robot_action_space
-
-    def _check_agent(self, agent) -> None:
-        if agent not in self.possible_agents:
-            raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
-
     def reset(self, seed=None, options=None):
-        if seed is not None:
-            self._np_random = np.random.default_rng(seed)
+        self._seed(seed)
         self.core.reset(0, self._np_random, options)
         self.agents = list(self.possible_agents)
         return dict(zip(self.agents, self.core.robot_observations()[0])), self._infos()
 
     def step(self, actions):
-        from envs.robosync.parallel import stack_actions
-
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         arr = stack_actions(actions, self.agents, (4,), what="log-factors in [-1, 1] of L, rho1, rho2, K_scale")

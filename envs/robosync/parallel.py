@@ -60,7 +60,30 @@ def explain_actions(
             raise ValueError(f"action of {a} must be finite, shape {shape}, got {v.tolist()}")
 
 
-class RoboSyncParallelEnv(TaskViews, ParallelEnv):
+class AgentSpaces:
+    """What the PettingZoo envs share: one observation and one action space for every agent (the same
+    objects on every call, as PettingZoo requires), the agent-name check and the seeded generator.
+    A subclass sets ``possible_agents``, ``_index`` (agent -> robot), ``_obs_space`` and ``_action_space``."""
+
+    def observation_space(self, agent):
+        self._check_agent(agent)
+        return self._obs_space
+
+    def action_space(self, agent):
+        self._check_agent(agent)
+        return self._action_space
+
+    def _check_agent(self, agent) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
+
+    def _seed(self, seed) -> None:
+        """A new generator from ``seed``; ``None`` keeps the current one (the episode after goes on from it)."""
+        if seed is not None:
+            self._np_random = np.random.default_rng(seed)
+
+
+class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
     """
     ## Description
 
@@ -162,21 +185,8 @@ class RoboSyncParallelEnv(TaskViews, ParallelEnv):
         # every possible agent is live until the episode ends; copying a dict costs less than building it
         self._all = {flag: dict.fromkeys(self.possible_agents, flag) for flag in (False, True)}
 
-    def observation_space(self, agent):  # the same object on every call, as PettingZoo requires
-        self._check_agent(agent)
-        return self._obs_space
-
-    def action_space(self, agent):
-        self._check_agent(agent)
-        return self._action_space
-
-    def _check_agent(self, agent) -> None:
-        if agent not in self._index:
-            raise ValueError(f"unknown agent {agent!r}; agents: {self.possible_agents}")
-
     def reset(self, seed=None, options=None):
-        if seed is not None:
-            self._np_random = np.random.default_rng(seed)
+        self._seed(seed)
         self.task.reset(self._np_random, options)
         self.agents = list(self.possible_agents)
         obs, _, infos, _, _ = self.task.outputs(self.agents)
