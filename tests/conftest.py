@@ -136,3 +136,9 @@ def _sb3_logs_in_a_test_folder(tmp_path_factory):
         os.environ.pop("SB3_LOGDIR", None)
     else:
         os.environ["SB3_LOGDIR"] = old
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``slow`` (a few seconds each: subprocesses, training runs) run first, so that
+    with xdist the last tests a worker takes are short ones and the workers finish together."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the others keep their order

@@ -200,6 +200,7 @@ def test_energy_never_increases_with_friction_and_no_torque():
 # --- RK4 against scipy ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_simulation_within_1e5_rad_of_tight_reference_with_paper_friction(seed):
     """Issue 2, "Done when": paper robots' friction, random torques held 1 ms (U(-0.5, 0.5) N m),

@@ -13,6 +13,7 @@ from baselines.protocol.policies import load_policy  # noqa: E402
 from envs import robosync_v0  # noqa: E402
 
 
+@pytest.mark.slow
 def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
     """Two DAgger rounds on ``nominal`` and no RL to speak of (64 steps at a learning rate of 1e-9): on the
     first training episode (train seed 10000), driven by the ``pd`` teacher, the student's torques are
@@ -43,6 +44,7 @@ def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
     assert np.mean(gaps) < 0.05, np.mean(gaps)
 
 
+@pytest.mark.slow
 def test_the_teacher_labels_3_link_arms_with_3_torques_per_robot(tmp_path):
     """DAgger on ``nominal3``: the teacher's torques are labelled per joint (3 a robot, 4 robots, 2 envs),
     and the clone commands 3-link arms."""

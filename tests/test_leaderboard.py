@@ -207,6 +207,7 @@ def test_a_failing_policy_is_on_the_board_not_fatal(tmp_path, monkeypatch):
     assert "Failed episodes" in (tmp_path / "out" / "leaderboard.md").read_text()
 
 
+@pytest.mark.slow
 def test_parallel_workers_give_the_same_records(tmp_path):
     one = run(tmp_path / "one", policies=["zero"], scenarios=["nominal"], seeds=(0, 1))
     two = lb.leaderboard(["zero"], ["nominal"], (0, 1), tmp_path / "two", workers=2, overrides=SHORT, progress=False)

@@ -130,6 +130,7 @@ def test_own_expm_of_known_matrices():
     np.testing.assert_allclose(expm(N), np.eye(3) + N + N @ N / 2, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_discretization_does_not_depend_on_the_blas_kernels(tmp_path):
     """The discretization is the same bits whichever OpenBLAS kernel set is in use (SciPy's expm
     is not: its Sandybridge and Haswell kernels differ in the last bits)."""

@@ -89,6 +89,7 @@ def test_the_page_is_self_contained(page):
     assert "peeker †" in text and "fast ‡" in text and "RuntimeError: no gains" in text
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_chromium_renders_a_row_per_policy_and_sorting_reorders_them(page, tmp_path):
     by_score = [e["policy"] for e in board()["entries"]]

@@ -177,6 +177,7 @@ def test_on_3_link_arms_the_policy_is_the_core_and_the_observer_is_told_the_tota
                                rtol=1e-6, atol=1e-9)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_train_residual_mode_gives_a_policy_of_the_board(tmp_path):
     """``robosync train --mode residual`` on a tiny budget: the saved model loads as a residual policy that
     starts, with ``--zero-init``, as the reference controller would (zero residual before any update)

@@ -55,6 +55,7 @@ def gains_run(tmp_path_factory):
     return _train(tmp_path_factory.mktemp("gains"))
 
 
+@pytest.mark.slow
 def test_train_writes_checkpoints_curve_and_metadata(gains_run):
     for name in ("args.json", "model.zip", "vecnormalize.pkl", "eval.csv", "curve.png", "metadata.json",
                  "best/model.zip", "best/vecnormalize.pkl"):  # fmt: skip
@@ -93,6 +94,7 @@ def test_gains_policy_sets_the_model_s_gains_on_the_training_observations(gains_
     assert decisions == 6 and not env.agents and not env.task.sim.diverged
 
 
+@pytest.mark.slow
 def test_a_tuner_space_policy_sets_the_training_env_s_guarded_rate_limited_gains(tmp_path):
     """``--space tuner --guard --reward log``: the loaded policy (through the blind view) sees the training
     env's 20-wide observation and sets, every decision, the gains the training env sets for the model's
@@ -130,6 +132,7 @@ def test_a_tuner_space_policy_sets_the_training_env_s_guarded_rate_limited_gains
     assert held > 0 and guarded > 0 and not env.agents and not env.task.sim.diverged
 
 
+@pytest.mark.slow
 def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_path):
     """A torque model trained on 4 robots plays ring16 (the features do not depend on l): every step
     the policy's torques are the model's action on the training env's features, times the torque limit."""
@@ -170,6 +173,7 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_gains_scheduler_trains_on_3_link_arms_and_its_model_refuses_2_link_ones(tmp_path, capsys):
     """A few hundred PPO steps of ``robosync train`` on ``nominal3`` (24-number observation per robot):
     the model loads, acts on 3-link arms and refuses the 2-link ones naming both counts; a mixture of
@@ -214,6 +218,7 @@ def test_help_shows_each_option_s_docstring(capsys):
     assert "slot decisions to train for" in out and "ppo or sac (default 'ppo')" in out
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     """Ctrl-C (SIGINT) during training: the run saves what it learned and says it was interrupted."""
     import signal

@@ -6,11 +6,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -199,6 +197,7 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
     storage = str(tmp_path / "study.journal")
     args = [*TINY, "--out", str(tmp_path), "--storage", storage]
@@ -220,21 +219,12 @@ def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
     assert [t.number for t in after] == list(range(len(after)))
 
 
-@pytest.fixture
-def memory_dir(tmp_path):
-    """A folder in RAM where the system has one (/dev/shm): SQLite's fsync on every commit made the
-    two-process test below wait 15 of its 23 s on the disk; what it tests is the sharing, not durability."""
-    shm = Path("/dev/shm")
-    if not (shm.is_dir() and os.access(shm, os.W_OK)):
-        yield tmp_path
-        return
-    with tempfile.TemporaryDirectory(dir=shm, prefix="robosync-test-") as d:
-        yield Path(d)
-
-
-def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path, memory_dir):
-    storage = f"sqlite:///{memory_dir / 'shared.db'}"
-    # 40 trials (about 5 s of work): with 12, under load one process finished them all before the other had started
+@pytest.mark.slow
+def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'shared.db'}"
+    # 40 trials: about 5 s of CPU, stretched to about 20 s by SQLite's fsync on every commit (waiting, not computing),
+    # which gives the second process room to start; with 12 trials, or the database in /dev/shm, one process could
+    # finish them all before the other had started
     cmd = _cli(*TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "40", "--confirm", "0")
     procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]  # fmt: skip
