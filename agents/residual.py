@@ -102,7 +102,8 @@ class ResidualCore(ControllerCore):
                  reward_start: float = 0.0, failure_cost: float = 0.0, sync_error: str = "coupling", **overrides):  # fmt: skip
         import gymnasium
 
-        self._setup(scenario, overrides, n_envs, decision_dt, None, w_sync, w_u, reward_start, failure_cost, sync_error)
+        self._setup(scenario, overrides, n_envs, decision_dt, None, w_sync=w_sync, w_u=w_u, reward_start=reward_start,
+                    failure_cost=failure_cost, sync_error=sync_error)  # fmt: skip
         N, l, nj = self.n_envs, self.n_robots, self.n_joints
         self.residual_limit = check_residual_limit(residual_limit, self.scenario.torque_limit)
         self.residual = np.zeros((N, l, nj))

@@ -205,7 +205,7 @@ class ControllerCore(Core):
     INFO: str
     """the name of the attribute that ``info_values`` reports (the gains or the residual in force)"""
 
-    def _setup(self, scenario, overrides: dict, n_envs: int, decision_dt: float, width: int | None, w_sync: float,
+    def _setup(self, scenario, overrides: dict, n_envs: int, decision_dt: float, width: int | None, *, w_sync: float,
                w_u: float, reward_start: float, failure_cost: float, sync_error: str, **bank) -> None:  # fmt: skip
         self.scenario = resolve_scenario(scenario, overrides)
         self.reward_from = check_reward_start(reward_start, self.scenario)
@@ -263,8 +263,8 @@ class GainsCore(ControllerCore):
         self.gain_range = check_gain_range(gain_range)
         self.per_robot = bool(per_robot)
         self.base, kappa = base_gains(base)
-        self._setup(scenario, overrides, n_envs, decision_dt, 4, w_sync, w_u, reward_start, failure_cost, sync_error,
-                    **({} if kappa is None else {"kappa": kappa}))  # fmt: skip
+        self._setup(scenario, overrides, n_envs, decision_dt, 4, w_sync=w_sync, w_u=w_u, reward_start=reward_start,
+                    failure_cost=failure_cost, sync_error=sync_error, **({} if kappa is None else {"kappa": kappa}))  # fmt: skip
         N, l, nj = self.n_envs, self.n_robots, self.n_joints
         self.K0 = self.scenario.coupling_array
         self.gains = np.broadcast_to(DEFAULT_GAINS, (N, l, 4)).copy()
