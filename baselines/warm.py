@@ -50,7 +50,37 @@ def warm() -> list[str]:
         for _ in range(3):
             venv.step(venv.action_space.sample())
         venv.close()
+    start = time.perf_counter()
+    _array_helpers()
+    done.append(f"{'array helpers':31s} {time.perf_counter() - start:6.1f} s")
     return done
+
+
+def _array_helpers() -> None:
+    """The kernels behind the array helpers that an episode does not call (the tests', the docs' and a
+    user's scripts do): the paper arm's and the chain's dynamics over rows, RK4 over rows, a trajectory,
+    the per-robot observer, the torque features and the bench's bare kernel."""
+    from agents.learned import torque_features
+    from agents.observer import HighGainObserver
+    from baselines.bench import _bare_rk4
+    from envs.robosync import chain, dynamics
+    from envs.robosync.scenario import PAPER_ROBOTS, Scenario, Trajectory
+
+    paper = Scenario.preset("paper")
+    table = dynamics.param_table(PAPER_ROBOTS)
+    links = chain.link_table([chain.ChainParams.from_arm(r) for r in PAPER_ROBOTS])
+    x, u = np.full((len(table), 4), 0.1), np.full((len(table), 2), 0.1)
+    dynamics.state_derivative(x, u, table)
+    dynamics.rk4_advance(x, u, table, paper.physics_dt, 1)
+    _bare_rk4(x, u, table, paper.physics_dt, 1)
+    chain.state_derivative(x, u, links)
+    chain.mass_matrix(x[:, :2], links)
+    chain.energy(x, links)
+    chain.rk4_chain_advance(x, u, links, paper.physics_dt, 1)
+    Trajectory.paper()(0.5)
+    HighGainObserver((1, 2), paper.control_dt).update(np.zeros(2))
+    obs = np.zeros((paper.n_robots, 2 * paper.n_robots + 6), dtype=np.float32)
+    torque_features(obs, np.zeros((paper.n_robots, 2)), paper.coupling_weights, paper.control_dt)
 
 
 def main() -> int:
