@@ -943,7 +943,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
         check_scenarios(names, overrides, suite.name), key=lambda s: ORDER.index(s) if s in ORDER else len(ORDER)
     )
     seeds = search_seeds(args.seeds)
-    own = seeds_for(getattr(args, "seeds_for", []), names)
+    own = seeds_for(args.seeds_for, names)
     for flag, value, low in (
         ("--trials", args.trials, 1),
         ("--workers", args.workers, 1),

@@ -4,9 +4,11 @@ The kernels (the plants, the observer, the controllers' per-step code) compile o
 and are cached beside the sources (``cache=True``), so a fresh clone's or install's first episode of
 each kind costs seconds of compiling. This runs one short episode of every built-in policy on a
 2-link and a 3-link scenario, on the batched path (one and several envs) and the per-step path, and
-steps the PettingZoo and the batched Gymnasium env, so that what follows (the tests, a tune or a
-leaderboard run on several processes) starts from a warm cache instead of compiling the same
-kernels in every process. Nothing is written but numba's cache.
+steps the PettingZoo and the batched Gymnasium env, and calls the array helpers that no episode
+calls (the arms' dynamics over rows, a trajectory, the per-robot observer, the torque features, the
+bench's bare kernel), so that what follows (the tests, a tune or a leaderboard run on several
+processes) starts from a warm cache instead of compiling the same kernels in every process.
+Nothing is written but numba's cache.
 """
 
 from __future__ import annotations
