@@ -13,6 +13,22 @@ from envs.robosync.scenario import Scenario
 from envs.robosync.world import World, check_initial_state, switched_on  # noqa: F401 - re-exported
 
 
+class _EnvRow:
+    """A read-only attribute of a :class:`Simulator`: env ``e``'s entry of the world's ``name``."""
+
+    def __init__(self, name: str, doc: str):
+        self.name, self.__doc__ = name, doc
+
+    def __set_name__(self, owner, attribute: str) -> None:
+        self.attribute = attribute
+
+    def __get__(self, sim, owner=None):
+        return self if sim is None else getattr(sim.world, self.name)[sim.e]
+
+    def __set__(self, sim, value):
+        raise AttributeError(f"Simulator.{self.attribute} is read-only (a view of World.{self.name})")
+
+
 class Simulator:
     """Env ``e`` of a :class:`World` (its own one-env world by default).
 
@@ -42,37 +58,14 @@ class Simulator:
         w.step(full, active)
 
     # --- the arrays of env e ------------------------------------------------------------------
-    @property
-    def episode(self):
-        return self.world.episodes[self.e]
-
-    @property
-    def rng(self) -> np.random.Generator:
-        return self.world.rngs[self.e]
-
-    @property
-    def x(self) -> np.ndarray:
-        return self.world.x[self.e]
-
-    @property
-    def applied(self) -> np.ndarray:
-        return self.world.applied[self.e]
-
-    @property
-    def perturbation(self) -> np.ndarray:
-        return self.world.perturbation[self.e]
-
-    @property
-    def measured(self) -> np.ndarray:
-        return self.world.measured[self.e]
-
-    @property
-    def saturated(self) -> np.ndarray:
-        return self.world.saturated[self.e]
-
-    @property
-    def ref(self) -> np.ndarray:
-        return self.world.ref[self.e]
+    episode = _EnvRow("episodes", "the episode drawn at the last reset (``envs.robosync.scenario.Episode``)")
+    rng = _EnvRow("rngs", "the generator of the last reset, which keeps driving the sensor noise")
+    x = _EnvRow("x", "(l, 2 n) true state ``[q, dq]``")
+    applied = _EnvRow("applied", "(l, n) motor torque of the last step, after the gate and the limit [N m]")
+    perturbation = _EnvRow("perturbation", "(l, n) external torque of the last step [N m]")
+    measured = _EnvRow("measured", "(l, n) the last measurement of q [rad]")
+    saturated = _EnvRow("saturated", "(l,) whether a joint was at the torque limit in the last step")
+    ref = _EnvRow("ref", "(3, n) y_d, dy_d, ddy_d at ``t``")
 
     @property
     def step_count(self) -> int:
