@@ -1,8 +1,8 @@
 """Compile and cache the package's numba kernels now: ``python -m baselines.warm``.
 
 The kernels (the plants, the observer, the controllers' per-step code) compile on their first call
-and are cached beside the sources (``cache=True``), so a fresh clone's or install's first episode of
-each kind costs seconds of compiling. This runs one short episode of every built-in policy on a
+and are cached (``cache=True``, in ``envs.robosync.kernel_cache``'s folder), so a fresh clone's or
+install's first episode of each kind costs seconds of compiling. This runs one short episode of every built-in policy on a
 2-link and a 3-link scenario, on the batched path (one and several envs) and the per-step path, and
 steps the PettingZoo and the batched Gymnasium env, and calls the array helpers that no episode
 calls (the arms' dynamics over rows, a trajectory, the per-robot observer, the torque features, the

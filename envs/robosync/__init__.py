@@ -1,5 +1,6 @@
 """The robosync simulator: dynamics, scenarios, the simulator and the environments."""
 
+from envs.robosync import kernel_cache  # noqa: F401 - first: it says where the kernels below are cached
 from envs.robosync.dynamics import ArmParams
 from envs.robosync.scenario import (
     PRESETS,
