@@ -83,9 +83,10 @@ def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Genera
     return loss_sum / len(x)
 
 
-def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed: int, log=print) -> list[dict]:
-    """DAgger (module docstring) on ``model`` (SB3 PPO) and its ``VecNormalize`` ``venv`` over the mixture;
-    returns per round the samples gathered so far and the fit's MSE."""
+def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed: int, log=print,
+          learning_rate: float = 1e-3) -> list[dict]:  # fmt: skip
+    """DAgger (module docstring) on ``model`` (SB3 PPO) and its ``VecNormalize`` ``venv`` over the mixture, each
+    round's fit by Adam at ``learning_rate``; returns per round the samples gathered so far and the fit's MSE."""
     import torch
 
     rng = np.random.default_rng(seed)
@@ -106,7 +107,7 @@ def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed:
         if r > 0:
             Xr, Yr = rollout(mixture, teacher, steps, student)
             X, Y = np.concatenate([X, Xr]), np.concatenate([Y, Yr])
-        mse = fit(policy, venv.normalize_obs(X).astype(np.float32), Y, epochs, rng)
+        mse = fit(policy, venv.normalize_obs(X).astype(np.float32), Y, epochs, rng, learning_rate=learning_rate)
         history.append({"round": r, "samples": int(len(X)), "mse": mse})
         log(f"behaviour cloning round {r}: {len(X)} samples, mse {mse:.3g}")
     return history

@@ -120,6 +120,8 @@ class Args:
     """behaviour cloning: control steps of every training env per round"""
     bc_epochs: int = 10
     """behaviour cloning: passes over the data gathered so far, per round"""
+    bc_learning_rate: float = 1e-3
+    """behaviour cloning: Adam's step size for the fit to the teacher's torques (RL's is --learning-rate)"""
     torque_features: int = 2
     """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model)"""
     zero_init: bool = False
@@ -268,6 +270,8 @@ def check(args: Args) -> dict:
                  "bc_epochs"):  # fmt: skip
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not (math.isfinite(args.bc_learning_rate) and args.bc_learning_rate > 0):
+        raise ValueError(f"--bc-learning-rate must be a number > 0, got {args.bc_learning_rate}")
     for name in ("eval_every", "n_robots", "duration"):
         if getattr(args, name) < 0:
             what = {"n_robots": ">= 1 (0: each scenario's own)"}.get(name, ">= 0 (0: the default)")
@@ -617,7 +621,8 @@ def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:
     if args.teacher:
         from baselines.imitate import clone
 
-        cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write)
+        cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write,
+                       learning_rate=args.bc_learning_rate)  # fmt: skip
     rows: list[dict] = []
     best = {"score": math.inf}
     evals = open(out / "eval.csv", "w", newline="")

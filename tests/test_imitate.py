@@ -15,13 +15,14 @@ from envs import robosync_v0  # noqa: E402
 
 @pytest.mark.slow
 def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
-    """Two DAgger rounds on ``nominal`` and no RL to speak of (64 steps at a learning rate of 1e-9): on the
-    first training episode (train seed 10000), driven by the ``pd`` teacher, the student's torques are
-    the teacher's to a few percent of the torque limit; the run records the rounds and scores the clone
-    before RL (timestep 0)."""
+    """Two DAgger rounds on ``nominal`` (100 epochs each, ``--bc-learning-rate 5e-3``) and no RL to speak of
+    (64 steps at a learning rate of 1e-9): on the first training episode (train seed 10000), driven by the
+    ``pd`` teacher, the student's torques are the teacher's to a few percent of the torque limit; the run
+    records the rounds and scores the clone before RL (timestep 0)."""
     out = tmp_path / "run"
     args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal", "--num-envs", "2",
-            "--bc-rounds", "2", "--bc-steps", "400", "--bc-epochs", "400", "--total-timesteps", "64", "--n-steps", "8",
+            "--bc-rounds", "2", "--bc-steps", "400", "--bc-epochs", "100", "--bc-learning-rate", "5e-3",
+            "--total-timesteps", "64", "--n-steps", "8",
             "--batch-size", "64", "--duration", "0.4", "--reward-start", "0.1", "--eval-every", "0",
             "--eval-seeds", "0", "--eval-scenarios", "nominal", "--learning-rate", "1e-9", "--out", str(out)]  # fmt: skip
     assert main(args) == 0

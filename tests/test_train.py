@@ -170,6 +170,8 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
     assert "got train seeds 10000, 10001 (what tuning and training learn from)" in capsys.readouterr().err
     assert main(["train", "--seed", "1000", "--out", str(out)]) == 2  # 8 scenarios x 8 envs: 156 blocks of train
     assert "--seed must be 0-155 here" in capsys.readouterr().err
+    assert main(["train", "--mode", "torque", "--teacher", "pd", "--bc-learning-rate", "0", "--out", str(out)]) == 2
+    assert "--bc-learning-rate must be a number > 0, got 0.0" in capsys.readouterr().err
     assert not out.exists()
 
 
