@@ -60,9 +60,27 @@ class BankArrays(NamedTuple):
     ccfg: np.ndarray
 
 
-LIMIT, DT, T_ON, EXTENDED, CHAIN = range(5)
+LIMIT, DT, T_ON, EXTENDED, CHAIN, ALLOCATION = range(6)
 """the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0),
-nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``)"""
+nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``), torque
+allocation (the index of its name in ``ALLOCATIONS``)"""
+
+PLAIN, PRIORITIZED = "plain", "prioritized"
+ALLOCATIONS = (PLAIN, PRIORITIZED)
+"""how eq. (14)'s torque is shared between a robot's joints when one would saturate. ``plain``: the
+paper's ``tau = M_nominal(y) v``, each joint clipped by the plant on its own. ``prioritized``: when some
+joints would pass the limit, the others' torques are re-solved for their own desired accelerations given
+the clipped ones (``saturation_aware``: the paper's arm, closed form; ``saturation_aware_chain``: an n-link
+chain), instead of carrying the inertial feedforward (``m12 v`` on the 2-link arm) for an acceleration of
+a clipped joint that cannot happen. The observer's input term is the torque the plant then receives, as
+always."""
+
+
+def check_allocation(allocation: str) -> str:
+    """``allocation`` if it is one of ``ALLOCATIONS``; ValueError naming them otherwise."""
+    if allocation not in ALLOCATIONS:
+        raise ValueError(f"allocation must be one of {', '.join(map(repr, ALLOCATIONS))}, got {allocation!r}")
+    return allocation
 
 
 def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -99,6 +117,67 @@ def chain_input_term(M, tau, on, limit, applied, u):
     for r in range(tau.shape[0]):
         applied[r] = clip_torque(tau[r], limit)[0] if on else 0.0
     solve_spd(M, applied, u)
+
+
+@numba.njit(cache=True)
+def saturation_aware(tau, v, m11, m12, m22, limit):
+    """The prioritized allocation of one 2-link robot's torque ``tau`` (2,) (eq. (14)'s ``M_nominal v``),
+    in place: when exactly one joint would pass ``+-limit``, the other joint's torque is re-solved so that
+    its own acceleration is still ``v`` (2,) under the clipped torque. With ``W = M^-1`` and joint 0
+    clipped at ``c``: ``W_10 c + W_11 tau_1 = v_1`` gives ``tau_1 = (det v_1 + m12 c) / m11``
+    (``det = m11 m22 - m12^2``); joint 1 clipped: ``tau_0 = (det v_0 + m12 c) / m22``. The clipped joint
+    keeps its command (the plant clips it, and saturation counts stay as they were); the re-solved one
+    is clipped by the plant if it passes the limit too. Both or neither past the limit: unchanged."""
+    c0, s0 = clip_torque(tau[0], limit)
+    c1, s1 = clip_torque(tau[1], limit)
+    det = m11 * m22 - m12 * m12
+    if s0 and not s1:
+        tau[1] = (det * v[1] + m12 * c0) / m11
+    elif s1 and not s0:
+        tau[0] = (det * v[0] + m12 * c1) / m22
+
+
+@numba.njit(cache=True)
+def saturation_aware_chain(M, tau, v, limit):
+    """:func:`saturation_aware` for one robot of an n-link chain, ``M = M_nominal(y)`` (n, n) (read only):
+    with the joints past ``+-limit`` ``C`` (clipped to ``tau_C``) and the others ``F``, the accelerations
+    ``ddq_F = v_F`` are kept: ``ddq_C = M_CC^-1 (tau_C - M_CF v_F)``, then ``tau_F = M_FC ddq_C + M_FF v_F``
+    (the same law as ``W_FF^-1 (v_F - W_FC tau_C)`` with ``W = M^-1``, without inverting ``M``). ``C`` or
+    ``F`` empty: unchanged."""
+    nj = tau.shape[0]
+    clipped = np.empty(nj, dtype=np.bool_)
+    nc = 0
+    for r in range(nj):
+        clipped[r] = clip_torque(tau[r], limit)[1]
+        if clipped[r]:
+            nc += 1
+    if nc == 0 or nc == nj:
+        return
+    C, F = np.empty(nc, dtype=np.int64), np.empty(nj - nc, dtype=np.int64)
+    ic, jf = 0, 0
+    for r in range(nj):
+        if clipped[r]:
+            C[ic] = r
+            ic += 1
+        else:
+            F[jf] = r
+            jf += 1
+    A, rhs, ddq = np.empty((nc, nc)), np.empty(nc), np.empty(nc)
+    for a in range(nc):
+        t = clip_torque(tau[C[a]], limit)[0]
+        for f in F:
+            t -= M[C[a], f] * v[f]
+        rhs[a] = t
+        for c in range(nc):
+            A[a, c] = M[C[a], C[c]]
+    solve_spd(A, rhs, ddq)
+    for f in F:
+        t = 0.0
+        for a in range(nc):
+            t += M[f, C[a]] * ddq[a]
+        for g in F:
+            t += M[f, g] * v[g]
+        tau[f] = t
 
 
 @numba.njit(cache=True)
@@ -150,11 +229,15 @@ def controller_step(e, y, ref, b, tau):
                 for k in range(nj):
                     t += M[r, k] * v[k]
                 tau[i, r] = t  # (14)
+            if on and ccfg[ALLOCATION] != 0.0:
+                saturation_aware_chain(M, tau[i], v, limit)
             chain_input_term(M, tau[i], on, limit, applied, u[e, nj * i : nj * (i + 1)])
             continue
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y), the paper's arm
         tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
         tau[i, 1] = m12 * v[0] + m22 * v[1]
+        if on and ccfg[ALLOCATION] != 0.0:
+            saturation_aware(tau[i], v, m11, m12, m22, limit)
         a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
         a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
         det = m11 * m22 - m12 * m12
@@ -176,17 +259,20 @@ class ControllerBank:
     over environments (``agents.schedule``) or from :class:`ReferenceController` (one env).
 
     Gains may differ per env and per robot: ``L`` (N, l), ``rho`` (N, l, 2), ``K`` (N, l, l)
-    (row i: robot i's coupling weights); ``kappa`` is shared."""
+    (row i: robot i's coupling weights); ``kappa`` is shared, and so is ``allocation`` (one of
+    ``ALLOCATIONS``: how eq. (14)'s torque is shared between the joints when one saturates; ``plain``,
+    the default, is the paper's law bit for bit)."""
 
     def __init__(self, scenario: Scenario, n_envs: int = 1, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO,
-                 coupling=None, extended_state: bool = True):  # fmt: skip
+                 coupling=None, extended_state: bool = True, allocation: str = PLAIN):  # fmt: skip
         N, l = int(n_envs), scenario.n_robots
         nominal = scenario.nominal
         self.n_envs, self.n, self.n_joints = N, l, nj = N, l, nominal.n_links
         self.dt = scenario.control_dt
         self.P_nominal, self.links_nominal, chain = nominal_arrays(nominal)
+        self.allocation = check_allocation(allocation)
         self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state)),
-                              float(chain)])  # fmt: skip
+                              float(chain), float(ALLOCATIONS.index(allocation))])  # fmt: skip
         self.est = np.zeros((N, 3, nj * l))
         self.y_prev = np.zeros((N, nj * l))
         self.u = np.zeros((N, nj * l))
@@ -207,7 +293,7 @@ class ControllerBank:
         no episode started: the batched form of a one-env controller."""
         bank = ControllerBank.__new__(ControllerBank)
         bank.n_envs, bank.n, bank.n_joints = int(n_envs), self.n, self.n_joints
-        bank.dt, bank.kappa = self.dt, self.kappa
+        bank.dt, bank.kappa, bank.allocation = self.dt, self.kappa, self.allocation
         bank.P_nominal, bank.links_nominal, bank.ccfg = self.P_nominal, self.links_nominal, self.ccfg
         for name in ("est", "y_prev", "u", "steps", "started"):
             setattr(bank, name, np.zeros((bank.n_envs, *getattr(self, name).shape[1:]), getattr(self, name).dtype))
@@ -258,11 +344,13 @@ class ReferenceController:
     Per robot i: ``y_ref,i = y_d - sum_j K_ij (y_i - y_j)``, ``dy_ref,i = dy_d - sum_j K_ij
     (z2^_i - z2^_j)``, ``ddy_ref = ddy_d``; ``v = ddy_ref - rho1 (z2^ - dy_ref) - rho2 (y - y_ref)``;
     ``tau = M_nominal(y) (v - eta^)``. The observer runs from t = 0 and is fed the torque the
-    plant actually receives (zero before ``t_on``, saturated at the limit).
+    plant actually receives (zero before ``t_on``, saturated at the limit). ``allocation="prioritized"``
+    re-solves the joints that do not saturate for their own accelerations given the clipped ones
+    (``ALLOCATIONS``); the default ``plain`` is the paper's law.
     """
 
     def __init__(self, scenario: Scenario, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO, coupling=None,
-                 extended_state: bool = True):  # fmt: skip
+                 extended_state: bool = True, allocation: str = PLAIN):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.layout = ObsLayout(self.n, n_joints=scenario.nominal.n_links)
@@ -271,7 +359,7 @@ class ReferenceController:
         self.dt = scenario.control_dt
         self.t_on = scenario.t_on
         self.bank = ControllerBank(scenario, 1, L=L, kappa=kappa, rho=rho, coupling=coupling,
-                                   extended_state=extended_state)  # fmt: skip
+                                   extended_state=extended_state, allocation=allocation)  # fmt: skip
         self.reset()
 
     def set_gains(self, L=None, kappa=None, rho=None, coupling=None) -> None:
@@ -299,8 +387,9 @@ class ReferenceController:
 
     @classmethod
     def from_env(cls, env, **overrides) -> ReferenceController:
-        """Build for an env; overrides: ``L``, ``kappa``, ``rho``, ``coupling``, ``extended_state``."""
-        valid = ("L", "kappa", "rho", "coupling", "extended_state")
+        """Build for an env; overrides: ``L``, ``kappa``, ``rho``, ``coupling``, ``extended_state``,
+        ``allocation`` (``ALLOCATIONS``)."""
+        valid = ("L", "kappa", "rho", "coupling", "extended_state", "allocation")
         unknown = sorted(set(overrides) - set(valid))
         if unknown:
             raise TypeError(f"unknown ReferenceController override(s) {unknown}; valid: {', '.join(valid)}")

@@ -28,6 +28,15 @@ have a batched form (``ReferenceController.batched``, ``AdaptiveController.batch
 factory's ``version()`` is a hash of the gains it loads and, for a guarded set, of its controller,
 so a re-tuned set, or the same gains under the guard, is re-evaluated.
 
+**How its torque is allocated** is the file's ``"allocation"``, which ``robosync tune --allocation``
+writes: ``"prioritized"`` runs a fixed set with ``agents.reference``'s saturation-aware allocation (when
+a joint's torque passes the limit, the robot's other joints are re-solved for their own desired
+accelerations given the clipped torque, instead of carrying eq. (14)'s inertial feedforward for an
+acceleration the clipped joint cannot make); ``"plain"``, or no ``"allocation"`` (every file written
+before the option), is eq. (14) as the paper has it. A guarded set takes ``"plain"`` only (the guard's
+predicted torque is eq. (14)'s). The version of a set with an allocation other than ``"plain"`` hashes it
+too; a set without one keeps the hash it had, so its committed records are reused.
+
 >>> from envs import robosync_v0
 >>> env = robosync_v0.parallel_env("nominal", duration=1.0)
 >>> ctl = make(env)
@@ -42,10 +51,11 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from agents.reference import ReferenceController, scenario_of
+from agents.reference import ALLOCATIONS, PLAIN, ReferenceController, check_allocation, scenario_of
 
 GAINS_ENV_VAR = "ROBOSYNC_GAINS"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
@@ -90,16 +100,40 @@ def read_gains(path: str | os.PathLike) -> dict:
     return check_gains(_read_doc(path)["gains"], str(path))
 
 
-def read_set(path: str | os.PathLike) -> tuple[str, dict]:
-    """``(controller, gains)`` of a ``gains.json``: how its set runs (one of ``CONTROLLER_KINDS``; the
-    module docstring's rule) and its checked gain set."""
+class GainSet(NamedTuple):
+    """A ``gains.json``'s set as it runs (:func:`read_set`)."""
+
+    controller: str
+    """how the set runs: one of ``CONTROLLER_KINDS``"""
+    gains: dict
+    """the checked gain set (:func:`check_gains`)"""
+    allocation: str = PLAIN
+    """how eq. (14)'s torque is allocated: one of ``agents.reference.ALLOCATIONS``"""
+
+
+def check_run(controller: str, allocation: str, where: str = "gain set") -> None:
+    """ValueError unless ``controller`` is one of ``CONTROLLER_KINDS`` and ``allocation`` one of
+    ``ALLOCATIONS`` that it can run (a guarded set: ``plain`` only, the guard predicting eq. (14)'s torque)."""
+    if controller not in CONTROLLER_KINDS:
+        raise ValueError(f"{where}: 'controller' must be one of {', '.join(map(repr, CONTROLLER_KINDS))} (as robosync "
+                         f"tune writes; absent means {FIXED!r}), got {controller!r}")  # fmt: skip
+    if allocation not in ALLOCATIONS:
+        raise ValueError(f"{where}: 'allocation' must be one of {', '.join(map(repr, ALLOCATIONS))} (as robosync tune "
+                         f"--allocation writes; absent means {PLAIN!r}), got {allocation!r}")  # fmt: skip
+    if controller == GUARDED and allocation != PLAIN:
+        raise ValueError(f"{where}: a {GUARDED!r} set runs with allocation {PLAIN!r} only (agents.adaptive's guard "
+                         f"predicts eq. (14)'s plain torque), got {allocation!r}")  # fmt: skip
+
+
+def read_set(path: str | os.PathLike) -> GainSet:
+    """The :class:`GainSet` of a ``gains.json``: how its set runs (``"controller"``, absent: ``tuned``), its
+    checked gains and its torque allocation (``"allocation"``, absent: ``plain``), by the module
+    docstring's rules; ValueError naming the valid values for any other."""
     path = Path(path)
     doc = _read_doc(path)
-    kind = doc.get("controller", FIXED)
-    if kind not in CONTROLLER_KINDS:
-        raise ValueError(f"{path}: 'controller' must be one of {', '.join(map(repr, CONTROLLER_KINDS))} (as robosync "
-                         f"tune writes; absent means {FIXED!r}), got {kind!r}")  # fmt: skip
-    return kind, check_gains(doc["gains"], str(path))
+    kind, allocation = doc.get("controller", FIXED), doc.get("allocation", PLAIN)
+    check_run(kind, allocation, str(path))
+    return GainSet(kind, check_gains(doc["gains"], str(path)), allocation)
 
 
 def gains_version(gains: dict) -> str:
@@ -107,27 +141,34 @@ def gains_version(gains: dict) -> str:
     return hashlib.sha256(json.dumps(check_gains(gains), sort_keys=True).encode()).hexdigest()
 
 
-def set_version(kind: str, gains: dict) -> str:
-    """The version of a set run as ``kind``: :func:`gains_version` for fixed gains (the hash the sets had
-    before the guarded kind), a hash of it and the kind otherwise (the same gains under the guard behave
-    differently)."""
+def set_version(kind: str, gains: dict, allocation: str = PLAIN) -> str:
+    """The version of a set run as ``kind`` with ``allocation``: :func:`gains_version` for fixed gains with
+    the plain allocation (the hash the sets had before the guarded kind and the allocation option), a
+    hash of it, the kind and (when not plain) the allocation otherwise (the same gains run otherwise
+    behave differently)."""
     own = gains_version(gains)
-    return own if kind == FIXED else hashlib.sha256(f"{kind}:{own}".encode()).hexdigest()
+    if kind == FIXED and allocation == PLAIN:
+        return own
+    tag = f"{kind}:{own}" if allocation == PLAIN else f"{kind}:{allocation}:{own}"
+    return hashlib.sha256(tag.encode()).hexdigest()
 
 
-def controller(env, gains: dict) -> ReferenceController:
-    """The reference controller for ``env`` with ``gains`` (coupling = K_scale x the scenario's K_cp)."""
+def controller(env, gains: dict, allocation: str = PLAIN) -> ReferenceController:
+    """The reference controller for ``env`` with ``gains`` (coupling = K_scale x the scenario's K_cp) and the
+    torque ``allocation`` (``agents.reference.ALLOCATIONS``)."""
     g = check_gains(gains)
     K = g["K_scale"] * scenario_of(env).coupling_array
-    return ReferenceController.from_env(env, L=g["L"], kappa=tuple(g["kappa"]), rho=tuple(g["rho"]), coupling=K)
+    return ReferenceController.from_env(env, L=g["L"], kappa=tuple(g["kappa"]), rho=tuple(g["rho"]), coupling=K,
+                                        allocation=check_allocation(allocation))  # fmt: skip
 
 
 def policy_of(env, path: str | os.PathLike):
-    """The policy for ``env`` of the ``gains.json`` at ``path``, run as its ``"controller"`` says: a
-    :class:`ReferenceController` with fixed gains, or ``agents.adaptive.guarded``'s ``AdaptiveController``."""
-    kind, gains = read_set(path)
+    """The policy for ``env`` of the ``gains.json`` at ``path``, run as its ``"controller"`` and
+    ``"allocation"`` say: a :class:`ReferenceController` with fixed gains, or ``agents.adaptive.guarded``'s
+    ``AdaptiveController``."""
+    kind, gains, allocation = read_set(path)
     if kind == FIXED:
-        return controller(env, gains)
+        return controller(env, gains, allocation)
     from agents.adaptive import guarded  # agents.adaptive imports this module (check_gains)
 
     return guarded(env, gains)

@@ -242,17 +242,20 @@ def evaluation() -> dict:
     batched one (each scenario's seeds as one world) for the ``reference`` and ``tuned`` rows of the
     v0 board and for one tune trial (the tuned gains, 3 dev seeds), in one process, interleaved per
     scenario so both see the same load; the records are checked equal (but ``wall_s``)."""
-    from agents.tuned import SUITE_GAINS, read_gains
+    from agents.tuned import SUITE_GAINS, read_set
     from baselines.protocol.episodes import SEED_SETS, check_scenario, run_episode, run_policy
     from baselines.protocol.policies import load_policy
     from baselines.tune import gains_factory
     from envs.robosync.suites import SUITES
 
+    committed = read_set(SUITE_GAINS)  # the tuned set, as it runs on the board
     jobs = {
         "board rows reference + tuned (160 episodes)": [
             (p, load_policy(p), SEED_SETS["test"]) for p in ("reference", "tuned")
         ],
-        "tune trial (8 scenarios x 3 dev seeds)": [("trial", gains_factory(read_gains(SUITE_GAINS)), (0, 1, 2))],
+        "tune trial (8 scenarios x 3 dev seeds)": [
+            ("trial", gains_factory(committed.gains, committed.controller, committed.allocation), (0, 1, 2))
+        ],
     }
     run_policy(
         "reference", load_policy("reference"), "nominal", check_scenario("nominal", {"duration": 1.5}), [0, 1], {}

@@ -3,7 +3,7 @@
 ``robosync tune [--scenarios all|a,b] [--seeds train:8] [--seeds-for SCENARIO=SEEDS] [--transients 32]
 [--trials N] [--storage URL] [--study NAME] [--workers K] [--out DIR] [--duration S] [--sampler tpe|cmaes] [--per-scenario]
 [--confirm N] [--speed-cap RAD_S] [--tail N] [--suite v0|v1] [--warm-start gains.json] [--guarded]
-[--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
+[--allocation plain|prioritized] [--ray [ADDRESS]]``. Needs the ``[tune]`` extra (in a clone: ``pip install -e '.[tune]'``).
 
 **Search space.** Four numbers, each where it searches best:
 
@@ -80,7 +80,12 @@ a failure that happens under saturation, at speeds, not by instability.
 
 **Controllers.** A trial runs its gains as the reference controller with fixed gains (``tuned``), or
 with ``--guarded`` as one set under ``agents.adaptive``'s torque-limit guard (``guarded``): how the
-``adaptive`` scheduler's regime sets are tuned, so that each is tuned as it will run.
+``adaptive`` scheduler's regime sets are tuned, so that each is tuned as it will run. ``--allocation
+prioritized`` runs a fixed set with the saturation-aware torque allocation (``agents.reference.ALLOCATIONS``:
+where a joint's torque passes the limit, the robot's other joints are re-solved for their own desired
+accelerations given the clipped torque) and writes ``"allocation"`` to ``gains.json``, so ``agents.tuned``
+runs the set as it was tuned; the default ``plain`` writes nothing (eq. (14) as the paper has it, and
+the identity of the studies made before the option).
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
@@ -127,6 +132,7 @@ import numpy as np
 
 from agents import adaptive, tuned
 from agents.loop import one_thread_each
+from agents.reference import ALLOCATIONS, PLAIN
 from baselines.leaderboard import RAY_DEFAULT, check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder, png_bytes
@@ -261,16 +267,21 @@ CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
 ``agents.adaptive``'s torque-limit guard (``guarded``, ``--guarded``: the adaptive scheduler's regime sets)"""
 
 
-def gains_factory(gains: dict, controller: str = "tuned"):
-    """A policy factory of ``CONTROLLERS[controller]`` with ``gains`` (batched, as ``tuned`` and ``adaptive`` are)."""
-    factory = functools.partial(CONTROLLERS[controller], gains=gains)
+def gains_factory(gains: dict, controller: str = "tuned", allocation: str = PLAIN):
+    """A policy factory of ``CONTROLLERS[controller]`` with ``gains`` (batched, as ``tuned`` and ``adaptive`` are),
+    a fixed set with the torque ``allocation`` (``--allocation``; a guarded set takes ``plain`` only)."""
+    tuned.check_run(controller, allocation)
+    own = {"allocation": allocation} if allocation != PLAIN else {}
+    factory = functools.partial(CONTROLLERS[controller], gains=gains, **own)
     factory.batched = True
     return factory
 
 
-def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str) -> list[dict]:
+def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str,
+                      allocation: str = PLAIN) -> list[dict]:  # fmt: skip
     sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
-    return run_policy(controller, gains_factory(gains, controller), scenario, sc, seeds, overrides, trial_metrics)
+    factory = gains_factory(gains, controller, allocation)
+    return run_policy(controller, factory, scenario, sc, seeds, overrides, trial_metrics)
 
 
 def transient(scenario: str, overrides: dict):
@@ -280,15 +291,15 @@ def transient(scenario: str, overrides: dict):
     return sc.with_overrides(duration=min(sc.duration, sc.t_on + TRANSIENT))
 
 
-def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str = "tuned") -> float:
+def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str = "tuned",
+                   allocation: str = PLAIN) -> float:  # fmt: skip
     """The fastest joint [rad/s] over the switch-on transients of ``seeds`` (one batched world;
     ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
     if not seeds:
         return 0.0
     peak = lambda r: {"peak_speed": peak_speed(r)}  # noqa: E731
-    records = run_policy(
-        controller, gains_factory(gains, controller), scenario, transient(scenario, overrides), seeds, overrides, peak
-    )
+    factory = gains_factory(gains, controller, allocation)
+    records = run_policy(controller, factory, scenario, transient(scenario, overrides), seeds, overrides, peak)
     return max(record_peak(r) for r in records)
 
 
@@ -298,9 +309,10 @@ def record_peak(record: dict) -> float:
     return DIVERGENCE_SPEED if peak is None else peak
 
 
-def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned", ray=False) -> dict:
+def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned", ray=False,
+             allocation: str = PLAIN) -> dict:  # fmt: skip
     """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
-    ``gains`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
+    ``gains`` (run as ``controller`` with ``allocation``) for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
     the leaderboard's path), the scenarios over ``workers`` spawned processes, or as Ray tasks when
     ``ray`` is an address (``baselines.distributed``; None: ``RAY_ADDRESS`` or a local Ray)."""
     by_scenario: dict = {}
@@ -308,19 +320,22 @@ def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str 
         by_scenario.setdefault(s, []).append(seed)
     jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
     if ray is not False:
-        results = _ray_records(gains, jobs, overrides, controller, ray)
+        results = _ray_records(gains, jobs, overrides, controller, ray, allocation)
     elif workers <= 1 or len(jobs) <= 1:
-        results = [_scenario_records(gains, s, seeds, overrides, controller) for s, seeds in jobs]
+        results = [_scenario_records(gains, s, seeds, overrides, controller, allocation) for s, seeds in jobs]
     else:
         with ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"), **one_thread_each()
         ) as pool:
-            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides, controller) for s, seeds in jobs]
+            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides, controller, allocation)
+                       for s, seeds in jobs]  # fmt: skip
             results = [f.result() for f in futures]
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
 
-def _ray_records(gains: dict, jobs, overrides: dict, controller: str, address) -> list[list[dict]]:
+def _ray_records(
+    gains: dict, jobs, overrides: dict, controller: str, address, allocation: str = PLAIN
+) -> list[list[dict]]:
     """Each ``(scenario, seeds)`` job's records, run as Ray tasks. A task whose worker died on every
     retry stops the trial with a RuntimeError (Optuna records it as FAIL; the finished trials stay in
     the storage and a re-run goes on): a lost worker is not the gains' fault, so it is not scored."""
@@ -329,8 +344,8 @@ def _ray_records(gains: dict, jobs, overrides: dict, controller: str, address) -
     connect(None if address == RAY_DEFAULT else address)
     order = {job: i for i, job in enumerate(jobs)}
     results: list = [None] * len(jobs)
-    for (_, s, seeds, _, _), records in map_unordered(_scenario_records, [(gains, s, seeds, overrides, controller)
-                                                                          for s, seeds in jobs]):  # fmt: skip
+    tasks = [(gains, s, seeds, overrides, controller, allocation) for s, seeds in jobs]
+    for (_, s, seeds, *_), records in map_unordered(_scenario_records, tasks):
         if isinstance(records, TaskLost):
             raise RuntimeError(f"the episodes of {s} (seeds {list(seeds)}) were lost: {records.error}")
         results[order[(s, seeds)]] = records
@@ -376,6 +391,9 @@ class Config:
     seeds_for: tuple = ()
     """``((scenario, seeds), ...)``: scenarios searched on their own train seeds instead of ``seeds``
     (``--seeds-for``; part of the identity when given)"""
+    allocation: str = PLAIN
+    """how a fixed set's torque is allocated (``--allocation``: ``agents.reference.ALLOCATIONS``; part of the
+    identity when not ``plain``, so the studies made before the option resume)"""
 
     def seeds_of(self, scenario: str) -> tuple[int, ...]:
         """The train seeds ``scenario``'s episodes are searched on: its ``--seeds-for``, else ``seeds``."""
@@ -388,6 +406,7 @@ class Config:
     def identity(self) -> dict:
         """What a study is defined by: a re-run must match it to resume."""
         own = {"seeds_for": {s: list(seeds) for s, seeds in self.seeds_for}} if self.seeds_for else {}
+        own |= {"allocation": self.allocation} if self.allocation != PLAIN else {}
         return {"scenarios": list(self.scenarios), "seeds": list(self.seeds), **own,
                 "transients": list(self.transients), "controller": self.controller, "overrides": self.overrides,
                 "space": {k: list(v) for k, v in SPACE.items()},
@@ -496,8 +515,9 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     records, done, peak = {}, [], 0.0
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
-            records.update(episodes(gains, [(s, seed) for seed in cfg.seeds_of(s)], cfg.overrides, 1, cfg.controller))
-            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides, cfg.controller))
+            pairs = [(s, seed) for seed in cfg.seeds_of(s)]
+            records.update(episodes(gains, pairs, cfg.overrides, 1, cfg.controller, False, cfg.allocation))
+            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides, cfg.controller, cfg.allocation))
         done.append(s)
         J_rel, score = searched_relative(records, reference, done, cfg)
         peak = max(peak, *(record_peak(r) for r in records.values()))
@@ -677,7 +697,7 @@ def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
     candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
     seeds, peaks = tail_seeds(cfg), {}
     for s in cfg.scenarios:
-        peaks[s] = transient_peak(gains, s, seeds, cfg.overrides, cfg.controller)
+        peaks[s] = transient_peak(gains, s, seeds, cfg.overrides, cfg.controller, cfg.allocation)
         if peaks[s] > stop:
             break
     return peaks
@@ -726,7 +746,8 @@ def confirm(study, cfg: Config) -> dict:
         reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
         rows = []
         for t in top:
-            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray)
+            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray,
+                               cfg.allocation)  # fmt: skip
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
     worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r[0]))  # noqa: E731
@@ -757,6 +778,7 @@ def summary(study, cfg: Config, best: dict, run_wall_s: float) -> dict:
         "speed_cap": cfg.speed_cap,
         "diverged_price": DIVERGED_PRICE,
         "controller": cfg.controller,
+        **({"allocation": cfg.allocation} if cfg.allocation != PLAIN else {}),
         "study": cfg.study,
         "storage": redact(cfg.storage),
         "sampler": cfg.sampler,
@@ -911,6 +933,9 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     a("--per-scenario", action="store_true", help="one study and gain set per scenario, in DIR/<scenario>/")
     a("--guarded", action="store_true", help="run the gains under agents.adaptive's torque-limit guard (the "
       "adaptive scheduler's regime sets) instead of as fixed gains")  # fmt: skip
+    a("--allocation", choices=ALLOCATIONS, default=PLAIN, help="how a fixed set's torque is allocated when a joint "
+      "saturates: plain (eq. (14), default) or prioritized (the other joints re-solved for their own accelerations "
+      "given the clipped torque; agents.reference.ALLOCATIONS); written to gains.json, not with --guarded")  # fmt: skip
     a(
         "--confirm",
         type=int,
@@ -956,13 +981,18 @@ def configs(args: argparse.Namespace) -> list[Config]:
     if not 0.0 < args.speed_cap < DIVERGENCE_SPEED:
         raise ValueError(f"--speed-cap must be between 0 and {DIVERGENCE_SPEED:g} rad/s (the divergence bound), "
                          f"got {args.speed_cap:g}")  # fmt: skip
+    controller, allocation = (tuned.GUARDED if args.guarded else tuned.FIXED), args.allocation
+    try:
+        tuned.check_run(controller, allocation, "--allocation")
+    except ValueError as exc:
+        raise ValueError(f"{exc} (drop --guarded or --allocation)") from None
     warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
     storage = args.storage or str(Path(args.out) / "study.journal")
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,
                   study=args.study, out=args.out, overrides=overrides, sampler=args.sampler, seed=args.seed,
                   workers=args.workers, confirm=args.confirm, warm_start=warm,
                   transients=transient_seeds(seeds, args.transients),
-                  controller=tuned.GUARDED if args.guarded else tuned.FIXED, ray=args.ray,
+                  controller=controller, allocation=allocation, ray=args.ray,
                   speed_cap=args.speed_cap, tail=args.tail, suite=suite.name, seeds_for=own)  # fmt: skip
     if not args.per_scenario:
         return [base]

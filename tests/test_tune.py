@@ -286,13 +286,13 @@ def test_without_optuna_the_error_names_the_extra(monkeypatch, tmp_path, capsys)
 
 
 # --- the committed tuned policies --------------------------------------------------------------
-def _assert_controller_has(ctl: ReferenceController, env, gains: dict) -> None:
-    """``ctl`` is the reference controller with ``gains``: same L and coupling, and the same episode
-    (bitwise) as one built with the gains spelled out, which differs from the paper's gains' episode."""
+def _assert_controller_has(ctl: ReferenceController, env, gains: dict, allocation: str = "plain") -> None:
+    """``ctl`` is the reference controller with ``gains`` and ``allocation``: same L and coupling, and the
+    same episode (bitwise) as one built with them spelled out, which differs from the paper's gains' episode."""
     K = gains["K_scale"] * env.scenario.coupling_array
-    assert ctl.L == gains["L"] and (ctl.K == K).all()
+    assert ctl.L == gains["L"] and (ctl.K == K).all() and ctl.bank.allocation == allocation
     spelled = ReferenceController.from_env(env, L=gains["L"], kappa=tuple(gains["kappa"]), rho=tuple(gains["rho"]),
-                                           coupling=K)  # fmt: skip
+                                           coupling=K, allocation=allocation)  # fmt: skip
     J = [episode_metrics(rollout(env, c, 0))["J"] for c in (ctl, spelled, ReferenceController.from_env(env))]
     assert J[0] == J[1] != J[2]
 
@@ -301,16 +301,16 @@ def test_tuned_loads_the_committed_suite_gains():
     doc = json.loads(tuned.SUITE_GAINS.read_text())
     for name in ("nominal", "ring16"):
         env = robosync_v0.parallel_env(name, duration=1.5)
-        _assert_controller_has(tuned.make(env), env, doc["gains"])
+        _assert_controller_has(tuned.make(env), env, doc["gains"], doc.get("allocation", "plain"))
     assert doc["gains"] == tune.gains_of(doc["params"]) and set(doc["J_rel"]) == set(SUITES["v0"].names)
-    assert tuned.make.version() == tuned.gains_version(doc["gains"])
+    assert tuned.make.version() == tuned.set_version(tuned.FIXED, doc["gains"], doc.get("allocation", "plain"))
 
 
-def _assert_runs_as(policy, env, kind: str, gains: dict) -> None:
-    """``policy`` runs ``gains`` as ``kind`` says: fixed gains (:func:`_assert_controller_has`), or under
-    the guard, bitwise ``agents.adaptive.guarded``'s episode, which differs from the fixed gains' one."""
+def _assert_runs_as(policy, env, kind: str, gains: dict, allocation: str = "plain") -> None:
+    """``policy`` runs ``gains`` as ``kind`` says: fixed gains with ``allocation`` (:func:`_assert_controller_has`),
+    or under the guard, bitwise ``agents.adaptive.guarded``'s episode, which differs from the fixed gains' one."""
     if kind == tuned.FIXED:
-        _assert_controller_has(policy, env, gains)
+        _assert_controller_has(policy, env, gains, allocation)
         return
     q = [rollout(env, c, 0).q for c in (policy, adaptive.guarded(env, gains), tuned.controller(env, gains))]
     assert np.array_equal(q[0], q[1]) and not np.array_equal(q[0], q[2])
@@ -319,7 +319,7 @@ def _assert_runs_as(policy, env, kind: str, gains: dict) -> None:
 def test_tuned_per_scenario_picks_the_scenarios_own_gains():
     assert tuned.make_per_scenario.scenario_aware is True
     sets = {name: tuned.read_set(tuned.per_scenario_file(name)) for name in SUITES["v0"].names}
-    assert len({json.dumps(g) for _, g in sets.values()}) > 1  # not one set copied eight times
+    assert len({json.dumps(g) for _, g, _ in sets.values()}) > 1  # not one set copied eight times
     for name, short in (("noisy", {}), ("paper", {"t_on": 0.5})):
         env = robosync_v0.parallel_env(name, duration=1.5, **short)
         _assert_runs_as(tuned.make_per_scenario(env), env, *sets[name])
