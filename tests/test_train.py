@@ -50,8 +50,10 @@ def test_the_portable_actor_is_torch_s_mean_action(name):
     np.testing.assert_array_equal(np.clip(got, -1, 1)[~inside], want[~inside])
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def gains_run(tmp_path_factory):
+    # session, not module: the slow tests run first (conftest), so a module fixture used by a slow and a
+    # fast test was torn down between them (the next test was another file's) and trained twice
     return _train(tmp_path_factory.mktemp("gains"))
 
 
@@ -103,7 +105,7 @@ def test_a_tuner_space_policy_sets_the_training_env_s_guarded_rate_limited_gains
     from baselines.protocol.policies import env_for
 
     run = _train(tmp_path / "tuner", "--space", "tuner", "--guard", "--reward", "log", "--max-step", "0.001",
-                 "--base-gains", "agents/artifacts/adaptive/quiet/gains.json") / "best"  # fmt: skip
+                 "--base-gains", "agents/artifacts/adaptive/quiet/gains.json", "--eval-every", "0") / "best"  # fmt: skip
     args = json.loads((run / "args.json").read_text())
     space = TunerSpace.from_json(args["space"])
     assert space.guard and space.max_step == 0.001
@@ -136,7 +138,7 @@ def test_a_tuner_space_policy_sets_the_training_env_s_guarded_rate_limited_gains
 def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_path):
     """A torque model trained on 4 robots plays ring16 (the features do not depend on l): every step
     the policy's torques are the model's action on the training env's features, times the torque limit."""
-    out = _train(tmp_path / "torque", "--mode", "torque")
+    out = _train(tmp_path / "torque", "--mode", "torque", "--eval-every", "0")  # one dev evaluation, at the end
     env = robosync_v0.parallel_env("ring16", duration=0.05)
     policy = load(out)(env)
     features = json.loads((out / "args.json").read_text())["torque_features"]
