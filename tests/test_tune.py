@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 import signal
 import subprocess
 import sys
@@ -144,7 +145,7 @@ def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow
     """Two complete trials: the better one on the search seeds peaks past the cap on the tail's seeds
     (faked: the tail's transients are the only thing replaced), so the other one wins, and gains.json
     names the tail."""
-    cfg = tune.Config(("nominal",), (10000,), 2, str(tmp_path / "s.journal"), "t", str(tmp_path), {},
+    cfg = tune.Config(("nominal",), (10000,), 2, str(tmp_path / "s.journal"), "t", str(tmp_path), {"duration": 1.5},
                       confirm=2, transients=(10001,), tail=3)  # fmt: skip
     optuna = tune._optuna()
     study = optuna.create_study(study_name="t", storage=tune.open_storage(cfg.storage))
@@ -210,7 +211,8 @@ def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
         proc.kill()
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err[-2000:]
     before = _finished(_trials(storage, "tune"))
-    subprocess.run(_cli(*args, "--trials", str(len(before) + 2)), cwd=ROOT, check=True, capture_output=True)
+    # the rerun in-process: only the run that is signalled needs a process of its own
+    assert main(["tune", *args, "--trials", str(len(before) + 2)]) == 0
     after = _trials(storage, "tune")
     done = _finished(after)
     assert len(done) == len(before) + 2
@@ -238,34 +240,36 @@ def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
     assert [t.number for t in trials] == list(range(len(trials)))
 
 
-@pytest.mark.parametrize(
-    "argv, message",
-    [
-        (["--scenarios", "nowhere"], "unknown scenario 'nowhere'"),
-        (["--scenarios", " , "], "--scenarios is empty"),
-        (["--seeds", "1000,1001"], "holds test seeds [1000, 1001]: the test seeds 1000-1009 score the leaderboard"),
-        (["--seeds", "test"], "are never tuned or chosen on"),
-        (["--seeds", "0-2"], "holds dev seeds [0, 1, 2]: the dev seeds 0-4 choose among the candidates"),
-        (["--seeds", "500"], "--seeds must be train seeds (10000-19999)"),
-        (["--seeds", ""], "--seeds must be train seeds"),
-        (["--seeds-for", "saturated"], "--seeds-for 'saturated': expected SCENARIO=SEEDS"),
-        (["--scenarios", "nominal", "--seeds-for", "noisy=train:4"], "'noisy' is not among the searched scenarios"),
-        (["--seeds-for", "noisy=10001", "--seeds-for", "noisy=10002"], "--seeds-for names 'noisy' twice"),
-        (["--seeds-for", "saturated=1004"], "--seeds-for saturated: '1004' holds test seeds [1004]"),
-        (["--seeds-for", "saturated=1"], "--seeds-for saturated: '1' holds dev seeds [1]"),
-        (["--transients", "-1"], "--transients must be >= 0"),
-        (["--tail", "-1"], "--tail must be >= 0"),
-        (["--speed-cap", "100"], "--speed-cap must be between 0 and 100 rad/s"),
-        (["--speed-cap", "0"], "--speed-cap must be between 0 and 100 rad/s"),
-        (["--trials", "0"], "--trials must be >= 1"),
-        (["--workers", "0"], "--workers must be >= 1"),
-        (["--storage", "nosuchdb://host/x"], "cannot open the storage"),
-        (["--scenarios", "nominal", "--duration", "0.5"], "metric window"),
-        (["--warm-start", "/nonexistent/gains.json"], "--warm-start /nonexistent/gains.json"),
-        (["--out", "/etc/passwd"], "--out /etc/passwd: cannot create or write this folder (/etc/passwd is a file"),
-    ],
-)
-def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
+BAD_INPUT = """
+--scenarios nowhere                                    | unknown scenario 'nowhere'
+--scenarios ' , '                                      | --scenarios is empty
+--seeds 1000,1001                                      | holds test seeds [1000, 1001]: the test seeds 1000-1009 score the leaderboard
+--seeds test                                           | are never tuned or chosen on
+--seeds 0-2                                            | holds dev seeds [0, 1, 2]: the dev seeds 0-4 choose among the candidates
+--seeds 500                                            | --seeds must be train seeds (10000-19999)
+--seeds ''                                             | --seeds must be train seeds
+--seeds-for saturated                                  | --seeds-for 'saturated': expected SCENARIO=SEEDS
+--scenarios nominal --seeds-for noisy=train:4          | 'noisy' is not among the searched scenarios
+--seeds-for noisy=10001 --seeds-for noisy=10002        | --seeds-for names 'noisy' twice
+--seeds-for saturated=1004                             | --seeds-for saturated: '1004' holds test seeds [1004]
+--seeds-for saturated=1                                | --seeds-for saturated: '1' holds dev seeds [1]
+--transients -1                                        | --transients must be >= 0
+--tail -1                                              | --tail must be >= 0
+--speed-cap 100                                        | --speed-cap must be between 0 and 100 rad/s
+--speed-cap 0                                          | --speed-cap must be between 0 and 100 rad/s
+--trials 0                                             | --trials must be >= 1
+--workers 0                                            | --workers must be >= 1
+--storage nosuchdb://host/x                            | cannot open the storage
+--scenarios nominal --duration 0.5                     | metric window
+--warm-start /nonexistent/gains.json                   | --warm-start /nonexistent/gains.json
+--out /etc/passwd                                      | --out /etc/passwd: cannot create or write this folder (/etc/passwd is a file
+"""
+"""``robosync tune`` arguments (split as a shell would) | what the one-line error says"""
+
+
+@pytest.mark.parametrize("line", BAD_INPUT.strip().splitlines(), ids=lambda line: line.split(" | ")[0].strip())
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys, line):
+    argv, message = shlex.split(line.split(" | ", 1)[0]), line.split(" | ", 1)[1]
     assert main(["tune", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
