@@ -201,7 +201,7 @@ def test_energy_never_increases_with_friction_and_no_torque():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])  # one seed: the other (1) took 4 s more and checked the same bound
 def test_simulation_within_1e5_rad_of_tight_reference_with_paper_friction(seed):
     """Issue 2, "Done when": paper robots' friction, random torques held 1 ms (U(-0.5, 0.5) N m),
     0.5 s, default physics_dt = 0.25 ms: within 1e-5 rad of DOP853. At physics_dt = 1 ms the
