@@ -253,9 +253,7 @@ def evaluation() -> dict:
         "board rows reference + tuned (160 episodes)": [
             (p, load_policy(p), SEED_SETS["test"]) for p in ("reference", "tuned")
         ],
-        "tune trial (8 scenarios x 3 dev seeds)": [
-            ("trial", gains_factory(committed.gains, committed.controller, committed.allocation), (0, 1, 2))
-        ],
+        "tune trial (8 scenarios x 3 dev seeds)": [("trial", gains_factory(committed), (0, 1, 2))],
     }
     run_policy(
         "reference", load_policy("reference"), "nominal", check_scenario("nominal", {"duration": 1.5}), [0, 1], {}

@@ -133,6 +133,7 @@ import numpy as np
 from agents import adaptive, tuned
 from agents.loop import one_thread_each
 from agents.reference import ALLOCATIONS, PLAIN
+from agents.tuned import GainSet
 from baselines.leaderboard import RAY_DEFAULT, check_scenarios, run_episodes
 from baselines.protocol.episodes import METRICS, SEED_SETS, check_scenario, episode_metrics, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder, png_bytes
@@ -267,21 +268,20 @@ CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
 ``agents.adaptive``'s torque-limit guard (``guarded``, ``--guarded``: the adaptive scheduler's regime sets)"""
 
 
-def gains_factory(gains: dict, controller: str = "tuned", allocation: str = PLAIN):
-    """A policy factory of ``CONTROLLERS[controller]`` with ``gains`` (batched, as ``tuned`` and ``adaptive`` are),
-    a fixed set with the torque ``allocation`` (``--allocation``; a guarded set takes ``plain`` only)."""
-    tuned.check_run(controller, allocation)
-    own = {"allocation": allocation} if allocation != PLAIN else {}
-    factory = functools.partial(CONTROLLERS[controller], gains=gains, **own)
+def gains_factory(run: GainSet):
+    """A policy factory of ``CONTROLLERS[run.controller]`` with ``run.gains`` (batched, as ``tuned`` and
+    ``adaptive`` are), a fixed set with the torque ``run.allocation`` (``--allocation``; a guarded set takes
+    ``plain`` only). A trial's set is ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
+    tuned.check_run(run.controller, run.allocation)
+    own = {"allocation": run.allocation} if run.allocation != PLAIN else {}
+    factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, **own)
     factory.batched = True
     return factory
 
 
-def _scenario_records(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str,
-                      allocation: str = PLAIN) -> list[dict]:  # fmt: skip
+def _scenario_records(run: GainSet, scenario: str, seeds: tuple, overrides: dict) -> list[dict]:
     sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
-    factory = gains_factory(gains, controller, allocation)
-    return run_policy(controller, factory, scenario, sc, seeds, overrides, trial_metrics)
+    return run_policy(run.controller, gains_factory(run), scenario, sc, seeds, overrides, trial_metrics)
 
 
 def transient(scenario: str, overrides: dict):
@@ -291,15 +291,14 @@ def transient(scenario: str, overrides: dict):
     return sc.with_overrides(duration=min(sc.duration, sc.t_on + TRANSIENT))
 
 
-def transient_peak(gains: dict, scenario: str, seeds: tuple, overrides: dict, controller: str = "tuned",
-                   allocation: str = PLAIN) -> float:  # fmt: skip
-    """The fastest joint [rad/s] over the switch-on transients of ``seeds`` (one batched world;
-    ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
+def transient_peak(run: GainSet, scenario: str, seeds: tuple, overrides: dict) -> float:
+    """The fastest joint [rad/s] of the set ``run`` over the switch-on transients of ``seeds`` (one batched
+    world; ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
     if not seeds:
         return 0.0
     peak = lambda r: {"peak_speed": peak_speed(r)}  # noqa: E731
-    factory = gains_factory(gains, controller, allocation)
-    records = run_policy(controller, factory, scenario, transient(scenario, overrides), seeds, overrides, peak)
+    sc = transient(scenario, overrides)
+    records = run_policy(run.controller, gains_factory(run), scenario, sc, seeds, overrides, peak)
     return max(record_peak(r) for r in records)
 
 
@@ -309,10 +308,9 @@ def record_peak(record: dict) -> float:
     return DIVERGENCE_SPEED if peak is None else peak
 
 
-def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str = "tuned", ray=False,
-             allocation: str = PLAIN) -> dict:  # fmt: skip
-    """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with
-    ``gains`` (run as ``controller`` with ``allocation``) for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
+def episodes(run: GainSet, pairs, overrides: dict, workers: int, ray=False) -> dict:
+    """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with the set
+    ``run`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
     the leaderboard's path), the scenarios over ``workers`` spawned processes, or as Ray tasks when
     ``ray`` is an address (``baselines.distributed``; None: ``RAY_ADDRESS`` or a local Ray)."""
     by_scenario: dict = {}
@@ -320,22 +318,19 @@ def episodes(gains: dict, pairs, overrides: dict, workers: int, controller: str 
         by_scenario.setdefault(s, []).append(seed)
     jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
     if ray is not False:
-        results = _ray_records(gains, jobs, overrides, controller, ray, allocation)
+        results = _ray_records(run, jobs, overrides, ray)
     elif workers <= 1 or len(jobs) <= 1:
-        results = [_scenario_records(gains, s, seeds, overrides, controller, allocation) for s, seeds in jobs]
+        results = [_scenario_records(run, s, seeds, overrides) for s, seeds in jobs]
     else:
         with ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"), **one_thread_each()
         ) as pool:
-            futures = [pool.submit(_scenario_records, gains, s, seeds, overrides, controller, allocation)
-                       for s, seeds in jobs]  # fmt: skip
+            futures = [pool.submit(_scenario_records, run, s, seeds, overrides) for s, seeds in jobs]
             results = [f.result() for f in futures]
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
 
-def _ray_records(
-    gains: dict, jobs, overrides: dict, controller: str, address, allocation: str = PLAIN
-) -> list[list[dict]]:
+def _ray_records(run: GainSet, jobs, overrides: dict, address) -> list[list[dict]]:
     """Each ``(scenario, seeds)`` job's records, run as Ray tasks. A task whose worker died on every
     retry stops the trial with a RuntimeError (Optuna records it as FAIL; the finished trials stay in
     the storage and a re-run goes on): a lost worker is not the gains' fault, so it is not scored."""
@@ -344,7 +339,7 @@ def _ray_records(
     connect(None if address == RAY_DEFAULT else address)
     order = {job: i for i, job in enumerate(jobs)}
     results: list = [None] * len(jobs)
-    tasks = [(gains, s, seeds, overrides, controller, allocation) for s, seeds in jobs]
+    tasks = [(run, s, seeds, overrides) for s, seeds in jobs]
     for (_, s, seeds, *_), records in map_unordered(_scenario_records, tasks):
         if isinstance(records, TaskLost):
             raise RuntimeError(f"the episodes of {s} (seeds {list(seeds)}) were lost: {records.error}")
@@ -394,6 +389,10 @@ class Config:
     allocation: str = PLAIN
     """how a fixed set's torque is allocated (``--allocation``: ``agents.reference.ALLOCATIONS``; part of the
     identity when not ``plain``, so the studies made before the option resume)"""
+
+    def run(self, gains: dict) -> GainSet:
+        """``gains`` as this study runs them: as ``controller``, with ``allocation``."""
+        return GainSet(self.controller, gains, self.allocation)
 
     def seeds_of(self, scenario: str) -> tuple[int, ...]:
         """The train seeds ``scenario``'s episodes are searched on: its ``--seeds-for``, else ``seeds``."""
@@ -511,13 +510,13 @@ def objective(trial, cfg: Config, reference: dict) -> float:
     reporting the partial objective after each (pruning point)."""
     optuna = _optuna()
     trial.set_user_attr("worker", _worker_id())
-    gains = gains_of(suggest(trial))
+    run = cfg.run(gains_of(suggest(trial)))
     records, done, peak = {}, [], 0.0
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
             pairs = [(s, seed) for seed in cfg.seeds_of(s)]
-            records.update(episodes(gains, pairs, cfg.overrides, 1, cfg.controller, False, cfg.allocation))
-            peak = max(peak, transient_peak(gains, s, cfg.transients, cfg.overrides, cfg.controller, cfg.allocation))
+            records.update(episodes(run, pairs, cfg.overrides, 1))
+            peak = max(peak, transient_peak(run, s, cfg.transients, cfg.overrides))
         done.append(s)
         J_rel, score = searched_relative(records, reference, done, cfg)
         peak = max(peak, *(record_peak(r) for r in records.values()))
@@ -697,7 +696,7 @@ def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
     candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
     seeds, peaks = tail_seeds(cfg), {}
     for s in cfg.scenarios:
-        peaks[s] = transient_peak(gains, s, seeds, cfg.overrides, cfg.controller, cfg.allocation)
+        peaks[s] = transient_peak(cfg.run(gains), s, seeds, cfg.overrides)
         if peaks[s] > stop:
             break
     return peaks
@@ -746,8 +745,7 @@ def confirm(study, cfg: Config) -> dict:
         reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
         rows = []
         for t in top:
-            records = episodes(gains_of(t.params), pairs, cfg.overrides, cfg.workers, cfg.controller, cfg.ray,
-                               cfg.allocation)  # fmt: skip
+            records = episodes(cfg.run(gains_of(t.params)), pairs, cfg.overrides, cfg.workers, cfg.ray)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
     worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r[0]))  # noqa: E731

@@ -80,13 +80,14 @@ def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
     (tmp_path / "gains.json").write_text(json.dumps({"gains": gains}))
     monkeypatch.setenv(tuned.GAINS_ENV_VAR, str(tmp_path / "gains.json"))
     pairs = [("noisy", 0), ("ring16", 3)]
-    ours = tune.episodes(gains, pairs, {"duration": 1.5}, workers=2)
+    ours = tune.episodes(tune.GainSet("tuned", gains), pairs, {"duration": 1.5}, workers=2)
     for scenario, seed in pairs:
         theirs = evaluate_episode("agents.tuned:from_file", scenario, seed, duration=1.5)
         assert {k: ours[(scenario, seed)][k] for k in METRICS} == {k: theirs[k] for k in METRICS}
         assert 0 < ours[(scenario, seed)]["peak_speed"] < tune.DIVERGENCE_SPEED
     ref = evaluate_episode("reference", "noisy", 3, duration=1.5)
-    assert tune.episodes(tune.gains_of(PAPER), [("noisy", 3)], {"duration": 1.5}, 1)[("noisy", 3)]["J"] == ref["J"]
+    paper = tune.GainSet("tuned", tune.gains_of(PAPER))
+    assert tune.episodes(paper, [("noisy", 3)], {"duration": 1.5}, 1)[("noisy", 3)]["J"] == ref["J"]
 
 
 def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
@@ -158,7 +159,7 @@ def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow
         trial.set_user_attr("score", value)
         trial.set_user_attr("peak_speed", 60.0)
         study.tell(trial, value)
-    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: 99.0 if gains["rho"][1] > 1000 else 50.0)
+    monkeypatch.setattr(tune, "transient_peak", lambda run, s, seeds, *a: 99.0 if run.gains["rho"][1] > 1000 else 50.0)
     best = tune.confirm(study, cfg)  # the dev seeds' episodes are real: the paper's gains score J_rel 1 there
     assert best["trial"] == 1 and best["tail_peak_speed"] == 50.0 and best["J_rel"]["nominal"] == pytest.approx(1.0)
     doc = tune.summary(study, cfg, best, 0.0)
@@ -178,11 +179,11 @@ def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
     reference = tune.leaderboard_records("reference", pairs, short, 1)
     rows = {}
     for name, params in (("edge", edge), ("calm", calm)):
-        gains = tune.gains_of(params)
-        records = tune.episodes(gains, pairs, short, 1)
+        run = tune.GainSet("tuned", tune.gains_of(params))
+        records = tune.episodes(run, pairs, short, 1)
         J_rel, _ = relative(records, reference, ["ring16"], seeds)
         peak = max(
-            tune.transient_peak(gains, "ring16", transients, short), *(tune.record_peak(r) for r in records.values())
+            tune.transient_peak(run, "ring16", transients, short), *(tune.record_peak(r) for r in records.values())
         )
         rows[name] = (J_rel, peak, tune.objective_of(J_rel, peak))
     assert rows["edge"][0]["ring16"] < rows["calm"][0]["ring16"]  # better J_rel ...
@@ -407,9 +408,9 @@ def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_ove
                       transients=(10001,), tail=3)  # fmt: skip
     ran = []
 
-    def fake(gains, s, seeds, *a):
-        ran.append(gains["rho"][1])
-        return 90.0 if gains["rho"][1] > 500 else 70.0  # w 40 and 30 run past the cap on their tail
+    def fake(run, s, seeds, *a):
+        ran.append(run.gains["rho"][1])
+        return 90.0 if run.gains["rho"][1] > 500 else 70.0  # w 40 and 30 run past the cap on their tail
 
     monkeypatch.setattr(tune, "transient_peak", fake)
     best = tune.confirm(study, cfg)
@@ -424,7 +425,7 @@ def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_ove
 def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
     cfg = tune.Config(("noisy", "saturated", "ring16"), (10000,), 1, "", "s", "", {}, transients=(10001,), tail=2)
     peaks = {"noisy": 60.0, "saturated": 85.0, "ring16": 99.0}
-    monkeypatch.setattr(tune, "transient_peak", lambda gains, s, seeds, *a: peaks[s])
+    monkeypatch.setattr(tune, "transient_peak", lambda run, s, seeds, *a: peaks[s])
     assert tune.tail_peaks({}, cfg, stop=80.0) == {"noisy": 60.0, "saturated": 85.0}
     assert tune.tail_peaks({}, cfg) == peaks
 
@@ -443,7 +444,7 @@ def test_seeds_for_searches_a_scenario_on_its_own_seeds_and_records_them(tmp_pat
     assert study.user_attrs["identity"]["seeds_for"] == {"noisy": [10005, 10006]}
     t = next(t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE" and t.params != PAPER)
     cfg = tune.configs(tune_args(argv))[0]
-    records = tune.episodes(tune.gains_of(t.params), cfg.pairs(), cfg.overrides, 1)
+    records = tune.episodes(cfg.run(tune.gains_of(t.params)), cfg.pairs(), cfg.overrides, 1)
     reference = tune.reference_cache(study, cfg)
     for s in ("nominal", "noisy"):
         assert t.user_attrs["J_rel"][s] == relative(records, reference, [s], cfg.seeds_of(s))[0][s]
