@@ -50,15 +50,10 @@ def test_the_portable_actor_is_torch_s_mean_action(name):
     np.testing.assert_array_equal(np.clip(got, -1, 1)[~inside], want[~inside])
 
 
-@pytest.fixture(scope="session")
-def gains_run(tmp_path_factory):
-    # session, not module: the slow tests run first (conftest), so a module fixture used by a slow and a
-    # fast test was torn down between them (the next test was another file's) and trained twice
-    return _train(tmp_path_factory.mktemp("gains"))
-
-
 @pytest.mark.slow
-def test_train_writes_checkpoints_curve_and_metadata(gains_run):
+def test_train_writes_checkpoints_curve_and_metadata_and_its_gains_policy_sets_the_model_s_gains(tmp_path):
+    """Both on one run: the training is the cost (as two tests on two xdist workers, it ran twice)."""
+    gains_run = _train(tmp_path)
     for name in ("args.json", "model.zip", "vecnormalize.pkl", "eval.csv", "curve.png", "metadata.json",
                  "best/model.zip", "best/vecnormalize.pkl"):  # fmt: skip
         assert (gains_run / name).stat().st_size > 0, name
@@ -69,12 +64,12 @@ def test_train_writes_checkpoints_curve_and_metadata(gains_run):
     assert rows[0] == "timesteps,wall_s,dev_score,nominal" and len(rows) >= 3
     assert all(np.isfinite(float(r.split(",")[2])) for r in rows[1:])
     assert list((gains_run / "tb").iterdir()), "TensorBoard events"
+    _assert_gains_policy_sets_the_model_s_gains(gains_run / "best")
 
 
-def test_gains_policy_sets_the_model_s_gains_on_the_training_observations(gains_run):
+def _assert_gains_policy_sets_the_model_s_gains(run):
     """In the PettingZoo env the loaded policy's gains, every decision, are the gain schedule of the
     model's action on the training env's observation of the same episode, and both run the same plant."""
-    run = gains_run / "best"
     args = json.loads((run / "args.json").read_text())
     base = base_gains(args["base"])[0]  # None: the paper's gains
     env = robosync_v0.parallel_env("nominal", duration=0.3)
