@@ -694,9 +694,9 @@ def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
     """``scenario ->`` the fastest joint [rad/s] over the switch-on transients of :func:`tail_seeds`,
     the scenarios in ``cfg.scenarios``' order; once one passes ``stop`` the rest are not run (a
     candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
-    seeds, peaks = tail_seeds(cfg), {}
+    seeds, peaks, run = tail_seeds(cfg), {}, cfg.run(gains)
     for s in cfg.scenarios:
-        peaks[s] = transient_peak(cfg.run(gains), s, seeds, cfg.overrides)
+        peaks[s] = transient_peak(run, s, seeds, cfg.overrides)
         if peaks[s] > stop:
             break
     return peaks
