@@ -31,6 +31,9 @@ y_ref`` and ``de = z2^ - dy_ref`` of eq. (6) at the decision. ``s`` falls at onc
 most ``RISE`` per period; with small errors (after the transient, under the disturbances of the
 suite) it is 1 and the gains are the blend's.
 
+**Allocation.** Where the limit still binds, the torque is shared between the joints by
+``ALLOCATION`` (``prioritized``, see there).
+
 The two sets (``agents/artifacts/adaptive/sets.json``) are tuned by ``robosync tune --guarded`` on
 train seeds, under this guard: ``quiet`` on the six scenarios without sensor noise or a low torque
 limit, ``noisy`` on ``noisy``, each chosen on the dev seeds; the board's numbers come from the test
@@ -56,7 +59,7 @@ import numpy as np
 
 from agents import loop
 from agents.loop import ACC_INNOVATION, ACC_STEPS, Period
-from agents.reference import CHAIN, ControllerBank, coupled_reference, scenario_of
+from agents.reference import CHAIN, PLAIN, PRIORITIZED, ControllerBank, coupled_reference, scenario_of
 from agents.tuned import check_gains
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
@@ -83,6 +86,15 @@ RISE = 1.25
 """the guard's scale ``s`` grows by at most this factor per period"""
 S_MIN = 0.05
 """the guard's smallest scale of the bandwidth"""
+ALLOCATION = PRIORITIZED
+"""how ``adaptive`` shares eq. (14)'s torque between a robot's joints once one would pass the limit
+(``agents.reference.ALLOCATIONS``). The guard keeps the feedback within ``EXCESS`` times the limit, not
+within it, so a joint still saturates where the limit binds (``saturated``: a 3 N m step on one robot
+against 5 N m). ``prioritized`` then re-solves the other joint for its own acceleration. Against
+``plain``, on ``saturated`` with the committed sets: J summed over train seeds 10000-10299 2.323 ->
+2.074, over the dev seeds 0.0639 -> 0.0491. It leaves the other scenarios' dev J as it was to four
+digits (nothing saturates there after the guard). :func:`guarded` (one set, what ``tune --guarded``
+tunes) keeps ``plain``."""
 
 
 def _blend_space(gains: dict) -> np.ndarray:
@@ -145,7 +157,7 @@ class Scheduler:
     shared). ``trace``: keep, per decision, ``(t, L, rho1, rho2, K_scale, u, s)`` of every env
     (arrays ``(N, l)``; ``u`` is per env) for plots."""
 
-    def __init__(self, view, n_envs: int, sets: dict, trace: bool = False):
+    def __init__(self, view, n_envs: int, sets: dict, trace: bool = False, allocation: str = PLAIN):
         quiet = check_gains(sets["quiet"], "the quiet set")
         kappas = {tuple(check_gains(g)["kappa"]) for g in sets.values()}
         if len(kappas) != 1:
@@ -157,7 +169,7 @@ class Scheduler:
         self.decision_steps = max(1, int(round(DECISION_DT / view.control_dt)))
         self.space = {name: _blend_space(g) for name, g in sets.items()}
         self.bank = ControllerBank(view, N, L=quiet["L"], kappa=tuple(quiet["kappa"]), rho=tuple(quiet["rho"]),
-                                   coupling=quiet["K_scale"] * self.coupling)  # fmt: skip
+                                   coupling=quiet["K_scale"] * self.coupling, allocation=allocation)  # fmt: skip
         self.nj = self.bank.n_joints
         self.period = Period.zeros(N, l, self.nj)
         self.trace = [] if trace else None
@@ -231,9 +243,9 @@ class AdaptiveController:
     """The per-step policy: one env's :class:`Scheduler`, deciding every ``decision_steps`` steps
     before the step, as ``agents.loop.run_scheduled`` runs the batched form (bit for bit)."""
 
-    def __init__(self, view, sets: dict, trace: bool = False):
-        self.view, self.sets = view, sets
-        self.scheduler = Scheduler(view, 1, sets, trace=trace)
+    def __init__(self, view, sets: dict, trace: bool = False, allocation: str = PLAIN):
+        self.view, self.sets, self.allocation = view, sets, allocation
+        self.scheduler = Scheduler(view, 1, sets, trace=trace, allocation=allocation)
         nj = self.scheduler.nj
         self._tau = np.empty((view.n_robots, nj))
         self._y = np.empty((view.n_robots, nj))
@@ -255,7 +267,7 @@ class AdaptiveController:
 
     def batched(self, n_envs: int) -> Scheduler:
         """The batched form: a fresh scheduler for ``n_envs`` envs (``agents.loop.run_scheduled``)."""
-        return Scheduler(self.view, n_envs, self.sets)
+        return Scheduler(self.view, n_envs, self.sets, allocation=self.allocation)
 
 
 def read_sets(path=SETS) -> dict:
@@ -271,18 +283,20 @@ def read_sets(path=SETS) -> dict:
 
 
 def make(env) -> AdaptiveController:
-    """``adaptive``: the committed sets under the rule (scenario-blind)."""
-    return AdaptiveController(scenario_of(env), read_sets())
+    """``adaptive``: the committed sets under the rule (scenario-blind), with the ``ALLOCATION``."""
+    return AdaptiveController(scenario_of(env), read_sets(), allocation=ALLOCATION)
 
 
 def guarded(env, gains: dict) -> AdaptiveController:
-    """One gain set under the guard, no regime blend: what ``robosync tune --guarded`` tunes."""
+    """One gain set under the guard, no regime blend, the plain allocation: what ``robosync tune --guarded``
+    tunes and the guarded sets of ``tuned-per-scenario`` run."""
     return AdaptiveController(scenario_of(env), {"quiet": gains})
 
 
 def _version() -> str:
     sets = read_sets()
-    return hashlib.sha256(json.dumps(sets, sort_keys=True).encode()).hexdigest()
+    own = {"allocation": ALLOCATION} if ALLOCATION != PLAIN else {}  # the sets alone while it was plain
+    return hashlib.sha256(json.dumps({**sets, **own} if own else sets, sort_keys=True).encode()).hexdigest()
 
 
 make.version = _version

@@ -187,3 +187,22 @@ def test_tune_writes_the_allocation_it_searched_with(tmp_path, capsys):
     capsys.readouterr()
     assert main(["tune", "--out", str(tmp_path / "g"), "--guarded", "--allocation", PRIORITIZED]) == 2
     assert "runs with allocation 'plain' only" in capsys.readouterr().err
+
+
+def test_adaptive_runs_its_sets_prioritized_and_the_binding_dev_episode_costs_less():
+    """``adaptive`` (``agents.adaptive.ALLOCATION``) allocates prioritized, per step and batched; one set under
+    the guard (``guarded``, what ``tune --guarded`` tunes and ``tuned-per-scenario`` runs) stays plain. On
+    ``saturated`` dev seed 1, where the torque limit binds, the rule's own sets cost less prioritized."""
+    from agents import adaptive
+
+    env = robosync_v0.parallel_env("saturated", duration=1.5)
+    sets = adaptive.read_sets()
+    assert adaptive.ALLOCATION == PRIORITIZED
+    assert adaptive.make(env).scheduler.bank.allocation == PRIORITIZED
+    assert adaptive.make(env).batched(2).bank.allocation == PRIORITIZED
+    assert adaptive.guarded(env, sets["quiet"]).scheduler.bank.allocation == PLAIN
+    sc = check_scenario("saturated", {})
+    plain = functools.partial(adaptive.AdaptiveController, sets=sets)
+    rows = {name: run_episode(name, f, "saturated", sc, 1, {})
+            for name, f in (("adaptive", adaptive.make), ("plain", lambda e: plain(adaptive.scenario_of(e))))}  # fmt: skip
+    assert rows["adaptive"]["J"] < 0.9 * rows["plain"]["J"], rows
