@@ -296,7 +296,7 @@ def guarded(env, gains: dict) -> AdaptiveController:
 def _version() -> str:
     sets = read_sets()
     own = {"allocation": ALLOCATION} if ALLOCATION != PLAIN else {}  # the sets alone while it was plain
-    return hashlib.sha256(json.dumps({**sets, **own} if own else sets, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(json.dumps({**sets, **own}, sort_keys=True).encode()).hexdigest()
 
 
 make.version = _version
