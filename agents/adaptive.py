@@ -94,7 +94,7 @@ against 5 N m). ``prioritized`` then re-solves the other joint for its own accel
 ``plain``, on ``saturated`` with the committed sets: J summed over train seeds 10000-10299 2.323 ->
 2.074, over the dev seeds 0.0639 -> 0.0491. It leaves the other scenarios' dev J as it was to four
 digits (nothing saturates there after the guard). :func:`guarded` (one set, what ``tune --guarded``
-tunes) keeps ``plain``."""
+tunes) takes its set's own allocation, ``plain`` by default."""
 
 
 def _blend_space(gains: dict) -> np.ndarray:
@@ -287,10 +287,10 @@ def make(env) -> AdaptiveController:
     return AdaptiveController(scenario_of(env), read_sets(), allocation=ALLOCATION)
 
 
-def guarded(env, gains: dict) -> AdaptiveController:
-    """One gain set under the guard, no regime blend, the plain allocation: what ``robosync tune --guarded``
-    tunes and the guarded sets of ``tuned-per-scenario`` run."""
-    return AdaptiveController(scenario_of(env), {"quiet": gains})
+def guarded(env, gains: dict, allocation: str = PLAIN) -> AdaptiveController:
+    """One gain set under the guard, no regime blend, with the torque ``allocation`` (``plain`` unless its file
+    says otherwise): what ``robosync tune --guarded`` tunes and the guarded sets of ``tuned-per-scenario`` run."""
+    return AdaptiveController(scenario_of(env), {"quiet": gains}, allocation=allocation)
 
 
 def _version() -> str:

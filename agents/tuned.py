@@ -33,8 +33,8 @@ writes: ``"prioritized"`` runs a fixed set with ``agents.reference``'s saturatio
 a joint's torque passes the limit, the robot's other joints are re-solved for their own desired
 accelerations given the clipped torque, instead of carrying eq. (14)'s inertial feedforward for an
 acceleration the clipped joint cannot make); ``"plain"``, or no ``"allocation"`` (every file written
-before the option), is eq. (14) as the paper has it. A guarded set takes ``"plain"`` only (the guard's
-predicted torque is eq. (14)'s). The version of a set with an allocation other than ``"plain"`` hashes it
+before the option), is eq. (14) as the paper has it. A guarded set allocates the same way once the guard has
+scaled its feedback (as ``adaptive`` does). The version of a set with an allocation other than ``"plain"`` hashes it
 too; a set without one keeps the hash it had, so its committed records are reused.
 
 >>> from envs import robosync_v0
@@ -112,17 +112,13 @@ class GainSet(NamedTuple):
 
 
 def check_run(controller: str, allocation: str, where: str = "gain set") -> None:
-    """ValueError unless ``controller`` is one of ``CONTROLLER_KINDS`` and ``allocation`` one of
-    ``ALLOCATIONS`` that it can run (a guarded set: ``plain`` only, the guard predicting eq. (14)'s torque)."""
+    """ValueError unless ``controller`` is one of ``CONTROLLER_KINDS`` and ``allocation`` one of ``ALLOCATIONS``."""
     if controller not in CONTROLLER_KINDS:
         raise ValueError(f"{where}: 'controller' must be one of {', '.join(map(repr, CONTROLLER_KINDS))} (as robosync "
                          f"tune writes; absent means {FIXED!r}), got {controller!r}")  # fmt: skip
     if allocation not in ALLOCATIONS:
         raise ValueError(f"{where}: 'allocation' must be one of {', '.join(map(repr, ALLOCATIONS))} (as robosync tune "
                          f"--allocation writes; absent means {PLAIN!r}), got {allocation!r}")  # fmt: skip
-    if controller == GUARDED and allocation != PLAIN:
-        raise ValueError(f"{where}: a {GUARDED!r} set runs with allocation {PLAIN!r} only (agents.adaptive's guard "
-                         f"predicts eq. (14)'s plain torque), got {allocation!r}")  # fmt: skip
 
 
 def read_set(path: str | os.PathLike) -> GainSet:
@@ -171,7 +167,7 @@ def policy_of(env, path: str | os.PathLike):
         return controller(env, gains, allocation)
     from agents.adaptive import guarded  # agents.adaptive imports this module (check_gains)
 
-    return guarded(env, gains)
+    return guarded(env, gains, allocation)
 
 
 def _file_version(path: str | os.PathLike) -> str:

@@ -81,7 +81,7 @@ a failure that happens under saturation, at speeds, not by instability.
 **Controllers.** A trial runs its gains as the reference controller with fixed gains (``tuned``), or
 with ``--guarded`` as one set under ``agents.adaptive``'s torque-limit guard (``guarded``): how the
 ``adaptive`` scheduler's regime sets are tuned, so that each is tuned as it will run. ``--allocation
-prioritized`` runs a fixed set with the saturation-aware torque allocation (``agents.reference.ALLOCATIONS``:
+prioritized`` runs the set (fixed or guarded) with the saturation-aware torque allocation (``agents.reference.ALLOCATIONS``:
 where a joint's torque passes the limit, the robot's other joints are re-solved for their own desired
 accelerations given the clipped torque) and writes ``"allocation"`` to ``gains.json``, so ``agents.tuned``
 runs the set as it was tuned; the default ``plain`` writes nothing (eq. (14) as the paper has it, and
@@ -270,8 +270,7 @@ CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
 
 def gains_factory(run: GainSet):
     """A policy factory of ``CONTROLLERS[run.controller]`` with ``run.gains`` (batched, as ``tuned`` and
-    ``adaptive`` are), a fixed set with the torque ``run.allocation`` (``--allocation``; a guarded set takes
-    ``plain`` only). A trial's set is ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
+    ``adaptive`` are), with the torque ``run.allocation`` (``--allocation``). A trial's set is ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
     tuned.check_run(run.controller, run.allocation)
     own = {"allocation": run.allocation} if run.allocation != PLAIN else {}
     factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, **own)
@@ -387,7 +386,7 @@ class Config:
     """``((scenario, seeds), ...)``: scenarios searched on their own train seeds instead of ``seeds``
     (``--seeds-for``; part of the identity when given)"""
     allocation: str = PLAIN
-    """how a fixed set's torque is allocated (``--allocation``: ``agents.reference.ALLOCATIONS``; part of the
+    """how the set's torque is allocated (``--allocation``: ``agents.reference.ALLOCATIONS``; part of the
     identity when not ``plain``, so the studies made before the option resume)"""
 
     def run(self, gains: dict) -> GainSet:
@@ -931,9 +930,9 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     a("--per-scenario", action="store_true", help="one study and gain set per scenario, in DIR/<scenario>/")
     a("--guarded", action="store_true", help="run the gains under agents.adaptive's torque-limit guard (the "
       "adaptive scheduler's regime sets) instead of as fixed gains")  # fmt: skip
-    a("--allocation", choices=ALLOCATIONS, default=PLAIN, help="how a fixed set's torque is allocated when a joint "
+    a("--allocation", choices=ALLOCATIONS, default=PLAIN, help="how the set's torque is allocated when a joint "
       "saturates: plain (eq. (14), default) or prioritized (the other joints re-solved for their own accelerations "
-      "given the clipped torque; agents.reference.ALLOCATIONS); written to gains.json, not with --guarded")  # fmt: skip
+      "given the clipped torque; agents.reference.ALLOCATIONS); written to gains.json")  # fmt: skip
     a(
         "--confirm",
         type=int,
@@ -980,10 +979,6 @@ def configs(args: argparse.Namespace) -> list[Config]:
         raise ValueError(f"--speed-cap must be between 0 and {DIVERGENCE_SPEED:g} rad/s (the divergence bound), "
                          f"got {args.speed_cap:g}")  # fmt: skip
     controller, allocation = (tuned.GUARDED if args.guarded else tuned.FIXED), args.allocation
-    try:
-        tuned.check_run(controller, allocation, "--allocation")
-    except ValueError as exc:
-        raise ValueError(f"{exc} (drop --guarded or --allocation)") from None
     warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
     storage = args.storage or str(Path(args.out) / "study.journal")
     base = Config(scenarios=tuple(names), seeds=tuple(sorted(seeds)), trials=args.trials, storage=storage,

@@ -147,9 +147,6 @@ def test_a_bad_allocation_is_refused_naming_the_valid_ones(tmp_path):
     path.write_text(json.dumps({"gains": gains, "allocation": "greedy"}))
     with pytest.raises(ValueError, match="'allocation' must be one of 'plain', 'prioritized'.*got 'greedy'"):
         tuned.read_set(path)
-    path.write_text(json.dumps({"gains": gains, "controller": "guarded", "allocation": PRIORITIZED}))
-    with pytest.raises(ValueError, match="a 'guarded' set runs with allocation 'plain' only"):
-        tuned.read_set(path)
 
 
 def test_a_gains_file_carries_its_allocation_and_its_version_changes_with_it(tmp_path, monkeypatch):
@@ -167,6 +164,11 @@ def test_a_gains_file_carries_its_allocation_and_its_version_changes_with_it(tmp
     assert versions["prioritized"] != versions["plain"]
     guarded = tuned.set_version(tuned.GUARDED, gains)
     assert guarded == tuned.set_version(tuned.GUARDED, gains, PLAIN) not in versions.values()
+    path.write_text(json.dumps({"gains": gains, "controller": tuned.GUARDED, "allocation": PRIORITIZED}))
+    assert tuned.read_set(path) == (tuned.GUARDED, gains, PRIORITIZED)
+    policy = tuned.from_file(env)
+    assert policy.allocation == policy.scheduler.bank.allocation == PRIORITIZED  # the guard, then the allocation
+    assert tuned.from_file.version() not in {guarded, *versions.values()}
 
 
 def test_tune_writes_the_allocation_it_searched_with(tmp_path, capsys):
@@ -184,9 +186,8 @@ def test_tune_writes_the_allocation_it_searched_with(tmp_path, capsys):
     (cfg,) = tune.configs(parser.parse_args(["--allocation", PRIORITIZED]))
     (old,) = tune.configs(parser.parse_args([]))
     assert cfg.identity()["allocation"] == PRIORITIZED and "allocation" not in old.identity()  # old studies resume
-    capsys.readouterr()
-    assert main(["tune", "--out", str(tmp_path / "g"), "--guarded", "--allocation", PRIORITIZED]) == 2
-    assert "runs with allocation 'plain' only" in capsys.readouterr().err
+    assert main(["tune", *tiny, "--guarded", "--allocation", PRIORITIZED, "--out", str(tmp_path / "g")]) == 0
+    assert tuned.read_set(tmp_path / "g" / "gains.json")[::2] == (tuned.GUARDED, PRIORITIZED)
 
 
 def test_adaptive_runs_its_sets_prioritized_and_the_binding_dev_episode_costs_less():

@@ -304,20 +304,23 @@ def _assert_controller_has(ctl: ReferenceController, env, gains: dict, allocatio
 
 def test_tuned_loads_the_committed_suite_gains():
     doc = json.loads(tuned.SUITE_GAINS.read_text())
+    run = tuned.read_set(tuned.SUITE_GAINS)
+    assert run == (doc.get("controller", tuned.FIXED), doc["gains"], doc.get("allocation", "plain"))
     for name in ("nominal", "ring16"):
         env = robosync_v0.parallel_env(name, duration=1.5)
-        _assert_controller_has(tuned.make(env), env, doc["gains"], doc.get("allocation", "plain"))
+        _assert_runs_as(tuned.make(env), env, *run)
     assert doc["gains"] == tune.gains_of(doc["params"]) and set(doc["J_rel"]) == set(SUITES["v0"].names)
-    assert tuned.make.version() == tuned.set_version(tuned.FIXED, doc["gains"], doc.get("allocation", "plain"))
+    assert tuned.make.version() == tuned.set_version(*run)
 
 
 def _assert_runs_as(policy, env, kind: str, gains: dict, allocation: str = "plain") -> None:
-    """``policy`` runs ``gains`` as ``kind`` says: fixed gains with ``allocation`` (:func:`_assert_controller_has`),
+    """``policy`` runs ``gains`` as ``kind`` says with ``allocation``: fixed gains (:func:`_assert_controller_has`),
     or under the guard, bitwise ``agents.adaptive.guarded``'s episode, which differs from the fixed gains' one."""
     if kind == tuned.FIXED:
         _assert_controller_has(policy, env, gains, allocation)
         return
-    q = [rollout(env, c, 0).q for c in (policy, adaptive.guarded(env, gains), tuned.controller(env, gains))]
+    runs = (policy, adaptive.guarded(env, gains, allocation), tuned.controller(env, gains, allocation))
+    q = [rollout(env, c, 0).q for c in runs]
     assert np.array_equal(q[0], q[1]) and not np.array_equal(q[0], q[2])
 
 
