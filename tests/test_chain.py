@@ -6,6 +6,7 @@ dynamics against pinocchio, an independent implementation."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -211,6 +212,26 @@ RK4_CASES = [
 ]
 
 
+@functools.cache
+def tight_run(name: str, kept: str, amplitude: float) -> tuple:
+    """Three arms ``name`` (friction ``kept``) from random states under torques U(-amplitude, amplitude)
+    held 1 ms for 1 s: the link table, the initial states, the torques and DOP853's final states (rtol =
+    atol = 1e-12, one solve per hold). Cached: the two step sizes of a case share the costly solve."""
+    rng = np.random.default_rng(13)
+    arm = ChainParams.preset(name)
+    arm = {"none": without_friction([arm])[0], "viscous": dataclasses.replace(arm, Bf1=0.0, Bf2=0.0), "eq2": arm}[kept]
+    n, P = arm.n_links, link_table([arm] * 3)
+    x0 = chain_states(rng, 3, n, q=1.0, dq=1.0)
+    torques = rng.uniform(-amplitude, amplitude, (1000, 3, n))
+    y = x0.ravel().copy()
+    for u in torques:
+        sol = solve_ivp(lambda t, y, u=u: chain.state_derivative(y.reshape(3, 2 * n), u, P).ravel(), (0.0, 1e-3), y,
+                        method="DOP853", rtol=1e-12, atol=1e-12)  # fmt: skip
+        assert sol.success, sol.message
+        y = sol.y[:, -1]
+    return P, x0, torques, y.reshape(3, 2 * n)
+
+
 @pytest.mark.parametrize("name, kept, amplitude, h, bound", RK4_CASES)
 def test_rk4_against_a_tight_integration_after_1_s(name, kept, amplitude, h, bound):
     """RK4 against DOP853 (rtol = atol = 1e-12, one solve per 1 ms torque hold) of the same
@@ -218,20 +239,11 @@ def test_rk4_against_a_tight_integration_after_1_s(name, kept, amplitude, h, bou
     Coulomb term is what costs accuracy: its time constant ``(I + m lc^2) / (Bf1 w1)`` is 3 ms on
     arm3's last joint (7 ms on the paper arm's second), so the default arm's friction there needs
     a finer step than the world's 0.25 ms for 1e-6 rad."""
-    rng = np.random.default_rng(13)
-    arm = ChainParams.preset(name)
-    arm = {"none": without_friction([arm])[0], "viscous": dataclasses.replace(arm, Bf1=0.0, Bf2=0.0), "eq2": arm}[kept]
-    n, P = arm.n_links, link_table([arm] * 3)
-    x0 = chain_states(rng, 3, n, q=1.0, dq=1.0)
-    torques = rng.uniform(-amplitude, amplitude, (1000, 3, n))
-    x, y = x0.copy(), x0.ravel().copy()
+    P, x0, torques, y = tight_run(name, kept, amplitude)
+    n, x = x0.shape[1] // 2, x0.copy()
     for u in torques:
         chain.rk4_chain_advance(x, u, P, h, round(1e-3 / h))
-        sol = solve_ivp(lambda t, y, u=u: chain.state_derivative(y.reshape(3, 2 * n), u, P).ravel(), (0.0, 1e-3), y,
-                        method="DOP853", rtol=1e-12, atol=1e-12)  # fmt: skip
-        assert sol.success, sol.message
-        y = sol.y[:, -1]
-    error = np.max(np.abs(x[:, :n] - y.reshape(3, 2 * n)[:, :n]))
+    error = np.max(np.abs(x[:, :n] - y[:, :n]))
     print(f"{name}, friction {kept}, h = {h * 1e3} ms: RK4 vs DOP853 after 1 s, max |q error| {error:.2e} rad")
     assert error < bound
     assert np.max(np.abs(x[:, :n] - x0[:, :n])) > 0.1  # it moved
