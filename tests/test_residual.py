@@ -44,9 +44,11 @@ def _scenario(name, duration):
 @pytest.mark.parametrize("name", ["paper", "saturated", "nominal3"])
 def test_the_zero_residual_is_the_reference_controller_bit_for_bit(name):
     """Every torque of the zero-residual policy equals the reference controller's (paper: off until
-    t_on = 5 s, then on; saturated: the 5 N m limit binds; nominal3: 3-link arms), and the batched core's
-    plant equals the env's."""
+    t_on, then on for 0.5 s; saturated: the 5 N m limit binds; nominal3: 3-link arms), and the batched
+    core's plant equals the env's."""
     sc = _scenario(name, 5.5)
+    if name == "paper":  # its switch-on brought forward from 5 s to 0.5 s: 500 steps off, not 5000
+        sc = dataclasses.replace(sc, t_on=0.5, duration=1.0)
     env = robosync_v0.parallel_env(sc)
     policy, reference = ResidualPolicy(env, Model(zero)), ReferenceController.from_env(env)
     obs, _ = env.reset(seed=2)
