@@ -92,15 +92,15 @@ def test_the_page_is_self_contained(page):
 @pytest.mark.slow
 @needs_chromium
 def test_chromium_renders_a_row_per_policy_and_sorting_reorders_them(page, tmp_path):
-    by_score = [e["policy"] for e in board()["entries"]]
-    assert rows(page, "", tmp_path).policies == by_score == ["peeker", "reference", "fast", "broken"]
+    by_score, unsorted = [e["policy"] for e in board()["entries"]], rows(page, "", tmp_path)
+    assert unsorted.policies == by_score == ["peeker", "reference", "fast", "broken"]
     a_ratio = {e["policy"]: e["scenarios"]["a"]["J_rel"] for e in board()["entries"]}
     by_a = sorted(a_ratio, key=a_ratio.get)
     assert by_a != by_score  # sorting by a must move rows
     assert rows(page, "?sort=a", tmp_path).policies == by_a
     assert rows(page, "?sort=a&order=descending", tmp_path).policies == by_a[::-1]
     assert rows(page, "?sort=policy", tmp_path).policies == sorted(by_score)
-    assert rows(page, "", tmp_path).failure_rows == 1 + 5  # the five episodes of "broken" with J = 1
+    assert unsorted.failure_rows == 1 + 5  # the five episodes of "broken" with J = 1
 
 
 @needs_chromium
