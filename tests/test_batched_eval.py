@@ -22,14 +22,17 @@ def _without_wall(records):
 
 
 CASES = [(spec, scenario, duration) for spec in BATCHED for scenario, duration in (("noisy", 1.6), ("ring16", 1.2))]
-CASES += [(spec, scenario, 6.1) for spec in ("reference", "zero") for scenario in ("paper", "payload")]  # t_on, m2 step
+CASES += [(spec, scenario, duration) for spec in ("reference", "zero") for scenario, duration in (("paper", 1.6),
+          ("payload", 6.1))]  # the switch-on, the m2 step at 5 s  # fmt: skip
+EARLIER = {"paper": {"t_on": 0.5}}
+"""overrides that bring a case's event into its short episode: paper's switch-on, at 5 s of its own"""
 
 
 @pytest.mark.parametrize("spec, scenario, duration", CASES)
 def test_batched_records_are_the_per_step_ones(spec, scenario, duration):
     factory = load_policy(spec)
     assert factory.batched
-    overrides = {"duration": duration}
+    overrides = {"duration": duration, **EARLIER.get(scenario, {})}
     sc = check_scenario(scenario, overrides)
     seeds = [1000, 7] if duration > 6 else [1000, 7, 1003]
     batched = run_policy(spec, factory, scenario, sc, seeds, overrides)
