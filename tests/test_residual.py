@@ -41,14 +41,19 @@ def _scenario(name, duration):
     return dataclasses.replace(SUITES["v1"].scenario(name), duration=duration)
 
 
-@pytest.mark.parametrize("name", ["paper", "saturated", "nominal3"])
+ZERO_RESIDUAL_EPISODES = {"paper": {"duration": 1.0, "t_on": 0.5}, "saturated": {"duration": 2.0},
+                          "nominal3": {"duration": 1.0}}  # fmt: skip
+"""what each case of the zero residual runs: paper's switch-on brought forward from 5 s (off 0.5 s, then on
+0.5 s); saturated for 2 s, in which the 5 N m limit binds (the start) and a random perturbation of seed 2
+starts and ends (1.06-1.36 s)"""
+
+
+@pytest.mark.parametrize("name", ZERO_RESIDUAL_EPISODES)
 def test_the_zero_residual_is_the_reference_controller_bit_for_bit(name):
     """Every torque of the zero-residual policy equals the reference controller's (paper: off until
-    t_on, then on for 0.5 s; saturated: the 5 N m limit binds; nominal3: 3-link arms), and the batched
-    core's plant equals the env's."""
-    sc = _scenario(name, 5.5)
-    if name == "paper":  # its switch-on brought forward from 5 s to 0.5 s: 500 steps off, not 5000
-        sc = dataclasses.replace(sc, t_on=0.5, duration=1.0)
+    t_on, then on; saturated: the 5 N m limit binds; nominal3: 3-link arms), and the batched core's
+    plant equals the env's."""
+    sc = dataclasses.replace(SUITES["v1"].scenario(name), **ZERO_RESIDUAL_EPISODES[name])
     env = robosync_v0.parallel_env(sc)
     policy, reference = ResidualPolicy(env, Model(zero)), ReferenceController.from_env(env)
     obs, _ = env.reset(seed=2)
