@@ -39,9 +39,9 @@ too; a set without one keeps the hash it had, so its committed records are reuse
 
 >>> from envs import robosync_v0
 >>> env = robosync_v0.parallel_env("nominal", duration=1.0)
->>> ctl = make(env)
->>> ctl.L == read_gains(SUITE_GAINS)["L"]
-True
+>>> kind, gains, allocation = read_set(SUITE_GAINS)  # the committed suite set: one set under the guard
+>>> kind, allocation, type(make(env)).__name__
+('guarded', 'prioritized', 'AdaptiveController')
 """
 
 from __future__ import annotations
