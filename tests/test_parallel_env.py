@@ -381,6 +381,27 @@ def test_stack_actions_accepts_every_valid_form_alike():
         assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
 
 
+def test_float32_actions_step_as_their_exact_float64_values(assert_identical):
+    """Float32 actions (as policies give them) reach the world's step as float32, which casts them exactly:
+    the episode is bitwise the one of the same values in float64, and of a strided float64 command (which
+    takes numba's own dispatch instead of the step compiled for the command's dtype)."""
+    envs = [robosync_v0.parallel_env("saturated", duration=0.1, t_on=0.02) for _ in range(3)]
+    for env in envs:
+        env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(60):  # through the switch-on, past the 5 N m limit
+        a32 = {a: rng.uniform(-8, 8, 2).astype(np.float32) for a in envs[0].agents}
+        a64 = {a: v.astype(np.float64) for a, v in a32.items()}
+        assert_identical(envs[0].step(a32), envs[1].step(a64))
+        wide = np.zeros((4, 4))
+        wide[:, ::2] = list(a64.values())
+        assert envs[2].task.step(wide[:, ::2])  # not C-contiguous
+    assert_identical(envs[2].state(), envs[0].state())
+    assert envs[0].state()[:, 2:].any()
+    compiled = [set(env.task.world._step_one_compiled) for env in envs]
+    assert compiled == [{np.dtype(np.float32)}, {np.dtype(np.float64)}, set()]
+
+
 def test_non_dict_action_raises():
     env = robosync_v0.parallel_env("nominal", duration=0.01)
     env.reset(seed=0)

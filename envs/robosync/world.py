@@ -426,17 +426,25 @@ def _step_parallel(active, command, wt):
 @numba.njit(cache=True)
 def _step_one(command, wt):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
-    its episode is not over) and True."""
+    its episode is not over) and True. ``command`` may be float32 (a policy's actions as they come):
+    it is cast to float64 here, exactly, so the step's own kernels are compiled for float64 only."""
     w = WorldArrays(*wt)
+    torque = np.empty(command.shape)
     for i in range(command.shape[0]):
         for k in range(command.shape[1]):
-            if not np.isfinite(command[i, k]):
+            torque[i, k] = command[i, k]
+            if not np.isfinite(torque[i, k]):
                 return False
     if not episode_over(0, w):
-        env_step(0, command, w)
+        env_step(0, torque, w)
         observe(0, w)
     return True
 
+
+FLOAT64, FLOAT32 = np.dtype(np.float64), np.dtype(np.float32)
+COMMAND_DTYPES = (FLOAT64, FLOAT32)
+"""the dtypes a one-env command comes in: float64, or a policy's float32 actions, which the step casts
+exactly (``arr.dtype is FLOAT64`` is the cheap check: builtin dtypes are singletons)"""
 
 PARALLEL_FROM = 16
 """batches of at least this many environments run on every core (below, threads cost more than they give)"""
@@ -515,6 +523,12 @@ class World:
         whenever an array is replaced (the random levels grow with a longer episode)."""
         self.arrays = WorldArrays(*(getattr(self, f) for f in WorldArrays._fields))
         self.bundle = tuple(self.arrays)
+        self._step_one_compiled: dict = {}  # command dtype -> compiled step_one, looked up again after a change
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_step_one_compiled"] = {}  # compiled entry points do not pickle; they are looked up again
+        return state
 
     # --- episodes ----------------------------------------------------------------------------
     def reset_env(self, e: int, rng: np.random.Generator, q0=None, dq0=None) -> None:
@@ -622,10 +636,19 @@ class World:
         kernel(active, command, self.bundle)
 
     def step_one(self, command: np.ndarray) -> bool:
-        """The one-env world's step under ``command`` (l, n) float64: False, with nothing applied, if
-        a command is not finite (the caller names it), else True."""
+        """The one-env world's step under ``command`` (l, n) float64 or float32: False, with nothing
+        applied, if a command is not finite (the caller names it), else True."""
         if self.scenario.sensor_noise:
             self.refill_where_needed()
+        if command.ndim == 2 and command.flags.carray:
+            # the usual commands (the PettingZoo env's stacked actions): call the kernel compiled for their
+            # dtype, without numba's dispatch on the types of 15 arrays (0.8 us of a 16-robot step's 60)
+            compiled = self._step_one_compiled.get(command.dtype)
+            if compiled is None and command.dtype in COMMAND_DTYPES:
+                compiled = _step_one.compile((numba.typeof(command), numba.typeof(self.bundle)))
+                self._step_one_compiled[command.dtype] = compiled
+            if compiled is not None:
+                return compiled(command, self.bundle)
         return _step_one(command, self.bundle)
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
