@@ -55,6 +55,7 @@ class PolicyEntry:
 # v4 of tuned-per-scenario: nine of its eleven sets are guarded sets (robosync tune --per-scenario --guarded), run
 # under agents.adaptive's torque-limit guard as their gains.json's "controller" says; paper and saturated keep v3's
 # fixed sets (issue 15).
+# tuned's set v5 (gains.json, by its hash): one set under the guard with the prioritized allocation (issue 15).
 BUILTIN = {
     "reference": PolicyEntry("agents.reference:make", description="the paper's observer-based controller", version=2),
     "reference-no-eso": PolicyEntry("agents.reference:make_no_eso", description="ablation: eta^ = 0", version=2),
@@ -84,7 +85,8 @@ BUILTIN = {
     ),
     "tuned": PolicyEntry(
         "agents.tuned:make",
-        description="the reference controller, gains tuned on train seeds, chosen on dev",
+        description="the reference controller, one gain set tuned on train seeds, chosen on dev (as its file says: fixed"
+        " or under the torque guard)",
         version=3,
     ),
     "tuned-per-scenario": PolicyEntry(
