@@ -288,8 +288,8 @@ def make(env) -> AdaptiveController:
 
 
 def guarded(env, gains: dict, allocation: str = PLAIN) -> AdaptiveController:
-    """One gain set under the guard, no regime blend, with the torque ``allocation`` (``plain`` unless its file
-    says otherwise): what ``robosync tune --guarded`` tunes and the guarded sets of ``tuned-per-scenario`` run."""
+    """One gain set under the guard, no regime blend, with the torque ``allocation`` (``plain`` by default):
+    what ``robosync tune --guarded`` tunes, and the guarded sets of ``tuned`` and ``tuned-per-scenario`` run."""
     return AdaptiveController(scenario_of(env), {"quiet": gains}, allocation=allocation)
 
 

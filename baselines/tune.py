@@ -81,10 +81,10 @@ a failure that happens under saturation, at speeds, not by instability.
 **Controllers.** A trial runs its gains as the reference controller with fixed gains (``tuned``), or
 with ``--guarded`` as one set under ``agents.adaptive``'s torque-limit guard (``guarded``): how the
 ``adaptive`` scheduler's regime sets are tuned, so that each is tuned as it will run. ``--allocation
-prioritized`` runs the set (fixed or guarded) with the saturation-aware torque allocation (``agents.reference.ALLOCATIONS``:
-where a joint's torque passes the limit, the robot's other joints are re-solved for their own desired
-accelerations given the clipped torque) and writes ``"allocation"`` to ``gains.json``, so ``agents.tuned``
-runs the set as it was tuned; the default ``plain`` writes nothing (eq. (14) as the paper has it, and
+prioritized`` runs the set, fixed or guarded, with the saturation-aware torque allocation
+(``agents.reference.ALLOCATIONS``: where a joint's torque passes the limit, the robot's other joints
+are re-solved for their own desired accelerations given the clipped torque) and writes
+``"allocation"`` to ``gains.json``, so ``agents.tuned`` runs the set as it was tuned; the default ``plain`` writes nothing (eq. (14) as the paper has it, and
 the identity of the studies made before the option).
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
@@ -270,7 +270,8 @@ CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
 
 def gains_factory(run: GainSet):
     """A policy factory of ``CONTROLLERS[run.controller]`` with ``run.gains`` (batched, as ``tuned`` and
-    ``adaptive`` are), with the torque ``run.allocation`` (``--allocation``). A trial's set is ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
+    ``adaptive`` are), with the torque ``run.allocation`` (``--allocation``). A trial's set is
+    ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
     tuned.check_run(run.controller, run.allocation)
     own = {"allocation": run.allocation} if run.allocation != PLAIN else {}
     factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, **own)
