@@ -55,7 +55,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agents.reference import ALLOCATIONS, PLAIN, ReferenceController, check_allocation, scenario_of
+from agents.reference import ALLOCATIONS, PLAIN, ReferenceController, scenario_of
 
 GAINS_ENV_VAR = "ROBOSYNC_GAINS"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
@@ -155,7 +155,7 @@ def controller(env, gains: dict, allocation: str = PLAIN) -> ReferenceController
     g = check_gains(gains)
     K = g["K_scale"] * scenario_of(env).coupling_array
     return ReferenceController.from_env(env, L=g["L"], kappa=tuple(g["kappa"]), rho=tuple(g["rho"]), coupling=K,
-                                        allocation=check_allocation(allocation))  # fmt: skip
+                                        allocation=allocation)  # fmt: skip
 
 
 def policy_of(env, path: str | os.PathLike):

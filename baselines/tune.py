@@ -84,8 +84,9 @@ with ``--guarded`` as one set under ``agents.adaptive``'s torque-limit guard (``
 prioritized`` runs the set, fixed or guarded, with the saturation-aware torque allocation
 (``agents.reference.ALLOCATIONS``: where a joint's torque passes the limit, the robot's other joints
 are re-solved for their own desired accelerations given the clipped torque) and writes
-``"allocation"`` to ``gains.json``, so ``agents.tuned`` runs the set as it was tuned; the default ``plain`` writes nothing (eq. (14) as the paper has it, and
-the identity of the studies made before the option).
+``"allocation"`` to ``gains.json``, so ``agents.tuned`` runs the set as it was tuned; the default
+``plain`` writes nothing (eq. (14) as the paper has it, and the identity of the studies made before
+the option).
 
 **Trials.** Scenarios run in ``ORDER`` (cheap and discriminating first: ``noisy`` separates
 bandwidth from noise); after each the partial objective is reported and the median pruner may
@@ -273,8 +274,7 @@ def gains_factory(run: GainSet):
     ``adaptive`` are), with the torque ``run.allocation`` (``--allocation``). A trial's set is
     ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
     tuned.check_run(run.controller, run.allocation)
-    own = {"allocation": run.allocation} if run.allocation != PLAIN else {}
-    factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, **own)
+    factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, allocation=run.allocation)
     factory.batched = True
     return factory
 
