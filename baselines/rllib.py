@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.distributed import connect
-from baselines.protocol.outputs import write_atomic
+from baselines.protocol.outputs import ctrl_c_held, write_atomic
 
 MODULE = "shared"
 ENV_NAME = "robosync_gains_train"
@@ -216,7 +216,8 @@ def learn(args, plan: dict, scorer, reward_scales: list[float], out: Path) -> Pa
         while steps < args.total_timesteps:
             steps = agent_steps(algo.train())
             if steps >= next_save:
-                algo.save_to_path(str((out / "checkpoint").resolve()))
+                with ctrl_c_held():  # a Ctrl-C waits until the checkpoint is written
+                    algo.save_to_path(str((out / "checkpoint").resolve()))
                 next_save += args.save_every
             if steps >= next_eval:
                 evaluate(steps)

@@ -48,7 +48,14 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, save_png, write_atomic
+from baselines.protocol.outputs import (
+    check_run_folder,
+    ctrl_c_held,
+    empty_run_folder,
+    output_folder,
+    save_png,
+    write_atomic,
+)
 from envs.robosync.world import SYNC_ERRORS
 
 MODES = ("gains", "torque", "residual")
@@ -579,13 +586,15 @@ def train(args: Args) -> Path:
 
 
 def _save(model, venv, folder: Path, args: Args) -> None:
+    """The model, its normalization and the args into ``folder``; a Ctrl-C waits until they are written."""
     folder.mkdir(parents=True, exist_ok=True)
-    model.save(folder / "model.tmp.zip")  # then renamed: an interruption never leaves half a model
-    (folder / "model.tmp.zip").replace(folder / "model.zip")
-    if hasattr(venv, "save"):
-        venv.save(str(folder / "vecnormalize.pkl.tmp"))
-        (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
-    write_atomic(folder / "args.json", saved_args(args))
+    with ctrl_c_held():
+        model.save(folder / "model.tmp.zip")  # then renamed: an interruption never leaves half a model
+        (folder / "model.tmp.zip").replace(folder / "model.zip")
+        if hasattr(venv, "save"):
+            venv.save(str(folder / "vecnormalize.pkl.tmp"))
+            (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
+        write_atomic(folder / "args.json", saved_args(args))
 
 
 def _learn(args: Args, plan: dict, venv, scorer: DevScore, out: Path) -> Path:

@@ -245,6 +245,28 @@ def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     assert len(rollout(env, load(out)(env), seed=0).t) == 50
 
 
+def test_a_ctrl_c_during_a_save_waits_for_the_save_to_finish(tmp_path):
+    """The race the interrupted-run test once lost: Ctrl-C landing inside ``model.save``. The save (here a
+    stand-in that signals itself mid-write) completes, then the KeyboardInterrupt comes, and the handler
+    in force before is back."""
+    import os
+    import signal
+
+    from baselines.protocol.outputs import ctrl_c_held
+
+    before = signal.getsignal(signal.SIGINT)
+    written = []
+    with pytest.raises(KeyboardInterrupt):
+        with ctrl_c_held():
+            written.append("first half")
+            os.kill(os.getpid(), signal.SIGINT)
+            written.append("second half")
+    assert written == ["first half", "second half"] and signal.getsignal(signal.SIGINT) is before
+    with ctrl_c_held():  # no signal: nothing raised
+        written.append("again")
+    assert written[-1] == "again"
+
+
 def test_the_tuned_line_is_drawn_only_where_it_is_comparable():
     from baselines.train import tuned_dev_score
     from envs.robosync.suites import SUITES
