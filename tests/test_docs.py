@@ -3,8 +3,10 @@ the tables in ``docs/`` are the code's (presets, robot parameters, infos, observ
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
@@ -116,8 +118,8 @@ def test_documented_observation_size_holds(n):
 
 
 def test_docs_links_resolve():
-    for page in [ROOT / "README.md", *DOCS.glob("*.md")]:
-        for target in re.findall(r"\]\(([^)#]+)\)", page.read_text()):
+    for page in [ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "CONTRIBUTING.md", *DOCS.glob("*.md")]:
+        for target in re.findall(r"\]\(([^)#\s]+)", page.read_text()):  # a link's target, without its title
             if "://" not in target:
                 assert (page.parent / target).exists(), f"{page.name} links to {target}, which does not exist"
 
@@ -132,3 +134,167 @@ def test_quick_start_lines_share_one_venv_and_install_the_cpu_torch_first():
         assert line.index("torch==") < line.index(extra), line
     assert "robosync reference" in block and "docs/paper.gif" in readme
     assert (ROOT / "docs" / "paper.gif").stat().st_size < 3_000_000
+
+
+# --- numbers quoted from the committed boards ---------------------------------------------------------------
+# A Markdown table quoted from a board has a line `<!-- board: v0 -->` (or v1) right above it; a number in a
+# sentence is a link to the board's leaderboard.md whose title names the value: "policy/score", "policy/lo",
+# "policy/hi", "policy/worst", "policy/iqm", "policy/SCENARIO" (its J_rel) or "policy/SCENARIO/METRIC".
+BOARDS = {"v0": ROOT / "baselines/results/leaderboard", "v1": ROOT / "baselines/results/leaderboard-v1"}
+QUOTING = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
+TABLE_MARK = re.compile(r"^<!-- board: (v\d+) -->$")
+NUMBER = r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
+BOARD_LINK = re.compile(rf"\[({NUMBER})\]\(([^)\s]*leaderboard[^)\s]*\.md)(?: \"([^\"]*)\")?\)")
+
+
+def entries(board: str) -> dict[str, dict]:
+    """The committed board's rows, by policy, as its leaderboard.json holds them."""
+    doc = json.loads((BOARDS[board] / "leaderboard.json").read_text())
+    return {e["policy"]: e for e in doc["entries"]}
+
+
+def agrees(quoted: str, value: float) -> bool:
+    """``quoted`` is ``value`` rounded to the significant digits it is written with (two at least)."""
+    digits = len(Decimal(quoted).as_tuple().digits)
+    return digits >= 2 and float(quoted) == float(f"{value:.{digits}g}")
+
+
+def cell_values(header: str, cell: str, row: dict) -> list[tuple[str, float]]:
+    """(quoted, committed) pairs of one table cell under ``header``; an unknown header is an error."""
+    interval = re.fullmatch(rf"({NUMBER}) \[({NUMBER}), ({NUMBER})\]", cell)
+    if header == "score [95 % CI]" or header == "IQM [95 % CI]":
+        key = "score" if header.startswith("score") else "iqm"
+        assert interval, f"{header}: {cell!r} is not 'x [lo, hi]'"
+        return list(zip(interval.groups(), [row[key], *row[f"{key}_ci"]]))
+    if m := re.fullmatch(r"P\(< (\S+)\) \[95 % CI\]", header):
+        assert interval, f"{header}: {cell!r} is not 'x [lo, hi]'"
+        other = m.group(1)
+        return list(zip(interval.groups(), [row["p_improvement"][other], *row["p_improvement_ci"][other]]))
+    if header == "worst":
+        worst = re.fullmatch(rf"({NUMBER}) \((\S+)\)", cell)
+        assert worst and worst.group(2) == row["worst_scenario"], f"worst: {cell!r}, board {row['worst_scenario']}"
+        return [(worst.group(1), row["worst_ratio"])]
+    assert header in row["scenarios"], f"a board table has no column {header!r}"
+    scenario = row["scenarios"][header]
+    assert cell.endswith(" ▲") == scenario["worse"], f"{header}: {cell!r} and the board's ▲ disagree"
+    return [(cell.removesuffix(" ▲"), scenario["J_rel"])]
+
+
+def quoted_tables(text: str) -> list[tuple[int, str, list[str], list[list[str]]]]:
+    """(line, board, header, rows) of every table marked as quoted from a board."""
+    lines, tables = text.splitlines(), []
+    for i, line in enumerate(lines):
+        if m := TABLE_MARK.match(line):
+            assert lines[i + 1].startswith("| policy |"), f"line {i + 1}: a board mark must sit right above a table"
+            header = [c.strip() for c in lines[i + 1].strip("|").split("|")]
+            rows = []
+            for body in lines[i + 3 :]:
+                if not body.startswith("|"):
+                    break
+                rows.append([c.strip() for c in body.strip("|").split("|")])
+            tables.append((i + 1, m.group(1), header, rows))
+    return tables
+
+
+def policy_name(cell: str) -> str:
+    return cell.removesuffix(" †").removesuffix(" ‡").strip("`")
+
+
+def linked_value(board: str, key: str) -> float:
+    """The committed value a link title names (module comment above)."""
+    policy, field, *metric = key.split("/")
+    row = entries(board)[policy]
+    named = {"score": row["score"], "lo": row["score_ci"][0], "hi": row["score_ci"][1],
+             "worst": row["worst_ratio"], "iqm": row["iqm"]}  # fmt: skip
+    if field in named and not metric:
+        return named[field]
+    return row["scenarios"][field][metric[0] if metric else "J_rel"]
+
+
+def board_of(page: Path, target: str) -> str:
+    folder = (page.parent / target).resolve().parent
+    board = next((b for b, f in BOARDS.items() if f.resolve() == folder), None)
+    assert board, f"{page.name}: {target} is not a committed board"
+    return board
+
+
+def quoted_numbers(page: Path) -> list[tuple[str, str, float]]:
+    """(where, quoted, committed) for every number ``page`` quotes from a board, in tables and in links."""
+    text, found = page.read_text(), []
+    for line, board, header, rows in quoted_tables(text):
+        assert rows, f"{page.name}:{line}: an empty board table"
+        for row in rows:
+            committed = entries(board)[policy_name(row[0])]
+            for head, cell in zip(header[1:], row[1:], strict=True):
+                for quoted, value in cell_values(head, cell, committed):
+                    found.append((f"{page.name}:{line} {board} {row[0]} {head}", quoted, value))
+    for m in BOARD_LINK.finditer(text):
+        quoted, target, key = m.groups()
+        assert key, f'{page.name}: [{quoted}]({target}) names no value (a title such as "adaptive/score")'
+        found.append((f"{page.name} {target} {key}", quoted, linked_value(board_of(page, target), key)))
+    return found
+
+
+def test_every_number_quoted_from_a_board_is_the_committed_one():
+    quoted = {page.relative_to(ROOT).as_posix(): quoted_numbers(page) for page in QUOTING}
+    wrong = [f"{where}: {q} (board: {v:.6g})" for found in quoted.values() for where, q, v in found if not agrees(q, v)]
+    assert not wrong, "quoted board numbers differ from the committed leaderboard.json:\n" + "\n".join(wrong)
+    both = {b for where, _, _ in quoted["README.md"] for b in BOARDS if f" {b} " in where}
+    assert both == set(BOARDS) and len(quoted["README.md"]) > 200  # both boards' tables are checked
+
+
+def board_values() -> list[float]:
+    """Every number a board's tables show (scores, intervals, worst ratios, IQMs, J_rel and their intervals) but
+    the reference's 1, which it is by construction."""
+    values = []
+    for board in BOARDS:
+        for row in entries(board).values():
+            values += [row["score"], *row["score_ci"], row["worst_ratio"], row["iqm"], *row["iqm_ci"]]
+            for s in row["scenarios"].values():
+                values += [s["J_rel"], *s["J_rel_ci"]]
+    return [v for v in values if v != 1.0]
+
+
+def unmarked_numbers(text: str) -> list[str]:
+    """The numbers of ``text`` outside code, board tables and board links, written with 3 significant digits
+    or more."""
+    text = re.sub(r"```.*?```", "", text, flags=re.S)
+    text = BOARD_LINK.sub("", text)
+    for _, _, _, rows in quoted_tables(text):
+        for row in rows:
+            text = text.replace("| " + " | ".join(row) + " |", "")
+    text = re.sub(r"^(?!\| policy \|)\|.*\n(?:\|.*\n)*", "", text, flags=re.M)  # tables of other things than policies
+    tokens = re.findall(rf"(?<![\w.\-\[/#])({NUMBER})(?![\w.])", re.sub(r"`[^`]*`", "", text))
+    return [t for t in tokens if len(Decimal(t).as_tuple().digits) >= 3]
+
+
+def test_the_readme_quotes_board_numbers_only_where_the_test_above_checks_them():
+    """A board number written in the README's prose without its link would escape the check above."""
+    values = board_values()
+    loose = [t for t in unmarked_numbers((ROOT / "README.md").read_text()) if any(agrees(t, v) for v in values)]
+    assert not loose, f"README numbers that are board numbers but not linked to the board: {loose}"
+
+
+def test_the_number_check_fails_on_an_edited_number(tmp_path):
+    page = tmp_path / "page.md"
+    target = BOARDS["v1"] / "leaderboard.md"
+    for text, ok in [(f'[0.232]({target} "adaptive/delayed")', True), (f'[0.233]({target} "adaptive/delayed")', False),
+                     (f'[0.23]({target} "adaptive/delayed")', True), (f'[0.0121]({target} "adaptive/score")', True),
+                     (f'[0.0124]({target} "adaptive/score")', False)]:  # fmt: skip
+        page.write_text(text)
+        assert [agrees(q, v) for _, q, v in quoted_numbers(page)] == [ok], text
+    readme = (ROOT / "README.md").read_text().splitlines()
+    start = readme.index("<!-- board: v1 -->")
+    table = readme[start : start + 3 + len(entries("v1"))]
+    row = next(i for i, line in enumerate(table) if line.startswith("| adaptive | 0.0121"))
+    table[row] = table[row].replace("0.232", "0.233")
+    page.write_text("\n".join(table))
+    assert [q for _, q, v in quoted_numbers(page) if not agrees(q, v)] == ["0.233"]
+
+
+def test_the_readme_is_a_front_door():
+    """At most 250 lines, and what moved out of it is linked from it."""
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 250
+    for page in ("CHANGELOG.md", "CONTRIBUTING.md", "docs/experiments.md", "docs/benchmarks.md", "docs/envs.md"):
+        assert f"]({page}" in readme, f"the README does not link {page}"

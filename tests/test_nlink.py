@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -263,8 +264,12 @@ def test_the_gains_observation_repeats_its_per_joint_columns_per_joint():
     from agents import gains
     from agents.schedule import G_ACTION, G_INNOVATION, G_ON, GAIN_OBS, gain_obs_size, gain_offsets
 
-    assert (GAIN_OBS, G_INNOVATION, G_ACTION, G_ON) == (18, 6, 12, 17)
-    assert tuple(gain_offsets(3, 4)) == (0, 3, 6, 9, 12, 15, 18, 22, 23) and gain_obs_size(3) == 24
+    widths = [last - first + 1 for first, last in _documented_gain_rows()]  # docs/envs.md's table, 2 joints
+    assert "(with `n` joints each two-row block below has `n` rows, one\nper joint: `6 n + 6` numbers" in ENVS_MD
+    for n in (2, 3, 4):  # each two-row block n rows wide, the others as they are
+        starts = np.cumsum([0] + [n if w == 2 else w for w in widths]).tolist()
+        assert list(gain_offsets(n, 4)) == starts[:-1] and gain_obs_size(n) == starts[-1] == 6 * n + 6
+    assert (GAIN_OBS, G_INNOVATION, G_ACTION, G_ON) == (gain_obs_size(2), *(gain_offsets(2, 4)[i] for i in (3, 6, 8)))
     env = gains.parallel_env("nominal3", duration=0.2)
     obs, _ = env.reset(seed=0)
     assert env.observation_space("robot_0").shape == (24,) and env.action_space("robot_0").shape == (4,)
@@ -280,6 +285,22 @@ def test_the_gains_observation_repeats_its_per_joint_columns_per_joint():
                            space=_tuner_space())  # fmt: skip
     o, _ = tuner.reset(seed=0)
     assert o.shape == (4 * 27,)  # 24 + the 3 joints' smallest recent log innovation
+
+
+ENVS_MD = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+
+
+def _documented_gain_rows() -> list[tuple[int, int]]:
+    """The index column of docs/envs.md's gains-observation table, as (first, last) per row."""
+    lines = ENVS_MD.splitlines()
+    start = lines.index("| index | quantity | unit |")
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        first, _, last = line.strip("|").split("|")[0].strip().partition("-")
+        rows.append((int(first), int(last or first)))
+    return rows
 
 
 def _tuner_space():
@@ -328,7 +349,15 @@ def test_the_torque_features_of_3_link_arms_are_per_joint_and_the_plain_robot_sl
     from agents.learned import TORQUE_OBS, TORQUE_OBS_2, TorqueView, torque_obs_size
     from baselines.sb3 import robot_vec_env
 
-    assert (torque_obs_size(1), torque_obs_size(2)) == (TORQUE_OBS, TORQUE_OBS_2) == (12, 16)
+    assert "`6 n` or `8 n` torque features\n(`agents.learned.torque_obs_size`, sets 1 and 2)" in ENVS_MD
+    for scenario in ("nominal", "nominal3"):  # what TorqueView makes is as wide as the page and the sizes say
+        env = robosync_v0.parallel_env(scenario, duration=0.01)
+        o, _ = env.reset(seed=0)
+        raw, n = np.stack([o[a] for a in env.agents])[None], env.scenario.n_joints
+        for features, per_joint in ((1, 6), (2, 8)):
+            width = TorqueView(1, env.scenario, features)(raw).shape[-1]
+            assert width == torque_obs_size(features, n) == per_joint * n, (scenario, features)
+    assert (TORQUE_OBS, TORQUE_OBS_2) == (torque_obs_size(1), torque_obs_size(2))  # the 2-joint sizes models use
     for features, size in ((1, 18), (2, 24)):
         venv = robot_vec_env("RoboSync-v0", 2, scenario="nominal3", torque_features=features)
         assert venv.observation_space.shape == (size,) and venv.action_space.shape == (3,)

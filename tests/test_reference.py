@@ -88,11 +88,21 @@ def test_controller_never_sees_the_true_robots():
     assert not np.array_equal(a.act(obs)["robot_0"], c.act(obs)["robot_0"])  # the nominal model is used
 
 
-def test_seeded_rollouts_are_identical():
-    _, r1 = _run("noisy", seed=3, duration=1.0)
-    _, r2 = _run("noisy", seed=3, duration=1.0)
-    np.testing.assert_array_equal(r1.q, r2.q)
-    np.testing.assert_array_equal(r1.applied, r2.applied)
+def test_the_seed_alone_decides_a_noisy_episode():
+    """The same env and controller, reused: seed 3 after seed 4 and after draws from NumPy's global generator is
+    seed 3 in a fresh env, bit for bit (no state carried over between episodes, no global randomness), and
+    seed 4 differs from it (the seed reaches the noise and the initial state)."""
+    env = robosync_v0.parallel_env("noisy", duration=1.0)
+    ctl = ReferenceController.from_env(env)
+    first = rollout(env, ctl, 3)
+    other = rollout(env, ctl, 4)
+    np.random.normal(size=100)  # moves NumPy's global generator on
+    again = rollout(env, ctl, 3)
+    _, fresh = _run("noisy", seed=3, duration=1.0)
+    for r in (again, fresh):
+        np.testing.assert_array_equal(r.q, first.q)
+        np.testing.assert_array_equal(r.applied, first.applied)
+    assert not np.array_equal(other.q[0], first.q[0]) and not np.array_equal(other.applied, first.applied)
 
 
 @pytest.mark.parametrize(
