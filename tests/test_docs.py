@@ -117,11 +117,21 @@ def test_documented_observation_size_holds(n):
     np.testing.assert_array_equal(obs[f"robot_{n - 1}"][2:4], y_d)  # every agent sees the same y_d at 2-3
 
 
+def anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation dropped, spaces as hyphens."""
+    headings = re.findall(r"^#+ (.+)$", re.sub(r"```.*?```", "", page.read_text(), flags=re.S), flags=re.M)
+    return {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in headings}
+
+
 def test_docs_links_resolve():
     for page in [ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "CONTRIBUTING.md", *DOCS.glob("*.md")]:
-        for target in re.findall(r"\]\(([^)#\s]+)", page.read_text()):  # a link's target, without its title
-            if "://" not in target:
-                assert (page.parent / target).exists(), f"{page.name} links to {target}, which does not exist"
+        for target, anchor in re.findall(r"\]\(([^)#\s]*)(?:#([^)\s]+))?", page.read_text()):  # without a title
+            if "://" in target or not (target or anchor):
+                continue
+            path = page.parent / target if target else page
+            assert path.exists(), f"{page.name} links to {target}, which does not exist"
+            if anchor and path.suffix == ".md":
+                assert anchor in anchors(path), f"{page.name} links to {target}#{anchor}: no such heading"
 
 
 def test_quick_start_lines_share_one_venv_and_install_the_cpu_torch_first():

@@ -40,6 +40,7 @@ def test_coupling_reduces_sync_error_under_disturbances():
     assert sync_rms(coupled, w) < 0.25 * sync_rms(uncoupled, w)
 
 
+@pytest.mark.slow  # the paper_runs fixture: two 20 s episodes (23 s on 2 loaded cores)
 def test_paper_experiment_acceptance(paper_runs):
     m, r, _ = paper_runs
     assert not r.diverged
@@ -51,6 +52,7 @@ def test_paper_experiment_acceptance(paper_runs):
     assert m["after"]["tracking_rms_rad"] < 0.01
 
 
+@pytest.mark.slow  # the paper_runs fixture: two 20 s episodes (23 s on 2 loaded cores)
 def test_without_extended_state_the_perturbation_error_is_ten_times_larger(paper_runs):
     m, _, r_no_eso = paper_runs
     under = window(r_no_eso, 11.0, 15.0)
