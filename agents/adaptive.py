@@ -29,7 +29,7 @@ turns the command's direction. Per robot, the feedback's bandwidth is scaled by 
 ``M_nominal(y) (s^2 rho2 e + s rho1 de)`` stays within ``EXCESS`` times the limit in every joint, with ``e = y -
 y_ref`` and ``de = z2^ - dy_ref`` of eq. (6) at the decision. ``s`` falls at once and rises by at
 most ``RISE`` per period; with small errors (after the transient, under the disturbances of the
-suite) it is 1 and the gains are the blend's.
+suite) it is 1 and the gains are the blend's. The guard's rule and constants are ``agents.guard``'s.
 
 **Allocation.** Where the limit still binds, the torque is shared between the joints by
 ``ALLOCATION`` (``prioritized``, see there).
@@ -49,21 +49,20 @@ seeds. :func:`guarded` is one set under the guard (what ``tune --guarded`` runs)
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from agents import loop
+from agents.control import CHAIN
+from agents.gainset import bandwidth_of, check_gain_set, rho_of
+from agents.guard import EXCESS, RISE, S_MIN, feedback_torques, guard_scale  # noqa: F401 - the guard's constants
 from agents.loop import ACC_INNOVATION, ACC_STEPS, Period
-from agents.reference import CHAIN, PLAIN, PRIORITIZED, ControllerBank, coupled_reference, scenario_of
-from agents.tuned import check_gains
-from envs.robosync.chain import WORK_COLS, mass_matrix_in
-from envs.robosync.dynamics import mass_matrix
+from agents.reference import PLAIN, PRIORITIZED, ControllerBank, scenario_of
 from envs.robosync.layout import agent_names
+from envs.robosync.portable import exp, json_digest
 
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
 SETS = ARTIFACTS / "sets.json"
@@ -77,15 +76,6 @@ NOISE_LOW, NOISE_HIGH = 1e-5, 1.5e-4
 """[rad] the noise estimate below which the rule turns to the quiet set, and above which to the noisy one"""
 NOISE_STEP = 0.1
 """the change of the noisy set's weight per period while it turns"""
-EXCESS = 10.0
-"""how many times the torque limit the predicted feedback torque may ask for. The prediction is a bound
-(absolute values, every joint's worst); on four train seeds of ``nominal``, ``heterogeneous`` and
-``ring16`` at 1x the transient lasts 2 s (J_rel 7-17), from 8x on J_rel is the set's own, and at
-10x the peaks are 28-48 rad/s (the same set as fixed gains: 85-100)"""
-RISE = 1.25
-"""the guard's scale ``s`` grows by at most this factor per period"""
-S_MIN = 0.05
-"""the guard's smallest scale of the bandwidth"""
 ALLOCATION = PRIORITIZED
 """how ``adaptive`` shares eq. (14)'s torque between a robot's joints once one would pass the limit
 (``agents.reference.ALLOCATIONS``). The guard keeps the feedback within ``EXCESS`` times the limit, not
@@ -98,54 +88,10 @@ tunes) takes its set's own allocation, ``plain`` by default."""
 
 
 def _blend_space(gains: dict) -> np.ndarray:
-    """``(log L, log w, z, K_scale)`` of a gain set (``agents.tuned`` form)."""
-    g = check_gains(gains)
-    w = math.sqrt(g["rho"][1])
-    return np.array([math.log(g["L"]), math.log(w), g["rho"][0] / (2 * w), g["K_scale"]])
-
-
-def _exp(x: np.ndarray) -> np.ndarray:
-    """``exp`` of each element by the C library (NumPy's own ``np.exp`` takes an AVX-512 path whose
-    last bits differ from other CPUs')."""
-    return np.array([math.exp(v) for v in x.tolist()])
-
-
-@numba.njit(cache=True)
-def _feedback_torques(obs, est, K, w, z, P, links, chain, A, B):
-    """Per env and robot, ``|M_nominal(y) w^2 (y - y_ref)|`` into ``A`` and ``|M_nominal(y) 2 z w (z2^ - dy_ref)|``
-    into ``B`` (N, l, n): the two parts of the feedback torque of eqs. (14), (15), from the observations
-    ``obs`` (N, l, width), the observer estimates ``est`` (N, 3, n l), the coupling ``K`` (N, l, l) and
-    the bandwidth ``w`` and damping ``z`` (N,), with eq. (6) and M from their owners. The nominal model is
-    the reference controller's (``ControllerBank``): the paper's 2-link arm ``P`` in closed form, or with
-    ``chain`` the n-link chain ``links`` (``envs.robosync.chain.mass_matrix_in``)."""
-    n, nj = A.shape[1], A.shape[2]
-    y, ref = np.empty((n, nj)), np.empty((3, nj))
-    y_ref, dy_ref = np.empty((n, nj)), np.empty((n, nj))
-    m = nj if chain else 0  # the chain's scratch
-    M, work = np.empty((m, m)), np.zeros((m, WORK_COLS))
-    a, b = np.empty(nj), np.empty(nj)
-    for e in range(obs.shape[0]):
-        loop.read_obs(obs[e], y, ref)
-        z2 = est[e, 1].reshape(n, nj)
-        coupled_reference(K[e], y, z2, ref, y_ref, dy_ref)
-        ka, kb = w[e] * w[e], 2.0 * z[e] * w[e]
-        for i in range(n):
-            if chain:
-                mass_matrix_in(y[i], links, work, M)
-                for k in range(nj):
-                    a[k], b[k] = ka * (y[i, k] - y_ref[i, k]), kb * (z2[i, k] - dy_ref[i, k])
-                for r in range(nj):
-                    ta, tb = 0.0, 0.0
-                    for k in range(nj):
-                        ta += M[r, k] * a[k]
-                        tb += M[r, k] * b[k]
-                    A[e, i, r], B[e, i, r] = abs(ta), abs(tb)
-                continue
-            m11, m12, m22 = mass_matrix(y[i, 1], P)
-            a0, a1 = ka * (y[i, 0] - y_ref[i, 0]), ka * (y[i, 1] - y_ref[i, 1])
-            b0, b1 = kb * (z2[i, 0] - dy_ref[i, 0]), kb * (z2[i, 1] - dy_ref[i, 1])
-            A[e, i, 0], A[e, i, 1] = abs(m11 * a0 + m12 * a1), abs(m12 * a0 + m22 * a1)
-            B[e, i, 0], B[e, i, 1] = abs(m11 * b0 + m12 * b1), abs(m12 * b0 + m22 * b1)
+    """``(log L, log w, z, K_scale)`` of a gain set (``agents.gainset`` form)."""
+    g = check_gain_set(gains)
+    w, z = bandwidth_of(g["rho"])
+    return np.array([math.log(g["L"]), math.log(w), z, g["K_scale"]])
 
 
 class Scheduler:
@@ -153,13 +99,13 @@ class Scheduler:
     statistics (``period``) and the rule's state; ``decide(obs)`` resets the gains from the
     observations ``(N, l, width)`` and the period just gathered (``agents.loop.run_scheduled``).
 
-    ``sets``: ``{"quiet": gains}`` and optionally ``"noisy"`` (``agents.tuned`` form; ``kappa``
+    ``sets``: ``{"quiet": gains}`` and optionally ``"noisy"`` (``agents.gainset`` form; ``kappa``
     shared). ``trace``: keep, per decision, ``(t, L, rho1, rho2, K_scale, u, s)`` of every env
     (arrays ``(N, l)``; ``u`` is per env) for plots."""
 
     def __init__(self, view, n_envs: int, sets: dict, trace: bool = False, allocation: str = PLAIN):
-        quiet = check_gains(sets["quiet"], "the quiet set")
-        kappas = {tuple(check_gains(g)["kappa"]) for g in sets.values()}
+        quiet = check_gain_set(sets["quiet"], "the quiet set")
+        kappas = {tuple(check_gain_set(g)["kappa"]) for g in sets.values()}
         if len(kappas) != 1:
             raise ValueError(f"the sets must share kappa (the bank's observer polynomial), got {sorted(kappas)}")
         self.n_envs, self.n = N, l = int(n_envs), view.n_robots
@@ -214,29 +160,30 @@ class Scheduler:
         stays within ``EXCESS`` times the limit (module docstring), rate-limited upwards; ``K`` (N, l, l) in force."""
         bank = self.bank
         A, B = np.empty((self.n_envs, self.n, self.nj)), np.empty((self.n_envs, self.n, self.nj))
-        _feedback_torques(obs, bank.est, K, w, z, bank.P_nominal, bank.links_nominal, bank.ccfg[CHAIN] != 0.0, A, B)
-        C = EXCESS * self.limit
-        with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
-            root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
-        target = np.clip(root.min(axis=2), S_MIN, 1.0)
-        return np.minimum(target, self.s * RISE)
+        feedback_torques(obs, bank.est, K, w, z, bank.P_nominal, bank.links_nominal, bank.ccfg[CHAIN] != 0.0, A, B)
+        return guard_scale(A, B, self.limit, self.s)
 
     def decide(self, obs: np.ndarray) -> None:
         """Reset every env's gains from the observations ``obs`` (N, l, width) and the period just
         gathered: the regime's blend, then the guard."""
         self.u = self.noise_weight() if self.decisions else self.u
         x = self.blend(self.u)
-        L, w, z, K_scale = _exp(x[:, 0]), _exp(x[:, 1]), x[:, 2], x[:, 3]
+        L, w, z, K_scale = exp(x[:, 0]), exp(x[:, 1]), x[:, 2], x[:, 3]
         K = K_scale[:, None, None] * self.coupling
         self.s = self.guard(obs, w, z, K)
         ws = w[:, None] * self.s
-        rho = np.stack([2 * z[:, None] * ws, ws**2], axis=-1)
+        rho = np.stack(rho_of(ws, z[:, None]), axis=-1)
         self.bank.set_gains(L=np.repeat(L[:, None], self.n, axis=1), rho=rho, K=K)
         if self.trace is not None:
             t = self.bank.steps * self.dt
             self.trace.append((t.copy(), self.bank.L.copy(), rho[..., 0].copy(), rho[..., 1].copy(),
                                np.repeat(K_scale[:, None], self.n, axis=1), self.u.copy(), self.s.copy()))  # fmt: skip
         self.decisions += 1
+
+    def run_batched(self, world, rec: loop.Recording) -> None:
+        """The batched form's run path (``baselines.protocol.rollout.BatchedForm``): every env of ``world``
+        to the end of its episode under this scheduler, recording into ``rec`` (``agents.loop.run_scheduled``)."""
+        loop.run_scheduled(world, self, rec)
 
 
 class AdaptiveController:
@@ -274,7 +221,7 @@ def read_sets(path=SETS) -> dict:
     """``{regime: gains}`` of a sets file (``{"sets": {"quiet": {"gains": ...}, "noisy": ...}}``)."""
     try:
         doc = json.loads(Path(path).read_text())
-        sets = {name: check_gains(doc["sets"][name]["gains"], f"{path}: {name}") for name in doc["sets"]}
+        sets = {name: check_gain_set(doc["sets"][name]["gains"], f"{path}: {name}") for name in doc["sets"]}
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ValueError(f"cannot read the adaptive sets {path}: {exc!r}") from None
     if "quiet" not in sets or not set(sets) <= set(REGIMES):
@@ -296,7 +243,7 @@ def guarded(env, gains: dict, allocation: str = PLAIN) -> AdaptiveController:
 def _version() -> str:
     sets = read_sets()
     own = {"allocation": ALLOCATION} if ALLOCATION != PLAIN else {}  # the sets alone while it was plain
-    return hashlib.sha256(json.dumps({**sets, **own}, sort_keys=True).encode()).hexdigest()
+    return json_digest({**sets, **own})
 
 
 make.version = _version

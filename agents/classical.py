@@ -21,7 +21,8 @@ import math
 
 import numpy as np
 
-from agents.reference import coupled_reference, scenario_of
+from agents.control import coupled_reference
+from agents.reference import scenario_of
 from envs.robosync import chain
 from envs.robosync.chain import ChainParams
 from envs.robosync.dynamics import bias_torque, mass_matrix
@@ -29,7 +30,7 @@ from envs.robosync.layout import agent_names, read_observations
 
 
 def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (6) (``agents.reference.coupled_reference``): ``y_ref`` and ``dy_ref`` ``(l, n)`` from positions
+    """Eq. (6) (``agents.control.coupled_reference``): ``y_ref`` and ``dy_ref`` ``(l, n)`` from positions
     and velocities ``(l, n)``."""
     y_ref, dy_ref = np.empty_like(y), np.empty_like(y)
     coupled_reference(K, np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(dy, dtype=np.float64),
@@ -60,7 +61,7 @@ def nominal_torque(nominal, y: np.ndarray, v: np.ndarray) -> np.ndarray:
     return model_torque(y, zero, v, np.tile(nominal.row(), (len(y), 1)).T)
 
 
-def _check_gains(Kp, Kd) -> tuple[float, float]:
+def _check_pd_gains(Kp, Kd) -> tuple[float, float]:
     for name, v in (("Kp", Kp), ("Kd", Kd)):
         if not (np.isscalar(v) and np.isfinite(v) and v > 0):
             raise ValueError(f"gain {name} must be a finite number > 0, got {v!r}")
@@ -122,7 +123,7 @@ class PDController:
     """
 
     def __init__(self, scenario, Kp: float = 250.0, Kd: float = 18.0, velocity_cutoff: float = 500.0):
-        self.Kp, self.Kd = _check_gains(Kp, Kd)
+        self.Kp, self.Kd = _check_pd_gains(Kp, Kd)
         if not (velocity_cutoff > 0):
             raise ValueError(f"velocity_cutoff must be > 0 [rad/s] (inf: no filter), got {velocity_cutoff!r}")
         self.n = scenario.n_robots
@@ -179,7 +180,7 @@ class ComputedTorqueOracle:
     privileged = True
 
     def __init__(self, env, Kp: float = 400.0, Kd: float = 40.0, cancel_perturbation: bool = True):
-        self.Kp, self.Kd = _check_gains(Kp, Kd)
+        self.Kp, self.Kd = _check_pd_gains(Kp, Kd)
         scenario = scenario_of(env)
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.sim = self.env.task.sim

@@ -17,6 +17,8 @@ from pettingzoo import ParallelEnv
 from agents.schedule import GAIN_NAMES, GainsCore, gain_schedule  # noqa: F401 - re-exported
 from envs.robosync.layout import agent_names
 from envs.robosync.parallel import AgentSpaces, stack_actions
+from envs.robosync.render import Renderer
+from envs.robosync.simulator import Simulator
 from envs.robosync.vector import BatchedVectorEnv, check_actions, check_num_envs
 
 
@@ -85,9 +87,6 @@ class RoboSyncGainsEnv(gymnasium.Env):
 
     def __init__(self, scenario="paper", decision_dt: float = 0.05, gain_range: float = 4.0, per_robot: bool = False,
                  render_mode=None, **overrides):  # fmt: skip
-        from envs.robosync.render import Renderer
-        from envs.robosync.simulator import Simulator
-
         self.core = GainsCore(scenario, 1, decision_dt=decision_dt, gain_range=gain_range, per_robot=per_robot,
                               **overrides)  # fmt: skip
         self.scenario = self.core.scenario

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from agents.reference import CHAIN, DT, LIMIT, T_ON, BankArrays, chain_input_term, controller_step
+from agents.control import CHAIN, DT, LIMIT, T_ON, BankArrays, arm_input_term, chain_input_term, controller_step
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import obs_offsets
@@ -108,7 +108,7 @@ def add_residual(e, y, res, on, b, tau):
     """Add the residual torques ``res`` (l, n) [N m] to the controller's ``tau`` (l, n) of env ``e`` and
     feed the observer the total it will apply: the input term ``beta_e(y) tau_applied`` of
     :func:`controller_step`, recomputed from the saturated (and ``t_on``-gated, ``on``) sum (the paper
-    arm's closed form, or the n-link chain's ``chain_input_term``). A robot whose residual is exactly
+    arm's ``arm_input_term``, or the n-link chain's ``chain_input_term``). A robot whose residual is exactly
     zero is left as the controller made it, bit for bit."""
     if res.shape[0] == 0:
         return
@@ -130,11 +130,7 @@ def add_residual(e, y, res, on, b, tau):
             chain_input_term(M, tau[i], on, limit, applied, b.u[e, nj * i : nj * (i + 1)])
             continue
         m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)
-        a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
-        a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
-        det = m11 * m22 - m12 * m12
-        b.u[e, 2 * i] = (m22 * a0 - m12 * a1) / det  # beta_e(y) = M_nominal(y)^-1
-        b.u[e, 2 * i + 1] = (m11 * a1 - m12 * a0) / det
+        arm_input_term(tau[i], on, limit, m11, m12, m22, b.u[e, 2 * i : 2 * i + 2])
 
 
 @numba.njit(cache=True)
@@ -144,10 +140,10 @@ def scheduled_step(e, y, r, b, p, res, tau):
     saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step`
     (plus the residual torques ``res`` (l, n), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
     float32 as an action is. The loop and ``agents.learned`` both step with it."""
-    n, nj = y.shape
+    l, nj = y.shape
     ccfg = b.ccfg
     if b.started[e]:
-        for i in range(n):
+        for i in range(l):
             for k in range(nj):
                 c = nj * i + k
                 d = y[i, k] - (b.est[e, 0, c] + ccfg[DT] * b.est[e, 1, c])  # innovation: y_k - (z1^ + dt z2^)_{k-1}
@@ -155,7 +151,7 @@ def scheduled_step(e, y, r, b, p, res, tau):
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     controller_step(e, y, r, b, tau)
     add_residual(e, y, res, on, b, tau)
-    for i in range(n):
+    for i in range(l):
         sat = False
         for k in range(nj):
             tau[i, k] = np.float32(tau[i, k])
@@ -206,10 +202,10 @@ def record(active, wt, rec):
 def _run_env(e, left, w, b, p, rec, res):
     """Up to ``left[e]`` control steps of env ``e`` (fewer when its episode ends or its noise block
     is used up: the caller refills and calls again); ``res`` (N, l, n): residual torques, or (N, 0, n): none."""
-    n, nj = w.state.shape[1], w.ref.shape[2]
+    l, nj = w.state.shape[1], w.ref.shape[2]
     reward = state_columns(nj).REWARD
-    tau = np.empty((n, nj))
-    y = np.empty((n, nj))
+    tau = np.empty((l, nj))
+    y = np.empty((l, nj))
     r = np.empty((3, nj))
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
@@ -222,7 +218,7 @@ def _run_env(e, left, w, b, p, rec, res):
         env_step(e, tau, w)
         observe(e, w)
         total = 0.0
-        for i in range(n):
+        for i in range(l):
             total += w.state[e, i, reward]
             p.robot[e, i, ACC_REWARD] += w.state[e, i, reward]
         p.env[e, ACC_STEP_TOTAL] += total

@@ -35,7 +35,7 @@ DEFAULT_L = 20.0
 DEFAULT_KAPPA = (60.0, 1200.0, 8000.0)  # s^3 + 60 s^2 + 1200 s + 8000 = (s + 20)^3
 
 
-def check_gains(L: float, kappa) -> tuple[float, np.ndarray]:
+def check_observer_gains(L: float, kappa) -> tuple[float, np.ndarray]:
     """Validate ``L > 0`` and a Hurwitz ``s^3 + kappa1 s^2 + kappa2 s + kappa3``."""
     if not (np.isscalar(L) and np.isfinite(L) and L > 0):
         raise ValueError(f"observer gain L must be a finite number > 0, got {L!r}")
@@ -233,7 +233,7 @@ class HighGainObserver:
 
     def retune(self, L: float, kappa) -> None:
         """Set new gains; the estimate is kept (it is in unscaled coordinates)."""
-        self.L, self.kappa = check_gains(L, kappa)
+        self.L, self.kappa = check_observer_gains(L, kappa)
         Ad, G = DISCRETIZER.gains(np.array([self.L]), self.kappa, self.dt)
         self.Ad, self.G = Ad[0], G[0]
 

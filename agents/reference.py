@@ -5,22 +5,40 @@ It reads only what a real controller has: the measured positions and y_d in the 
 the scenario's *nominal* model (for ``beta_e = M_nominal(q)^-1``), the coupling, the torque
 limit, ``t_on`` and the control period, and its own torques. Never the true robots or
 ``env.state()``.
+
+The compiled law of one control period is ``agents.control``'s (its names are public here too); this
+module holds the controllers' state and gains (:class:`ControllerBank`, whose ``run_batched`` runs
+``N`` envs through the compiled closed loop of ``agents.loop``) and the per-step policy
+(:class:`ReferenceController`).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numba
 import numpy as np
 
-from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
+from agents import loop
+from agents.control import (  # noqa: F401 - the law's kernels and columns, at home in agents.control, public here
+    ALLOCATION,
+    CHAIN,
+    DT,
+    EXTENDED,
+    LIMIT,
+    T_ON,
+    BankArrays,
+    arm_input_term,
+    chain_input_term,
+    controller_step,
+    coupled_reference,
+    saturation_aware,
+    saturation_aware_chain,
+)
+from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, check_observer_gains
 from envs.robosync.blind import DeployedScenario
-from envs.robosync.chain import WORK_COLS, ChainParams, mass_matrix_in, solve_spd
-from envs.robosync.dynamics import N_PARAMS, mass_matrix
+from envs.robosync.chain import ChainParams
+from envs.robosync.dynamics import N_PARAMS
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, parse_coupling
-from envs.robosync.world import clip_torque, switched_on
 
 DEFAULT_RHO = (20.0, 100.0)  # rho1 (velocity), rho2 (position) of eq. (15): (s + 10)^2
 
@@ -41,29 +59,6 @@ def resolve_coupling(coupling, n: int) -> np.ndarray:
     checked as ``Scenario.coupling`` is (``envs.robosync.scenario.parse_coupling``)."""
     return parse_coupling(coupling, n, "coupling")
 
-
-class BankArrays(NamedTuple):
-    """The arrays of a :class:`ControllerBank` that :func:`controller_step` reads and writes, as one
-    bundle (passed to kernels as a plain tuple, ``ControllerBank.bundle``)."""
-
-    est: np.ndarray
-    y_prev: np.ndarray
-    u: np.ndarray
-    Ad: np.ndarray
-    G: np.ndarray
-    rho: np.ndarray
-    K: np.ndarray
-    steps: np.ndarray
-    started: np.ndarray
-    P_nominal: np.ndarray
-    links_nominal: np.ndarray
-    ccfg: np.ndarray
-
-
-LIMIT, DT, T_ON, EXTENDED, CHAIN, ALLOCATION = range(6)
-"""the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0),
-nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``), torque
-allocation (the index of its name in ``ALLOCATIONS``)"""
 
 PLAIN, PRIORITIZED = "plain", "prioritized"
 ALLOCATIONS = (PLAIN, PRIORITIZED)
@@ -90,160 +85,6 @@ def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
     chain = isinstance(nominal, ChainParams)
     P = np.zeros(N_PARAMS) if chain else nominal.row()
     return P, nominal.table() if chain else np.zeros((1, 1)), chain
-
-
-@numba.njit(cache=True)
-def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
-    """Eq. (6), the mutual coupling, into ``y_ref`` and ``dy_ref`` (l, n): ``y_ref,i = y_d - sum_j K_ij
-    (y_i - y_j)``, ``dy_ref,i = dy_d - sum_j K_ij (dy_i - dy_j)`` from positions ``y`` and velocities
-    (or their estimates) ``dy`` (l, n) and the reference rows ``ref`` (3, n). The reference controller
-    and the classical baselines all couple through it."""
-    n = y.shape[0]
-    for i in range(n):
-        for k in range(y.shape[1]):
-            cy, cz = 0.0, 0.0
-            for j in range(n):
-                cy += K[i, j] * (y[i, k] - y[j, k])
-                cz += K[i, j] * (dy[i, k] - dy[j, k])
-            y_ref[i, k] = ref[0, k] - cy
-            dy_ref[i, k] = ref[1, k] - cz
-
-
-@numba.njit(cache=True)
-def chain_input_term(M, tau, on, limit, applied, u):
-    """The observer's input term ``beta_e(y) tau_applied = M_nominal(y)^-1 tau_applied`` of one robot of
-    an n-link chain into ``u`` (n,): ``tau`` (n,) gated by ``on`` and saturated at ``limit`` (the plant's
-    rules) into ``applied``, then a Cholesky solve with ``M = M_nominal(y)`` (overwritten)."""
-    for r in range(tau.shape[0]):
-        applied[r] = clip_torque(tau[r], limit)[0] if on else 0.0
-    solve_spd(M, applied, u)
-
-
-@numba.njit(cache=True)
-def saturation_aware(tau, v, m11, m12, m22, limit):
-    """The prioritized allocation of one 2-link robot's torque ``tau`` (2,) (eq. (14)'s ``M_nominal v``),
-    in place: when exactly one joint would pass ``+-limit``, the other joint's torque is re-solved so that
-    its own acceleration is still ``v`` (2,) under the clipped torque. With ``W = M^-1`` and joint 0
-    clipped at ``c``: ``W_10 c + W_11 tau_1 = v_1`` gives ``tau_1 = (det v_1 + m12 c) / m11``
-    (``det = m11 m22 - m12^2``); joint 1 clipped: ``tau_0 = (det v_0 + m12 c) / m22``. The clipped joint
-    keeps its command (the plant clips it, and saturation counts stay as they were); the re-solved one
-    is clipped by the plant if it passes the limit too. Both or neither past the limit: unchanged."""
-    c0, s0 = clip_torque(tau[0], limit)
-    c1, s1 = clip_torque(tau[1], limit)
-    det = m11 * m22 - m12 * m12
-    if s0 and not s1:
-        tau[1] = (det * v[1] + m12 * c0) / m11
-    elif s1 and not s0:
-        tau[0] = (det * v[0] + m12 * c1) / m22
-
-
-@numba.njit(cache=True)
-def saturation_aware_chain(M, tau, v, limit):
-    """:func:`saturation_aware` for one robot of an n-link chain, ``M = M_nominal(y)`` (n, n) (read only):
-    with the joints past ``+-limit`` ``C`` (clipped to ``tau_C``) and the others ``F``, the accelerations
-    ``ddq_F = v_F`` are kept: ``ddq_C = M_CC^-1 (tau_C - M_CF v_F)``, then ``tau_F = M_FC ddq_C + M_FF v_F``
-    (the same law as ``W_FF^-1 (v_F - W_FC tau_C)`` with ``W = M^-1``, without inverting ``M``). ``C`` or
-    ``F`` empty: unchanged."""
-    nj = tau.shape[0]
-    clipped = np.empty(nj, dtype=np.bool_)
-    nc = 0
-    for r in range(nj):
-        clipped[r] = clip_torque(tau[r], limit)[1]
-        if clipped[r]:
-            nc += 1
-    if nc == 0 or nc == nj:
-        return
-    C, F = np.empty(nc, dtype=np.int64), np.empty(nj - nc, dtype=np.int64)
-    ic, jf = 0, 0
-    for r in range(nj):
-        if clipped[r]:
-            C[ic] = r
-            ic += 1
-        else:
-            F[jf] = r
-            jf += 1
-    A, rhs, ddq = np.empty((nc, nc)), np.empty(nc), np.empty(nc)
-    for a in range(nc):
-        t = clip_torque(tau[C[a]], limit)[0]
-        for f in F:
-            t -= M[C[a], f] * v[f]
-        rhs[a] = t
-        for c in range(nc):
-            A[a, c] = M[C[a], C[c]]
-    solve_spd(A, rhs, ddq)
-    for f in F:
-        t = 0.0
-        for a in range(nc):
-            t += M[f, C[a]] * ddq[a]
-        for g in F:
-            t += M[f, g] * v[g]
-        tau[f] = t
-
-
-@numba.njit(cache=True)
-def controller_step(e, y, ref, b, tau):
-    """One control period of env ``e``'s controllers (bundle ``b``: :class:`BankArrays`), all robots:
-    the observer (13) advanced to the measurement ``y`` (l, n) (started at it on the first call),
-    then eqs. (6), (15), (14) with the reference rows ``ref`` (3, n) into ``tau`` (l, n); the
-    observer's input term ``beta_e(y) tau_applied`` for the torque the plant will receive (the
-    plant's own rules: zero before t_on, saturated) is held for the next period. Gains per robot:
-    ``Ad``, ``G`` (observer), ``rho`` (15), row ``K[e, i]`` (6). Observer channel ``n i + k`` is robot
-    i's joint k."""
-    n, nj = y.shape
-    x, u, y_prev = b.est[e], b.u, b.y_prev
-    if b.started[e]:
-        for i in range(n):
-            for k in range(nj):
-                c = nj * i + k
-                advance_channel(x, c, b.Ad[e, i], b.G[e, i], y_prev[e, c], y[i, k], u[e, c])
-    else:
-        x[:, :] = 0.0
-        for i in range(n):
-            for k in range(nj):
-                x[0, nj * i + k] = y[i, k]
-        u[e, :] = 0.0
-        b.started[e] = True
-    for i in range(n):
-        for k in range(nj):
-            y_prev[e, nj * i + k] = y[i, k]
-    ccfg = b.ccfg
-    limit, extended_state = ccfg[LIMIT], ccfg[EXTENDED] != 0.0
-    on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
-    z2 = x[1].reshape(n, nj)  # the velocity estimates, robot by joint
-    y_ref, dy_ref = np.empty((n, nj)), np.empty((n, nj))
-    coupled_reference(b.K[e], y, z2, ref, y_ref, dy_ref)  # (6)
-    v = np.empty(nj)
-    chain = ccfg[CHAIN] != 0.0
-    m = nj if chain else 0  # the chain's scratch
-    M, work, applied = np.empty((m, m)), np.zeros((m, WORK_COLS)), np.empty(m)
-    for i in range(n):
-        rho1, rho2 = b.rho[e, i, 0], b.rho[e, i, 1]
-        for k in range(nj):
-            v[k] = ref[2, k] - rho1 * (z2[i, k] - dy_ref[i, k]) - rho2 * (y[i, k] - y_ref[i, k])  # (15)
-            if extended_state:
-                v[k] -= x[2, nj * i + k]
-        if chain:  # beta_e^-1 = M_nominal(y) of the n-link chain; the input term by a Cholesky solve
-            mass_matrix_in(y[i], b.links_nominal, work, M)
-            for r in range(nj):
-                t = 0.0
-                for k in range(nj):
-                    t += M[r, k] * v[k]
-                tau[i, r] = t  # (14)
-            if on and ccfg[ALLOCATION] != 0.0:
-                saturation_aware_chain(M, tau[i], v, limit)
-            chain_input_term(M, tau[i], on, limit, applied, u[e, nj * i : nj * (i + 1)])
-            continue
-        m11, m12, m22 = mass_matrix(y[i, 1], b.P_nominal)  # beta_e^-1 = M_nominal(y), the paper's arm
-        tau[i, 0] = m11 * v[0] + m12 * v[1]  # (14)
-        tau[i, 1] = m12 * v[0] + m22 * v[1]
-        if on and ccfg[ALLOCATION] != 0.0:
-            saturation_aware(tau[i], v, m11, m12, m22, limit)
-        a0 = clip_torque(tau[i, 0], limit)[0] if on else 0.0
-        a1 = clip_torque(tau[i, 1], limit)[0] if on else 0.0
-        det = m11 * m22 - m12 * m12
-        u[e, 2 * i] = (m22 * a0 - m12 * a1) / det
-        u[e, 2 * i + 1] = (m11 * a1 - m12 * a0) / det
-    b.steps[e] += 1
 
 
 def check_rho(rho) -> np.ndarray:
@@ -283,7 +124,7 @@ class ControllerBank:
         self.K = np.zeros((N, l, l))
         self.steps = np.zeros(N, dtype=np.int64)
         self.started = np.zeros(N, dtype=np.bool_)
-        _, self.kappa = check_gains(L, kappa)
+        _, self.kappa = check_observer_gains(L, kappa)
         self.set_gains(L=np.full((N, l), float(L)), rho=rho, K=resolve_coupling(
             scenario.coupling_array if coupling is None else coupling, l))  # fmt: skip
         self.bundle = tuple(BankArrays(*(getattr(self, f) for f in BankArrays._fields)))
@@ -321,7 +162,7 @@ class ControllerBank:
 
     def retune_kappa(self, kappa) -> None:
         """A new observer polynomial for every robot (the estimates are kept)."""
-        _, self.kappa = check_gains(float(self.L.flat[0]), kappa)
+        _, self.kappa = check_observer_gains(float(self.L.flat[0]), kappa)
         self.set_gains(L=self.L.copy())
 
     def reset(self, envs=None) -> None:
@@ -329,6 +170,15 @@ class ControllerBank:
         sel = slice(None) if envs is None else envs
         self.steps[sel] = 0
         self.started[sel] = False
+
+    def run_batched(self, world, rec: loop.Recording) -> None:
+        """The batched form's run path (``baselines.protocol.rollout.BatchedForm``): every env of ``world``
+        (one per env of this bank) to the end of its episode, ``rec``'s steps at most, under these
+        controllers with their gains fixed, through the compiled closed loop (``agents.loop.run``),
+        recording each step into ``rec``."""
+        N = world.n_envs
+        left = np.full(N, rec.q.shape[1], dtype=np.int64)
+        loop.run(world, self, left, loop.Period.zeros(N, self.n, self.n_joints), rec)
 
 
 @numba.njit(cache=True)
@@ -368,7 +218,7 @@ class ReferenceController:
         if kappa is not None:
             self.bank.retune_kappa(kappa)
         if L is not None:
-            check_gains(L, self.bank.kappa)
+            check_observer_gains(L, self.bank.kappa)
         self.bank.set_gains(L=L, rho=rho, K=None if coupling is None else resolve_coupling(coupling, self.n))
 
     @property
@@ -413,8 +263,8 @@ class ReferenceController:
                         self.bank.bundle)  # fmt: skip
 
     def batched(self, n_envs: int) -> ControllerBank:
-        """The batched form: this controller (its gains, no episode) for ``n_envs`` envs, which the
-        compiled closed loop (``agents.loop``) runs bitwise as this object runs in the env."""
+        """The batched form: this controller (its gains, no episode) for ``n_envs`` envs, whose
+        ``run_batched`` runs the compiled closed loop (``agents.loop``) bitwise as this object runs in the env."""
         return self.bank.replicate(n_envs)
 
 

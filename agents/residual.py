@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents import loop
+from agents.actor import check_model_width
 from agents.loop import ACC_REWARD, read_obs, residual_step_one
 from agents.reference import scenario_of
 from agents.schedule import (
@@ -151,8 +152,6 @@ class ResidualPolicy(ControllerPolicy):
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT):  # fmt: skip
-        from agents.learned import check_model_width
-
         scenario = scenario_of(env)
         check_model_width(model, residual_obs_size, scenario, "this residual model")
         self.limit, self.dt, self.t_on = scenario.torque_limit, scenario.control_dt, scenario.t_on

@@ -53,11 +53,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from agents.gainset import KAPPA_ROOT, check_gain_set, params_from_gains, rho_of
+from agents.guard import feedback_torques, guard_scale
 from agents.observer import DEFAULT_KAPPA
+from agents.reference import nominal_arrays
+from envs.robosync.portable import exp, log, log10
 
 PARAM_NAMES = ("p", "w", "z", "K_scale")
-KAPPA_ROOT = 20.0
-"""``a`` of ``kappa = (3 a, 3 a^2, a^3)`` (the default kappa): ``L = p / a``"""
 LOWER = (200.0, 5.0, 0.5, 0.005)
 UPPER = (5000.0, 120.0, 4.0, 2.0)
 """the default box (module docstring)"""
@@ -84,14 +86,6 @@ def extra_obs(n_joints: int = 2) -> int:
 def innovation_columns(n_joints: int = 2) -> slice:
     """The innovation's columns of the gains observation of arms of ``n_joints`` joints."""
     return slice(3 * n_joints, 4 * n_joints)
-
-
-def _exp(x: np.ndarray) -> np.ndarray:
-    return np.array([math.exp(v) for v in np.ravel(x).tolist()]).reshape(np.shape(x))
-
-
-def _log(x) -> np.ndarray:
-    return np.array([math.log(v) for v in np.ravel(x).tolist()]).reshape(np.shape(x))
 
 
 @dataclass(frozen=True)
@@ -127,13 +121,11 @@ class TunerSpace:
 
     @classmethod
     def from_gains(cls, gains: dict, **box) -> TunerSpace:
-        """The space around a gain set (``agents.tuned`` form), which must use the default kappa."""
-        from agents.tuned import check_gains
-
-        g = check_gains(gains, "the tuner space's base")
+        """The space around a gain set (``agents.gainset`` form), which must use the default kappa."""
+        g = check_gain_set(gains, "the tuner space's base")
         if tuple(g["kappa"]) != DEFAULT_KAPPA:
             raise ValueError(f"the tuner space's base needs kappa = {DEFAULT_KAPPA} (poles at -p), got {g['kappa']}")
-        return cls(base=tuple(to_params(g).tolist()), **box)
+        return cls(base=tuple(params_from_gains(g).tolist()), **box)
 
     def to_json(self) -> dict:
         return asdict(self) | {"base": list(self.base), "lower": list(self.lower), "upper": list(self.upper)}
@@ -145,8 +137,8 @@ class TunerSpace:
     def params(self, action) -> np.ndarray:
         """``(p, w, z, K_scale)`` (..., 4) of actions (..., 4), clipped to ``[-1, 1]``."""
         a = _check(action)
-        lo, b, hi = _log(self.lower), _log(self.base), _log(self.upper)
-        return _exp(b + np.where(a >= 0, a * (hi - b), a * (b - lo)))
+        lo, b, hi = log(self.lower), log(self.base), log(self.upper)
+        return exp(b + np.where(a >= 0, a * (hi - b), a * (b - lo)))
 
     def gains(self, action, scale=None) -> np.ndarray:
         """``(L, rho1, rho2, K_scale)`` (..., 4) of actions (..., 4), as ``agents.schedule.gain_schedule``
@@ -154,17 +146,15 @@ class TunerSpace:
         (:class:`TorqueGuard`)."""
         x = self.params(action)
         base_L = self.base[0] / KAPPA_ROOT
-        L = base_L * _exp(np.round(_log(x[..., 0] / self.base[0]) * L_GRID) / L_GRID)
+        L = base_L * exp(np.round(log(x[..., 0] / self.base[0]) * L_GRID) / L_GRID)
         w, z = x[..., 1] if scale is None else x[..., 1] * scale, x[..., 2]
-        return np.stack([L, 2.0 * z * w, w * w, x[..., 3]], axis=-1)
+        return np.stack([L, *rho_of(w, z), x[..., 3]], axis=-1)
 
     def action(self, gains: dict) -> np.ndarray:
-        """The action (4,) whose parameters are those of a gain set (``agents.tuned`` form, default kappa);
+        """The action (4,) whose parameters are those of a gain set (``agents.gainset`` form, default kappa);
         ValueError for a set outside the box."""
-        from agents.tuned import check_gains
-
-        x = _log(to_params(check_gains(gains)))
-        lo, b, hi = _log(self.lower), _log(self.base), _log(self.upper)
+        x = log(params_from_gains(check_gain_set(gains)))
+        lo, b, hi = log(self.lower), log(self.base), log(self.upper)
         a = np.where(x >= b, (x - b) / (hi - b), (x - b) / (b - lo))
         if np.any(np.abs(a) > 1.0):
             raise ValueError(f"gain set {gains} lies outside the tuner space {self.lower} - {self.upper} {PARAM_NAMES}")
@@ -184,12 +174,6 @@ def _check(action) -> np.ndarray:
     return np.clip(a, -1.0, 1.0)
 
 
-def to_params(gains: dict) -> np.ndarray:
-    """``(p, w, z, K_scale)`` of a checked gain set (``agents.tuned`` form)."""
-    w = math.sqrt(gains["rho"][1])
-    return np.array([gains["L"] * KAPPA_ROOT, w, gains["rho"][0] / (2.0 * w), gains["K_scale"]])
-
-
 class InnovationHistory:
     """The observation of the tuner space (module docstring) from ``agents.schedule``'s: the innovation
     in decades and its smallest value over the last ``HISTORY`` decisions, per env and robot."""
@@ -205,8 +189,7 @@ class InnovationHistory:
         extra = extra_obs(self.n_joints)
         out = np.concatenate([gobs, np.zeros((*gobs.shape[:2], extra), np.float32)], axis=2)
         raw = gobs[envs][..., self.columns].astype(np.float64)
-        logs = np.array([math.log10(v + LOG_FLOOR) for v in raw.ravel().tolist()]).reshape(raw.shape)
-        logs = logs.astype(np.float32)
+        logs = log10(raw + LOG_FLOOR).astype(np.float32)
         if fresh:
             self.log[envs] = logs[:, None]
         else:
@@ -224,14 +207,12 @@ class TorqueGuard:
     ``[S_MIN, 1]`` of the bandwidth (``rho1 s``, ``rho2 s^2``) for which the feedback torque predicted
     at the decision, ``|M_nominal(y) (s^2 w^2 e + s 2 z w de)|`` per joint (``e = y - y_ref``, ``de = z2^ -
     dy_ref`` of eq. (6)), stays within ``EXCESS`` times the torque limit; ``s`` falls at once and rises by
-    at most ``RISE`` per decision (``agents.adaptive``'s constants). Stiff sets otherwise drive the arms
+    at most ``RISE`` per decision (``agents.guard``'s rule and constants). Stiff sets otherwise drive the arms
     through a large initial error at 50-100 rad/s and can diverge within 20 ms of the switch-on; with
     small errors ``s = 1`` and the gains are the policy's. One env's estimate ``est`` (3, n l) with
     ``started`` false is read as the observer will start: ``z2^ = 0``."""
 
     def __init__(self, view, n_envs: int):
-        from agents.reference import nominal_arrays
-
         self.P, self.links, self.chain = nominal_arrays(view.nominal)
         self.n_joints, self.limit = view.nominal.n_links, float(view.torque_limit)
         self.s = np.ones((int(n_envs), view.n_robots))
@@ -243,18 +224,13 @@ class TorqueGuard:
         """``s`` (len(envs), l) for the observations ``obs``, estimates ``est`` and observer flags
         ``started`` of those envs, the coupling ``K`` (., l, l) and the bandwidth ``w`` and damping
         ``z`` (., l) about to be set."""
-        from agents.adaptive import EXCESS, RISE, S_MIN, _feedback_torques
-
-        n = len(envs)
+        n_sel = len(envs)
         est = np.where(np.asarray(started)[:, None, None], est, 0.0)
-        A, B = np.empty((n, obs.shape[1], self.n_joints)), np.empty((n, obs.shape[1], self.n_joints))
+        A, B = np.empty((n_sel, obs.shape[1], self.n_joints)), np.empty((n_sel, obs.shape[1], self.n_joints))
         # |M e|, |M de|
-        _feedback_torques(obs, est, K, np.ones(n), np.full(n, 0.5), self.P, self.links, self.chain, A, B)
+        feedback_torques(obs, est, K, np.ones(n_sel), np.full(n_sel, 0.5), self.P, self.links, self.chain, A, B)
         A, B = A * (w * w)[..., None], B * (2.0 * z * w)[..., None]
-        C = EXCESS * self.limit
-        with np.errstate(divide="ignore", invalid="ignore"):  # s^2 A + s B <= C, per joint
-            root = np.where(A > 0, (-B + np.sqrt(B * B + 4 * A * C)) / (2 * A), np.where(B > 0, C / B, 1.0))
-        self.s[envs] = np.minimum(np.clip(root.min(axis=2), S_MIN, 1.0), self.s[envs] * RISE)
+        self.s[envs] = guard_scale(A, B, self.limit, self.s[envs])
         return self.s[envs]
 
 

@@ -224,7 +224,8 @@ def test_a_model_of_another_input_width_names_the_joint_count_it_was_made_for():
 def test_the_adaptive_guard_predicts_the_torque_through_the_chain_model_as_through_the_2_link_one():
     """The guard's feedback torques ``|M_nominal(y) ...|`` of a 2-link scenario given with its nominal
     model as a ChainParams (the n-joint path: the chain's mass matrix) agree with the closed form to 1e-12."""
-    from agents import adaptive
+    from agents import adaptive, guard
+    from envs.robosync import portable
 
     v0 = Scenario.preset("heterogeneous").with_overrides(duration=0.3)
     seen = {}
@@ -236,11 +237,11 @@ def test_the_adaptive_guard_predicts_the_torque_through_the_chain_model_as_throu
             obs, *_ = env.step(policy.act(obs))
         sch = policy.scheduler
         x = sch.blend(sch.u)
-        w, z = adaptive._exp(x[:, 1]), x[:, 2]
+        w, z = portable.exp(x[:, 1]), x[:, 2]
         o = np.stack([obs[a] for a in sch.agents])[None]
         A, B = np.empty((1, sch.n, 2)), np.empty((1, sch.n, 2))
         bank = sch.bank
-        adaptive._feedback_torques(o, bank.est, x[:, 3, None, None] * sch.coupling, w, z, bank.P_nominal,
+        guard.feedback_torques(o, bank.est, x[:, 3, None, None] * sch.coupling, w, z, bank.P_nominal,
                                    bank.links_nominal, bank.ccfg[reference.CHAIN] != 0.0, A, B)  # fmt: skip
         seen[label] = A, B
     assert np.all(seen["arm"][0] > 0) and np.all(seen["arm"][1] > 0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from agents.observer import HighGainObserver, check_gains, continuous_matrices, hold_discretize
+from agents.observer import HighGainObserver, check_observer_gains, continuous_matrices, hold_discretize
 
 
 def test_discretization_matches_fine_integration_of_eq13():
@@ -72,7 +72,7 @@ def test_error_bound_shrinks_as_L_grows():
 )  # fmt: skip
 def test_invalid_gains_raise(L, kappa, match):
     with pytest.raises(ValueError, match=match):
-        check_gains(L, kappa)
+        check_observer_gains(L, kappa)
 
 
 def test_discretizer_cache_overflow_keeps_answering():

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from agents import adaptive, tuned
+from agents.gainset import params_from_gains
 from agents.schedule import DEFAULT_GAINS, GAIN_OBS, GainsCore, log_reward
-from agents.space import EXTRA_OBS, HISTORY, LOWER, MAX_STEP, UPPER, TunerSpace, to_params
+from agents.space import EXTRA_OBS, HISTORY, LOWER, MAX_STEP, UPPER, TunerSpace
 
 PAPER = {"L": 20.0, "kappa": [60.0, 1200.0, 8000.0], "rho": [20.0, 100.0], "K_scale": 1.0}
 
@@ -38,7 +39,7 @@ def test_the_zero_action_is_the_base_set_and_the_ends_are_the_box():
     np.testing.assert_allclose(space.gains(np.zeros(4))[1:3], quiet["rho"], rtol=1e-12)
     np.testing.assert_allclose(space.params(-np.ones(4)), LOWER)
     np.testing.assert_allclose(space.params(np.ones(4)), UPPER)
-    np.testing.assert_allclose(to_params(quiet), space.base)
+    np.testing.assert_allclose(params_from_gains(quiet), space.base)
     paper = TunerSpace.from_gains(PAPER).gains(np.zeros((3, 4)))
     np.testing.assert_allclose(paper, np.broadcast_to(DEFAULT_GAINS, (3, 4)), rtol=1e-12)
 
@@ -135,7 +136,7 @@ def test_a_tuner_space_run_saves_its_space(tmp_path):
     doc = json.loads(saved_args(args))
     space = TunerSpace.from_json(doc["space"])
     assert doc["base"] is None and space.max_step == 0.5
-    np.testing.assert_allclose(space.base, to_params(tuned.read_gains(tuned.SUITE_GAINS)))
+    np.testing.assert_allclose(space.base, params_from_gains(tuned.read_gains(tuned.SUITE_GAINS)))
 
 
 def test_the_guard_softens_a_stiff_set_at_the_switch_on_and_lets_it_be_after():

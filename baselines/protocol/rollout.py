@@ -3,23 +3,23 @@ the PettingZoo env (any policy), or every seed of a scenario as one batched worl
 batched forms), bitwise the same.
 
 A policy has a batched form when its factory says ``batched = True`` and the policy it builds has
-``batched(n_envs)``, which returns an ``agents.reference.ControllerBank`` (run by the compiled
-closed loop of ``agents.loop``), a gain scheduler over one (an object with that ``bank``, a
-``period``, ``decision_steps`` and ``decide()``: the compiled loop a decision period at a time,
-``agents.loop.run_scheduled``), or an object whose ``act(obs)`` maps the per-agent observations
-``(N, l, width)`` float32 of ``N`` envs to torques ``(N, l, n)`` (run step by step over the world;
-``n`` joints per robot, 2 for the paper's arms).
+``batched(n_envs)``, which returns a :class:`BatchedForm`: an object that runs its ``N`` envs itself,
+``run_batched(world, rec)`` (``agents.reference.ControllerBank``: the compiled closed loop of
+``agents.loop``; ``agents.adaptive.Scheduler``: that loop a decision period at a time), or one whose
+``act(obs)`` maps the per-agent observations ``(N, l, width)`` float32 of ``N`` envs to torques
+``(N, l, n)``, which :func:`batched_rollouts` steps over the world (``n`` joints per robot, 2 for
+the paper's arms). The rollout asks the form for its run path; it knows no controller class.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numba
 import numpy as np
 
 from agents import loop
-from agents.reference import ControllerBank
 from envs.robosync.layout import agent_names
 from envs.robosync.parallel import RoboSyncParallelEnv, explain_actions
 from envs.robosync.world import World
@@ -73,6 +73,15 @@ def rollout(env: RoboSyncParallelEnv, policy, seed: int, progress=None) -> Rollo
                    env.scenario.t_on, env.scenario.duration, env.scenario.coupling_array)  # fmt: skip
 
 
+class BatchedForm(Protocol):
+    """A policy's batched form that runs itself (module docstring)."""
+
+    def run_batched(self, world: World, rec: loop.Recording) -> None:
+        """Run every env of ``world`` (a batched world, one env per seed, just reset) to the end of its
+        episode, recording each step into ``rec`` (``agents.loop.Recording``) as the per-step episode
+        would record it, and stopping an env whose command is not finite (``rec.bad``)."""
+
+
 def batched_rollouts(scenario, batch, seeds) -> list:
     """Each seed's episode of the batched policy ``batch`` (module docstring) on ``scenario``, as
     :func:`rollout` records it: a :class:`Rollout`, or the ValueError of the env's own action check
@@ -84,10 +93,8 @@ def batched_rollouts(scenario, batch, seeds) -> list:
         world.reset_env(e, np.random.default_rng(seed))  # what env.reset(seed=seed) does
     nj = scenario.n_joints
     rec = loop.Recording.empty(N, l, T, nj)
-    if isinstance(batch, ControllerBank):
-        loop.run(world, batch, np.full(N, T, dtype=np.int64), loop.Period.zeros(N, l, nj), rec)
-    elif isinstance(getattr(batch, "bank", None), ControllerBank):
-        loop.run_scheduled(world, batch, rec)
+    if hasattr(batch, "run_batched"):  # a BatchedForm
+        batch.run_batched(world, rec)
     else:
         _run_python(world, batch, rec)
     out = []

@@ -41,6 +41,7 @@ import math
 import numpy as np
 
 from baselines.protocol.episodes import METRICS
+from envs.robosync.portable import elementwise
 from envs.robosync.suites import ENV_VERSION, SUITES
 
 SCORING_VERSION = 1
@@ -98,14 +99,8 @@ def geometric_mean(values) -> float:
     return math.exp(math.fsum(math.log(v) for v in values) / len(values))
 
 
-def elementwise(f, x: np.ndarray) -> np.ndarray:
-    """``f`` (a ``math`` function) of each element: the C library's result on every CPU. NumPy's own
-    ``np.log``/``np.exp`` take SIMD paths on CPUs with AVX-512 whose last bits differ from other
-    CPUs', and the committed board would then reproduce only where it was made."""
-    x = np.asarray(x, dtype=float)
-    return np.array([f(v) for v in x.ravel().tolist()], dtype=float).reshape(x.shape)
-
-
+# ``_log`` and ``_exp`` go through ``envs.robosync.portable.elementwise``: the C library's result on every CPU,
+# so the committed board reproduces wherever it is scored.
 def _log(x: float) -> float:
     return math.log(x) if x > 0 else -math.inf
 
