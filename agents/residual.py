@@ -32,6 +32,7 @@ and the observer's input term is the n-link chain's (``agents.loop.add_residual`
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 
 from agents import loop
@@ -101,8 +102,6 @@ class ResidualCore(ControllerCore):
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT, w_sync: float = W_SYNC, w_u: float = W_U,
                  reward_start: float = 0.0, failure_cost: float = 0.0, sync_error: str = "coupling", **overrides):  # fmt: skip
-        import gymnasium
-
         self._setup(scenario, overrides, n_envs, decision_dt, None, w_sync=w_sync, w_u=w_u, reward_start=reward_start,
                     failure_cost=failure_cost, sync_error=sync_error)  # fmt: skip
         N, l, nj = self.n_envs, self.n_robots, self.n_joints
