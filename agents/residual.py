@@ -32,9 +32,11 @@ and the observer's input term is the n-link chain's (``agents.loop.add_residual`
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 
 from agents import loop
+from agents.actor import check_model_width
 from agents.loop import ACC_REWARD, read_obs, residual_step_one
 from agents.reference import scenario_of
 from agents.schedule import (
@@ -100,8 +102,6 @@ class ResidualCore(ControllerCore):
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT, w_sync: float = W_SYNC, w_u: float = W_U,
                  reward_start: float = 0.0, failure_cost: float = 0.0, sync_error: str = "coupling", **overrides):  # fmt: skip
-        import gymnasium
-
         self._setup(scenario, overrides, n_envs, decision_dt, None, w_sync=w_sync, w_u=w_u, reward_start=reward_start,
                     failure_cost=failure_cost, sync_error=sync_error)  # fmt: skip
         N, l, nj = self.n_envs, self.n_robots, self.n_joints
@@ -151,8 +151,6 @@ class ResidualPolicy(ControllerPolicy):
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.01,
                  residual_limit: float = DEFAULT_RESIDUAL_LIMIT):  # fmt: skip
-        from agents.learned import check_model_width
-
         scenario = scenario_of(env)
         check_model_width(model, residual_obs_size, scenario, "this residual model")
         self.limit, self.dt, self.t_on = scenario.torque_limit, scenario.control_dt, scenario.t_on
