@@ -36,7 +36,7 @@ def schedule(scenario: str, seed: int) -> dict:
 
 
 def figure(seed: int):
-    import matplotlib
+    import matplotlib  # when a figure is drawn (tenths of a second --help need not pay), Agg before pyplot
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

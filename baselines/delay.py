@@ -81,7 +81,7 @@ def table(result: dict) -> str:
 
 
 def plot(result: dict, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # when a figure is drawn (tenths of a second --help need not pay), Agg before pyplot
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

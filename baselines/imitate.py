@@ -16,6 +16,11 @@ Episodes are the training envs' own (the train seed split), so cloning sees no d
 from __future__ import annotations
 
 import numpy as np
+import torch  # the [rl] extra: only the SB3 backend (baselines.train.sb3) imports this module
+
+from baselines.protocol.policies import env_for, load_policy
+from envs import robosync_v0
+from envs.robosync.layout import agent_names
 
 FROZEN = 1e15
 """the count given to the data's observation statistics: RL's samples no longer move them"""
@@ -23,9 +28,6 @@ FROZEN = 1e15
 
 def _teachers(spec: str, part) -> list:
     """One teacher per env of a robot VecEnv part, built as the leaderboard builds a policy for a blind env."""
-    from baselines.protocol.policies import env_for, load_policy
-    from envs import robosync_v0
-
     factory = load_policy(spec)
     env = robosync_v0.parallel_env(part.core.scenario)
     return [factory(env_for(factory, env)) for _ in range(part.n_envs)]
@@ -33,8 +35,6 @@ def _teachers(spec: str, part) -> list:
 
 def _labels(part, teachers) -> np.ndarray:
     """The teachers' torques for the part's current observations, per slot (n_envs * l, n) in [-1, 1]."""
-    from envs.robosync.layout import agent_names
-
     obs, agents = part.core.world.obs, agent_names(part.l)
     limit = part.core.scenario.torque_limit
     tau = np.stack([np.stack(list(t.act(dict(zip(agents, obs[e]))).values())) for e, t in enumerate(teachers)])
@@ -63,8 +63,6 @@ def rollout(venv, teacher: str, steps: int, student=None) -> tuple[np.ndarray, n
 def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Generator, batch_size: int = 4096,
         learning_rate: float = 1e-3) -> float:  # fmt: skip
     """Fit the SB3 policy's mean action to ``Y`` on the (normalized) features ``X``; returns the last epoch's MSE."""
-    import torch
-
     params = [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
     opt = torch.optim.Adam(params, lr=learning_rate)
     x, y = torch.as_tensor(X), torch.as_tensor(Y)
@@ -87,8 +85,6 @@ def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed:
           learning_rate: float = 1e-3) -> list[dict]:  # fmt: skip
     """DAgger (module docstring) on ``model`` (SB3 PPO) and its ``VecNormalize`` ``venv`` over the mixture, each
     round's fit by Adam at ``learning_rate``; returns per round the samples gathered so far and the fit's MSE."""
-    import torch
-
     rng = np.random.default_rng(seed)
     mixture = venv.venv
     X, Y = rollout(mixture, teacher, steps)

@@ -16,12 +16,14 @@ temporary file and renamed at the end: an interrupted run leaves no half-written
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from baselines.protocol.outputs import write_atomic
 from baselines.protocol.policies import Blamed, blamed, env_for, load_policy
@@ -86,6 +88,7 @@ class Panel:
     """One matplotlib figure redrawn per frame: the env's drawing of the arms, and the errors."""
 
     def __init__(self, env, start: float, stop: float, size: int, title: str):
+        # matplotlib (and PIL in encode_gif) load when a movie is drawn: tenths of a second --help need not pay
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
@@ -168,8 +171,6 @@ def record(env, policy, seed: int, times: np.ndarray, panel: Panel, progress=Non
 def encode_gif(frames: list[np.ndarray], fps: float) -> bytes:
     """The frames as a looping GIF, on one 128-colour palette taken from the last frame (it holds
     every line drawn), without dithering."""
-    import io
-
     from PIL import Image
 
     palette = Image.fromarray(frames[-1]).quantize(colors=128, dither=Image.Dither.NONE)
@@ -198,8 +199,6 @@ def render_movie(scenario: str, policy: str, out: Path, seed: int = 0, start: fl
                  speed: float = 1.0, fps: float = 20.0, size: int = 300, overrides: dict | None = None,
                  progress: bool = True) -> int:  # fmt: skip
     """Write the movie of one episode to ``out`` and return its number of frames."""
-    from tqdm import tqdm
-
     fmt = check_output(out)
     for name, v, low in (("--speed", speed, 0.0), ("--fps", fps, 0.0)):
         if not (math.isfinite(v) and v > low):

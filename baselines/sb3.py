@@ -20,9 +20,13 @@ so is the residual mode (``RoboSyncResidual-v0``: ``(n,)`` each for ``n`` joints
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from agents.learned import TorqueView
+from agents.residual import ResidualCore
+from agents.schedule import GainsCore
 from envs.robosync.vector import TorqueCore, check_actions
 
 ENV_IDS = ("RoboSync-v0", "RoboSyncGains-v0", "RoboSyncResidual-v0")
@@ -37,11 +41,7 @@ def make_core(env_id: str, num_envs: int, **kwargs):
         kwargs.setdefault("normalize_actions", True)
         return TorqueCore(kwargs.pop("scenario", "paper"), num_envs, **kwargs)
     if env_id == "RoboSyncResidual-v0":
-        from agents.residual import ResidualCore
-
         return ResidualCore(kwargs.pop("scenario", "paper"), num_envs, **kwargs)
-    from agents.schedule import GainsCore
-
     if kwargs.pop("per_robot", True) is not True:
         raise ValueError("robot_vec_env gives every robot its own slot: per_robot must be True")
     return GainsCore(kwargs.pop("scenario", "paper"), num_envs, per_robot=True, **kwargs)
@@ -52,10 +52,6 @@ class TorqueFeatures:
     ``version``), with the memory they need."""
 
     def __init__(self, core, version: int = 1):
-        import gymnasium
-
-        from agents.learned import TorqueView
-
         self.view = TorqueView(core.n_envs, core.scenario, version)
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 

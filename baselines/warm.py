@@ -16,7 +16,17 @@ from __future__ import annotations
 import time
 import warnings
 
+import gymnasium
 import numpy as np
+
+from agents.learned import torque_features
+from agents.observer import HighGainObserver
+from baselines.bench import _bare_rk4
+from baselines.protocol.episodes import check_scenario, run_episode, run_policy
+from baselines.protocol.policies import builtins_for, load_policy
+from envs import robosync_v0
+from envs.robosync import chain, dynamics
+from envs.robosync.scenario import PAPER_ROBOTS, Scenario, Trajectory
 
 SCENARIOS = ("nominal", "nominal3")
 """a 2-link and a 3-link scenario: the two plant kernels (the paper's arm, the unrolled 3-link chain)"""
@@ -26,10 +36,6 @@ DURATION = 1.2
 
 def warm() -> list[str]:
     """Run what compiles the kernels; returns what it ran, one line each."""
-    from baselines.protocol.episodes import check_scenario, run_episode, run_policy
-    from baselines.protocol.policies import builtins_for, load_policy
-    from envs import robosync_v0
-
     done = []
     for name in SCENARIOS:
         scenario = check_scenario(name, {"duration": DURATION})
@@ -43,8 +49,6 @@ def warm() -> list[str]:
         env.reset(seed=0)
         while env.agents:
             env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents})
-    import gymnasium
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         venv = gymnasium.make_vec("envs:RoboSync-v0", num_envs=16, scenario="nominal", duration=0.01)
@@ -62,12 +66,6 @@ def _array_helpers() -> None:
     """The kernels behind the array helpers that an episode does not call (the tests', the docs' and a
     user's scripts do): the paper arm's and the chain's dynamics over rows, RK4 over rows, a trajectory,
     the per-robot observer, the torque features and the bench's bare kernel."""
-    from agents.learned import torque_features
-    from agents.observer import HighGainObserver
-    from baselines.bench import _bare_rk4
-    from envs.robosync import chain, dynamics
-    from envs.robosync.scenario import PAPER_ROBOTS, Scenario, Trajectory
-
     paper = Scenario.preset("paper")
     table = dynamics.param_table(PAPER_ROBOTS)
     links = chain.link_table([chain.ChainParams.from_arm(r) for r in PAPER_ROBOTS])

@@ -226,7 +226,7 @@ def test_a_subcommand_mistake_gets_that_subcommands_usage(capsys):
 
 
 def test_train_checks_its_out_before_any_work(tmp_path, monkeypatch, capsys):
-    import baselines.train as train
+    import baselines.train.cli as train
 
     def no_work(*args, **kwargs):
         raise AssertionError("the reference was scored before --out was checked")

@@ -5,12 +5,11 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
-
-from agents.learned import TorquePolicy, load  # noqa: E402
-from baselines.cli import main  # noqa: E402
-from baselines.protocol.policies import load_policy  # noqa: E402
-from envs import robosync_v0  # noqa: E402
+from agents.classical import PDController
+from agents.learned import TorquePolicy, TorqueView, load
+from baselines.cli import main
+from baselines.protocol.policies import load_policy
+from envs import robosync_v0
 
 
 @pytest.mark.slow
@@ -19,6 +18,7 @@ def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
     (64 steps at a learning rate of 1e-9): on the first training episode (train seed 10000), driven by the
     ``pd`` teacher, the student's torques are the teacher's to a few percent of the torque limit; the run
     records the rounds and scores the clone before RL (timestep 0)."""
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     out = tmp_path / "run"
     args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal", "--num-envs", "2",
             "--bc-rounds", "2", "--bc-steps", "400", "--bc-epochs", "100", "--bc-learning-rate", "5e-3",
@@ -49,6 +49,7 @@ def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
 def test_the_teacher_labels_3_link_arms_with_3_torques_per_robot(tmp_path):
     """DAgger on ``nominal3``: the teacher's torques are labelled per joint (3 a robot, 4 robots, 2 envs),
     and the clone commands 3-link arms."""
+    pytest.importorskip("stable_baselines3")  # the [rl] extra
     out = tmp_path / "run"
     args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal3", "--num-envs", "2",
             "--bc-rounds", "1", "--bc-steps", "100", "--bc-epochs", "2", "--total-timesteps", "64", "--n-steps", "8",
@@ -74,9 +75,6 @@ def test_feature_set_2_holds_what_the_pd_teacher_reads():
     """Along a pd episode of ring16 (sensor noise off, 16 robots on a ring): the low-passed velocity of
     the features is the pd's own velocity estimate, and the coupling sums are eq. (6)'s, so the teacher's
     torque is a function of the student's inputs."""
-    from agents.classical import PDController
-    from agents.learned import TorqueView
-
     env = robosync_v0.parallel_env("ring16", duration=0.05)
     pd, view = PDController(env.scenario), TorqueView(1, env.scenario, 2)
     obs, _ = env.reset(seed=3)

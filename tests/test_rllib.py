@@ -17,7 +17,7 @@ from agents.learned import load, load_actor  # noqa: E402
 from baselines.cli import main  # noqa: E402
 from baselines.protocol.episodes import check_scenario, run_policy  # noqa: E402
 from baselines.protocol.policies import load_policy  # noqa: E402
-from baselines.rllib import actor_of  # noqa: E402
+from baselines.train.rllib import actor_of  # noqa: E402
 
 pytestmark = pytest.mark.ray
 

@@ -154,24 +154,6 @@ def test_torque_policy_commands_the_model_s_action_on_the_training_features(tmp_
     assert env.scenario.n_steps == 50 and not env.agents
 
 
-def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["train", "--algo", "dqn", "--out", str(out)]) == 2
-    assert "unknown --algo 'dqn'" in capsys.readouterr().err
-    assert main(["train", "--scenarios", "papr", "--out", str(out)]) == 2
-    assert "--scenarios must be all or" in capsys.readouterr().err
-    assert main(["train", "--eval-seeds", "1000", "--out", str(out)]) == 2
-    assert "--eval-seeds must be dev seeds (0-4" in (err := capsys.readouterr().err)
-    assert "got test seed 1000 (the leaderboard's only: never learned or chosen on)" in err
-    assert main(["train", "--eval-seeds", "train:2", "--out", str(out)]) == 2
-    assert "got train seeds 10000, 10001 (what tuning and training learn from)" in capsys.readouterr().err
-    assert main(["train", "--seed", "1000", "--out", str(out)]) == 2  # 8 scenarios x 8 envs: 156 blocks of train
-    assert "--seed must be 0-155 here" in capsys.readouterr().err
-    assert main(["train", "--mode", "torque", "--teacher", "pd", "--bc-learning-rate", "0", "--out", str(out)]) == 2
-    assert "--bc-learning-rate must be a number > 0, got 0.0" in capsys.readouterr().err
-    assert not out.exists()
-
-
 @pytest.mark.slow
 def test_a_gains_scheduler_trains_on_3_link_arms_and_its_model_refuses_2_link_ones(tmp_path, capsys):
     """A few hundred PPO steps of ``robosync train`` on ``nominal3`` (24-number observation per robot):
@@ -197,7 +179,8 @@ def test_a_gains_scheduler_trains_on_3_link_arms_and_its_model_refuses_2_link_on
 def test_training_episodes_are_train_seeds_after_sb3_seeds_the_env():
     """PPO(seed=s) calls the env's seed(s): every training env still first resets with its train seed,
     the block of ``s`` (two scenarios x two envs per block)."""
-    from baselines.train import Args, make_vec_env
+    from baselines.train import Args
+    from baselines.train.sb3 import make_vec_env
 
     args = Args(scenarios="nominal,noisy", num_envs=2, seed=3, duration=0.3)
     venv = make_vec_env(args, ["nominal", "noisy"])
@@ -208,13 +191,6 @@ def test_training_episodes_are_train_seeds_after_sb3_seeds_the_env():
             env = robosync_v0.parallel_env(name, duration=0.3)
             env.reset(seed=10012 + 2 * k + e)
             np.testing.assert_array_equal(venv.parts[k].core.world.x[e], env.state())
-
-
-def test_help_shows_each_option_s_docstring(capsys):
-    with pytest.raises(SystemExit):
-        main(["train", "--help"])
-    out = capsys.readouterr().out
-    assert "slot decisions to train for" in out and "ppo or sac (default 'ppo')" in out
 
 
 @pytest.mark.slow
@@ -243,35 +219,3 @@ def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     assert "interrupted: saving the model learned so far" in text
     env = robosync_v0.parallel_env("nominal", duration=0.05)
     assert len(rollout(env, load(out)(env), seed=0).t) == 50
-
-
-def test_a_ctrl_c_during_a_save_waits_for_the_save_to_finish(tmp_path):
-    """The race the interrupted-run test once lost: Ctrl-C landing inside ``model.save``. The save (here a
-    stand-in that signals itself mid-write) completes, then the KeyboardInterrupt comes, and the handler
-    in force before is back."""
-    import os
-    import signal
-
-    from baselines.protocol.outputs import ctrl_c_held
-
-    before = signal.getsignal(signal.SIGINT)
-    written = []
-    with pytest.raises(KeyboardInterrupt):
-        with ctrl_c_held():
-            written.append("first half")
-            os.kill(os.getpid(), signal.SIGINT)
-            written.append("second half")
-    assert written == ["first half", "second half"] and signal.getsignal(signal.SIGINT) is before
-    with ctrl_c_held():  # no signal: nothing raised
-        written.append("again")
-    assert written[-1] == "again"
-
-
-def test_the_tuned_line_is_drawn_only_where_it_is_comparable():
-    from baselines.train import tuned_dev_score
-    from envs.robosync.suites import SUITES
-
-    suite = list(SUITES["v0"].names)
-    assert 0 < tuned_dev_score(suite[::-1], (0, 1, 2, 3, 4)) < 1  # the committed set's dev score, any order
-    assert tuned_dev_score(suite[:2], (0, 1, 2, 3, 4)) is None  # other scenarios
-    assert tuned_dev_score(suite, (0, 1)) is None  # other seeds

@@ -4,7 +4,7 @@ Needs the ``[ray]`` extra. Every robot of every training env is an agent of RLli
 all mapped to the one module ``shared``; ``--num-env-runners`` Ray actors sample, each stepping
 ``--envs-per-runner`` envs (RLlib vectorizes multi-agent envs synchronously), on the Ray that
 ``--address`` names (default: a new local one). The training task is the SB3 backend's (gains mode,
-``baselines.train``): the same scenario mixture, train seeds, reward weights and starting point
+``baselines.train.sb3``): the same scenario mixture, train seeds, reward weights and starting point
 (zero-mean output, ``--log-std-init``), and the same dev-score evaluation, curve and metadata.
 
 Two things differ, both written down in ``args.json``: observations are normalized by fixed statistics
@@ -18,16 +18,23 @@ checkpoint (``checkpoint/``, every ``--save-every`` agent steps) is for ``Algori
 
 from __future__ import annotations
 
-import csv
-import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from baselines.distributed import connect
+from agents.gains import parallel_env
+from agents.learned import MLPActor, Normalizer, save_actor
+from agents.schedule import GainsCore
+from baselines.distributed import connect, require_ray
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
+from baselines.train.config import Args, base_of, env_kwargs, overrides, suite_scenario
+from baselines.train.dev import DevScore
+from baselines.train.runfolder import EvalLog, saved_args
+
+# Ray (RLlib) and torch are imported inside the functions that need them: this module must import without the
+# [ray] extra (the doctests import every module; robosync train names the missing extra before it runs any).
 
 MODULE = "shared"
 ENV_NAME = "robosync_gains_train"
@@ -36,13 +43,10 @@ ENV_NAME = "robosync_gains_train"
 def observation_stats(args, names: list[str], seeds: list[range]) -> tuple[np.ndarray, np.ndarray]:
     """Mean and variance of the gains observations over the reference's episodes (zero action) of each
     training scenario, from the first train seed of each."""
-    from agents.schedule import GainsCore
-    from baselines.train import _overrides, base_of, suite_scenario
-
     rows = []
     for name, block in zip(names, seeds):
         core = GainsCore(suite_scenario(name), 1, decision_dt=args.decision_dt, gain_range=args.gain_range,
-                         per_robot=True, base=base_of(args), **_overrides(args, name))  # fmt: skip
+                         per_robot=True, base=base_of(args), **overrides(args, name))  # fmt: skip
         core.reset(0, np.random.default_rng(block[0]))
         zero, one = np.zeros((1, core.n_robots, 4)), np.ones(1, dtype=bool)
         while not (core.terminated()[0] or core.truncated()[0]):
@@ -59,8 +63,6 @@ def env_slots(args) -> int:
 
 def robot_slots(args, names: list[str]) -> int:
     """Robots over all the sampling envs (env ``k`` plays scenario ``k mod n``): SB3's slots."""
-    from baselines.train import suite_scenario
-
     return sum(args.n_robots or suite_scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
 
 
@@ -69,9 +71,6 @@ def make_train_env(config: dict):
     over the runners), first reset with its train seed whatever seed RLlib passes, observations normalized
     and rewards weighted as the module docstring says."""
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
-
-    from agents.gains import parallel_env
-    from agents.learned import Normalizer
 
     k = max(config.worker_index - 1, 0) * config["envs_per_runner"] + config.vector_index
     part = k % len(config["scenarios"])
@@ -101,12 +100,9 @@ def build(args, plan: dict, reward_scales: list[float], stats):
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
 
-    from baselines.train import _overrides, base_of
-
     seeds = [list(r) for r in plan["train_seeds"]]
-    kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args), reward_start=args.reward_start,
-              failure_cost=args.failure_cost, w_u=args.w_u, sync_error=args.sync_error)  # fmt: skip
-    per_part = [{**kw, **_overrides(args, name)} for name in plan["train"]]  # --duration, --n-robots: as SB3's
+    kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args))
+    per_part = [{**kw, **env_kwargs(args, name)} for name in plan["train"]]  # --duration, --n-robots: as SB3's
     register_env(ENV_NAME, make_train_env)
     env_config = {"scenarios": plan["train"], "seeds": seeds, "envs_per_runner": args.envs_per_runner,
                   "reward_scales": reward_scales, "env_kwargs": per_part, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
@@ -158,8 +154,6 @@ def actor_of(module):
     Linear + Tanh layers, then the policy head's mean)."""
     import torch
 
-    from agents.learned import MLPActor
-
     layers = [m for m in [*module.encoder.actor_encoder.modules(), *module.pi.modules()]
               if isinstance(m, (torch.nn.Linear, torch.nn.Tanh))]  # fmt: skip
     kinds = [type(m) for m in layers]
@@ -177,40 +171,24 @@ def agent_steps(result: dict) -> int:
     return int(sum(steps.values()) if isinstance(steps, dict) else steps)
 
 
-def learn(args, plan: dict, scorer, reward_scales: list[float], out: Path) -> Path:
-    """Train, evaluate and save as ``baselines.train._learn`` does, with RLlib (module docstring)."""
-    from tqdm import tqdm
+def prepare(args: Args, plan: dict) -> None:
+    """What is checked before the reference is scored: Ray is installed (the error names the [ray] extra)."""
+    require_ray()
 
-    from agents.learned import load, save_actor
-    from baselines.train import metadata, plot_curve, saved_args, seeds_used, tuned_dev_score
 
-    start = time.perf_counter()
+def learn(args: Args, plan: dict, prepared: None, scorer: DevScore, reward_scales: list[float], out: Path) -> Path:
+    """Train, evaluate and save as ``baselines.train.sb3.learn`` does, with RLlib (module docstring)."""
+    log = EvalLog(out, scorer)
     connect(args.address or None, num_cpus=args.num_env_runners + 1)
     stats = observation_stats(args, plan["train"], plan["train_seeds"])
     algo = build(args, plan, reward_scales, stats)
-    rows, best = [], {"score": math.inf}
-    evals = open(out / "eval.csv", "w", newline="")
-    writer = csv.DictWriter(evals, ["timesteps", "wall_s", "dev_score", *plan["eval"]])
-    writer.writeheader()
 
     def save(folder: Path) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         save_actor(folder / "actor.npz", actor_of(algo.get_module(MODULE)), *stats)
         write_atomic(folder / "args.json", saved_args(args))
 
-    def evaluate(timesteps: int) -> None:
-        save(out)
-        score, rel = scorer(load(out), "learned")
-        row = {"timesteps": timesteps, "wall_s": round(time.perf_counter() - start, 1), "dev_score": score, **rel}
-        rows.append(row)
-        writer.writerow(row)
-        evals.flush()
-        if score < best["score"]:
-            best["score"] = score
-            save(out / "best")
-        tqdm.write(f"[{timesteps} timesteps, {row['wall_s']:.0f} s] dev score {score:.3f} (best {best['score']:.3f})")
-
-    evaluate(0)  # the starting point: the reference's gains, up to the head's 1 % initial weights
+    log.evaluate(0, save)  # the starting point: the reference's gains, up to the head's 1 % initial weights
     steps, next_eval, next_save, interrupted = 0, args.eval_every or math.inf, args.save_every, False
     try:
         while steps < args.total_timesteps:
@@ -220,22 +198,15 @@ def learn(args, plan: dict, scorer, reward_scales: list[float], out: Path) -> Pa
                     algo.save_to_path(str((out / "checkpoint").resolve()))
                 next_save += args.save_every
             if steps >= next_eval:
-                evaluate(steps)
+                log.evaluate(steps, save)
                 next_eval += args.eval_every
     except KeyboardInterrupt:
         interrupted = True
         tqdm.write("interrupted: saving the policy learned so far")
     algo.save_to_path(str((out / "checkpoint").resolve()))
-    if not interrupted and rows[-1]["timesteps"] != steps:
-        evaluate(steps)
-    evals.close()
+    if not interrupted and log.rows[-1]["timesteps"] != steps:
+        log.evaluate(steps, save)
     algo.stop()
-    plot_curve(rows, out / "curve.png", f"gains rllib ppo, seed {args.seed}: {', '.join(plan['train'])}",
-               tuned_dev_score(plan["eval"], plan["seeds"]))  # fmt: skip
-    wall = time.perf_counter() - start
-    write_atomic(out / "metadata.json", json.dumps({**metadata(args, wall, steps), "seeds": seeds_used(plan),
-                                                     "best_dev_score": best["score"], "interrupted": interrupted,
-                                                     "observation_stats": "fixed: the reference's episodes"},
-                                                    indent=2))  # fmt: skip
-    print(f"wrote {out}: best dev score {best['score']:.3f} in {wall:.0f} s ({steps} agent steps)")
-    return out
+    return log.finish(args, plan, steps, f"gains rllib ppo, seed {args.seed}: {', '.join(plan['train'])}",
+                      {"interrupted": interrupted, "observation_stats": "fixed: the reference's episodes"},
+                      unit="agent steps")  # fmt: skip

@@ -1,0 +1,319 @@
+"""``robosync train``'s arguments, checked once, and what they derive: the training and dev scenarios, the
+train seeds, the per-scenario overrides and the gains mode's schedule (base gains, tuner space)."""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import math
+import textwrap
+from dataclasses import dataclass
+
+from agents.schedule import DEFAULT_GAINS, REWARDS
+from agents.space import TunerSpace
+from agents.tuned import read_gains
+from baselines.protocol.episodes import SEED_SETS, check_split, parse_seeds
+from baselines.protocol.policies import BUILTIN, is_privileged
+from envs.robosync.suites import SUITES
+from envs.robosync.world import SYNC_ERRORS
+
+MODES = ("gains", "torque", "residual")
+SPACES = ("paper", "tuner")
+ALGOS = ("ppo", "sac")
+BACKENDS = ("sb3", "rllib")
+
+
+@dataclass
+class Args:
+    mode: str = "gains"
+    """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
+    algo: str = "ppo"
+    """ppo or sac"""
+    scenarios: str = "all"
+    """training mixture: comma-separated suite v1 presets (all of one joint count: a model is trained for
+    one), or all (suite v0's; torque mode: its 4-robot ones)"""
+    num_envs: int = 8
+    """batched envs per training scenario"""
+    total_timesteps: int = 200_000
+    """slot decisions to train for (one robot, one decision period or control step)"""
+    seed: int = 0
+    """seed of the learner; it also picks the training episodes' block of train seeds (10000 + seed x
+    scenarios x num_envs onwards), so a run never sees a dev or test seed"""
+    decision_dt: float = 0.05
+    """gains and residual modes: seconds between decisions (the action is held in between)"""
+    residual_limit: float = 1.0
+    """residual mode: the largest residual torque per joint [N m] (an action of +-1)"""
+    gain_range: float = 4.0
+    """gains mode: an action of +-1 multiplies or divides a gain by this"""
+    base_gains: str = ""
+    """gains mode: a gains.json (robosync tune) to schedule around instead of the paper's gains"""
+    space: str = "paper"
+    """gains mode: paper (each gain = base x gain-range^a) or tuner (the tuner's observer pole, bandwidth,
+    damping and coupling scale in a log box holding every tuned set, zero action = the base gains,
+    rate-limited; agents.space)"""
+    max_step: float = 0.25
+    """gains mode, --space tuner: the largest change of an action in force per decision"""
+    guard: bool = False
+    """gains mode, --space tuner: under adaptive's torque-limit guard (each robot's bandwidth scaled down
+    where its feedback would ask for more than 10x the torque limit: the switch-on transient)"""
+    reward: str = "squared"
+    """gains mode: squared (the step rewards' sum) or log (per period, log10 of 1 rad^2 over the mean cost:
+    relative, as a geometric-mean score counts, so --scale-rewards does not apply; 0 at 1 rad off, so a
+    diverged env loses what it would have earned, and --failure-cost comes on top, per second left)"""
+    duration: float = 0.0
+    """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
+    n_robots: int = 0
+    """robots per training env (0: each scenario's own)"""
+    reward_start: float = 1.0
+    """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
+    w_u: float = 0.0
+    """weight of the torque term in the training reward (the leaderboard's J has none; with 0.01 it
+    outweighed the errors once rewards were scaled, and the policy lowered the gains under noise)"""
+    failure_cost: float = 1.0
+    """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
+    sync_error: str = "pairs"
+    """the synchronization error of the reward: pairs (every other robot, what the score's e_sync
+    measures) or coupling (the coupled neighbours, the envs' default; the committed models' runs)"""
+    log_std_init: float = -1.0
+    """initial log std of the Gaussian policy (exp(-1) = 0.37: gains explored within x/1.7 of the reference)"""
+    learning_rate: float = 1e-3
+    """optimizer step size"""
+    teacher: str = ""
+    """torque mode: a built-in policy to clone before RL (behaviour cloning with DAgger, baselines.imitate; e.g. pd)"""
+    bc_rounds: int = 4
+    """behaviour cloning: DAgger rounds (round 0: the teacher drives; then the student, the teacher labels)"""
+    bc_steps: int = 3000
+    """behaviour cloning: control steps of every training env per round"""
+    bc_epochs: int = 10
+    """behaviour cloning: passes over the data gathered so far, per round"""
+    bc_learning_rate: float = 1e-3
+    """behaviour cloning: Adam's step size for the fit to the teacher's torques (RL's is --learning-rate)"""
+    torque_features: int = 2
+    """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model)"""
+    zero_init: bool = False
+    """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
+    mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
+    sde: bool = False
+    """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
+    steady offset instead of a per-decision jitter"""
+    gamma: float = 0.9
+    """discount per decision (gains: 0.9 = a horizon of about 10 decisions, 0.5 s)"""
+    scale_rewards: bool = True
+    """weigh each scenario's rewards by 1 / (the reference's dev J)^2, so that every scenario counts as in the score"""
+    n_steps: int = 64
+    """PPO: steps per slot per rollout"""
+    batch_size: int = 1024
+    """minibatch size"""
+    normalize: bool = True
+    """normalize observations and rewards (VecNormalize, saved with the model)"""
+    eval_every: int = 100_000
+    """timesteps between dev-seed evaluations (0: only at the end)"""
+    eval_seeds: str = "dev"
+    """dev seeds of the evaluations (dev, or a list within 0-4; test seeds are refused)"""
+    eval_scenarios: str = "all"
+    """scenarios of the evaluations, of the training scenarios' joint count (comma-separated, or all: suite v0's
+    eight for 2-joint arms, the board's dev score, else suite v1's of that joint count; torque mode: 4-robot ones)"""
+    save_every: int = 50_000
+    """checkpoint period [timesteps]"""
+    out: str = ""
+    """run folder (default runs/{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS})"""
+    overwrite: bool = False
+    """replace the run in --out if it holds one (without it, a non-empty --out is refused at once)"""
+    backend: str = "sb3"
+    """sb3 (stable-baselines3, one process) or rllib (RLlib multi-agent PPO on Ray, gains mode; the [ray] extra)"""
+    num_env_runners: int = 1
+    """rllib: Ray actors that sample (each takes a CPU; 0: the driver samples)"""
+    envs_per_runner: int = 8
+    """rllib: envs each runner steps (training scenarios spread over all runners' envs)"""
+    address: str = ""
+    """rllib: the Ray cluster (auto, host:port; empty: RAY_ADDRESS, else a new local Ray)"""
+
+
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The string literal under each annotated field of a dataclass: its docstring."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    return {
+        a.target.id: b.value.value
+        for a, b in zip(body, body[1:])
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+    }
+
+
+# --- scenarios and seeds ---------------------------------------------------------------------
+TRAIN_SUITE = "v1"
+"""the suite whose scenarios a run may name (``all`` is suite v0's eight)"""
+
+
+def suite_scenario(name: str):
+    """A training or dev scenario by name (``TRAIN_SUITE``; v1 holds v0's eight unchanged)."""
+    return SUITES[TRAIN_SUITE].scenario(name)
+
+
+def scenario_names(text: str, what: str, torque: bool = False) -> list[str]:
+    """The scenarios that ``text`` names (``what``: the option, for the error): a comma-separated list of
+    ``TRAIN_SUITE``'s, or all (suite v0's eight; ``torque``: its 4-robot ones)."""
+    v0 = SUITES["v0"]
+    names = list(SUITES[TRAIN_SUITE].names)
+    if text == "all":
+        chosen = [n for n in v0.names if not (torque and v0.scenario(n).n_robots != 4)]
+    else:
+        chosen = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [n for n in chosen if n not in names]
+    if unknown or not chosen:
+        raise ValueError(f"{what} must be all or a comma-separated list of {', '.join(names)}; got {text!r}")
+    return chosen
+
+
+def one_joint_count(names: list[str], what: str) -> int:
+    """The joint count of the arms of every scenario in ``names``; ValueError naming each where they mix."""
+    joints = {name: suite_scenario(name).n_joints for name in names}
+    if len(set(joints.values())) > 1:
+        raise ValueError(f"a model is trained for one joint count (its observation's size depends on it): {what} "
+                         f"mix arms of {sorted(set(joints.values()))} joints "
+                         f"({', '.join(f'{k}: {v}' for k, v in joints.items())})")  # fmt: skip
+    return joints[names[0]]
+
+
+def eval_names(text: str, n_joints: int, torque: bool = False) -> tuple[list[str], str]:
+    """The dev evaluations' scenarios of ``--eval-scenarios text`` for a model of arms of ``n_joints`` joints,
+    and why those: ``all`` is suite v0's eight for 2-joint arms (the board's dev score), else every scenario
+    of ``TRAIN_SUITE`` of that joint count (``torque``: the 4-robot ones); a list must match the joint count.
+
+    >>> eval_names("all", 3)
+    (['nominal3', 'ring3link'], "--eval-scenarios all: suite v1's scenarios of 3-joint arms")
+    """
+    if text != "all":
+        names = scenario_names(text, "--eval-scenarios", torque)
+        if one_joint_count(names, "--eval-scenarios") != n_joints:
+            raise ValueError(f"--eval-scenarios {text} are scenarios of {suite_scenario(names[0]).n_joints}-joint "
+                             f"arms; the training scenarios' arms have {n_joints} joints")  # fmt: skip
+        return names, "--eval-scenarios, as given"
+    if {suite_scenario(n).n_joints for n in SUITES["v0"].names} == {n_joints}:
+        return scenario_names("all", "--eval-scenarios", torque), "--eval-scenarios all: suite v0's, the board's dev score"
+    suite = SUITES[TRAIN_SUITE]
+    names = [n for n in suite.names if suite.scenario(n).n_joints == n_joints
+             and not (torque and suite.scenario(n).n_robots != 4)]  # fmt: skip
+    return names, f"--eval-scenarios all: suite {TRAIN_SUITE}'s scenarios of {n_joints}-joint arms"
+
+
+def training_seeds(seed: int, n_parts: int, num_envs: int) -> list[range]:
+    """The train seeds the envs of each training scenario first reset with: a block of ``n_parts *
+    num_envs`` consecutive seeds of ``SEED_SETS["train"]``, the ``seed``-th such block, ``num_envs`` per
+    scenario in order (env ``e`` of scenario ``k``: ``train[(seed * n_parts + k) * num_envs + e]``).
+    Later episodes of an env go on with that env's generator. ValueError where the block runs past
+    the split.
+
+    >>> training_seeds(1, 2, 3)
+    [range(10006, 10009), range(10009, 10012)]
+    """
+    pool, block = SEED_SETS["train"], n_parts * num_envs
+    if seed < 0 or (seed + 1) * block > len(pool):
+        raise ValueError(
+            f"--seed {seed}: a run of {n_parts} scenario(s) x {num_envs} envs trains on the seed-th block of "
+            f"{block} train seeds ({pool[0]}-{pool[-1]}); --seed must be 0-{len(pool) // block - 1} here"
+        )
+    first = pool[seed * block]
+    assert pool[seed * block + block - 1] == first + block - 1  # consecutive: env e of a part resets with first + e
+    return [range(first + k * num_envs, first + (k + 1) * num_envs) for k in range(n_parts)]
+
+
+# --- checks ----------------------------------------------------------------------------------
+def _check_choices(args: Args) -> None:
+    """The options that name one of a few choices, and the combinations a backend or mode trains."""
+    for option, value, valid in (("mode", args.mode, MODES), ("algo", args.algo, ALGOS),
+                                 ("backend", args.backend, BACKENDS), ("space", args.space, SPACES),
+                                 ("reward", args.reward, REWARDS), ("sync-error", args.sync_error, SYNC_ERRORS)):  # fmt: skip
+        if value not in valid:
+            raise ValueError(f"unknown --{option} {value!r}; valid: {', '.join(valid)}")
+    if args.backend == "rllib" and (args.mode, args.algo) != ("gains", "ppo"):
+        raise ValueError(f"--backend rllib trains --mode gains --algo ppo; got --mode {args.mode} --algo {args.algo}")
+    if args.num_env_runners < 0 or args.envs_per_runner < 1:
+        raise ValueError(f"--num-env-runners must be >= 0 and --envs-per-runner >= 1, got {args.num_env_runners} "
+                         f"and {args.envs_per_runner}")  # fmt: skip
+    if args.mode != "gains" and (args.space, args.reward) != ("paper", "squared"):
+        raise ValueError(f"--space and --reward are gains-mode options; got --mode {args.mode}")
+    if args.space == "tuner" and args.backend != "sb3":
+        raise ValueError("--space tuner trains with --backend sb3")
+    if args.torque_features not in (1, 2):
+        raise ValueError(f"--torque-features must be 1 or 2, got {args.torque_features}")
+    if args.teacher:
+        if args.mode != "torque" or not args.normalize or args.algo != "ppo":
+            raise ValueError("--teacher clones a torque policy before PPO: give --mode torque --algo ppo --normalize")
+        if args.teacher not in BUILTIN or is_privileged(args.teacher):
+            blind = [n for n in BUILTIN if not is_privileged(n)]
+            raise ValueError(f"--teacher must be a built-in policy that is not privileged ({', '.join(blind)}), "
+                             f"got {args.teacher!r}")  # fmt: skip
+
+
+def _check_numbers(args: Args) -> None:
+    for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every", "bc_rounds", "bc_steps",
+                 "bc_epochs"):  # fmt: skip
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not (math.isfinite(args.bc_learning_rate) and args.bc_learning_rate > 0):
+        raise ValueError(f"--bc-learning-rate must be a number > 0, got {args.bc_learning_rate}")
+    for name in ("eval_every", "n_robots", "duration"):
+        if getattr(args, name) < 0:
+            what = {"n_robots": ">= 1 (0: each scenario's own)"}.get(name, ">= 0 (0: the default)")
+            raise ValueError(f"--{name.replace('_', '-')} must be {what}, got {getattr(args, name)}")
+
+
+def check(args: Args) -> dict:
+    """Every argument checked before anything is built or written; returns the derived settings (the plan):
+    the training scenarios ``train``, the dev ones ``eval`` and ``eval_why`` (how they were chosen), the arms'
+    ``n_joints``, the dev ``seeds`` and the ``train_seeds`` (:func:`training_seeds`)."""
+    _check_choices(args)
+    space_of(args)  # a bad --max-step or a base outside the box stops here
+    _check_numbers(args)
+    torque = args.mode == "torque"
+    train = scenario_names(args.scenarios, "--scenarios", torque)
+    n_joints = one_joint_count(train, "--scenarios")
+    evals, why = eval_names(args.eval_scenarios, n_joints, torque)
+    # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
+    runner_envs = max(args.num_env_runners, 1) * args.envs_per_runner
+    per_part = args.num_envs if args.backend == "sb3" else -(-runner_envs // len(train))
+    return {"train": train, "eval": evals, "eval_why": why, "n_joints": n_joints,
+            "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
+            "train_seeds": training_seeds(args.seed, len(train), per_part)}  # fmt: skip
+
+
+# --- what the arguments derive ---------------------------------------------------------------
+def overrides(args: Args, name: str) -> dict:
+    """The Scenario overrides of training scenario ``name`` (``--n-robots``, ``--duration``; evaluations use none)."""
+    over = {}
+    if args.n_robots:
+        over["n_robots"] = args.n_robots
+    if args.duration:
+        sc = suite_scenario(name)
+        over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
+    return over
+
+
+def base_of(args: Args) -> dict | None:
+    """The gain set a gains policy is scheduled around (None: the paper's)."""
+    return read_gains(args.base_gains) if args.base_gains else None
+
+
+def space_of(args: Args):
+    """The tuner space of ``--space tuner`` (``agents.space.TunerSpace`` around the base gains, the
+    paper's without ``--base-gains``), else None."""
+    if args.space != "tuner":
+        return None
+    paper = {"L": DEFAULT_GAINS[0], "kappa": [60.0, 1200.0, 8000.0], "rho": DEFAULT_GAINS[1:3].tolist(), "K_scale": 1.0}
+    return TunerSpace.from_gains(base_of(args) or paper, max_step=args.max_step, guard=args.guard)
+
+
+def gains_kwargs(args: Args) -> dict:
+    """The gains env's schedule: around the base gains (paper space) or the tuner space."""
+    space = space_of(args)
+    if space is None:
+        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward}
+    return {"space": space, "reward": args.reward}
+
+
+def env_kwargs(args: Args, name: str) -> dict:
+    """The training env's task of scenario ``name``: the reward window and terms, and its overrides."""
+    return dict(reward_start=args.reward_start, failure_cost=args.failure_cost, w_u=args.w_u,
+                sync_error=args.sync_error, **overrides(args, name))  # fmt: skip

@@ -1,0 +1,173 @@
+"""The stable-baselines3 backend of ``robosync train``: PPO or SAC on a mixture of robot ``VecEnv`` s
+(``baselines.sb3``), one slot per robot, normalized by ``VecNormalize``, logged to TensorBoard.
+
+Needs the ``[rl]`` extra, which it imports at once: ``robosync train`` imports this module only for
+``--backend sb3`` (``baselines.train.cli``), where a missing extra is named before any work.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecNormalize
+from tqdm import tqdm
+
+from baselines.imitate import clone
+from baselines.protocol.outputs import ctrl_c_held, write_atomic
+from baselines.protocol.policies import load_policy
+from baselines.sb3 import MixtureVecEnv, robot_vec_env
+from baselines.train.config import Args, base_of, env_kwargs, gains_kwargs, suite_scenario, training_seeds
+from baselines.train.dev import DevScore, fixed_gains
+from baselines.train.runfolder import EvalLog, gains_figure, saved_args
+
+
+def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVecEnv:
+    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot,
+    on the train seeds of ``training_seeds`` (also after ``seed(args.seed)``, which SB3 calls)."""
+
+    def part_seeds(seed: int) -> list[int]:
+        return [seeds[0] for seeds in training_seeds(seed, len(names), args.num_envs)]
+
+    first = part_seeds(args.seed)
+    parts = []
+    for k, name in enumerate(names):
+        kw = dict(scenario=suite_scenario(name), **env_kwargs(args, name))
+        if args.mode == "gains":
+            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+                                **gains_kwargs(args), **kw)  # fmt: skip
+        elif args.mode == "residual":
+            env = robot_vec_env("RoboSyncResidual-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+                                residual_limit=args.residual_limit, **kw)  # fmt: skip
+        else:
+            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=args.torque_features, **kw)
+        parts.append(env)
+    return MixtureVecEnv(parts, reward_scales, part_seeds)
+
+
+def prepare(args: Args, plan: dict) -> MixtureVecEnv:
+    """What is built before the reference is scored: the training envs (a bad scenario or override stops here)."""
+    return make_vec_env(args, plan["train"])
+
+
+def save(model, venv, folder: Path, args: Args) -> None:
+    """The model, its normalization and the args into ``folder``; a Ctrl-C waits until they are written."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with ctrl_c_held():
+        model.save(folder / "model.tmp.zip")  # then renamed: an interruption never leaves half a model
+        (folder / "model.tmp.zip").replace(folder / "model.zip")
+        if hasattr(venv, "save"):
+            venv.save(str(folder / "vecnormalize.pkl.tmp"))
+            (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
+        write_atomic(folder / "args.json", saved_args(args))
+
+
+def build_model(args: Args, venv, out: Path):
+    """PPO or SAC on ``venv``, starting at the zero action (module docstring), logging to ``out/tb``."""
+    policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": [64, 64]}
+    if args.algo == "ppo":
+        model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
+                    learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
+                    use_sde=args.sde, sde_sample_freq=-1, policy_kwargs=policy_kwargs, seed=args.seed, device="cpu",
+                    verbose=0)  # fmt: skip
+    else:
+        model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size, gamma=args.gamma,
+                    learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},
+                    seed=args.seed, device="cpu", verbose=0)  # fmt: skip
+    if args.zero_init and args.algo == "ppo":
+        with torch.no_grad():
+            model.policy.action_net.weight.zero_()
+            model.policy.action_net.bias.zero_()
+    model.set_logger(configure(str(out / "tb"), ["tensorboard"]))
+    return model
+
+
+class Progress(BaseCallback):
+    """SB3's hooks during ``learn``: the progress bar, the losses under ``losses/`` and the slot reward under
+    ``charts/``, a checkpoint every ``--save-every`` and ``evaluate(timesteps)`` every ``--eval-every`` timesteps."""
+
+    def __init__(self, args: Args, out: Path, evaluate):
+        super().__init__()
+        self.args, self.out, self.evaluate = args, out, evaluate
+
+    def _on_training_start(self):
+        self.bar = tqdm(total=self.args.total_timesteps, desc=f"train {self.args.mode} {self.args.algo}", unit="step",
+                        mininterval=2.0)  # fmt: skip
+        self.next_eval = self.args.eval_every or math.inf
+        self.next_save = self.args.save_every
+
+    def _on_rollout_start(self):
+        for k, v in list(self.model.logger.name_to_value.items()):
+            if k.startswith("train/") and "loss" in k:
+                self.model.logger.record("losses/" + k[6:], v)
+
+    def _on_step(self):
+        self.bar.update(self.training_env.num_envs)
+        rewards = self.locals.get("rewards")
+        if rewards is not None:
+            self.model.logger.record_mean("charts/slot_reward", float(np.mean(rewards)))
+        if self.num_timesteps >= self.next_save:
+            save(self.model, self.model.get_env(), self.out, self.args)
+            self.next_save += self.args.save_every
+        if self.num_timesteps >= self.next_eval:
+            self.evaluate(self.num_timesteps)
+            self.next_eval += self.args.eval_every
+        return True
+
+    def _on_training_end(self):
+        self.bar.close()
+
+
+def dev_lines(args: Args, scorer: DevScore) -> dict:
+    """The dev scores a gains run's curve is drawn against: the hand-written scheduler (``adaptive``) and,
+    with ``--base-gains``, where the policy started (its zero action, as fixed gains)."""
+    if args.mode != "gains":
+        return {}
+    lines = {"adaptive": scorer(load_policy("adaptive"), "adaptive")[0]}
+    if base_of(args) is not None:
+        lines["base gains"] = scorer(fixed_gains(base_of(args)), "base gains")[0]
+    return lines
+
+
+def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_scales: list[float], out: Path) -> Path:
+    """Train, evaluate and save (``baselines.train``'s docstring) into the run folder ``out``."""
+    log = EvalLog(out, scorer)
+    venv.reward_scales = reward_scales
+    torch.set_num_threads(1)
+    if args.normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
+    model = build_model(args, venv, out)
+    cloned = []
+    if args.teacher:
+        cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write,
+                       learning_rate=args.bc_learning_rate)  # fmt: skip
+
+    def evaluate(timesteps: int) -> None:
+        row = log.evaluate(timesteps, lambda folder: save(model, model.get_env(), folder, args))
+        model.logger.record("eval/dev_score", row["dev_score"])
+        for s in scorer.scenarios:
+            model.logger.record(f"eval/J_rel_{s}", row[s])
+        model.logger.dump(timesteps)
+
+    if args.teacher:
+        evaluate(0)  # the cloned policy, before RL
+    interrupted = False
+    try:
+        model.learn(args.total_timesteps, callback=Progress(args, out, evaluate))
+    except KeyboardInterrupt:
+        interrupted = True
+        tqdm.write("interrupted: saving the model learned so far")
+    save(model, model.get_env(), out, args)
+    if not interrupted and (not log.rows or log.rows[-1]["timesteps"] != model.num_timesteps):
+        evaluate(model.num_timesteps)
+    lines = dev_lines(args, scorer)
+    if args.mode == "gains" and (out / "best" / "model.zip").is_file():
+        gains_figure(out / "best", out / "gains.png", plan["eval"])
+    return log.finish(args, plan, model.num_timesteps, f"{args.mode} {args.algo}, seed {args.seed}: "
+                      f"{', '.join(plan['train'])}", {"dev_lines": lines, "behaviour_cloning": cloned,
+                      "interrupted": interrupted}, lines)  # fmt: skip
