@@ -31,6 +31,8 @@ refused before any work; ``--overwrite`` replaces a previous run there. Enter a 
 ``ROBOSYNC_MODEL=<out>/best robosync leaderboard --policy agents.learned:make``.
 """
 
+# The jobs of a run, one module each: config (the arguments and what they derive), dev (the dev score), runfolder
+# (what a run writes), cli (the command), sb3 and rllib (the backends, imported only by the run that uses one).
 from baselines.train.cli import add_parser, run, train
 from baselines.train.config import Args, check, training_seeds
 from baselines.train.dev import DevScore, tuned_dev_score
