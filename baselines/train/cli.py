@@ -8,6 +8,7 @@ import importlib
 import time
 from pathlib import Path
 
+from baselines.distributed import require_ray
 from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, write_atomic
 from baselines.train.config import Args, check, field_docs
 from baselines.train.dev import DevScore, reward_scales
@@ -37,6 +38,17 @@ def add_parser(p) -> None:
         p.add_argument(flag, type=kind, default=f.default, help=help_, **alone)
 
 
+def load_backend(name: str):
+    """The module of ``--backend name``, its extra looked up first (an ImportError naming it, which the CLI
+    turns into the install line), also where the module was imported before."""
+    if name == "rllib":
+        require_ray()
+    else:
+        import stable_baselines3  # noqa: F401 - the [rl] extra; optional, so looked up only here
+
+    return importlib.import_module(BACKEND_MODULES[name])
+
+
 def run_name(args: Args) -> str:
     """The default run folder's name: ``{mode}__{algo}__{seed}__{YYYYmmdd-HHMMSS}`` (RLlib: ``rllib-{algo}``)."""
     algo = f"rllib-{args.algo}" if args.backend == "rllib" else args.algo
@@ -49,7 +61,7 @@ def train(args: Args) -> Path:
     plan = check(args)
     replace = args.out and check_run_folder(args.out, args.overwrite)  # before any work: nothing is lost yet
     print(f"dev evaluations on {', '.join(plan['eval'])} ({plan['eval_why']})", flush=True)
-    backend = importlib.import_module(BACKEND_MODULES[args.backend])  # a missing extra is named here
+    backend = load_backend(args.backend)  # a missing extra is named here
     prepared = backend.prepare(args, plan)  # a bad scenario or override stops here, before the reference runs
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
     scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from agents.gains import parallel_env
 from agents.learned import MLPActor, Normalizer, save_actor
 from agents.schedule import GainsCore
-from baselines.distributed import connect, require_ray
+from baselines.distributed import connect
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.train.config import Args, base_of, env_kwargs, overrides, suite_scenario
 from baselines.train.dev import DevScore
@@ -172,8 +172,7 @@ def agent_steps(result: dict) -> int:
 
 
 def prepare(args: Args, plan: dict) -> None:
-    """What is checked before the reference is scored: Ray is installed (the error names the [ray] extra)."""
-    require_ray()
+    """Nothing is built before the reference is scored (the envs are built on the runners)."""
 
 
 def learn(args: Args, plan: dict, prepared: None, scorer: DevScore, reward_scales: list[float], out: Path) -> Path:
