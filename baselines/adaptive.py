@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from agents import adaptive
+from agents.gainset import check_gain_set
 from agents.reference import scenario_of
-from agents.tuned import check_gains
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.rollout import rollout
 from envs import robosync_v0
@@ -30,7 +30,7 @@ def schedule(scenario: str, seed: int) -> dict:
     r = rollout(env, policy, seed)
     env.close()
     t, L, rho1, rho2, K_scale, u, s = (np.array([d[k][0] for d in policy.scheduler.trace]) for k in range(7))
-    kappa = check_gains(adaptive.read_sets()["quiet"])["kappa"]
+    kappa = check_gain_set(adaptive.read_sets()["quiet"])["kappa"]
     return {"t": t, "p": L.mean(axis=1) * kappa[0] / 3, "w": np.sqrt(rho2).mean(axis=1), "u": u,
             "s_min": s.min(axis=1), "diverged": r.diverged, "t_on": env.scenario.t_on}  # fmt: skip
 

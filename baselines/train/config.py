@@ -9,10 +9,10 @@ import math
 import textwrap
 from dataclasses import dataclass
 
+from agents.gainset import read_gains
 from agents.schedule import DEFAULT_GAINS, REWARDS
 from agents.space import TunerSpace
-from agents.tuned import read_gains
-from baselines.protocol.episodes import SEED_SETS, check_split, parse_seeds
+from baselines.protocol.episodes import DIVERGED_COST, SEED_SETS, SETTLE, check_split, parse_seeds
 from baselines.protocol.policies import BUILTIN, is_privileged
 from envs.robosync.suites import SUITES
 from envs.robosync.world import SYNC_ERRORS
@@ -64,12 +64,12 @@ class Args:
     """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
     n_robots: int = 0
     """robots per training env (0: each scenario's own)"""
-    reward_start: float = 1.0
+    reward_start: float = SETTLE
     """rewards count from t_on + this [s] (the leaderboard's window starts 1 s after t_on)"""
     w_u: float = 0.0
     """weight of the torque term in the training reward (the leaderboard's J has none; with 0.01 it
     outweighed the errors once rewards were scaled, and the policy lowered the gains under noise)"""
-    failure_cost: float = 1.0
+    failure_cost: float = DIVERGED_COST**2
     """a diverging env pays this [rad^2] per second it had left (else diverging saves negative reward)"""
     sync_error: str = "pairs"
     """the synchronization error of the reward: pairs (every other robot, what the score's e_sync
