@@ -12,6 +12,7 @@ import os
 import sys
 
 from baselines.protocol.policies import PolicyFailed, debugging
+from envs.robosync.kernel_cache import compile_notices
 
 COMMANDS = {
     "reference": ("baselines.reference", "run the paper's experiment with the reference controller; figures + metrics"),
@@ -65,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "debug", False):
         os.environ["ROBOSYNC_DEBUG"] = "1"  # spawned workers inherit it
     try:
-        return int(args._run(args) or 0)
+        with compile_notices():  # the first kernel compile of the command says so, on stderr
+            return int(args._run(args) or 0)
     except BrokenPipeError:  # `robosync ... | head`: the reader left; not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

@@ -2,6 +2,7 @@
 
   robosync leaderboard                                    # every built-in policy, suite v0, test seeds
   robosync leaderboard --policy mypol:make                # your policy (./mypol.py) beside the built-ins
+  robosync leaderboard --policy runs/small/best           # a trained model, the row "small"
   robosync leaderboard --policies pd --scenarios paper,noisy --seeds dev --out quick
 
 Defaults: every built-in policy, every scenario of suite v0, the ``test`` seeds 1000-1009, all
@@ -28,7 +29,9 @@ true state; marked †), ``scenario_aware = True`` (configured per scenario; mar
 ``version()`` (a string that changes when what it loads changes, e.g. a model file's hash). A
 factory with neither marker is given a blind view of the env (``envs.robosync.blind``: the agents,
 their spaces, the control period, torque limit, ``t_on``, coupling and nominal model, nothing more).
-Loading a policy imports and runs its code: put only code you trust on the leaderboard.
+A run folder of ``robosync train`` is a policy too: ``--policy runs/small/best`` is the row ``small``
+(named after the run folder); ``--policy NAME=SPEC`` names any policy's row. Loading a policy imports
+and runs its code: put only code you trust on the leaderboard.
 
 **Storage.** The folder's ``results.jsonl`` keeps one record per (policy, scenario, seed),
 appended as each episode ends: an interrupted run resumes where it stopped, and a re-run
@@ -36,11 +39,13 @@ evaluates only what is missing. Records are keyed by versions: the env's, the su
 scoring rules' version, and the policy's (a built-in's version number; for another policy its
 factory's ``version()``, else a hash of its module's source file). A changed policy or scenario
 is re-evaluated, never silently re-used; a comment or refactor that keeps behaviour re-uses
-everything. Episodes are deterministic in the seed, so a resumed run gives the same outputs as
+everything. A row that another model made (the same name, another ``version()``: a second run
+scored as ``agents.learned:make``, say) is refused, naming both: give the new one its own name, or
+``--replace`` the stored row. Episodes are deterministic in the seed, so a resumed run gives the same outputs as
 an uninterrupted one. The episodes the committed board holds under the current versions (every
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
-Under ``--suite v1``, suite v1's committed board (its six built-ins that drive arms of any
+Under ``--suite v1``, suite v1's committed board (its built-ins, those that drive arms of any
 number of joints) is re-used the same way.
 
 **On a cluster.** ``--ray [ADDRESS]`` (the ``[ray]`` extra) runs the same tasks as Ray tasks instead
@@ -63,7 +68,15 @@ from pathlib import Path
 from agents.loop import one_thread_each
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
-from baselines.protocol.policies import BUILTIN, builtins_for, describe, load_policy
+from baselines.protocol.policies import (
+    BUILTIN,
+    builtins_for,
+    describe,
+    load_policy,
+    policy_name,
+    run_folder,
+    split_name,
+)
 from baselines.protocol.progress import Progress
 from baselines.protocol.report import OUTPUTS, terminal_summary, write_outputs
 from baselines.protocol.scoring import REFERENCE, summarize
@@ -112,7 +125,7 @@ def _factory(spec: str):
 
 
 def _job(spec: str, name: str, scenario, seeds: tuple, overrides: dict) -> list[dict]:
-    return run_policy(spec, _factory(spec), name, scenario, seeds, overrides)
+    return run_policy(policy_name(spec), _factory(spec), name, scenario, seeds, overrides)
 
 
 def tasks(jobs, factories: dict) -> list[tuple[str, str, tuple]]:
@@ -163,7 +176,7 @@ def _ray_episodes(work, scenarios: dict, overrides: dict, address: str | None, w
     calls = [(spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work]
     for (spec, name, _, seeds, _), records in map_unordered(_job, calls):
         if isinstance(records, TaskLost):
-            records = failed_records(spec, name, seeds, overrides, records.error)
+            records = failed_records(policy_name(spec), name, seeds, overrides, records.error)
         yield from records
 
 
@@ -179,27 +192,31 @@ COMMITTED = COMMITTED_STORES["v0"]
 
 def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderboard", workers: int | None = None,
                 overrides: dict | None = None, progress: bool | None = None, suite="v0",
-                reuse: Path | None = COMMITTED, ray=False) -> dict:  # fmt: skip
+                reuse: Path | None = COMMITTED, ray=False, replace: bool = False) -> dict:  # fmt: skip
     """Evaluate what ``out/results.jsonl`` lacks, then write and return the leaderboard (the
     JSON schema, plus ``evaluated``: the episodes run, and ``reused``: those copied from ``reuse``).
-    ``policies``: built-in names or ``module:factory`` specs (the reference is added first), each
-    loaded once; ``scenarios``: names in ``suite`` (default: all of them); ``progress``: see
-    :class:`Progress`; ``reuse``: a results store whose records of the same versions are copied into
-    ``out``'s instead of being evaluated again (default: the committed board's; None: none); ``ray``:
-    False (a process pool), or the Ray address to run the episodes on (:func:`run_episodes`); the
-    store and the board are the same either way."""
+    ``policies``: built-in names, ``module:factory`` specs or run folders, each maybe ``NAME=``-named
+    (``baselines.protocol.policies``; the reference is added first), each loaded once; ``scenarios``:
+    names in ``suite`` (default: all of them); ``progress``: see :class:`Progress`; ``reuse``: a results
+    store whose records of the same versions are copied into ``out``'s instead of being evaluated again
+    (default: the committed board's; None: none); ``ray``: False (a process pool), or the Ray address to
+    run the episodes on (:func:`run_episodes`); the store and the board are the same either way.
+    ``replace``: a row of ``out``'s store that another model of the same name made is dropped instead
+    of refused (:func:`check_same_models`)."""
     suite = suite_named(suite)
     overrides = dict(overrides or {})
     policies = list(dict.fromkeys([REFERENCE, *policies]))
     loaded = {p: describe(p) for p in policies}  # unknown names and failed imports stop the run here
+    named = rows(loaded.values())
     checked = checked_scenarios(suite.names if scenarios is None else scenarios, overrides, suite)
     seeds = tuple(check_seed(s) for s in seeds)
     sv = scenario_version(suite, overrides)
     with output_folder(out) as out:  # a path that is a file, or unwritable, stops the run here
         store = ResultStore(out / RESULTS)
     stored = store.load()
-    index = {version_key(r): r for r in stored}
-    key = lambda p, s, seed: (p, s, seed, loaded[p].version, sv)  # noqa: E731
+    kept = check_same_models(stored, named, store.path, replace)
+    index = {version_key(r): r for r in kept}
+    key = lambda p, s, seed: (loaded[p].name, s, seed, loaded[p].version, sv)  # noqa: E731
     wanted = [(p, s, seed) for p in policies for s in checked for seed in seeds]
     missing = [w for w in wanted if key(*w) not in index]
     reused = _reuse(missing, key, reuse, store, index)
@@ -208,21 +225,61 @@ def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderbo
     try:
         factories = {p: info.factory for p, info in loaded.items()}
         for rec in run_episodes(missing, overrides, workers or default_workers(), suite, factories, ray):
-            rec.update(policy_version=loaded[rec["policy"]].version, scenario_version=sv)
+            info = named[rec["policy"]]
+            rec.update(policy_version=info.version, scenario_version=sv)
+            if run_folder(info.spec):
+                rec["model"] = run_folder(info.spec)  # which model a message about this row can name
             store.append(rec)
             index[version_key(rec)] = rec
             bar.update()
     finally:
         bar.close()
-    current = {w: index[key(*w)] for w in wanted}
-    kept = store.merge(stored, list(current.values()))
-    if missing or reused or len(kept) != len(stored):
-        store.rewrite(kept)
-    markers = {p: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for p, i in loaded.items()}
-    board = summarize(current, policies, list(checked), seeds, markers, overrides, suite)
+    current = {(loaded[p].name, s, seed): index[key(p, s, seed)] for p, s, seed in wanted}
+    merged = store.merge(kept, list(current.values()))
+    if missing or reused or len(merged) != len(stored):
+        store.rewrite(merged)
+    markers = {i.name: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for i in loaded.values()}
+    board = summarize(current, list(named), list(checked), seeds, markers, overrides, suite)
     write_outputs(board, out)
     board["evaluated"], board["reused"] = len(missing), reused
     return board
+
+
+def rows(policies) -> dict:
+    """``{row name: Policy}`` of loaded policies (``baselines.protocol.policies.Policy``); ValueError
+    when two different specs would share a row."""
+    named: dict = {}
+    for info in policies:
+        other = named.setdefault(info.name, info)
+        if other.spec != info.spec:
+            raise ValueError(f"policies {other.spec!r} and {info.spec!r} would both be the row {info.name!r}; "
+                             f"give one another name: --policy OTHER={info.spec}")  # fmt: skip
+    return named
+
+
+def check_same_models(stored: list[dict], named: dict, path: Path, replace: bool = False) -> list[dict]:
+    """The ``stored`` records to keep, refusing (ValueError) a row that another model made: a stored
+    record of a non-built-in row of this run whose version is not the loaded policy's, where either
+    version is a factory's ``version()`` (``version-``: what it loads, e.g. a model's files). A module
+    file's edit (``source-`` both) is the same policy, re-scored in place; ``replace`` drops the other
+    model's records instead."""
+    clash = {}
+    for r in stored:
+        info = named.get(r["policy"])
+        if info is None or r["policy"] in BUILTIN or r["policy_version"] == info.version:
+            continue
+        if "version-" in (r["policy_version"][:8], info.version[:8]):
+            clash.setdefault(r["policy"], r)
+    if clash and not replace:
+        row, theirs = next(iter(clash.items()))
+        info = named[row]
+        theirs = ", ".join(filter(None, (theirs.get("model"), theirs["policy_version"])))
+        ours = ", ".join(filter(None, (run_folder(info.spec), info.version)))
+        raise ValueError(f"{path} holds the row {row!r} of another model ({theirs}) than this run's ({ours}): "
+                         f"scoring it would replace that row. Give this model its own name (--policy "
+                         f"NAME={split_name(info.spec)[1]}; a run folder's path alone is named after its folder), "
+                         "or pass --replace to replace the stored row")  # fmt: skip
+    return [r for r in stored if r["policy"] not in clash]
 
 
 def _reuse(missing, key, reuse, store: ResultStore, index: dict) -> int:
@@ -263,9 +320,10 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default=None,
                         help=f"comma list of built-in policies (default: every built-in that runs the suite; on v0 all: "
                              f"{','.join(BUILTIN)})")  # fmt: skip
-    parser.add_argument("--policy", action="append", default=[], metavar="MODULE:FACTORY",
-                        help="add a policy factory, e.g. mypol:make for ./mypol.py (repeatable; imports and runs "
-                             "its code)")  # fmt: skip
+    parser.add_argument("--policy", action="append", default=[], metavar="[NAME=]SPEC",
+                        help="add a policy: a factory module:factory (mypol:make for ./mypol.py) or a run folder of "
+                             "robosync train (runs/small/best: the row small); NAME= names its row (repeatable; "
+                             "imports and runs its code)")  # fmt: skip
     parser.add_argument("--suite", default="v0", help=f"scenario suite: {', '.join(SUITES)} (default v0)")
     parser.add_argument("--scenarios", default=None, help="comma list of the suite's scenarios (default: all)")
     parser.add_argument("--seeds", default="test", help="dev (0-4), test (1000-1009, default), 1000,1001 or 0-4")
@@ -277,6 +335,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         help="run the episodes as Ray tasks (the [ray] extra): alone, on RAY_ADDRESS or a new local Ray "
                              "of --workers CPUs; auto: the cluster `ray start` runs here; host:port: that head. "
                              "The driver writes the store, as without --ray")  # fmt: skip
+    parser.add_argument("--replace", action="store_true", help="replace a row of --out's store that another "
+                        "model of the same name made (by default that is refused)")  # fmt: skip
     parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the suite's "
                         "committed board holds (by default they are copied into --out's store)")  # fmt: skip
 
@@ -313,7 +373,7 @@ def run(args: argparse.Namespace) -> int:
         board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds), args.out, workers=args.workers,
                             overrides=overrides, suite=args.suite,
                             reuse=None if args.no_reuse else COMMITTED_STORES.get(args.suite),
-                            ray=None if args.ray == RAY_DEFAULT else args.ray)  # fmt: skip
+                            ray=None if args.ray == RAY_DEFAULT else args.ray, replace=args.replace)  # fmt: skip
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
         return 130

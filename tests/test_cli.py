@@ -265,3 +265,20 @@ def test_leaderboard_out_a_file_and_evaluate_help_name_what_is_valid(tmp_path, c
         main(["evaluate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert all(name in text.replace("- ", "-") for name in BUILTIN), text  # every built-in, from the registry
+
+
+def test_a_module_without_its_factory_is_answered_with_module_make(tmp_path, monkeypatch, capsys):
+    from baselines.protocol.policies import BUILTIN
+
+    (tmp_path / "mypd.py").write_text("def make(env):\n    raise AssertionError('not imported')\n")
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--policy", "mypd", "--scenario", "nominal"]) == 2
+    err = _one_line_error(capsys, "evaluate")
+    assert "unknown policy 'mypd'; did you mean 'mypd:make'?" in err and all(name in err for name in BUILTIN)
+    assert main(["leaderboard", "--policy", "nosuchmodule", "--scenarios", "nominal"]) == 2
+    err = _one_line_error(capsys, "leaderboard")
+    assert "unknown policy 'nosuchmodule'; built-in policies: reference," in err and ":make" not in err
+    assert main(["leaderboard", "--policy", "runs/none/best", "--scenarios", "nominal"]) == 2
+    assert "no folder runs/none/best; expected a run folder of robosync train" in _one_line_error(capsys, "leaderboard")
+    assert main(["leaderboard", "--policy", "pd=mypd:make", "--scenarios", "nominal"]) == 2
+    assert "'pd' is a built-in policy's name" in _one_line_error(capsys, "leaderboard")

@@ -395,3 +395,63 @@ def test_a_plain_suite_run_scores_the_builtins_that_run_every_one_of_its_scenari
     assert "ppo-torque" not in names and len(names) == len(BUILTIN) - 1
     assert note == "suite v1: leaving out ppo-torque (runs v0 only); name them in --policies to score them anyway"
     assert default_policies("v0") == (list(BUILTIN), "")
+
+
+def tiny_run(folder, scale: float):
+    """A run folder of ``robosync train --backend rllib``'s format: a gains model of one tanh layer whose
+    output is ``scale`` x tanh(obs[0])  (scale 0: the reference controller's gains)."""
+    import numpy as np
+
+    from agents.learned import MLPActor, save_actor
+    from agents.schedule import gain_obs_size
+
+    width = gain_obs_size(2)
+    hidden, out = np.zeros((1, width)), np.full((4, 1), scale)
+    hidden[0, 0] = 1.0
+    folder.mkdir(parents=True)
+    (folder / "args.json").write_text(json.dumps({"mode": "gains", "decision_dt": 0.05, "gain_range": 4.0}))
+    save_actor(folder / "actor.npz", MLPActor([hidden, out], [np.zeros(1), np.zeros(4)]), np.zeros(width),
+               np.ones(width))  # fmt: skip
+    return folder
+
+
+def test_a_run_folder_is_a_policy_named_after_it_and_two_models_are_two_rows(tmp_path):
+    small, large = tiny_run(tmp_path / "runs" / "small" / "best", 0.0), tiny_run(tmp_path / "runs" / "large", 0.5)
+    out = tmp_path / "board"
+    first = run(out, policies=[str(small)], scenarios=["nominal"], seeds=(0,))
+    board = run(out, policies=[str(small), f"mine={large}"], scenarios=["nominal"], seeds=(0,))
+    assert list(scores(first)) == ["reference", "small"] and list(scores(board)) == ["reference", "small", "mine"]
+    assert board["evaluated"] == 1  # small's episode was stored by the first run
+    assert scores(board)["small"] == scores(first)["small"] != scores(board)["mine"]
+    records = lb.ResultStore(out / lb.RESULTS).load()
+    assert {r["policy"]: r.get("model") for r in records} == {"reference": None, "small": str(small),
+                                                               "mine": str(large)}  # fmt: skip
+
+
+def test_another_model_under_a_stored_name_is_refused_unless_replaced(tmp_path, monkeypatch, capsys):
+    first, second = tiny_run(tmp_path / "a" / "best", 0.0), tiny_run(tmp_path / "b" / "best", 0.5)
+    monkeypatch.setenv("ROBOSYNC_MODEL", str(first))
+    argv = ["leaderboard", "--policies", "zero", "--policy", "agents.learned:make", "--scenarios", "nominal",
+            "--seeds", "0", "--duration", "1.5", "--workers", "1", "--out", str(tmp_path / "board")]  # fmt: skip
+    assert main(argv) == 0
+    before = (tmp_path / "board" / lb.RESULTS).read_bytes()
+    monkeypatch.setenv("ROBOSYNC_MODEL", str(second))  # a second model, the same row name
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "holds the row 'agents.learned:make' of another model" in err and "--replace" in err
+    assert "NAME=agents.learned:make" in err and (tmp_path / "board" / lb.RESULTS).read_bytes() == before
+    assert main([*argv, "--replace"]) == 0
+    records = lb.ResultStore(tmp_path / "board" / lb.RESULTS).load()
+    assert len({r["policy_version"] for r in records if r["policy"] == "agents.learned:make"}) == 1
+    with pytest.raises(ValueError, match="would both be the row 'b'"):
+        run(tmp_path / "two", policies=[str(second), f"b={first}"], scenarios=["nominal"], seeds=(0,))
+
+
+def test_an_edited_module_policy_is_re_scored_in_place_not_refused(tmp_path, monkeypatch):
+    src = tmp_path / "edited.py"
+    src.write_text("from agents.classical import make_zero\n\n\ndef make(env):\n    return make_zero(env)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run(tmp_path / "out", policies=["edited:make"], scenarios=["nominal"], seeds=(0,))
+    src.write_text(src.read_text() + "# edited\n")
+    assert run(tmp_path / "out", policies=["edited:make"], scenarios=["nominal"], seeds=(0,))["evaluated"] == 1

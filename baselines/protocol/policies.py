@@ -9,8 +9,14 @@ A factory may carry attributes the leaderboard reads: ``privileged = True`` (it 
 state or parameters), ``scenario_aware = True`` (it is configured per scenario, e.g. by
 ``env.scenario.name``) and ``version()`` (a string that changes when what it loads besides code
 changes, e.g. a model file's hash). A factory with neither marker is *blind*: it is given
-:func:`env_for`'s view of the env, what a deployed controller knows (``envs.robosync.blind``). A ``module:factory`` spec is imported with the working folder
-importable, as ``python -m`` does, so ``--policy mypol:make`` finds ``./mypol.py``.
+:func:`env_for`'s view of the env, what a deployed controller knows (``envs.robosync.blind``). A
+``module:factory`` spec is imported with the working folder importable, as ``python -m`` does, so
+``--policy mypol:make`` finds ``./mypol.py``.
+
+**A spec** is a built-in name, ``package.module:factory``, or a run folder of ``robosync train`` (a
+path: ``runs/small/best``, a folder holding ``args.json``), loaded by ``agents.learned.load``. It may
+carry a name, ``NAME=SPEC``; the leaderboard's row is that name, else the run folder's name (``small``
+for ``runs/small`` and its ``best/``), else the spec itself (:func:`policy_name`).
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import importlib
+import importlib.util
 import os
+import re
 import sys
 import sysconfig
 import traceback
@@ -110,19 +118,78 @@ def builtins_for(suite: str) -> list[str]:
     return [name for name, entry in BUILTIN.items() if not entry.suites or suite in entry.suites]
 
 
+RUN_LOADER = "agents.learned:load"
+"""what loads a run folder of ``robosync train``: ``load(folder) -> factory``"""
+NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
+"""what a policy's own name (``NAME=SPEC``) may be: no ``=``, ``:`` or path separator"""
+CHECKPOINTS = ("best",)
+"""sub-folders of a run folder that hold a checkpoint: named after the run folder above them"""
+
+
+def split_name(spec: str) -> tuple[str | None, str]:
+    """``NAME=SPEC`` -> ``(NAME, SPEC)``; a spec without a name -> ``(None, spec)``."""
+    name, sep, rest = spec.partition("=")
+    return (name, rest) if sep and NAME.fullmatch(name) else (None, spec)
+
+
+def is_run_folder(target: str) -> bool:
+    """Whether ``target`` (a spec without its name) means a folder: a path with a separator, or a folder
+    of the working folder holding a run's ``args.json``."""
+    return os.sep in target or "/" in target or (Path(target) / "args.json").is_file()
+
+
+def run_folder(spec: str) -> str | None:
+    """The run folder a spec loads (as given), None for a module's factory or a built-in."""
+    target = split_name(spec)[1] if isinstance(spec, str) else ""
+    return target if target and target not in BUILTIN and is_run_folder(target) else None
+
+
+def policy_name(spec: str) -> str:
+    """The leaderboard row of ``spec``: its ``NAME=``, else a run folder's name (the folder above a
+    ``best/`` checkpoint), else the spec itself.
+
+    >>> policy_name("small=runs/a/best"), policy_name("runs/small/best"), policy_name("mypol:make")
+    ('small', 'small', 'mypol:make')
+    """
+    name, target = split_name(spec)
+    if name:
+        return name
+    if run_folder(spec) is None:
+        return target
+    folder = Path(os.path.normpath(target))
+    return folder.parent.name if folder.name in CHECKPOINTS and folder.parent.name else folder.name
+
+
 def resolve(spec: str) -> str:
-    """The ``module:factory`` target of a built-in name or a spec; ValueError for anything else."""
+    """The ``module:factory`` target of a built-in name or a spec (a run folder's: :data:`RUN_LOADER`);
+    ValueError for anything else, suggesting ``module:make`` where ``module`` is importable."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"a policy must be a built-in name or 'package.module:factory', got {spec!r}")
-    if spec in BUILTIN:
-        return BUILTIN[spec].target
-    module, sep, attr = spec.partition(":")
+    name, target = split_name(spec)
+    if name in BUILTIN and target != name:
+        raise ValueError(f"policy {spec!r}: {name!r} is a built-in policy's name; give {target!r} another name")
+    if target in BUILTIN:
+        return BUILTIN[target].target
+    if run_folder(spec):
+        return RUN_LOADER
+    module, sep, attr = target.partition(":")
     if not sep or not module or not attr.isidentifier():
-        raise ValueError(
-            f"unknown policy {spec!r}; built-in policies: {', '.join(BUILTIN)}, "
-            "or give a factory as 'package.module:factory'"
-        )
-    return spec
+        hint = f"did you mean '{target}:make'? (a module {target!r} exists; name its factory after ':'); " if (
+            not sep and _importable(target)) else ""  # fmt: skip
+        raise ValueError(f"unknown policy {spec!r}; {hint}built-in policies: {', '.join(BUILTIN)}; or a factory as "
+                         "'package.module:factory', or a run folder of robosync train (runs/NAME/best)")  # fmt: skip
+    return target
+
+
+def _importable(module: str) -> bool:
+    """Whether ``module`` could be imported (from the working folder too), without importing it."""
+    if not all(part.isidentifier() for part in module.split(".")):
+        return False
+    _working_folder_importable()
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a parent package that is missing or fails
+        return False
 
 
 def load_policy(spec: str) -> Callable:
@@ -133,7 +200,11 @@ def load_policy(spec: str) -> Callable:
     missing or non-callable factory."""
     target = resolve(spec)
     module_name, _, attr = target.partition(":")
-    if spec not in BUILTIN:
+    folder = run_folder(spec)
+    if folder is not None and not Path(folder).is_dir():
+        raise ValueError(f"policy {spec!r}: no folder {folder}; expected a run folder of robosync train "
+                         "(holding args.json and model.zip or actor.npz)")  # fmt: skip
+    if split_name(spec)[1] not in BUILTIN:
         _working_folder_importable()
     try:
         module = importlib.import_module(module_name)
@@ -145,7 +216,7 @@ def load_policy(spec: str) -> Callable:
     if not callable(factory):
         found = "not found" if factory is None else f"not callable ({type(factory).__name__})"
         raise ValueError(f"policy factory {attr!r} in module {module_name!r} is {found}; expected make(env) -> policy")
-    return factory
+    return factory(folder) if folder is not None else factory
 
 
 def _working_folder_importable() -> None:
@@ -165,6 +236,8 @@ class Policy:
     version: str
     privileged: bool
     scenario_aware: bool
+    name: str = ""
+    """its leaderboard row (:func:`policy_name`)"""
 
 
 def policy_version(spec: str, factory: Callable) -> str:
@@ -175,8 +248,9 @@ def policy_version(spec: str, factory: Callable) -> str:
     a comment elsewhere re-scores nothing."""
     own = getattr(factory, "version", None)
     own = hashlib.sha256(str(own()).encode()).hexdigest()[:16] if callable(own) else None
-    if spec in BUILTIN:
-        return f"v{BUILTIN[spec].version}" + (f"+{own}" if own else "")
+    builtin = split_name(spec)[1]
+    if builtin in BUILTIN:
+        return f"v{BUILTIN[builtin].version}" + (f"+{own}" if own else "")
     if own:
         return f"version-{own}"
     module = sys.modules[resolve(spec).partition(":")[0]]
@@ -190,7 +264,7 @@ def describe(spec: str) -> Policy:
     """Load ``spec`` once and read its version and markers."""
     factory = load_policy(spec)
     return Policy(spec, factory, policy_version(spec, factory), bool(getattr(factory, "privileged", False)),
-                  bool(getattr(factory, "scenario_aware", False)))  # fmt: skip
+                  bool(getattr(factory, "scenario_aware", False)), policy_name(spec))  # fmt: skip
 
 
 def is_blind(factory: Callable) -> bool:
