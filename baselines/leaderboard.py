@@ -29,9 +29,9 @@ true state; marked †), ``scenario_aware = True`` (configured per scenario; mar
 ``version()`` (a string that changes when what it loads changes, e.g. a model file's hash). A
 factory with neither marker is given a blind view of the env (``envs.robosync.blind``: the agents,
 their spaces, the control period, torque limit, ``t_on``, coupling and nominal model, nothing more).
-A run folder of ``robosync train`` is a policy too: ``--policy runs/small/best`` is the row ``small``
-(named after the run folder); ``--policy NAME=SPEC`` names any policy's row. Loading a policy imports
-and runs its code: put only code you trust on the leaderboard.
+A run folder of ``robosync train`` is a policy too: ``--policy runs/small/best`` is the row
+``small`` (named after the run folder); ``--policy NAME=POLICY`` names any policy's row. Loading a
+policy imports and runs its code: put only code you trust on the leaderboard.
 
 **Storage.** The folder's ``results.jsonl`` keeps one record per (policy, scenario, seed),
 appended as each episode ends: an interrupted run resumes where it stopped, and a re-run
@@ -41,8 +41,8 @@ factory's ``version()``, else a hash of its module's source file). A changed pol
 is re-evaluated, never silently re-used; a comment or refactor that keeps behaviour re-uses
 everything. A row that another model made (the same name, another ``version()``: a second run
 scored as ``agents.learned:make``, say) is refused, naming both: give the new one its own name, or
-``--replace`` the stored row. Episodes are deterministic in the seed, so a resumed run gives the same outputs as
-an uninterrupted one. The episodes the committed board holds under the current versions (every
+``--replace`` the stored row. Episodes are deterministic in the seed, so a resumed run gives the
+same outputs as an uninterrupted one. The episodes the committed board holds under the current versions (every
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
 Under ``--suite v1``, suite v1's committed board (its built-ins, those that drive arms of any
@@ -320,7 +320,7 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default=None,
                         help=f"comma list of built-in policies (default: every built-in that runs the suite; on v0 all: "
                              f"{','.join(BUILTIN)})")  # fmt: skip
-    parser.add_argument("--policy", action="append", default=[], metavar="[NAME=]SPEC",
+    parser.add_argument("--policy", action="append", default=[], metavar="[NAME=]POLICY",
                         help="add a policy: a factory module:factory (mypol:make for ./mypol.py) or a run folder of "
                              "robosync train (runs/small/best: the row small); NAME= names its row (repeatable; "
                              "imports and runs its code)")  # fmt: skip

@@ -12,13 +12,15 @@ from baselines.protocol import progress
 from envs.robosync import kernel_cache
 
 COMPILE_ONE_KERNEL = """
+import numba
 import numpy as np
 from envs.robosync import kernel_cache
 from envs.robosync.layout import obs_offsets
 compiled_at_import = kernel_cache.compile_seconds()
 with kernel_cache.compile_notices():
     obs_offsets(np.int32(3))  # a small kernel, in a signature that no import compiles
-print(round(kernel_cache.compile_seconds() - compiled_at_import, 3))
+    print(round(kernel_cache.compile_seconds() - compiled_at_import, 3))
+    numba.typed.List([np.zeros(2)])  # numba's own helpers: never cached, compiled in every process, not ours
 """
 
 
@@ -34,7 +36,7 @@ def test_a_cold_cache_says_it_compiles_and_a_warm_one_says_nothing(tmp_path):
     cold = _run(tmp_path)
     assert cold.stderr.splitlines() == [kernel_cache.NOTICE]
     assert float(cold.stdout) > 0  # the compile was timed
-    warm = _run(tmp_path)  # the same kernel, now loaded from the cache folder
+    warm = _run(tmp_path)  # the same kernel, now loaded from the cache folder; numba's typed list compiles
     assert warm.stderr == "" and float(warm.stdout) == 0.0
 
 

@@ -15,8 +15,8 @@ changes, e.g. a model file's hash). A factory with neither marker is *blind*: it
 
 **A spec** is a built-in name, ``package.module:factory``, or a run folder of ``robosync train`` (a
 path: ``runs/small/best``, a folder holding ``args.json``), loaded by ``agents.learned.load``. It may
-carry a name, ``NAME=SPEC``; the leaderboard's row is that name, else the run folder's name (``small``
-for ``runs/small`` and its ``best/``), else the spec itself (:func:`policy_name`).
+carry a name, ``NAME=POLICY``; the leaderboard's row is that name, else the run folder's name
+(``small`` for ``runs/small`` and its ``best/``), else the spec itself (:func:`policy_name`).
 """
 
 from __future__ import annotations
@@ -121,13 +121,13 @@ def builtins_for(suite: str) -> list[str]:
 RUN_LOADER = "agents.learned:load"
 """what loads a run folder of ``robosync train``: ``load(folder) -> factory``"""
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
-"""what a policy's own name (``NAME=SPEC``) may be: no ``=``, ``:`` or path separator"""
+"""what a policy's own name (``NAME=POLICY``) may be: no ``=``, ``:`` or path separator"""
 CHECKPOINTS = ("best",)
 """sub-folders of a run folder that hold a checkpoint: named after the run folder above them"""
 
 
 def split_name(spec: str) -> tuple[str | None, str]:
-    """``NAME=SPEC`` -> ``(NAME, SPEC)``; a spec without a name -> ``(None, spec)``."""
+    """``NAME=POLICY`` -> ``(NAME, POLICY)``; a spec without a name -> ``(None, spec)``."""
     name, sep, rest = spec.partition("=")
     return (name, rest) if sep and NAME.fullmatch(name) else (None, spec)
 

@@ -14,6 +14,10 @@ or a refactor that keeps behaviour re-scores nothing:
 * ``scenario_version``: the env's ``ENV_VERSION``, the suite's name and ``version``, the
   ``SCORING_VERSION`` of the episode metrics and, if any, a hash of the overrides.
 
+A record's ``policy`` is the leaderboard row (``baselines.protocol.policies.policy_name``); a run
+folder's records also say which folder they came from (``model``), so a refusal to replace a row with
+another model's (``baselines.leaderboard.check_same_models``) can name both.
+
 >>> from envs.robosync.suites import SUITES
 >>> scenario_version(SUITES["v0"], {})
 'env0-v0.1-scoring1'

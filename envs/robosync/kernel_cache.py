@@ -71,9 +71,15 @@ NOTICE_ENV = "ROBOSYNC_COMPILE_NOTICE"
 """set by :func:`compile_notices` to a path: the first process to create that file says :data:`NOTICE`"""
 
 
+PACKAGES = ("envs", "agents", "baselines")
+"""the packages whose kernels are cached here"""
+
+
 class CompileWatch(event.Listener):
     """numba's ``numba:compile`` events (one per cache miss, not per cache load): the seconds spent
-    compiling in this process, outermost compiles only, and :data:`NOTICE` at the first one."""
+    compiling in this process, outermost compiles only, and :data:`NOTICE` at the first compile of one
+    of the package's kernels (numba's own helpers, e.g. of ``numba.typed.List``, are never cached: they
+    compile in every process, in a second or two, and say nothing)."""
 
     def __init__(self):
         self.depth, self.seconds, self.started = 0, 0.0, 0.0
@@ -81,6 +87,8 @@ class CompileWatch(event.Listener):
     def on_start(self, event) -> None:
         if self.depth == 0:
             self.started = time.perf_counter()
+        module = getattr(getattr(event.data.get("dispatcher"), "py_func", None), "__module__", None) or ""
+        if module.partition(".")[0] in PACKAGES:
             _announce()
         self.depth += 1
 
