@@ -23,7 +23,7 @@ import numpy as np
 
 from agents.reference import coupled_reference, scenario_of
 from envs.robosync import chain
-from envs.robosync.chain import ChainParams
+from envs.robosync.arms import nominal_tables
 from envs.robosync.dynamics import bias_torque, mass_matrix
 from envs.robosync.layout import agent_names, read_observations
 
@@ -54,10 +54,8 @@ def chain_model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, links: np.n
 def nominal_torque(nominal, y: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``M_nominal(y) v + g_nominal(y)`` ``(l, n)``: the nominal model at rest (friction vanishes at
     dq = 0, so the bias is gravity alone)."""
-    zero = np.zeros_like(y)
-    if isinstance(nominal, ChainParams):
-        return chain_model_torque(y, zero, v, np.repeat(nominal.table()[None], len(y), axis=0))
-    return model_torque(y, zero, v, np.tile(nominal.row(), (len(y), 1)).T)
+    params, is_chain = nominal_tables(nominal, len(y))
+    return (chain_model_torque if is_chain else model_torque)(y, np.zeros_like(y), v, params)
 
 
 def _check_gains(Kp, Kd) -> tuple[float, float]:

@@ -15,9 +15,10 @@ import numba
 import numpy as np
 
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, advance_channel, check_gains
+from envs.robosync.arms import nominal_arrays
 from envs.robosync.blind import DeployedScenario
-from envs.robosync.chain import WORK_COLS, ChainParams, mass_matrix_in, solve_spd
-from envs.robosync.dynamics import N_PARAMS, mass_matrix
+from envs.robosync.chain import WORK_COLS, mass_matrix_in, solve_spd
+from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, parse_coupling
 from envs.robosync.world import clip_torque, switched_on
@@ -81,15 +82,6 @@ def check_allocation(allocation: str) -> str:
     if allocation not in ALLOCATIONS:
         raise ValueError(f"allocation must be one of {', '.join(map(repr, ALLOCATIONS))}, got {allocation!r}")
     return allocation
-
-
-def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``(P_nominal, links_nominal, chain)`` of a nominal model, as the compiled controllers take it: the
-    paper's 2-link arm (``ArmParams``) as its parameter row, closed form (``chain`` False), or an n-link
-    chain (``ChainParams``) as its link table (``chain`` True); the other array is a placeholder."""
-    chain = isinstance(nominal, ChainParams)
-    P = np.zeros(N_PARAMS) if chain else nominal.row()
-    return P, nominal.table() if chain else np.zeros((1, 1)), chain
 
 
 @numba.njit(cache=True)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 
+import gymnasium
 import numba
 import numpy as np
 
@@ -41,10 +42,10 @@ from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTA
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from agents.space import PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
+from envs.robosync.core import Core, charge_failures, delay_rewards, split_reset_options
 from envs.robosync.layout import agent_names, obs_offsets
-from envs.robosync.task import resolve_scenario, split_reset_options
-from envs.robosync.vector import Core, charge_failures, check_reward_start, delay_rewards
-from envs.robosync.world import W_SYNC, W_U, World, switched_on
+from envs.robosync.plant import switched_on
+from envs.robosync.task_kernels import W_SYNC, W_U
 
 GAIN_NAMES = ("L", "rho1", "rho2", "K_scale")
 DEFAULT_GAINS = np.array([DEFAULT_L, DEFAULT_RHO[0], DEFAULT_RHO[1], 1.0])
@@ -203,18 +204,18 @@ class ControllerCore(Core):
     ``(N, l, width)`` (``width=None``: one per joint) and the (unused) recording; and the first steps of a reset."""
 
     INFO: str
-    """the name of the attribute that ``info_values`` reports (the gains or the residual in force)"""
+    """the name of the attribute that ``own_info`` reports (the gains or the residual in force)"""
 
     def _setup(self, scenario, overrides: dict, n_envs: int, decision_dt: float, width: int | None, *, w_sync: float,
                w_u: float, reward_start: float, failure_cost: float, sync_error: str, **bank) -> None:  # fmt: skip
-        self.scenario = resolve_scenario(scenario, overrides)
-        self.reward_from = check_reward_start(reward_start, self.scenario)
-        self.failure_cost = float(failure_cost)
+        """The envs' core (``envs.robosync.core.Core._build``: scenario, reward window, world), then the
+        decision period, the controller bank, the action in force and the period's statistics."""
+        self._build(scenario, overrides, n_envs, w_sync=w_sync, w_u=w_u, reward_start=reward_start,
+                    failure_cost=failure_cost, sync_error=sync_error)  # fmt: skip
         self.steps_per_decision = check_decision_dt(decision_dt, self.scenario.control_dt)
         self.decision_dt = float(decision_dt)
-        self.world = World(self.scenario, n_envs, w_sync=w_sync, w_u=w_u, sync_error=sync_error)
         self.bank = ControllerBank(self.scenario, n_envs, **bank)
-        self.n_envs, self.n_robots = N, l = self.world.n_envs, self.scenario.n_robots
+        N, l = self.n_envs, self.n_robots
         self.n_joints = nj = self.bank.n_joints
         self.action = np.zeros((N, l, nj if width is None else width))
         self.period = Period.zeros(N, l, nj)
@@ -234,11 +235,9 @@ class ControllerCore(Core):
         rewards = delay_rewards(self.period.env[:, ACC_STEP_TOTAL].copy(), self.world.t, self.reward_from)
         return charge_failures(rewards, self.world, self.failure_cost * self.n_robots)
 
-    def info_values(self) -> dict:
-        """The task's infos and the core's action in force, under ``INFO`` (its attribute's name)."""
-        info = self.task_info()
-        diverged = info.pop("diverged")
-        return {**info, self.INFO: getattr(self, self.INFO).copy(), "diverged": diverged}
+    def own_info(self) -> dict:
+        """The core's action in force, under ``INFO`` (its attribute's name)."""
+        return {self.INFO: getattr(self, self.INFO).copy()}
 
 
 class GainsCore(ControllerCore):
@@ -253,8 +252,6 @@ class GainsCore(ControllerCore):
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
                  failure_cost: float = 0.0, base: dict | None = None, sync_error: str = "coupling",
                  space: TunerSpace | None = None, reward: str = "squared", **overrides):  # fmt: skip
-        import gymnasium
-
         if space is not None and base is not None:
             raise ValueError("give the base gains as base= (paper-style schedule) or inside space=, not both")
         if reward not in REWARDS:

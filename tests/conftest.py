@@ -26,7 +26,6 @@ def _short(name: str, duration: float = 0.05) -> dict:
 EXPECTED_CHECKER_WARNINGS = (
     "infinity",  # the observation Box is unbounded (angles, velocities)
     "symmetric and normalized",  # the action Box is in N m, +-torque_limit
-    "unknown reset option",  # PettingZoo's checkers pass options={"options": 1}
     "no display to draw on",  # render_test opens render_mode="human"; the test machines are headless
 )
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -14,7 +16,7 @@ from scipy.integrate import solve_ivp
 from test_docs import DOCS, table
 from test_dynamics import frictionless, random_robots, random_states
 
-from envs.robosync import chain, dynamics
+from envs.robosync import arms, chain, dynamics
 from envs.robosync.chain import ChainParams, link_table
 from envs.robosync.dynamics import ArmParams, param_table
 
@@ -100,6 +102,30 @@ def test_scaled_scales_masses_inertias_and_friction_levels():
     assert s.m == tuple(2 * m for m in arm.m) and s.I == tuple(2 * i for i in arm.I) and s.l == arm.l
     assert s.Bf1 == tuple(0.5 * b for b in arm.Bf1) and s.w1 == arm.w1
     assert ChainParams.from_arm(ArmParams().scaled(2.0, 0.5)) == ChainParams.from_arm(ArmParams()).scaled(2.0, 0.5)
+
+
+def test_one_module_tells_the_two_arm_kinds_apart():
+    """The 2-link/n-link fork has one home (``envs.robosync.arms``): its tables are the arms' own rows and
+    link tables, bit for bit; the ``arm2`` preset is the paper's arm without a fork of its own; and no
+    other module of the package asks which kind an arm is (a second copy of the fork fails here)."""
+    robots = random_robots(np.random.default_rng(3), 4)
+    chains = [ChainParams.from_arm(r) for r in robots]
+    assert arms.kernel_tables(robots)[0].tobytes() == param_table(robots).tobytes()
+    assert arms.kernel_tables(chains)[0].tobytes() == link_table(chains).tobytes()
+    P, links, is_chain = arms.nominal_arrays(robots[0])
+    assert (P.tobytes(), links.shape, is_chain) == (robots[0].row().tobytes(), (1, 1), False)
+    P, links, is_chain = arms.nominal_arrays(chains[0])
+    assert (P.shape, links.tobytes(), is_chain) == ((dynamics.N_PARAMS,), chains[0].table().tobytes(), True)
+    assert arms.nominal_tables(robots[0], 3)[0].tobytes() == np.tile(robots[0].row(), (3, 1)).T.tobytes()
+    assert arms.parameter_names(robots[0]) == arms.ARM_FIELDS and "m2" in arms.parameter_names(chains[0])
+    assert ChainParams.preset("arm2") == ChainParams.from_arm(ArmParams())
+    with pytest.raises(TypeError, match="one kind"):
+        arms.kernel_tables([robots[0], chains[0]])
+    root = pathlib.Path(arms.__file__).parents[2]
+    fork = re.compile(r"isinstance\([^)]*\b(ArmParams|ChainParams)\b")
+    forks = [str(f.relative_to(root)) for pkg in ("envs", "agents", "baselines") for f in (root / pkg).rglob("*.py")
+             if f.name != "arms.py" and fork.search(f.read_text())]  # fmt: skip
+    assert forks == []
 
 
 # --- the 2-link case through the generic path ------------------------------------------------------

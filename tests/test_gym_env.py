@@ -152,3 +152,30 @@ def test_rgb_array_render(short):
     for _ in range(20):
         env.step(np.zeros(8))
     assert not np.array_equal(env.render(), first)
+
+
+def test_every_adapter_reports_the_cores_one_info_schema(assert_identical):
+    """One info schema (``Core.info_values``): the vector env's infos (less the masks), the Gymnasium
+    env's and every PettingZoo agent's have its keys, in its order, and the same values (robot i's
+    entries for agent i)."""
+    kw = {"scenario": "saturated", "duration": 0.02}
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=1, **kw)
+    single = gymnasium.make("envs:RoboSync-v0", **kw).unwrapped
+    par = robosync_v0.parallel_env(**kw)
+    keys = list(vec.unwrapped.core.info_values())
+    assert keys == ["t", "tracking_error", "sync_error", "applied_torque", "saturated", "controller_on", "diverged"]
+    vec.reset(seed=3), single.reset(seed=3), par.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = rng.uniform(-10, 10, 8).astype(np.float32)
+        *_, vinfo = vec.step(action[None])
+        *_, info = single.step(action)
+        *_, infos = par.step(dict(zip(par.agents, action.reshape(4, 2))))
+        assert [k for k in vinfo if not k.startswith("_")] == keys == list(info)
+        for k in keys:
+            assert_identical(np.asarray(vinfo[k][0]), np.asarray(info[k]))
+        for i, agent in enumerate(infos):
+            assert list(infos[agent]) == keys
+            for k in keys:
+                assert_identical(np.asarray(infos[agent][k]), np.asarray(info[k][i] if np.ndim(info[k]) else info[k]))
+    assert any(info["saturated"]), "the test should see a saturated joint"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gc
 import pickle
+import warnings
 import weakref
 
 import numpy as np
@@ -232,6 +233,21 @@ def test_reset_options_set_the_state(short):
     for bad in ({"q0": np.zeros((3, 2))}, {"dq0": np.full((4, 2), np.nan)}):
         with pytest.raises(ValueError, match=rf"{next(iter(bad))}.*\(4, 2\)"):
             env.reset(seed=0, options=bad)
+
+
+def test_api_test_prints_no_warn_and_a_typo_in_a_reset_option_warns(capfd):
+    """PettingZoo's API test passes ``options={"options": 1}`` to check reset's signature: not ours, so
+    ignored without a word (a WARN there read as a failure); a near miss of ``q0``/``dq0`` still warns."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        parallel_api_test(robosync_v0.parallel_env("nominal", duration=0.02), num_cycles=5)
+        env = robosync_v0.parallel_env("nominal", duration=0.02)
+        env.reset(seed=0, options={"reset_mask": None, "mine": 1})  # keys of other layers: silent
+    assert [str(w.message) for w in caught if "WARN" in str(w.message)] == []
+    assert "WARN" not in capfd.readouterr().err
+    for typo, meant in (("q_0", "q0"), ("Q0", "q0"), ("dq", "dq0")):
+        with pytest.warns(UserWarning, match=rf"ignoring reset option '{typo}': did you mean '{meant}'"):
+            env.reset(seed=0, options={typo: np.zeros((4, 2))})
 
 
 # --- rewards, infos, episode end -----------------------------------------------------------------

@@ -71,6 +71,21 @@ def test_make_vec_returns_the_batched_env_with_next_step_autoreset():
     assert vec.observation_space.shape == (4, 14) and vec.single_action_space.shape == (8,)
 
 
+def test_max_episode_steps_truncates_as_gymnasiums_time_limit(lockstep):
+    """``make_vec(..., max_episode_steps=k)`` is N envs of ``make(..., max_episode_steps=k)`` (TimeLimit):
+    truncated at the k-th step of every episode, then the NEXT_STEP autoreset; it was accepted and ignored."""
+    kw = {"scenario": "disturbance", "duration": 0.05, "max_episode_steps": 7}
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=3, **kw)
+    singles = [gymnasium.make("envs:RoboSync-v0", **kw) for _ in range(3)]
+    lockstep(vec, singles, 20, np.random.default_rng(1), seed=3)
+    vec.reset(seed=0)
+    ends = [vec.step(np.zeros(vec.action_space.shape, np.float32))[3].all() for _ in range(8)]
+    assert ends == [False] * 6 + [True, False]  # step 7 truncates; step 8 is the reset
+    for bad in (0, 2.5, True, -1):
+        with pytest.raises(ValueError, match=f"max_episode_steps must be None or an integer >= 1.*{bad!r}"):
+            gymnasium.make_vec("envs:RoboSync-v0", num_envs=2, scenario="nominal", max_episode_steps=bad)
+
+
 def test_bad_actions_are_named_and_nothing_is_applied():
     vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=3, scenario="nominal", duration=0.1)
     vec.reset(seed=0)

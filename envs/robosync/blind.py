@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.robosync.chain import ChainParams
+from envs.robosync.coupling import normalized_rows
 from envs.robosync.dynamics import ArmParams
-from envs.robosync.scenario import Scenario, normalized_rows
+from envs.robosync.scenario import Scenario
 
 KNOWN = ("n_robots", "n_joints", "control_dt", "torque_limit", "t_on", "coupling_array", "nominal")
 """what a blind policy may read of ``env.scenario``"""

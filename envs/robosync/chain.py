@@ -145,10 +145,7 @@ class ChainParams:
         """A named arm of :data:`PRESETS`."""
         if name not in PRESETS:
             raise ValueError(f"unknown arm preset {name!r}; valid presets: {', '.join(PRESETS)}")
-        entry = PRESETS[name]
-        if isinstance(entry, ArmParams):
-            return cls.from_arm(entry)
-        return cls(**dict(zip(LINK_FIELDS, zip(*entry))))
+        return cls(**dict(zip(LINK_FIELDS, zip(*PRESETS[name]))))
 
     def scaled(self, mass: float = 1.0, friction: float = 1.0) -> ChainParams:
         """A copy with every mass and inertia times ``mass`` (same geometry, denser links) and every
@@ -188,8 +185,8 @@ class ChainParams:
 
 
 PRESETS = {
-    "arm2": _ARM,  # the paper's arm (docs/robots.md), through ChainParams.from_arm
     # per link: (m [kg], l [m], lc [m], I [kg m^2]); every joint has the default arm's friction
+    "arm2": ((_ARM.m1, _ARM.l1, _ARM.lc1, _ARM.I1), (_ARM.m2, _ARM.l2, _ARM.lc2, _ARM.I2)),  # the paper's arm
     "arm3": ((0.6, 0.35, 0.175, 0.0064), (0.5, 0.3, 0.145, 0.004), (0.3, 0.25, 0.125, 0.0016)),
     "arm4": ((0.6, 0.35, 0.175, 0.0064), (0.5, 0.3, 0.145, 0.004), (0.3, 0.25, 0.125, 0.0016), (0.2, 0.2, 0.1, 0.0007)),
 }

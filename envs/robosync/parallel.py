@@ -8,9 +8,10 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from envs.robosync.core import resolve_scenario
 from envs.robosync.layout import agent_names, read_observations  # noqa: F401 - re-exported
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
-from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews, resolve_scenario
+from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews
 from envs.robosync.world import FLOAT32, FLOAT64
 
 
@@ -174,8 +175,7 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
 
     def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U, **overrides):
         self._renderer = Renderer(render_mode)
-        self.scenario = resolve_scenario(scenario, overrides)
-        self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
+        self.task = SyncTask(resolve_scenario(scenario, overrides), observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
         self.possible_agents = agent_names(self.scenario.n_robots)
         self.agents = []

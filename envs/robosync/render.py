@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 
+import gymnasium
 import numpy as np
 
 PALETTE = np.array([
@@ -118,8 +119,6 @@ class Renderer:
 
     def render(self, sim):
         if self.render_mode is None:
-            import gymnasium
-
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
         if self.render_mode == "human" and self._viewer is None:
@@ -139,8 +138,6 @@ class Renderer:
         reason = no_display_reason()
         if reason is None:
             return HumanViewer()
-        import gymnasium
-
         gymnasium.logger.warn(
             f"render_mode='human' has no display to draw on ({reason}): nothing is shown; use "
             "render_mode='rgb_array' for frames or `robosync render --out arms.gif` for a movie"

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.robosync.plant import switched_on
 from envs.robosync.scenario import Scenario
-from envs.robosync.world import World, check_initial_state, switched_on  # noqa: F401 - re-exported
+from envs.robosync.world import World, check_initial_state  # noqa: F401 - check_initial_state re-exported
 
 
 class _EnvRow:
@@ -36,11 +37,14 @@ class Simulator:
     """
 
     def __init__(self, scenario: Scenario, world: World | None = None, e: int = 0):
-        self.scenario = scenario
         self.n = scenario.n_robots
         self.n_joints = scenario.n_joints
         self.world = World(scenario) if world is None else world
         self.e = e
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.world.scenario
 
     def reset(self, rng: np.random.Generator, q0=None, dq0=None) -> None:
         """Draw an episode from ``rng`` (which also drives the sensor noise) and set the state."""

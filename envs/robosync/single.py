@@ -5,8 +5,9 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
+from envs.robosync.core import resolve_scenario
 from envs.robosync.render import RENDER_FPS, RENDER_MODES, Renderer
-from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews, resolve_scenario
+from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews
 
 
 class RoboSyncEnv(TaskViews, gymnasium.Env):
@@ -74,22 +75,20 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
     def __init__(self, scenario="paper", render_mode=None, observe="position", w_sync=W_SYNC, w_u=W_U,
                  normalize_actions: bool = False, **overrides):  # fmt: skip
         self._renderer = Renderer(render_mode)
-        self.scenario = resolve_scenario(scenario, overrides)
-        self.task = SyncTask(self.scenario, observe=observe, w_sync=w_sync, w_u=w_u)
+        scenario = resolve_scenario(scenario, overrides)
+        self.task = SyncTask(scenario, observe=observe, w_sync=w_sync, w_u=w_u)
         self.render_mode = render_mode
-        n = self.scenario.n_robots
-        self._width = self.scenario.n_joints * n
+        self._width = scenario.n_joints * scenario.n_robots
         self.normalize_actions = bool(normalize_actions)
-        self._scale = self.scenario.torque_limit
-        lim = np.float32(1.0 if self.normalize_actions else self.scenario.torque_limit)
+        self._scale = scenario.torque_limit
+        lim = np.float32(1.0 if self.normalize_actions else scenario.torque_limit)
         self.action_space = gymnasium.spaces.Box(-lim, lim, (self._width,), np.float32)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.joint_obs_size,), np.float32)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self.task.reset(self.np_random, options)
-        _, track, sync, _ = self.task.compute()
-        return self.task.joint_observation(), self._info(track, sync)
+        return self.task.joint_observation(), self.task.joint_info()
 
     def step(self, action):
         n, width, nj = self.scenario.n_robots, self._width, self.scenario.n_joints
@@ -101,8 +100,7 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
         task = self.task
         if not task.step(arr.reshape(n, nj) * self._scale if self.normalize_actions else arr.reshape(n, nj)):
             raise ValueError(f"action must be finite, shape ({width},) ({what}), got non-finite values {arr.tolist()}")
-        _, track, sync, rewards = task.compute()
-        reward = float(rewards.sum())
+        reward = float(task.world.reward[0].copy().sum())
         sim = task.sim
         if self.render_mode == "human":
             self.render()
@@ -111,10 +109,5 @@ class RoboSyncEnv(TaskViews, gymnasium.Env):
             reward,
             sim.diverged,
             sim.truncated and not sim.diverged,
-            self._info(track, sync),
+            task.joint_info(),
         )
-
-    def _info(self, track, sync) -> dict:
-        sim = self.task.sim
-        return {"t": sim.t, "tracking_error": track, "sync_error": sync, "applied_torque": sim.applied.copy(),
-                "saturated": sim.saturated.copy(), "controller_on": self.task.reward_on, "diverged": sim.diverged}  # fmt: skip

@@ -32,98 +32,49 @@ reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whate
 
 from __future__ import annotations
 
-import math
 import os
-from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from envs.robosync.chain import (
-    LINK_COLS,
-    STAGE_ROWS,
-    WORK_COLS,
-    ChainParams,
-    link_table,
-    rk4_chain3,
-    rk4_chain_in,
+from envs.robosync.arms import is_chain, kernel_tables
+from envs.robosync.chain import LINK_COLS
+from envs.robosync.dynamics import N_PARAMS
+from envs.robosync.layout import OBSERVE_MODES, ObsLayout
+from envs.robosync.plant import change_steps, clip_torque, external_torque, plant_step, segment, switched_on  # noqa: F401 - re-exported until agents import them from plant
+from envs.robosync.scenario import Episode, RandomPerturbations, RandomTrajectory, Scenario
+from envs.robosync.state import (
+    C_DT,
+    C_NOISE,
+    C_NSTEPS,
+    CURSOR,
+    DIVERGED,
+    FILLED,
+    FLAG_COLS,
+    P_AMP,
+    P_NLEV,
+    REWARD_ON,
+    STEP,
+    WorldArrays,
+    X,
+    clear_perturbations,
+    config_vector,
+    perturbation_row,
+    state_columns,
 )
-from envs.robosync.dynamics import N_PARAMS, param_table, rk4_robot
-from envs.robosync.layout import OBSERVE_MODES, ObsLayout, obs_offsets
-from envs.robosync.scenario import (
-    DIVERGENCE_SPEED,
-    PERTURBATION_KINDS,
-    Episode,
-    RandomPerturbations,
-    RandomTrajectory,
-    Scenario,
-    _sum_of_sines,
+from envs.robosync.task_kernels import (
+    SYNC_ERRORS,  # noqa: F401 - re-exported until baselines.train imports it from there
+    W_SYNC,
+    W_U,
+    measure,
+    observe,
+    sync_weights,
+    task_terms,
+    trajectory_at,
 )
 
-
-# --- named columns ---------------------------------------------------------------------------
-class Columns(NamedTuple):
-    """Where each quantity of a robot's ``state`` row starts, for ``n`` joints (:func:`state_columns`)."""
-
-    X: int
-    """q (n) then dq (n) [rad, rad/s]"""
-    APPLIED: int
-    """applied torque (n) [N m]"""
-    PERT: int
-    """perturbation torque (n) [N m]"""
-    MEASURED: int
-    """measured q (n) [rad], what the agents see"""
-    TRACK: int
-    SYNC: int
-    REWARD: int
-    SATURATED: int
-    width: int
-    """columns in all"""
-
-
-@numba.njit(cache=True)
-def state_columns(n):
-    """The :class:`Columns` of a state row of robots with ``n`` joints (the paper's arms: 0, 4, 6, 8, 10-13, 14)."""
-    track = 5 * n
-    return Columns(0, 2 * n, 3 * n, 4 * n, track, track + 1, track + 2, track + 3, track + 4)
-
-
-X = 0
-"""q starts every state row, whatever the number of joints"""
-STEP, DIVERGED, REWARD_ON, CURSOR, FILLED = 0, 1, 2, 3, 4
-FLAG_COLS = 5
-# perturbation rows: kind code (-1: unused slot), window, frequency, period, number of random levels,
-# then the amplitude per joint (n) and a 0/1 mask over the robots (from P_AMP + n)
-P_KIND, P_START, P_STOP, P_FREQ, P_PERIOD, P_NLEV, P_AMP = range(7)
-KIND_CODE = {kind: code for code, kind in enumerate(PERTURBATION_KINDS)}  # step, pulse, sinusoid, random
-STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("step", "pulse", "sinusoid", "random"))
-# configuration vector
-C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
-C_CHAIN = 12  # 1: ChainParams robots (the generic kernel), 0: the paper's ArmParams (suite v0's)
-N_CFG = 13
-
-W_SYNC = 1.0
-"""weight of the synchronization term in the reward"""
-W_U = 0.01
-"""weight of the normalized torque term in the reward"""
-SYNC_ERRORS = ("coupling", "pairs")
-"""The per-robot synchronization error ``sqrt(sum_j W_ij |q_i - q_j|^2)`` of the reward and of
-``infos["sync_error"]``, by its weights ``W``: ``coupling`` (the default) ``W = Kn``, the rows of
-K_cp normalized (the coupled neighbours); ``pairs`` ``W_ij = 1 / (l - 1)`` for every other robot, so
-that the mean over robots of its square is twice (joints) the mean over the unordered pairs of the
-leaderboard's ``e_sync``: what the score measures (on the complete graph with one K the two agree)."""
 NOISE_BLOCK = 256
 """measurements of noise drawn per generator call"""
-
-
-def sync_weights(scenario: Scenario, sync_error: str = "coupling") -> np.ndarray:
-    """The weights ``W`` (l, l) of the synchronization error named ``sync_error`` (:data:`SYNC_ERRORS`)."""
-    if sync_error == "coupling":
-        return scenario.coupling_weights
-    if sync_error == "pairs":
-        l = scenario.n_robots
-        return (np.ones((l, l)) - np.eye(l)) / max(l - 1, 1)
-    raise ValueError(f"unknown sync_error {sync_error!r}; valid: {', '.join(SYNC_ERRORS)}")
 
 
 def check_initial_state(name: str, value, n_robots: int, n_joints: int = 2) -> np.ndarray:
@@ -134,264 +85,17 @@ def check_initial_state(name: str, value, n_robots: int, n_joints: int = 2) -> n
     return arr.copy()
 
 
-def change_steps(scenario: Scenario) -> tuple[list, np.ndarray]:
-    """The parameter changes sorted by time and the control step at whose start each applies
-    (the first ``s`` with ``time <= s dt``, to 1e-12 s)."""
-    changes = sorted(scenario.parameter_changes, key=lambda c: c.time)
-    dt = scenario.control_dt
-    steps = []
-    for c in changes:
-        s = max(0, int(math.ceil((c.time - 1e-12) / dt)) - 2)
-        while not c.time <= s * dt + 1e-12:
-            s += 1
-        steps.append(s)
-    return changes, np.array(steps, dtype=np.int64)
-
-
-class WorldArrays(NamedTuple):
-    """The arrays of a :class:`World` that the kernels read and write, as one bundle (shapes in the
-    module docstring). Python passes it as a plain tuple (``World.bundle``), which numba dispatches
-    as fast as positional arrays; a kernel rebuilds the names with ``WorldArrays(*wt)``. A new
-    array is a new field here and in ``World.__init__``, nowhere else."""
-
-    state: np.ndarray
-    ref: np.ndarray
-    flags: np.ndarray
-    obs: np.ndarray
-    tables: np.ndarray
-    links: np.ndarray
-    seg_steps: np.ndarray
-    pert: np.ndarray
-    levels: np.ndarray
-    traj: np.ndarray
-    noise: np.ndarray
-    history: np.ndarray
-    sync_w: np.ndarray
-    cyclic: np.ndarray
-    cfg: np.ndarray
-
-
-# --- the plant's rules, one function each (the controllers and the envs call these) ---------
-@numba.njit(cache=True)
-def switched_on(step, dt, t_on):
-    """The ``t_on`` gate: whether a command issued at control step ``step`` (time ``step dt``) is
-    applied; before ``t_on`` the plant gets zero torque whatever is commanded (to 1e-12 s)."""
-    return step * dt >= t_on - 1e-12
-
-
-@numba.njit(cache=True)
-def clip_torque(c, limit):
-    """``(applied, saturated)``: the commanded torque ``c`` clipped to ``+-limit``."""
-    if c > limit:
-        return limit, True
-    if c < -limit:
-        return -limit, True
-    return c, False
-
-
-# --- kernels ---------------------------------------------------------------------------------
-@numba.njit(cache=True)
-def segment(seg_steps, step):
-    """Index of the parameter table in force during control step ``step``."""
-    seg = 0
-    for c in range(seg_steps.shape[0]):
-        if seg_steps[c] <= step:
-            seg += 1
-    return seg
-
-
-@numba.njit(cache=True)
-def external_torque(e, t, pert, levels, out):
-    """Sum of env ``e``'s perturbation torques at time ``t`` into ``out`` (l, n)."""
-    out[:] = 0.0
-    nj = out.shape[1]
-    mask = P_AMP + nj
-    for p in range(pert.shape[1]):
-        row = pert[e, p]
-        kind = int(row[P_KIND])
-        start, stop = row[P_START], row[P_STOP]
-        if kind < 0 or not (start <= t < stop):
-            continue
-        s, idx = 1.0, 0
-        if kind == PULSE_KIND:
-            s = math.sin(math.pi * (t - start) / (stop - start))
-        elif kind == SINUSOID_KIND:
-            s = math.sin(2 * math.pi * row[P_FREQ] * (t - start))
-        elif kind == RANDOM_KIND:
-            idx = min(int((t - start) / row[P_PERIOD]), int(row[P_NLEV]) - 1, levels.shape[2] - 1)
-        for k in range(nj):
-            f = row[P_AMP + k]  # a step: the amplitude itself
-            if kind == PULSE_KIND or kind == SINUSOID_KIND:
-                f = f * s
-            elif kind == RANDOM_KIND:
-                f = f * levels[e, p, idx, k]
-            for i in range(out.shape[0]):
-                if row[mask + i] != 0.0:
-                    out[i, k] += f
-
-
-@numba.njit(cache=True)
-def task_terms(e, w, reward_on):
-    """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j W_ij |q_i - q_j|^2)`` from the true q (``W``: the
-    world's ``sync_w``, see :data:`SYNC_ERRORS`), and the reward ``-dt (track^2 + w_sync sync^2 +
-    w_u |u / limit|^2)`` (0 when ``reward_on`` is False)."""
-    state, ref, Kn, cfg = w.state, w.ref, w.sync_w, w.cfg
-    n, nj = state.shape[1], ref.shape[2]
-    col = state_columns(nj)
-    s = state[e]
-    for i in range(n):
-        t2 = 0.0
-        for k in range(nj):
-            d = s[i, X + k] - ref[e, 0, k]
-            t2 += d * d
-        s2 = 0.0
-        for j in range(n):
-            if Kn[i, j] != 0.0:
-                dd = 0.0
-                for k in range(nj):
-                    d = s[i, X + k] - s[j, X + k]
-                    dd += d * d
-                s2 += Kn[i, j] * dd
-        s[i, col.TRACK] = np.sqrt(t2)
-        s[i, col.SYNC] = np.sqrt(s2)
-        r = 0.0
-        if reward_on:
-            uu = 0.0
-            for k in range(nj):
-                u = s[i, col.APPLIED + k] / cfg[C_LIMIT]
-                uu += u * u
-            r = -cfg[C_DT] * (t2 + cfg[C_WSYNC] * s2 + cfg[C_WU] * uu)
-        s[i, col.REWARD] = r
-
-
-@numba.njit(cache=True)
-def measure(e, w):
-    """Env ``e``'s measurement: true q, plus the next noise sample, quantized by the encoder, into
-    its ring of past measurements (``history``, slot ``step mod (d + 1)``); ``MEASURED`` gets the one
-    taken ``d`` control steps ago, or the first of the episode while fewer than ``d`` steps have
-    passed (``d``: the scenario's ``sensor_delay_steps``; with ``d = 0`` the one just taken)."""
-    flags, noise, cfg = w.flags, w.noise, w.cfg
-    s = w.state[e]
-    ring = w.history[e]
-    use_noise = cfg[C_NOISE] != 0.0
-    res = cfg[C_RESOLUTION]
-    cur = flags[e, CURSOR]
-    step, slots = flags[e, STEP], ring.shape[0]
-    nj = ring.shape[2]
-    measured = state_columns(nj).MEASURED
-    now, then = step % slots, max(step - (slots - 1), 0) % slots
-    for i in range(s.shape[0]):
-        for k in range(nj):
-            v = s[i, X + k]
-            if use_noise:
-                v = v + noise[e, cur, i, k]
-            if res > 0.0:
-                v = np.rint(v / res) * res
-            ring[now, i, k] = v
-    for i in range(s.shape[0]):
-        for k in range(nj):
-            s[i, measured + k] = ring[then, i, k]
-    if use_noise:
-        flags[e, CURSOR] = cur + 1
-
-
-@numba.njit(cache=True)
-def trajectory_at(e, t, w):
-    """``y_d, dy_d, ddy_d`` of env ``e`` at ``t`` into ``ref[e]``."""
-    traj = w.traj
-    w.ref[e, :, :] = _sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
-
-
 @numba.njit(cache=True)
 def env_step(e, command, w):
-    """One control period of env ``e`` under the commanded torque ``command`` (l, n) [N m]: zero
-    before t_on, clipped to the limit (``SATURATED``), plus the perturbations, RK4 substeps; a
-    non-finite result restores the state and, like a joint above the speed bound, sets ``DIVERGED``.
-    Then the measurement, y_d at the new time and the task terms."""
-    state, flags, cfg = w.state, w.flags, w.cfg
-    n, nj = state.shape[1], w.ref.shape[2]
-    col = state_columns(nj)
-    s = state[e]
-    step = flags[e, STEP]
-    dt = cfg[C_DT]
-    t = step * dt
-    seg = segment(w.seg_steps, step)
-    on = switched_on(step, dt, cfg[C_TON])
-    flags[e, REWARD_ON] = 1 if on else 0
-    external_torque(e, t, w.pert, w.levels, s[:, col.PERT : col.PERT + nj])
-    limit = cfg[C_LIMIT]
-    for i in range(n):
-        sat = False
-        for k in range(nj):
-            c, clipped = clip_torque(command[i, k] if on else 0.0, limit)
-            s[i, col.APPLIED + k] = c
-            sat = sat or clipped
-        s[i, col.SATURATED] = 1.0 if sat else 0.0
-    x_prev = s[:, X : X + 2 * nj].copy()
-    h, n_sub = cfg[C_H], int(cfg[C_NSUB])
-    finite = True
-    fastest = 0.0
-    if cfg[C_CHAIN] != 0.0:
-        links = w.links[e, seg]
-        a, p = col.APPLIED, col.PERT
-        if nj == 3:  # the generic kernel unrolled: the same bits
-            for i in range(n):
-                rk4_chain3(s[i, X : X + 6], s[i, a] + s[i, p], s[i, a + 1] + s[i, p + 1], s[i, a + 2] + s[i, p + 2],
-                           links[i], h, n_sub)  # fmt: skip
-        else:
-            u = np.empty(nj)
-            work, M, st = np.zeros((nj, WORK_COLS)), np.empty((nj, nj)), np.empty((STAGE_ROWS, nj))
-            for i in range(n):
-                for k in range(nj):
-                    u[k] = s[i, a + k] + s[i, p + k]
-                rk4_chain_in(s[i, X : X + 2 * nj], u, links[i], h, n_sub, work, M, st)
-    else:
-        table = w.tables[e, seg]
-        for i in range(n):
-            rk4_robot(s[i, X : X + 4], s[i, col.APPLIED] + s[i, col.PERT], s[i, col.APPLIED + 1] + s[i, col.PERT + 1],
-                      table[i], h, n_sub)  # fmt: skip
-    for i in range(n):
-        for k in range(2 * nj):
-            if not np.isfinite(s[i, X + k]):
-                finite = False
-        for k in range(nj):
-            fastest = max(fastest, abs(s[i, X + nj + k]))
-    if not finite:
-        s[:, X : X + 2 * nj] = x_prev
-        flags[e, DIVERGED] = 1
-    elif fastest > cfg[C_MAX_SPEED]:
-        flags[e, DIVERGED] = 1
-    step += 1
-    flags[e, STEP] = step
+    """One control period of env ``e`` under the commanded torque ``command`` (l, n) [N m]: the plant
+    (``plant.plant_step``: gate, saturation, perturbations, RK4, divergence), the clock, then the
+    measurement, y_d at the new time and the task terms."""
+    on = plant_step(e, command, w)
+    step = w.flags[e, STEP] + 1
+    w.flags[e, STEP] = step
     measure(e, w)
-    trajectory_at(e, step * dt, w)
+    trajectory_at(e, step * w.cfg[C_DT], w)
     task_terms(e, w, on)
-
-
-@numba.njit(cache=True)
-def observe(e, w):
-    """Per-agent observations of env ``e`` (layout: ``ObsLayout``) into ``obs[e]``."""
-    n, nj = w.state.shape[1], w.ref.shape[2]
-    measured = state_columns(nj).MEASURED
-    own_q, y_d, _, _, others = obs_offsets(nj)
-    s = w.state[e]
-    o = w.obs[e]
-    ref, cyclic = w.ref, w.cyclic
-    velocities = others + nj * (n - 1)  # full_state: the true dq of robots i, i+1, ... after the others' q
-    for i in range(n):
-        for k in range(nj):
-            o[i, own_q + k] = s[i, measured + k]
-            for r in range(3):
-                o[i, y_d + nj * r + k] = ref[e, r, k]  # y_d, dy_d, ddy_d
-        for m in range(1, n):
-            j = cyclic[i, m]
-            for k in range(nj):
-                o[i, others + nj * (m - 1) + k] = s[j, measured + k]
-        if w.cfg[C_FULL] != 0.0:
-            for m in range(n):
-                j = cyclic[i, m]
-                for k in range(nj):
-                    o[i, velocities + nj * m + k] = s[j, X + nj + k]
 
 
 @numba.njit(cache=True)
@@ -477,21 +181,14 @@ class World:
         self.n_envs, self.n = N, l = int(n_envs), scenario.n_robots
         self.n_joints = nj = scenario.n_joints
         self.columns = state_columns(nj)
-        self.chain = isinstance(scenario.robots[0], ChainParams)
+        self.chain = is_chain(scenario.robots[0])
         self.observe_mode = observe
         self.layout = ObsLayout(l, full_state=observe == "full_state", n_joints=nj)
         self.w_sync, self.w_u = float(w_sync), float(w_u)
         self.Kn = scenario.coupling_weights
         self.sync_w = sync_weights(scenario, sync_error)
         self.cyclic = (np.arange(l)[:, None] + np.arange(l)[None, :]) % l  # row i: i, i+1, ...
-        cfg = np.zeros(N_CFG)
-        cfg[C_LIMIT], cfg[C_DT], cfg[C_H] = scenario.torque_limit, scenario.control_dt, scenario.physics_dt
-        cfg[C_NSUB], cfg[C_TON], cfg[C_MAX_SPEED] = scenario.substeps, scenario.t_on, DIVERGENCE_SPEED
-        cfg[C_RESOLUTION] = 2 * np.pi / scenario.encoder_resolution if scenario.encoder_resolution else 0.0
-        cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, self.w_sync, self.w_u
-        cfg[C_FULL], cfg[C_NSTEPS] = float(self.layout.full_state), scenario.n_steps
-        cfg[C_CHAIN] = float(self.chain)
-        self.cfg = cfg
+        self.cfg = config_vector(scenario, self.w_sync, self.w_u, self.layout.full_state, self.chain)
         self._changes, self.seg_steps = change_steps(scenario)
         n_pert = sum(p.count if isinstance(p, RandomPerturbations) else 1 for p in scenario.perturbations)
         traj = scenario.trajectory
@@ -504,8 +201,8 @@ class World:
         # the plant's parameters: rows of the v0 kernel for ArmParams robots, link tables for ChainParams
         self.tables = np.zeros((N, segments, l, N_PARAMS) if not self.chain else (1, 1, 1, N_PARAMS))
         self.links = np.zeros((N, segments, l, nj, LINK_COLS) if self.chain else (1, 1, 1, 1, LINK_COLS))
-        self.pert = np.full((N, max(n_pert, 1), P_AMP + nj + l), 0.0)
-        self.pert[:, :, P_KIND] = -1.0
+        self.pert = np.zeros((N, max(n_pert, 1), P_AMP + nj + l))
+        clear_perturbations(self.pert)
         self.levels = np.zeros((N, max(n_pert, 1), 1, nj))
         self.traj = np.zeros((N, 4, nj, n_terms))
         self.noise_block = int(noise_block)
@@ -561,24 +258,15 @@ class World:
             for i in range(self.n) if c.robots is None else c.robots:
                 robots[i] = robots[i].with_factor(c.field, c.factor)
             segments.append(list(robots))
+        plant = self.links if self.chain else self.tables
         for seg, rows in enumerate(segments):
-            if self.chain:
-                self.links[e, seg] = link_table(rows)
-            else:
-                self.tables[e, seg] = param_table(rows)
+            plant[e, seg] = kernel_tables(rows)[0]
         self.robots[e] = segments
         pert = self.pert[e]
-        pert[:] = 0.0
-        pert[:, P_KIND] = -1.0
-        horizon = self.scenario.duration
-        nj, mask = self.n_joints, P_AMP + self.n_joints
+        clear_perturbations(pert)
+        horizon, nj = self.scenario.duration, self.n_joints
         for k, p in enumerate(episode.perturbations):
-            pert[k, P_KIND], pert[k, P_START], pert[k, P_STOP] = KIND_CODE[p.kind], p.start, p.stop
-            pert[k, P_AMP : P_AMP + nj] = p.amplitude
-            pert[k, P_FREQ], pert[k, P_PERIOD] = p.frequency, p.period
-            pert[k, mask : mask + self.n] = 1.0 if p.robots is None else 0.0
-            if p.robots is not None:
-                pert[k, [mask + i for i in p.robots]] = 1.0
+            perturbation_row(pert[k], p, self.n)
             if p.kind == "random":
                 lv = p._levels
                 needed = min(len(lv), int((min(p.stop, horizon) - p.start) / p.period) + 2)

@@ -1,0 +1,108 @@
+"""The layout of the batched world's arrays, written once: the named columns of a robot's ``state`` row,
+the ``flags`` of an env, the rows of the perturbation table, the configuration vector, and the bundle of
+arrays the kernels take (:class:`WorldArrays`). Shapes: ``envs.robosync.world``."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from envs.robosync.scenario import DIVERGENCE_SPEED, PERTURBATION_KINDS, Scenario
+
+
+class Columns(NamedTuple):
+    """Where each quantity of a robot's ``state`` row starts, for ``n`` joints (:func:`state_columns`)."""
+
+    X: int
+    """q (n) then dq (n) [rad, rad/s]"""
+    APPLIED: int
+    """applied torque (n) [N m]"""
+    PERT: int
+    """perturbation torque (n) [N m]"""
+    MEASURED: int
+    """measured q (n) [rad], what the agents see"""
+    TRACK: int
+    SYNC: int
+    REWARD: int
+    SATURATED: int
+    width: int
+    """columns in all"""
+
+
+@numba.njit(cache=True)
+def state_columns(n):
+    """The :class:`Columns` of a state row of robots with ``n`` joints (the paper's arms: 0, 4, 6, 8, 10-13, 14)."""
+    track = 5 * n
+    return Columns(0, 2 * n, 3 * n, 4 * n, track, track + 1, track + 2, track + 3, track + 4)
+
+
+X = 0
+"""q starts every state row, whatever the number of joints"""
+STEP, DIVERGED, REWARD_ON, CURSOR, FILLED = 0, 1, 2, 3, 4
+FLAG_COLS = 5
+# perturbation rows: kind code (-1: unused slot), window, frequency, period, number of random levels,
+# then the amplitude per joint (n) and a 0/1 mask over the robots (from P_AMP + n)
+P_KIND, P_START, P_STOP, P_FREQ, P_PERIOD, P_NLEV, P_AMP = range(7)
+KIND_CODE = {kind: code for code, kind in enumerate(PERTURBATION_KINDS)}  # step, pulse, sinusoid, random
+STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("step", "pulse", "sinusoid", "random"))
+# configuration vector
+C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
+C_CHAIN = 12  # 1: ChainParams robots (the generic kernel), 0: the paper's ArmParams (suite v0's)
+N_CFG = 13
+
+
+class WorldArrays(NamedTuple):
+    """The arrays of a :class:`World` that the kernels read and write, as one bundle (shapes in the
+    module docstring). Python passes it as a plain tuple (``World.bundle``), which numba dispatches
+    as fast as positional arrays; a kernel rebuilds the names with ``WorldArrays(*wt)``. A new
+    array is a new field here and in ``World.__init__``, nowhere else."""
+
+    state: np.ndarray
+    ref: np.ndarray
+    flags: np.ndarray
+    obs: np.ndarray
+    tables: np.ndarray
+    links: np.ndarray
+    seg_steps: np.ndarray
+    pert: np.ndarray
+    levels: np.ndarray
+    traj: np.ndarray
+    noise: np.ndarray
+    history: np.ndarray
+    sync_w: np.ndarray
+    cyclic: np.ndarray
+    cfg: np.ndarray
+
+
+def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: bool, chain: bool) -> np.ndarray:
+    """The configuration vector ``cfg`` (``N_CFG``,) of a world of ``scenario``: the columns ``C_*``."""
+    cfg = np.zeros(N_CFG)
+    cfg[C_LIMIT], cfg[C_DT], cfg[C_H] = scenario.torque_limit, scenario.control_dt, scenario.physics_dt
+    cfg[C_NSUB], cfg[C_TON], cfg[C_MAX_SPEED] = scenario.substeps, scenario.t_on, DIVERGENCE_SPEED
+    cfg[C_RESOLUTION] = 2 * np.pi / scenario.encoder_resolution if scenario.encoder_resolution else 0.0
+    cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, w_sync, w_u
+    cfg[C_FULL], cfg[C_NSTEPS] = float(full_state), scenario.n_steps
+    cfg[C_CHAIN] = float(chain)
+    return cfg
+
+
+def clear_perturbations(pert: np.ndarray) -> None:
+    """Mark every row of a perturbation table (..., P_AMP + n + l) unused (kind -1, zeros)."""
+    pert[...] = 0.0
+    pert[..., P_KIND] = -1.0
+
+
+def perturbation_row(row: np.ndarray, p, n_robots: int) -> None:
+    """Write the ``Perturbation`` ``p`` into ``row`` (P_AMP + n + l,): its kind code, window, frequency,
+    period, amplitude per joint and the 0/1 mask of the robots it acts on (the random levels, and their
+    count ``P_NLEV``, are the world's)."""
+    nj = len(p.amplitude)
+    mask = P_AMP + nj
+    row[P_KIND], row[P_START], row[P_STOP] = KIND_CODE[p.kind], p.start, p.stop
+    row[P_AMP : P_AMP + nj] = p.amplitude
+    row[P_FREQ], row[P_PERIOD] = p.frequency, p.period
+    row[mask : mask + n_robots] = 1.0 if p.robots is None else 0.0
+    if p.robots is not None:
+        row[[mask + i for i in p.robots]] = 1.0
