@@ -18,7 +18,7 @@ import numpy as np
 from agents.observer import advance_channel
 from envs.robosync.chain import WORK_COLS, mass_matrix_in, solve_spd
 from envs.robosync.dynamics import mass_matrix
-from envs.robosync.world import clip_torque, switched_on
+from envs.robosync.plant import clip_torque, switched_on
 
 
 class BankArrays(NamedTuple):

@@ -27,18 +27,17 @@ from agents.control import CHAIN, DT, LIMIT, T_ON, BankArrays, arm_input_term, c
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import obs_offsets
+from envs.robosync.plant import clip_torque, switched_on
 from envs.robosync.world import (
     PARALLEL_FROM,
     STEP,
     WorldArrays,
     X,
-    clip_torque,
     env_step,
     episode_over,
     noise_ready,
     observe,
     state_columns,
-    switched_on,
 )
 
 ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (innovation: one per joint)

@@ -34,9 +34,8 @@ from agents.control import (  # noqa: F401 - the law's kernels and columns, at h
     saturation_aware_chain,
 )
 from agents.observer import DEFAULT_KAPPA, DEFAULT_L, DISCRETIZER, check_observer_gains
+from envs.robosync.arms import nominal_arrays  # noqa: F401 - public here too (agents.space, tests)
 from envs.robosync.blind import DeployedScenario
-from envs.robosync.chain import ChainParams
-from envs.robosync.dynamics import N_PARAMS
 from envs.robosync.layout import ObsLayout, agent_names
 from envs.robosync.scenario import Scenario, parse_coupling
 
@@ -76,15 +75,6 @@ def check_allocation(allocation: str) -> str:
     if allocation not in ALLOCATIONS:
         raise ValueError(f"allocation must be one of {', '.join(map(repr, ALLOCATIONS))}, got {allocation!r}")
     return allocation
-
-
-def nominal_arrays(nominal) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``(P_nominal, links_nominal, chain)`` of a nominal model, as the compiled controllers take it: the
-    paper's 2-link arm (``ArmParams``) as its parameter row, closed form (``chain`` False), or an n-link
-    chain (``ChainParams``) as its link table (``chain`` True); the other array is a placeholder."""
-    chain = isinstance(nominal, ChainParams)
-    P = np.zeros(N_PARAMS) if chain else nominal.row()
-    return P, nominal.table() if chain else np.zeros((1, 1)), chain
 
 
 def check_rho(rho) -> np.ndarray:

@@ -46,8 +46,9 @@ from agents.schedule import (
     gain_obs_size,
     gain_observations,
 )
-from envs.robosync.vector import charge_failures, delay_rewards
-from envs.robosync.world import W_SYNC, W_U, switched_on
+from envs.robosync.core import charge_failures, delay_rewards
+from envs.robosync.plant import switched_on
+from envs.robosync.task_kernels import W_SYNC, W_U
 
 RESIDUAL_OBS = GAIN_OBS
 """size of the per-robot residual-mode observation of the paper's 2-joint arms (the table above)"""

@@ -16,8 +16,8 @@ from baselines.protocol.outputs import ctrl_c_held
 from baselines.train import Args, check
 from baselines.train import cli as train_cli
 from baselines.train.dev import reward_scales, tuned_dev_score
+from envs.robosync.core import charge_failures, delay_rewards
 from envs.robosync.suites import SUITES
-from envs.robosync.vector import charge_failures, delay_rewards
 
 
 def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):

@@ -15,7 +15,7 @@ from agents.space import TunerSpace
 from baselines.protocol.episodes import DIVERGED_COST, SEED_SETS, SETTLE, check_split, parse_seeds
 from baselines.protocol.policies import BUILTIN, is_privileged
 from envs.robosync.suites import SUITES
-from envs.robosync.world import SYNC_ERRORS
+from envs.robosync.task_kernels import SYNC_ERRORS
 
 MODES = ("gains", "torque", "residual")
 SPACES = ("paper", "tuner")
