@@ -2,7 +2,8 @@
 [--out delay.png]``: how a policy's J grows with the sensor delay.
 
 Each scenario runs with ``sensor_delay_steps = d`` for every ``d`` of ``--delays`` (control steps;
-at ``control_dt = 1 ms`` a step is 1 ms), each seed through the evaluation protocol
+at ``control_dt = 1 ms`` a step is 1 ms): the ``delay`` axis of ``robosync robustness`` on the
+undelayed scenario, which that command sweeps beside the other axes. Each seed through the evaluation protocol
 (``baselines.protocol.episodes.run_policy``: the leaderboard's J, batched where the policy has a
 batched form). Prints a Markdown table of the mean J over the seeds and its ratio to the
 undelayed J, writes the plot to ``--out`` and the table beside it (``.json``).
@@ -14,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 from baselines.protocol.episodes import check_scenario, parse_seeds, run_policy
 from baselines.protocol.outputs import save_png, write_atomic
 from baselines.protocol.policies import BUILTIN, load_policy
+from baselines.robustness.axes import AXES
+from baselines.robustness.sweep import mean_J
 
 DELAYS = (0, 1, 2, 5, 10, 20)
 """the default delays [control steps]"""
@@ -56,10 +58,11 @@ def sweep(policy: str, scenarios: list[str], delays: list[int], seeds, duration:
         row = {"delay_steps": d, "J": {}, "diverged": {}}
         for name in scenarios:
             overrides = {"sensor_delay_steps": d, **({} if duration is None else {"duration": duration})}
-            sc = check_scenario(name, overrides)
+            undelayed = check_scenario(name, {**overrides, "sensor_delay_steps": 0})
+            sc = check_scenario(AXES["delay"].scenario(undelayed, d))
             records = run_policy(policy, factory, name, sc, seeds, overrides)
             row["delay_ms"] = d * sc.control_dt * 1e3
-            row["J"][name] = math.fsum(r["J"] for r in records) / len(records)
+            row["J"][name] = mean_J(records)
             row["diverged"][name] = sum(bool(r["diverged"]) for r in records)
         rows.append(row)
     return {"policy": policy, "scenarios": scenarios, "seeds": list(seeds), "duration": duration, "rows": rows}

@@ -1,0 +1,58 @@
+"""The robustness score of one axis, from a policy's curve: pure, versioned, deterministic.
+
+A curve is, per level of the axis (the first is the nominal one), the policy's mean J over the seeds on
+each scenario and whether any of those episodes diverged (or failed). A level **holds** when no
+episode of it diverged and, on every scenario, its mean J is at most ``HOLD_FACTOR`` times the
+policy's own mean J at the nominal level. The axis's **score** is the fraction of the levels past the
+nominal one that hold; its **breaking level** the first that does not (None: it holds at every level
+of the sweep). The overall score is the mean of the axis scores.
+
+Why so (``docs/robustness.md`` has the argument in full): relative to the policy's *own* nominal J, a
+score says how much of the axis a policy stands, not how good it is (the table's ``J / J_ref`` says
+that), so a policy tuned tight is not penalized for being good at nominal and a loose one is not
+rewarded for being poor; a factor of 2 is far above the seed-to-seed spread of a mean over five seeds
+(a few %) and far below the jump of a loop that breaks (100x and more); a diverged episode fails its
+level whatever its J, since J is capped at 1 rad and a policy already poor at nominal could
+otherwise diverge within its factor 2. The levels of every axis are spaced about geometrically, so
+the fraction of levels is the fraction of the log range of the axis that the policy stands: an area
+under a step curve. It is bounded (0 to 1), the same levels are used for every policy, and it moves by
+one level's share (1/7 with the default 8 levels) when one more level holds.
+"""
+
+from __future__ import annotations
+
+import math
+
+ROBUSTNESS_SCORING_VERSION = 1
+"""Version of these rules (``HOLD_FACTOR``, what fails a level); the outputs carry it."""
+HOLD_FACTOR = 2.0
+"""a level holds while its mean J stays within this factor of the nominal level's (and nothing diverged)"""
+
+
+def holds(nominal: dict, level: dict, diverged: int) -> bool:
+    """Whether a level holds: ``diverged`` == 0 and, per scenario, ``level[s] <= HOLD_FACTOR * nominal[s]``
+    (``nominal``, ``level``: mean J by scenario)."""
+    return diverged == 0 and all(level[s] <= HOLD_FACTOR * nominal[s] for s in nominal)
+
+
+def axis_score(curve: list[dict]) -> dict:
+    """``score`` (fraction of the levels past the first that hold), ``breaks_at`` (index of the first level
+    that does not; None if none) and ``holds`` per level, for ``curve``: one ``{"J": {scenario: mean J},
+    "diverged": n}`` per level, the nominal first.
+
+    >>> ok, broken = {"J": {"a": 0.01}, "diverged": 0}, {"J": {"a": 0.5}, "diverged": 0}
+    >>> axis_score([ok, ok, broken, ok])["score"], axis_score([ok, ok, broken, ok])["breaks_at"]
+    (0.6666666666666666, 2)
+    """
+    if len(curve) < 2:
+        raise ValueError(f"a robustness curve needs the nominal level and at least one more, got {len(curve)} level(s)")
+    nominal = curve[0]["J"]
+    flags = [curve[0]["diverged"] == 0] + [holds(nominal, c["J"], c["diverged"]) for c in curve[1:]]
+    past = flags[1:]
+    breaks = next((k for k, ok in enumerate(flags) if not ok), None)
+    return {"score": sum(past) / len(past), "breaks_at": breaks, "holds": flags}
+
+
+def overall(scores: list[float]) -> float:
+    """The mean of the axis scores (``math.fsum``: the same scores give the same digits)."""
+    return math.fsum(scores) / len(scores)
