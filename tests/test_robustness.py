@@ -125,10 +125,10 @@ class Interrupt:
 
 
 def test_an_interrupted_sweep_resumes_without_rework_and_gives_the_same_result(tmp_path):
-    """``pd`` per step (a factory without the batched form): one task per seed, so the interrupt falls
-    between stored episodes."""
+    """``pd`` runs per step (it has no batched form), as a user's policy does: one task per seed, so the
+    interrupt falls between stored episodes."""
     sweep = tiny("sensor-noise", "delay")
-    per_step = "tests.test_robustness:per_step_pd"
+    per_step = "pd"
     whole = run_sweep(sweep, ["reference", per_step], ResultStore(tmp_path / "whole" / RESULTS),
                       full=lambda p: p == per_step)  # fmt: skip
     assert whole["evaluated"] == 2 + 3 * 2  # the reference's nominal level; pd's nominal and two levels
@@ -143,13 +143,6 @@ def test_an_interrupted_sweep_resumes_without_rework_and_gives_the_same_result(t
     assert summarize(sweep, again["records"], again["policies"]) == summarize(sweep, whole["records"],
                                                                                whole["policies"])  # fmt: skip
     assert run_sweep(sweep, ["reference", per_step], store, full=lambda p: p == per_step)["evaluated"] == 0
-
-
-def per_step_pd(env):
-    """``pd`` without its batched form: the path a user's per-step policy takes."""
-    from agents.classical import make_pd
-
-    return make_pd(env)
 
 
 def test_a_changed_axis_version_is_evaluated_again_and_replaces_the_old_records(tmp_path, monkeypatch):
@@ -195,8 +188,6 @@ def stiff_pd(env):
     return make_pd(env, Kp=1600.0, Kd=80.0)
 
 
-stiff_pd.batched = True
-
 
 def test_the_command_writes_its_outputs_and_resumes(tmp_path, capsys):
     out = tmp_path / "rob"
@@ -239,6 +230,7 @@ def test_the_page_is_self_contained_and_its_links_resolve():
 COMMITTED = ROOT / "baselines/results/robustness/robustness.html"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium to render the page (Debian: apt-get install chromium)")
 def test_chromium_renders_the_committed_page_with_a_curve_per_axis_and_policy(tmp_path):
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
@@ -255,6 +247,7 @@ def test_chromium_renders_the_committed_page_with_a_curve_per_axis_and_policy(tm
 
 
 # --- the delay axis is robosync delay's sweep ----------------------------------------------------
+@pytest.mark.slow
 def test_the_reference_delay_axis_reproduces_docs_delay_json(tmp_path):
     """``docs/delay.json`` (the figure of docs/choices.md: nominal, dev seeds, 10 s) from the robustness
     sweep's records, digit for digit; ``noisy`` the same way is in ``robosync delay``'s own path."""

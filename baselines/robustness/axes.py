@@ -163,8 +163,8 @@ def chosen_levels(axis: Axis, n: int | None) -> tuple:
     """``n`` of the axis's levels, spread evenly over its list by index, the first (nominal) and the last
     always among them; all of them for None.
 
-    >>> chosen_levels(AXES["delay"], 3)
-    (0, 3, 20)
+    >>> chosen_levels(AXES["delay"], 4)
+    (0, 2, 5, 20)
     """
     if n is None or n >= len(axis.levels):
         return axis.levels
