@@ -16,7 +16,7 @@ from baselines.cli import main
 from baselines.protocol.store import RESULTS, ResultStore
 from baselines.robustness.axes import AXES, chosen_levels
 from baselines.robustness.report import summarize, to_html
-from baselines.robustness.scoring import HOLD_FACTOR, axis_score
+from baselines.robustness.scoring import FAIL_J, HOLD_FACTOR, axis_score
 from baselines.robustness.sweep import Sweep, run_sweep
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
@@ -39,15 +39,17 @@ def test_the_score_is_the_fraction_of_levels_past_nominal_that_hold():
 
 
 def test_the_factor_is_inclusive_and_relative_to_the_policy_own_nominal():
-    nominal = 0.3  # a poor policy is judged against its own nominal J, not the reference's
+    nominal = 0.2  # a poor policy is judged against its own nominal J, not the reference's
     at, past = HOLD_FACTOR * nominal, HOLD_FACTOR * nominal * 1.0001
     assert axis_score([level(nominal), level(at)])["score"] == 1.0
     assert axis_score([level(nominal), level(past)])["score"] == 0.0
 
 
-def test_a_diverged_episode_fails_its_level_whatever_its_J():
-    assert axis_score([level(0.6), level(0.6, diverged=1)]) == {"score": 0.0, "breaks_at": 1, "holds": [True, False]}
-    assert axis_score([level(0.6, diverged=2), level(0.6)])["breaks_at"] == 0  # broken at nominal already
+def test_a_diverged_episode_or_half_the_failure_cost_fails_its_level_whatever_the_factor():
+    assert axis_score([level(0.3), level(0.3, diverged=1)]) == {"score": 0.0, "breaks_at": 1, "holds": [True, False]}
+    assert axis_score([level(0.3), level(FAIL_J)])["holds"] == [True, False]  # within 2x, but at half the cap
+    assert axis_score([level(0.3, diverged=2), level(0.3)])["breaks_at"] == 0  # broken at nominal already
+    assert axis_score([level(0.8), level(0.8)]) == {"score": 0.0, "breaks_at": 0, "holds": [False, False]}
 
 
 def test_every_scenario_must_hold():
@@ -163,7 +165,7 @@ def test_a_changed_axis_version_is_evaluated_again_and_replaces_the_old_records(
 
 def test_zero_torque_stands_every_sensor_axis_and_a_stiff_pd_breaks_on_sensor_noise(tmp_path):
     """The zero policy never reads its sensors: its J is the same at every level of a sensor axis, bit for
-    bit, so it scores 1. A PD with 6x the gains (Kp 1600, Kd 80) on finite-difference velocities is 3x better
+    bit, but it costs more than half the failure cost at nominal already, so it breaks there and scores 0. A PD with 6x the gains (Kp 1600, Kd 80) on finite-difference velocities is 3x better
     than pd at nominal and breaks a level earlier: at 5e-4 rad of noise, which pd stands."""
     sweep = tiny("sensor-noise", "encoder", levels=3, seeds=(0,), duration=2.0)
     assert sweep.levels_of(AXES["sensor-noise"]) == (0.0, 5e-4, 5e-3)
@@ -171,7 +173,8 @@ def test_zero_torque_stands_every_sensor_axis_and_a_stiff_pd_breaks_on_sensor_no
     done = run_sweep(sweep, ["reference", "zero", "pd", stiff], ResultStore(tmp_path / RESULTS))
     summary = {e["policy"]: e for e in summarize(sweep, done["records"], done["policies"])["entries"]}
     zero = summary["zero"]["axes"]
-    assert zero["sensor-noise"]["score"] == zero["encoder"]["score"] == 1.0
+    assert zero["sensor-noise"]["score"] == zero["encoder"]["score"] == 0.0
+    assert zero["sensor-noise"]["breaks_at"] == 0 and min(zero["sensor-noise"]["J"][0].values()) >= FAIL_J
     assert len({json.dumps(c) for c in zero["sensor-noise"]["J"]}) == 1
     assert summary[stiff]["nominal_J_rel"] < summary["pd"]["nominal_J_rel"] / 2
     assert (
@@ -186,7 +189,6 @@ def stiff_pd(env):
     from agents.classical import make_pd
 
     return make_pd(env, Kp=1600.0, Kd=80.0)
-
 
 
 def test_the_command_writes_its_outputs_and_resumes(tmp_path, capsys):

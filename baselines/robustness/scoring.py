@@ -3,7 +3,9 @@
 A curve is, per level of the axis (the first is the nominal one), the policy's mean J over the seeds on
 each scenario and whether any of those episodes diverged (or failed). A level **holds** when no
 episode of it diverged and, on every scenario, its mean J is at most ``HOLD_FACTOR`` times the
-policy's own mean J at the nominal level. The axis's **score** is the fraction of the levels past the
+policy's own mean J at the nominal level and below ``FAIL_J`` (half the 1 rad cost of failure). The
+nominal level holds by the same rule against itself: a policy that diverges or costs ``FAIL_J`` there
+breaks at the nominal level and scores 0. The axis's **score** is the fraction of the levels past the
 nominal one that hold; its **breaking level** the first that does not (None: it holds at every level
 of the sweep). The overall score is the mean of the axis scores.
 
@@ -23,16 +25,20 @@ from __future__ import annotations
 
 import math
 
+from baselines.protocol.episodes import DIVERGED_COST
+
 ROBUSTNESS_SCORING_VERSION = 1
 """Version of these rules (``HOLD_FACTOR``, what fails a level); the outputs carry it."""
 HOLD_FACTOR = 2.0
 """a level holds while its mean J stays within this factor of the nominal level's (and nothing diverged)"""
+FAIL_J = DIVERGED_COST / HOLD_FACTOR
+"""[rad] a mean J at or above this fails its level whatever the nominal J: half the cost of failure"""
 
 
 def holds(nominal: dict, level: dict, diverged: int) -> bool:
     """Whether a level holds: ``diverged`` == 0 and, per scenario, ``level[s] <= HOLD_FACTOR * nominal[s]``
-    (``nominal``, ``level``: mean J by scenario)."""
-    return diverged == 0 and all(level[s] <= HOLD_FACTOR * nominal[s] for s in nominal)
+    and ``level[s] < FAIL_J`` (``nominal``, ``level``: mean J by scenario)."""
+    return diverged == 0 and all(level[s] <= HOLD_FACTOR * nominal[s] and level[s] < FAIL_J for s in nominal)
 
 
 def axis_score(curve: list[dict]) -> dict:
@@ -47,7 +53,7 @@ def axis_score(curve: list[dict]) -> dict:
     if len(curve) < 2:
         raise ValueError(f"a robustness curve needs the nominal level and at least one more, got {len(curve)} level(s)")
     nominal = curve[0]["J"]
-    flags = [curve[0]["diverged"] == 0] + [holds(nominal, c["J"], c["diverged"]) for c in curve[1:]]
+    flags = [holds(nominal, c["J"], c["diverged"]) for c in curve]
     past = flags[1:]
     breaks = next((k for k, ok in enumerate(flags) if not ok), None)
     return {"score": sum(past) / len(past), "breaks_at": breaks, "holds": flags}
