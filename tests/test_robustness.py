@@ -52,6 +52,13 @@ def test_a_diverged_episode_or_half_the_failure_cost_fails_its_level_whatever_th
     assert axis_score([level(0.8), level(0.8)]) == {"score": 0.0, "breaks_at": 0, "holds": [False, False]}
 
 
+def test_a_policy_better_than_the_reference_holds_within_the_factor_of_the_reference_nominal_J():
+    tight = [level(0.0001), level(0.0005), level(0.0021)]
+    assert axis_score(tight)["holds"] == [True, False, False]  # against its own nominal J alone
+    assert axis_score(tight, floor={"a": 0.001})["holds"] == [True, True, False]
+    assert axis_score([level(0.01), level(0.03)], floor={"a": 0.001})["holds"] == [True, False]  # worse: its own
+
+
 def test_every_scenario_must_hold():
     curve = [level(0.01, b=0.01), level(0.015, b=0.03)]  # a holds, b does not
     assert axis_score(curve)["score"] == 0.0
@@ -213,7 +220,7 @@ def page_summary() -> dict:
                                "axes": {"delay": {"score": 0.5, "breaks_at": breaks, "breaks_at_level": 3,
                                                   "holds": [True, True, False], "J_rel": [1.0, 0.9, 200.0],
                                                   "J": [{"nominal": 0.003}] * 3, "diverged": [0, 0, 1]}}}  # fmt: skip
-    return {"robustness_scoring_version": 1, "env_version": 0, "hold_factor": 2.0, "suite": "v0",
+    return {"robustness_scoring_version": 1, "env_version": 0, "hold_factor": 2.0, "fail_J": 0.5, "suite": "v0",
             "suite_version": 1, "scenarios": ["nominal"], "seeds": [0], "duration": 4.0, "levels": 3,
             "axes": [{"name": "delay", "version": 1, "unit": "step", "what": "steps", "levels": [0, 2, 3],
                       "labels": ["0", "2", "3"]}], "reference_nominal_J": {"nominal": 0.003},
@@ -266,3 +273,11 @@ def test_the_reference_delay_axis_reproduces_docs_delay_json(tmp_path):
 
 def test_robosync_delay_runs_through_the_delay_axis():
     assert delay.sweep("zero", ["nominal"], [0, 2], [0], duration=1.3)["rows"][1]["delay_steps"] == 2
+
+
+def test_the_docs_quote_the_committed_table():
+    """docs/robustness.md shows the committed sweep's score table, line for line."""
+    committed = (ROOT / "baselines/results/robustness/robustness.md").read_text()
+    table = [line for line in committed.split("\n## Levels")[0].splitlines() if line.startswith("|")]
+    docs = (ROOT / "docs/robustness.md").read_text().splitlines()
+    assert len(table) >= 5 and all(line in docs for line in table)

@@ -15,7 +15,7 @@ from pathlib import Path
 from baselines.protocol.outputs import png_bytes, write_atomic
 from baselines.protocol.scoring import REFERENCE
 from baselines.robustness.axes import NOT_YET
-from baselines.robustness.scoring import HOLD_FACTOR, ROBUSTNESS_SCORING_VERSION, axis_score, overall
+from baselines.robustness.scoring import FAIL_J, HOLD_FACTOR, ROBUSTNESS_SCORING_VERSION, axis_score, overall
 from baselines.robustness.sweep import Sweep, mean_J
 from envs.robosync.suites import ENV_VERSION
 
@@ -62,7 +62,7 @@ def summarize(sweep: Sweep, records: dict, policies: dict) -> dict:
         for axis in sweep.axes:
             levels = sweep.levels_of(axis)
             curve = [nominal] + [level(spec, axis.name, v) for v in levels[1:]]
-            s = axis_score(curve)
+            s = axis_score(curve, ref)
             axes[axis.name] = {"score": s["score"], "breaks_at": s["breaks_at"],
                                "breaks_at_level": None if s["breaks_at"] is None else levels[s["breaks_at"]],
                                "holds": s["holds"], "J_rel": [c["J_rel"] for c in curve],
@@ -73,7 +73,7 @@ def summarize(sweep: Sweep, records: dict, policies: dict) -> dict:
                         "command": command(spec, sweep)})  # fmt: skip
     entries.sort(key=lambda e: (-e["overall"], e["nominal_J_rel"], e["policy"]))
     return {"robustness_scoring_version": ROBUSTNESS_SCORING_VERSION, "env_version": ENV_VERSION,
-            "hold_factor": HOLD_FACTOR, **sweep.config(), "reference_nominal_J": ref, "entries": entries,
+            "hold_factor": HOLD_FACTOR, "fail_J": FAIL_J, **sweep.config(), "reference_nominal_J": ref, "entries": entries,
             "not_yet_axes": NOT_YET}  # fmt: skip
 
 
@@ -89,12 +89,14 @@ def _breaks(summary: dict, e: dict, axis: dict) -> str:
     a = e["axes"][axis["name"]]
     if a["breaks_at"] is None:
         return f"> {axis['labels'][-1]}"
-    return axis["labels"][a["breaks_at"]]
+    return "nominal" if a["breaks_at"] == 0 else axis["labels"][a["breaks_at"]]
 
 
 LEGEND = (
     "Per axis: the **score** (the fraction of the levels past the nominal one that hold: no episode diverged "
-    "and, on every scenario, the mean J over the seeds within {factor:g}x the policy's own nominal mean J) "
+    "and, on every scenario, the mean J over the seeds within {factor:g}x the policy's own nominal mean J (or "
+    "the reference's, if larger) and "
+    "below {fail:g} rad, half the cost of failure) "
     "and, after the slash, the first level that does not hold (> the last level: it holds at every level "
     "swept). **overall** = the mean of the axis scores. **J/J_ref** = the policy's nominal J over the "
     "reference's (geometric mean over the scenarios)."
@@ -104,7 +106,7 @@ LEGEND = (
 def to_markdown(summary: dict) -> str:
     axes = summary["axes"]
     lines = [f"# robosync robustness (suite {summary['suite']}: {', '.join(summary['scenarios'])})", "",
-             _summary_line(summary), "", LEGEND.format(factor=summary["hold_factor"]), "",
+             _summary_line(summary), "", LEGEND.format(factor=summary["hold_factor"], fail=summary["fail_J"]), "",
              "| policy | overall | J/J_ref | " + " | ".join(f"{a['name']} [{a['unit']}]" for a in axes) + " |",
              "|---|---:|---:|" + "---|" * len(axes)]  # fmt: skip
     for e in summary["entries"]:
@@ -233,7 +235,7 @@ def to_html(summary: dict, png: bytes) -> str:
                      f"<td>{html.escape(', '.join(a['labels']))} {html.escape(a['unit'])}</td>"
                      f"<td>{html.escape(a['what'])}</td></tr>" for a in summary["axes"])  # fmt: skip
     not_yet = "".join(f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in summary["not_yet_axes"].items())
-    legend = html.escape(LEGEND.format(factor=summary["hold_factor"])).replace("**", "")
+    legend = html.escape(LEGEND.format(factor=summary["hold_factor"], fail=summary["fail_J"])).replace("**", "")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <meta name="viewport" content="width=device-width, initial-scale=1"><style>{_STYLE}</style></head>
