@@ -82,8 +82,8 @@ def test_the_guard_keeps_a_stiff_set_below_the_speed_it_reaches_as_fixed_gains()
 
     sc = tune.transient("ring16", {})
     seeds = range(10000, 10008)
-    fixed = tune.gains_factory(tune.GainSet("tuned", STIFF))
-    guarded = tune.gains_factory(tune.GainSet("guarded", STIFF))
+    fixed = tune.gains_factory(tuned.GainSet("tuned", STIFF))
+    guarded = tune.gains_factory(tuned.GainSet("guarded", STIFF))
     peaks = {
         name: max(r["peak_speed"] for r in run_policy(name, f, "ring16", sc, seeds, {}, tune.trial_metrics))
         for name, f in (("fixed", fixed), ("guarded", guarded))

@@ -1,4 +1,4 @@
-"""robosync tune: smoke run, resume after SIGINT, two processes on one storage, bad input, the
+"""robosync tune: smoke run, resume after SIGINT, bad input, the
 scorer against the leaderboard's path, and the committed tuned policies."""
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ from agents import adaptive, tuned  # noqa: E402
 from agents.reference import ReferenceController  # noqa: E402
 from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
-from baselines.protocol.episodes import METRICS, episode_metrics, evaluate_episode  # noqa: E402
+from baselines.protocol.episodes import METRICS, SEED_SETS, episode_metrics, evaluate_episode  # noqa: E402
 from baselines.protocol.rollout import rollout  # noqa: E402
 from baselines.protocol.scoring import relative  # noqa: E402
 from envs import robosync_v0  # noqa: E402
-from envs.robosync.scenario import PRESETS  # noqa: E402
+from envs.robosync.scenario import DIVERGENCE_SPEED, PRESETS  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,13 +80,13 @@ def test_the_trial_scorer_and_the_leaderboard_path_agree(tmp_path, monkeypatch):
     (tmp_path / "gains.json").write_text(json.dumps({"gains": gains}))
     monkeypatch.setenv(tuned.GAINS_ENV_VAR, str(tmp_path / "gains.json"))
     pairs = [("noisy", 0), ("ring16", 3)]
-    ours = tune.episodes(tune.GainSet("tuned", gains), pairs, {"duration": 1.5}, workers=2)
+    ours = tune.episodes(tuned.GainSet("tuned", gains), pairs, {"duration": 1.5}, workers=2)
     for scenario, seed in pairs:
         theirs = evaluate_episode("agents.tuned:from_file", scenario, seed, duration=1.5)
         assert {k: ours[(scenario, seed)][k] for k in METRICS} == {k: theirs[k] for k in METRICS}
-        assert 0 < ours[(scenario, seed)]["peak_speed"] < tune.DIVERGENCE_SPEED
+        assert 0 < ours[(scenario, seed)]["peak_speed"] < DIVERGENCE_SPEED
     ref = evaluate_episode("reference", "noisy", 3, duration=1.5)
-    paper = tune.GainSet("tuned", tune.gains_of(PAPER))
+    paper = tuned.GainSet("tuned", tune.gains_of(PAPER))
     assert tune.episodes(paper, [("noisy", 3)], {"duration": 1.5}, 1)[("noisy", 3)]["J"] == ref["J"]
 
 
@@ -98,7 +98,7 @@ def test_peak_speed_is_the_fastest_joint_and_a_divergence_counts_as_the_limit():
     q[1, 1, 0], q[2, 1, 0] = 0.01, 0.07  # 10 then 60 rad/s on robot 1, joint 1
     r = Rollout(t, q, np.zeros((3, 2)), q * 0, q * 0, np.zeros((3, 2), bool), False, 0.0, 1.0, np.zeros((2, 2)))
     assert tune.peak_speed(r) == pytest.approx(60.0)
-    assert tune.peak_speed(dataclasses.replace(r, diverged=True)) == tune.DIVERGENCE_SPEED
+    assert tune.peak_speed(dataclasses.replace(r, diverged=True)) == DIVERGENCE_SPEED
 
 
 def test_objective_penalizes_the_worst_scenario_and_the_closeness_to_divergence():
@@ -113,7 +113,7 @@ def test_objective_penalizes_the_worst_scenario_and_the_closeness_to_divergence(
     # past it, 10x per 5 rad/s, and a divergence costs 10^4
     assert tune.objective_of({"a": 0.2}, peak_speed=85.0) == pytest.approx(2.0)
     assert tune.objective_of({"a": 0.2}, peak_speed=90.0) == pytest.approx(20.0)
-    assert tune.objective_of({"a": 0.2}, peak_speed=tune.DIVERGENCE_SPEED) == pytest.approx(2000.0)  # diverged
+    assert tune.objective_of({"a": 0.2}, peak_speed=DIVERGENCE_SPEED) == pytest.approx(2000.0)  # diverged
     # a 3x better J_rel at 88 rad/s (the old ring16 set's dev peaks: 85-93) loses to a third of it at 79 rad/s
     assert tune.objective_of({"a": 0.003}, peak_speed=88.0) > tune.objective_of({"a": 0.01}, peak_speed=79.0)
     # another cap moves the knee
@@ -138,7 +138,7 @@ def test_the_tail_seeds_follow_the_transients_and_never_overlap_search_dev_or_te
                       tail=5)  # fmt: skip
     tail = tune.tail_seeds(cfg)
     assert tail == (10006, 10007, 10008, 10009, 10010)
-    assert not set(tail) & ({*cfg.seeds, *cfg.transients} | set(tune.DEV_SEEDS) | set(tune.SEED_SETS["test"]))
+    assert not set(tail) & ({*cfg.seeds, *cfg.transients} | set(tune.DEV_SEEDS) | set(SEED_SETS["test"]))
     assert tune.tail_seeds(dataclasses.replace(cfg, tail=0)) == ()
 
 
@@ -148,7 +148,6 @@ def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow
     names the tail."""
     cfg = tune.Config(("nominal",), (10000,), 2, str(tmp_path / "s.journal"), "t", str(tmp_path), {"duration": 1.5},
                       confirm=2, transients=(10001,), tail=3)  # fmt: skip
-    optuna = tune._optuna()
     study = optuna.create_study(study_name="t", storage=tune.open_storage(cfg.storage))
     for params, value in (({"p": 800.0, "w": 40.0, "z": 2.0, "K_scale": 0.1}, 0.1),
                           ({"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0}, 0.3)):  # fmt: skip
@@ -159,7 +158,7 @@ def test_the_confirmation_tail_catches_a_candidate_whose_searched_seeds_ran_slow
         trial.set_user_attr("score", value)
         trial.set_user_attr("peak_speed", 60.0)
         study.tell(trial, value)
-    monkeypatch.setattr(tune, "transient_peak", lambda run, s, seeds, *a: 99.0 if run.gains["rho"][1] > 1000 else 50.0)
+    monkeypatch.setattr(tune.report, "transient_peak", lambda run, s, seeds, *a: 99.0 if run.gains["rho"][1] > 1000 else 50.0)
     best = tune.confirm(study, cfg)  # the dev seeds' episodes are real: the paper's gains score J_rel 1 there
     assert best["trial"] == 1 and best["tail_peak_speed"] == 50.0 and best["J_rel"]["nominal"] == pytest.approx(1.0)
     doc = tune.summary(study, cfg, best, 0.0)
@@ -179,7 +178,7 @@ def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
     reference = tune.leaderboard_records("reference", pairs, short, 1)
     rows = {}
     for name, params in (("edge", edge), ("calm", calm)):
-        run = tune.GainSet("tuned", tune.gains_of(params))
+        run = tuned.GainSet("tuned", tune.gains_of(params))
         records = tune.episodes(run, pairs, short, 1)
         J_rel, _ = relative(records, reference, ["ring16"], seeds)
         peak = max(
@@ -187,7 +186,7 @@ def test_the_margin_ranks_a_set_at_the_edge_worse_on_its_own_episodes():
         )
         rows[name] = (J_rel, peak, tune.objective_of(J_rel, peak))
     assert rows["edge"][0]["ring16"] < rows["calm"][0]["ring16"]  # better J_rel ...
-    assert rows["edge"][1] == tune.DIVERGENCE_SPEED > 90.0 > rows["calm"][1]  # ... at the edge: a transient diverged
+    assert rows["edge"][1] == DIVERGENCE_SPEED > 90.0 > rows["calm"][1]  # ... at the edge: a transient diverged
     assert rows["edge"][2] > rows["calm"][2], rows
 
 
@@ -222,25 +221,6 @@ def test_sigint_keeps_finished_trials_and_a_rerun_continues(tmp_path):
     assert [t.number for t in after] == list(range(len(after)))
 
 
-@pytest.mark.slow
-def test_two_processes_share_one_sqlite_study_without_losing_trials(tmp_path):
-    storage = f"sqlite:///{tmp_path / 'shared.db'}"
-    # 40 trials: about 5 s of CPU, stretched to about 20 s by SQLite's fsync on every commit (waiting, not computing),
-    # which gives the second process room to start; with 12 trials, or the database in /dev/shm, one process could
-    # finish them all before the other had started
-    cmd = _cli(*TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "40", "--confirm", "0")
-    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]  # fmt: skip
-    outs = [p.communicate(timeout=120) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [o[1][-400:] for o in outs]
-    ran = [int(o[0].split("ran ")[1].split(" ")[0]) for o in outs]
-    trials = _trials(storage, "tune")
-    assert all(t.state.name == "COMPLETE" for t in trials)
-    assert sum(ran) == len(trials) and 40 <= len(trials) <= 41  # at most one extra: both saw 39 started
-    assert min(ran) >= 1  # both worked on the study
-    assert [t.number for t in trials] == list(range(len(trials)))
-
-
 BAD_INPUT = """
 --scenarios nowhere                                    | unknown scenario 'nowhere'
 --scenarios ' , '                                      | --scenarios is empty
@@ -260,6 +240,7 @@ BAD_INPUT = """
 --speed-cap 0                                          | --speed-cap must be between 0 and 100 rad/s
 --trials 0                                             | --trials must be >= 1
 --workers 0                                            | --workers must be >= 1
+--storage sqlite:///x.db --workers 2                   | a SQLite file holds one process's trials
 --storage nosuchdb://host/x                            | cannot open the storage
 --scenarios nominal --duration 0.5                     | metric window
 --warm-start /nonexistent/gains.json                   | --warm-start /nonexistent/gains.json
@@ -390,7 +371,6 @@ def test_suite_v1_scenarios_are_tuned_only_with_suite_v1():
 
 def _study_of(tmp_path, trials):
     """A study of complete trials ``(params, J_rel of nominal, search peak)``, told in order."""
-    optuna = tune._optuna()
     study = optuna.create_study(study_name="t", storage=tune.open_storage(str(tmp_path / "s.journal")))
     for params, value, peak in trials:
         study.enqueue_trial(params)
@@ -415,12 +395,12 @@ def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_ove
         ran.append(run.gains["rho"][1])
         return 90.0 if run.gains["rho"][1] > 500 else 70.0  # w 40 and 30 run past the cap on their tail
 
-    monkeypatch.setattr(tune, "transient_peak", fake)
+    monkeypatch.setattr(tune.report, "transient_peak", fake)
     best = tune.confirm(study, cfg)
     assert best["trial"] == 2 and best["looked_at"] == 3 and best["tail_peak_speed"] == 70.0
     assert best["objective"] == pytest.approx(0.3) and ran == [1600.0, 900.0, 400.0]  # the 4th never ran
     # none holds: the best priced at its tail (every one 100x here, so the search's order decides)
-    monkeypatch.setattr(tune, "transient_peak", lambda *a: 90.0)
+    monkeypatch.setattr(tune.report, "transient_peak", lambda *a: 90.0)
     best = tune.confirm(study, cfg)
     assert best["trial"] == 0 and best["objective"] == pytest.approx(0.1 * 100) and best["looked_at"] == 4
 
@@ -428,7 +408,7 @@ def test_the_confirmation_walks_down_the_ranking_until_a_trial_holds_the_cap_ove
 def test_a_tail_stops_at_the_first_scenario_past_the_cap(monkeypatch):
     cfg = tune.Config(("noisy", "saturated", "ring16"), (10000,), 1, "", "s", "", {}, transients=(10001,), tail=2)
     peaks = {"noisy": 60.0, "saturated": 85.0, "ring16": 99.0}
-    monkeypatch.setattr(tune, "transient_peak", lambda run, s, seeds, *a: peaks[s])
+    monkeypatch.setattr(tune.report, "transient_peak", lambda run, s, seeds, *a: peaks[s])
     assert tune.tail_peaks({}, cfg, stop=80.0) == {"noisy": 60.0, "saturated": 85.0}
     assert tune.tail_peaks({}, cfg) == peaks
 
