@@ -151,3 +151,11 @@ def test_sqlite_holds_one_process_and_refuses_a_second(tmp_path, capsys):
     assert main(["tune", *TINY, "--out", str(tmp_path), "--storage", storage, "--trials", "3"]) == 2
     err = capsys.readouterr().err
     assert f"has trials running in {socket.gethostname()}:1" in err and "journal file" in err, err
+
+
+def test_a_postgresql_url_without_a_driver_says_how_to_name_one():
+    missing = ImportError("Failed to import DB access module for the specified storage URL.")
+    hint = tune.study.driver_hint("postgresql://robosync@db-host/robosync", missing)
+    assert "pip install psycopg2-binary and write postgresql+psycopg2://" in hint and "psycopg[binary]" in hint
+    assert tune.study.driver_hint("postgresql+psycopg2://robosync@db-host/robosync", missing) == ""  # it names one
+    assert tune.study.driver_hint("postgresql://robosync@db-host/robosync", ConnectionError("refused")) == ""

@@ -124,7 +124,17 @@ def open_storage(url: str, attempts: int = 5):
                 continue
             raise ValueError(
                 f"cannot open the storage {redact(url)!r}: {type(exc).__name__}: {exc}".split("\n")[0]
+                + driver_hint(url, exc)
             ) from None
+
+
+def driver_hint(url: str, exc: Exception) -> str:
+    """How to get a driver where a PostgreSQL URL that names none found none: SQLAlchemy 2.1 reads a
+    plain ``postgresql://`` as psycopg 3, 2.0 as psycopg2; naming the driver works with either."""
+    if not (url.startswith("postgresql://") and isinstance(exc, ImportError)):
+        return ""
+    return ("; name the driver: pip install psycopg2-binary and write postgresql+psycopg2://..., or pip install "
+            "'psycopg[binary]' and write postgresql+psycopg://...")  # fmt: skip
 
 
 def journal_file(optuna, path: str):
