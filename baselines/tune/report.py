@@ -165,11 +165,7 @@ def _span(seeds: tuple[int, ...]) -> list[int]:
 
 def history_png(study, title: str) -> bytes:
     """Objective per trial (complete: dots; pruned: the last partial value, crosses) and the best so far."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     trials = study.get_trials(deepcopy=False)
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     complete = [(t.number, t.value) for t in trials if t.state.name == "COMPLETE"]
@@ -210,11 +206,7 @@ def importance_png(study, title: str) -> bytes | None:
             return None
     if any("too small" in str(w.message) for w in caught):
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 2.6), dpi=110)
     names = list(imp)[::-1]
     ax.barh(names, [imp[n] for n in names], color="C0")
@@ -222,6 +214,17 @@ def importance_png(study, title: str) -> bytes | None:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return _png(fig)
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend, imported when a figure is drawn rather than with the module:
+    a second of import that the worker processes, which draw nothing, and ``--help`` need not pay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _png(fig) -> bytes:
