@@ -48,7 +48,7 @@ HOMES = {
     "json_digest": "envs/robosync/portable.py",
 }
 """rule name -> the one module that defines it"""
-PENDING = {("baselines/tune.py", "KAPPA_ROOT")}
+PENDING: set = set()
 """second copies whose owners replace them by an import in the same change: delete an entry once it is gone"""
 
 

@@ -32,7 +32,6 @@ from baselines.tune.objective import (
     CONTROLLERS,
     DEV_SEEDS,
     DIVERGED_PRICE,
-    KAPPA_ROOT,
     OBJECTIVE,
     ORDER,
     SPACE,
@@ -61,7 +60,7 @@ from baselines.tune.study import Config, open_storage, reference_cache, require_
 from baselines.tune.workers import optimize
 
 __all__ = [
-    "CONTROLLERS", "DEV_SEEDS", "DIVERGED_PRICE", "KAPPA_ROOT", "OBJECTIVE", "ORDER", "SPACE", "SPEED_CAP", "TAIL",
+    "CONTROLLERS", "DEV_SEEDS", "DIVERGED_PRICE", "OBJECTIVE", "ORDER", "SPACE", "SPEED_CAP", "TAIL",
     "TRANSIENT", "WARM_START", "WORST_CAP", "Config", "add_parser", "configs", "confirm", "episodes", "gains_factory",
     "gains_of", "leaderboard_records", "margin", "objective_of", "objective_text", "open_storage", "optimize",
     "peak_speed", "record_peak", "reference_cache", "require_optuna", "run", "search_seeds", "suggest", "summary",

@@ -12,7 +12,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from agents import tuned
+from agents.gainset import FIXED_GAINS, GUARDED
 from agents.reference import ALLOCATIONS, PLAIN
 from baselines.leaderboard import RAY_DEFAULT, check_scenarios
 from baselines.protocol.episodes import SEED_SETS, parse_seeds
@@ -122,7 +122,7 @@ def configs(args: argparse.Namespace) -> list[Config]:
     if not 0.0 < args.speed_cap < DIVERGENCE_SPEED:
         raise ValueError(f"--speed-cap must be between 0 and {DIVERGENCE_SPEED:g} rad/s (the divergence bound), "
                          f"got {args.speed_cap:g}")  # fmt: skip
-    controller, allocation = (tuned.GUARDED if args.guarded else tuned.FIXED), args.allocation
+    controller, allocation = (GUARDED if args.guarded else FIXED_GAINS), args.allocation
     warm = tuple((f"from {f}", _params_of(f)) for f in args.warm_start)
     storage = args.storage or str(Path(args.out) / "study.journal")
     check_workers(storage, args.workers)

@@ -11,8 +11,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from agents import adaptive, tuned
+from agents.gainset import FIXED_GAINS, GUARDED, KAPPA_ROOT, GainSet, check_run, gains_from_params
 from agents.loop import one_thread_each
-from agents.tuned import GainSet
 from baselines.distributed import TaskLost, connect, map_unordered
 from baselines.leaderboard import RAY_DEFAULT, run_episodes
 from baselines.protocol.episodes import SEED_SETS, check_scenario, episode_metrics, run_policy
@@ -22,8 +22,6 @@ from envs.robosync.suites import SUITES
 
 SPACE = {"p": (100.0, 3000.0, True), "w": (3.0, 80.0, True), "z": (0.3, 3.0, False), "K_scale": (0.01, 3.0, True)}
 """name -> (low, high, log): the search space (``docs/tuning.md``)"""
-KAPPA_ROOT = 20.0
-"""``a`` of kappa = (s + a)^3 (the paper's), so L = p / a"""
 WORST_CAP = 0.5
 """a scenario's J_rel above this multiplies the objective by J_rel / WORST_CAP"""
 SPEED_CAP = 80.0
@@ -71,14 +69,13 @@ SUITE = SUITES["v0"]
 
 
 def gains_of(params: dict) -> dict:
-    """The controller's gains (``agents.tuned`` form) of search parameters ``p, w, z, K_scale``.
+    """The controller's gains (``agents.gainset``'s form and mapping, ``a = KAPPA_ROOT``) of a trial's search
+    parameters ``{"p", "w", "z", "K_scale"}``.
 
     >>> gains_of({"p": 400.0, "w": 10.0, "z": 1.0, "K_scale": 1.0})
     {'L': 20.0, 'kappa': [60.0, 1200.0, 8000.0], 'rho': [20.0, 100.0], 'K_scale': 1.0}
     """
-    a, w = KAPPA_ROOT, params["w"]
-    return {"L": params["p"] / a, "kappa": [3 * a, 3 * a**2, a**3], "rho": [2 * params["z"] * w, w**2],
-            "K_scale": params["K_scale"]}  # fmt: skip
+    return gains_from_params(params["p"], params["w"], params["z"], params["K_scale"], KAPPA_ROOT)
 
 
 def objective_of(J_rel: dict, peak_speed: float = 0.0, cap: float = SPEED_CAP) -> float:
@@ -126,7 +123,7 @@ def trial_metrics(r) -> dict:
     return {**episode_metrics(r), "peak_speed": peak_speed(r)}
 
 
-CONTROLLERS = {tuned.FIXED: tuned.controller, tuned.GUARDED: adaptive.guarded}
+CONTROLLERS = {FIXED_GAINS: tuned.controller, GUARDED: adaptive.guarded}
 """what a trial's gains run in: the reference controller with fixed gains (``tuned``), or one set under
 ``agents.adaptive``'s torque-limit guard (``guarded``, ``--guarded``: the adaptive scheduler's regime sets)"""
 
@@ -135,7 +132,7 @@ def gains_factory(run: GainSet):
     """A policy factory of ``CONTROLLERS[run.controller]`` with ``run.gains`` (batched, as ``tuned`` and
     ``adaptive`` are), with the torque ``run.allocation`` (``--allocation``). A trial's set is
     ``Config.run(gains)``: how it runs is the study's, the gains the trial's."""
-    tuned.check_run(run.controller, run.allocation)
+    check_run(run.controller, run.allocation)
     factory = functools.partial(CONTROLLERS[run.controller], gains=run.gains, allocation=run.allocation)
     factory.batched = True
     return factory

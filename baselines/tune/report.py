@@ -9,6 +9,7 @@ import math
 import warnings
 from pathlib import Path
 
+from agents.gainset import KAPPA_ROOT
 from agents.reference import PLAIN
 from baselines.protocol.outputs import png_bytes
 from baselines.protocol.scoring import REFERENCE, relative
@@ -16,7 +17,6 @@ from baselines.protocol.store import write_atomic as _write_atomic
 from baselines.tune.objective import (
     DEV_SEEDS,
     DIVERGED_PRICE,
-    KAPPA_ROOT,
     SUITE,
     TRANSIENT,
     WORST_CAP,

@@ -20,8 +20,8 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+from agents.gainset import GainSet
 from agents.reference import PLAIN
-from agents.tuned import GainSet
 from baselines.protocol.episodes import METRICS
 from baselines.protocol.scoring import REFERENCE
 from baselines.tune.objective import SPACE, SPEED_CAP, TAIL, WARM_START, leaderboard_records, objective_text
