@@ -14,7 +14,7 @@ seeds are re-scored on the dev seeds, which choose the winner; test seeds are ne
 
 Storage: a path (default ``DIR/study.journal``, or ``journal:PATH``) is an Optuna journal file, which
 any number of processes on one machine share (``--workers K``, or several ``robosync tune`` runs);
-``postgresql://user@host/db`` lets processes on several machines share a study (``docs/cluster.md``);
+``postgresql+psycopg2://user@host/db`` lets processes on several machines share a study (``docs/cluster.md``);
 ``sqlite:///x.db`` is for one process only (several are refused: SQLite loses concurrent updates).
 ``--trials N`` is the study's total: a re-run with the same ``--storage`` and ``--study`` continues.
 Ctrl-C (or SIGTERM) keeps every finished trial. ``--ray [ADDRESS]`` runs each trial's scenarios as Ray

@@ -59,7 +59,7 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
         help="trials the study should have finished, counting earlier runs (default 60)",
     )
     a("--storage", default=None, help="where the study lives: a journal file (a path or journal:PATH; default "
-      "DIR/study.journal), shared by any number of processes on one machine; postgresql://user@host/db for "
+      "DIR/study.journal), shared by any number of processes on one machine; postgresql+psycopg2://user@host/db for "
       "several machines (docs/cluster.md); sqlite:///x.db for one process only")  # fmt: skip
     a("--study", default="tune", help="study name (default tune; --per-scenario adds -<scenario>)")
     a("--workers", type=int, default=1, help="processes running trials on the storage (default 1)")

@@ -30,7 +30,7 @@ FINISHED = ("COMPLETE", "PRUNED")
 JOURNAL = "journal:"
 """the prefix of an explicit journal file path (``--storage journal:PATH``; a bare path is one too)"""
 SHARED = ("a journal file on one machine (--storage DIR/study.journal, the default) or a PostgreSQL database "
-          "across machines (--storage postgresql://...; docs/cluster.md)")  # fmt: skip
+          "across machines (--storage postgresql+psycopg2://...; docs/cluster.md)")  # fmt: skip
 """what several processes should share instead of a SQLite file"""
 
 
