@@ -82,10 +82,14 @@ def bias(links, s, c, dq) -> list:
     return tau
 
 
-def friction(P, dq) -> list:
-    """Eq. (2) per joint: ``Bv dq + Bf1 tanh(w1 dq) + Bf2 tanh(w2 dq)``."""
-    return [P[..., k, BV] * v + P[..., k, BF1] * jnp.tanh(P[..., k, W1] * v) + P[..., k, BF2] * jnp.tanh(P[..., k, W2] * v)
-            for k, v in enumerate(dq)]  # fmt: skip
+def friction_tanh(P, dq) -> list:
+    """The two tanh of eq. (2) per joint, ``(tanh(w1 dq), tanh(w2 dq))``."""
+    return [(jnp.tanh(P[..., k, W1] * v), jnp.tanh(P[..., k, W2] * v)) for k, v in enumerate(dq)]
+
+
+def friction(P, dq, th) -> list:
+    """Eq. (2) per joint: ``Bv dq + Bf1 tanh(w1 dq) + Bf2 tanh(w2 dq)``, the tanh given (``friction_tanh``)."""
+    return [P[..., k, BV] * v + P[..., k, BF1] * t1 + P[..., k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))]
 
 
 def cholesky_solve(M, b) -> list:
@@ -117,34 +121,60 @@ def cholesky_solve(M, b) -> list:
     return x
 
 
-def acceleration(q, dq, u, P) -> list:
-    """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` tuples of n arrays."""
+def transcendentals(q, dq, P) -> tuple:
+    """What eq. (1) needs of ``sin``, ``cos`` and ``tanh`` at ``(q, dq)``: the links' angles (:func:`angles`)
+    and the friction's tanh (:func:`friction_tanh`)."""
+    return angles(q), friction_tanh(P, dq)
+
+
+def acceleration(q, dq, u, P, trig=None) -> list:
+    """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` tuples of n arrays;
+    ``trig``: :func:`transcendentals` at ``(q, dq)`` when already computed."""
     links = link_columns(P)
-    s, c = angles(q)
+    (s, c), th = transcendentals(q, dq, P) if trig is None else trig
     nb = bias(links, s, c, dq)
-    fr = friction(P, dq)
-    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, fr)])
+    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(P, dq, th))])
+
+
+# RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
+# q + ALPHA_s h (v + h a_{s-2} / 2), v + ALPHA_s h a_{s-1} (a_{-1} = a_0 = 0), which are the stages of
+# ``envs.robosync.dynamics.rk4_robot``; the positions gather a1 + a2 + a3, the velocities a1 + 2 a2 + 2 a3 + a4
+ALPHA, POSITION_WEIGHT, VELOCITY_WEIGHT = (0.0, 0.5, 0.5, 1.0), (1.0, 1.0, 1.0, 0.0), (1.0, 2.0, 2.0, 1.0)
 
 
 def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     """``n_sub`` classic RK4 steps of ``h`` seconds under the held torque ``u`` (the stages of
-    ``envs.robosync.dynamics.rk4_robot``: velocities enter the positions analytically). The substeps run
-    as a ``jax.lax.fori_loop`` (one substep compiled, not ``n_sub``)."""
+    ``envs.robosync.dynamics.rk4_robot``: velocities enter the positions analytically).
+
+    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop``, each iteration evaluating
+    one stage from the sines, cosines and tanh the previous one left in the loop's carry, then those of
+    the next stage. XLA's CPU fusion makes one loop per output and recomputes in each every
+    transcendental it reads; carried values are computed once (a substep written out evaluated 114
+    sines for its 8: 5x slower)."""
     n = len(q)
+    dtype = q[0].dtype
+    zero = [jnp.zeros_like(x) for x in q]
 
-    def substep(_, x):
-        q, v = x
-        a1 = acceleration(q, v, u, P)
-        a2 = acceleration([q[k] + 0.5 * h * v[k] for k in range(n)], [v[k] + 0.5 * h * a1[k] for k in range(n)], u, P)
-        a3 = acceleration([q[k] + 0.5 * h * (v[k] + 0.5 * h * a1[k]) for k in range(n)],
-                          [v[k] + 0.5 * h * a2[k] for k in range(n)], u, P)  # fmt: skip
-        a4 = acceleration([q[k] + h * (v[k] + 0.5 * h * a2[k]) for k in range(n)],
-                          [v[k] + h * a3[k] for k in range(n)], u, P)  # fmt: skip
-        q = [q[k] + h * (v[k] + h * (a1[k] + a2[k] + a3[k]) / 6.0) for k in range(n)]
-        v = [v[k] + h * (a1[k] + 2.0 * a2[k] + 2.0 * a3[k] + a4[k]) / 6.0 for k in range(n)]
-        return q, v
+    def stage_point(s, q, v, a_p, a_pp):
+        alpha = jnp.asarray(ALPHA, dtype)[s]
+        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [v[k] + alpha * h * a_p[k] for k in range(n)]
 
-    return jax.lax.fori_loop(0, n_sub, substep, (list(q), list(dq)))
+    def stage(j, carry):
+        q, v, a_p, a_pp, sq, sv, trig = carry
+        s = j % 4
+        qs, vs = stage_point(s, q, v, a_p, a_pp)
+        a = acceleration(qs, vs, u, P, trig)
+        sq = [sq[k] + jnp.asarray(POSITION_WEIGHT, dtype)[s] * a[k] for k in range(n)]
+        sv = [sv[k] + jnp.asarray(VELOCITY_WEIGHT, dtype)[s] * a[k] for k in range(n)]
+        last = s == 3
+        q = [jnp.where(last, q[k] + h * (v[k] + h * sq[k] / 6.0), q[k]) for k in range(n)]
+        v = [jnp.where(last, v[k] + h * sv[k] / 6.0, v[k]) for k in range(n)]
+        a_pp, a_p, sq, sv = ([jnp.where(last, 0.0, x) for x in xs] for xs in (a_p, a, sq, sv))
+        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), P)
+
+    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, P))
+    q, v, *_ = jax.lax.fori_loop(0, 4 * n_sub, stage, start)
+    return q, v
 
 
 def joints(a) -> list:

@@ -479,6 +479,16 @@ def reset(key, params: EnvParams) -> EnvState:
     return _start(params, episode, k_noise, q0, dq0)
 
 
+def step_autoreset(state: EnvState, action, key) -> tuple[EnvState, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """:func:`step`, then a fresh episode from ``key`` where this step ended one (the returned observation is
+    then the new episode's first; ``reward`` and ``done`` are the ended step's): the autoreset of JAX RL
+    loops (Brax's and gymnax's), for training inside one ``jax.lax.scan``."""
+    state, obs, reward, done = step(state, action)
+    fresh = reset(key, state.params)
+    state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, state)
+    return state, jnp.where(done, observation(fresh), obs), reward, done
+
+
 reset_batch = jax.jit(jax.vmap(reset, in_axes=(0, None)))
 """``reset`` of a batch: keys (N,) -> states (N, ...)"""
 step_batch = jax.jit(jax.vmap(step))

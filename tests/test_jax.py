@@ -1,0 +1,234 @@
+"""The JAX engine against the numba world: the plant on every suite-v1 scenario (float64 to 1e-9 rad,
+float32 to 1e-4 rad after 1 s under the same actions), the reference controller's closed loop (J to
+1e-6 relative), the functional API's contracts, the Gymnasium adapter and the PPO example. Skipped
+without JAX (the core install)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+jax = pytest.importorskip("jax")
+import jax.numpy as jnp  # noqa: E402
+
+import envs  # noqa: E402, F401 - registers the envs
+from agents.observer import hold_discretize, continuous_matrices  # noqa: E402, F401
+from agents.reference import ReferenceController  # noqa: E402
+from baselines.protocol.episodes import SEED_SETS, check_scenario, episode_metrics, run_policy  # noqa: E402
+from baselines.protocol.policies import load_policy  # noqa: E402
+from baselines.protocol.rollout import Rollout  # noqa: E402
+from envs.robosync.jax import reference as jr  # noqa: E402
+from envs.robosync.jax import world as jw  # noqa: E402
+from envs.robosync.suites import SUITES  # noqa: E402
+from envs.robosync.world import World  # noqa: E402
+
+V1 = SUITES["v1"].names
+SEEDS = SEED_SETS["test"][:2]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _numba_and_jax(name: str, dtype: str, seeds=SEEDS, duration: float = 1.0):
+    """The suite's scenario cut to ``duration``, a numba world of ``seeds`` and the JAX states of the same episodes."""
+    sc = SUITES["v1"].scenario(name, duration=duration)
+    world = World(sc, len(seeds))
+    for e, s in enumerate(seeds):
+        world.reset_env(e, np.random.default_rng(s))
+    with jax.enable_x64(dtype == "float64"):
+        states = jw.states_from_seeds(jw.make_params(sc, dtype), seeds)
+    return sc, world, states
+
+
+def _drive(states, actions):
+    """The true q of every step (T, N, l, n) under ``actions`` (T, N, l, n), in one scan."""
+
+    def body(s, a):
+        s, _, _, _ = jax.vmap(jw.step)(s, a)
+        return s, s.q
+
+    final, qs = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(states, actions)
+    return final, np.asarray(qs)
+
+
+def _plant_gap(name: str, dtype: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """Largest |q_jax - q_numba| over the first second of ``name`` under one random torque sequence (the
+    same for both), and both engines' diverged flags."""
+    sc, world, states = _numba_and_jax(name, dtype)
+    rng = np.random.default_rng(7)
+    lim = min(sc.torque_limit, 5.0)
+    actions = rng.uniform(-lim, lim, (sc.n_steps, len(SEEDS), sc.n_robots, sc.n_joints))
+    with jax.enable_x64(dtype == "float64"):
+        final, qs = _drive(states, jnp.asarray(actions, states.q.dtype))
+    gap = 0.0
+    for k in range(sc.n_steps):
+        world.step(actions[k])
+        gap = max(gap, float(np.abs(world.x[..., : sc.n_joints] - qs[k]).max()))
+    return gap, world.diverged.copy(), np.asarray(final.diverged)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", V1)
+def test_float64_plant_equals_the_numba_world_to_1e_9_rad(name):
+    gap, numba_diverged, jax_diverged = _plant_gap(name, "float64")
+    assert gap < 1e-9, f"{name}: {gap:.2e} rad"
+    assert (numba_diverged == jax_diverged).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", V1)
+def test_float32_plant_is_within_1e_4_rad_and_does_not_diverge(name):
+    gap, numba_diverged, jax_diverged = _plant_gap(name, "float32")
+    assert gap < 1e-4, f"{name}: {gap:.2e} rad"
+    assert (numba_diverged == jax_diverged).all()
+
+
+def _jax_records(name: str, dtype: str, seeds) -> list[dict]:
+    """The leaderboard's metrics (``episode_metrics``) of the JAX closed loop of the reference controller."""
+    sc = check_scenario(name, {}, SUITES["v1"])
+    with jax.enable_x64(dtype == "float64"):
+        states = jw.states_from_seeds(jw.make_params(sc, dtype), seeds)
+        final, _, rec = jr.closed_loop(states, jr.controller_params(ReferenceController(sc), sc), sc.n_steps)
+        rec = jax.tree.map(lambda a: np.asarray(a, np.float64) if a.dtype != bool else np.asarray(a), rec)
+        steps, diverged = np.asarray(final.step), np.asarray(final.diverged)
+    out = []
+    for e in range(len(seeds)):
+        k = int(steps[e])
+        r = Rollout(np.arange(1, k + 1) * sc.control_dt, rec.q[:k, e], rec.y_d[:k, e], rec.applied[:k, e],
+                    np.zeros_like(rec.q[:k, e]), rec.saturated[:k, e], bool(diverged[e]), sc.t_on, sc.duration,
+                    sc.coupling_array)  # fmt: skip
+        out.append(episode_metrics(r))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", V1)
+def test_closed_loop_reference_J_equals_the_leaderboards(name):
+    """float64: J within 1e-6 relative of the numba loop's (``run_policy``, the leaderboard's path);
+    float32: no diverged episode, J within 5 % (measured: ``docs/jax.md``)."""
+    sc = check_scenario(name, {}, SUITES["v1"])
+    numba = run_policy("reference", load_policy("reference"), name, sc, SEEDS, {})
+    for dtype, rel in (("float64", 1e-6), ("float32", 5e-2)):
+        for want, got in zip(numba, _jax_records(name, dtype, SEEDS)):
+            assert not got["diverged"], f"{name} {dtype} seed {want['seed']} diverged"
+            assert abs(got["J"] - want["J"]) <= rel * want["J"], f"{name} {dtype}: {got['J']} vs {want['J']}"
+
+
+# --- the functional API ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def params():
+    return jw.make_params("disturbance", "float32", duration=0.05)
+
+
+def test_reset_and_step_are_pure_and_batch_with_vmap(params):
+    keys = jax.random.split(jax.random.key(3), 4)
+    a, b = jw.reset_batch(keys, params), jw.reset_batch(keys, params)
+    assert jax.tree.all(jax.tree.map(lambda x, y: bool((x == y).all()), a, b))
+    one = jw.reset(keys[1], params)
+    np.testing.assert_array_equal(np.asarray(one.q), np.asarray(a.q[1]))
+    actions = jnp.ones((4, params.n_robots, params.n_joints), jnp.float32)
+    s, obs, reward, done = jw.step_batch(a, actions)
+    assert obs.shape == (4, params.obs_size) and obs.dtype == jnp.float32
+    assert reward.shape == done.shape == (4,) and not bool(done.any())
+    s1, obs1, reward1, _ = jax.jit(jw.step)(one, actions[0])
+    np.testing.assert_allclose(np.asarray(obs1), np.asarray(obs[1]), rtol=1e-6, atol=1e-6)
+
+
+def test_reset_draws_the_scenarios_distributions(params):
+    sc = params.scenario
+    s = jw.reset_batch(jax.random.split(jax.random.key(0), 256), params)
+    q = np.asarray(s.q)
+    assert q.min() >= sc.initial_state.q_low and q.max() <= sc.initial_state.q_high and q.std() > 0.4
+    mass = np.asarray(s.episode.links[:, 0, :, 0, 0]) / sc.robots[0].m1  # spread factor of link 1's mass
+    assert mass.min() >= sc.spread.mass[0] - 1e-6 and mass.max() <= sc.spread.mass[1] + 1e-6
+    pert = s.episode.pert
+    assert pert.kind.shape == (256, 6) and set(np.unique(np.asarray(pert.kind))) <= {0, 1, 2}
+    assert np.asarray(pert.mask).sum(-1).tolist() == [[1.0] * 6] * 256  # one robot each
+    amp = np.abs(np.asarray(pert.amp))
+    assert amp.max() <= 10.0 and amp.max() > 9.0
+
+
+def test_a_finished_episode_stays_as_it_is(params):
+    s = jw.reset(jax.random.key(0), params)
+    step = jax.jit(jw.step)
+    for _ in range(params.scenario.n_steps):
+        s, _, _, done = step(s, jnp.zeros((params.n_robots, params.n_joints)))
+    assert bool(done) and int(s.step) == params.scenario.n_steps
+    after, _, reward, done = step(s, jnp.ones((params.n_robots, params.n_joints)))
+    assert bool(done) and float(reward) == 0.0 and int(after.step) == int(s.step)
+    np.testing.assert_array_equal(np.asarray(after.q), np.asarray(s.q))
+
+
+def test_float64_needs_the_64_bit_mode_and_says_how():
+    p = jw.make_params("nominal", "float64", duration=0.05)
+    with jax.enable_x64(False), pytest.raises(ValueError, match="jax_enable_x64"):
+        jw.reset(jax.random.key(0), p)
+    with jax.enable_x64(True):
+        assert jw.reset(jax.random.key(0), p).q.dtype == jnp.float64
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        jw.make_params("nominal", "float16")
+
+
+def test_sensor_delay_repeats_the_first_measurement_then_lags(params):
+    p = jw.make_params("delayed", "float32", duration=0.05, sensor_noise=0.0, encoder_resolution=None)
+    s = jw.reset(jax.random.key(1), p)
+    first = np.asarray(s.measured)
+    qs = [np.asarray(s.q)]
+    step = jax.jit(jw.step)
+    for k in range(4):
+        s, _, _, _ = step(s, jnp.full((p.n_robots, p.n_joints), 3.0))
+        qs.append(np.asarray(s.q))
+        want = first if k + 1 < 2 else qs[k + 1 - 2]
+        np.testing.assert_array_equal(np.asarray(s.measured), want)
+    assert not np.array_equal(qs[-1], qs[0])
+
+
+def test_the_observer_matrices_are_the_reference_controllers():
+    sc = SUITES["v1"].scenario("nominal")
+    ctrl = ReferenceController(sc)
+    cp = jr.controller_params(ctrl, sc)
+    Ad, G0, G1 = hold_discretize(*continuous_matrices(20.0, (60.0, 1200.0, 8000.0)), sc.control_dt)
+    np.testing.assert_array_equal(np.array(cp.Ad)[0], ctrl.bank.Ad[0, 0])
+    np.testing.assert_allclose(np.array(cp.Ad)[0], Ad, rtol=1e-12)
+    with pytest.raises(ValueError, match="plain allocation"):
+        jr.controller_params(ReferenceController(sc, allocation="prioritized"), sc)
+
+
+# --- the Gymnasium adapter ----------------------------------------------------------------------
+def test_the_vector_env_steps_resets_and_autoresets_next_step():
+    import gymnasium
+
+    envs_ = gymnasium.make_vec("envs:RoboSyncJax-v0", num_envs=3, scenario="nominal", duration=0.003)
+    obs, infos = envs_.reset(seed=0)
+    again, _ = envs_.reset(seed=0)
+    np.testing.assert_array_equal(obs, again)
+    assert envs_.observation_space.contains(obs)
+    zeros = np.zeros(envs_.action_space.shape, np.float32)
+    for k in range(3):
+        obs, rewards, terminated, truncated, infos = envs_.step(zeros)
+        assert rewards.shape == (3,) and not terminated.any()
+        assert truncated.all() == (k == 2)
+    obs, rewards, terminated, truncated, infos = envs_.step(zeros)  # NEXT_STEP: the reset step
+    assert (rewards == 0).all() and not truncated.any() and np.allclose(infos["t"], 0.0)
+    with pytest.raises(ValueError, match="must have shape"):
+        envs_.step(np.zeros((3, 7), np.float32))
+
+
+# --- the PPO example -------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_the_ppo_example_trains_on_a_tiny_budget(tmp_path):
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "ppo_jax.py"), "--num-envs", "8", "--num-steps", "16",
+                          "--total-timesteps", "256", "--duration", "0.2"],
+                         capture_output=True, text=True, timeout=600, cwd=ROOT, env={**_env(), "PYTHONPATH": str(ROOT)})  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("update")]
+    assert len(lines) == 2 and all(math.isfinite(float(ln.split("return")[1].split()[0])) for ln in lines)
+
+
+def _env() -> dict:
+    import os
+
+    return dict(os.environ)
