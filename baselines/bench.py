@@ -13,7 +13,10 @@ generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure),
 same RK4 kernel over ``1024 x 4`` robots (on every core, as the batched env), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
 installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
 ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
-memory at the start and the end.
+memory at the start and the end. ``--jax`` instead measures the JAX engine (``envs.robosync.jax``,
+the ``[jax]`` extra): robot-steps/s at ``N = 1024, 8192, 65536`` envs of 4 robots (``nominal``, random
+torques) in float32 and float64, on the CPU and on a GPU when JAX sees one, beside the numba batched env
+(and VMAS ``transport`` when installed) at the same ``N``, interleaved rounds (``docs/jax.md``).
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ import numpy as np
 from tqdm import tqdm
 
 import envs  # noqa: F401 - registers the envs
+from agents.reference import ReferenceController
 from envs import robosync_v0
 from envs.robosync.dynamics import rk4_robot
+from envs.robosync.scenario import Scenario
 
 SCENARIOS = (("parallel, 4 robots", "nominal"), ("parallel, 16 robots", "ring16"))
 THREE_LINK = "batched torque env, 1024 x 4 3-link robots"
@@ -49,6 +54,12 @@ def add_parser(p) -> None:
         action="store_true",
         help="instead: the reference and tuned rows of the v0 board (test seeds) and a tune trial (3 dev seeds), "
         "per-step path against batched worlds, records compared",
+    )
+    p.add_argument(
+        "--jax",
+        action="store_true",
+        help="instead: robot-steps/s of the JAX engine (float32, float64; CPU, and a GPU when JAX sees one) at "
+        "N = 1024, 8192, 65536 beside the numba batched env and VMAS at the same N (needs the [jax] extra)",
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -118,8 +129,6 @@ def _bare_rk4(x, u, P, h, n_sub):
 
 def _bare(n_robots: int, steps: int, rng: np.random.Generator) -> float:
     """Control periods/s of the bare RK4 kernel (4 substeps of 0.25 ms) over ``n_robots`` robots."""
-    from envs.robosync.scenario import Scenario
-
     sc = Scenario.preset("nominal")
     P = np.tile(sc.robots[0].row(), (n_robots, 1))
     x = np.zeros((n_robots, 4))
@@ -132,17 +141,17 @@ def _bare(n_robots: int, steps: int, rng: np.random.Generator) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _vmas(steps: int) -> float | None:
-    """Env steps/s of VMAS ``transport`` (4 agents, 1024 envs, CPU), or None without vmas."""
+def _vmas(steps: int, n_envs: int = 1024) -> float | None:
+    """Env steps/s of VMAS ``transport`` (4 agents, ``n_envs`` envs, CPU), or None without vmas."""
     try:
         import torch
         import vmas
     except ImportError:
         return None
-    env = vmas.make_env("transport", num_envs=1024, device="cpu", continuous_actions=True, n_agents=4, seed=0)
+    env = vmas.make_env("transport", num_envs=n_envs, device="cpu", continuous_actions=True, n_agents=4, seed=0)
     env.reset()
     g = torch.Generator().manual_seed(0)
-    actions = [[torch.rand(1024, 2, generator=g) * 2 - 1 for _ in env.agents] for _ in range(8)]
+    actions = [[torch.rand(n_envs, 2, generator=g) * 2 - 1 for _ in env.agents] for _ in range(8)]
     env.step(actions[0])
     start = time.perf_counter()
     for k in range(steps):
@@ -172,8 +181,6 @@ def _gains(n_envs: int | None, decisions: int, rng: np.random.Generator) -> floa
 
 
 def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
-    from agents.reference import ReferenceController
-
     rng = np.random.default_rng(0)
     # compile / warm caches
     _parallel("nominal", 200, rng, ReferenceController.from_env)
@@ -312,6 +319,79 @@ def soak(steps: int = 1_000_000) -> dict:
     return out
 
 
+JAX_SIZES = (1024, 8192, 65536)
+JAX_SCAN = 10
+"""control steps per jitted call of the JAX cases (one ``lax.scan``): the figure is the engine's, not
+Python's per-call dispatch"""
+
+
+def _jax_engine(n_envs: int, dtype: str, device, budget: int) -> float:
+    """Env steps/s of the JAX world (``nominal``, random torques, ``JAX_SCAN`` steps per call) on ``device``."""
+    import jax  # the [jax] extra: imported only by --jax
+
+    from envs.robosync.jax import world as jw
+
+    with jax.enable_x64(dtype == "float64"), jax.default_device(device):
+        params = jw.make_params("nominal", dtype, duration=LONG)
+        states = jw.reset_batch(jax.random.split(jax.random.key(0), n_envs), params)
+        actions = jax.random.uniform(jax.random.key(1), (8, n_envs, 4, 2), params.float, -1.0, 1.0)
+        run = _jax_scan(jw)
+        jax.block_until_ready(run(states, actions))  # compile
+        calls = max(2, budget // (JAX_SCAN * n_envs))
+        start = time.perf_counter()
+        for _ in range(calls):
+            states = run(states, actions)
+        jax.block_until_ready(states.q)
+        return calls * JAX_SCAN / (time.perf_counter() - start)
+
+
+def _jax_scan(jw):
+    import jax
+
+    @jax.jit
+    def run(states, actions):
+        def body(s, k):
+            return jax.vmap(jw.step)(s, actions[k % 8])[0], None
+
+        return jax.lax.scan(body, states, jax.numpy.arange(JAX_SCAN))[0]
+
+    return run
+
+
+def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=JAX_SIZES) -> dict:
+    """Robot-steps/s (median of ``rounds`` interleaved rounds) of the JAX engine beside the numba batched env
+    and VMAS at each ``N`` of ``sizes``; a GPU's rows too when JAX sees one."""
+    import jax
+
+    devices = [("CPU", jax.devices("cpu")[0])]
+    try:
+        devices.append(("GPU", jax.devices("gpu")[0]))
+    except RuntimeError:
+        pass  # no GPU backend: the CPU only
+    rng = np.random.default_rng(0)
+    budget = steps * 40  # env steps of 4 robots per case and round (the default: 8e5, a few seconds)
+    use_vmas = vmas and _vmas(2, 64) is not None
+    rows: dict[str, list[float]] = {}
+    for _ in tqdm(range(rounds), desc="bench --jax rounds", unit="round"):
+        for n in sizes:
+            rows.setdefault(f"numba batched env, N={n}", []).append(4 * n * _batched(n, max(3, budget // n), rng))
+            for label, dev in devices:
+                for dtype in ("float32", "float64"):
+                    rows.setdefault(f"JAX {label} {dtype}, N={n}", []).append(
+                        4 * n * _jax_engine(n, dtype, dev, budget)
+                    )
+            if use_vmas:
+                rows.setdefault(f"VMAS transport (agent-steps), N={n}", []).append(
+                    4 * n * _vmas(max(3, budget // n), n)
+                )
+    med = {k: float(np.median(v)) for k, v in rows.items()}
+    ratios = {
+        k: v / med[f"numba batched env, N={k.rsplit('N=', 1)[1]}"] for k, v in med.items() if not k.startswith("numba")
+    }
+    return {"robot_steps_per_s": med, "x_numba": ratios, "rounds": rounds, "numba_threads": numba.get_num_threads(),
+            "jax": jax.__version__, "devices": [str(d) for _, d in devices], "scan_steps": JAX_SCAN}  # fmt: skip
+
+
 def run(args) -> int:
     if args.steps < 100 or args.rounds < 1:
         raise ValueError(f"--steps must be >= 100 and --rounds >= 1, got {args.steps}, {args.rounds}")
@@ -323,6 +403,19 @@ def run(args) -> int:
             for k, v in res.items():
                 print(f"{k}: per-step {v['per_step_s']:.1f} s, batched {v['batched_s']:.1f} s, "
                       f"{v['speedup']:.1f}x (records equal)")  # fmt: skip
+        return 0
+    if args.jax:
+        res = jax_measure(args.steps, args.rounds, vmas=not args.no_vmas)
+        if args.json:
+            print(json.dumps(res, indent=2))
+            return 0
+        print(f"median of {args.rounds} interleaved rounds; JAX {res['jax']} on {', '.join(res['devices'])}, "
+              f"{res['scan_steps']} steps per jitted call; numba {res['numba_threads']} threads\n")  # fmt: skip
+        print(f"| {'case':<40} | {'robot-steps/s':>13} | {'x numba':>8} |")
+        print(f"|{'-' * 42}|{'-' * 15}|{'-' * 10}|")
+        for k, v in res["robot_steps_per_s"].items():
+            ratio = res["x_numba"].get(k)
+            print(f"| {k:<40} | {v:>13.3g} | {'' if ratio is None else f'{ratio:.2f}':>8} |")
         return 0
     if args.soak:
         res = soak()

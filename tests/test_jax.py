@@ -17,7 +17,7 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
 import envs  # noqa: E402, F401 - registers the envs
-from agents.observer import hold_discretize, continuous_matrices  # noqa: E402, F401
+from agents.observer import continuous_matrices, hold_discretize  # noqa: E402, F401
 from agents.reference import ReferenceController  # noqa: E402
 from baselines.protocol.episodes import SEED_SETS, check_scenario, episode_metrics, run_policy  # noqa: E402
 from baselines.protocol.policies import load_policy  # noqa: E402

@@ -89,7 +89,9 @@ def friction_tanh(P, dq) -> list:
 
 def friction(P, dq, th) -> list:
     """Eq. (2) per joint: ``Bv dq + Bf1 tanh(w1 dq) + Bf2 tanh(w2 dq)``, the tanh given (``friction_tanh``)."""
-    return [P[..., k, BV] * v + P[..., k, BF1] * t1 + P[..., k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))]
+    return [
+        P[..., k, BV] * v + P[..., k, BF1] * t1 + P[..., k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))
+    ]
 
 
 def cholesky_solve(M, b) -> list:
@@ -157,7 +159,9 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
 
     def stage_point(s, q, v, a_p, a_pp):
         alpha = jnp.asarray(ALPHA, dtype)[s]
-        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [v[k] + alpha * h * a_p[k] for k in range(n)]
+        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [
+            v[k] + alpha * h * a_p[k] for k in range(n)
+        ]
 
     def stage(j, carry):
         q, v, a_p, a_pp, sq, sv, trig = carry

@@ -75,7 +75,9 @@ class RoboSyncJaxVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, scenario="paper", dtype: str = "float32", normalize_actions: bool = False,
                  render_mode=None, max_episode_steps=None, **kwargs):  # fmt: skip
         if render_mode is not None:
-            raise ValueError("the JAX vector env does not render; render one env with gymnasium.make('envs:RoboSync-v0')")
+            raise ValueError(
+                "the JAX vector env does not render; render one env with gymnasium.make('envs:RoboSync-v0')"
+            )
         self.num_envs = check_num_envs(num_envs)
         self.params = jw.make_params(scenario, dtype, **kwargs)
         self.scenario = sc = self.params.scenario
