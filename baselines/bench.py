@@ -21,6 +21,7 @@ torques) in float32 and float64, on the CPU and on a GPU when JAX sees one, besi
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -345,7 +346,9 @@ def _jax_engine(n_envs: int, dtype: str, device, budget: int) -> float:
         return calls * JAX_SCAN / (time.perf_counter() - start)
 
 
+@functools.lru_cache(maxsize=None)
 def _jax_scan(jw):
+    """The jitted ``JAX_SCAN``-step scan (one function, so that its compilations are cached per shape and dtype)."""
     import jax
 
     @jax.jit

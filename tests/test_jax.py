@@ -33,8 +33,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _numba_and_jax(name: str, dtype: str, seeds=SEEDS, duration: float = 1.0):
-    """The suite's scenario cut to ``duration``, a numba world of ``seeds`` and the JAX states of the same episodes."""
-    sc = SUITES["v1"].scenario(name, duration=duration)
+    """The suite's scenario cut to ``duration`` (a later ``t_on`` moved to half of it: ``paper``), a numba
+    world of ``seeds`` and the JAX states of the same episodes."""
+    t_on = SUITES["v1"].scenario(name).t_on
+    sc = SUITES["v1"].scenario(name, duration=duration, t_on=t_on if t_on < duration else duration / 2)
     world = World(sc, len(seeds))
     for e, s in enumerate(seeds):
         world.reset_env(e, np.random.default_rng(s))
