@@ -338,7 +338,7 @@ def _jax_engine(n_envs: int, dtype: str, device, budget: int) -> float:
         actions = jax.random.uniform(jax.random.key(1), (8, n_envs, 4, 2), params.float, -1.0, 1.0)
         run = _jax_scan(jw)
         jax.block_until_ready(run(states, actions))  # compile
-        calls = max(2, budget // (JAX_SCAN * n_envs))
+        calls = max(1, budget // (JAX_SCAN * n_envs))
         start = time.perf_counter()
         for _ in range(calls):
             states = run(states, actions)

@@ -76,6 +76,7 @@ def _plant_gap(name: str, dtype: str) -> tuple[float, np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("name", V1)
 def test_float64_plant_equals_the_numba_world_to_1e_9_rad(name):
     gap, numba_diverged, jax_diverged = _plant_gap(name, "float64")
+    print(f"{name} float64 plant gap {gap:.2e} rad")
     assert gap < 1e-9, f"{name}: {gap:.2e} rad"
     assert (numba_diverged == jax_diverged).all()
 
@@ -84,6 +85,7 @@ def test_float64_plant_equals_the_numba_world_to_1e_9_rad(name):
 @pytest.mark.parametrize("name", V1)
 def test_float32_plant_is_within_1e_4_rad_and_does_not_diverge(name):
     gap, numba_diverged, jax_diverged = _plant_gap(name, "float32")
+    print(f"{name} float32 plant gap {gap:.2e} rad")
     assert gap < 1e-4, f"{name}: {gap:.2e} rad"
     assert (numba_diverged == jax_diverged).all()
 
@@ -115,6 +117,7 @@ def test_closed_loop_reference_J_equals_the_leaderboards(name):
     numba = run_policy("reference", load_policy("reference"), name, sc, SEEDS, {})
     for dtype, rel in (("float64", 1e-6), ("float32", 5e-2)):
         for want, got in zip(numba, _jax_records(name, dtype, SEEDS)):
+            print(f"{name} {dtype} seed {want['seed']} J {got['J']:.12g} numba {want['J']:.12g}")
             assert not got["diverged"], f"{name} {dtype} seed {want['seed']} diverged"
             assert abs(got["J"] - want["J"]) <= rel * want["J"], f"{name} {dtype}: {got['J']} vs {want['J']}"
 

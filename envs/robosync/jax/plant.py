@@ -19,9 +19,15 @@ import jax.numpy as jnp
 from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, MASS, W1, W2
 
 
-def link_columns(P) -> list[tuple]:
-    """Per link ``k``: ``(m, l, lc, I, g)`` of table ``P`` (..., n, LINK_COLS) as arrays of the batch shape."""
-    return [tuple(P[..., k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV)) for k in range(P.shape[-2])]
+def columns(P):
+    """The link table ``P`` (..., n, LINK_COLS) as ``(n, LINK_COLS, ...)``: ``columns(P)[k, c]`` is column ``c``
+    of link ``k`` over the batch, contiguous (the kernels read every column at every stage)."""
+    return jnp.moveaxis(P, (-2, -1), (0, 1))
+
+
+def link_columns(C) -> list[tuple]:
+    """Per link ``k``: ``(m, l, lc, I, g)`` of the :func:`columns` ``C`` as arrays of the batch shape."""
+    return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV)) for k in range(C.shape[0])]
 
 
 def angles(q) -> tuple[list, list]:
@@ -82,16 +88,14 @@ def bias(links, s, c, dq) -> list:
     return tau
 
 
-def friction_tanh(P, dq) -> list:
-    """The two tanh of eq. (2) per joint, ``(tanh(w1 dq), tanh(w2 dq))``."""
-    return [(jnp.tanh(P[..., k, W1] * v), jnp.tanh(P[..., k, W2] * v)) for k, v in enumerate(dq)]
+def friction_tanh(C, dq) -> list:
+    """The two tanh of eq. (2) per joint, ``(tanh(w1 dq), tanh(w2 dq))`` (``C``: :func:`columns`)."""
+    return [(jnp.tanh(C[k, W1] * v), jnp.tanh(C[k, W2] * v)) for k, v in enumerate(dq)]
 
 
-def friction(P, dq, th) -> list:
+def friction(C, dq, th) -> list:
     """Eq. (2) per joint: ``Bv dq + Bf1 tanh(w1 dq) + Bf2 tanh(w2 dq)``, the tanh given (``friction_tanh``)."""
-    return [
-        P[..., k, BV] * v + P[..., k, BF1] * t1 + P[..., k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))
-    ]
+    return [C[k, BV] * v + C[k, BF1] * t1 + C[k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))]
 
 
 def cholesky_solve(M, b) -> list:
@@ -123,19 +127,19 @@ def cholesky_solve(M, b) -> list:
     return x
 
 
-def transcendentals(q, dq, P) -> tuple:
+def transcendentals(q, dq, C) -> tuple:
     """What eq. (1) needs of ``sin``, ``cos`` and ``tanh`` at ``(q, dq)``: the links' angles (:func:`angles`)
     and the friction's tanh (:func:`friction_tanh`)."""
-    return angles(q), friction_tanh(P, dq)
+    return angles(q), friction_tanh(C, dq)
 
 
-def acceleration(q, dq, u, P, trig=None) -> list:
-    """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` tuples of n arrays;
-    ``trig``: :func:`transcendentals` at ``(q, dq)`` when already computed."""
-    links = link_columns(P)
-    (s, c), th = transcendentals(q, dq, P) if trig is None else trig
+def acceleration(q, dq, u, C, trig=None) -> list:
+    """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` lists of n arrays,
+    ``C`` the :func:`columns` of the link tables; ``trig``: :func:`transcendentals` at ``(q, dq)`` if known."""
+    links = link_columns(C)
+    (s, c), th = transcendentals(q, dq, C) if trig is None else trig
     nb = bias(links, s, c, dq)
-    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(P, dq, th))])
+    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(C, dq, th))])
 
 
 # RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
@@ -156,6 +160,7 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     n = len(q)
     dtype = q[0].dtype
     zero = [jnp.zeros_like(x) for x in q]
+    C = columns(P)
 
     def stage_point(s, q, v, a_p, a_pp):
         alpha = jnp.asarray(ALPHA, dtype)[s]
@@ -167,16 +172,16 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
         q, v, a_p, a_pp, sq, sv, trig = carry
         s = j % 4
         qs, vs = stage_point(s, q, v, a_p, a_pp)
-        a = acceleration(qs, vs, u, P, trig)
+        a = acceleration(qs, vs, u, C, trig)
         sq = [sq[k] + jnp.asarray(POSITION_WEIGHT, dtype)[s] * a[k] for k in range(n)]
         sv = [sv[k] + jnp.asarray(VELOCITY_WEIGHT, dtype)[s] * a[k] for k in range(n)]
         last = s == 3
         q = [jnp.where(last, q[k] + h * (v[k] + h * sq[k] / 6.0), q[k]) for k in range(n)]
         v = [jnp.where(last, v[k] + h * sv[k] / 6.0, v[k]) for k in range(n)]
         a_pp, a_p, sq, sv = ([jnp.where(last, 0.0, x) for x in xs] for xs in (a_p, a, sq, sv))
-        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), P)
+        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), C)
 
-    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, P))
+    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, C))
     q, v, *_ = jax.lax.fori_loop(0, 4 * n_sub, stage, start)
     return q, v
 
@@ -194,4 +199,4 @@ def stacked(parts) -> jnp.ndarray:
 def mass_matrix_of(q, P) -> list[list]:
     """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model)."""
     s, c = angles(joints(q))
-    return mass_matrix(link_columns(P), s, c)
+    return mass_matrix(link_columns(columns(P)), s, c)
