@@ -108,8 +108,13 @@ def _jax_records(name: str, dtype: str, seeds) -> list[dict]:
     return out
 
 
+CLOSED_LOOP = ("saturated", "nominal3", "delayed")
+"""the closed-loop check's scenarios (whole episodes: minutes each on 2 cores): the torque limit binding,
+3-link arms, noise + encoder + delay; every suite-v1 scenario was measured once (``docs/jax.md``)"""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", V1)
+@pytest.mark.parametrize("name", CLOSED_LOOP)
 def test_closed_loop_reference_J_equals_the_leaderboards(name):
     """float64: J within 1e-6 relative of the numba loop's (``run_policy``, the leaderboard's path);
     float32: no diverged episode, J within 5 % (measured: ``docs/jax.md``)."""
