@@ -346,7 +346,7 @@ def _jax_engine(n_envs: int, dtype: str, device, budget: int) -> float:
         return calls * JAX_SCAN / (time.perf_counter() - start)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jax_scan(jw):
     """The jitted ``JAX_SCAN``-step scan (one function, so that its compilations are cached per shape and dtype)."""
     import jax
