@@ -1,0 +1,202 @@
+"""The paper's eqs. (1)-(2) for planar n-link arms in JAX: pure, element-wise over any leading axes.
+
+One kernel serves every arm, the paper's 2-link one included (as ``ChainParams.from_arm``): the
+composite-rigid-body ``M(q)``, ``C(q, dq) dq + g(q)`` by the recursive Newton-Euler algorithm with
+``ddq = 0``, the friction of eq. (2) and a Cholesky solve, the recursions of ``envs.robosync.chain``
+unrolled over the (static) number of joints. Positions and velocities travel as tuples of ``n``
+arrays, one per joint, each of the batch's shape (environments x robots), so XLA sees one fused
+element-wise program over the batch and no gathers. The numba kernels keep their own operation
+order (the boards' bits); this one agrees with them to rounding (``docs/jax.md``).
+
+A robot's link table is ``(..., n, LINK_COLS)``, columns ``envs.robosync.chain.LINK_COLUMNS``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, MASS, W1, W2
+
+
+def columns(P):
+    """The link table ``P`` (..., n, LINK_COLS) as ``(n, LINK_COLS, ...)``: ``columns(P)[k, c]`` is column ``c``
+    of link ``k`` over the batch, contiguous (the kernels read every column at every stage)."""
+    return jnp.moveaxis(P, (-2, -1), (0, 1))
+
+
+def link_columns(C) -> list[tuple]:
+    """Per link ``k``: ``(m, l, lc, I, g)`` of the :func:`columns` ``C`` as arrays of the batch shape."""
+    return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV)) for k in range(C.shape[0])]
+
+
+def angles(q) -> tuple[list, list]:
+    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k``."""
+    th, s, c = 0.0, [], []
+    for qk in q:
+        th = th + qk
+        s.append(jnp.sin(th))
+        c.append(jnp.cos(th))
+    return s, c
+
+
+def mass_matrix(links, s, c) -> list[list]:
+    """``M(q)`` as an ``n x n`` nested list of arrays: the composite bodies beyond each joint (mass,
+    first moment, rotational inertia about the joint), shifted inwards one link at a time."""
+    n = len(links)
+    M = [[None] * n for _ in range(n)]
+    first = [None] * n
+    mass, sx, sy, D = 0.0, 0.0, 0.0, 0.0
+    for j in range(n - 1, -1, -1):
+        m, length, lc, inertia, _ = links[j]
+        dx, dy = length * s[j], -length * c[j]
+        D = D + 2.0 * (dx * sx + dy * sy) + mass * length * length + inertia + m * lc * lc
+        sx = sx + mass * dx + m * lc * s[j]
+        sy = sy + mass * dy - m * lc * c[j]
+        mass = mass + m
+        first[j] = (sx, sy)
+        M[j][j] = D
+    for j in range(n):
+        rx, ry = 0.0, 0.0
+        for i in range(j - 1, -1, -1):
+            rx = rx + links[i][1] * s[i]
+            ry = ry - links[i][1] * c[i]
+            M[i][j] = M[j][i] = M[j][j] + rx * first[j][0] + ry * first[j][1]
+    return M
+
+
+def bias(links, s, c, dq) -> list:
+    """``C(q, dq) dq + g(q)`` per joint by RNEA with ``ddq = 0`` (outwards: accelerations; inwards: torques)."""
+    n = len(links)
+    ax, ay, omega = 0.0, 0.0, 0.0
+    acc = []
+    for k in range(n):
+        _, length, lc, _, _ = links[k]
+        omega = omega + dq[k]
+        w2 = omega * omega
+        tx, ty = -w2 * s[k], w2 * c[k]  # alpha = 0: only the centripetal part
+        acc.append((ax + lc * tx, ay + lc * ty))
+        ax, ay = ax + length * tx, ay + length * ty
+    fx, fy, t = 0.0, 0.0, 0.0
+    tau = [None] * n
+    for k in range(n - 1, -1, -1):
+        m, length, lc, _, grav = links[k]
+        mx, my = m * acc[k][0], m * (acc[k][1] + grav)
+        t = t + lc * (s[k] * my + c[k] * mx) + length * (s[k] * fy + c[k] * fx)
+        fx, fy = fx + mx, fy + my
+        tau[k] = t
+    return tau
+
+
+def friction_tanh(C, dq) -> list:
+    """The two tanh of eq. (2) per joint, ``(tanh(w1 dq), tanh(w2 dq))`` (``C``: :func:`columns`)."""
+    return [(jnp.tanh(C[k, W1] * v), jnp.tanh(C[k, W2] * v)) for k, v in enumerate(dq)]
+
+
+def friction(C, dq, th) -> list:
+    """Eq. (2) per joint: ``Bv dq + Bf1 tanh(w1 dq) + Bf2 tanh(w2 dq)``, the tanh given (``friction_tanh``)."""
+    return [C[k, BV] * v + C[k, BF1] * t1 + C[k, BF2] * t2 for k, (v, (t1, t2)) in enumerate(zip(dq, th))]
+
+
+def cholesky_solve(M, b) -> list:
+    """``M^-1 b`` for a symmetric positive definite ``M`` (nested lists), unrolled."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    r = [None] * n  # 1 / L_jj
+    for j in range(n):
+        d = M[j][j]
+        for k in range(j):
+            d = d - L[j][k] * L[j][k]
+        r[j] = 1.0 / jnp.sqrt(d)
+        for i in range(j + 1, n):
+            v = M[i][j]
+            for k in range(j):
+                v = v - L[i][k] * L[j][k]
+            L[i][j] = v * r[j]
+    x = [None] * n
+    for i in range(n):
+        v = b[i]
+        for k in range(i):
+            v = v - L[i][k] * x[k]
+        x[i] = v * r[i]
+    for i in range(n - 1, -1, -1):
+        v = x[i]
+        for k in range(i + 1, n):
+            v = v - L[k][i] * x[k]
+        x[i] = v * r[i]
+    return x
+
+
+def transcendentals(q, dq, C) -> tuple:
+    """What eq. (1) needs of ``sin``, ``cos`` and ``tanh`` at ``(q, dq)``: the links' angles (:func:`angles`)
+    and the friction's tanh (:func:`friction_tanh`)."""
+    return angles(q), friction_tanh(C, dq)
+
+
+def acceleration(q, dq, u, C, trig=None) -> list:
+    """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` lists of n arrays,
+    ``C`` the :func:`columns` of the link tables; ``trig``: :func:`transcendentals` at ``(q, dq)`` if known."""
+    links = link_columns(C)
+    (s, c), th = transcendentals(q, dq, C) if trig is None else trig
+    nb = bias(links, s, c, dq)
+    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(C, dq, th))])
+
+
+# RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
+# q + ALPHA_s h (v + h a_{s-2} / 2), v + ALPHA_s h a_{s-1} (a_{-1} = a_0 = 0), which are the stages of
+# ``envs.robosync.dynamics.rk4_robot``; the positions gather a1 + a2 + a3, the velocities a1 + 2 a2 + 2 a3 + a4
+ALPHA, POSITION_WEIGHT, VELOCITY_WEIGHT = (0.0, 0.5, 0.5, 1.0), (1.0, 1.0, 1.0, 0.0), (1.0, 2.0, 2.0, 1.0)
+
+
+def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
+    """``n_sub`` classic RK4 steps of ``h`` seconds under the held torque ``u`` (the stages of
+    ``envs.robosync.dynamics.rk4_robot``: velocities enter the positions analytically).
+
+    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop``, each iteration evaluating
+    one stage from the sines, cosines and tanh the previous one left in the loop's carry, then those of
+    the next stage. XLA's CPU fusion makes one loop per output and recomputes in each every
+    transcendental it reads; carried values are computed once (a substep written out evaluated 114
+    sines for its 8: 5x slower)."""
+    n = len(q)
+    dtype = q[0].dtype
+    zero = [jnp.zeros_like(x) for x in q]
+    C = columns(P)
+
+    def stage_point(s, q, v, a_p, a_pp):
+        alpha = jnp.asarray(ALPHA, dtype)[s]
+        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [
+            v[k] + alpha * h * a_p[k] for k in range(n)
+        ]
+
+    def stage(j, carry):
+        q, v, a_p, a_pp, sq, sv, trig = carry
+        s = j % 4
+        qs, vs = stage_point(s, q, v, a_p, a_pp)
+        a = acceleration(qs, vs, u, C, trig)
+        sq = [sq[k] + jnp.asarray(POSITION_WEIGHT, dtype)[s] * a[k] for k in range(n)]
+        sv = [sv[k] + jnp.asarray(VELOCITY_WEIGHT, dtype)[s] * a[k] for k in range(n)]
+        last = s == 3
+        q = [jnp.where(last, q[k] + h * (v[k] + h * sq[k] / 6.0), q[k]) for k in range(n)]
+        v = [jnp.where(last, v[k] + h * sv[k] / 6.0, v[k]) for k in range(n)]
+        a_pp, a_p, sq, sv = ([jnp.where(last, 0.0, x) for x in xs] for xs in (a_p, a, sq, sv))
+        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), C)
+
+    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, C))
+    q, v, *_ = jax.lax.fori_loop(0, 4 * n_sub, stage, start)
+    return q, v
+
+
+def joints(a) -> list:
+    """The per-joint arrays of ``a`` (..., n)."""
+    return [a[..., k] for k in range(a.shape[-1])]
+
+
+def stacked(parts) -> jnp.ndarray:
+    """Per-joint arrays back into ``(..., n)``."""
+    return jnp.stack(parts, axis=-1)
+
+
+def mass_matrix_of(q, P) -> list[list]:
+    """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model)."""
+    s, c = angles(joints(q))
+    return mass_matrix(link_columns(columns(P)), s, c)
