@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from baselines.cli import main
+from envs.robosync.kernel_cache import NOTICE
 
 
 def test_reference_writes_figures_and_metrics(tmp_path, capsys):
@@ -87,7 +88,8 @@ def test_help_lists_every_command(capsys):
 
 def _one_line_error(capsys, command: str) -> str:
     captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
+    # a cold kernel cache adds the compile notice first (kernel_cache.NOTICE): information, not the error
+    lines = [line for line in captured.err.strip().splitlines() if line != NOTICE]
     assert len(lines) == 1 and lines[0].startswith(f"robosync {command}: error: "), captured.err
     assert "Traceback" not in captured.err
     return lines[0]
