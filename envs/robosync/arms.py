@@ -52,6 +52,12 @@ def kernel_tables(arms) -> tuple[np.ndarray, bool]:
     return np.stack([a.table() if chain else a.row() for a in arms]), chain
 
 
+def link_table(arm) -> np.ndarray:
+    """The link table ``(n, LINK_COLS)`` of either kind of arm: an n-link chain's own, or the paper's 2-link
+    arm as the equal 2-link chain (``ChainParams.from_arm``), for engines with one generic kernel (JAX)."""
+    return (arm if is_chain(arm) else ChainParams.from_arm(arm)).table()
+
+
 def parameter_names(arm) -> tuple[str, ...]:
     """The parameters a ``ParameterChange`` may scale on ``arm``: ``m1, m2, l1, ...``, ``g``."""
     return arm.scalar_fields() if is_chain(arm) else ARM_FIELDS

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.robosync.chain import ChainParams
+from envs.robosync.arms import link_table
 from envs.robosync.jax import plant
 from envs.robosync.jax.world import EnvParams, EnvState, check_precision, step
 
@@ -59,7 +59,7 @@ def controller_params(controller, scenario) -> ControllerParams:
         raise ValueError(f"the JAX controller has the plain allocation only (the paper's law), got {bank.allocation!r}")
     extended = bool(getattr(controller, "extended_state", bank.ccfg[3] != 0.0))
     nominal = scenario.nominal
-    table = (nominal if isinstance(nominal, ChainParams) else ChainParams.from_arm(nominal)).table()
+    table = link_table(nominal)
     return ControllerParams(_frozen(bank.Ad[0]), _frozen(bank.G[0]), _frozen(bank.rho[0]), _frozen(bank.K[0]),
                             extended, _frozen(table))  # fmt: skip
 
@@ -79,7 +79,7 @@ def controller_init(params: EnvParams) -> ControllerState:
     return ControllerState(jnp.zeros((3, *z.shape), params.float), z, z, jnp.bool_(False))
 
 
-def controller_step(params: EnvParams, cp: ControllerParams, cs: ControllerState, y, ref, step_count):
+def jax_controller_step(params: EnvParams, cp: ControllerParams, cs: ControllerState, y, ref, step_count):
     """One control period at control step ``step_count``: the observer advanced to the measurement ``y``
     (l, n) (started at it on the first call), then eqs. (6), (15), (14) with the reference rows ``ref``
     (3, n): ``(state, tau (l, n))``."""
@@ -127,7 +127,7 @@ def read_observation(state: EnvState):
 def _loop_step(cp: ControllerParams, carry, _):
     state, cs = carry
     y, ref = read_observation(state)
-    cs_new, tau = controller_step(state.params, cp, cs, y, ref, state.step)
+    cs_new, tau = jax_controller_step(state.params, cp, cs, y, ref, state.step)
     cs = jax.tree.map(lambda a, b: jnp.where(state.done, a, b), cs, cs_new)
     state, _, reward, _ = step(state, tau.astype(jnp.float32))
     return (state, cs), (reward, Record(state.q, state.ref[0], state.applied, state.saturated, state.step))

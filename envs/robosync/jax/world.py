@@ -36,9 +36,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, LINK_COLS, MASS, ChainParams
+from envs.robosync.arms import link_table
+from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, LINK_COLS, MASS
+from envs.robosync.core import resolve_scenario
 from envs.robosync.jax import plant
 from envs.robosync.layout import OBSERVE_MODES
+from envs.robosync.plant import change_steps, switched_on
 from envs.robosync.scenario import (
     DIVERGENCE_SPEED,
     Perturbation,
@@ -46,8 +49,7 @@ from envs.robosync.scenario import (
     RandomTrajectory,
     Scenario,
 )
-from envs.robosync.task import resolve_scenario
-from envs.robosync.world import (
+from envs.robosync.state import (
     KIND_CODE,
     P_AMP,
     P_FREQ,
@@ -59,13 +61,9 @@ from envs.robosync.world import (
     PULSE_KIND,
     RANDOM_KIND,
     SINUSOID_KIND,
-    W_SYNC,
-    W_U,
-    World,
-    change_steps,
-    switched_on,
-    sync_weights,
 )
+from envs.robosync.task_kernels import W_SYNC, W_U, sync_weights
+from envs.robosync.world import World
 
 DTYPES = ("float32", "float64")
 NEVER = 2**30
@@ -355,10 +353,6 @@ def agent_observations(state: EnvState) -> jnp.ndarray:
 
 
 # --- episodes drawn in JAX ----------------------------------------------------------------------
-def _chain_table(robot) -> np.ndarray:
-    return (robot if isinstance(robot, ChainParams) else ChainParams.from_arm(robot)).table()
-
-
 def _change_column(field: str) -> tuple[int, slice]:
     """``(column, links)`` of the link table a ``ParameterChange.field`` scales."""
     if field == "g":
@@ -447,7 +441,7 @@ def reset(key, params: EnvParams) -> EnvState:
     sc, f = params.scenario, params.float
     l, n = sc.n_robots, sc.n_joints
     k_spread, k_traj, k_pert, k_init, k_noise = jax.random.split(key, 5)
-    links = jnp.asarray(np.stack([_chain_table(r) for r in sc.robots]), f)
+    links = jnp.asarray(np.stack([link_table(r) for r in sc.robots]), f)
     if sc.spread is not None:
         km, kf = jax.random.split(k_spread)
         mass = jax.random.uniform(km, (l,), f, *sc.spread.mass)[:, None]
@@ -512,7 +506,7 @@ def states_from_seeds(params: EnvParams, seeds) -> EnvState:
         sc.realize(rng)
         noise = rng.normal(0.0, sc.sensor_noise, (sc.n_steps + 1, sc.n_robots, sc.n_joints)) if sc.sensor_noise else (
             np.zeros((0, sc.n_robots, sc.n_joints)))  # fmt: skip
-        links = jnp.asarray(np.stack([np.stack([_chain_table(r) for r in seg]) for seg in world.robots[e]]), f)
+        links = jnp.asarray(np.stack([np.stack([link_table(r) for r in seg]) for seg in world.robots[e]]), f)
         slots = []
         for row, lv in zip(world.pert[e], world.levels[e]):
             if row[P_KIND] < 0:
