@@ -38,6 +38,7 @@ import numba
 import numpy as np
 
 from agents import loop
+from agents.gainset import check_gain_set
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
@@ -102,9 +103,7 @@ def base_gains(base: dict | None) -> tuple[np.ndarray | None, tuple | None]:
     ``rho``, ``K_scale``) to schedule around, or ``(None, None)`` for the paper's."""
     if base is None:
         return None, None
-    from agents.tuned import check_gains
-
-    g = check_gains(base, "base gains")
+    g = check_gain_set(base, "base gains")
     return np.array([g["L"], g["rho"][0], g["rho"][1], g["K_scale"]]), tuple(g["kappa"])
 
 

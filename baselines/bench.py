@@ -33,9 +33,14 @@ from tqdm import tqdm
 
 import envs  # noqa: F401 - registers the envs
 from agents.reference import ReferenceController
+from agents.tuned import SUITE_GAINS, read_set
+from baselines.protocol.episodes import SEED_SETS, check_scenario, run_episode, run_policy
+from baselines.protocol.policies import load_policy
+from baselines.tune import gains_factory
 from envs import robosync_v0
 from envs.robosync.dynamics import rk4_robot
 from envs.robosync.scenario import Scenario
+from envs.robosync.suites import SUITES
 
 SCENARIOS = (("parallel, 4 robots", "nominal"), ("parallel, 16 robots", "ring16"))
 THREE_LINK = "batched torque env, 1024 x 4 3-link robots"
@@ -250,12 +255,6 @@ def evaluation() -> dict:
     batched one (each scenario's seeds as one world) for the ``reference`` and ``tuned`` rows of the
     v0 board and for one tune trial (the tuned gains, 3 dev seeds), in one process, interleaved per
     scenario so both see the same load; the records are checked equal (but ``wall_s``)."""
-    from agents.tuned import SUITE_GAINS, read_set
-    from baselines.protocol.episodes import SEED_SETS, check_scenario, run_episode, run_policy
-    from baselines.protocol.policies import load_policy
-    from baselines.tune import gains_factory
-    from envs.robosync.suites import SUITES
-
     committed = read_set(SUITE_GAINS)  # the tuned set, as it runs on the board
     jobs = {
         "board rows reference + tuned (160 episodes)": [

@@ -66,6 +66,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from agents.loop import one_thread_each
+from baselines.distributed import TaskLost, connect, map_unordered
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import (
@@ -170,8 +171,6 @@ def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict
 
 
 def _ray_episodes(work, scenarios: dict, overrides: dict, address: str | None, workers: int):
-    from baselines.distributed import TaskLost, connect, map_unordered
-
     connect(address, num_cpus=workers)
     calls = [(spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work]
     for (spec, name, _, seeds, _), records in map_unordered(_job, calls):
