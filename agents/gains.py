@@ -146,7 +146,7 @@ class RoboSyncGainsVectorEnv(BatchedVectorEnv):
     def __init__(self, num_envs: int = 1, scenario="paper", render_mode=None, max_episode_steps=None, **kwargs):
         if render_mode is not None:
             raise ValueError("the batched env does not render; render one env with gymnasium.make()")
-        super().__init__(GainsCore(scenario, check_num_envs(num_envs), **kwargs))
+        super().__init__(GainsCore(scenario, check_num_envs(num_envs), **kwargs), max_episode_steps)
 
 
 class GainsParallelEnv(AgentSpaces, ParallelEnv):

@@ -134,3 +134,14 @@ def test_zero_action_around_base_gains_is_that_controller():
             obs, *_ = twin.step(ctl.act(obs))
         np.testing.assert_array_equal(core.world.x[0], twin.state())
     assert core.gains[0, 0].tolist() == [30.0, 60.0, 900.0, 0.5]
+
+
+def test_the_batched_gains_env_truncates_at_max_episode_steps():
+    """``make_vec("envs:RoboSyncGains-v0", ..., max_episode_steps=k)`` truncates every env at its k-th
+    step after reset, as Gymnasium's TimeLimit does, long before the scenario's own end."""
+    env = gymnasium.make_vec("envs:RoboSyncGains-v0", num_envs=2, scenario="nominal", max_episode_steps=3)
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
+    truncated = [env.step(zero)[3].tolist() for _ in range(3)]
+    assert truncated == [[False, False], [False, False], [True, True]]
+    env.close()
