@@ -7,6 +7,7 @@ import dataclasses
 import operator
 
 import pytest
+from extras import with_rl_marks
 
 from baselines.cli import main
 from baselines.protocol.episodes import check_scenario, run_episode, run_policy
@@ -28,7 +29,7 @@ def test_the_built_in_controllers_are_blind_and_only_the_marked_ones_are_not():
     assert not {"oracle", "tuned-per-scenario"} & set(BLIND)
 
 
-@pytest.mark.parametrize("spec", BLIND)
+@pytest.mark.parametrize("spec", with_rl_marks(BLIND))
 @pytest.mark.parametrize(("scenario", "duration"), [("noisy", 1.4), ("ring16", 1.2)])
 def test_a_blind_built_in_gives_the_same_records_under_an_unknown_name(spec, scenario, duration):
     """The scenario copied under a name no policy knows, and reached through that name: the same episodes

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from extras import with_rl_marks
 
 from baselines.protocol.episodes import episode_metrics
 from baselines.protocol.policies import BUILTIN, load_policy
@@ -172,7 +173,7 @@ def test_golden_covers_every_builtin_policy_and_suite_scenario(golden):
         assert sorted(entry["episodes"]) == want, f"{policy}: the golden scenarios changed; {REGENERATE}"
 
 
-@pytest.mark.parametrize("policy", list(BUILTIN))
+@pytest.mark.parametrize("policy", with_rl_marks(BUILTIN))
 def test_behaviour_matches_the_golden_rollouts(golden, policy):
     entry = golden["policies"][policy]
     if entry["versions"] != versions(policy):

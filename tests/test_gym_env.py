@@ -37,6 +37,7 @@ def test_gymnasium_check_env_with_rendering(short, only_expected_warnings):
 
 
 def test_stable_baselines3_check_env(short, only_expected_warnings):
+    pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     with only_expected_warnings():

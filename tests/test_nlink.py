@@ -9,6 +9,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import pytest
+from extras import needs_rl
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
@@ -188,6 +189,7 @@ def test_mismatched_joints_name_themselves():
         env.reset(seed=0, options={"q0": np.zeros((4, 2))})
 
 
+@needs_rl
 @pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual", "ppo-torque"])
 def test_a_learned_built_in_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others(name):
     from agents.learned import ARTIFACTS, COMMITTED_MODELS, check_model_joints
@@ -346,6 +348,7 @@ def test_a_4_link_preset_is_one_entry_and_runs_on_the_generic_kernel(monkeypatch
     np.testing.assert_array_equal(batched.q, r.q)
 
 
+@needs_rl
 def test_the_torque_features_of_3_link_arms_are_per_joint_and_the_plain_robot_slots_take_them():
     from agents.learned import TORQUE_OBS, TORQUE_OBS_2, TorqueView, torque_obs_size
     from baselines.sb3 import robot_vec_env
