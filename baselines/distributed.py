@@ -1,4 +1,5 @@
-"""Ray for robosync's jobs: connect to a cluster (or start a local one) and map tasks over it.
+"""Ray for robosync's jobs: connect to a cluster (or start a local one) and map tasks over it; and
+:func:`local_unordered`, the same map over a local process pool.
 
 Needs the ``[ray]`` extra (``pip install -e '.[ray]'``); Ray is imported only when a job asks for it,
 so the core install stays free of it. ``address`` is what ``--ray`` was given:
@@ -19,9 +20,13 @@ silently dropped. A Python exception inside a task is not retried (it would rais
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from agents.loop import one_thread_each
 
 MAX_RETRIES = 3
 """how many times a task is run again after its worker died"""
@@ -97,3 +102,23 @@ def map_unordered(fn: Callable, calls: Iterable[tuple], max_retries: int | None 
     finally:
         for ref in pending:  # an interrupted driver stops what it no longer waits for
             ray.cancel(ref)
+
+
+def local_unordered(fn: Callable, calls: list[tuple], workers: int) -> Iterator:
+    """Yield the items of each ``fn(*call)`` (a list) as its call finishes: in order, in this process,
+    when ``workers`` is 1 or there is one call; else over ``workers`` spawned processes of one thread
+    each (``agents.loop.one_thread_each``; spawn: no fork of a process holding tqdm's thread)."""
+    if workers <= 1 or len(calls) <= 1:
+        for call in calls:
+            yield from fn(*call)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(calls)), mp_context=ctx, **one_thread_each())
+    try:
+        pending = {pool.submit(fn, *call) for call in calls}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield from fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -59,14 +59,11 @@ store and board are the same as a local run's. A task whose worker dies is run a
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
 import sys
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from agents.loop import one_thread_each
-from baselines.distributed import TaskLost, connect, map_unordered
+from baselines.distributed import TaskLost, connect, local_unordered, map_unordered
 from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import (
@@ -154,20 +151,8 @@ def run_episodes(jobs, overrides: dict, workers: int, suite="v0", policies: dict
     if ray is not False:
         yield from _ray_episodes(work, scenarios, overrides, ray, workers)
         return
-    if workers <= 1 or len(work) <= 1:
-        for spec, name, seeds in work:
-            yield from _job(spec, name, scenarios[name], seeds, overrides)
-        return
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding tqdm's thread
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(work)), mp_context=ctx, **one_thread_each())
-    try:
-        pending = {pool.submit(_job, spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield from fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    yield from local_unordered(_job, [(spec, name, scenarios[name], seeds, overrides) for spec, name, seeds in work],
+                               workers)  # fmt: skip
 
 
 def _ray_episodes(work, scenarios: dict, overrides: dict, address: str | None, workers: int):

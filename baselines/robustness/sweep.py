@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.loop import one_thread_each
+from baselines.distributed import local_unordered
 from baselines.protocol.episodes import check_scenario, check_seed, run_policy
 from baselines.protocol.policies import describe, load_policy
 from baselines.protocol.store import ResultStore, scenario_version, version_key
@@ -95,20 +93,7 @@ def _task(spec: str, name: str, scenario, seeds: tuple, overrides: dict) -> list
 
 def _run_tasks(tasks: list[tuple], workers: int):
     """Yield the records of each ``_task`` argument tuple as it finishes (in order when ``workers`` is 1)."""
-    if workers <= 1 or len(tasks) <= 1:
-        for t in tasks:
-            yield from _task(*t)
-        return
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
-                               **one_thread_each())  # fmt: skip
-    try:
-        pending = {pool.submit(_task, *t) for t in tasks}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield from fut.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    yield from local_unordered(_task, tasks, workers)
 
 
 def run_sweep(sweep: Sweep, policies: list[str], store: ResultStore, workers: int = 1,
