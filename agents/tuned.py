@@ -67,10 +67,6 @@ ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
 """the committed gain sets, beside the code that loads them"""
 SUITE_GAINS = ARTIFACTS / "gains.json"
 PER_SCENARIO = ARTIFACTS / "per-scenario"
-FIXED = FIXED_GAINS
-"""the old name of ``agents.gainset.FIXED_GAINS`` (the file's word ``"tuned"``: fixed gains), kept for its users"""
-check_gains = check_gain_set
-"""the old name of ``agents.gainset.check_gain_set``, kept for its users"""
 
 
 def controller(env, gains: dict, allocation: str = PLAIN) -> ReferenceController:

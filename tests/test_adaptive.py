@@ -8,7 +8,7 @@ import types
 import numpy as np
 import pytest
 
-from agents import adaptive, tuned
+from agents import adaptive, gainset, tuned
 from baselines.cli import main
 from baselines.protocol.episodes import check_scenario, run_episode, run_policy
 from baselines.protocol.rollout import rollout
@@ -100,7 +100,7 @@ def test_guarded_is_one_set_under_the_guard():
     assert not r.diverged
     with pytest.raises(ValueError, match="must share kappa"):
         adaptive.Scheduler(env.scenario, 1, {"quiet": STIFF, "noisy": {**STIFF, "kappa": [30.0, 300.0, 1000.0]}})
-    assert tuned.check_gains(adaptive.read_sets()["quiet"])
+    assert gainset.check_gain_set(adaptive.read_sets()["quiet"])
 
 
 def test_the_plot_command_writes_a_png(tmp_path, monkeypatch):

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from agents import tuned
+from agents import gainset, tuned
 from agents.reference import (
     ALLOCATIONS,
     PLAIN,
@@ -157,7 +157,7 @@ def test_a_gains_file_carries_its_allocation_and_its_version_changes_with_it(tmp
     versions = {}
     for key, doc in (("absent", {}), ("plain", {"allocation": PLAIN}), ("prioritized", {"allocation": PRIORITIZED})):
         path.write_text(json.dumps({"gains": gains, **doc}))
-        assert tuned.read_set(path) == (tuned.FIXED, gains, doc.get("allocation", PLAIN))
+        assert tuned.read_set(path) == (gainset.FIXED_GAINS, gains, doc.get("allocation", PLAIN))
         assert tuned.from_file(env).bank.allocation == doc.get("allocation", PLAIN)
         versions[key] = tuned.from_file.version()
     assert versions["absent"] == versions["plain"] == tuned.gains_version(gains)  # committed records stay valid

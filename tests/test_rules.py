@@ -81,7 +81,7 @@ def test_a_rule_is_defined_only_in_its_home():
 
 def test_the_users_hold_the_homes_objects():
     assert space.KAPPA_ROOT is gainset.KAPPA_ROOT
-    assert tuned.check_gains is tuned.check_gain_set is gainset.check_gain_set
+    assert tuned.check_gain_set is gainset.check_gain_set
     assert tuned.read_set is gainset.read_set and tuned.set_version is gainset.set_version
     assert adaptive.guard_scale is space.guard_scale is guard.guard_scale
     assert adaptive.feedback_torques is space.feedback_torques is guard.feedback_torques

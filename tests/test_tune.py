@@ -18,7 +18,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from agents import adaptive, tuned  # noqa: E402
+from agents import adaptive, gainset, tuned  # noqa: E402
 from agents.reference import ReferenceController  # noqa: E402
 from baselines import tune  # noqa: E402
 from baselines.cli import main  # noqa: E402
@@ -64,7 +64,7 @@ def test_smoke_run_writes_the_outputs_and_the_paper_trial_scores_one(tmp_path, c
     assert doc["tail_seeds"] == [10003, 10004] and set(doc["tail_peaks"]) == {"nominal"}  # after the transients
     assert doc["peak_speed"] <= doc["speed_cap"] == tune.SPEED_CAP
     assert set(doc["J_rel"]) == {"nominal"} and doc["score"] == pytest.approx(doc["J_rel"]["nominal"])
-    assert doc["gains"] == tune.gains_of(doc["params"]) and tuned.check_gains(doc["gains"]) == doc["gains"]
+    assert doc["gains"] == tune.gains_of(doc["params"]) and gainset.check_gain_set(doc["gains"]) == doc["gains"]
     assert (tmp_path / "history.png").read_bytes()[:4] == b"\x89PNG"
     trials = _trials(str(tmp_path / "study.journal"), "tune")
     first = trials[0]
@@ -286,7 +286,7 @@ def _assert_controller_has(ctl: ReferenceController, env, gains: dict, allocatio
 def test_tuned_loads_the_committed_suite_gains():
     doc = json.loads(tuned.SUITE_GAINS.read_text())
     run = tuned.read_set(tuned.SUITE_GAINS)
-    assert run == (doc.get("controller", tuned.FIXED), doc["gains"], doc.get("allocation", "plain"))
+    assert run == (doc.get("controller", gainset.FIXED_GAINS), doc["gains"], doc.get("allocation", "plain"))
     for name in ("nominal", "ring16"):
         env = robosync_v0.parallel_env(name, duration=1.5)
         _assert_runs_as(tuned.make(env), env, *run)
@@ -297,7 +297,7 @@ def test_tuned_loads_the_committed_suite_gains():
 def _assert_runs_as(policy, env, kind: str, gains: dict, allocation: str = "plain") -> None:
     """``policy`` runs ``gains`` as ``kind`` says with ``allocation``: fixed gains (:func:`_assert_controller_has`),
     or under the guard, bitwise ``agents.adaptive.guarded``'s episode, which differs from the fixed gains' one."""
-    if kind == tuned.FIXED:
+    if kind == gainset.FIXED_GAINS:
         _assert_controller_has(policy, env, gains, allocation)
         return
     runs = (policy, adaptive.guarded(env, gains, allocation), tuned.controller(env, gains, allocation))
@@ -326,7 +326,7 @@ def test_a_guarded_per_scenario_set_runs_under_the_guard_and_versions_by_its_con
     for kind, doc in (("guarded", {"controller": "guarded"}), ("tuned", {"controller": "tuned"}), ("absent", {})):
         path.write_text(json.dumps({"gains": gains, **doc}))
         versions[kind] = tuned.make_per_scenario.version()
-        _assert_runs_as(tuned.make_per_scenario(env), env, doc.get("controller", tuned.FIXED), gains)
+        _assert_runs_as(tuned.make_per_scenario(env), env, doc.get("controller", gainset.FIXED_GAINS), gains)
     assert versions["guarded"] != versions["tuned"] == versions["absent"]
     path.write_text(json.dumps({"gains": gains, "controller": "gaurded"}))
     with pytest.raises(ValueError, match="'controller' must be one of 'tuned', 'guarded'.*got 'gaurded'"):
