@@ -73,20 +73,14 @@ def _plant_gap(name: str, dtype: str) -> tuple[float, np.ndarray, np.ndarray]:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize(("precision", "tolerance"), [("float64", 1e-9), ("float32", 1e-4)])
 @pytest.mark.parametrize("name", V1)
-def test_float64_plant_equals_the_numba_world_to_1e_9_rad(name):
-    gap, numba_diverged, jax_diverged = _plant_gap(name, "float64")
-    print(f"{name} float64 plant gap {gap:.2e} rad")
-    assert gap < 1e-9, f"{name}: {gap:.2e} rad"
-    assert (numba_diverged == jax_diverged).all()
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", V1)
-def test_float32_plant_is_within_1e_4_rad_and_does_not_diverge(name):
-    gap, numba_diverged, jax_diverged = _plant_gap(name, "float32")
-    print(f"{name} float32 plant gap {gap:.2e} rad")
-    assert gap < 1e-4, f"{name}: {gap:.2e} rad"
+def test_the_plant_equals_the_numba_world_within_its_precision_s_tolerance(name, precision, tolerance):
+    """After 1 s of the same torques: within 1e-9 rad in float64, 1e-4 rad in float32, and the same
+    divergence flags (none diverges where numba's does not)."""
+    gap, numba_diverged, jax_diverged = _plant_gap(name, precision)
+    print(f"{name} {precision} plant gap {gap:.2e} rad")
+    assert gap < tolerance, f"{name}: {gap:.2e} rad"
     assert (numba_diverged == jax_diverged).all()
 
 
