@@ -160,7 +160,8 @@ class Scheduler:
         stays within ``EXCESS`` times the limit (module docstring), rate-limited upwards; ``K`` (N, l, l) in force."""
         bank = self.bank
         A, B = np.empty((self.n_envs, self.n, self.nj)), np.empty((self.n_envs, self.n, self.nj))
-        feedback_torques(obs, bank.est, K, w, z, bank.P_nominal, bank.links_nominal, bank.ccfg[CHAIN] != 0.0, A, B)
+        feedback_torques(obs, bank.est, K, w, z, bank.P_nominal, bank.links_nominal, bank.ccfg[CHAIN] != 0.0, A, B,
+                         bank.senders)  # fmt: skip
         return guard_scale(A, B, self.limit, self.s)
 
     def decide(self, obs: np.ndarray) -> None:
@@ -208,8 +209,7 @@ class AdaptiveController:
         if sch.bank.steps[0] % sch.decision_steps == 0:
             sch.decide(obs)
             sch.period.clear()
-        loop.read_obs(obs[0], self._y, self._ref)
-        loop.scheduled_step_one(self._y, self._ref, sch.bank.bundle, tuple(sch.period), self._tau)
+        loop.scheduled_step_one(obs[0], self._y, self._ref, sch.bank.bundle, tuple(sch.period), self._tau)
         return dict(zip(sch.agents, self._tau.astype(np.float32)))
 
     def batched(self, n_envs: int) -> Scheduler:

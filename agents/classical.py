@@ -22,11 +22,11 @@ import math
 import numpy as np
 
 from agents.control import coupled_reference
-from agents.reference import scenario_of
+from agents.reference import network_timeout, scenario_of
 from envs.robosync import chain
 from envs.robosync.arms import nominal_tables
 from envs.robosync.dynamics import bias_torque, mass_matrix
-from envs.robosync.layout import agent_names, read_observations
+from envs.robosync.layout import ObsLayout, agent_names, read_observations
 
 
 def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,12 +131,17 @@ class PDController:
         self.n_joints = self.nominal.n_links
         self.dt = scenario.control_dt
         self._a = math.exp(-velocity_cutoff * self.dt)
+        self.senders = np.asarray(scenario.senders, dtype=np.int64).reshape(self.n, -1)
+        self.layout = ObsLayout(self.n, n_joints=self.n_joints, degree=self.senders.shape[1])
+        self.timeout = network_timeout(scenario)
         self.reset()
 
     def reset(self, seed=None) -> None:
         """Forget the finite-difference history (deterministic: ``seed`` is not used)."""
         self._y_prev = None
         self.velocity = np.zeros((self.n, self.n_joints))
+        self._step = 0
+        self._history = np.zeros((self.timeout + 1, self.n, self.n_joints))  # on a network: the velocities sent
 
     def act(self, observations: dict) -> dict:
         y, ref = read_observations(observations, self.agents, self.n_joints)
@@ -144,10 +149,32 @@ class PDController:
             self.velocity = self._a * self.velocity + (1.0 - self._a) * (y - self._y_prev) / self.dt
         self._y_prev = y
         dy = self.velocity
-        y_ref, dy_ref = coupled(self.K, y, dy, ref)
+        if self.layout.networked:
+            y_ref, dy_ref = self._received(self.layout.read_slots(observations, self.agents), y, dy, ref)
+        else:
+            y_ref, dy_ref = coupled(self.K, y, dy, ref)
+        self._step += 1
         v = ref[2] - self.Kd * (dy - dy_ref) - self.Kp * (y - y_ref)
         tau = nominal_torque(self.nominal, y, v)
         return dict(zip(self.agents, tau.astype(np.float32)))
+
+
+    def _received(self, slots: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple:
+        """Eq. (6) on a network from the neighbour slots ``slots`` (l, D, n + 2): the positions received
+        and, as the reference controller assumes (``agents.control.received_reference``), the velocity
+        estimate each packet's sender had when it sent it; links down or timed out are left out."""
+        nj, H = self.n_joints, len(self._history)
+        self._history[self._step % H] = dy
+        age = np.rint(slots[:, :, nj] / self.dt).astype(np.int64)
+        valid = (self.senders >= 0) & (slots[:, :, nj + 1] != 0.0) & (age < H)
+        j = np.where(self.senders >= 0, self.senders, 0)
+        gain = np.where(valid, self.K[np.arange(self.n)[:, None], j], 0.0)
+        sent = self._history[np.maximum(self._step - age, 0) % H, j]  # (l, D, n)
+        cy, cz = np.zeros_like(y), np.zeros_like(y)
+        for m in range(self.senders.shape[1]):
+            cy += gain[:, m, None] * (y - slots[:, m, :nj])
+            cz += gain[:, m, None] * (dy - sent[:, m])
+        return ref[0] - cy, ref[1] - cz
 
 
 class ComputedTorqueOracle:

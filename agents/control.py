@@ -18,6 +18,7 @@ import numpy as np
 from agents.observer import advance_channel
 from envs.robosync.chain import WORK_COLS, mass_matrix_in, solve_spd
 from envs.robosync.dynamics import mass_matrix
+from envs.robosync.layout import obs_offsets, slot_width
 from envs.robosync.plant import clip_torque, switched_on
 
 
@@ -37,6 +38,12 @@ class BankArrays(NamedTuple):
     P_nominal: np.ndarray
     links_nominal: np.ndarray
     ccfg: np.ndarray
+    senders: np.ndarray
+    rx: np.ndarray
+    rx_age: np.ndarray
+    rx_up: np.ndarray
+    rx_step: np.ndarray
+    z2_hist: np.ndarray
 
 
 LIMIT, DT, T_ON, EXTENDED, CHAIN, ALLOCATION = range(6)
@@ -58,6 +65,52 @@ def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
             for j in range(l):
                 cy += K[i, j] * (y[i, k] - y[j, k])
                 cz += K[i, j] * (dy[i, k] - dy[j, k])
+            y_ref[i, k] = ref[0, k] - cy
+            dy_ref[i, k] = ref[1, k] - cz
+
+
+@numba.njit(cache=True)
+def read_received(o, e, b):
+    """On a network, what each robot of env ``e`` received, from its observation row ``o`` (l, width) into
+    the bank ``b``: per neighbour slot the position, its age in control steps and whether the link is up
+    (``envs.robosync.layout``); marks them read for this control step (``rx_step``)."""
+    l, D = b.senders.shape
+    if D == 0:
+        return
+    nj = b.rx.shape[3]
+    others, width, dt = obs_offsets(nj)[4], slot_width(nj), b.ccfg[DT]
+    for i in range(l):
+        for m in range(D):
+            base = others + width * m
+            for k in range(nj):
+                b.rx[e, i, m, k] = o[i, base + k]
+            b.rx_age[e, i, m] = int(np.rint(o[i, base + nj] / dt))
+            b.rx_up[e, i, m] = o[i, base + nj + 1] != 0.0
+    b.rx_step[e] = b.steps[e]
+
+
+@numba.njit(cache=True)
+def received_reference(e, y, dy, ref, b, y_ref, dy_ref):
+    """Eq. (6) on a network: :func:`coupled_reference` where robot i's neighbour j enters with the last
+    position received from it (``b.rx``) and, for ``dy_ref``, the velocity estimate of j's observer at the
+    step that position was sent (``b.z2_hist``: the packet carries the sender's estimate with its
+    measurement); a neighbour whose link is down or whose last packet is older than the timeout
+    (``z2_hist``'s length - 1 steps) is left out. On a perfect network (no latency, no loss, every
+    neighbour heard) the same operations in the same order as :func:`coupled_reference`."""
+    l, nj = y.shape
+    D, H = b.senders.shape[1], b.z2_hist.shape[1]
+    now = b.steps[e]
+    K = b.K[e]
+    for i in range(l):
+        for k in range(nj):
+            cy, cz = 0.0, 0.0
+            for m in range(D):
+                j = b.senders[i, m]
+                age = b.rx_age[e, i, m]
+                if j < 0 or not b.rx_up[e, i, m] or age >= H:
+                    continue
+                cy += K[i, j] * (y[i, k] - b.rx[e, i, m, k])
+                cz += K[i, j] * (dy[i, k] - b.z2_hist[e, max(now - age, 0) % H, nj * j + k])
             y_ref[i, k] = ref[0, k] - cy
             dy_ref[i, k] = ref[1, k] - cz
 
@@ -176,7 +229,14 @@ def controller_step(e, y, ref, b, tau):
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     z2 = x[1].reshape(l, nj)  # the velocity estimates, robot by joint
     y_ref, dy_ref = np.empty((l, nj)), np.empty((l, nj))
-    coupled_reference(b.K[e], y, z2, ref, y_ref, dy_ref)  # (6)
+    if b.senders.shape[1] == 0:
+        coupled_reference(b.K[e], y, z2, ref, y_ref, dy_ref)  # (6)
+    else:  # (6) on a network, from what each robot received
+        if b.rx_step[e] != b.steps[e]:
+            raise ValueError("on a network the controller needs what each robot received: call "
+                             "agents.control.read_received on the observations before controller_step")
+        b.z2_hist[e, b.steps[e] % b.z2_hist.shape[1], :] = x[1]
+        received_reference(e, y, z2, ref, b, y_ref, dy_ref)
     v = np.empty(nj)
     chain = ccfg[CHAIN] != 0.0
     m = nj if chain else 0  # the chain's scratch

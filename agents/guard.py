@@ -23,6 +23,7 @@ from agents import loop
 from agents.control import coupled_reference
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
+from envs.robosync.layout import obs_offsets, slot_width
 
 EXCESS = 10.0
 """how many times the torque limit the predicted feedback torque may ask for. The prediction is a bound
@@ -47,13 +48,35 @@ def guard_scale(A: np.ndarray, B: np.ndarray, limit: float, previous: np.ndarray
 
 
 @numba.njit(cache=True)
-def feedback_torques(obs, est, K, w, z, P, links, chain, A, B):
+def received_positions(o, K, senders, y, dy, ref, y_ref, dy_ref):
+    """The guard's eq. (6) on a network (:func:`feedback_torques`): the positions received in the agents'
+    observations ``o`` (l, width) over links that are up; the neighbours' velocities taken equal to the
+    robot's own (their term left out)."""
+    l, nj = y.shape
+    others, width = obs_offsets(nj)[4], slot_width(nj)
+    for i in range(l):
+        for k in range(nj):
+            cy = 0.0
+            for m in range(senders.shape[1]):
+                j = senders[i, m]
+                base = others + width * m
+                if j >= 0 and o[i, base + nj + 1] != 0.0:
+                    cy += K[i, j] * (y[i, k] - o[i, base + k])
+            y_ref[i, k] = ref[0, k] - cy
+            dy_ref[i, k] = ref[1, k]
+
+
+@numba.njit(cache=True)
+def feedback_torques(obs, est, K, w, z, P, links, chain, A, B, senders):
     """Per env and robot, ``|M_nominal(y) w^2 (y - y_ref)|`` into ``A`` and ``|M_nominal(y) 2 z w (z2^ - dy_ref)|``
     into ``B`` (N, l, n): the two parts of the feedback torque of eqs. (14), (15), from the observations
     ``obs`` (N, l, width), the observer estimates ``est`` (N, 3, n l), the coupling ``K`` (N, l, l) and
     the bandwidth ``w`` and damping ``z`` (N,), with eq. (6) and M from their owners. The nominal model is
     the reference controller's (``agents.reference.ControllerBank``): the paper's 2-link arm ``P`` in closed form, or with
-    ``chain`` the n-link chain ``links`` (``envs.robosync.chain.mass_matrix_in``)."""
+    ``chain`` the n-link chain ``links`` (``envs.robosync.chain.mass_matrix_in``). On a network (``senders``
+    (l, D), D > 0: ``Scenario.senders``) eq. (6)'s positions are those each robot received (its observation's
+    neighbour slots, links that are up) and the neighbours' velocities are left out of the prediction: a
+    robot does not know them now.)"""
     l, nj = A.shape[1], A.shape[2]
     y, ref = np.empty((l, nj)), np.empty((3, nj))
     y_ref, dy_ref = np.empty((l, nj)), np.empty((l, nj))
@@ -63,7 +86,10 @@ def feedback_torques(obs, est, K, w, z, P, links, chain, A, B):
     for e in range(obs.shape[0]):
         loop.read_obs(obs[e], y, ref)
         z2 = est[e, 1].reshape(l, nj)
-        coupled_reference(K[e], y, z2, ref, y_ref, dy_ref)
+        if senders.shape[1] == 0:
+            coupled_reference(K[e], y, z2, ref, y_ref, dy_ref)
+        else:
+            received_positions(obs[e], K[e], senders, y, z2, ref, y_ref, dy_ref)
         ka, kb = w[e] * w[e], 2.0 * z[e] * w[e]
         for i in range(l):
             if chain:

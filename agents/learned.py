@@ -55,7 +55,7 @@ from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: th
     save_actor,
 )
 from agents.control import coupled_reference
-from agents.loop import read_obs, scheduled_step_one
+from agents.loop import scheduled_step_one
 from agents.reference import scenario_of
 from agents.residual import ResidualPolicy
 from agents.schedule import ControllerPolicy, base_gains, gain_obs_size, gain_observations, gain_schedule
@@ -243,8 +243,7 @@ class GainScheduledPolicy(ControllerPolicy):
             self.action[0] = action
             self._set(action, obs)
             self.period.clear()
-        read_obs(obs[0], self._y, self._r)
-        scheduled_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
+        scheduled_step_one(obs[0], self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
         self.steps += 1
         return dict(zip(self.agents, self._tau.astype(np.float32)))
 

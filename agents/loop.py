@@ -23,7 +23,17 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from agents.control import CHAIN, DT, LIMIT, T_ON, BankArrays, arm_input_term, chain_input_term, controller_step
+from agents.control import (
+    CHAIN,
+    DT,
+    LIMIT,
+    T_ON,
+    BankArrays,
+    arm_input_term,
+    chain_input_term,
+    controller_step,
+    read_received,
+)
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import obs_offsets
@@ -161,15 +171,22 @@ def scheduled_step(e, y, r, b, p, res, tau):
 
 
 @numba.njit(cache=True)
-def scheduled_step_one(y, r, bt, pt, tau):
-    """:func:`scheduled_step` of env 0 from Python (``bt``: ``ControllerBank.bundle``, ``pt``: a Period)."""
-    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), NO_RESIDUAL, tau)
+def scheduled_step_one(o, y, r, bt, pt, tau):
+    """:func:`scheduled_step` of env 0 from Python from the agents' observations ``o`` (l, width), read into
+    ``y``, ``r`` (``bt``: ``ControllerBank.bundle``, ``pt``: a Period)."""
+    b = BankArrays(*bt)
+    read_obs(o, y, r)
+    read_received(o, 0, b)
+    scheduled_step(0, y, r, b, Period(*pt), NO_RESIDUAL, tau)
 
 
 @numba.njit(cache=True)
-def residual_step_one(y, r, bt, pt, res, tau):
-    """:func:`scheduled_step` of env 0 with the residual torques ``res`` (l, n) [N m] (``agents.residual``)."""
-    scheduled_step(0, y, r, BankArrays(*bt), Period(*pt), res, tau)
+def residual_step_one(o, y, r, bt, pt, res, tau):
+    """:func:`scheduled_step_one` with the residual torques ``res`` (l, n) [N m] (``agents.residual``)."""
+    b = BankArrays(*bt)
+    read_obs(o, y, r)
+    read_received(o, 0, b)
+    scheduled_step(0, y, r, b, Period(*pt), res, tau)
 
 
 @numba.njit(cache=True)
@@ -209,6 +226,7 @@ def _run_env(e, left, w, b, p, rec, res):
     recording = rec.q.shape[1] > 0
     while left[e] > 0 and not episode_over(e, w) and noise_ready(e, w) and rec.bad[e] == 0:
         read_obs(w.obs[e], y, r)
+        read_received(w.obs[e], e, b)
         scheduled_step(e, y, r, b, p, res[e], tau)
         if recording and not np.all(np.isfinite(tau)):
             rec.bad[e] = 1

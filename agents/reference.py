@@ -30,6 +30,7 @@ from agents.control import (  # noqa: F401 - the law's kernels and columns, at h
     chain_input_term,
     controller_step,
     coupled_reference,
+    read_received,
     saturation_aware,
     saturation_aware_chain,
 )
@@ -51,6 +52,13 @@ def scenario_of(env) -> Scenario | DeployedScenario:
         if isinstance(getattr(candidate, "scenario", None), (Scenario, DeployedScenario)):
             return candidate.scenario
     raise TypeError(f"expected a robosync environment with a .scenario, got {type(env).__name__}")
+
+
+def network_timeout(scenario) -> int:
+    """The steps after which a controller drops a neighbour it has not heard from (``Network.timeout_steps``;
+    0 without a network)."""
+    network = getattr(scenario, "network", None)
+    return network.timeout_steps if network is not None else int(getattr(scenario, "timeout_steps", 0))
 
 
 def resolve_coupling(coupling, n: int) -> np.ndarray:
@@ -114,10 +122,22 @@ class ControllerBank:
         self.K = np.zeros((N, l, l))
         self.steps = np.zeros(N, dtype=np.int64)
         self.started = np.zeros(N, dtype=np.bool_)
+        self.senders = np.asarray(scenario.senders, dtype=np.int64).reshape(l, -1)
+        self._network_arrays(N, network_timeout(scenario))
         _, self.kappa = check_observer_gains(L, kappa)
         self.set_gains(L=np.full((N, l), float(L)), rho=rho, K=resolve_coupling(
             scenario.coupling_array if coupling is None else coupling, l))  # fmt: skip
         self.bundle = tuple(BankArrays(*(getattr(self, f) for f in BankArrays._fields)))
+
+    def _network_arrays(self, N: int, timeout: int) -> None:
+        """What each robot received on a network (``agents.control.read_received``) and the ring of
+        velocity estimates its packets' senders had (``timeout + 1`` steps); zero-size without a network."""
+        l, D, nj = self.n, self.senders.shape[1], self.n_joints
+        self.rx = np.zeros((N, l, D, nj))
+        self.rx_age = np.zeros((N, l, D), dtype=np.int64)
+        self.rx_up = np.zeros((N, l, D), dtype=np.bool_)
+        self.rx_step = np.full(N, -1, dtype=np.int64)
+        self.z2_hist = np.zeros((N, timeout + 1 if D else 0, nj * l))
 
     def replicate(self, n_envs: int) -> ControllerBank:
         """A fresh bank of ``n_envs`` envs, each with env 0's gains (copied, so bitwise the same) and
@@ -126,6 +146,8 @@ class ControllerBank:
         bank.n_envs, bank.n, bank.n_joints = int(n_envs), self.n, self.n_joints
         bank.dt, bank.kappa, bank.allocation = self.dt, self.kappa, self.allocation
         bank.P_nominal, bank.links_nominal, bank.ccfg = self.P_nominal, self.links_nominal, self.ccfg
+        bank.senders = self.senders
+        bank._network_arrays(bank.n_envs, max(self.z2_hist.shape[1] - 1, 0))
         for name in ("est", "y_prev", "u", "steps", "started"):
             setattr(bank, name, np.zeros((bank.n_envs, *getattr(self, name).shape[1:]), getattr(self, name).dtype))
         for name in ("Ad", "G", "L", "rho", "K"):
@@ -178,6 +200,12 @@ def _act_one(y, ref, bt):
     return tau
 
 
+@numba.njit(cache=True)
+def read_received_one(o, bt):
+    """``agents.control.read_received`` of env 0 from Python: ``o`` (l, width) the agents' observations."""
+    read_received(o, 0, BankArrays(*bt))
+
+
 class ReferenceController:
     """Eqs. (6), (13)-(15) for every robot of a scenario: the one-env case of :class:`ControllerBank`.
 
@@ -193,13 +221,13 @@ class ReferenceController:
                  extended_state: bool = True, allocation: str = PLAIN):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
-        self.layout = ObsLayout(self.n, n_joints=scenario.nominal.n_links)
         self.extended_state = bool(extended_state)
         self.limit = scenario.torque_limit
         self.dt = scenario.control_dt
         self.t_on = scenario.t_on
         self.bank = ControllerBank(scenario, 1, L=L, kappa=kappa, rho=rho, coupling=coupling,
                                    extended_state=extended_state, allocation=allocation)  # fmt: skip
+        self.layout = ObsLayout(self.n, n_joints=scenario.nominal.n_links, degree=self.bank.senders.shape[1])
         self.reset()
 
     def set_gains(self, L=None, kappa=None, rho=None, coupling=None) -> None:
@@ -245,6 +273,8 @@ class ReferenceController:
 
     def act(self, observations: dict) -> dict:
         y, ref = self.parse(observations)
+        if self.layout.networked:
+            read_received_one(np.stack([observations[a] for a in self.agents]), self.bank.bundle)
         return dict(zip(self.agents, self.torque(y, ref).astype(np.float32)))
 
     def torque(self, y: np.ndarray, ref: np.ndarray) -> np.ndarray:

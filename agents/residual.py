@@ -37,7 +37,7 @@ import numpy as np
 
 from agents import loop
 from agents.actor import check_model_width
-from agents.loop import ACC_REWARD, read_obs, residual_step_one
+from agents.loop import ACC_REWARD, residual_step_one
 from agents.reference import scenario_of
 from agents.schedule import (
     GAIN_OBS,
@@ -178,8 +178,7 @@ class ResidualPolicy(ControllerPolicy):
             self.action[0] = np.clip(action, -1.0, 1.0)
             self.residual[:] = residual_torque(action, self.residual_limit, self.n_joints)
             self.period.clear()
-        read_obs(obs, self._y, self._r)
-        residual_step_one(self._y, self._r, self.bank.bundle, tuple(self.period), self.residual, self._tau)
+        residual_step_one(obs, self._y, self._r, self.bank.bundle, tuple(self.period), self.residual, self._tau)
         on = switched_on(self.steps, self.dt, self.t_on)
         self.applied[0] = np.clip(self._tau, -self.limit, self.limit) if on else 0.0
         self.steps += 1

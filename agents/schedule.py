@@ -44,7 +44,7 @@ from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from agents.space import PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
 from envs.robosync.core import Core, charge_failures, delay_rewards, split_reset_options
-from envs.robosync.layout import agent_names, obs_offsets
+from envs.robosync.layout import agent_names, obs_offsets, slot_width
 from envs.robosync.plant import switched_on
 from envs.robosync.task_kernels import W_SYNC, W_U
 
@@ -158,6 +158,29 @@ class ControllerPolicy:
 
 
 @numba.njit(cache=True)
+def received_disagreement(o, e, i, k, y, Kn, b):
+    """On a network, robot ``i``'s coupling-weighted disagreement on joint ``k`` (rows 8-11) from what it
+    received: the positions in its observation ``o`` (width,) over links that are up and not timed out, and
+    the velocity estimate each packet's sender had when it was sent (``agents.control.received_reference``'s
+    assumption; a packet of this step: the sender's latest)."""
+    nj = b.rx.shape[3]
+    others, width, dt = obs_offsets(nj)[4], slot_width(nj), b.ccfg[DT]
+    H, now = b.z2_hist.shape[1], b.steps[e]
+    c = nj * i + k
+    dy, dz = 0.0, 0.0
+    for m in range(b.senders.shape[1]):
+        j = b.senders[i, m]
+        base = others + width * m
+        age = int(np.rint(o[base + nj] / dt))
+        if j < 0 or o[base + nj + 1] == 0.0 or age >= H:
+            continue
+        z2j = b.est[e, 1, nj * j + k] if age == 0 else b.z2_hist[e, max(now - age, 0) % H, nj * j + k]
+        dy += Kn[i, j] * (y - o[base + k])
+        dz += Kn[i, j] * (b.est[e, 1, c] - z2j)
+    return dy, dz
+
+
+@numba.njit(cache=True)
 def gain_observations(obs, Kn, bt, pt, action, gobs):
     """The per-robot observation (module docstring) of every env into ``gobs`` (N, l, gain_obs_size(n)), from
     the agents' observations ``obs`` (N, l, width), the controllers (``ControllerBank.bundle``; ``n`` joints
@@ -171,6 +194,7 @@ def gain_observations(obs, Kn, bt, pt, action, gobs):
     width = action.shape[2]
     g_track, g_velocity, g_eta, g_innovation, g_disagree_y, g_disagree_z, g_action, g_saturated, g_on = (
         gain_offsets(nj, width))  # fmt: skip
+    networked = b.senders.shape[1] > 0
     for e in range(N):
         count = max(p.env[e, ACC_STEPS], 1.0)
         on = switched_on(b.steps[e], b.ccfg[DT], b.ccfg[T_ON])
@@ -184,10 +208,13 @@ def gain_observations(obs, Kn, bt, pt, action, gobs):
                 g[g_eta + k] = est[e, 2, c]
                 g[g_innovation + k] = np.sqrt(p.robot[e, i, ACC_INNOVATION + k] / count)
                 dy, dz = 0.0, 0.0
-                for j in range(n):
-                    if Kn[i, j] != 0.0:
-                        dy += Kn[i, j] * (y - obs[e, j, own_q + k])
-                        dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, nj * j + k])
+                if networked:
+                    dy, dz = received_disagreement(obs[e, i], e, i, k, y, Kn, b)
+                else:
+                    for j in range(n):
+                        if Kn[i, j] != 0.0:
+                            dy += Kn[i, j] * (y - obs[e, j, own_q + k])
+                            dz += Kn[i, j] * (est[e, 1, c] - est[e, 1, nj * j + k])
                 g[g_disagree_y + k] = dy
                 g[g_disagree_z + k] = dz
             for m in range(width):

@@ -214,6 +214,7 @@ class TorqueGuard:
 
     def __init__(self, view, n_envs: int):
         self.P, self.links, self.chain = nominal_arrays(view.nominal)
+        self.senders = np.asarray(view.senders, dtype=np.int64).reshape(view.n_robots, -1)
         self.n_joints, self.limit = view.nominal.n_links, float(view.torque_limit)
         self.s = np.ones((int(n_envs), view.n_robots))
 
@@ -228,7 +229,8 @@ class TorqueGuard:
         est = np.where(np.asarray(started)[:, None, None], est, 0.0)
         A, B = np.empty((n_sel, obs.shape[1], self.n_joints)), np.empty((n_sel, obs.shape[1], self.n_joints))
         # |M e|, |M de|
-        feedback_torques(obs, est, K, np.ones(n_sel), np.full(n_sel, 0.5), self.P, self.links, self.chain, A, B)
+        feedback_torques(obs, est, K, np.ones(n_sel), np.full(n_sel, 0.5), self.P, self.links, self.chain, A, B,
+                         self.senders)  # fmt: skip
         A, B = A * (w * w)[..., None], B * (2.0 * z * w)[..., None]
         self.s[envs] = guard_scale(A, B, self.limit, self.s[envs])
         return self.s[envs]

@@ -31,7 +31,8 @@ from envs.robosync.coupling import normalized_rows
 from envs.robosync.dynamics import ArmParams
 from envs.robosync.scenario import Scenario
 
-KNOWN = ("n_robots", "n_joints", "control_dt", "torque_limit", "t_on", "coupling_array", "nominal")
+KNOWN = ("n_robots", "n_joints", "control_dt", "torque_limit", "t_on", "coupling_array", "nominal", "senders",
+         "timeout_steps")
 """what a blind policy may read of ``env.scenario``"""
 
 
@@ -61,11 +62,22 @@ class DeployedScenario:
     """K_cp of eq. (6), (l, l) rows: the coupling graph and its gains"""
     nominal: ArmParams | ChainParams
     """the model the controller is designed with (never the true robots)"""
+    receives: tuple = ()
+    """on a network, row i: the robots robot i hears (``Scenario.senders``, -1 padding); () without one"""
+    timeout_steps: int = 0
+    """on a network, the steps after which a neighbour not heard from is dropped (``Network.timeout_steps``)"""
 
     @classmethod
     def of(cls, scenario: Scenario) -> DeployedScenario:
+        net = scenario.network
         return cls(scenario.n_robots, scenario.control_dt, scenario.torque_limit, scenario.t_on, scenario.coupling,
-                   scenario.nominal)  # fmt: skip
+                   scenario.nominal, tuple(map(tuple, scenario.senders.tolist())) if net else (),
+                   net.timeout_steps if net else 0)  # fmt: skip
+
+    @property
+    def senders(self) -> np.ndarray:
+        """``(l, D)`` int64 as ``Scenario.senders`` (``(l, 0)`` without a network)."""
+        return np.array(self.receives, dtype=np.int64).reshape(self.n_robots, -1)
 
     @property
     def n_joints(self) -> int:

@@ -152,7 +152,8 @@ class TorqueCore(Core):
         size = self.world.layout.agent_size
         self.robot_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
         self.joint_action_space = gymnasium.spaces.Box(-lim, lim, (nj * self.n_robots,), np.float32)
-        self.joint_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        joint_size = self.world.layout.joint_size
+        self.joint_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (joint_size,), np.float32)
         self.action_what = f"{'two' if nj == 2 else nj} joint torques per robot, " + (
             "in [-1, 1] x torque_limit" if normalize_actions else "N m"
         )

@@ -28,6 +28,7 @@ from envs.robosync.coupling import (
     parse_coupling,
 )
 from envs.robosync.dynamics import ArmParams
+from envs.robosync.network import Network
 
 PERTURBATION_KINDS = ("step", "pulse", "sinusoid", "random")
 
@@ -314,6 +315,9 @@ class Scenario:
     sensor_delay_steps: int = 0
     """the measurement reaches the agents this many control steps late (noise and encoder applied
     when it is taken); until that many steps have passed, the first measurement is repeated"""
+    network: Network | None = None
+    """how the robots hear each other's measurements (``envs.robosync.network``): None, every agent sees
+    every robot's measurement at once (suites v0, v1); a Network, neighbours only, late, lossy"""
     parameter_changes: tuple[ParameterChange, ...] = ()
     """time-varying true parameters (e.g. a payload step on m2)"""
     torque_limit: float = 25.0
@@ -392,6 +396,10 @@ class Scenario:
                 f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
             )
         object.__setattr__(self, "sensor_delay_steps", int(d))
+        if self.network is not None:
+            if not isinstance(self.network, Network):
+                raise TypeError(f"Scenario.network must be a Network or None, got {self.network!r}")
+            self.network.senders(self.coupling_array)  # a hears matrix of another size: ValueError
         if not isinstance(self.initial_state, InitialState):
             raise TypeError(f"Scenario.initial_state must be an InitialState, got {self.initial_state!r}")
         if not isinstance(self.nominal, ARM_TYPES):
@@ -422,6 +430,14 @@ class Scenario:
         """``Kn``: the rows of K_cp normalized to sum 1 (a robot without neighbours keeps a zero row):
         the weights of the neighbour disagreement in the reward and in the gains observation."""
         return normalized_rows(self.coupling_array)
+
+    @property
+    def senders(self) -> np.ndarray:
+        """``(l, D)`` int64: the robots each robot hears (``Network.senders``, -1 padding); ``(l, 0)`` without
+        a network, where every agent sees every robot."""
+        if self.network is None:
+            return np.zeros((self.n_robots, 0), dtype=np.int64)
+        return self.network.senders(self.coupling_array)
 
     @property
     def substeps(self) -> int:

@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from envs.robosync.network import NET_COLS
 from envs.robosync.scenario import DIVERGENCE_SPEED, PERTURBATION_KINDS, Scenario
 
 
@@ -50,7 +51,9 @@ STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("ste
 # configuration vector
 C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
 C_CHAIN = 12  # 1: ChainParams robots (the generic kernel), 0: the paper's ArmParams (suite v0's)
-N_CFG = 13
+C_NET = 13  # 1: the robots talk over a Network (envs.robosync.network), 0: every agent sees every robot at once
+NET_CFG = 14  # the network's columns (envs.robosync.network.N_*) start here
+N_CFG = NET_CFG + NET_COLS
 
 
 class WorldArrays(NamedTuple):
@@ -74,6 +77,11 @@ class WorldArrays(NamedTuple):
     sync_w: np.ndarray
     cyclic: np.ndarray
     cfg: np.ndarray
+    senders: np.ndarray
+    net_seed: np.ndarray
+    link: np.ndarray
+    held: np.ndarray
+    ring: np.ndarray
 
 
 def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: bool, chain: bool) -> np.ndarray:
@@ -85,6 +93,9 @@ def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: boo
     cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, w_sync, w_u
     cfg[C_FULL], cfg[C_NSTEPS] = float(full_state), scenario.n_steps
     cfg[C_CHAIN] = float(chain)
+    if scenario.network is not None:
+        cfg[C_NET] = 1.0
+        cfg[NET_CFG:] = scenario.network.config(scenario.control_dt)
     return cfg
 
 

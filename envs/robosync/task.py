@@ -30,7 +30,7 @@ class SyncTask:
         self.observe = observe
         self.layout = self.world.layout
         self.n = scenario.n_robots
-        self.obs_size = self.joint_obs_size = self.layout.agent_size
+        self.obs_size, self.joint_obs_size = self.layout.agent_size, self.layout.joint_size
         self.n_steps = scenario.n_steps
         self._dt = scenario.control_dt
 

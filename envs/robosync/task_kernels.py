@@ -6,12 +6,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from envs.robosync.layout import obs_offsets
+from envs.robosync.layout import obs_offsets, slot_width
+from envs.robosync.network import DOWN, HELD_SEND
 from envs.robosync.scenario import Scenario, _sum_of_sines
 from envs.robosync.state import (
     C_DT,
     C_FULL,
     C_LIMIT,
+    C_NET,
     C_NOISE,
     C_RESOLUTION,
     C_WSYNC,
@@ -125,16 +127,32 @@ def observe(e, w):
     s = w.state[e]
     o = w.obs[e]
     ref, cyclic = w.ref, w.cyclic
-    velocities = others + nj * (n - 1)  # full_state: the true dq of robots i, i+1, ... after the others' q
+    networked = w.cfg[C_NET] != 0.0
+    D, width = w.senders.shape[1], slot_width(nj)
+    # full_state: the true dq of robots i, i+1, ... after the others' q (or the neighbour slots)
+    velocities = others + (D * width if networked else nj * (n - 1))
+    step, dt = w.flags[e, STEP], w.cfg[C_DT]
     for i in range(n):
         for k in range(nj):
             o[i, own_q + k] = s[i, measured + k]
             for r in range(3):
                 o[i, y_d + nj * r + k] = ref[e, r, k]  # y_d, dy_d, ddy_d
-        for m in range(1, n):
-            j = cyclic[i, m]
-            for k in range(nj):
-                o[i, others + nj * (m - 1) + k] = s[j, measured + k]
+        if networked:
+            for m in range(D):
+                base = others + width * m
+                if w.senders[i, m] < 0:
+                    o[i, base : base + width] = 0.0
+                    continue
+                link = w.link[e, i, m]
+                for k in range(nj):
+                    o[i, base + k] = w.held[e, i, m, k]
+                o[i, base + nj] = (step - link[HELD_SEND]) * dt
+                o[i, base + nj + 1] = 1.0 if link[DOWN] == 0.0 else 0.0
+        else:
+            for m in range(1, n):
+                j = cyclic[i, m]
+                for k in range(nj):
+                    o[i, others + nj * (m - 1) + k] = s[j, measured + k]
         if w.cfg[C_FULL] != 0.0:
             for m in range(n):
                 j = cyclic[i, m]

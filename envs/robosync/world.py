@@ -39,18 +39,22 @@ import numpy as np
 
 from envs.robosync.arms import is_chain, kernel_tables
 from envs.robosync.chain import LINK_COLS
+from envs.robosync.counter_rng import episode_seed
 from envs.robosync.dynamics import N_PARAMS
 from envs.robosync.layout import OBSERVE_MODES, ObsLayout
+from envs.robosync.network import LINK_STATE, network_reset, network_step
 from envs.robosync.plant import change_steps, external_torque, plant_step, segment
 from envs.robosync.scenario import Episode, RandomPerturbations, RandomTrajectory, Scenario
 from envs.robosync.state import (
     C_DT,
+    C_NET,
     C_NOISE,
     C_NSTEPS,
     CURSOR,
     DIVERGED,
     FILLED,
     FLAG_COLS,
+    NET_CFG,
     P_AMP,
     P_NLEV,
     REWARD_ON,
@@ -93,8 +97,20 @@ def env_step(e, command, w):
     step = w.flags[e, STEP] + 1
     w.flags[e, STEP] = step
     measure(e, w)
+    if w.cfg[C_NET] != 0.0:
+        send(e, step, w)
     trajectory_at(e, step * w.cfg[C_DT], w)
     task_terms(e, w, on)
+
+
+@numba.njit(cache=True)
+def send(e, step, w):
+    """Env ``e``'s network at ``step`` (``network.network_step``) carries the measurements just taken."""
+    nj = w.ref.shape[2]
+    measured = state_columns(nj).MEASURED
+    packet = np.empty(2 + nj)
+    network_step(e, step, w.net_seed[e], w.cfg[NET_CFG:], w.senders, w.state[e, :, measured : measured + nj],
+                 w.link, w.held, w.ring, packet)  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -182,7 +198,8 @@ class World:
         self.columns = state_columns(nj)
         self.chain = is_chain(scenario.robots[0])
         self.observe_mode = observe
-        self.layout = ObsLayout(l, full_state=observe == "full_state", n_joints=nj)
+        self.senders = scenario.senders
+        self.layout = ObsLayout(l, full_state=observe == "full_state", n_joints=nj, degree=self.senders.shape[1])
         self.w_sync, self.w_u = float(w_sync), float(w_u)
         self.Kn = scenario.coupling_weights
         self.sync_w = sync_weights(scenario, sync_error)
@@ -207,6 +224,13 @@ class World:
         self.noise_block = int(noise_block)
         self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, nj))
         self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, nj))
+        # the network's links (a one-element stand-in without one): state, packet held, packets in flight
+        net, D = scenario.network, self.senders.shape[1]
+        Ne, Le, De, R = (N, l, D, net.max_delay + 1) if net is not None else (1, 1, 1, 1)
+        self.net_seed = np.zeros(Ne, dtype=np.uint64)
+        self.link = np.zeros((Ne, Le, De, LINK_STATE))
+        self.held = np.zeros((Ne, Le, De, nj))
+        self.ring = np.zeros((Ne, Le, De, R, 2 + nj))
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._noise_mark: list = [None] * N  # generator state before the block in use
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
@@ -242,10 +266,15 @@ class World:
         s[:, X : X + nj], s[:, X + nj : X + 2 * nj] = q, dq
         self.flags[e] = 0
         self._drawn[e] = 0
+        if self.scenario.network is not None:
+            self.net_seed[e] = episode_seed(rng)
         if self.scenario.sensor_noise:
             self.refill_noise(e)
         w = self.arrays
         measure(e, w)
+        if self.scenario.network is not None:
+            nj, col = self.n_joints, self.columns.MEASURED
+            network_reset(e, self.senders, self.state[e, :, col : col + nj], self.link, self.held, self.ring)
         trajectory_at(e, 0.0, w)
         task_terms(e, w, False)
         observe(e, w)
@@ -410,8 +439,12 @@ class World:
         return self.flags[:, REWARD_ON] != 0
 
     def joint_observation(self) -> np.ndarray:
-        """``(N, n (l + 3))`` float32: every robot's measured q, y_d, dy_d, ddy_d (then true dq)."""
+        """``(N, n (l + 3))`` float32: every robot's measured q, y_d, dy_d, ddy_d (then true dq, then on a
+        network every robot's neighbour slots)."""
         parts = [self.measured.reshape(self.n_envs, -1), self.ref.reshape(self.n_envs, -1)]
         if self.layout.full_state:
             parts.append(self.x[:, :, self.n_joints :].reshape(self.n_envs, -1))
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        out = np.concatenate(parts, axis=1).astype(np.float32)
+        if self.layout.networked:
+            out = np.concatenate([out, self.obs[:, :, self.layout.slots].reshape(self.n_envs, -1)], axis=1)
+        return out

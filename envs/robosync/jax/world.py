@@ -122,6 +122,9 @@ def make_params(scenario="paper", dtype: str = "float32", observe: str = "positi
     if observe not in OBSERVE_MODES:
         raise ValueError(f"unknown observe mode {observe!r}; valid modes: {', '.join(OBSERVE_MODES)}")
     sc = resolve_scenario(scenario, overrides)
+    if sc.network is not None:
+        raise ValueError(f"the JAX engine has no network yet: scenario {sc.name!r} has one (Scenario.network); "
+                         "run it on the numba world (envs:RoboSync-v0, robosync_v0)")  # fmt: skip
     _, seg = change_steps(sc)
     on = max(0, int(math.ceil(sc.t_on / sc.control_dt)) - 2)
     while not switched_on(on, sc.control_dt, sc.t_on):
