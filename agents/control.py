@@ -46,10 +46,11 @@ class BankArrays(NamedTuple):
     z2_hist: np.ndarray
 
 
-LIMIT, DT, T_ON, EXTENDED, CHAIN, ALLOCATION = range(6)
+LIMIT, DT, T_ON, EXTENDED, CHAIN, ALLOCATION, PREDICT = range(7)
 """the columns of ``ControllerBank.ccfg``: torque limit, control period, t_on, eta^ used (1) or not (0),
 nominal model an n-link chain (1: ``links_nominal``) or the paper's 2-link arm (0: ``P_nominal``), torque
-allocation (the index of its name in ``agents.reference.ALLOCATIONS``)"""
+allocation (the index of its name in ``agents.reference.ALLOCATIONS``), on a network a received position
+extrapolated over its age with the sender's velocity estimate (1) or used as it is (0)"""
 
 
 @numba.njit(cache=True)
@@ -95,12 +96,14 @@ def received_reference(e, y, dy, ref, b, y_ref, dy_ref):
     position received from it (``b.rx``) and, for ``dy_ref``, the velocity estimate of j's observer at the
     step that position was sent (``b.z2_hist``: the packet carries the sender's estimate with its
     measurement); a neighbour whose link is down or whose last packet is older than the timeout
-    (``z2_hist``'s length - 1 steps) is left out. On a perfect network (no latency, no loss, every
-    neighbour heard) the same operations in the same order as :func:`coupled_reference`."""
+    (``z2_hist``'s length - 1 steps) is left out. With ``PREDICT`` on, the position received is
+    extrapolated to now with that velocity, ``y_j + age dt z2_j``. On a perfect network (no latency, no
+    loss, every neighbour heard) the same operations in the same order as :func:`coupled_reference`."""
     l, nj = y.shape
     D, H = b.senders.shape[1], b.z2_hist.shape[1]
     now = b.steps[e]
     K = b.K[e]
+    predict, dt = b.ccfg[PREDICT] != 0.0, b.ccfg[DT]
     for i in range(l):
         for k in range(nj):
             cy, cz = 0.0, 0.0
@@ -109,8 +112,10 @@ def received_reference(e, y, dy, ref, b, y_ref, dy_ref):
                 age = b.rx_age[e, i, m]
                 if j < 0 or not b.rx_up[e, i, m] or age >= H:
                     continue
-                cy += K[i, j] * (y[i, k] - b.rx[e, i, m, k])
-                cz += K[i, j] * (dy[i, k] - b.z2_hist[e, max(now - age, 0) % H, nj * j + k])
+                zj = b.z2_hist[e, max(now - age, 0) % H, nj * j + k]
+                yj = b.rx[e, i, m, k] + age * dt * zj if predict else b.rx[e, i, m, k]
+                cy += K[i, j] * (y[i, k] - yj)
+                cz += K[i, j] * (dy[i, k] - zj)
             y_ref[i, k] = ref[0, k] - cy
             dy_ref[i, k] = ref[1, k] - cz
 

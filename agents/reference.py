@@ -100,10 +100,11 @@ class ControllerBank:
     Gains may differ per env and per robot: ``L`` (N, l), ``rho`` (N, l, 2), ``K`` (N, l, l)
     (row i: robot i's coupling weights); ``kappa`` is shared, and so is ``allocation`` (one of
     ``ALLOCATIONS``: how eq. (14)'s torque is shared between the joints when one saturates; ``plain``,
-    the default, is the paper's law bit for bit)."""
+    the default, is the paper's law bit for bit), and so is ``predict`` (on a network: extrapolate each
+    received position over its age with its sender's velocity estimate, ``agents.control.received_reference``)."""
 
     def __init__(self, scenario: Scenario, n_envs: int = 1, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO,
-                 coupling=None, extended_state: bool = True, allocation: str = PLAIN):  # fmt: skip
+                 coupling=None, extended_state: bool = True, allocation: str = PLAIN, predict: bool = False):  # fmt: skip
         N, l = int(n_envs), scenario.n_robots
         nominal = scenario.nominal
         self.n_envs, self.n, self.n_joints = N, l, nj = N, l, nominal.n_links
@@ -111,7 +112,7 @@ class ControllerBank:
         self.P_nominal, self.links_nominal, chain = nominal_arrays(nominal)
         self.allocation = check_allocation(allocation)
         self.ccfg = np.array([scenario.torque_limit, scenario.control_dt, scenario.t_on, float(bool(extended_state)),
-                              float(chain), float(ALLOCATIONS.index(allocation))])  # fmt: skip
+                              float(chain), float(ALLOCATIONS.index(allocation)), float(bool(predict))])  # fmt: skip
         self.est = np.zeros((N, 3, nj * l))
         self.y_prev = np.zeros((N, nj * l))
         self.u = np.zeros((N, nj * l))
@@ -214,11 +215,13 @@ class ReferenceController:
     ``tau = M_nominal(y) (v - eta^)``. The observer runs from t = 0 and is fed the torque the
     plant actually receives (zero before ``t_on``, saturated at the limit). ``allocation="prioritized"``
     re-solves the joints that do not saturate for their own accelerations given the clipped ones
-    (``ALLOCATIONS``); the default ``plain`` is the paper's law.
+    (``ALLOCATIONS``); the default ``plain`` is the paper's law. On a network (``Scenario.network``) the
+    coupling uses what each robot received (``agents.control.received_reference``); ``predict=True``
+    extrapolates each received position over its age.
     """
 
     def __init__(self, scenario: Scenario, L=DEFAULT_L, kappa=DEFAULT_KAPPA, rho=DEFAULT_RHO, coupling=None,
-                 extended_state: bool = True, allocation: str = PLAIN):  # fmt: skip
+                 extended_state: bool = True, allocation: str = PLAIN, predict: bool = False):  # fmt: skip
         self.n = scenario.n_robots
         self.agents = agent_names(self.n)
         self.extended_state = bool(extended_state)
@@ -226,7 +229,7 @@ class ReferenceController:
         self.dt = scenario.control_dt
         self.t_on = scenario.t_on
         self.bank = ControllerBank(scenario, 1, L=L, kappa=kappa, rho=rho, coupling=coupling,
-                                   extended_state=extended_state, allocation=allocation)  # fmt: skip
+                                   extended_state=extended_state, allocation=allocation, predict=predict)  # fmt: skip
         self.layout = ObsLayout(self.n, n_joints=scenario.nominal.n_links, degree=self.bank.senders.shape[1])
         self.reset()
 
@@ -256,8 +259,8 @@ class ReferenceController:
     @classmethod
     def from_env(cls, env, **overrides) -> ReferenceController:
         """Build for an env; overrides: ``L``, ``kappa``, ``rho``, ``coupling``, ``extended_state``,
-        ``allocation`` (``ALLOCATIONS``)."""
-        valid = ("L", "kappa", "rho", "coupling", "extended_state", "allocation")
+        ``allocation`` (``ALLOCATIONS``), ``predict`` (on a network)."""
+        valid = ("L", "kappa", "rho", "coupling", "extended_state", "allocation", "predict")
         unknown = sorted(set(overrides) - set(valid))
         if unknown:
             raise TypeError(f"unknown ReferenceController override(s) {unknown}; valid: {', '.join(valid)}")
