@@ -1,7 +1,8 @@
 """The plant's rules, one function each (the controllers and the envs call these), and its kernels: the
 parameter segment in force, the perturbation torques and one control period of RK4 (``dynamics.rk4_robot``
 for the paper's 2-link arms, ``chain.rk4_chain_in`` / ``chain.rk4_chain3`` for n links) under the gated,
-saturated command. Nothing here knows what is observed or rewarded (``envs.robosync.task_kernels``)."""
+saturated command, through the joints' actuator if the scenario has one (:func:`actuated_period`). Nothing
+here knows what is observed or rewarded (``envs.robosync.task_kernels``)."""
 
 from __future__ import annotations
 
@@ -10,17 +11,25 @@ import math
 import numba
 import numpy as np
 
+from envs.robosync.actuator import TORQUE_NOISE_STREAM
 from envs.robosync.chain import STAGE_ROWS, WORK_COLS, rk4_chain3, rk4_chain_in
+from envs.robosync.counter_rng import centred
 from envs.robosync.dynamics import rk4_robot
 from envs.robosync.scenario import Scenario
 from envs.robosync.state import (
+    C_ACTUATOR,
     C_CHAIN,
     C_DT,
     C_H,
+    C_LAG_MEAN,
+    C_LAG_STATE,
     C_LIMIT,
     C_MAX_SPEED,
     C_NSUB,
+    C_RIPPLE,
+    C_RIPPLE_PERIODS,
     C_TON,
+    C_TORQUE_NOISE,
     DIVERGED,
     P_AMP,
     P_FREQ,
@@ -34,6 +43,7 @@ from envs.robosync.state import (
     REWARD_ON,
     SINUSOID_KIND,
     STEP,
+    TORQUE_SEED,
     X,
     state_columns,
 )
@@ -111,9 +121,57 @@ def external_torque(e, t, pert, levels, out):
 
 
 @numba.njit(cache=True)
+def actuated_period(e, seg, w):
+    """One control period of env ``e``'s plants through the actuator (``envs.robosync.actuator``): per robot
+    and RK4 substep, the current loop's lag toward the clipped command in ``APPLIED`` (its state in
+    ``w.motor``), plus the ripple at the substep's joint angle and the period's torque noise, held over the
+    substep with the perturbations; ``APPLIED`` becomes the mean torque the motor delivered."""
+    s, cfg, motor = w.state[e], w.cfg, w.motor[e]
+    n, nj = s.shape[0], w.ref.shape[2]
+    col = state_columns(nj)
+    a, p = col.APPLIED, col.PERT
+    h, n_sub = cfg[C_H], int(cfg[C_NSUB])
+    lag_state, lag_mean = cfg[C_LAG_STATE], cfg[C_LAG_MEAN]
+    instant = lag_mean == 1.0  # no bandwidth (then lag_state is 1 too), or one too high to tell from none
+    ripple, periods, sigma = cfg[C_RIPPLE], cfg[C_RIPPLE_PERIODS], cfg[C_TORQUE_NOISE]
+    noise = np.zeros(nj)
+    u, delivered = np.empty(nj), np.empty(nj)
+    chain, three = cfg[C_CHAIN] != 0.0, nj == 3
+    m = nj if chain and not three else 0  # the generic chain kernel's scratch
+    work, M, st = np.zeros((m, WORK_COLS)), np.empty((m, m)), np.empty((STAGE_ROWS, m))
+    seed, step = np.uint64(w.flags[e, TORQUE_SEED]), w.flags[e, STEP]
+    for i in range(n):
+        for k in range(nj):
+            if sigma != 0.0:
+                noise[k] = sigma * centred(seed, TORQUE_NOISE_STREAM, i * nj + k, step)
+            delivered[k] = 0.0
+        for _ in range(n_sub):
+            for k in range(nj):
+                cmd, tau = s[i, a + k], motor[i, k]
+                if instant:
+                    held = cmd
+                    motor[i, k] = cmd
+                else:
+                    held = tau + lag_mean * (cmd - tau)
+                    motor[i, k] = tau + lag_state * (cmd - tau)
+                held += ripple * math.sin(periods * s[i, X + k]) + noise[k]
+                delivered[k] += held
+                u[k] = held + s[i, p + k]
+            if not chain:
+                rk4_robot(s[i, X : X + 4], u[0], u[1], w.tables[e, seg, i], h, 1)
+            elif three:
+                rk4_chain3(s[i, X : X + 6], u[0], u[1], u[2], w.links[e, seg, i], h, 1)
+            else:
+                rk4_chain_in(s[i, X : X + 2 * nj], u, w.links[e, seg, i], h, 1, work, M, st)
+        for k in range(nj):
+            s[i, a + k] = delivered[k] / n_sub
+
+
+@numba.njit(cache=True)
 def plant_step(e, command, w):
     """One control period of env ``e``'s plants under the commanded torque ``command`` (l, n) [N m]: zero
-    before t_on, clipped to the limit (``SATURATED``), plus the perturbations, RK4 substeps; a non-finite
+    before t_on, clipped to the limit (``SATURATED``), through the actuator if any (``APPLIED``: the torque
+    it delivered), plus the perturbations, RK4 substeps; a non-finite
     result restores the state and, like a joint above the speed bound, sets ``DIVERGED``. Returns whether
     the command was switched on; the clock (``STEP``) is the caller's."""
     state, flags, cfg = w.state, w.flags, w.cfg
@@ -139,7 +197,9 @@ def plant_step(e, command, w):
     h, n_sub = cfg[C_H], int(cfg[C_NSUB])
     finite = True
     fastest = 0.0
-    if cfg[C_CHAIN] != 0.0:
+    if cfg[C_ACTUATOR] != 0.0:
+        actuated_period(e, seg, w)
+    elif cfg[C_CHAIN] != 0.0:
         links = w.links[e, seg]
         a, p = col.APPLIED, col.PERT
         if nj == 3:  # the generic kernel unrolled: the same bits

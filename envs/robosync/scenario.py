@@ -17,6 +17,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from envs.robosync.actuator import Actuator
 from envs.robosync.arms import ARM_FIELDS, ARM_TYPES, parameter_names
 from envs.robosync.chain import ChainParams
 from envs.robosync.coupling import (
@@ -314,6 +315,9 @@ class Scenario:
     sensor_delay_steps: int = 0
     """the measurement reaches the agents this many control steps late (noise and encoder applied
     when it is taken); until that many steps have passed, the first measurement is repeated"""
+    actuator: Actuator | None = None
+    """the joints' actuator between the saturated command and the joint torque (current-loop lag, torque
+    ripple and noise: ``envs.robosync.actuator.Actuator``); None: instant and exact"""
     parameter_changes: tuple[ParameterChange, ...] = ()
     """time-varying true parameters (e.g. a payload step on m2)"""
     torque_limit: float = 25.0
@@ -392,6 +396,8 @@ class Scenario:
                 f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
             )
         object.__setattr__(self, "sensor_delay_steps", int(d))
+        if self.actuator is not None and not isinstance(self.actuator, Actuator):
+            raise TypeError(f"Scenario.actuator must be an Actuator or None, got {self.actuator!r}")
         if not isinstance(self.initial_state, InitialState):
             raise TypeError(f"Scenario.initial_state must be an InitialState, got {self.initial_state!r}")
         if not isinstance(self.nominal, ARM_TYPES):

@@ -41,7 +41,8 @@ def state_columns(n):
 X = 0
 """q starts every state row, whatever the number of joints"""
 STEP, DIVERGED, REWARD_ON, CURSOR, FILLED = 0, 1, 2, 3, 4
-FLAG_COLS = 5
+TORQUE_SEED = 5  # the episode's counter-based seed of the actuator's torque noise (0 without noise)
+FLAG_COLS = 6
 # perturbation rows: kind code (-1: unused slot), window, frequency, period, number of random levels,
 # then the amplitude per joint (n) and a 0/1 mask over the robots (from P_AMP + n)
 P_KIND, P_START, P_STOP, P_FREQ, P_PERIOD, P_NLEV, P_AMP = range(7)
@@ -50,7 +51,10 @@ STEP_KIND, PULSE_KIND, SINUSOID_KIND, RANDOM_KIND = (KIND_CODE[k] for k in ("ste
 # configuration vector
 C_LIMIT, C_DT, C_H, C_NSUB, C_TON, C_MAX_SPEED, C_RESOLUTION, C_NOISE, C_WSYNC, C_WU, C_FULL, C_NSTEPS = range(12)
 C_CHAIN = 12  # 1: ChainParams robots (the generic kernel), 0: the paper's ArmParams (suite v0's)
-N_CFG = 13
+# the actuator (envs.robosync.actuator): on (0: the instant, exact one), the lag's state and mean gains per
+# substep, the ripple's amplitude [N m] and periods per revolution, the torque noise's std [N m]
+C_ACTUATOR, C_LAG_STATE, C_LAG_MEAN, C_RIPPLE, C_RIPPLE_PERIODS, C_TORQUE_NOISE = range(13, 19)
+N_CFG = 19
 
 
 class WorldArrays(NamedTuple):
@@ -74,6 +78,9 @@ class WorldArrays(NamedTuple):
     sync_w: np.ndarray
     cyclic: np.ndarray
     cfg: np.ndarray
+    motor: np.ndarray
+    """the actuator's lagged torque (N, l, n) [N m], the current loop's state across control steps (a
+    one-element stand-in without an actuator)"""
 
 
 def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: bool, chain: bool) -> np.ndarray:
@@ -85,6 +92,12 @@ def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: boo
     cfg[C_NOISE], cfg[C_WSYNC], cfg[C_WU] = scenario.sensor_noise, w_sync, w_u
     cfg[C_FULL], cfg[C_NSTEPS] = float(full_state), scenario.n_steps
     cfg[C_CHAIN] = float(chain)
+    act = scenario.actuator
+    if act is not None and not act.ideal:
+        cfg[C_ACTUATOR] = 1.0
+        cfg[C_LAG_STATE], cfg[C_LAG_MEAN] = act.lag_coefficients(scenario.physics_dt)
+        cfg[C_RIPPLE], cfg[C_RIPPLE_PERIODS] = act.ripple * scenario.torque_limit, act.ripple_periods
+        cfg[C_TORQUE_NOISE] = act.noise
     return cfg
 
 

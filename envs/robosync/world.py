@@ -13,10 +13,11 @@ the controller.
 Arrays (leading axes ``(n_envs, l)``, ``n`` joints per robot): ``state`` float64 ``(N, l, 5 n + 4)``
 with named columns computed from ``n`` (:func:`state_columns`: ``X`` = ``[q, dq]`` (2 n), ``APPLIED``,
 ``PERT``, ``MEASURED`` (n each), ``TRACK``, ``SYNC``, ``REWARD``, ``SATURATED``); ``flags`` int64
-``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``, ``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, n)``
+``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``, ``REWARD_ON``, ``CURSOR``, ``FILLED``, ``TORQUE_SEED``); ``ref`` ``(N, 3, n)``
 rows ``y_d, dy_d, ddy_d``; ``obs`` float32 ``(N, l, width)`` in the layout of
 ``envs.robosync.layout.ObsLayout``; ``history`` ``(N, d + 1, l, n)`` the last ``d + 1`` measurements,
-``d`` the scenario's ``sensor_delay_steps`` (``MEASURED`` is the oldest: what the agents see).
+``d`` the scenario's ``sensor_delay_steps`` (``MEASURED`` is the oldest: what the agents see); ``motor``
+``(N, l, n)`` the actuator's lagged torque (``envs.robosync.actuator``; a one-element stand-in without one).
 
 The plant: the paper's 2-link ``ArmParams`` robots step with suite v0's kernel
 (``dynamics.rk4_robot``, parameter rows ``tables`` (N, segments, l, 15)), n-link ``ChainParams``
@@ -27,7 +28,9 @@ measurement, trajectory, task terms, observations) is the same code for every ``
 Sensor noise comes from each environment's generator, in the single env's order (the block of
 the next ``min(noise_block, steps left)`` measurements is drawn at once; an episode that ends
 early rewinds the generator to just after the draws it used), so environment ``i`` of a batch
-reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whatever ``n_envs``.
+reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whatever ``n_envs``. The
+actuator's torque noise is counter-based (``envs.robosync.counter_rng``) from a seed each episode draws at
+reset (``TORQUE_SEED``; only when its actuator has noise), so it needs no such bookkeeping.
 """
 
 from __future__ import annotations
@@ -39,11 +42,13 @@ import numpy as np
 
 from envs.robosync.arms import is_chain, kernel_tables
 from envs.robosync.chain import LINK_COLS
+from envs.robosync.counter_rng import episode_seed
 from envs.robosync.dynamics import N_PARAMS
 from envs.robosync.layout import OBSERVE_MODES, ObsLayout
 from envs.robosync.plant import change_steps, external_torque, plant_step, segment
 from envs.robosync.scenario import Episode, RandomPerturbations, RandomTrajectory, Scenario
 from envs.robosync.state import (
+    C_ACTUATOR,
     C_DT,
     C_NOISE,
     C_NSTEPS,
@@ -55,6 +60,7 @@ from envs.robosync.state import (
     P_NLEV,
     REWARD_ON,
     STEP,
+    TORQUE_SEED,
     WorldArrays,
     X,
     clear_perturbations,
@@ -207,6 +213,8 @@ class World:
         self.noise_block = int(noise_block)
         self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, nj))
         self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, nj))
+        self.actuated = self.cfg[C_ACTUATOR] != 0.0
+        self.motor = np.zeros((N, l, nj) if self.actuated else (1, 1, 1))
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._noise_mark: list = [None] * N  # generator state before the block in use
         self._drawn = np.zeros(N, dtype=np.int64)  # noise samples drawn for the episode so far
@@ -242,6 +250,10 @@ class World:
         s[:, X : X + nj], s[:, X + nj : X + 2 * nj] = q, dq
         self.flags[e] = 0
         self._drawn[e] = 0
+        if self.actuated:
+            self.motor[e] = 0.0  # the current loop starts at rest, with the joint's zero torque
+            if self.scenario.actuator.noise:
+                self.flags[e, TORQUE_SEED] = episode_seed(rng)
         if self.scenario.sensor_noise:
             self.refill_noise(e)
         w = self.arrays

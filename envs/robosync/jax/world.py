@@ -122,6 +122,10 @@ def make_params(scenario="paper", dtype: str = "float32", observe: str = "positi
     if observe not in OBSERVE_MODES:
         raise ValueError(f"unknown observe mode {observe!r}; valid modes: {', '.join(OBSERVE_MODES)}")
     sc = resolve_scenario(scenario, overrides)
+    if sc.actuator is not None and not sc.actuator.ideal:
+        raise ValueError(f"the JAX engine models the instant actuator of suites v0 and v1 only; scenario {sc.name!r} "
+                         f"has Scenario.actuator={sc.actuator!r}: run it on the numba envs (envs:RoboSync-v0 and "
+                         "the others), or pass actuator=None")  # fmt: skip
     _, seg = change_steps(sc)
     on = max(0, int(math.ceil(sc.t_on / sc.control_dt)) - 2)
     while not switched_on(on, sc.control_dt, sc.t_on):
