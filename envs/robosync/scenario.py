@@ -17,6 +17,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from envs.robosync.actuator import Actuator
 from envs.robosync.arms import ARM_FIELDS, ARM_TYPES, parameter_names
 from envs.robosync.chain import ChainParams
 from envs.robosync.coupling import (
@@ -315,6 +316,9 @@ class Scenario:
     sensor_delay_steps: int = 0
     """the measurement reaches the agents this many control steps late (noise and encoder applied
     when it is taken); until that many steps have passed, the first measurement is repeated"""
+    actuator: Actuator | None = None
+    """the joints' actuator between the saturated command and the joint torque (current-loop lag, torque
+    ripple and noise: ``envs.robosync.actuator.Actuator``); None: instant and exact"""
     network: Network | None = None
     """how the robots hear each other's measurements (``envs.robosync.network``): None, every agent sees
     every robot's measurement at once (suites v0, v1); a Network, neighbours only, late, lossy"""
@@ -396,6 +400,8 @@ class Scenario:
                 f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
             )
         object.__setattr__(self, "sensor_delay_steps", int(d))
+        if self.actuator is not None and not isinstance(self.actuator, Actuator):
+            raise TypeError(f"Scenario.actuator must be an Actuator or None, got {self.actuator!r}")
         if self.network is not None:
             if not isinstance(self.network, Network):
                 raise TypeError(f"Scenario.network must be a Network or None, got {self.network!r}")

@@ -13,10 +13,11 @@ the controller.
 Arrays (leading axes ``(n_envs, l)``, ``n`` joints per robot): ``state`` float64 ``(N, l, 5 n + 4)``
 with named columns computed from ``n`` (:func:`state_columns`: ``X`` = ``[q, dq]`` (2 n), ``APPLIED``,
 ``PERT``, ``MEASURED`` (n each), ``TRACK``, ``SYNC``, ``REWARD``, ``SATURATED``); ``flags`` int64
-``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``, ``REWARD_ON``, ``CURSOR``, ``FILLED``); ``ref`` ``(N, 3, n)``
+``(N, FLAG_COLS)`` (``STEP``, ``DIVERGED``, ``REWARD_ON``, ``CURSOR``, ``FILLED``, ``TORQUE_SEED``); ``ref`` ``(N, 3, n)``
 rows ``y_d, dy_d, ddy_d``; ``obs`` float32 ``(N, l, width)`` in the layout of
 ``envs.robosync.layout.ObsLayout``; ``history`` ``(N, d + 1, l, n)`` the last ``d + 1`` measurements,
-``d`` the scenario's ``sensor_delay_steps`` (``MEASURED`` is the oldest: what the agents see).
+``d`` the scenario's ``sensor_delay_steps`` (``MEASURED`` is the oldest: what the agents see); ``motor``
+``(N, l, n)`` the actuator's lagged torque (``envs.robosync.actuator``; a one-element stand-in without one).
 
 The plant: the paper's 2-link ``ArmParams`` robots step with suite v0's kernel
 (``dynamics.rk4_robot``, parameter rows ``tables`` (N, segments, l, 15)), n-link ``ChainParams``
@@ -27,7 +28,9 @@ measurement, trajectory, task terms, observations) is the same code for every ``
 Sensor noise comes from each environment's generator, in the single env's order (the block of
 the next ``min(noise_block, steps left)`` measurements is drawn at once; an episode that ends
 early rewinds the generator to just after the draws it used), so environment ``i`` of a batch
-reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whatever ``n_envs``.
+reset with seed ``s`` is the single env reset with ``s + i``, bit for bit, whatever ``n_envs``. The
+actuator's torque noise is counter-based (``envs.robosync.counter_rng``) from a seed each episode draws at
+reset (``TORQUE_SEED``; only when its actuator has noise), so it needs no such bookkeeping.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from envs.robosync.network import LINK_STATE, network_reset, network_step
 from envs.robosync.plant import change_steps, external_torque, plant_step, segment
 from envs.robosync.scenario import Episode, RandomPerturbations, RandomTrajectory, Scenario
 from envs.robosync.state import (
+    C_ACTUATOR,
     C_DT,
     C_NET,
     C_NOISE,
@@ -59,6 +63,7 @@ from envs.robosync.state import (
     P_NLEV,
     REWARD_ON,
     STEP,
+    TORQUE_SEED,
     WorldArrays,
     X,
     clear_perturbations,
@@ -224,6 +229,8 @@ class World:
         self.noise_block = int(noise_block)
         self.noise = np.zeros((N, self.noise_block if scenario.sensor_noise else 1, l, nj))
         self.history = np.zeros((N, scenario.sensor_delay_steps + 1, l, nj))
+        self.actuated = self.cfg[C_ACTUATOR] != 0.0
+        self.motor = np.zeros((N, l, nj) if self.actuated else (1, 1, 1))
         # the network's links (a one-element stand-in without one): state, packet held, packets in flight
         net, D = scenario.network, self.senders.shape[1]
         Ne, Le, De, R = (N, l, D, net.max_delay + 1) if net is not None else (1, 1, 1, 1)
@@ -266,6 +273,10 @@ class World:
         s[:, X : X + nj], s[:, X + nj : X + 2 * nj] = q, dq
         self.flags[e] = 0
         self._drawn[e] = 0
+        if self.actuated:
+            self.motor[e] = 0.0  # the current loop starts at rest, with the joint's zero torque
+            if self.scenario.actuator.noise:
+                self.flags[e, TORQUE_SEED] = episode_seed(rng)
         if self.scenario.network is not None:
             self.net_seed[e] = episode_seed(rng)
         if self.scenario.sensor_noise:
