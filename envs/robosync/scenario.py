@@ -17,7 +17,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
-from envs.robosync.actuator import Actuator
+from envs.robosync.actuator import SERVO_DRIVE, Actuator
 from envs.robosync.arms import ARM_FIELDS, ARM_TYPES, parameter_names
 from envs.robosync.chain import ChainParams
 from envs.robosync.coupling import (
@@ -597,4 +597,38 @@ PRESETS = {
         "delayed", spread=Spread(mass=(0.9, 1.1)), sensor_delay_steps=2, sensor_noise=1e-4, encoder_resolution=2**14
     ),
 }
-"""The presets by name: suite v0's eight, then those suite v1 adds (``envs.robosync.suites``)."""
+"""The presets by name: suite v0's eight, then those suite v1 adds, then suite v2's networked ones
+(``envs.robosync.suites``; suite v2's other scenarios are v1's on :func:`real_hardware`)."""
+
+JOINT_ENCODER = 2**16
+"""counts per revolution of suite v2's joint encoders: a 16-bit absolute encoder (``docs/robots.md``)"""
+FIELDBUS = Network()
+"""suite v2's default network: each robot hears its coupled neighbours in the control period their
+measurement is taken (a synchronous real-time fieldbus), and nothing of the others"""
+
+
+def real_hardware(scenario: Scenario) -> Scenario:
+    """``scenario`` on suite v2's real sensors and actuators, keeping whichever of its own is harsher: joint
+    encoders of :data:`JOINT_ENCODER` counts, a sensor delay of at least one control step, the servo drive
+    ``envs.robosync.actuator.SERVO_DRIVE`` (1 kHz current loop, 2 % ripple, torque noise) and, unless it has
+    a network, :data:`FIELDBUS` (neighbours only)."""
+    enc = scenario.encoder_resolution
+    return scenario.with_overrides(
+        encoder_resolution=min(enc, JOINT_ENCODER) if enc else JOINT_ENCODER,
+        sensor_delay_steps=max(scenario.sensor_delay_steps, 1),
+        actuator=scenario.actuator or SERVO_DRIVE,
+        network=scenario.network or FIELDBUS,
+    )
+
+
+def _networked(name: str, network: Network, n: int = 16, graph: str = "ring") -> Scenario:
+    return real_hardware(_heterogeneous(name, n=n, graph=graph, network=network))
+
+
+PRESETS.update({
+    # suite v2 adds these, on real sensors and actuators: robots that talk over a network
+    "latency16": lambda: _networked("latency16", Network(latency_steps=20, jitter_steps=10)),
+    "bursty": lambda: _networked("bursty", Network(latency_steps=2, jitter_steps=2, loss=0.01, burst_enter=0.005,
+                                                   burst_exit=0.05, burst_loss=0.9), n=4, graph="complete"),
+    "switching16": lambda: _networked("switching16", Network(latency_steps=2, failure_rate=0.5, recovery_rate=2.0)),
+})  # fmt: skip

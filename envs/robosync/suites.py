@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from envs.robosync.scenario import Scenario
+from envs.robosync.scenario import Scenario, real_hardware
 
 ENV_VERSION = 0
 """The env's behaviour version: the ``-v0`` of ``RoboSync-v0``, ``RoboSyncGains-v0`` and
@@ -65,12 +65,24 @@ def _frozen(name: str, version: int, presets: tuple[str, ...]) -> Suite:
     return Suite(name, version, {p: Scenario.preset(p) for p in presets})
 
 
+def _on_real_hardware(name: str, version: int, presets: tuple[str, ...], networked: tuple[str, ...]) -> Suite:
+    return Suite(name, version, {**{p: real_hardware(Scenario.preset(p)) for p in presets},
+                                 **{p: Scenario.preset(p) for p in networked}})  # fmt: skip
+
+
 V0 = ("paper", "nominal", "heterogeneous", "disturbance", "noisy", "payload", "ring16", "saturated")
+V1 = (*V0, "nominal3", "ring3link", "delayed")
 SUITES = {
     "v0": _frozen("v0", 1, V0),
-    "v1": _frozen("v1", 1, (*V0, "nominal3", "ring3link", "delayed")),
+    "v1": _frozen("v1", 1, V1),
+    "v2": _on_real_hardware("v2", 1, V1, ("latency16", "bursty", "switching16")),
 }
 """Suites by name. ``v0``: the paper's experiment and seven variations of it (robot spread,
 disturbances, sensor noise, a payload, 16 robots on a ring, a tight torque limit). ``v1``: v0's
 eight, four identical 3-link arms (``nominal3``), eight heterogeneous 3-link arms on a ring
-(``ring3link``) and a sensor that lags 2 ms behind, with noise (``delayed``)."""
+(``ring3link``) and a sensor that lags 2 ms behind, with noise (``delayed``). ``v2``: v1's eleven on real sensors and actuators
+(``envs.robosync.scenario.real_hardware``: 16-bit joint encoders, a sensor delay of at least one control
+step, a servo drive's current-loop lag, torque ripple and noise, and a network over the coupling graph),
+plus three scenarios whose robots talk over a lossy network: 20-30 ms of latency on a ring of 16
+(``latency16``), bursts of loss on a complete graph of 4 (``bursty``) and links of a ring of 16 that fail and
+recover (``switching16``)."""
