@@ -138,25 +138,25 @@ def gains_factory(run: GainSet):
     return factory
 
 
-def _scenario_records(run: GainSet, scenario: str, seeds: tuple, overrides: dict) -> list[dict]:
-    sc = check_scenario(scenario, overrides)  # the suite's, as the leaderboard runs it
+def _scenario_records(run: GainSet, scenario: str, seeds: tuple, overrides: dict, suite: str = "v0") -> list[dict]:
+    sc = check_scenario(scenario, overrides, SUITES[suite])  # the suite's, as the leaderboard runs it
     return run_policy(run.controller, gains_factory(run), scenario, sc, seeds, overrides, trial_metrics)
 
 
-def transient(scenario: str, overrides: dict):
-    """The scenario as the leaderboard runs it, cut at ``t_on + TRANSIENT`` (or its own end): the
+def transient(scenario: str, overrides: dict, suite: str = "v0"):
+    """The scenario of ``suite`` as the leaderboard runs it, cut at ``t_on + TRANSIENT`` (or its own end): the
     switch-on transient, where every divergence of a tuned set seen so far happened."""
-    sc = check_scenario(scenario, overrides)
+    sc = check_scenario(scenario, overrides, SUITES[suite])
     return sc.with_overrides(duration=min(sc.duration, sc.t_on + TRANSIENT))
 
 
-def transient_peak(run: GainSet, scenario: str, seeds: tuple, overrides: dict) -> float:
+def transient_peak(run: GainSet, scenario: str, seeds: tuple, overrides: dict, suite: str = "v0") -> float:
     """The fastest joint [rad/s] of the set ``run`` over the switch-on transients of ``seeds`` (one batched
     world; ``DIVERGENCE_SPEED`` where one diverged or failed); 0 for no seeds."""
     if not seeds:
         return 0.0
     peak = lambda r: {"peak_speed": peak_speed(r)}  # noqa: E731
-    sc = transient(scenario, overrides)
+    sc = transient(scenario, overrides, suite)
     records = run_policy(run.controller, gains_factory(run), scenario, sc, seeds, overrides, peak)
     return max(record_peak(r) for r in records)
 
@@ -167,7 +167,7 @@ def record_peak(record: dict) -> float:
     return DIVERGENCE_SPEED if peak is None else peak
 
 
-def episodes(run: GainSet, pairs, overrides: dict, workers: int, ray=False) -> dict:
+def episodes(run: GainSet, pairs, overrides: dict, workers: int, ray=False, suite: str = "v0") -> dict:
     """``(scenario, seed) ->`` the record (:func:`trial_metrics`) of the reference controller with the set
     ``run`` for each pair: each scenario's seeds as one batched world (``baselines.protocol.episodes.run_policy``,
     the leaderboard's path), the scenarios over ``workers`` spawned processes, or as Ray tasks when
@@ -177,26 +177,26 @@ def episodes(run: GainSet, pairs, overrides: dict, workers: int, ray=False) -> d
         by_scenario.setdefault(s, []).append(seed)
     jobs = [(s, tuple(seeds)) for s, seeds in by_scenario.items()]
     if ray is not False:
-        results = _ray_records(run, jobs, overrides, ray)
+        results = _ray_records(run, jobs, overrides, ray, suite)
     elif workers <= 1 or len(jobs) <= 1:
-        results = [_scenario_records(run, s, seeds, overrides) for s, seeds in jobs]
+        results = [_scenario_records(run, s, seeds, overrides, suite) for s, seeds in jobs]
     else:
         with ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("spawn"), **one_thread_each()
         ) as pool:
-            futures = [pool.submit(_scenario_records, run, s, seeds, overrides) for s, seeds in jobs]
+            futures = [pool.submit(_scenario_records, run, s, seeds, overrides, suite) for s, seeds in jobs]
             results = [f.result() for f in futures]
     return {(r["scenario"], r["seed"]): r for records in results for r in records}
 
 
-def _ray_records(run: GainSet, jobs, overrides: dict, address) -> list[list[dict]]:
+def _ray_records(run: GainSet, jobs, overrides: dict, address, suite: str = "v0") -> list[list[dict]]:
     """Each ``(scenario, seeds)`` job's records, run as Ray tasks. A task whose worker died on every
     retry stops the trial with a RuntimeError (Optuna records it as FAIL; the finished trials stay in
     the storage and a re-run goes on): a lost worker is not the gains' fault, so it is not scored."""
     connect(None if address == RAY_DEFAULT else address)
     order = {job: i for i, job in enumerate(jobs)}
     results: list = [None] * len(jobs)
-    tasks = [(run, s, seeds, overrides) for s, seeds in jobs]
+    tasks = [(run, s, seeds, overrides, suite) for s, seeds in jobs]
     for (_, s, seeds, *_), records in map_unordered(_scenario_records, tasks):
         if isinstance(records, TaskLost):
             raise RuntimeError(f"the episodes of {s} (seeds {list(seeds)}) were lost: {records.error}")

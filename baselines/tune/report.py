@@ -47,7 +47,7 @@ def tail_peaks(gains: dict, cfg: Config, stop: float = math.inf) -> dict:
     candidate past the cap on one scenario is past it: its peak is then at least the value given)."""
     seeds, peaks, run = tail_seeds(cfg), {}, cfg.run(gains)
     for s in cfg.scenarios:
-        peaks[s] = transient_peak(run, s, seeds, cfg.overrides)
+        peaks[s] = transient_peak(run, s, seeds, cfg.overrides, cfg.suite)
         if peaks[s] > stop:
             break
     return peaks
@@ -96,7 +96,7 @@ def confirm(study, cfg: Config) -> dict:
         reference = leaderboard_records(REFERENCE, pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
         rows = []
         for t in top:
-            records = episodes(cfg.run(gains_of(t.params)), pairs, cfg.overrides, cfg.workers, cfg.ray)
+            records = episodes(cfg.run(gains_of(t.params)), pairs, cfg.overrides, cfg.workers, cfg.ray, cfg.suite)
             J_rel, score = relative(records, reference, cfg.scenarios, DEV_SEEDS)
             rows.append((t, J_rel, score, max(record_peak(r) for r in records.values())))
     worst = lambda r: max(r[3], r[0].user_attrs["peak_speed"], tail(r[0]))  # noqa: E731

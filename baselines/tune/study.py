@@ -67,7 +67,7 @@ class Config:
     transients: tuple[int, ...] = ()
     controller: str = "tuned"
     suite: str = "v0"
-    """the suite the scenarios are of (``--suite``; its scenarios are the presets of the same names)"""
+    """the suite the scenarios are of (``--suite``; every episode runs the suite's scenario of that name)"""
     speed_cap: float = SPEED_CAP
     """[rad/s] where the margin starts (``--speed-cap``; part of the objective, so of the study's identity)"""
     tail: int = TAIL

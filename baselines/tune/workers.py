@@ -37,8 +37,8 @@ def trial_objective(trial, cfg: Config, reference: dict) -> float:
     for step, s in enumerate(cfg.scenarios):
         with interruptible():
             pairs = [(s, seed) for seed in cfg.seeds_of(s)]
-            records.update(episodes(run, pairs, cfg.overrides, 1))
-            peak = max(peak, transient_peak(run, s, cfg.transients, cfg.overrides))
+            records.update(episodes(run, pairs, cfg.overrides, 1, suite=cfg.suite))
+            peak = max(peak, transient_peak(run, s, cfg.transients, cfg.overrides, cfg.suite))
         done.append(s)
         J_rel, score = searched_relative(records, reference, done, cfg)
         peak = max(peak, *(record_peak(r) for r in records.values()))
