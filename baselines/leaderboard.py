@@ -5,9 +5,9 @@
   robosync leaderboard --policy runs/small/best           # a trained model, the row "small"
   robosync leaderboard --policies pd --scenarios paper,noisy --seeds dev --out quick
 
-Defaults: every built-in policy, every scenario of suite v0, the ``test`` seeds 1000-1009, all
-cores, the folder ``./leaderboard``. The reference controller is always evaluated: every score
-is relative to it. A run writes ``leaderboard.md``, ``.csv``, ``.json``, ``.png`` (the chart) and
+Defaults: every built-in policy, every scenario of suite v0, the suite's ``test`` seeds (1000-1009
+on v0 and v1; suite v2 has its own 64, ``baselines.protocol.episodes.SUITE_TEST``), all cores, the
+folder ``./leaderboard``. The reference controller is always evaluated: every score is relative to it. A run writes ``leaderboard.md``, ``.csv``, ``.json``, ``.png`` (the chart) and
 ``.html`` (a sortable page, self-contained) into the folder, prints the table and, when the
 output is not a terminal, a progress line every 5 %. A policy whose episodes fail is scored 1 rad
 on them; the run then ends with one line per such policy (how many failed, the first error and
@@ -20,7 +20,9 @@ the seeds / the reference's. ``score`` = geometric mean of ``J_rel`` over the sc
 reference is 1.00, lower is better. ``worst`` = the largest ``J_rel``; a scenario where a policy
 is worse than the reference is marked. Every score and ratio carries a 95 % bootstrap interval
 (seeds resampled within each scenario); two policies whose score intervals overlap are reported
-as not separated.
+as not separated. Suite v2 is scored by scoring version 2: its ``J_rel`` is the interquartile mean
+of the paired per-seed ratios ``J / J_reference`` (``baselines.protocol.scoring.column``), and each
+cell shows in brackets the same statistic without the column's worst seed.
 
 **A policy** is a factory ``make(env)`` returning an object with ``reset(seed=None)`` and
 ``act(observations) -> dict`` of joint torques [N m], given as ``module:factory`` (the working
@@ -64,7 +66,15 @@ import sys
 from pathlib import Path
 
 from baselines.distributed import TaskLost, connect, local_unordered, map_unordered
-from baselines.protocol.episodes import SEED_SETS, check_scenario, check_seed, failed_records, parse_seeds, run_policy
+from baselines.protocol.episodes import (
+    SEED_SETS,
+    check_scenario,
+    check_seed,
+    failed_records,
+    parse_seeds,
+    run_policy,
+    seed_sets,
+)
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import (
     BUILTIN,
@@ -174,14 +184,15 @@ COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_D
 COMMITTED = COMMITTED_STORES["v0"]
 
 
-def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderboard", workers: int | None = None,
+def leaderboard(policies, scenarios=None, seeds=None, out="leaderboard", workers: int | None = None,
                 overrides: dict | None = None, progress: bool | None = None, suite="v0",
                 reuse: Path | None = COMMITTED, ray=False, replace: bool = False) -> dict:  # fmt: skip
     """Evaluate what ``out/results.jsonl`` lacks, then write and return the leaderboard (the
     JSON schema, plus ``evaluated``: the episodes run, and ``reused``: those copied from ``reuse``).
     ``policies``: built-in names, ``module:factory`` specs or run folders, each maybe ``NAME=``-named
     (``baselines.protocol.policies``; the reference is added first), each loaded once; ``scenarios``:
-    names in ``suite`` (default: all of them); ``progress``: see :class:`Progress`; ``reuse``: a results
+    names in ``suite`` (default: all of them); ``seeds``: default the suite's test split
+    (``episodes.seed_sets``: 1000-1009 on v0 and v1); ``progress``: see :class:`Progress`; ``reuse``: a results
     store whose records of the same versions are copied into ``out``'s instead of being evaluated again
     (default: the committed board's; None: none); ``ray``: False (a process pool), or the Ray address to
     run the episodes on (:func:`run_episodes`); the store and the board are the same either way.
@@ -193,7 +204,7 @@ def leaderboard(policies, scenarios=None, seeds=SEED_SETS["test"], out="leaderbo
     loaded = {p: describe(p) for p in policies}  # unknown names and failed imports stop the run here
     named = rows(loaded.values())
     checked = checked_scenarios(suite.names if scenarios is None else scenarios, overrides, suite)
-    seeds = tuple(check_seed(s) for s in seeds)
+    seeds = tuple(check_seed(s) for s in (seed_sets(suite)["test"] if seeds is None else seeds))
     sv = scenario_version(suite, overrides)
     with output_folder(out) as out:  # a path that is a file, or unwritable, stops the run here
         store = ResultStore(out / RESULTS)
@@ -310,7 +321,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                              "imports and runs its code)")  # fmt: skip
     parser.add_argument("--suite", default="v0", help=f"scenario suite: {', '.join(SUITES)} (default v0)")
     parser.add_argument("--scenarios", default=None, help="comma list of the suite's scenarios (default: all)")
-    parser.add_argument("--seeds", default="test", help="dev (0-4), test (1000-1009, default), 1000,1001 or 0-4")
+    parser.add_argument("--seeds", default="test", help="test (default: the suite's test split, 1000-1009 on v0 and "
+                        "v1, 5000-5063 on v2), dev (0-4), test:N (its first N), 1000,1001 or 0-4")  # fmt: skip
     parser.add_argument("--out", default="leaderboard", help="output folder, also holding the results store "
                         "(default ./leaderboard)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
@@ -354,7 +366,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {} if args.duration is None else {"duration": args.duration}
     scenarios = None if args.scenarios is None else _split(args.scenarios)
     try:
-        board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds), args.out, workers=args.workers,
+        board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds, args.suite), args.out, workers=args.workers,
                             overrides=overrides, suite=args.suite,
                             reuse=None if args.no_reuse else COMMITTED_STORES.get(args.suite),
                             ray=None if args.ray == RAY_DEFAULT else args.ray, replace=args.replace)  # fmt: skip

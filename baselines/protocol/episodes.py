@@ -65,7 +65,26 @@ SETTLE = 1.0
 SEED_SETS = {"train": tuple(range(10000, 20000)), "dev": tuple(range(5)), "test": tuple(range(1000, 1010))}
 """The seed splits: ``train`` (a pool of 10000 seeds) is what tuning and training learn from, ``dev``
 chooses among candidates and draws curves, ``test`` scores the leaderboard and is never learned or
-chosen on. ``train:N`` names the first N train seeds."""
+chosen on. ``train:N`` names the first N train seeds. ``test`` is suites v0's and v1's; a suite may
+have its own, larger test split (:data:`SUITE_TEST`, :func:`seed_sets`)."""
+V2_TEST_SEEDS = 64
+"""test seeds per scenario of suite v2: the power calculation of ``baselines.protocol.power`` on the
+v0 records (docs/evaluation.md, "How many test seeds")"""
+SUITE_TEST = {"v2": tuple(range(5000, 5000 + V2_TEST_SEEDS))}
+"""A suite's own test split, by suite name (a suite not named here is scored on ``SEED_SETS["test"]``).
+Held out from ``train`` and ``dev`` and from the check sets 2000-2009 and 3000-3009 that no split
+names (a contender is checked there after the board); seeds 6000 and up stay unnamed too."""
+
+
+def seed_sets(suite=None) -> dict:
+    """The seed splits of ``suite`` (a Suite or its name; None: v0's): ``SEED_SETS`` with ``test``
+    replaced by the suite's own test split where :data:`SUITE_TEST` has one.
+
+    >>> len(seed_sets("v2")["test"]), seed_sets("v0")["test"] == SEED_SETS["test"]
+    (64, True)
+    """
+    name = getattr(suite, "name", suite)
+    return {**SEED_SETS, "test": SUITE_TEST[name]} if name in SUITE_TEST else SEED_SETS
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -104,21 +123,23 @@ def check_seed(seed) -> int:
     return int(seed)
 
 
-def parse_seeds(text: str) -> tuple[int, ...]:
-    """A split name (``train``, ``dev``, ``test``), ``train:N`` (the first N train seeds), a comma
-    list ``1000,1001`` or a range ``0-4`` (inclusive); each seed passes :func:`check_seed`.
+def parse_seeds(text: str, suite=None) -> tuple[int, ...]:
+    """A split name (``train``, ``dev``, ``test``: ``suite``'s splits, :func:`seed_sets`), ``train:N``
+    (the first N train seeds; ``test:N`` the first N of the test split), a comma list ``1000,1001`` or a
+    range ``0-4`` (inclusive); each seed passes :func:`check_seed`.
 
-    >>> parse_seeds("train:3"), parse_seeds("0-2,7")
-    ((10000, 10001, 10002), (0, 1, 2, 7))
+    >>> parse_seeds("train:3"), parse_seeds("0-2,7"), parse_seeds("test:2", "v2")
+    ((10000, 10001, 10002), (0, 1, 2, 7), (5000, 5001))
     """
     text = text.strip()
-    if text in SEED_SETS:
-        return SEED_SETS[text]
+    splits = seed_sets(suite)
+    if text in splits:
+        return splits[text]
     name, colon, count = text.partition(":")
-    if colon and name in SEED_SETS:
-        if not count.isdigit() or not 1 <= int(count) <= len(SEED_SETS[name]):
-            raise ValueError(f"--seeds {text!r}: the count after '{name}:' must be 1-{len(SEED_SETS[name])}")
-        return SEED_SETS[name][: int(count)]
+    if colon and name in splits:
+        if not count.isdigit() or not 1 <= int(count) <= len(splits[name]):
+            raise ValueError(f"--seeds {text!r}: the count after '{name}:' must be 1-{len(splits[name])}")
+        return splits[name][: int(count)]
     seeds = []
     try:
         for part in text.split(","):
@@ -138,6 +159,12 @@ SPLIT_USE = {"train": "what tuning and training learn from", "dev": "for choosin
              "test": "the leaderboard's only: never learned or chosen on"}  # fmt: skip
 
 
+def _split_of(seed: int) -> str | None:
+    """The split ``seed`` is in: v0's, or a suite's own test split; None for a seed no split names."""
+    tests = (s for s in SUITE_TEST.values() if seed in s)
+    return next((k for k, v in SEED_SETS.items() if seed in v), "test" if any(tests) else None)
+
+
 def check_split(seeds, split: str, option: str) -> tuple[int, ...]:
     """``seeds`` if each is in ``SEED_SETS[split]``, else a ValueError naming ``option`` (the flag that
     gave them), the seeds outside and the split each belongs to.
@@ -151,7 +178,7 @@ def check_split(seeds, split: str, option: str) -> tuple[int, ...]:
         return seeds
     by_split: dict = {}
     for s in outside:
-        by_split.setdefault(next((k for k, v in SEED_SETS.items() if s in v), None), []).append(s)
+        by_split.setdefault(_split_of(s), []).append(s)
     found = ", ".join((f"{k} seed{'s' * (len(v) > 1)} " if k else "")
                       + ", ".join(map(str, v)) + (f" ({SPLIT_USE[k]})" if k else " (in no split)")
                       for k, v in by_split.items())  # fmt: skip

@@ -14,24 +14,35 @@ import json
 import math
 from pathlib import Path
 
-from baselines.protocol.episodes import METRICS, SEED_SETS
+from baselines.protocol.episodes import METRICS, seed_sets
 from baselines.protocol.outputs import write_atomic
 from baselines.protocol.scoring import IMPROVEMENT_OVER, REFERENCE
 
 OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.png", "leaderboard.html")
 WORSE = "▲"
 """marks a scenario where a policy is worse than the reference (J_rel > 1)"""
+_COLUMN_LEGEND = {
+    1: "J_rel = mean J over the seeds / the reference's mean J",
+    2: "J_rel = the IQM (mean of the middle half) of the per-seed J / J_reference of the same seed and, in "
+    "brackets, the same without the column's worst seed (the seed of its largest ratio)",
+}
+"""what a scenario's cell is, per scoring version"""
 LEGEND = (
     "**score** = geometric mean over the scenarios of J / J_reference: the paper's controller is 1.00, lower is "
     "better; [lo, hi] its 95 % bootstrap interval (seeds resampled within each scenario). J = min(e_track + "
     "e_sync, 1) [rad] over [t_on + 1 s, duration] (1 rad for a diverged or failed episode); per scenario the "
-    f"table shows J_rel = mean J over the seeds / the reference's mean J, {WORSE} where it is above 1 (worse than "
+    f"table shows {{column}}, {WORSE} where it is above 1 (worse than "
     "the reference); **worst** is the largest J_rel. † privileged: reads the true state and parameters. "
     "‡ scenario-aware: configured per scenario. Beside the score: **IQM**, the mean of the middle half of the "
     "per-episode J / J_reference (same scenario and seed), and **P(< other)**, the probability that an episode "
     "costs less than the other policy's on the same scenario and seed (ties count 1/2), each with its 95 % "
     "interval from the same resamples."
 )
+
+
+def legend(board: dict) -> str:
+    """The board's legend: :data:`LEGEND` with its scoring version's column statistic."""
+    return LEGEND.replace("{column}", _COLUMN_LEGEND[board["scoring_version"]])
 
 
 def num(x: float | None, digits: int = 3) -> str:
@@ -58,11 +69,15 @@ def name(e: dict) -> str:
 
 
 def _cell(m: dict) -> str:
-    return num(m["J_rel"]) + (f" {WORSE}" if m["worse"] else "")
+    """A scenario's J_rel, marked where worse than the reference; (scoring version 2) in brackets without
+    its worst seed."""
+    without = f" ({num(m['J_rel_without_worst'])})" if m.get("J_rel_without_worst") is not None else ""
+    return num(m["J_rel"]) + without + (f" {WORSE}" if m["worse"] else "")
 
 
-def seeds_text(seeds) -> str:
-    named = next((k for k, v in SEED_SETS.items() if tuple(seeds) == v), None)
+def seeds_text(seeds, suite=None) -> str:
+    """``seeds`` as a range or list, with the name of ``suite``'s split they are (``episodes.seed_sets``)."""
+    named = next((k for k, v in seed_sets(suite).items() if tuple(seeds) == v), None)
     seeds = list(seeds)
     span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ", ".join(map(str, seeds))
     return f"{span} ({named})" if named else span
@@ -75,7 +90,7 @@ def _scenarios(board: dict) -> list[str]:
 def _summary_line(board: dict) -> str:
     scenarios, seeds = _scenarios(board), board["seeds"]
     return (f"Suite {board['suite']} (version {board['suite_version']}, env v{board['env_version']}, scoring "
-            f"version {board['scoring_version']}), seeds {seeds_text(seeds)}: {_count(len(scenarios), 'scenario')}, "
+            f"version {board['scoring_version']}), seeds {seeds_text(seeds, board['suite'])}: {_count(len(scenarios), 'scenario')}, "
             f"{_count(len(seeds) * len(scenarios), 'episode')} per policy"
             + (f"; overrides {board['overrides']}" if board["overrides"] else "") + ".")  # fmt: skip
 
@@ -129,7 +144,7 @@ def terminal_summary(board: dict) -> str:
 
 def to_markdown(board: dict) -> str:
     scenarios = _scenarios(board)
-    lines = [f"# robosync leaderboard (suite {board['suite']})", "", _summary_line(board), LEGEND, "",
+    lines = [f"# robosync leaderboard (suite {board['suite']})", "", _summary_line(board), legend(board), "",
              *score_table(board)]  # fmt: skip
     lines += ["", _separation_text(board), "", "## Beside the geometric mean", "", *statistics_table(board)]
     lines += ["", "## Raw metrics (means over the seeds)", "",
@@ -187,7 +202,7 @@ def to_png(board: dict) -> bytes:
     ax.set_yscale("log")
     ax.set_xticks(range(len(scenarios)), scenarios, rotation=20)
     ax.set_ylabel("J / J_reference (lower is better)")
-    ax.set_title(f"robosync suite {board['suite']}, seeds {seeds_text(board['seeds'])}; bars: 95 % intervals")
+    ax.set_title(f"robosync suite {board['suite']}, seeds {seeds_text(board['seeds'], board['suite'])}; bars: 95 % intervals")
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
@@ -286,9 +301,10 @@ def _inline(markdown: str) -> str:
     return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
 
 
-def to_html(board: dict, png: bytes) -> str:
+def to_html(board: dict, png: bytes, sections: tuple[str, ...] = ()) -> str:
     """A self-contained page: the sortable board (click a header; ``?sort=<column>`` sorts on
-    load), the raw metrics on demand, the chart inline, the failed episodes. Nothing is fetched."""
+    load), the raw metrics on demand, the chart inline, ``sections`` (HTML fragments, e.g. the rows'
+    robustness profiles), the failed episodes. Nothing is fetched."""
     title = f"robosync leaderboard (suite {board['suite']})"
     chart = base64.b64encode(png).decode()
     return f"""<!DOCTYPE html>
@@ -296,7 +312,7 @@ def to_html(board: dict, png: bytes) -> str:
 <meta name="viewport" content="width=device-width, initial-scale=1"><style>{_STYLE}</style></head>
 <body><h1>{html.escape(title)}</h1>
 <p>{html.escape(_summary_line(board))}</p>
-<p class="legend">{_inline(LEGEND)} Click a column header to sort.</p>
+<p class="legend">{_inline(legend(board))} Click a column header to sort.</p>
 {_board_table(board)}
 <p id="separation">{html.escape(_separation_text(board))}</p>
 <details id="raw-metrics"><summary>Raw metrics (means over the seeds)</summary>
@@ -304,19 +320,20 @@ def to_html(board: dict, png: bytes) -> str:
 </details>
 <h2>J ratios per scenario</h2>
 <img id="chart" alt="J / J_reference per scenario, log scale, with 95 % intervals" src="data:image/png;base64,{chart}">
-<h2>Failed episodes</h2>
+{"".join(sections)}<h2>Failed episodes</h2>
 {_failures_html(board)}
 <script>{_SCRIPT}</script>
 </body></html>
 """
 
 
-def write_outputs(board: dict, out: Path) -> None:
-    """Every output of ``board`` into the folder ``out``, each written atomically."""
+def write_outputs(board: dict, out: Path, sections: tuple[str, ...] = ()) -> None:
+    """Every output of ``board`` into the folder ``out``, each written atomically; ``sections``: HTML
+    fragments for the page (:func:`to_html`)."""
     out = Path(out)
     png = to_png(board)
     write_atomic(out / "leaderboard.md", to_markdown(board).encode())
     write_atomic(out / "leaderboard.csv", to_csv(board).encode())
     write_atomic(out / "leaderboard.json", (json.dumps(board, indent=2) + "\n").encode())
     write_atomic(out / "leaderboard.png", png)
-    write_atomic(out / "leaderboard.html", to_html(board, png).encode())
+    write_atomic(out / "leaderboard.html", to_html(board, png, sections).encode())

@@ -44,14 +44,25 @@ from baselines.protocol.episodes import METRICS
 from envs.robosync.portable import elementwise
 from envs.robosync.suites import ENV_VERSION, SUITES
 
+IQM_CUT = 0.25
+"""the share of the episode ratios cut from each end for the interquartile mean"""
 SCORING_VERSION = 1
 """Version of the scoring rules: the episode metrics and J of ``baselines.protocol.episodes`` (window,
-cap, failure cost) and the aggregation here; stored episodes are keyed by it."""
+cap, failure cost) and the aggregation here; stored episodes are keyed by it. Suites v0 and v1 are
+scored by version 1; a suite in :data:`SUITE_SCORING` by its own (:func:`scoring_version`)."""
+SUITE_SCORING = {"v2": 2}
+"""suites scored by a later version than ``SCORING_VERSION``, by name. Version 2 keeps the episode
+metrics and J; its column statistic is the IQM of the paired per-seed ratios (:func:`column`)."""
+COLUMN = {
+    1: "the policy's mean J over the seeds / the reference's mean J over the same seeds (a ratio of means)",
+    2: f"the interquartile mean ({IQM_CUT:g} cut from each end) of the per-seed ratios J / J_reference of the "
+    "same scenario and seed (paired)",
+}
+"""each scoring version's per-scenario statistic ``J_rel``, as its board says"""
+
 REFERENCE = "reference"
 IMPROVEMENT_OVER = (REFERENCE, "tuned")
 """the policies every policy's probability of improvement is measured against, where on the board"""
-IQM_CUT = 0.25
-"""the share of the episode ratios cut from each end for the interquartile mean"""
 STATISTICS = {
     "iqm": f"mean of the middle half ({IQM_CUT:g} cut from each end) of the per-episode J / J_reference of the same "
     "scenario and seed, pooled over the scenarios",
@@ -62,6 +73,15 @@ STATISTICS = {
 REPLICATES = 2000
 BOOTSTRAP_SEED = 0
 CONFIDENCE = 0.95
+
+
+def scoring_version(suite) -> int:
+    """The scoring version ``suite`` (a Suite or its name) is scored by: ``SUITE_SCORING``'s, else 1.
+
+    >>> scoring_version("v0"), scoring_version("v2")
+    (1, 2)
+    """
+    return SUITE_SCORING.get(getattr(suite, "name", suite), SCORING_VERSION)
 
 
 def mean(values) -> float | None:
@@ -122,15 +142,18 @@ def resamples(scenarios, n_seeds: int) -> dict:
     return {s: rng.integers(0, n_seeds, size=(REPLICATES, n_seeds)) for s in scenarios}
 
 
-def bootstrap(J: dict, reference: str, draws: dict) -> dict:
+def bootstrap(J: dict, reference: str, draws: dict, version: int = 1) -> dict:
     """Percentile intervals of ``J_rel`` per scenario and of the score, per policy, from
-    ``J[policy][scenario]`` (arrays over the same seeds) and the :func:`resamples` ``draws``:
-    ``{policy: (score_ci, {scenario: J_rel_ci})}``."""
+    ``J[policy][scenario]`` (arrays over the same seeds) and the :func:`resamples` ``draws``, under
+    scoring ``version``'s column statistic (:func:`column`): ``{policy: (score_ci, {scenario: J_rel_ci})}``."""
     scenarios = list(draws)
     ref = {s: J[reference][s][draws[s]].mean(axis=1) for s in scenarios}
     out = {}
     for p, per in J.items():
-        rel = {s: ratio(per[s][draws[s]].mean(axis=1), ref[s]) for s in scenarios}
+        if version == 1:
+            rel = {s: ratio(per[s][draws[s]].mean(axis=1), ref[s]) for s in scenarios}
+        else:
+            rel = {s: column(per[s][draws[s]], J[reference][s][draws[s]], version) for s in scenarios}
         logs = np.mean([elementwise(_log, rel[s]) for s in scenarios], axis=0)
         out[p] = (_interval(elementwise(_exp, logs)), {s: _interval(rel[s]) for s in scenarios})
     return out
@@ -147,12 +170,41 @@ def iqm(values, axis=None) -> float | np.ndarray:
     """
     a = np.asarray(values, dtype=float)
     if axis is None:
-        a = a.ravel()
-        cut = int(IQM_CUT * len(a))
-        kept = np.sort(a)[cut : len(a) - cut]
-        return math.fsum(kept.tolist()) / len(kept)
-    rows = a if axis in (1, -1) else a.T
-    return np.array([iqm(r) for r in rows])
+        return float(iqm(a.reshape(1, -1), axis=1)[0])
+    rows = np.sort(a if axis in (1, -1) else a.T, axis=1)
+    cut = int(IQM_CUT * rows.shape[1])
+    kept = rows[:, cut : rows.shape[1] - cut]
+    return np.array([math.fsum(r) / kept.shape[1] for r in kept.tolist()])
+
+
+def column(policy_J, reference_J, version: int = 1):
+    """A scenario's ``J_rel`` under scoring ``version`` from the policy's and the reference's J over the
+    same seeds (the last axis; a 2-d array gives one value per row, a bootstrap replicate each):
+    version 1, the ratio of the means; version 2, the IQM of the paired per-seed ratios.
+
+    >>> ref, pol = [0.01, 0.01, 0.01, 0.2], [0.001, 0.001, 0.001, 0.19]  # one seed where the limit binds
+    >>> round(float(column(pol, ref, 1)), 3), round(float(column(pol, ref, 2)), 3)
+    (0.839, 0.1)
+    """
+    policy_J, reference_J = np.asarray(policy_J, dtype=float), np.asarray(reference_J, dtype=float)
+    if version == 1:
+        return ratio(policy_J.mean(axis=-1), reference_J.mean(axis=-1))
+    rel = ratio(policy_J, reference_J)
+    return iqm(rel) if rel.ndim == 1 else iqm(rel, axis=1)
+
+
+def worst_seed(policy_J, reference_J) -> int:
+    """The index of the seed whose paired ratio ``J / J_reference`` is the largest (the first such)."""
+    return int(np.argmax(ratio(policy_J, reference_J)))
+
+
+def without_worst(policy_J, reference_J, version: int = 1) -> float | None:
+    """:func:`column` over the seeds but :func:`worst_seed`: whether one seed makes the column (None for
+    one seed)."""
+    if len(policy_J) < 2:
+        return None
+    keep = np.arange(len(policy_J)) != worst_seed(policy_J, reference_J)
+    return float(column(np.asarray(policy_J)[keep], np.asarray(reference_J)[keep], version))
 
 
 def improvement(J_a: np.ndarray, J_b: np.ndarray) -> np.ndarray:
@@ -197,20 +249,24 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
     ``worst_ratio``; entries sorted by score. ``markers[policy]``: ``{"privileged": bool,
     "scenario_aware": bool}`` (absent: False); ``suite`` names the header (default v0)."""
     suite = suite if suite is not None else SUITES["v0"]
+    version = scoring_version(suite)
     markers = markers or {}
     seeds = [int(s) for s in seeds]
     J = {p: {s: np.array([records[(p, s, seed)]["J"] for seed in seeds], dtype=float) for s in scenarios}
          for p in policies}  # fmt: skip
     draws = resamples(scenarios, len(seeds))
-    intervals, stats = bootstrap(J, REFERENCE, draws), statistics(J, REFERENCE, draws)
+    intervals, stats = bootstrap(J, REFERENCE, draws, version), statistics(J, REFERENCE, draws)
     means = {p: {s: {k: mean(records[(p, s, seed)][k] for seed in seeds) for k in METRICS} for s in scenarios}
              for p in policies}  # fmt: skip
     entries = []
     for p in policies:
         per = {}
         for s in scenarios:
-            rel = J_rel(J[p][s], J[REFERENCE][s])
+            rel = J_rel(J[p][s], J[REFERENCE][s]) if version == 1 else float(column(J[p][s], J[REFERENCE][s], version))
             per[s] = {**means[p][s], "J_rel": rel, "J_rel_ci": intervals[p][1][s], "worse": rel > 1.0}
+            if version > 1:  # what the column is without its worst seed (v0 and v1's boards stay as they were)
+                per[s].update(worst_seed=seeds[worst_seed(J[p][s], J[REFERENCE][s])],
+                              J_rel_without_worst=without_worst(J[p][s], J[REFERENCE][s], version))  # fmt: skip
         worst = max(scenarios, key=lambda s: per[s]["J_rel"])
         flags = markers.get(p, {})
         entries.append({
@@ -235,7 +291,8 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
         "suite": suite.name,
         "suite_version": suite.version,
         "env_version": ENV_VERSION,
-        "scoring_version": SCORING_VERSION,
+        "scoring_version": version,
+        **({"column": COLUMN[version]} if version > 1 else {}),
         "seeds": seeds,
         "overrides": dict(overrides or {}),
         "bootstrap": {

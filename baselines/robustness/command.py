@@ -70,7 +70,7 @@ def build(args: argparse.Namespace) -> tuple[Sweep, list[str]]:
         raise ValueError(f"--suite: unknown suite {args.suite!r}; suites: {', '.join(SUITES)}")
     axes = check_axes(_split(args.axes))
     sweep = Sweep(SUITES[args.suite], tuple(dict.fromkeys(_split(args.scenarios))), tuple(axes),
-                  check_levels(args.levels, axes), parse_seeds(args.seeds), _duration(args.duration))  # fmt: skip
+                  check_levels(args.levels, axes), parse_seeds(args.seeds, args.suite), _duration(args.duration))  # fmt: skip
     if not sweep.scenarios:
         raise ValueError("--scenarios: give at least one of the suite's scenarios")
     policies = [p for text in (args.policy or [REFERENCE]) for p in _split(text)]
