@@ -104,6 +104,11 @@ def map_unordered(fn: Callable, calls: Iterable[tuple], max_retries: int | None 
             ray.cancel(ref)
 
 
+def default_workers() -> int:
+    """The processes a local map uses by default: the cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def local_unordered(fn: Callable, calls: list[tuple], workers: int) -> Iterator:
     """Yield the items of each ``fn(*call)`` (a list) as its call finishes: in order, in this process,
     when ``workers`` is 1 or there is one call; else over ``workers`` spawned processes of one thread

@@ -61,11 +61,11 @@ store and board are the same as a local run's. A task whose worker dies is run a
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import sys
 from pathlib import Path
 
-from baselines.distributed import TaskLost, connect, local_unordered, map_unordered
+from baselines.distributed import TaskLost, connect, default_workers, local_unordered, map_unordered
 from baselines.protocol.episodes import (
     SEED_SETS,
     check_scenario,
@@ -87,8 +87,9 @@ from baselines.protocol.policies import (
 )
 from baselines.protocol.progress import Progress
 from baselines.protocol.report import OUTPUTS, terminal_summary, write_outputs
-from baselines.protocol.scoring import REFERENCE, summarize
+from baselines.protocol.scoring import REFERENCE, scoring_version, summarize
 from baselines.protocol.store import RESULTS, ResultStore, scenario_version, version_key, write_atomic
+from baselines.robustness.report import section
 from envs.robosync.suites import SUITES, Suite
 
 __all__ = ["REFERENCE", "RESULTS", "SEED_SETS", "check_scenarios", "leaderboard", "parse_seeds", "run_episodes",
@@ -118,10 +119,6 @@ def check_scenarios(names, overrides: dict, suite="v0") -> list[str]:
 
 
 # --- running -----------------------------------------------------------------------------------
-def default_workers() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
 _FACTORIES: dict = {}
 """factories loaded in this process, by spec: a worker process loads each policy once"""
 
@@ -182,11 +179,34 @@ RESULTS_DIR = Path(__file__).resolve().parent / "results"
 COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_DIR / "leaderboard-v1" / RESULTS}
 """each suite's committed board's store: the built-ins' test-seed episodes, re-used by default"""
 COMMITTED = COMMITTED_STORES["v0"]
+ROBUSTNESS = RESULTS_DIR / "robustness" / "robustness.json"
+"""the committed robustness profiles (``robosync robustness``: suite v0's nominal scenario, dev seeds)"""
+
+
+def default_robustness(suite) -> Path | None:
+    """The profiles a board's page shows by default: the committed ones, except on the frozen boards of
+    scoring version 1 (suites v0 and v1), whose committed pages stay as they are."""
+    return ROBUSTNESS if scoring_version(suite_named(suite)) > 1 else None
+
+
+def robustness_sections(path, policies) -> tuple[str, ...]:
+    """The page's robustness section for the board's ``policies`` from the summary at ``path`` (a
+    ``robustness.json`` or the folder of ``robosync robustness --out``); none for None. ValueError naming
+    a path that holds no summary."""
+    if path is None:
+        return ()
+    path = Path(path)
+    path = path / "robustness.json" if path.is_dir() else path
+    if not path.is_file():
+        raise ValueError(f"--robustness {path}: no robustness summary there; give a robustness.json (or the "
+                         "folder of robosync robustness --out), or none")  # fmt: skip
+    return (section(json.loads(path.read_text()), list(policies)),)
 
 
 def leaderboard(policies, scenarios=None, seeds=None, out="leaderboard", workers: int | None = None,
                 overrides: dict | None = None, progress: bool | None = None, suite="v0",
-                reuse: Path | None = COMMITTED, ray=False, replace: bool = False) -> dict:  # fmt: skip
+                reuse: Path | None = COMMITTED, ray=False, replace: bool = False,
+                robustness: Path | str | None = "default") -> dict:  # fmt: skip
     """Evaluate what ``out/results.jsonl`` lacks, then write and return the leaderboard (the
     JSON schema, plus ``evaluated``: the episodes run, and ``reused``: those copied from ``reuse``).
     ``policies``: built-in names, ``module:factory`` specs or run folders, each maybe ``NAME=``-named
@@ -197,13 +217,15 @@ def leaderboard(policies, scenarios=None, seeds=None, out="leaderboard", workers
     (default: the committed board's; None: none); ``ray``: False (a process pool), or the Ray address to
     run the episodes on (:func:`run_episodes`); the store and the board are the same either way.
     ``replace``: a row of ``out``'s store that another model of the same name made is dropped instead
-    of refused (:func:`check_same_models`)."""
+    of refused (:func:`check_same_models`). ``robustness``: the robustness summary whose profiles of the
+    board's rows the page shows (:func:`robustness_sections`; ``"default"``: :func:`default_robustness`)."""
     suite = suite_named(suite)
     overrides = dict(overrides or {})
     policies = list(dict.fromkeys([REFERENCE, *policies]))
     loaded = {p: describe(p) for p in policies}  # unknown names and failed imports stop the run here
     named = rows(loaded.values())
     checked = checked_scenarios(suite.names if scenarios is None else scenarios, overrides, suite)
+    sections = robustness_sections(default_robustness(suite) if robustness == "default" else robustness, named)
     seeds = tuple(check_seed(s) for s in (seed_sets(suite)["test"] if seeds is None else seeds))
     sv = scenario_version(suite, overrides)
     with output_folder(out) as out:  # a path that is a file, or unwritable, stops the run here
@@ -235,7 +257,7 @@ def leaderboard(policies, scenarios=None, seeds=None, out="leaderboard", workers
         store.rewrite(merged)
     markers = {i.name: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for i in loaded.values()}
     board = summarize(current, list(named), list(checked), seeds, markers, overrides, suite)
-    write_outputs(board, out)
+    write_outputs(board, out, sections)
     board["evaluated"], board["reused"] = len(missing), reused
     return board
 
@@ -333,6 +355,10 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                              "The driver writes the store, as without --ray")  # fmt: skip
     parser.add_argument("--replace", action="store_true", help="replace a row of --out's store that another "
                         "model of the same name made (by default that is refused)")  # fmt: skip
+    parser.add_argument("--robustness", default="default", metavar="PATH",
+                        help="robustness profiles to show on the page: a robustness.json or the --out folder of "
+                             "robosync robustness; none: no section (default: the committed profiles, except on "
+                             "the frozen v0 and v1 boards)")  # fmt: skip
     parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the suite's "
                         "committed board holds (by default they are copied into --out's store)")  # fmt: skip
 
@@ -369,7 +395,8 @@ def run(args: argparse.Namespace) -> int:
         board = leaderboard([*names, *args.policy], scenarios, parse_seeds(args.seeds, args.suite), args.out, workers=args.workers,
                             overrides=overrides, suite=args.suite,
                             reuse=None if args.no_reuse else COMMITTED_STORES.get(args.suite),
-                            ray=None if args.ray == RAY_DEFAULT else args.ray, replace=args.replace)  # fmt: skip
+                            ray=None if args.ray == RAY_DEFAULT else args.ray, replace=args.replace,
+                            robustness=None if args.robustness == "none" else args.robustness)  # fmt: skip
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
         return 130

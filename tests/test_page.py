@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -111,3 +112,29 @@ def test_the_committed_page_renders_and_a_screenshot_is_saved(tmp_path):
     chromium(f"--screenshot={shot}", "--window-size=1400,1100", "--hide-scrollbars", COMMITTED.as_uri(),
              tmp_path=tmp_path)  # fmt: skip
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 20_000
+
+
+@needs_chromium
+def test_chromium_renders_the_rows_robustness_profiles_beside_the_board(tmp_path):
+    """The committed v0 board with the committed robustness profiles (``robosync leaderboard --robustness``;
+    the default on boards not frozen): a profile row per board row that has one, a small curve per axis,
+    the curves' image, and the board above still sorts."""
+    from baselines import leaderboard as lb
+    from tests.test_board_power import committed_board
+
+    b = committed_board()
+    report.write_outputs(b, tmp_path, lb.robustness_sections(lb.ROBUSTNESS, [e["policy"] for e in b["entries"]]))
+    page = tmp_path / "leaderboard.html"
+    dom = chromium("--dump-dom", page.as_uri() + "?sort=ring16", tmp_path=tmp_path)
+    parsed = Rows()
+    parsed.feed(dom)
+    ring16 = sorted(b["entries"], key=lambda e: e["scenarios"]["ring16"]["J_rel"])
+    assert parsed.policies == [e["policy"] for e in ring16]
+    profiles = json.loads(lb.ROBUSTNESS.read_text())
+    robustness = dom.split('<table id="robustness">')[1].split("</table>")[0]
+    rows = re.findall(r'<tr data-policy="([^"]+)"', robustness)
+    assert rows == [e["policy"] for e in profiles["entries"] if e["policy"] in parsed.policies] and len(rows) >= 7
+    assert robustness.count('<svg class="curve"') == len(rows) * len(profiles["axes"])
+    assert re.search(r'<img id="robustness-curves"[^>]* src="data:image/png;base64,[A-Za-z0-9+/]{1000}', dom)
+    missing = [p for p in parsed.policies if p not in rows]
+    assert ("No profile yet: " + ", ".join(missing)) in dom if missing else "robustness-missing" not in dom

@@ -79,7 +79,7 @@ def power(J: dict, a: str, b: str, n: int, version: int, factor: float = 1.2, tr
     return hits / trials
 
 
-def table(sizes=(10, 20, 32, 48, 64, 96), versions=(1, 2), factor: float = 1.2, trials: int = 100,
+def table(sizes=(10, 24, 40, 64, 96), versions=(1, 2), factor: float = 1.2, trials: int = 100,
           replicates: int = 500, path: Path = STORE, rows=TOP) -> dict:  # fmt: skip
     """``{version: {n: {"a vs b": power}}}`` for every pair of ``rows``."""
     J = stored_J(path, (REFERENCE, *rows))
@@ -89,7 +89,7 @@ def table(sizes=(10, 20, 32, 48, 64, 96), versions=(1, 2), factor: float = 1.2, 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m baselines.protocol.power", description=__doc__.split("\n")[0])
-    parser.add_argument("--sizes", default="10,20,32,48,64,96", help="seeds per scenario to try")
+    parser.add_argument("--sizes", default="10,24,40,64,96", help="seeds per scenario to try")
     parser.add_argument("--factor", type=float, default=1.2, help="the ratio of the two rows' true scores")
     parser.add_argument("--trials", type=int, default=100, help="synthetic splits per size and pair")
     parser.add_argument("--replicates", type=int, default=500, help="bootstrap replicates per split")

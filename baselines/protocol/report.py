@@ -21,10 +21,13 @@ from baselines.protocol.scoring import IMPROVEMENT_OVER, REFERENCE
 OUTPUTS = ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.png", "leaderboard.html")
 WORSE = "▲"
 """marks a scenario where a policy is worse than the reference (J_rel > 1)"""
+DIVERGED = "✗"
+"""(scoring version 2) before the number of the column's diverged or failed episodes, which its IQM may trim"""
 _COLUMN_LEGEND = {
     1: "J_rel = mean J over the seeds / the reference's mean J",
     2: "J_rel = the IQM (mean of the middle half) of the per-seed J / J_reference of the same seed and, in "
-    "brackets, the same without the column's worst seed (the seed of its largest ratio)",
+    "brackets, the same without the column's worst seed (the seed of its largest ratio); "
+    f"{DIVERGED}n: n of its episodes diverged or failed (the IQM trims up to a quarter of them)",
 }
 """what a scenario's cell is, per scoring version"""
 LEGEND = (
@@ -72,7 +75,8 @@ def _cell(m: dict) -> str:
     """A scenario's J_rel, marked where worse than the reference; (scoring version 2) in brackets without
     its worst seed."""
     without = f" ({num(m['J_rel_without_worst'])})" if m.get("J_rel_without_worst") is not None else ""
-    return num(m["J_rel"]) + without + (f" {WORSE}" if m["worse"] else "")
+    diverged = f" {DIVERGED}{m['diverged_episodes']}" if m.get("diverged_episodes") else ""
+    return num(m["J_rel"]) + without + (f" {WORSE}" if m["worse"] else "") + diverged
 
 
 def seeds_text(seeds, suite=None) -> str:

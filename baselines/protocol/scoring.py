@@ -153,7 +153,7 @@ def bootstrap(J: dict, reference: str, draws: dict, version: int = 1) -> dict:
         if version == 1:
             rel = {s: ratio(per[s][draws[s]].mean(axis=1), ref[s]) for s in scenarios}
         else:
-            rel = {s: column(per[s][draws[s]], J[reference][s][draws[s]], version) for s in scenarios}
+            rel = {s: iqm(ratio(per[s], J[reference][s])[draws[s]], axis=1) for s in scenarios}  # column()'s
         logs = np.mean([elementwise(_log, rel[s]) for s in scenarios], axis=0)
         out[p] = (_interval(elementwise(_exp, logs)), {s: _interval(rel[s]) for s in scenarios})
     return out
@@ -266,7 +266,8 @@ def summarize(records: dict, policies, scenarios, seeds, markers: dict | None = 
             per[s] = {**means[p][s], "J_rel": rel, "J_rel_ci": intervals[p][1][s], "worse": rel > 1.0}
             if version > 1:  # what the column is without its worst seed (v0 and v1's boards stay as they were)
                 per[s].update(worst_seed=seeds[worst_seed(J[p][s], J[REFERENCE][s])],
-                              J_rel_without_worst=without_worst(J[p][s], J[REFERENCE][s], version))  # fmt: skip
+                              J_rel_without_worst=without_worst(J[p][s], J[REFERENCE][s], version),
+                              diverged_episodes=sum(bool(records[(p, s, seed)]["diverged"]) for seed in seeds))  # fmt: skip
         worst = max(scenarios, key=lambda s: per[s]["J_rel"])
         flags = markers.get(p, {})
         entries.append({

@@ -12,7 +12,8 @@ or a refactor that keeps behaviour re-scores nothing:
 * ``policy_version`` (``baselines.protocol.policies.policy_version``): ``v<N>`` for a built-in policy,
   a factory's ``version()`` or its module file's hash for any other;
 * ``scenario_version``: the env's ``ENV_VERSION``, the suite's name and ``version``, the
-  ``SCORING_VERSION`` of the episode metrics and, if any, a hash of the overrides.
+  scoring version the suite is scored by (``baselines.protocol.scoring.scoring_version``: 1 for v0 and
+  v1, whose stored keys stay as they were) and, if any, a hash of the overrides.
 
 A record's ``policy`` is the leaderboard row (``baselines.protocol.policies.policy_name``); a run
 folder's records also say which folder they came from (``model``), so a refusal to replace a row with
@@ -32,7 +33,7 @@ import sys
 from pathlib import Path
 
 from baselines.protocol.outputs import write_atomic
-from baselines.protocol.scoring import SCORING_VERSION
+from baselines.protocol.scoring import scoring_version
 from envs.robosync.suites import ENV_VERSION
 
 RESULTS = "results.jsonl"
@@ -42,7 +43,7 @@ __all__ = ["RESULTS", "ResultStore", "episode_key", "scenario_version", "version
 def scenario_version(suite, overrides: dict) -> str:
     """The version key of ``suite``'s scenarios run with ``overrides`` (same for every scenario
     of the suite: the suite is versioned as a whole)."""
-    key = f"env{ENV_VERSION}-{suite.name}.{suite.version}-scoring{SCORING_VERSION}"
+    key = f"env{ENV_VERSION}-{suite.name}.{suite.version}-scoring{scoring_version(suite)}"
     if overrides:
         key += "-" + hashlib.sha256(json.dumps(overrides, sort_keys=True).encode()).hexdigest()[:16]
     return key

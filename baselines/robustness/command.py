@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from baselines.leaderboard import default_workers
+from baselines.distributed import default_workers
 from baselines.protocol.episodes import parse_seeds
 from baselines.protocol.outputs import output_folder
 from baselines.protocol.policies import BUILTIN

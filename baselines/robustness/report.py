@@ -198,13 +198,7 @@ def _anchor(spec: str) -> str:
 
 def _row(summary: dict, e: dict) -> str:
     a_id = _anchor(e["policy"])
-    cells = [f"<td>{html.escape(_name(e))}</td>", f'<td data-value="{e["overall"]!r}">{_n(e["overall"])}</td>',
-             f"<td>{_n(e['nominal_J_rel'])}</td>"]  # fmt: skip
-    for a in summary["axes"]:
-        c = e["axes"][a["name"]]
-        cls = ' class="broke"' if c["breaks_at"] is not None else ""
-        cells.append(f"<td{cls}>{_n(c['score'])} / {html.escape(_breaks(summary, e, a))}<br>"
-                     f"{spark(c['J_rel'], c['holds'])}</td>")  # fmt: skip
+    cells = _cells(summary, e)
     links = (f'<a href="#data-{a_id}">data</a> · <a href="#command-{a_id}">command</a> · <a href="#config">config</a>'
              ' · <a href="robustness.json">json</a>')  # fmt: skip
     return f'<tr data-policy="{html.escape(e["policy"])}">' + "".join(cells) + f"<td>{links}</td></tr>"
@@ -223,6 +217,56 @@ def _data(summary: dict, e: dict) -> str:
             f'<p id="command-{a_id}"><code>{html.escape(e["command"])}</code></p>'
             "<table><thead><tr><th>axis: levels</th><th colspan=\"10\">J / J_ref per level (✗: does not hold)</th>"
             "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>")  # fmt: skip
+
+
+def select(summary: dict, policies) -> dict:
+    """``summary`` with only the entries of ``policies`` (in the summary's order)."""
+    keep = set(policies)
+    return {**summary, "entries": [e for e in summary["entries"] if e["policy"] in keep]}
+
+
+def section(summary: dict, policies) -> str:
+    """The robustness profiles of ``policies`` (a board's rows) as an HTML fragment for the leaderboard's
+    page: a table of the axis scores, breaking levels and a small curve per axis (``#robustness``; a row per
+    policy with a profile), the rows that have none named, and the curves as one inline PNG."""
+    shown = select(summary, policies)
+    have = {e["policy"] for e in shown["entries"]}
+    missing = [p for p in policies if p not in have]
+    head = "".join(f"<th>{html.escape(a['name'])} [{html.escape(a['unit'])}]</th>" for a in summary["axes"])
+    rows = "\n".join(_profile_row(shown, e) for e in shown["entries"])
+    legend = html.escape(LEGEND.format(factor=summary["hold_factor"], fail=summary["fail_J"])).replace("**", "")
+    none = (f'<p id="robustness-missing">No profile yet: {html.escape(", ".join(missing))}.</p>' if missing else "")
+    png = base64.b64encode(to_png(shown)).decode() if shown["entries"] else ""
+    curves = (f'<img id="robustness-curves" alt="J / J_ref against each axis\'s level, per policy" '
+              f'src="data:image/png;base64,{png}">' if png else "")  # fmt: skip
+    return f"""<h2 id="robustness-profiles">Robustness</h2>
+<p>{html.escape(_summary_line(summary))}</p>
+<p class="legend">{legend} A curve: J / J_ref over the levels (log scale), a red dot where a level does not hold.
+A row's command reproduces its profile (<code>robosync robustness</code>, whose page has the data per level).</p>
+<table id="robustness"><thead><tr><th>policy</th><th>overall</th><th>J/J_ref</th>{head}<th>command</th></tr></thead>
+<tbody>
+{rows}
+</tbody></table>
+{none}{curves}
+"""
+
+
+def _cells(summary: dict, e: dict) -> list[str]:
+    """A profile's cells: the policy, overall, nominal J/J_ref, then per axis its score / breaking level
+    over a small curve."""
+    cells = [f"<td>{html.escape(_name(e))}</td>", f'<td data-value="{e["overall"]!r}">{_n(e["overall"])}</td>',
+             f"<td>{_n(e['nominal_J_rel'])}</td>"]  # fmt: skip
+    for a in summary["axes"]:
+        c = e["axes"][a["name"]]
+        cls = ' class="broke"' if c["breaks_at"] is not None else ""
+        cells.append(f"<td{cls}>{_n(c['score'])} / {html.escape(_breaks(summary, e, a))}<br>"
+                     f"{spark(c['J_rel'], c['holds'])}</td>")  # fmt: skip
+    return cells
+
+
+def _profile_row(summary: dict, e: dict) -> str:
+    command = f"<td><code>{html.escape(e['command'])}</code></td>"
+    return f'<tr data-policy="{html.escape(e["policy"])}">' + "".join(_cells(summary, e)) + command + "</tr>"
 
 
 def to_html(summary: dict, png: bytes) -> str:
