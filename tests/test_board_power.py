@@ -13,7 +13,7 @@ import pytest
 import baselines.leaderboard as lb
 from baselines.protocol import power, report
 from baselines.protocol.episodes import METRICS, SEED_SETS, SUITE_TEST, V2_TEST_SEEDS, check_split, parse_seeds
-from baselines.protocol.scoring import column, scoring_version, summarize, without_worst, worst_seed
+from baselines.protocol.scoring import column, relative, scoring_version, summarize, without_worst, worst_seed
 from baselines.protocol.store import scenario_version
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES, Suite
@@ -108,8 +108,12 @@ def test_a_v2_board_scores_by_the_iqm_and_shows_each_column_without_its_worst_se
     assert v0["scoring_version"] == 1 and "column" not in v0 and "worst_seed" not in v0["entries"][0]["scenarios"]["a"]
 
 
-def test_scoring_version_is_by_suite_name():
+def test_scoring_version_is_by_suite_name_and_the_dev_score_follows_it():
     assert scoring_version(SUITES["v0"]) == scoring_version("v1") == 1 and scoring_version(V2) == 2
+    ref = {("a", seed): {"J": J} for seed, J in enumerate((0.01, 0.01, 0.01, 0.2))}
+    pol = {("a", seed): {"J": J} for seed, J in enumerate((0.001, 0.001, 0.001, 0.19))}
+    assert relative(pol, ref, ["a"], range(4))[1] == pytest.approx(0.19300 / 0.23, rel=1e-3)
+    assert relative(pol, ref, ["a"], range(4), version=2) == ({"a": pytest.approx(0.1)}, pytest.approx(0.1))
 
 
 # --- the power calculation -----------------------------------------------------------------------

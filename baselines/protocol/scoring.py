@@ -8,6 +8,12 @@ exactly 1.00, lower is better, and a factor 2 better on one scenario is cancelle
 worse on another. ``worst_ratio`` = the largest ``J_rel``: what the geometric mean lets a policy
 hide.
 
+**Scoring version 2** (suite v2, :data:`SUITE_SCORING`): ``J_rel`` is instead the interquartile mean of
+the paired per-seed ratios ``J / J_reference`` (:func:`column`), which one seed cannot make (on v0's
+``saturated`` one seed in ten made the ratio of means of every top row); each cell also carries the
+same statistic without its worst seed (:func:`without_worst`) and its diverged episodes, which the
+IQM may trim. The score, the intervals and the statistics below are as in version 1.
+
 **Intervals.** A 95 % stratified bootstrap: each replicate resamples the seeds with replacement
 within each scenario, the same draw for every policy (the episodes are paired: policy and
 reference meet the same robots, trajectories and disturbances on a seed), recomputes every mean,
@@ -103,11 +109,13 @@ def J_rel(policy_J, reference_J) -> float:
     return ratio(mean(policy_J), mean(reference_J))
 
 
-def relative(records: dict, reference: dict, scenarios, seeds) -> tuple[dict, float]:
+def relative(records: dict, reference: dict, scenarios, seeds, version: int = 1) -> tuple[dict, float]:
     """Per-scenario ``J_rel`` and the score (geometric mean) from the policy's and the reference's
-    records keyed ``(scenario, seed)``: the leaderboard's rules, for tuning and training's dev score."""
-    rel = {s: J_rel([records[(s, seed)]["J"] for seed in seeds], [reference[(s, seed)]["J"] for seed in seeds])
-           for s in scenarios}  # fmt: skip
+    records keyed ``(scenario, seed)``: the leaderboard's rules (scoring ``version``: 1, v0 and v1's; 2,
+    :func:`column`'s IQM, suite v2's), for tuning and training's dev score."""
+    pairs = {s: ([records[(s, seed)]["J"] for seed in seeds], [reference[(s, seed)]["J"] for seed in seeds])
+             for s in scenarios}  # fmt: skip
+    rel = {s: J_rel(*pair) if version == 1 else float(column(*pair, version)) for s, pair in pairs.items()}
     return rel, geometric_mean(rel.values())
 
 

@@ -265,7 +265,7 @@ def _cells(summary: dict, e: dict) -> list[str]:
 
 
 def _profile_row(summary: dict, e: dict) -> str:
-    command = f"<td><code>{html.escape(e['command'])}</code></td>"
+    command = f'<td style="white-space:normal;text-align:left"><code>{html.escape(e["command"])}</code></td>'
     return f'<tr data-policy="{html.escape(e["policy"])}">' + "".join(_cells(summary, e)) + command + "</tr>"
 
 
