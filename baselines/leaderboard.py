@@ -6,7 +6,7 @@
   robosync leaderboard --policies pd --scenarios paper,noisy --seeds dev --out quick
 
 Defaults: every built-in policy, every scenario of suite v0, the suite's ``test`` seeds (1000-1009
-on v0 and v1; suite v2 has its own 64, ``baselines.protocol.episodes.SUITE_TEST``), all cores, the
+on v0 and v1; suite v2 has its own, ``baselines.protocol.episodes.SUITE_TEST``), all cores, the
 folder ``./leaderboard``. The reference controller is always evaluated: every score is relative to it. A run writes ``leaderboard.md``, ``.csv``, ``.json``, ``.png`` (the chart) and
 ``.html`` (a sortable page, self-contained) into the folder, prints the table and, when the
 output is not a terminal, a progress line every 5 %. A policy whose episodes fail is scored 1 rad
@@ -68,6 +68,7 @@ from pathlib import Path
 from baselines.distributed import TaskLost, connect, default_workers, local_unordered, map_unordered
 from baselines.protocol.episodes import (
     SEED_SETS,
+    SUITE_TEST,
     check_scenario,
     check_seed,
     failed_records,
@@ -343,8 +344,9 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                              "imports and runs its code)")  # fmt: skip
     parser.add_argument("--suite", default="v0", help=f"scenario suite: {', '.join(SUITES)} (default v0)")
     parser.add_argument("--scenarios", default=None, help="comma list of the suite's scenarios (default: all)")
+    v2 = SUITE_TEST["v2"]
     parser.add_argument("--seeds", default="test", help="test (default: the suite's test split, 1000-1009 on v0 and "
-                        "v1, 5000-5063 on v2), dev (0-4), test:N (its first N), 1000,1001 or 0-4")  # fmt: skip
+                        f"v1, {v2[0]}-{v2[-1]} on v2), dev (0-4), test:N (its first N), 1000,1001 or 0-4")  # fmt: skip
     parser.add_argument("--out", default="leaderboard", help="output folder, also holding the results store "
                         "(default ./leaderboard)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")

@@ -129,13 +129,14 @@ def test_power_grows_with_the_seeds_and_a_pair_far_apart_is_always_separated():
 
 
 @pytest.mark.slow
-def test_the_documented_power_table_is_what_the_module_prints(capsys):
-    """docs/evaluation.md quotes ``python -m baselines.protocol.power``'s rows for 64 seeds."""
-    power.main(["--sizes", "64"])
+def test_the_v2_split_separates_rows_20_percent_apart_with_80_percent_power_as_documented(capsys):
+    """``python -m baselines.protocol.power`` at suite v2's split size under scoring version 2: the row that
+    docs/evaluation.md quotes, and every pair of the top four separated in at least 80 % of the splits."""
+    power.main(["--sizes", str(V2_TEST_SEEDS), "--versions", "2"])
     out = capsys.readouterr().out
-    docs = (ROOT / "docs/evaluation.md").read_text()
-    rows = [line for line in out.splitlines() if line.startswith("| 64 |")]
-    assert len(rows) == 2 and all(row in docs for row in rows)
+    row = next(line for line in out.splitlines() if line.startswith(f"| {V2_TEST_SEEDS} |"))
+    assert row in (ROOT / "docs/evaluation.md").read_text()
+    assert min(float(x) for x in row.strip("| ").split(" | ")[1:]) >= 0.8
 
 
 # --- the page ------------------------------------------------------------------------------------

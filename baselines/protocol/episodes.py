@@ -67,7 +67,7 @@ SEED_SETS = {"train": tuple(range(10000, 20000)), "dev": tuple(range(5)), "test"
 chooses among candidates and draws curves, ``test`` scores the leaderboard and is never learned or
 chosen on. ``train:N`` names the first N train seeds. ``test`` is suites v0's and v1's; a suite may
 have its own, larger test split (:data:`SUITE_TEST`, :func:`seed_sets`)."""
-V2_TEST_SEEDS = 64
+V2_TEST_SEEDS = 80
 """test seeds per scenario of suite v2: the power calculation of ``baselines.protocol.power`` on the
 v0 records (docs/evaluation.md, "How many test seeds")"""
 SUITE_TEST = {"v2": tuple(range(5000, 5000 + V2_TEST_SEEDS))}
@@ -81,7 +81,7 @@ def seed_sets(suite=None) -> dict:
     replaced by the suite's own test split where :data:`SUITE_TEST` has one.
 
     >>> len(seed_sets("v2")["test"]), seed_sets("v0")["test"] == SEED_SETS["test"]
-    (64, True)
+    (80, True)
     """
     name = getattr(suite, "name", suite)
     return {**SEED_SETS, "test": SUITE_TEST[name]} if name in SUITE_TEST else SEED_SETS

@@ -93,10 +93,12 @@ def main(argv=None) -> None:
     parser.add_argument("--factor", type=float, default=1.2, help="the ratio of the two rows' true scores")
     parser.add_argument("--trials", type=int, default=100, help="synthetic splits per size and pair")
     parser.add_argument("--replicates", type=int, default=500, help="bootstrap replicates per split")
+    parser.add_argument("--versions", default="1,2", help="scoring versions to score the splits by")
     args = parser.parse_args(argv)
     sizes = tuple(int(s) for s in args.sizes.split(","))
-    result = table(sizes, factor=args.factor, trials=args.trials, replicates=args.replicates)
-    pairs = list(next(iter(result[1].values())))
+    versions = tuple(int(v) for v in args.versions.split(","))
+    result = table(sizes, versions, factor=args.factor, trials=args.trials, replicates=args.replicates)
+    pairs = list(next(iter(next(iter(result.values())).values())))
     print(f"P(separated) of two rows {args.factor:g}x apart, {args.trials} splits x {args.replicates} replicates, "
           f"from {STORE.relative_to(STORE.parents[3])}")  # fmt: skip
     for v, by_n in result.items():
