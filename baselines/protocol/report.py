@@ -26,8 +26,7 @@ DIVERGED = "✗"
 _COLUMN_LEGEND = {
     1: "J_rel = mean J over the seeds / the reference's mean J",
     2: "J_rel = the IQM (mean of the middle half) of the per-seed J / J_reference of the same seed and, in "
-    "brackets, the same without the column's worst seed (the seed of its largest ratio); "
-    f"{DIVERGED}n: n of its episodes diverged or failed (the IQM trims up to a quarter of them)",
+    "brackets, the same without the column's worst seed (the seed of its largest ratio)",
 }
 """what a scenario's cell is, per scoring version"""
 LEGEND = (
@@ -45,7 +44,10 @@ LEGEND = (
 
 def legend(board: dict) -> str:
     """The board's legend: :data:`LEGEND` with its scoring version's column statistic."""
-    return LEGEND.replace("{column}", _COLUMN_LEGEND[board["scoring_version"]])
+    text = LEGEND.replace("{column}", _COLUMN_LEGEND[board["scoring_version"]])
+    if board["scoring_version"] > 1:
+        text += f" {DIVERGED}n after a cell: n of its episodes diverged or failed (its IQM may trim up to a quarter)."
+    return text
 
 
 def num(x: float | None, digits: int = 3) -> str:
