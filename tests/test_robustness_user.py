@@ -22,10 +22,11 @@ from envs.robosync.suites import SUITES
 from tests.test_evaluate import EXAMPLE, README, fenced_after
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGV = ["robustness", "--policy", "mypol:make", "--axes", "delay,sensor-noise", "--levels", "3", "--seeds", "0,1",
-        "--duration", "1.3", "--out", "rob", "--workers", "1"]  # fmt: skip
-EPISODES = 2 + 5 * 2
-"""the reference's nominal level (2 seeds); mypol's nominal level and 2 axes x 2 levels (2 seeds each)"""
+ARGV = ["robustness", "--policy", "mypol:make", "--axes", "delay,sensor-noise", "--levels", "3", "--seeds", "0-2",
+        "--duration", "1.3", "--out", "rob", "--workers", "2"]  # fmt: skip
+"""two worker processes, as the default on two cores: the Ctrl-C reaches them too"""
+EPISODES = 3 + 5 * 3
+"""the reference's nominal level (3 seeds); mypol's nominal level and 2 axes x 2 levels (3 seeds each)"""
 
 
 def robustness(cwd: Path, **kwargs) -> subprocess.Popen:
@@ -60,7 +61,7 @@ def test_a_ctrl_c_stops_a_user_sweep_and_a_rerun_finishes_only_what_is_missing(t
     summary = json.loads((tmp_path / "rob" / "robustness.json").read_text())
     mine = next(e for e in summary["entries"] if e["policy"] == "mypol:make")
     assert set(mine["axes"]) == {"delay", "sensor-noise"} and mine["command"].startswith(
-        "robosync robustness --policy mypol:make --suite v0 --scenarios nominal --axes delay,sensor-noise")
+        "robosync robustness --policy mypol:make --suite v0 --scenarios nominal --axes sensor-noise,delay")
     last = robustness(tmp_path)
     assert "evaluated 0 episode(s)" in last.communicate(timeout=300)[0]
 
