@@ -39,7 +39,7 @@ def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tu
 
 
 def model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (15, l) of
+    """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (N_PARAMS, l) of
     the paper's 2-link arms."""
     m11, m12, m22 = mass_matrix(q[:, 1], P)
     n1, n2 = bias_torque(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], P)

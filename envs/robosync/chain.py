@@ -16,6 +16,11 @@ with the friction of eq. (2) per joint, ``p_k = Bv_k dq_k + Bf1_k tanh(w1_k dq_k
   joint ``j`` outwards has a mass, a first moment and a rotational inertia about joint ``j``,
   each obtained from the next joint's by a shift along link ``j``; then
   ``M_ij = D_j + (p_j - p_i) . S_j`` for ``i <= j``.
+* Motor rotors (``ChainParams.Ir``, ``gr``): the motor of joint ``k`` sits on its axis, carried by
+  link ``k - 1`` (joint 1's by the base), its rotor turning at ``th_{k-1}' + gr_k dq_k``. Its kinetic
+  energy adds ``Ir_k`` to ``M_ij`` for ``i, j < k``, ``gr_k Ir_k`` to ``M_ik`` (``i < k``) and
+  ``gr_k^2 Ir_k`` to ``M_kk``; constant in ``q``, so nothing to C or g. They are added after the link
+  terms, so zero rotors leave the link terms' bits alone.
 * ``ddq = M^-1 (u - C dq - g - p)`` is a Cholesky solve with a fixed loop order.
 
 A robot's parameters are a table ``(n, LINK_COLS)``: row ``k`` holds link ``k``'s body and joint
@@ -27,7 +32,7 @@ The paper's 2-link arm is ``ChainParams.from_arm(ArmParams())``; through this ge
 agrees with ``envs.robosync.dynamics`` (the suite-v0 kernel, kept for its bits) to about 1e-14.
 
 >>> arm = ChainParams.preset("arm3")
->>> P = arm.table()[None]                 # one robot: (R, n, LINK_COLS) = (1, 3, 10)
+>>> P = arm.table()[None]                 # one robot: (R, n, LINK_COLS) = (1, 3, 12)
 >>> q, dq, u = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))
 >>> acceleration(q, dq, u, P)             # hanging down at rest, no torque: it stays
 array([[0., 0., 0.]])
@@ -47,12 +52,13 @@ import numpy as np
 
 from envs.robosync.dynamics import ArmParams
 
-LINK_COLUMNS = ("m", "l", "lc", "I", "g", "Bv", "Bf1", "w1", "Bf2", "w2")
+LINK_COLUMNS = ("m", "l", "lc", "I", "g", "Bv", "Bf1", "w1", "Bf2", "w2", "Ir", "gr")
 """Columns of a link row: link k's mass [kg], length [m], joint-to-centre-of-mass distance [m],
 inertia about its centre of mass [kg m^2], the gravitational acceleration on it [m/s^2] (the same
-in every row), and joint k's friction (eq. 2: Bv [N m s/rad], Bf1, Bf2 [N m], w1, w2 [s/rad])."""
+in every row), joint k's friction (eq. 2: Bv [N m s/rad], Bf1, Bf2 [N m], w1, w2 [s/rad]) and joint
+k's motor: rotor inertia [kg m^2] and signed gear ratio."""
 LINK_COLS = len(LINK_COLUMNS)
-MASS, LENGTH, COM, INERTIA, GRAV, BV, BF1, W1, BF2, W2 = range(LINK_COLS)
+MASS, LENGTH, COM, INERTIA, GRAV, BV, BF1, W1, BF2, W2, ROTOR, GEAR = range(LINK_COLS)
 
 # columns of a kernel's per-link scratch (n, WORK_COLS)
 SIN, COS, ACC_X, ACC_Y, ALPHA, FIRST_X, FIRST_Y, ZERO = range(8)
@@ -63,6 +69,8 @@ STAGE_ROWS = 6
 
 LINK_FIELDS = ("m", "l", "lc", "I")
 FRICTION_FIELDS = ("Bv", "Bf1", "w1", "Bf2", "w2")
+MOTOR_FIELDS = ("Ir", "gr")
+JOINT_FIELDS = FRICTION_FIELDS + MOTOR_FIELDS
 _ARM = ArmParams()
 
 
@@ -109,17 +117,21 @@ class ChainParams:
     """second tanh term [N m], |Bf2| <= Bf1 (negative with w2 < w1: a Stribeck drop)"""
     w2: tuple[float, ...] = _ARM.w2[0]
     """sharpness of the second term [s/rad], > 0"""
+    Ir: tuple[float, ...] = _ARM.Ir[0]
+    """rotor inertia of each joint's motor about its axis [kg m^2], >= 0 (0: no motor model)"""
+    gr: tuple[float, ...] = _ARM.gr[0]
+    """gear ratio of each joint's motor, signed: the rotor turns at ``gr dq`` relative to the link carrying it"""
 
     def __post_init__(self):
         n = len(_per_link("m", self.m, None))
-        for f in LINK_FIELDS + FRICTION_FIELDS:
-            object.__setattr__(self, f, _per_link(f, getattr(self, f), n if f in FRICTION_FIELDS else None))
+        for f in LINK_FIELDS + JOINT_FIELDS:
+            object.__setattr__(self, f, _per_link(f, getattr(self, f), n if f in JOINT_FIELDS else None))
             if len(getattr(self, f)) != n:
                 raise ValueError(f"ChainParams.{f} must have one entry per link ({n}, as m), got {getattr(self, f)}")
         for f in ("m", "l", "I", "w1", "w2"):
             if not all(v > 0 for v in getattr(self, f)):
                 raise ValueError(f"ChainParams.{f} must be > 0 on every link, got {getattr(self, f)}")
-        for f in ("Bv", "Bf1"):
+        for f in ("Bv", "Bf1", "Ir"):
             if not all(v >= 0 for v in getattr(self, f)):
                 raise ValueError(f"ChainParams.{f} must be >= 0 on every joint, got {getattr(self, f)}")
         if not all(0 <= c <= length for c, length in zip(self.lc, self.l)):
@@ -138,7 +150,7 @@ class ChainParams:
     def from_arm(cls, arm: ArmParams) -> ChainParams:
         """The 2-link chain of a paper arm (``envs.robosync.dynamics.ArmParams``)."""
         return cls(m=(arm.m1, arm.m2), l=(arm.l1, arm.l2), lc=(arm.lc1, arm.lc2), I=(arm.I1, arm.I2), g=arm.g,
-                   **{f: getattr(arm, f) for f in FRICTION_FIELDS})  # fmt: skip
+                   **{f: getattr(arm, f) for f in JOINT_FIELDS})  # fmt: skip
 
     @classmethod
     def preset(cls, name: str) -> ChainParams:
@@ -179,7 +191,7 @@ class ChainParams:
 
     def table(self) -> np.ndarray:
         """The link table ``(n, LINK_COLS)`` float64 the kernels read (columns :data:`LINK_COLUMNS`)."""
-        cols = {f: getattr(self, f) for f in LINK_FIELDS + FRICTION_FIELDS}
+        cols = {f: getattr(self, f) for f in LINK_FIELDS + JOINT_FIELDS}
         cols["g"] = (self.g,) * self.n_links
         return np.array([cols[c] for c in LINK_COLUMNS]).T.copy()
 
@@ -268,6 +280,14 @@ def _mass_matrix(P, work, M):
             v = M[j, j] + rx * work[j, FIRST_X] + ry * work[j, FIRST_Y]
             M[i, j] = v
             M[j, i] = v
+    outer = 0.0  # rotor inertia of the motors beyond joint j (carried by links j and inwards)
+    for j in range(n - 1, -1, -1):
+        ir, gr = P[j, ROTOR], P[j, GEAR]
+        M[j, j] += outer + gr * gr * ir
+        for i in range(j):
+            M[i, j] += outer + gr * ir
+            M[j, i] = M[i, j]
+        outer += ir
 
 
 @numba.njit(cache=True, inline="always")
@@ -415,6 +435,18 @@ def _acceleration3(q0, q1, q2, v0, v1, v2, u0, u1, u2, P):
     M12 = D2 + rx * fx2 + ry * fy2
     rx, ry = rx + L0[1] * s0, ry - L0[1] * c0
     M02 = D2 + rx * fx2 + ry * fy2
+    # the rotors, in _mass_matrix's order
+    ir, gr = P[2, ROTOR], P[2, GEAR]
+    D2 += 0.0 + gr * gr * ir
+    M12 += 0.0 + gr * ir
+    M02 += 0.0 + gr * ir
+    outer = 0.0 + ir
+    ir, gr = P[1, ROTOR], P[1, GEAR]
+    D1 += outer + gr * gr * ir
+    M01 += outer + gr * ir
+    outer += ir
+    ir, gr = P[0, ROTOR], P[0, GEAR]
+    D0 += outer + gr * gr * ir
     # C(q, dq) dq + g(q) by RNEA
     acx0, acy0, al0, ax, ay, om = _outward(0.0, 0.0, 0.0, 0.0, v0, s0, c0, L0)
     acx1, acy1, al1, ax, ay, om = _outward(ax, ay, om, al0, v1, s1, c1, L1)

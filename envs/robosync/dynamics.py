@@ -4,16 +4,22 @@ Nothing here knows about Gymnasium or PettingZoo. Arrays carry a leading batch a
 (and, flattened into it, environments): positions ``q`` and velocities ``dq`` are ``(n, 2)``,
 the state ``x = [q1, q2, dq1, dq2]`` is ``(n, 4)``.
 
-The paper's M, C and g depend on the physical parameters only through five lumped constants,
+The paper's M, C and g depend on the physical parameters only through lumped constants,
 
-    a1 = m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2      M11 = a1 + 2 a2 cos q2
-    a2 = m2 l1 lc2                                    M12 = M21 = a3 + a2 cos q2
-    a3 = m2 lc2^2 + I2                                M22 = a3
+    a1 = m1 lc1^2 + m2 (l1^2 + lc2^2) + I1 + I2 + gr1^2 Ir1 + Ir2     M11 = a1 + 2 a2 cos q2
+    a2 = m2 l1 lc2                                                    M12 = M21 = a4 + a2 cos q2
+    a3 = m2 lc2^2 + I2 + gr2^2 Ir2                                    M22 = a3
+    a4 = m2 lc2^2 + I2 + gr2 Ir2
     b1 = g (m1 lc1 + m2 l1)                           g1 = b1 sin q1 + b2 sin(q1 + q2)
     b2 = g m2 lc2                                     g2 = b2 sin(q1 + q2)
 
-and ``C dq = (-a2 sin q2 (2 dq1 dq2 + dq2^2), a2 sin q2 dq1^2)``. A parameter row ``P`` holds
-those five and the ten friction coefficients (``PARAM_COLUMNS``). The scalar kernels below use
+and ``C dq = (-a2 sin q2 (2 dq1 dq2 + dq2^2), a2 sin q2 dq1^2)``. The ``Ir``/``gr`` terms are the
+motors' rotors (``ArmParams.Ir``): motor k sits at joint k, carried by link k - 1 (motor 1 by the
+base), its rotor turning at ``gr_k dq_k`` relative to its carrier; its kinetic energy
+``Ir_k (th_{k-1}' + gr_k dq_k)^2 / 2`` adds the constants above and nothing else (no gravity, no
+Coriolis term). Without rotors ``a4 = a3``, the paper's model. A parameter row ``P`` holds the six
+inertial and gravity constants and the ten friction coefficients (``PARAM_COLUMNS``; ``a4`` last, so
+that the older columns keep their places). The scalar kernels below use
 only arithmetic and ``np.sin``/``np.cos``/``np.tanh``, so the same source runs element-wise on
 NumPy arrays (the controllers' model) and compiled by numba inside the RK4 loop (the plant).
 """
@@ -29,27 +35,78 @@ import numpy as np
 
 PARAM_COLUMNS = (
     "a1", "a2", "a3", "b1", "b2",
-    "Bv1", "Bv2", "Bf1_1", "Bf1_2", "w1_1", "w1_2", "Bf2_1", "Bf2_2", "w2_1", "w2_2",
+    "Bv1", "Bv2", "Bf1_1", "Bf1_2", "w1_1", "w1_2", "Bf2_1", "Bf2_2", "w2_1", "w2_2", "a4",
 )  # fmt: skip
 N_PARAMS = len(PARAM_COLUMNS)
 # named columns of a parameter row, for the kernels (numba reads module-level ints as constants)
 A1, A2, A3, B1, B2 = 0, 1, 2, 3, 4
 BV1, BV2, BF1_1, BF1_2, W1_1, W1_2, BF2_1, BF2_2, W2_1, W2_2 = range(5, 15)
+A4 = 15
 
 Pair = tuple[float, float]
+JOINT_PAIRS = ("Bv", "Bf1", "w1", "Bf2", "w2", "Ir", "gr")
+"""the per-joint fields of a 2-link arm: friction (eq. 2) and motors"""
 
 
-def _pair(name: str, value) -> Pair:
+def _pair(owner: str, name: str, value) -> Pair:
     arr = np.asarray(value, dtype=float)
     if arr.shape == ():
         arr = np.array([arr, arr])
     if arr.shape != (2,):
-        raise ValueError(f"ArmParams.{name} must be a number or a pair (joint 1, joint 2), got {value!r}")
+        raise ValueError(f"{owner}.{name} must be a number or a pair (joint 1, joint 2), got {value!r}")
     return (float(arr[0]), float(arr[1]))
 
 
+def _scalars(arm, names) -> None:
+    """Check that the fields ``names`` of the frozen dataclass ``arm`` are finite numbers; store them as floats."""
+    for f in names:
+        v = getattr(arm, f)
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise TypeError(f"{type(arm).__name__}.{f} must be a finite number, got {v!r}")
+        object.__setattr__(arm, f, float(v))
+
+
+def _joint_pairs(arm) -> None:
+    """Store the per-joint fields of ``arm`` (:data:`JOINT_PAIRS`) as float pairs and check their signs:
+    rotor inertia, viscous and Coulomb levels >= 0, sharpness > 0, |Bf2| <= Bf1."""
+    owner = type(arm).__name__
+    for f in JOINT_PAIRS:
+        object.__setattr__(arm, f, _pair(owner, f, getattr(arm, f)))
+    checks = (
+        ("Ir", lambda v: v >= 0, ">= 0"),
+        ("gr", lambda v: True, "a number"),
+        ("Bv", lambda v: v >= 0, ">= 0"),
+        ("Bf1", lambda v: v >= 0, ">= 0"),
+        ("w1", lambda v: v > 0, "> 0"),
+        ("w2", lambda v: v > 0, "> 0"),
+    )
+    for f, ok, what in checks:
+        if not all(ok(v) and math.isfinite(v) for v in getattr(arm, f)):
+            raise ValueError(f"{owner}.{f} must be finite and {what} on both joints, got {getattr(arm, f)}")
+    if any(abs(b2) > b1 or not math.isfinite(b2) for b1, b2 in zip(arm.Bf1, arm.Bf2)):
+        raise ValueError(f"{owner}.Bf2 must satisfy |Bf2| <= Bf1 per joint, got Bf2={arm.Bf2}, Bf1={arm.Bf1}")
+
+
+def _friction_row(arm) -> list[float]:
+    return [*arm.Bv, *arm.Bf1, *arm.w1, *arm.Bf2, *arm.w2]
+
+
+class _TwoLink:
+    """What a drawing and a scenario ask of either form of 2-link arm."""
+
+    @property
+    def n_links(self) -> int:
+        """Joints (and links) of the arm: 2."""
+        return 2
+
+    @property
+    def link_lengths(self) -> tuple[float, float]:
+        """``(l1, l2)`` [m]: what a drawing of the arm needs."""
+        return (self.l1, self.l2)
+
+
 @dataclass(frozen=True)
-class ArmParams:
+class ArmParams(_TwoLink):
     """Physical parameters of one 2-DOF arm. Friction fields are per joint ``(joint1, joint2)``.
 
     Friction on joint k (paper eq. 2, written with tanh):
@@ -84,13 +141,14 @@ class ArmParams:
     """second tanh term [N m], |Bf2| <= Bf1 (negative with w2 < w1: a Stribeck drop)"""
     w2: Pair = (2.0, 2.0)
     """sharpness of the second term [s/rad], > 0"""
+    Ir: Pair = (0.0, 0.0)
+    """rotor inertia of each joint's motor about its own axis [kg m^2], >= 0 (0: no motor model)"""
+    gr: Pair = (1.0, 1.0)
+    """gear ratio of each joint's motor, signed: its rotor turns at ``gr dq`` relative to the link that
+    carries it (negative: against the joint); enters as ``gr^2 Ir`` and, for motor 2, ``gr Ir`` in M12"""
 
     def __post_init__(self):
-        for f in ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2", "g"):
-            v = getattr(self, f)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                raise TypeError(f"ArmParams.{f} must be a finite number, got {v!r}")
-            object.__setattr__(self, f, float(v))
+        _scalars(self, ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2", "g"))
         for f in ("m1", "m2", "l1", "l2", "I1", "I2"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"ArmParams.{f} must be > 0, got {getattr(self, f)}")
@@ -99,19 +157,7 @@ class ArmParams:
         for f, link in (("lc1", "l1"), ("lc2", "l2")):
             if not 0 <= getattr(self, f) <= getattr(self, link):
                 raise ValueError(f"ArmParams.{f} must lie in [0, {link}={getattr(self, link)}], got {getattr(self, f)}")
-        for f in ("Bv", "Bf1", "w1", "Bf2", "w2"):
-            object.__setattr__(self, f, _pair(f, getattr(self, f)))
-        checks = (
-            ("Bv", lambda v: v >= 0, ">= 0"),
-            ("Bf1", lambda v: v >= 0, ">= 0"),
-            ("w1", lambda v: v > 0, "> 0"),
-            ("w2", lambda v: v > 0, "> 0"),
-        )
-        for f, ok, what in checks:
-            if not all(ok(v) and math.isfinite(v) for v in getattr(self, f)):
-                raise ValueError(f"ArmParams.{f} must be finite and {what} on both joints, got {getattr(self, f)}")
-        if any(abs(b2) > b1 or not math.isfinite(b2) for b1, b2 in zip(self.Bf1, self.Bf2)):
-            raise ValueError(f"ArmParams.Bf2 must satisfy |Bf2| <= Bf1 per joint, got Bf2={self.Bf2}, Bf1={self.Bf1}")
+        _joint_pairs(self)
 
     def scaled(self, mass: float = 1.0, friction: float = 1.0) -> ArmParams:
         """A copy with both masses times ``mass`` and every friction level times ``friction``.
@@ -123,47 +169,145 @@ class ArmParams:
             Bv=fr(self.Bv), Bf1=fr(self.Bf1), Bf2=fr(self.Bf2),
         )  # fmt: skip
 
-    @property
-    def n_links(self) -> int:
-        """Joints (and links) of the arm: 2."""
-        return 2
-
-    @property
-    def link_lengths(self) -> tuple[float, float]:
-        """``(l1, l2)`` [m]: what a drawing of the arm needs."""
-        return (self.l1, self.l2)
-
     def with_factor(self, field: str, factor: float) -> ArmParams:
         """A copy with the scalar field ``field`` (``m2``, ``I1``, ``g`` ...) times ``factor``: a parameter change."""
         return dataclasses.replace(self, **{field: getattr(self, field) * factor})
 
     def row(self) -> np.ndarray:
-        """The lumped parameter row ``P`` (``PARAM_COLUMNS``), float64 ``(15,)``."""
+        """The lumped parameter row ``P`` (``PARAM_COLUMNS``), float64 ``(N_PARAMS,)``. Without rotors
+        (``Ir`` 0) the link terms are the bits they always were: the rotor terms add exact zeros."""
         m1, m2, l1, lc1, lc2 = self.m1, self.m2, self.l1, self.lc1, self.lc2
+        (ir1, ir2), (gr1, gr2) = self.Ir, self.gr
+        a3 = m2 * lc2**2 + self.I2
         return np.array([
-            m1 * lc1**2 + m2 * (l1**2 + lc2**2) + self.I1 + self.I2,
+            m1 * lc1**2 + m2 * (l1**2 + lc2**2) + self.I1 + self.I2 + (gr1 * gr1 * ir1 + ir2),
             m2 * l1 * lc2,
-            m2 * lc2**2 + self.I2,
+            a3 + gr2 * gr2 * ir2,
             self.g * (m1 * lc1 + m2 * l1),
             self.g * m2 * lc2,
-            *self.Bv, *self.Bf1, *self.w1, *self.Bf2, *self.w2,
+            *_friction_row(self),
+            a3 + gr2 * ir2,
         ])  # fmt: skip
 
 
+LUMPED_FIELDS = ("a1", "a2", "a3", "a4", "b1", "b2")
+
+
+@dataclass(frozen=True)
+class LumpedArm(_TwoLink):
+    """A 2-DOF arm given by its lumped constants (module docstring), the form identification yields;
+    it steps with the same kernel as ``ArmParams`` (whose ``row`` it is when built ``from_arm``).
+
+    No mass distribution is needed, nor must one exist with positive inertias about the centres: it is
+    validated for what makes eq. (1) well-posed, ``M(q)`` positive definite for every ``q`` (``a3 > 0``
+    and ``det M > 0`` at ``cos q2 = +-1``, where the concave determinant is least), and the friction's
+    signs, as ``ArmParams``'s.
+
+    >>> arm = LumpedArm.from_joint_axis(m=(0.64, 0.56), l=(0.2, 0.3), r=(0.2, 0.32), J=(0.027, 0.054),
+    ...                                 Ir=1e-4, gr=(6.0, -6.0))
+    >>> round(arm.a3 - arm.a4, 6)      # the rotor of motor 2: gr^2 Ir - gr Ir
+    0.0042
+    >>> LumpedArm(a1=0.1, a2=0.2, a3=0.05, a4=0.05, b1=1.0, b2=0.5)
+    Traceback (most recent call last):
+    ...
+    ValueError: LumpedArm: M(q) is not positive definite at q2 = 0: det M = a3 (a1 + 2 a2) - (a4 + a2)^2 = -0.0425 <= 0
+    """
+
+    a1: float
+    """M11's constant part [kg m^2]: ``M11 = a1 + 2 a2 cos q2``"""
+    a2: float
+    """the coupling of the links [kg m^2]: ``m2 l1 lc2``"""
+    a3: float
+    """``M22`` [kg m^2], > 0"""
+    a4: float
+    """M12's constant part [kg m^2]: ``M12 = a4 + a2 cos q2`` (``a3`` without rotors)"""
+    b1: float
+    """gravity on joint 1 [N m]: ``g1 = b1 sin q1 + b2 sin(q1 + q2)``"""
+    b2: float
+    """gravity on joint 2 [N m]: ``g2 = b2 sin(q1 + q2)``"""
+    Bv: Pair = ArmParams.Bv
+    """viscous friction [N m s/rad], >= 0 (as ``ArmParams``)"""
+    Bf1: Pair = ArmParams.Bf1
+    """Coulomb-like friction level [N m], >= 0"""
+    w1: Pair = ArmParams.w1
+    """sharpness of the Coulomb term [s/rad], > 0"""
+    Bf2: Pair = ArmParams.Bf2
+    """second tanh term [N m], |Bf2| <= Bf1"""
+    w2: Pair = ArmParams.w2
+    """sharpness of the second term [s/rad], > 0"""
+    Ir: Pair = (0.0, 0.0)
+    """rotor inertias [kg m^2], already inside ``a1, a3, a4``: kept for the record only"""
+    gr: Pair = (1.0, 1.0)
+    """gear ratios, already inside ``a1, a3, a4``: kept for the record only"""
+    l1: float = ArmParams.l1
+    """length of link 1 [m], for drawings only"""
+    l2: float = ArmParams.l2
+    """length of link 2 [m], for drawings only"""
+
+    def __post_init__(self):
+        _scalars(self, LUMPED_FIELDS + ("l1", "l2"))
+        _joint_pairs(self)
+        if self.a3 <= 0:
+            raise ValueError(f"LumpedArm: M(q) is not positive definite: M22 = a3 = {self.a3} <= 0")
+        for cos, at, sign in ((1.0, "0", "+"), (-1.0, "pi", "-")):
+            det = self.a3 * (self.a1 + 2.0 * self.a2 * cos) - (self.a4 + self.a2 * cos) ** 2
+            if not det > 0:
+                raise ValueError(f"LumpedArm: M(q) is not positive definite at q2 = {at}: det M = "
+                                 f"a3 (a1 {sign} 2 a2) - (a4 {sign} a2)^2 = {det:.4g} <= 0")  # fmt: skip
+
+    @classmethod
+    def from_arm(cls, arm: ArmParams) -> LumpedArm:
+        """The lumped constants of a mass-distribution arm: the same row, the same bits."""
+        row = arm.row()
+        lumped = dict(zip(LUMPED_FIELDS, row[[A1, A2, A3, A4, B1, B2]].tolist()))
+        return cls(**lumped, **{f: getattr(arm, f) for f in JOINT_PAIRS}, l1=arm.l1, l2=arm.l2)
+
+    @classmethod
+    def from_joint_axis(cls, m, l, r, J, Ir=0.0, gr=1.0, g: float = 9.81, **friction) -> LumpedArm:
+        """An arm from joint-axis parameters, as identification reports them: per link ``(link 1, link 2)``
+        the mass ``m``, length ``l``, centre-of-mass distance ``r`` from its joint and inertia ``J`` about its
+        joint (``J = I + m r^2``; ``J2 < m2 r2^2`` is allowed), the motors' rotor inertias ``Ir`` and signed
+        gear ratios ``gr``; ``friction``: ``Bv, Bf1, w1, Bf2, w2`` as ``ArmParams``'s."""
+        (m1, m2), (l1, l2), (r1, r2), (J1, J2) = (_pair("LumpedArm", k, v) for k, v in
+                                                  (("m", m), ("l", l), ("r", r), ("J", J)))  # fmt: skip
+        (ir1, ir2), (gr1, gr2) = _pair("LumpedArm", "Ir", Ir), _pair("LumpedArm", "gr", gr)
+        return cls(a1=J1 + J2 + m2 * l1 * l1 + gr1 * gr1 * ir1 + ir2, a2=m2 * l1 * r2, a3=J2 + gr2 * gr2 * ir2,
+                   a4=J2 + gr2 * ir2, b1=g * (m1 * r1 + m2 * l1), b2=g * m2 * r2, Ir=(ir1, ir2), gr=(gr1, gr2),
+                   l1=l1, l2=l2, **friction)  # fmt: skip
+
+    def scaled(self, mass: float = 1.0, friction: float = 1.0) -> LumpedArm:
+        """A copy with every inertial and gravity constant times ``mass`` (rotors included: they are
+        inside the constants) and every friction level times ``friction``."""
+        fr = lambda p: (p[0] * friction, p[1] * friction)  # noqa: E731
+        return dataclasses.replace(self, **{f: getattr(self, f) * mass for f in LUMPED_FIELDS},
+                                   Bv=fr(self.Bv), Bf1=fr(self.Bf1), Bf2=fr(self.Bf2))  # fmt: skip
+
+    def with_factor(self, field: str, factor: float) -> LumpedArm:
+        """A copy with one lumped constant (``a1`` .. ``b2``) times ``factor``: a parameter change."""
+        if field not in LUMPED_FIELDS:
+            raise ValueError(f"unknown parameter {field!r} of a LumpedArm; valid: {', '.join(LUMPED_FIELDS)}")
+        return dataclasses.replace(self, **{field: getattr(self, field) * factor})
+
+    def row(self) -> np.ndarray:
+        """The parameter row ``P`` (``PARAM_COLUMNS``), float64 ``(N_PARAMS,)``."""
+        a1, a2, a3, a4, b1, b2 = (getattr(self, f) for f in LUMPED_FIELDS)
+        return np.array([a1, a2, a3, b1, b2, *_friction_row(self), a4])
+
+
 def param_table(robots) -> np.ndarray:
-    """Stack the rows of a sequence of ``ArmParams`` into ``(n, 15)``."""
+    """Stack the rows of a sequence of ``ArmParams`` (or ``LumpedArm``) into ``(n, N_PARAMS)``."""
     return np.stack([r.row() for r in robots])
 
 
 # --- kernels: scalar in the RK4 loop, element-wise on arrays for the controllers' models ------
-# ``P`` is indexed on its first axis: a row ``(15,)`` inside the loop, ``table.T`` (15, n) outside.
+# ``P`` is indexed on its first axis: a row ``(N_PARAMS,)`` inside the loop, ``table.T`` (N_PARAMS, n) outside.
 
 
 @numba.njit(cache=True)
 def mass_matrix(q2, P):
     """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
     c = np.cos(q2)
-    return P[A1] + 2.0 * P[A2] * c, P[A3] + P[A2] * c, P[A3] + 0.0 * c
+    return P[A1] + 2.0 * P[A2] * c, P[A4] + P[A2] * c, P[A3] + 0.0 * c
 
 
 @numba.njit(cache=True)
@@ -220,13 +364,13 @@ def rk4_robot(x, u1, u2, p, h, n_sub):
 @numba.njit(cache=True)
 def rk4_advance(x, u, P, h, n_sub):
     """Advance every row of ``x`` (n, 4) in place by ``n_sub`` classic RK4 steps of ``h`` seconds,
-    the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, 15) table."""
+    the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, N_PARAMS) table."""
     for i in range(x.shape[0]):
         rk4_robot(x[i], u[i, 0], u[i, 1], P[i], h, n_sub)
 
 
 def state_derivative(x: np.ndarray, u: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """``dx/dt`` of eq. (4) for states ``x`` (n, 4), torques ``u`` (n, 2), parameters (n, 15)."""
+    """``dx/dt`` of eq. (4) for states ``x`` (n, 4), torques ``u`` (n, 2), parameters (n, N_PARAMS)."""
     ddq1, ddq2 = acceleration(x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], table.T)
     return np.stack([x[:, 2], x[:, 3], ddq1, ddq2], axis=1)
 

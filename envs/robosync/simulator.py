@@ -99,7 +99,7 @@ class Simulator:
 
     @property
     def table(self) -> np.ndarray:
-        """The true parameter table in force (it follows the parameter changes): ``(l, 15)`` rows of the
+        """The true parameter table in force (it follows the parameter changes): ``(l, N_PARAMS)`` rows of the
         2-link kernel for ``ArmParams`` robots, ``(l, n, LINK_COLS)`` link tables for ``ChainParams``."""
         w = self.world
         return (w.links if w.chain else w.tables)[self.e, w.segment_of(self.e)]

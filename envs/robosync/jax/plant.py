@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, MASS, W1, W2
+from envs.robosync.chain import BF1, BF2, BV, COM, GEAR, GRAV, INERTIA, LENGTH, MASS, ROTOR, W1, W2
 
 
 def columns(P):
@@ -26,8 +26,9 @@ def columns(P):
 
 
 def link_columns(C) -> list[tuple]:
-    """Per link ``k``: ``(m, l, lc, I, g)`` of the :func:`columns` ``C`` as arrays of the batch shape."""
-    return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV)) for k in range(C.shape[0])]
+    """Per link ``k``: ``(m, l, lc, I, g, Ir, gr)`` of the :func:`columns` ``C`` as arrays of the batch shape
+    (the last two: joint k's motor)."""
+    return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV, ROTOR, GEAR)) for k in range(C.shape[0])]
 
 
 def angles(q) -> tuple[list, list]:
@@ -42,13 +43,14 @@ def angles(q) -> tuple[list, list]:
 
 def mass_matrix(links, s, c) -> list[list]:
     """``M(q)`` as an ``n x n`` nested list of arrays: the composite bodies beyond each joint (mass,
-    first moment, rotational inertia about the joint), shifted inwards one link at a time."""
+    first moment, rotational inertia about the joint), shifted inwards one link at a time; then the
+    motors' rotors (``envs.robosync.chain``)."""
     n = len(links)
     M = [[None] * n for _ in range(n)]
     first = [None] * n
     mass, sx, sy, D = 0.0, 0.0, 0.0, 0.0
     for j in range(n - 1, -1, -1):
-        m, length, lc, inertia, _ = links[j]
+        m, length, lc, inertia = links[j][:4]
         dx, dy = length * s[j], -length * c[j]
         D = D + 2.0 * (dx * sx + dy * sy) + mass * length * length + inertia + m * lc * lc
         sx = sx + mass * dx + m * lc * s[j]
@@ -62,6 +64,13 @@ def mass_matrix(links, s, c) -> list[list]:
             rx = rx + links[i][1] * s[i]
             ry = ry - links[i][1] * c[i]
             M[i][j] = M[j][i] = M[j][j] + rx * first[j][0] + ry * first[j][1]
+    outer = 0.0
+    for j in range(n - 1, -1, -1):
+        ir, gr = links[j][5:]
+        M[j][j] = M[j][j] + (outer + gr * gr * ir)
+        for i in range(j):
+            M[i][j] = M[j][i] = M[i][j] + (outer + gr * ir)
+        outer = outer + ir
     return M
 
 
@@ -71,7 +80,7 @@ def bias(links, s, c, dq) -> list:
     ax, ay, omega = 0.0, 0.0, 0.0
     acc = []
     for k in range(n):
-        _, length, lc, _, _ = links[k]
+        length, lc = links[k][1:3]
         omega = omega + dq[k]
         w2 = omega * omega
         tx, ty = -w2 * s[k], w2 * c[k]  # alpha = 0: only the centripetal part
@@ -80,7 +89,7 @@ def bias(links, s, c, dq) -> list:
     fx, fy, t = 0.0, 0.0, 0.0
     tau = [None] * n
     for k in range(n - 1, -1, -1):
-        m, length, lc, _, grav = links[k]
+        m, length, lc, _, grav = links[k][:5]
         mx, my = m * acc[k][0], m * (acc[k][1] + grav)
         t = t + lc * (s[k] * my + c[k] * mx) + length * (s[k] * fy + c[k] * fx)
         fx, fy = fx + mx, fy + my
