@@ -30,8 +30,15 @@ COMMANDS = {
     "render": ("baselines.render", "write a GIF or MP4 of one episode: the arms, the target pose and the errors"),
     "bench": ("baselines.bench", "environment steps/s beside Gymnasium's Acrobot-v1, measured in the same run"),
     "delay": ("baselines.delay", "how a policy's J grows with the sensor delay: a table and a plot"),
-    "robustness": ("baselines.robustness", "per axis (model mismatch, sensor noise, delay, torque noise ...): J over "
-                   "8 levels, a bounded score and the level where a policy breaks"),
+    "identify": (
+        "baselines.identify",
+        "fit a 2-link arm's parameters to its logs; open-loop prediction errors and a parameter file a scenario takes",
+    ),
+    "robustness": (
+        "baselines.robustness",
+        "per axis (model mismatch, sensor noise, delay, torque noise ...): J over "
+        "8 levels, a bounded score and the level where a policy breaks",
+    ),
 }
 
 
