@@ -71,7 +71,7 @@ def plot(log, row, path, every: float = 0.1) -> None:
         ax.set_ylabel(f"q{k + 1} [rad]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].set_xlabel("t [s]")
-    axes[0].set_title(f"{log.name}: open-loop predictions from the measured state every {every} s")
+    axes[0].set_title(f"{pathlib.Path(log.name).stem}: open loop from the measured state every {every} s", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -210,7 +210,7 @@ class LumpedArm(_TwoLink):
     >>> LumpedArm(a1=0.1, a2=0.2, a3=0.05, a4=0.05, b1=1.0, b2=0.5)
     Traceback (most recent call last):
     ...
-    ValueError: LumpedArm: M(q) is not positive definite at q2 = 0: det M = a3 (a1 + 2 a2) - (a4 + a2)^2 = -0.0425 <= 0
+    ValueError: LumpedArm: M(q) is not positive definite at q2 = 0: det M = a3 (a1 + 2 a2) - (a4 + a2)^2 = -0.0375 <= 0
     """
 
     a1: float
