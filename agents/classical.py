@@ -27,6 +27,7 @@ from envs.robosync import chain
 from envs.robosync.arms import nominal_tables
 from envs.robosync.dynamics import bias_torque, mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names, read_observations
+from envs.robosync.portable import elementwise
 
 
 def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +188,8 @@ class ComputedTorqueOracle:
     simulator will apply during the coming control period, so all that is left is the decay of
     the initial error, the torque limit and the sampling: an upper reference for what perfect
     knowledge buys. ``cancel_perturbation=False`` is computed torque with a perfect model but
-    no disturbance knowledge.
+    no disturbance knowledge. On a real actuator (``Scenario.actuator``, suite v2) it cancels the torque
+    ripple at the current angle as well; the current loop's lag and the torque noise it cannot cancel.
 
     Gains ``Kp = 400 s^-2, Kd = 40 s^-1``, tuned as a tuned copy of the paper's controller would
     be, so that the oracle stays an upper reference: on the ``dev`` seeds 0-4 of every v0
@@ -214,6 +216,9 @@ class ComputedTorqueOracle:
         self.agents = agent_names(self.n)
         self.K = scenario.coupling_array
         self.cancel_perturbation = bool(cancel_perturbation)
+        actuator = scenario.actuator
+        self.ripple = actuator.ripple * scenario.torque_limit if actuator is not None else 0.0
+        self.ripple_periods = actuator.ripple_periods if actuator is not None else 0
 
     def reset(self, seed=None) -> None:
         """Stateless; ``seed`` is accepted for the policy interface."""
@@ -231,6 +236,8 @@ class ComputedTorqueOracle:
             tau = model_torque(q, dq, v, self.sim.table.T)
         if self.cancel_perturbation:
             tau = tau - self.sim.external_torque(self.sim.t)
+            if self.ripple:  # a real actuator's ripple is a known function of the angle: cancel it too
+                tau = tau - self.ripple * elementwise(math.sin, self.ripple_periods * q)
         return dict(zip(self.agents, tau.astype(np.float32)))
 
 

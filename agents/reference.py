@@ -301,4 +301,12 @@ def make_no_eso(env) -> ReferenceController:
     return ReferenceController.from_env(env, extended_state=False)
 
 
-make.batched = make_no_eso.batched = True  # their policies run as batched worlds (ReferenceController.batched)
+def make_predict(env) -> ReferenceController:
+    """The paper's controller that, on a network, extrapolates each received position over its age with its
+    sender's velocity estimate (``predict=True``); without a network it is the reference, bit for bit. On
+    suite v2's dev seeds it is 9.6x the reference on ``latency16`` (the extrapolated coupling oscillates at
+    the torque limit) and 0.90x on ``bursty``: ``agents.reference:make_predict`` for a leaderboard row."""
+    return ReferenceController.from_env(env, predict=True)
+
+
+make.batched = make_no_eso.batched = make_predict.batched = True  # their policies run as batched worlds (ReferenceController.batched)

@@ -66,6 +66,8 @@ GAINS_ENV_VAR = "ROBOSYNC_GAINS"
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "tuned"
 """the committed gain sets, beside the code that loads them"""
 SUITE_GAINS = ARTIFACTS / "gains.json"
+V2_GAINS = ARTIFACTS / "v2" / "gains.json"
+"""the set tuned on suite v2's train seeds (real sensors, actuators, networks), chosen on its dev seeds"""
 PER_SCENARIO = ARTIFACTS / "per-scenario"
 
 
@@ -95,6 +97,11 @@ def _file_version(path: str | os.PathLike) -> str:
 def make(env):
     """``tuned``: one committed gain set for the whole suite."""
     return policy_of(env, SUITE_GAINS)
+
+
+def make_v2(env):
+    """``tuned-v2``: one committed gain set for suite v2 (:data:`V2_GAINS`)."""
+    return policy_of(env, V2_GAINS)
 
 
 def per_scenario_file(name: str) -> Path:
@@ -135,7 +142,8 @@ def _per_scenario_version() -> str:
 
 
 make.version = lambda: _file_version(SUITE_GAINS)
+make_v2.version = lambda: _file_version(V2_GAINS)
 make_per_scenario.version = _per_scenario_version
 make_per_scenario.scenario_aware = True
 from_file.version = _from_file_version
-make.batched = make_per_scenario.batched = from_file.batched = True  # Reference- and AdaptiveController.batched
+make.batched = make_v2.batched = make_per_scenario.batched = from_file.batched = True  # Reference- and AdaptiveController.batched

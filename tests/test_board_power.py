@@ -157,8 +157,9 @@ def test_the_page_shows_the_committed_robustness_profiles_of_its_rows(tmp_path):
 
 
 def committed_board() -> dict:
-    from baselines.protocol.policies import BUILTIN, describe
+    from baselines.protocol.policies import builtins_for, describe
 
+    BUILTIN = builtins_for("v0")
     stored = [json.loads(line) for line in (lb.COMMITTED).read_text().splitlines()]
     current = {(r["policy"], r["scenario"], r["seed"]): r for r in stored}
     info = {p: describe(p) for p in BUILTIN}

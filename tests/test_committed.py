@@ -13,7 +13,7 @@ import pytest
 
 import baselines.leaderboard as lb
 from baselines.protocol.episodes import METRICS, SEED_SETS, evaluate_episode
-from baselines.protocol.policies import BUILTIN, describe
+from baselines.protocol.policies import builtins_for, describe
 from baselines.protocol.report import write_outputs
 from baselines.protocol.store import scenario_version
 from envs.robosync.suites import SUITES
@@ -21,14 +21,16 @@ from envs.robosync.suites import SUITES
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "baselines/results/leaderboard"
 SUITE = SUITES["v0"]
+BUILTIN = builtins_for("v0")
+"""the built-ins of the v0 board (those of later suites only are not on it)"""
 RERUN = "re-run `robosync leaderboard --out baselines/results/leaderboard` and commit it"
 KEYS = """
 import json
-from baselines.protocol.policies import BUILTIN, describe
+from baselines.protocol.policies import builtins_for, describe
 from baselines.protocol.store import scenario_version
 from envs.robosync.suites import SUITES
 from envs.robosync.scenario import PRESETS
-print(json.dumps({"policies": {p: describe(p).version for p in BUILTIN}, "scenario": scenario_version(SUITES["v0"], {}),
+print(json.dumps({"policies": {p: describe(p).version for p in builtins_for("v0")}, "scenario": scenario_version(SUITES["v0"], {}),
                   "suite": list(SUITES["v0"].names), "presets": len(PRESETS)}))
 """
 NEW_PRESET = '\nPRESETS["extra"] = lambda: Scenario(name="extra", duration=3.0)\n'

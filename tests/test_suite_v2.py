@@ -63,3 +63,23 @@ def test_reference_through_the_networked_pettingzoo_env_is_its_batched_form():
         q.append(env.unwrapped.task.world.x[0, :, :2].copy())
     (batched,) = batched_rollouts(sc, ctl.batched(1), [4])
     np.testing.assert_array_equal(np.array(q), batched.q)
+
+
+@pytest.mark.slow
+def test_stiffness_is_not_free_on_v2():
+    """tuned-v2 with its feedback bandwidth raised 4x (rho1 x 4, rho2 x 16) scores worse on v2's train seeds."""
+    from agents.gainset import GainSet, read_set
+    from agents.tuned import V2_GAINS
+    from baselines.tune import gains_factory
+
+    kind, gains, allocation = read_set(V2_GAINS)
+    stiff = {**gains, "rho": [4 * gains["rho"][0], 16 * gains["rho"][1]]}
+    J = {}
+    for label, g in (("tuned", gains), ("stiff", stiff)):
+        factory = gains_factory(GainSet(kind, g, allocation))
+        Js = []
+        for name in ("nominal", "noisy", "latency16"):
+            sc = check_scenario(name, {"duration": 3.0}, V2)
+            Js += [r["J"] for r in run_policy(label, factory, name, sc, [10000, 10001], {})]
+        J[label] = np.mean(Js)
+    assert J["stiff"] > 1.5 * J["tuned"], J

@@ -97,6 +97,12 @@ BUILTIN = {
         " or under the torque guard)",
         version=3,
     ),
+    "tuned-v2": PolicyEntry(
+        "agents.tuned:make_v2",
+        description="the reference controller, one gain set tuned on suite v2's train seeds (real sensors, actuators "
+        "and networks), chosen on its dev seeds, under the torque guard",
+        suites=("v2",),
+    ),
     "tuned-per-scenario": PolicyEntry(
         "agents.tuned:make_per_scenario",
         description="one tuned gain set per scenario, fixed or under the torque guard",
