@@ -36,6 +36,8 @@ def model_width(model) -> int | None:
     observation space), or None where it cannot be told."""
     if isinstance(model, MLPActor):
         return int(model.weights[0].shape[1])
+    if hasattr(model, "n_in"):  # agents.recurrent.RecurrentActor
+        return int(model.n_in)
     shape = getattr(getattr(model, "observation_space", None), "shape", None)
     return int(np.prod(shape)) if shape else None
 
@@ -144,16 +146,25 @@ class Normalizer:
 
 
 def save_actor(path: Path, actor: MLPActor, mean, var, clip: float = 10.0) -> None:
-    """``actor.npz``: an actor's layers and its observation statistics (``robosync train --backend rllib``)."""
+    """``actor.npz``: an actor's layers and its observation statistics (``robosync train --backend rllib``);
+    an ``agents.recurrent.RecurrentActor``'s cell weights too."""
     arrays = {f"W{k}": w for k, w in enumerate(actor.weights)} | {f"b{k}": b for k, b in enumerate(actor.biases)}
+    arrays |= actor.arrays() if hasattr(actor, "arrays") else {}
     tmp = Path(path).with_suffix(".tmp.npz")
     np.savez(tmp, layers=len(actor.weights), obs_mean=mean, obs_var=var, clip=clip, **arrays)
     tmp.replace(path)
 
 
 def load_actor(path: Path) -> tuple[MLPActor, Normalizer]:
-    """The actor and normalizer of an ``actor.npz`` (plain arrays: nothing is unpickled)."""
+    """The actor and normalizer of an ``actor.npz`` (plain arrays: nothing is unpickled); one that holds a
+    ``cell`` is an ``agents.recurrent.RecurrentActor``."""
     with np.load(path, allow_pickle=False) as f:
         n = int(f["layers"])
-        actor = MLPActor([f[f"W{k}"] for k in range(n)], [f[f"b{k}"] for k in range(n)])
+        head = [f[f"W{k}"] for k in range(n)], [f[f"b{k}"] for k in range(n)]
+        if "cell" in f:
+            from agents.recurrent import RecurrentActor  # it builds on this module
+
+            actor = RecurrentActor(str(f["cell"]), f["W_ih"], f["W_hh"], f["b_ih"], f["b_hh"], *head)
+        else:
+            actor = MLPActor(*head)
         return actor, Normalizer.fixed(f["obs_mean"], f["obs_var"], float(f["clip"]))

@@ -55,6 +55,7 @@ from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: th
     save_actor,
 )
 from agents.control import coupled_reference
+from agents.history import FrameStack, StackedView, stacked_size
 from agents.loop import read_obs, scheduled_step_one
 from agents.reference import scenario_of
 from agents.residual import ResidualPolicy
@@ -192,16 +193,17 @@ class GainScheduledPolicy(ControllerPolicy):
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None, space: TunerSpace | None = None):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1):  # fmt: skip
         scenario = scenario_of(env)
         nj = scenario.nominal.n_links
 
-        def width_of(n: int) -> int:
+        def frame_of(n: int) -> int:
             return gain_obs_size(n) + (0 if space is None else extra_obs(n))
 
-        check_model_width(model, width_of, scenario, "this gains model")
+        check_model_width(model, lambda n: stacked_size(frame_of(n), history), scenario, "this gains model")
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots, nj)
+        self.stack = FrameStack(1, scenario.n_robots, frame_of(nj), history) if history > 1 else None
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
@@ -215,6 +217,8 @@ class GainScheduledPolicy(ControllerPolicy):
         """Forget the episode (deterministic: ``seed`` is not used)."""
         super().reset()
         self._set(np.zeros((self.n, 4)))
+        if self.stack is not None:
+            self.stack.reset()
         if self.guard is not None:
             self.guard.reset([0])
 
@@ -234,6 +238,8 @@ class GainScheduledPolicy(ControllerPolicy):
             b = self.bank
             gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
             seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
+            if self.stack is not None:
+                seen = self.stack(seen)
             action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
             action = np.asarray(action, dtype=np.float64).reshape(self.n, 4)
             if self.space is None:
@@ -251,26 +257,32 @@ class GainScheduledPolicy(ControllerPolicy):
 
 class TorquePolicy:
     """The shared torque policy of every robot (module docstring), actions in [-1, 1] x torque limit,
-    on the features of :class:`TorqueView` (``features``: its version)."""
+    on the features of :class:`TorqueView` (``features``: its version), the last ``history`` of them stacked
+    (``agents.history``)."""
 
-    def __init__(self, env, model, normalizer=None, features: int = 1):
+    def __init__(self, env, model, normalizer=None, features: int = 1, history: int = 1, actions: bool = False):
         scenario = scenario_of(env)
-        check_model_width(model, lambda n: torque_obs_size(features, n), scenario, "this torque model")
+        check_model_width(model, lambda n: stacked_size((torque_obs_size(features, n) + n * actions), history),
+                          scenario, "this torque model")  # fmt: skip
         self.n, self.n_joints = scenario.n_robots, scenario.nominal.n_links
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
-        self.view = TorqueView(1, scenario, features)
+        self.view = StackedView(TorqueView(1, scenario, features), 1, self.n, history, self.n_joints * actions)
         self.reset()
 
     def reset(self, seed=None) -> None:
         self.view.reset()
+        if hasattr(self.model, "reset"):  # a recurrent actor forgets its hidden state
+            self.model.reset()
 
     def act(self, observations: dict) -> dict:
         obs = np.stack([observations[a] for a in self.agents])
         feats = self.view(obs[None])[0]
         action, _ = self.model.predict(self.normalize(feats), deterministic=True)
-        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, self.n_joints), -1.0, 1.0) * self.limit
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, self.n_joints), -1.0, 1.0)
+        self.view.acted(action[None])
+        tau = action * self.limit
         return dict(zip(self.agents, tau.astype(np.float32)))
 
 
@@ -301,12 +313,14 @@ def load(path: str | os.PathLike):
     def make(env):
         check_model_joints(args.get("n_joints", 2), scenario_of(env), f"the model in {run}")
         if args["mode"] == "torque":
-            return TorquePolicy(env, model, normalizer, features=args.get("torque_features", 1))
+            return TorquePolicy(env, model, normalizer, features=args.get("torque_features", 1),
+                                history=args.get("history", 1), actions=args.get("history_actions", False))  # fmt: skip
         if args["mode"] == "residual":
             return ResidualPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                   residual_limit=args["residual_limit"])  # fmt: skip
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
-                                   gain_range=args["gain_range"], base=args.get("base"), space=space)  # fmt: skip
+                                   gain_range=args["gain_range"], base=args.get("base"), space=space,
+                                   history=args.get("history", 1))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
     return make

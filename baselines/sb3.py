@@ -24,6 +24,7 @@ import gymnasium
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from agents.history import StackedView
 from agents.learned import TorqueView
 from agents.residual import ResidualCore
 from agents.schedule import GainsCore
@@ -47,12 +48,30 @@ def make_core(env_id: str, num_envs: int, **kwargs):
     return GainsCore(kwargs.pop("scenario", "paper"), num_envs, per_robot=True, **kwargs)
 
 
-class TorqueFeatures:
-    """Torque-mode slot observations of a fixed size (``agents.learned.TorqueView`` of feature set
-    ``version``), with the memory they need."""
+class _Own:
+    """The per-robot observation itself as a view (``reset``, ``view(obs, envs)``, ``size``), to be stacked."""
 
-    def __init__(self, core, version: int = 1):
-        self.view = TorqueView(core.n_envs, core.scenario, version)
+    def __init__(self, size: int):
+        self.size = int(size)
+
+    def reset(self, envs=slice(None)) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray, envs=None) -> np.ndarray:
+        return obs if envs is None else obs[np.flatnonzero(envs)]
+
+
+class SlotFeatures:
+    """Slot observations of a fixed size from a per-robot view with memory: torque mode's
+    ``agents.learned.TorqueView`` of feature set ``version``, or (``version`` 0) the core's own per-robot
+    observation; ``history`` > 1 stacks the last ``history`` frames (``agents.history``), each ending with the
+    slot's previous action where ``actions``."""
+
+    def __init__(self, core, version: int = 1, history: int = 1, actions: bool = False):
+        view = TorqueView(core.n_envs, core.scenario, version) if version else _Own(core.robot_observation_space.shape[0])
+        n_actions = core.robot_action_space.shape[0] if actions else 0
+        self.unit = 1.0 if getattr(core, "normalize_actions", True) else core.scenario.torque_limit  # N m: over the limit
+        self.view = StackedView(view, core.n_envs, core.n_robots, history, n_actions)
         self.space = gymnasium.spaces.Box(-np.inf, np.inf, (self.view.size,), np.float32)
 
     def __call__(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
@@ -65,10 +84,15 @@ class TorqueFeatures:
         self.view.reset(envs)
         return self.view(obs, envs)
 
+    def acted(self, actions: np.ndarray) -> None:
+        """The slots' actions ``(N, l, width)`` of this step, in [-1, 1] (torques over the limit), clipped to it:
+        what the next frames hold."""
+        self.view.acted(np.clip(np.asarray(actions, dtype=np.float64) / self.unit, -1.0, 1.0))
+
 
 class RobotVecEnv(VecEnv):
     """A ``VecEnv`` of robot slots over a batched core (see the module docstring); ``features``
-    (e.g. :class:`TorqueFeatures`) turns the per-robot observations into the slots' ones."""
+    (e.g. :class:`SlotFeatures`) turns the per-robot observations into the slots' ones."""
 
     render_mode = None
 
@@ -106,6 +130,8 @@ class RobotVecEnv(VecEnv):
         shape = (self.num_envs, *core.robot_action_space.shape)
         arr = check_actions(self._actions, shape, core.action_what + " per robot slot")
         core.step(arr.reshape(self.n_envs, self.l, -1), self._all)
+        if self.features is not None:
+            self.features.acted(arr.reshape(self.n_envs, self.l, -1))
         per_robot = core.robot_observations()
         obs = self._flat(per_robot, ~self._all)
         rewards = core.robot_rewards().reshape(-1).astype(np.float32)
@@ -152,16 +178,21 @@ class RobotVecEnv(VecEnv):
         return per_robot.reshape(self.num_envs, -1)
 
 
-def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_features: int = 0,
-                  **kwargs) -> RobotVecEnv:  # fmt: skip
+def robot_vec_env(env_id: str, num_envs: int, seed: int | None = 0, torque_features: int = 0, history: int = 1,
+                  history_actions: bool = False, **kwargs) -> RobotVecEnv:  # fmt: skip
     """A parameter-sharing SB3 ``VecEnv`` of ``num_envs`` batched envs of ``env_id``, one slot per
     robot; ``kwargs`` go to the env (``scenario``, Scenario overrides, ``decision_dt``, ...).
     ``torque_features=1`` (or True) or ``2`` (torque mode): slots observe that feature set of
-    ``agents.learned.TorqueView``, the same size whatever ``l``; 0: the per-agent observation."""
+    ``agents.learned.TorqueView``, the same size whatever ``l``; 0: the per-agent observation.
+    ``history=k`` (any env id): slots observe their last ``k`` observations, newest first (``agents.history``);
+    ``history_actions``: each of them ends with the slot's action of the step before."""
     core = make_core(env_id, num_envs, **kwargs)
     if torque_features and env_id != "RoboSync-v0":
         raise ValueError("torque_features applies to RoboSync-v0 only")
-    features = TorqueFeatures(core, int(torque_features)) if torque_features else None
+    if int(history) < 1:
+        raise ValueError(f"history is the number of frames a slot observes, >= 1; got {history!r}")
+    own = torque_features or int(history) > 1 or history_actions
+    features = SlotFeatures(core, int(torque_features), int(history), bool(history_actions)) if own else None
     return RobotVecEnv(core, seed=seed, features=features)
 
 

@@ -90,6 +90,13 @@ class Args:
     """behaviour cloning: Adam's step size for the fit to the teacher's torques (RL's is --learning-rate)"""
     torque_features: int = 2
     """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model)"""
+    history: int = 1
+    """torque and gains modes: slots observe their last k observations stacked, newest first (agents.history:
+    k control steps of torque features, or k decisions of the gains observation: its errors and innovations)"""
+    history_actions: bool = False
+    """torque mode: every frame also ends with the slot's action of the step before (its torque over the limit)"""
+    net_arch: str = "64,64"
+    """PPO: the hidden layers' widths of the policy and value MLPs (comma-separated)"""
     zero_init: bool = False
     """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
@@ -227,6 +234,8 @@ def _check_choices(args: Args) -> None:
                                  ("reward", args.reward, REWARDS), ("sync-error", args.sync_error, SYNC_ERRORS)):  # fmt: skip
         if value not in valid:
             raise ValueError(f"unknown --{option} {value!r}; valid: {', '.join(valid)}")
+    if args.backend == "rllib" and args.history > 1:
+        raise ValueError("--history trains with --backend sb3 (the RLlib backend's policy reads one frame)")
     if args.backend == "rllib" and (args.mode, args.algo) != ("gains", "ppo"):
         raise ValueError(f"--backend rllib trains --mode gains --algo ppo; got --mode {args.mode} --algo {args.algo}")
     if args.num_env_runners < 0 or args.envs_per_runner < 1:
@@ -236,6 +245,13 @@ def _check_choices(args: Args) -> None:
         raise ValueError(f"--space and --reward are gains-mode options; got --mode {args.mode}")
     if args.space == "tuner" and args.backend != "sb3":
         raise ValueError("--space tuner trains with --backend sb3")
+    if args.history < 1 or (args.history > 1 and args.mode == "residual"):
+        raise ValueError(f"--history must be >= 1 (torque and gains modes: frames a slot observes), got {args.history} "
+                         f"with --mode {args.mode}")  # fmt: skip
+    if args.history_actions and args.mode != "torque":
+        raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
+                         f"--mode {args.mode}")  # fmt: skip
+    hidden(args)
     if args.torque_features not in (1, 2):
         raise ValueError(f"--torque-features must be 1 or 2, got {args.torque_features}")
     if args.teacher:
@@ -289,6 +305,17 @@ def overrides(args: Args, name: str) -> dict:
         sc = suite_scenario(name)
         over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
     return over
+
+
+def hidden(args: Args) -> list[int]:
+    """The hidden layers' widths of ``--net-arch`` (ValueError unless a comma-separated list of numbers >= 1)."""
+    try:
+        widths = [int(w) for w in args.net_arch.split(",")]
+    except ValueError:
+        widths = []
+    if not widths or min(widths) < 1:
+        raise ValueError(f"--net-arch must be comma-separated widths >= 1 (e.g. 64,64), got {args.net_arch!r}")
+    return widths
 
 
 def base_of(args: Args) -> dict | None:

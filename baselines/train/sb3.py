@@ -22,7 +22,7 @@ from baselines.imitate import clone
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.protocol.policies import load_policy
 from baselines.sb3 import MixtureVecEnv, robot_vec_env
-from baselines.train.config import Args, base_of, env_kwargs, gains_kwargs, suite_scenario, training_seeds
+from baselines.train.config import Args, base_of, env_kwargs, gains_kwargs, hidden, suite_scenario, training_seeds
 from baselines.train.dev import DevScore, fixed_gains
 from baselines.train.runfolder import EvalLog, gains_figure, saved_args
 
@@ -40,12 +40,13 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVec
         kw = dict(scenario=suite_scenario(name), **env_kwargs(args, name))
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
-                                **gains_kwargs(args), **kw)  # fmt: skip
+                                history=args.history, **gains_kwargs(args), **kw)  # fmt: skip
         elif args.mode == "residual":
             env = robot_vec_env("RoboSyncResidual-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
                                 residual_limit=args.residual_limit, **kw)  # fmt: skip
         else:
-            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=args.torque_features, **kw)
+            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=args.torque_features,
+                                history=args.history, history_actions=args.history_actions, **kw)  # fmt: skip
         parts.append(env)
     return MixtureVecEnv(parts, reward_scales, part_seeds)
 
@@ -69,7 +70,7 @@ def save(model, venv, folder: Path, args: Args) -> None:
 
 def build_model(args: Args, venv, out: Path):
     """PPO or SAC on ``venv``, starting at the zero action (module docstring), logging to ``out/tb``."""
-    policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": [64, 64]}
+    policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": hidden(args)}
     if args.algo == "ppo":
         model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
                     learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
