@@ -73,7 +73,7 @@ TORQUE_OBS = 12
 """size of the per-robot torque-mode features of set 1 for the paper's 2-joint arms"""
 TORQUE_OBS_2 = 16
 """size of feature set 2 (:class:`TorqueView`) for the paper's 2-joint arms"""
-TORQUE_PER_JOINT = {1: 6, 2: 8}
+TORQUE_PER_JOINT = {1: 6, 2: 8, 3: 9}
 """per feature set, its numbers per joint: every feature is a per-joint quantity (:func:`torque_obs_size`)"""
 
 
@@ -85,6 +85,8 @@ def torque_obs_size(version: int, n_joints: int = 2) -> int:
 
 VELOCITY_CUTOFF = 500.0
 """[rad/s]: the low-pass of feature set 2's finite-difference velocity (that of the ``pd`` baseline)"""
+INTEGRAL_LEAK = 2.0
+"""[1/s]: feature set 3's integral of the error forgets at this rate (a time constant of 0.5 s)"""
 
 
 def torque_features(obs: np.ndarray, q_prev: np.ndarray, Kn: np.ndarray, control_dt: float) -> np.ndarray:
@@ -145,20 +147,23 @@ class TorqueView:
     | 10-11 | ``sum_j K_ij (q_i - q_j)`` (the scenario's ``K_cp``) | rad |
     | 12-13 | ``sum_j K_ij (w_i - w_j)`` | rad/s |
     | 14-15 | ``q`` (measured) | rad |
+    | 16-17 | version 3 only: ``integral of (q - y_d) dt``, leaking at ``INTEGRAL_LEAK`` (0 on the first sample) | rad s |
 
     The tables are those of the paper's 2-joint arms; with ``n`` joints every two-row block has ``n``
-    rows (:func:`torque_obs_size`: ``6 n`` and ``8 n`` numbers). ``reset(envs)`` forgets the memory of those envs (their next sample is a first one)."""
+    rows (:func:`torque_obs_size`: ``6 n``, ``8 n`` and ``9 n`` numbers). Version 3's integral gives a
+    policy integral action: what a model mismatch (a payload, heterogeneous arms) needs beyond a PD. ``reset(envs)`` forgets the memory of those envs (their next sample is a first one)."""
 
     def __init__(self, n_envs: int, scenario, version: int = 2):
-        if version not in (1, 2):
-            raise ValueError(f"torque feature set must be 1 or 2, got {version!r}")
+        if version not in TORQUE_PER_JOINT:
+            raise ValueError(f"torque feature set must be one of {sorted(TORQUE_PER_JOINT)}, got {version!r}")
         n, nj = scenario.n_robots, scenario.nominal.n_links
         self.n_joints = nj
         self.version, self.size = version, torque_obs_size(version, nj)
         self.K, self.Kn, self.dt = scenario.coupling_array, scenario.coupling_weights, scenario.control_dt
         self.a = math.exp(-VELOCITY_CUTOFF * self.dt)  # libm: the same bits on every CPU
         self.layout = ObsLayout(n, n_joints=nj)
-        self.q_prev, self.w = np.zeros((n_envs, n, nj)), np.zeros((n_envs, n, nj))
+        self.leak = math.exp(-INTEGRAL_LEAK * self.dt)
+        self.q_prev, self.w, self.i = np.zeros((n_envs, n, nj)), np.zeros((n_envs, n, nj)), np.zeros((n_envs, n, nj))
         self.fresh = np.ones(n_envs, dtype=bool)
 
     def reset(self, envs=slice(None)) -> None:
@@ -181,8 +186,13 @@ class TorqueView:
             w[fresh] = 0.0
             sq, sw = np.empty_like(q), np.empty_like(q)
             _coupling_sums(self.K, q, w, sq, sw)
-            out = np.concatenate([q - ref[..., 0:nj], w - ref[..., nj : 2 * nj], ref, sq, sw, q], axis=-1)
-            out = out.astype(np.float32)
+            parts = [q - ref[..., 0:nj], w - ref[..., nj : 2 * nj], ref, sq, sw, q]
+            if self.version == 3:
+                i = self.leak * self.i[sel] + self.dt * parts[0]
+                i[fresh] = 0.0
+                parts.append(i)
+                self.i[sel] = i
+            out = np.concatenate(parts, axis=-1).astype(np.float32)
             self.w[sel] = w
         self.q_prev[sel] = q
         self.fresh[sel] = False

@@ -123,7 +123,65 @@ def test_dagger_with_history_trains_and_its_policy_sees_the_training_frames(tmp_
     for _ in range(env.scenario.n_steps):
         action, _ = model.predict(features)
         tau = np.stack(list(policy.act(obs).values()))
-        np.testing.assert_array_equal(tau, (np.clip(action.astype(np.float64), -1, 1) * limit).astype(np.float32))
+        # the slots are fed N m here (the policy's own torques), so the action they keep is tau / limit, within
+        # float32 rounding of the policy's; in training both are the same [-1, 1] action
+        want = (np.clip(action.astype(np.float64), -1, 1) * limit).astype(np.float32)
+        np.testing.assert_allclose(tau, want, rtol=1e-5, atol=1e-6)
         obs, *_ = env.step(dict(zip(env.agents, tau)))
         features, *_ = venv.step(tau)
     assert not env.agents
+
+
+def test_feature_set_3_adds_a_leaky_integral_of_the_error():
+    from agents.learned import INTEGRAL_LEAK, TorqueView
+    from envs.robosync.layout import ObsLayout
+    from envs.robosync.suites import SUITES
+
+    scenario = SUITES["v0"].scenario("payload")
+    v2, v3 = TorqueView(1, scenario, 2), TorqueView(1, scenario, 3)
+    layout = ObsLayout(scenario.n_robots)
+    rng = np.random.default_rng(5)
+    dt, integral = scenario.control_dt, np.zeros((scenario.n_robots, 2))
+    for t in range(6):
+        obs = rng.normal(size=(1, scenario.n_robots, layout.agent_size)).astype(np.float32)
+        f2, f3 = v2(obs), v3(obs)
+        assert f3.shape == (1, scenario.n_robots, 18)
+        np.testing.assert_array_equal(f3[..., :16], f2)  # set 2, then the integral
+        error = obs[0][:, layout.own_q].astype(np.float64) - obs[0][:, layout.y_d].astype(np.float64)
+        integral = 0.0 * integral if t == 0 else np.exp(-INTEGRAL_LEAK * dt) * integral + dt * error
+        np.testing.assert_allclose(f3[0, :, 16:], integral, rtol=1e-6)
+    assert np.abs(integral).max() > 1e-3
+    v3.reset()
+    assert np.all(v3(obs)[..., 16:] == 0)
+
+
+class _Recorder:
+    """A gains model that records what it is given and keeps the base gains (zero action)."""
+
+    def __init__(self, width: int):
+        import gymnasium
+
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (width,), np.float32)
+        self.inputs = []
+
+    def predict(self, obs, deterministic=True):
+        self.inputs.append(np.array(obs))
+        return np.zeros((len(obs), 4), np.float32), None
+
+
+def test_the_gains_policy_stacks_its_decisions_as_training_does():
+    from agents.learned import GainScheduledPolicy
+    from baselines.protocol.rollout import rollout
+    from envs import robosync_v0
+
+    env = robosync_v0.parallel_env("noisy", duration=0.3)
+    width = gain_obs_size(2)
+    model = _Recorder(2 * width)
+    rollout(env, GainScheduledPolicy(env, model, history=2), seed=0)
+    seen = model.inputs
+    assert len(seen) == 6  # one decision every 0.05 s
+    np.testing.assert_array_equal(seen[0][:, width:], seen[0][:, :width])  # the first: no past
+    for now, before in zip(seen[1:], seen):
+        np.testing.assert_array_equal(now[:, width:], before[:, :width])
+    with pytest.raises(ValueError, match="this gains model"):
+        GainScheduledPolicy(env, _Recorder(2 * width))  # a stacked model without its history

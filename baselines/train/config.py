@@ -89,7 +89,8 @@ class Args:
     bc_learning_rate: float = 1e-3
     """behaviour cloning: Adam's step size for the fit to the teacher's torques (RL's is --learning-rate)"""
     torque_features: int = 2
-    """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model)"""
+    """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model; 3: set 2 and a
+    leaky integral of the error)"""
     history: int = 1
     """torque and gains modes: slots observe their last k observations stacked, newest first (agents.history:
     k control steps of torque features, or k decisions of the gains observation: its errors and innovations)"""
@@ -252,8 +253,8 @@ def _check_choices(args: Args) -> None:
         raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
                          f"--mode {args.mode}")  # fmt: skip
     hidden(args)
-    if args.torque_features not in (1, 2):
-        raise ValueError(f"--torque-features must be 1 or 2, got {args.torque_features}")
+    if args.torque_features not in (1, 2, 3):
+        raise ValueError(f"--torque-features must be 1, 2 or 3, got {args.torque_features}")
     if args.teacher:
         if args.mode != "torque" or not args.normalize or args.algo != "ppo":
             raise ValueError("--teacher clones a torque policy before PPO: give --mode torque --algo ppo --normalize")
