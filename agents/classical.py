@@ -257,5 +257,19 @@ def make_oracle(env, **gains) -> ComputedTorqueOracle:
     return ComputedTorqueOracle(env, **gains)
 
 
-make_oracle.privileged = True
+ORACLE_V2_GAINS = {2: (400.0, 40.0), 3: (100.0, 20.0)}
+"""``oracle-v2``'s ``(Kp, Kd)`` by joint count, chosen on suite v2's train seeds 10000-10001 (``robosync
+leaderboard --suite v2 --seeds train:2`` over Kp 100-1600 and Kd 20-80, with the ripple cancelled): the
+largest that diverged on none of them; (400, 40) diverges on a 3-link ``ring3link`` seed, (1600, 80) on
+2-link ones (``docs/evaluation.md``)."""
+
+
+def make_oracle_v2(env, **gains) -> ComputedTorqueOracle:
+    """Policy factory: the privileged computed-torque oracle with suite v2's gains (:data:`ORACLE_V2_GAINS`,
+    by the arms' joint count; other counts take the 3-link gains)."""
+    kp, kd = ORACLE_V2_GAINS.get(scenario_of(env).n_joints, ORACLE_V2_GAINS[3])
+    return ComputedTorqueOracle(env, **{"Kp": kp, "Kd": kd, **gains})
+
+
+make_oracle.privileged = make_oracle_v2.privileged = True
 make_zero.batched = True

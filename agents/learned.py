@@ -157,6 +157,9 @@ class TorqueView:
         if version not in TORQUE_PER_JOINT:
             raise ValueError(f"torque feature set must be one of {sorted(TORQUE_PER_JOINT)}, got {version!r}")
         n, nj = scenario.n_robots, scenario.nominal.n_links
+        if np.asarray(scenario.senders).size:
+            raise ValueError("the torque features read every robot's own measurement; on a network (Scenario.network, "
+                             "suite v2) each robot has only what it received, which they do not model yet")  # fmt: skip
         self.n_joints = nj
         self.version, self.size = version, torque_obs_size(version, nj)
         self.K, self.Kn, self.dt = scenario.coupling_array, scenario.coupling_weights, scenario.control_dt

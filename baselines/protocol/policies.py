@@ -74,6 +74,11 @@ BUILTIN = {
     "oracle": PolicyEntry(
         "agents.classical:make_oracle", description="computed torque on the true state and model", version=3
     ),
+    "oracle-v2": PolicyEntry(
+        "agents.classical:make_oracle_v2",
+        description="the oracle with gains chosen on suite v2's train seeds (per joint count), cancelling the ripple",
+        suites=("v2",),
+    ),
     # ppo-gains v3: a new model, in the tuner's space (agents/space.py) under the torque guard, zero action =
     # adaptive's quiet set; v2 (gains = the paper's x 4^a) stays in the store under v2
     "ppo-gains": PolicyEntry(
