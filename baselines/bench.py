@@ -9,7 +9,8 @@ machine is shared, and every case of a round sees the same load.
 Cases: the PettingZoo env (4 and 16 robots, random torques; 4 robots with the reference
 controller in the loop), the batched torque env (``gymnasium.make_vec("envs:RoboSync-v0")``) at
 ``N = 1, 64, 1024`` envs of 4 robots, the same at ``N = 1024`` with 3-link arms (``nominal3``: the
-generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure), a bare loop of the
+generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure) and with the servo actuator
+(``envs.robosync.actuator.SERVO_DRIVE``: current-loop lag, ripple and torque noise; the same ratio), a bare loop of the
 same RK4 kernel over ``1024 x 4`` robots (on every core, as the batched env), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
 installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
 ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
@@ -38,12 +39,14 @@ from baselines.protocol.episodes import SEED_SETS, check_scenario, run_episode, 
 from baselines.protocol.policies import load_policy
 from baselines.tune import gains_factory
 from envs import robosync_v0
+from envs.robosync.actuator import SERVO_DRIVE
 from envs.robosync.dynamics import rk4_robot
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
 
 SCENARIOS = (("parallel, 4 robots", "nominal"), ("parallel, 16 robots", "ring16"))
 THREE_LINK = "batched torque env, 1024 x 4 3-link robots"
+ACTUATED = "batched torque env, 1024 x 4 robots, servo actuator"
 BATCH_SIZES = (1, 64, 1024)
 LONG = 1e6  # [s] episodes that do not end inside a timing
 
@@ -115,9 +118,9 @@ def _steps_for(n_envs: int, budget: int) -> int:
     return max(20, budget * 4 // (n_envs * 4))
 
 
-def _batched(n_envs: int, steps: int, rng: np.random.Generator, scenario: str = "nominal") -> float:
+def _batched(n_envs: int, steps: int, rng: np.random.Generator, scenario: str = "nominal", **overrides) -> float:
     """Env steps/s of the batched torque env (``scenario``: nominal, 4 robots; random torques)."""
-    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario=scenario, duration=LONG)
+    vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario=scenario, duration=LONG, **overrides)
     vec.reset(seed=0)
     actions = rng.uniform(-1, 1, (8, *vec.action_space.shape)).astype(np.float32)
     vec.step(actions[0])
@@ -195,6 +198,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     for n in BATCH_SIZES:
         _batched(n, 2, rng)
     _batched(1024, 2, rng, "nominal3")
+    _batched(1024, 2, rng, actuator=SERVO_DRIVE)
     _bare(8, 2, rng)
     _gains(None, 2, rng)
     _gains(64, 64, rng)
@@ -218,6 +222,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
         for n in BATCH_SIZES:
             add(f"batched torque env, {n} x 4 robots", _batched(n, _steps_for(n, steps // 2), rng), 4 * n)
         add(THREE_LINK, _batched(1024, _steps_for(1024, steps // 2), rng, "nominal3"), 4096)
+        add(ACTUATED, _batched(1024, _steps_for(1024, steps // 2), rng, actuator=SERVO_DRIVE), 4096)
         add("bare RK4 kernel, 1024 x 4 robots", _bare(4096, _steps_for(1024, steps // 2), rng), 4096)
         if use_vmas:
             add("VMAS transport, 1024 envs x 4 agents", _vmas(max(20, steps // 400)), 4096)
@@ -230,6 +235,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     ratios = {
         "batched 1024 / bare kernel (robot-steps)": b1024 / robot["bare RK4 kernel, 1024 x 4 robots"],
         "batched 1024, 3-link / 2-link arms (robot-steps)": robot[THREE_LINK] / b1024,
+        "batched 1024, servo actuator / instant (robot-steps)": robot[ACTUATED] / b1024,
         "batched gains 64 / one-env gains (decisions)": med["batched gains env, 64 envs (decisions)"]
         / med["gains env, one env (decisions)"],
     }

@@ -46,6 +46,7 @@ BENCH_ROBOTS = {
     "batched torque env, 64 x 4 robots": 256,
     "batched torque env, 1024 x 4 robots": 4096,
     "batched torque env, 1024 x 4 3-link robots": 4096,
+    "batched torque env, 1024 x 4 robots, servo actuator": 4096,
     "bare RK4 kernel, 1024 x 4 robots": 4096,
     "gains env, one env (decisions)": 1,
     "batched gains env, 64 envs (decisions)": 1,
@@ -67,7 +68,9 @@ def test_bench_derived_figures_are_those_of_its_measured_ones(capsys):
     one, batch = sps["gains env, one env (decisions)"], sps["batched gains env, 64 envs (decisions)"]
     expected = {"batched 1024 / bare kernel (robot-steps)": b1024 / bare,
                 "batched 1024, 3-link / 2-link arms (robot-steps)": robot["batched torque env, 1024 x 4 3-link robots"]
-                / b1024, "batched gains 64 / one-env gains (decisions)": batch / one}  # fmt: skip
+                / b1024, "batched 1024, servo actuator / instant (robot-steps)":
+                robot["batched torque env, 1024 x 4 robots, servo actuator"] / b1024,
+                "batched gains 64 / one-env gains (decisions)": batch / one}  # fmt: skip
     assert res["ratios"] == pytest.approx(expected)
     step_us = 1e6 / sps["parallel, 4 robots, reference controller"]
     assert res["env_step_us_4_robots"] == pytest.approx(step_us)

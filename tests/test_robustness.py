@@ -3,6 +3,7 @@ and the reference's delay axis against ``docs/delay.json``."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import shutil
@@ -18,6 +19,7 @@ from baselines.robustness.axes import AXES, chosen_levels
 from baselines.robustness.report import summarize, to_html
 from baselines.robustness.scoring import FAIL_J, HOLD_FACTOR, axis_score
 from baselines.robustness.sweep import Sweep, run_sweep
+from envs.robosync.actuator import SERVO_DRIVE, Actuator
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
 
@@ -89,6 +91,11 @@ def test_the_axes_change_what_they_name():
     noisy_torque = AXES["torque-noise"].scenario(sc, 2.0)
     assert [(p.kind, p.amplitude, p.robots) for p in noisy_torque.perturbations] == [
         ("random", (2.0, 2.0), (i,)) for i in range(4)]  # fmt: skip
+    bandwidth = AXES["actuator-bandwidth"]
+    assert bandwidth.scenario(sc, 100.0).actuator == Actuator(bandwidth=100.0)
+    servo = sc.with_overrides(actuator=SERVO_DRIVE)  # 1 kHz of its own, ripple and noise kept
+    assert bandwidth.scenario(servo, 2000.0).actuator == SERVO_DRIVE
+    assert bandwidth.scenario(servo, 100.0).actuator == dataclasses.replace(SERVO_DRIVE, bandwidth=100.0)
 
 
 def test_chosen_levels_keep_the_nominal_and_the_last():

@@ -21,10 +21,12 @@ removing a level changes no version: records are keyed by the level's value.
 | ``encoder`` | bits per revolution | bit | quantization (the coarser of the preset's and ``2**bits`` counts/rev) |
 | ``delay`` | control steps added | step | the measurement's age (``sensor_delay_steps``) |
 | ``torque-noise`` | amplitude | N m | on every joint, a torque ``U(-a, a)``, a fresh one every control step |
+| ``actuator-bandwidth`` | current-loop bandwidth | Hz | the first-order lag between command and torque (``Scenario.actuator``) |
 
-Not axes yet (the plant does not model them, and an axis that pretends is worse than none): the
-actuator's bandwidth (a first-order lag between command and torque), and, with suite v2's
-network, communication latency, packet loss and link failures.
+Not axes yet (the plant does not model them, and an axis that pretends is worse than none): with suite
+v2's network, communication latency, packet loss and link failures. The ``torque-noise`` axis keeps its
+uniform perturbation torques rather than the actuator's Gaussian noise (``Actuator.noise``): the committed
+sweeps hold its records.
 """
 
 from __future__ import annotations
@@ -34,11 +36,14 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from envs.robosync.actuator import Actuator
 from envs.robosync.scenario import Perturbation, Scenario
 
 TORQUE_NOISE_SEED = 7000
 """robot ``i``'s torque noise is drawn from seed ``TORQUE_NOISE_SEED + i``: the same sequence in every episode
 and at every level (only scaled), so two levels or two policies differ by the amplitude alone"""
+BANDWIDTH_LEVELS = (None, 1000.0, 500.0, 200.0, 100.0, 70.0, 50.0, 40.0)
+"""the ``actuator-bandwidth`` levels [Hz]: from the instant actuator past where the reference controller breaks"""
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,14 @@ def _torque_noise(scenario: Scenario, amplitude: float) -> Scenario:
     return dataclasses.replace(scenario, perturbations=scenario.perturbations + noise)
 
 
+def _actuator_bandwidth(scenario: Scenario, bandwidth: float | None) -> Scenario:
+    if bandwidth is None:
+        return scenario
+    own = scenario.actuator or Actuator()
+    slower = bandwidth if own.bandwidth is None else min(own.bandwidth, bandwidth)
+    return dataclasses.replace(scenario, actuator=dataclasses.replace(own, bandwidth=slower))
+
+
 AXES = {
     axis.name: axis
     for axis in (
@@ -124,13 +137,14 @@ AXES = {
         Axis("delay", 1, "step", "control steps (1 ms) of sensor delay added", (0, 1, 2, 3, 4, 5, 10, 20), _delay),
         Axis("torque-noise", 1, "N m", "amplitude a of a random torque U(-a, a) on every joint, a fresh one every "
              "control step", (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0), _torque_noise),
+        Axis("actuator-bandwidth", 1, "Hz", "bandwidth of the joints' current loop, a first-order lag between "
+             "command and torque (the slower of the preset's and this one; ideal: instant)",
+             BANDWIDTH_LEVELS, _actuator_bandwidth),
     )
 }  # fmt: skip
 """The axes by name, in the order the tables show them."""
 
 NOT_YET = {
-    "actuator bandwidth": "the plant applies the commanded (saturated) torque at once; a first-order actuator lag is "
-    "not modelled (suite v2)",
     "communication latency, packet loss, link failures": "the network arrives with suite v2; today every robot "
     "hears every other at once",
 }
