@@ -19,8 +19,8 @@ torque. :class:`Actuator` is that model, one per scenario (``Scenario.actuator``
 
 The typical values (``docs/robots.md``, "Actuators"): :data:`SERVO_DRIVE`.
 
->>> Actuator(bandwidth=1000.0).lag_coefficients(2.5e-4)[0]  # 1 - exp(-2 pi 1000 2.5e-4)
-0.7921...
+>>> round(Actuator(bandwidth=1000.0).lag_coefficients(2.5e-4)[0], 4)  # 1 - exp(-2 pi 1000 2.5e-4)
+0.7921
 >>> Actuator(ripple=2.0)
 Traceback (most recent call last):
 ...
