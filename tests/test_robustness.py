@@ -288,3 +288,17 @@ def test_the_docs_quote_the_committed_table():
     table = [line for line in committed.split("\n## Levels")[0].splitlines() if line.startswith("|")]
     docs = (ROOT / "docs/robustness.md").read_text().splitlines()
     assert len(table) >= 5 and all(line in docs for line in table)
+
+
+def test_network_axes_add_to_the_scenarios_network():
+    from envs.robosync.network import Network
+
+    sc = Scenario.preset("ring16")
+    for name in ("latency", "packet-loss", "link-failures"):
+        assert AXES[name].scenario(sc, AXES[name].levels[0]) is sc  # level 0: the scenario itself, no network
+    assert AXES["latency"].scenario(sc, 5).network == Network(latency_steps=5)
+    lossy = sc.with_overrides(network=Network(latency_steps=3, loss=0.5))
+    assert AXES["latency"].scenario(lossy, 5).network.latency_steps == 8
+    assert AXES["packet-loss"].scenario(lossy, 0.5).network.loss == pytest.approx(0.75)
+    failing = AXES["link-failures"].scenario(sc, 1.0).network
+    assert (failing.failure_rate, failing.recovery_rate) == (1.0, 2.0)

@@ -22,9 +22,13 @@ removing a level changes no version: records are keyed by the level's value.
 | ``delay`` | control steps added | step | the measurement's age (``sensor_delay_steps``) |
 | ``torque-noise`` | amplitude | N m | on every joint, a torque ``U(-a, a)``, a fresh one every control step |
 | ``actuator-bandwidth`` | current-loop bandwidth | Hz | the first-order lag between command and torque (``Scenario.actuator``) |
+| ``latency`` | control steps added | step | every link's one-way latency (``Scenario.network``) |
+| ``packet-loss`` | probability | - | every packet's independent loss (the channel's good state) |
+| ``link-failures`` | failure rate | 1/s | links fail at this rate and recover at 2 /s (both directions) |
 
-Not axes yet (the plant does not model them, and an axis that pretends is worse than none): with suite
-v2's network, communication latency, packet loss and link failures. The ``torque-noise`` axis keeps its
+The network axes give a scenario without a network (suites v0, v1) the fieldbus of suite v2
+(``Network()``: neighbours only, at once) at every level but the first, which stays the scenario itself;
+the observation then has the networked layout. The ``torque-noise`` axis keeps its
 uniform perturbation torques rather than the actuator's Gaussian noise (``Actuator.noise``): the committed
 sweeps hold its records.
 """
@@ -37,11 +41,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from envs.robosync.actuator import Actuator
+from envs.robosync.network import Network
 from envs.robosync.scenario import Perturbation, Scenario
 
 TORQUE_NOISE_SEED = 7000
 """robot ``i``'s torque noise is drawn from seed ``TORQUE_NOISE_SEED + i``: the same sequence in every episode
 and at every level (only scaled), so two levels or two policies differ by the amplitude alone"""
+LINK_RECOVERY = 2.0
+"""[1/s] the recovery rate of the ``link-failures`` axis's links (a failed link is down 0.5 s on average)"""
 BANDWIDTH_LEVELS = (None, 1000.0, 500.0, 200.0, 100.0, 70.0, 50.0, 40.0)
 """the ``actuator-bandwidth`` levels [Hz]: from the instant actuator past where the reference controller breaks"""
 
@@ -120,6 +127,32 @@ def _actuator_bandwidth(scenario: Scenario, bandwidth: float | None) -> Scenario
     return dataclasses.replace(scenario, actuator=dataclasses.replace(own, bandwidth=slower))
 
 
+def _network(scenario: Scenario, **change) -> Scenario:
+    own = scenario.network or Network()
+    return dataclasses.replace(scenario, network=dataclasses.replace(own, **change))
+
+
+def _latency(scenario: Scenario, steps: int) -> Scenario:
+    if steps == 0:
+        return scenario
+    own = scenario.network.latency_steps if scenario.network is not None else 0
+    return _network(scenario, latency_steps=own + steps)
+
+
+def _packet_loss(scenario: Scenario, p: float) -> Scenario:
+    if p == 0:
+        return scenario
+    own = scenario.network.loss if scenario.network is not None else 0.0
+    return _network(scenario, loss=1.0 - (1.0 - own) * (1.0 - p))
+
+
+def _link_failures(scenario: Scenario, rate: float) -> Scenario:
+    if rate == 0:
+        return scenario
+    own = scenario.network.failure_rate if scenario.network is not None else 0.0
+    return _network(scenario, failure_rate=own + rate, recovery_rate=LINK_RECOVERY)
+
+
 AXES = {
     axis.name: axis
     for axis in (
@@ -140,14 +173,17 @@ AXES = {
         Axis("actuator-bandwidth", 1, "Hz", "bandwidth of the joints' current loop, a first-order lag between "
              "command and torque (the slower of the preset's and this one; ideal: instant)",
              BANDWIDTH_LEVELS, _actuator_bandwidth),
+        Axis("latency", 1, "step", "control steps (1 ms) of one-way latency added to every link of the robots' "
+             "network", (0, 1, 2, 5, 10, 20, 40, 80), _latency),
+        Axis("packet-loss", 1, "-", "probability that a packet is lost, independently, on top of the network's own",
+             (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9), _packet_loss),
+        Axis("link-failures", 1, "1/s", f"rate at which a link fails (it recovers at {LINK_RECOVERY:g} /s)",
+             (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0), _link_failures),
     )
 }  # fmt: skip
 """The axes by name, in the order the tables show them."""
 
-NOT_YET = {
-    "communication latency, packet loss, link failures": "the network arrives with suite v2; today every robot "
-    "hears every other at once",
-}
+NOT_YET: dict[str, str] = {}
 """What the plant cannot vary yet, and why it is no axis (the docs and the page list it)."""
 
 
