@@ -165,3 +165,15 @@ def committed_board() -> dict:
     markers = {p: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for p, i in info.items()}
     policies = [lb.REFERENCE, *(p for p in BUILTIN if p != lb.REFERENCE)]
     return summarize(current, policies, list(SUITES["v0"].names), SEED_SETS["test"], markers, {}, SUITES["v0"])
+
+
+def test_a_v2_run_writes_the_iqm_board_with_the_profiles_and_a_v0_run_keeps_its_page(tmp_path):
+    board = lb.leaderboard(["zero"], ["nominal"], (0, 1, 2), tmp_path / "v2", workers=1, overrides={"duration": 1.5},
+                           progress=False, suite=V2)  # fmt: skip
+    assert board["scoring_version"] == 2 and board["seeds"] == [0, 1, 2]
+    page = (tmp_path / "v2" / "leaderboard.html").read_text()
+    assert '<table id="robustness">' in page and 'data-policy="zero"' in page.split('id="robustness"')[1]
+    stored = [json.loads(line) for line in (tmp_path / "v2" / lb.RESULTS).read_text().splitlines()]
+    assert {r["scenario_version"] for r in stored} == {scenario_version(V2, {"duration": 1.5})}
+    lb.leaderboard(["zero"], ["nominal"], (0,), tmp_path / "v0", workers=1, overrides={"duration": 1.5}, progress=False)
+    assert 'id="robustness"' not in (tmp_path / "v0" / "leaderboard.html").read_text()
