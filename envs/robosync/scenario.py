@@ -17,6 +17,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from envs.robosync.actuator import SERVO_DRIVE, Actuator
 from envs.robosync.arms import ARM_FIELDS, ARM_TYPES, parameter_names
 from envs.robosync.chain import ChainParams
 from envs.robosync.coupling import (
@@ -28,6 +29,7 @@ from envs.robosync.coupling import (
     parse_coupling,
 )
 from envs.robosync.dynamics import ArmParams
+from envs.robosync.network import Network
 
 PERTURBATION_KINDS = ("step", "pulse", "sinusoid", "random")
 
@@ -314,6 +316,12 @@ class Scenario:
     sensor_delay_steps: int = 0
     """the measurement reaches the agents this many control steps late (noise and encoder applied
     when it is taken); until that many steps have passed, the first measurement is repeated"""
+    actuator: Actuator | None = None
+    """the joints' actuator between the saturated command and the joint torque (current-loop lag, torque
+    ripple and noise: ``envs.robosync.actuator.Actuator``); None: instant and exact"""
+    network: Network | None = None
+    """how the robots hear each other's measurements (``envs.robosync.network``): None, every agent sees
+    every robot's measurement at once (suites v0, v1); a Network, neighbours only, late, lossy"""
     parameter_changes: tuple[ParameterChange, ...] = ()
     """time-varying true parameters (e.g. a payload step on m2)"""
     torque_limit: float = 25.0
@@ -392,6 +400,12 @@ class Scenario:
                 f"Scenario.sensor_delay_steps must be an int in [0, n_steps={self.n_steps}) control steps, got {d!r}"
             )
         object.__setattr__(self, "sensor_delay_steps", int(d))
+        if self.actuator is not None and not isinstance(self.actuator, Actuator):
+            raise TypeError(f"Scenario.actuator must be an Actuator or None, got {self.actuator!r}")
+        if self.network is not None:
+            if not isinstance(self.network, Network):
+                raise TypeError(f"Scenario.network must be a Network or None, got {self.network!r}")
+            self.network.senders(self.coupling_array)  # a hears matrix of another size: ValueError
         if not isinstance(self.initial_state, InitialState):
             raise TypeError(f"Scenario.initial_state must be an InitialState, got {self.initial_state!r}")
         if not isinstance(self.nominal, ARM_TYPES):
@@ -422,6 +436,14 @@ class Scenario:
         """``Kn``: the rows of K_cp normalized to sum 1 (a robot without neighbours keeps a zero row):
         the weights of the neighbour disagreement in the reward and in the gains observation."""
         return normalized_rows(self.coupling_array)
+
+    @property
+    def senders(self) -> np.ndarray:
+        """``(l, D)`` int64: the robots each robot hears (``Network.senders``, -1 padding); ``(l, 0)`` without
+        a network, where every agent sees every robot."""
+        if self.network is None:
+            return np.zeros((self.n_robots, 0), dtype=np.int64)
+        return self.network.senders(self.coupling_array)
 
     @property
     def substeps(self) -> int:
@@ -575,4 +597,38 @@ PRESETS = {
         "delayed", spread=Spread(mass=(0.9, 1.1)), sensor_delay_steps=2, sensor_noise=1e-4, encoder_resolution=2**14
     ),
 }
-"""The presets by name: suite v0's eight, then those suite v1 adds (``envs.robosync.suites``)."""
+"""The presets by name: suite v0's eight, then those suite v1 adds, then suite v2's networked ones
+(``envs.robosync.suites``; suite v2's other scenarios are v1's on :func:`real_hardware`)."""
+
+JOINT_ENCODER = 2**16
+"""counts per revolution of suite v2's joint encoders: a 16-bit absolute encoder (``docs/robots.md``)"""
+FIELDBUS = Network()
+"""suite v2's default network: each robot hears its coupled neighbours in the control period their
+measurement is taken (a synchronous real-time fieldbus), and nothing of the others"""
+
+
+def real_hardware(scenario: Scenario) -> Scenario:
+    """``scenario`` on suite v2's real sensors and actuators, keeping whichever of its own is harsher: joint
+    encoders of :data:`JOINT_ENCODER` counts, a sensor delay of at least one control step, the servo drive
+    ``envs.robosync.actuator.SERVO_DRIVE`` (1 kHz current loop, 2 % ripple, torque noise) and, unless it has
+    a network, :data:`FIELDBUS` (neighbours only)."""
+    enc = scenario.encoder_resolution
+    return scenario.with_overrides(
+        encoder_resolution=min(enc, JOINT_ENCODER) if enc else JOINT_ENCODER,
+        sensor_delay_steps=max(scenario.sensor_delay_steps, 1),
+        actuator=scenario.actuator or SERVO_DRIVE,
+        network=scenario.network or FIELDBUS,
+    )
+
+
+def _networked(name: str, network: Network, n: int = 16, graph: str = "ring") -> Scenario:
+    return real_hardware(_heterogeneous(name, n=n, graph=graph, network=network))
+
+
+PRESETS.update({
+    # suite v2 adds these, on real sensors and actuators: robots that talk over a network
+    "latency16": lambda: _networked("latency16", Network(latency_steps=20, jitter_steps=10)),
+    "bursty": lambda: _networked("bursty", Network(latency_steps=2, jitter_steps=2, loss=0.01, burst_enter=0.005,
+                                                   burst_exit=0.05, burst_loss=0.9), n=4, graph="complete"),
+    "switching16": lambda: _networked("switching16", Network(latency_steps=2, failure_rate=0.5, recovery_rate=2.0)),
+})  # fmt: skip
