@@ -145,7 +145,7 @@ def test_arm_files_round_trip_and_become_a_scenarios_robots(tmp_path):
 @pytest.mark.slow
 def test_identify_fits_real_runs_and_predicts_held_out_runs_as_well_as_the_owners_parameters(tmp_path):
     """``robosync identify`` on two runs of design A.0, scored on a third: at least as good as the owners'
-    published parameters at every horizon; the parameter file it writes loads as a robot."""
+    published parameters at every horizon; the parameter file it writes is a scenario's robots."""
     runs = records()
     for name in ("design_A.0_00", "design_A.0_03", "design_A.0_11"):
         save_log(runs[name], tmp_path / f"{name}.csv")
@@ -159,7 +159,14 @@ def test_identify_fits_real_runs_and_predicts_held_out_runs_as_well_as_the_owner
     identified, owners = np.array(rms["identified"]), np.array(rms["compare: realaigym_A0"])
     assert np.all(identified <= owners), (identified, owners)
     assert np.all(identified < np.array(rms["constant velocity"]))
-    assert (tmp_path / "fit.png").stat().st_size > 0 and isinstance(load_arm(out), LumpedArm)
+    assert (tmp_path / "fit.png").stat().st_size > 0
+    # ... and the file is a scenario's robots, scored like any
+    from baselines.protocol.episodes import evaluate_episode
+
+    arm = load_arm(out)
+    sc = dataclasses.replace(Scenario.preset("nominal"), robots=(arm,) * 4, nominal=arm, name="identified")
+    record = evaluate_episode("reference", sc, 0, duration=2.0)
+    assert record["error"] is None and np.isfinite(record["J"])
 
 
 def test_fit_recovers_a_known_arm_from_its_own_simulated_log():

@@ -161,7 +161,7 @@ class ChainParams:
 
     def scaled(self, mass: float = 1.0, friction: float = 1.0) -> ChainParams:
         """A copy with every mass and inertia times ``mass`` (same geometry, denser links) and every
-        friction level (``Bv``, ``Bf1``, ``Bf2``) times ``friction``."""
+        friction level (``Bv``, ``Bf1``, ``Bf2``) times ``friction``; the motors' rotors stay."""
         times = lambda v, k: tuple(x * k for x in v)  # noqa: E731
         return dataclasses.replace(self, m=times(self.m, mass), I=times(self.I, mass), Bv=times(self.Bv, friction),
                                    Bf1=times(self.Bf1, friction), Bf2=times(self.Bf2, friction))  # fmt: skip

@@ -162,7 +162,7 @@ class ArmParams(_TwoLink):
     def scaled(self, mass: float = 1.0, friction: float = 1.0) -> ArmParams:
         """A copy with both masses times ``mass`` and every friction level times ``friction``.
 
-        The inertias scale with the masses (same geometry, denser links)."""
+        The inertias scale with the masses (same geometry, denser links); the motors' rotors stay."""
         fr = lambda p: (p[0] * friction, p[1] * friction)  # noqa: E731
         return dataclasses.replace(
             self, m1=self.m1 * mass, m2=self.m2 * mass, I1=self.I1 * mass, I2=self.I2 * mass,
