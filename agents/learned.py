@@ -278,8 +278,17 @@ class TorquePolicy:
         self.agents = agent_names(self.n)
         self.model, self.normalize = model, normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
-        self.view = StackedView(TorqueView(1, scenario, features), 1, self.n, history, self.n_joints * actions)
+        self.scenario, self.frames = scenario, (features, history, self.n_joints * actions)
+        self.view = self._view(1)
         self.reset()
+
+    def _view(self, n_envs: int) -> StackedView:
+        features, history, n_actions = self.frames
+        return StackedView(TorqueView(n_envs, self.scenario, features), n_envs, self.n, history, n_actions)
+
+    def batched(self, n_envs: int) -> BatchedTorque:
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
+        return BatchedTorque(self, n_envs)
 
     def reset(self, seed=None) -> None:
         self.view.reset()
@@ -289,11 +298,29 @@ class TorquePolicy:
     def act(self, observations: dict) -> dict:
         obs = np.stack([observations[a] for a in self.agents])
         feats = self.view(obs[None])[0]
-        action, _ = self.model.predict(self.normalize(feats), deterministic=True)
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n, self.n_joints), -1.0, 1.0)
-        self.view.acted(action[None])
-        tau = action * self.limit
-        return dict(zip(self.agents, tau.astype(np.float32)))
+        return dict(zip(self.agents, self.torques(self.view, feats[None])[0].astype(np.float32)))
+
+    def torques(self, view: StackedView, feats: np.ndarray) -> np.ndarray:
+        """The torques [N m] (N, l, n) float64 of the model on the features ``feats`` (N, l, size) of ``view``,
+        which is told the actions (its frames may end with them)."""
+        action, _ = self.model.predict(self.normalize(feats.reshape(-1, feats.shape[-1])), deterministic=True)
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(len(feats), self.n, self.n_joints), -1.0, 1.0)
+        view.acted(action)
+        return action * self.limit
+
+
+class BatchedTorque:
+    """:class:`TorquePolicy` on ``n_envs`` envs of a batched world at once, each env as the policy alone
+    would act in it (rows of the MLP and every feature are per env: the same bits)."""
+
+    def __init__(self, policy: TorquePolicy, n_envs: int):
+        if hasattr(policy.model, "reset"):
+            raise ValueError("a recurrent torque model acts one env at a time")
+        self.policy, self.view = policy, policy._view(n_envs)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Torques (N, l, n) [N m] of the world's observations ``obs`` (N, l, width)."""
+        return self.policy.torques(self.view, self.view(obs))
 
 
 def load(path: str | os.PathLike):
@@ -333,6 +360,7 @@ def load(path: str | os.PathLike):
                                    history=args.get("history", 1))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
+    make.batched = args["mode"] == "torque"  # TorquePolicy.batched: every seed of a scenario as one world
     return make
 
 

@@ -185,3 +185,23 @@ def test_the_gains_policy_stacks_its_decisions_as_training_does():
         np.testing.assert_array_equal(now[:, width:], before[:, :width])
     with pytest.raises(ValueError, match="this gains model"):
         GainScheduledPolicy(env, _Recorder(2 * width))  # a stacked model without its history
+
+
+@pytest.mark.parametrize("model", ["ppo-torque", "ppo-torque-3link"])
+def test_a_torque_run_folder_runs_batched_with_the_per_step_records(model):
+    """``agents.learned.load``'s torque policies have a batched form: every seed of a scenario as one world,
+    with the records of one episode per seed, bit for bit."""
+    pytest.importorskip("stable_baselines3")
+    from agents.learned import ARTIFACTS, load
+    from baselines.protocol.episodes import run_episode, run_policy
+    from envs.robosync.suites import SUITES
+
+    factory = load(ARTIFACTS / model)
+    assert factory.batched
+    name = "noisy" if model == "ppo-torque" else "nominal3"
+    scenario = SUITES["v1"].scenario(name).with_overrides(duration=1.6)
+    batched = run_policy("x", factory, "x", scenario, [0, 1, 7], {})
+    alone = [run_episode("x", factory, "x", scenario, seed, {}) for seed in (0, 1, 7)]
+    for a, b in zip(batched, alone):
+        assert {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
+    assert len({a["J"] for a in batched}) == 3
