@@ -150,7 +150,8 @@ def test_quick_start_lines_share_one_venv_and_install_the_cpu_torch_first():
 # A Markdown table quoted from a board has a line `<!-- board: v0 -->` (or v1) right above it; a number in a
 # sentence is a link to the board's leaderboard.md whose title names the value: "policy/score", "policy/lo",
 # "policy/hi", "policy/worst", "policy/iqm", "policy/SCENARIO" (its J_rel) or "policy/SCENARIO/METRIC".
-BOARDS = {"v0": ROOT / "baselines/results/leaderboard", "v1": ROOT / "baselines/results/leaderboard-v1"}
+BOARDS = {"v0": ROOT / "baselines/results/leaderboard", "v1": ROOT / "baselines/results/leaderboard-v1",
+          "v2": ROOT / "baselines/results/leaderboard-v2"}
 QUOTING = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
 TABLE_MARK = re.compile(r"^<!-- board: (v\d+) -->$")
 NUMBER = r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
@@ -186,8 +187,14 @@ def cell_values(header: str, cell: str, row: dict) -> list[tuple[str, float]]:
         return [(worst.group(1), row["worst_ratio"])]
     assert header in row["scenarios"], f"a board table has no column {header!r}"
     scenario = row["scenarios"][header]
-    assert cell.endswith(" ▲") == scenario["worse"], f"{header}: {cell!r} and the board's ▲ disagree"
-    return [(cell.removesuffix(" ▲"), scenario["J_rel"])]
+    v2 = re.fullmatch(rf"({NUMBER})(?: \(({NUMBER})\))?( ▲)?(?: ✗(\d+))?", cell)  # scoring version 2's cell
+    assert v2, f"{header}: {cell!r} is not a board cell"
+    assert bool(v2.group(3)) == scenario["worse"], f"{header}: {cell!r} and the board's ▲ disagree"
+    assert int(v2.group(4) or 0) == scenario.get("diverged_episodes", 0), f"{header}: {cell!r}: diverged episodes"
+    pairs = [(v2.group(1), scenario["J_rel"])]
+    if v2.group(2) is not None:
+        pairs.append((v2.group(2), scenario["J_rel_without_worst"]))
+    return pairs
 
 
 def quoted_tables(text: str) -> list[tuple[int, str, list[str], list[list[str]]]]:
