@@ -177,7 +177,8 @@ def _cost(scenario) -> float:
 
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
-COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_DIR / "leaderboard-v1" / RESULTS}
+COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_DIR / "leaderboard-v1" / RESULTS,
+                    "v2": RESULTS_DIR / "leaderboard-v2" / RESULTS}
 """each suite's committed board's store: the built-ins' test-seed episodes, re-used by default"""
 COMMITTED = COMMITTED_STORES["v0"]
 ROBUSTNESS = RESULTS_DIR / "robustness" / "robustness.json"
