@@ -40,6 +40,8 @@ def test_no_file_points_outside_the_project():
         data = path.read_bytes()
         if b"\0" in data[:4096]:
             continue  # binary (figures, models)
+        if path.name == "LICENSE":
+            continue  # a licence text is kept word for word (the BSD disclaimer's capitals match the pattern)
         for lineno, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
             if any(p.search(line) for p in OUTSIDE):
                 hits.append(f"{path.relative_to(ROOT)}:{lineno}: {line.strip()[:100]}")
