@@ -21,6 +21,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from agents.mlp import mlp_forward
+from agents.recurrent import RecurrentActor
+
 
 def check_model_joints(trained: int, scenario, what: str) -> None:
     """ValueError unless a model trained for arms of ``trained`` joints is given a scenario of such arms:
@@ -55,24 +58,6 @@ def check_model_width(model, width_of, scenario, what: str) -> None:
                      f"{width_of(n)}")  # fmt: skip
 
 
-@numba.njit(cache=True)
-def _mlp(x, weights, biases, out):
-    """``out`` (rows, n_out) of a tanh MLP on ``x`` (rows, n_in): every layer but the last is
-    followed by tanh; sums in index order, float64."""
-    for r in range(x.shape[0]):
-        h = x[r].astype(np.float64)
-        for layer in range(len(weights)):
-            W, b = weights[layer], biases[layer]
-            nxt = np.empty(W.shape[0])
-            for i in range(W.shape[0]):
-                acc = b[i]
-                for j in range(W.shape[1]):
-                    acc += W[i, j] * h[j]
-                nxt[i] = np.tanh(acc) if layer < len(weights) - 1 else acc
-            h = nxt
-        out[r] = h
-
-
 class MLPActor:
     """The mean action of an MLP of tanh layers (linear output) from its float64 ``weights`` (out, in) and
     ``biases``, the same bits on every CPU (module docstring). ``predict`` mimics an SB3 model's."""
@@ -85,7 +70,7 @@ class MLPActor:
     def predict(self, obs: np.ndarray, deterministic: bool = True):
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self.weights[0].shape[1])
         out = np.empty((len(x), self.n_out))
-        _mlp(x, self.weights, self.biases, out)
+        mlp_forward(x, self.weights, self.biases, out)
         return out.astype(np.float32), None
 
 
@@ -162,8 +147,6 @@ def load_actor(path: Path) -> tuple[MLPActor, Normalizer]:
         n = int(f["layers"])
         head = [f[f"W{k}"] for k in range(n)], [f[f"b{k}"] for k in range(n)]
         if "cell" in f:
-            from agents.recurrent import RecurrentActor  # it builds on this module
-
             actor = RecurrentActor(str(f["cell"]), f["W_ih"], f["W_hh"], f["b_ih"], f["b_hh"], *head)
         else:
             actor = MLPActor(*head)

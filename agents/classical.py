@@ -132,7 +132,7 @@ class PDController:
         self.n_joints = self.nominal.n_links
         self.dt = scenario.control_dt
         self._a = math.exp(-velocity_cutoff * self.dt)
-        self.senders = np.asarray(scenario.senders, dtype=np.int64).reshape(self.n, -1)
+        self.senders = np.asarray(getattr(scenario, "senders", ()), dtype=np.int64).reshape(self.n, -1)
         self.layout = ObsLayout(self.n, n_joints=self.n_joints, degree=self.senders.shape[1])
         self.timeout = network_timeout(scenario)
         self.reset()

@@ -73,6 +73,11 @@ class StackedView:
         self.stack = FrameStack(n_envs, n_robots, view.size + self.n_actions, k)
         self.last = np.zeros((n_envs, n_robots, self.n_actions), dtype=np.float32)
 
+    @property
+    def version(self) -> int:
+        """The feature set of the view it stacks (``agents.learned.TorqueView.version``)."""
+        return self.view.version
+
     def reset(self, envs=slice(None)) -> None:
         self.view.reset(envs)
         self.stack.reset(envs)

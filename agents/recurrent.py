@@ -29,7 +29,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from agents.actor import _mlp
+from agents.mlp import mlp_forward
 
 CELLS = {"gru": 3, "lstm": 4}
 """the recurrent cells and their gate count (the rows of ``W_ih`` are ``gates x hidden``)"""
@@ -136,7 +136,7 @@ class RecurrentActor:
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self.n_in)
         _cell(x, state[0], state[-1], self.W_ih, self.W_hh, self.b_ih, self.b_hh)
         out = np.empty((len(x), self.n_out))
-        _mlp(state[0], self.weights, self.biases, out)
+        mlp_forward(state[0], self.weights, self.biases, out)
         return out
 
     def initial_state(self, rows: int) -> tuple:

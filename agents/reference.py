@@ -123,7 +123,8 @@ class ControllerBank:
         self.K = np.zeros((N, l, l))
         self.steps = np.zeros(N, dtype=np.int64)
         self.started = np.zeros(N, dtype=np.bool_)
-        self.senders = np.asarray(scenario.senders, dtype=np.int64).reshape(l, -1)
+        # who each robot hears on a network (none without one, or for a view that does not say)
+        self.senders = np.asarray(getattr(scenario, "senders", ()), dtype=np.int64).reshape(l, -1)
         self._network_arrays(N, network_timeout(scenario))
         _, self.kappa = check_observer_gains(L, kappa)
         self.set_gains(L=np.full((N, l), float(L)), rho=rho, K=resolve_coupling(

@@ -214,7 +214,8 @@ class TorqueGuard:
 
     def __init__(self, view, n_envs: int):
         self.P, self.links, self.chain = nominal_arrays(view.nominal)
-        self.senders = np.asarray(view.senders, dtype=np.int64).reshape(view.n_robots, -1)
+        # who each robot hears on a network (none without one, or for a view that does not say)
+        self.senders = np.asarray(getattr(view, "senders", ()), dtype=np.int64).reshape(view.n_robots, -1)
         self.n_joints, self.limit = view.nominal.n_links, float(view.torque_limit)
         self.s = np.ones((int(n_envs), view.n_robots))
 

@@ -84,6 +84,7 @@ from baselines.protocol.policies import (
     load_policy,
     policy_name,
     run_folder,
+    runs_on,
     split_name,
 )
 from baselines.protocol.progress import Progress
@@ -374,7 +375,7 @@ def default_policies(suite: str) -> tuple[list[str], str]:
     """The built-ins a plain ``--suite`` run scores (those that run every scenario of ``suite``; an
     unknown suite gets all, and its name is refused later) and a line naming those left out."""
     names = builtins_for(suite) if suite in SUITES else list(BUILTIN)
-    left_out = [f"{n} (runs {'/'.join(BUILTIN[n].suites)} only)" for n in BUILTIN if n not in names]
+    left_out = [f"{n} (runs {'/'.join(BUILTIN[n].suites)} only)" for n in BUILTIN if not runs_on(n, suite)]
     note = f"suite {suite}: leaving out {', '.join(left_out)}; name them in --policies to score them anyway"
     return names, note if left_out else ""
 

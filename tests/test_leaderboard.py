@@ -11,7 +11,7 @@ import baselines.leaderboard as lb
 from baselines.cli import main
 from baselines.protocol import report
 from baselines.protocol.episodes import DIVERGED_COST, METRICS
-from baselines.protocol.policies import BUILTIN, describe
+from baselines.protocol.policies import BUILTIN, builtins_for, describe
 from baselines.protocol.scoring import geometric_mean
 
 SHORT = {"duration": 1.5}
@@ -225,7 +225,7 @@ def test_seed_sets_and_bad_arguments():
         lb.check_scenarios(["papr"], {})
     with pytest.raises(ValueError, match="metric window .* is empty"):
         lb.check_scenarios(["nominal"], {"duration": 0.5})
-    with pytest.raises(ValueError, match="unknown suite 'v9'; suites: v0, v1"):
+    with pytest.raises(ValueError, match="unknown suite 'v9'; suites: v0, v1, v2"):
         lb.leaderboard(["zero"], ["nominal"], (0,), "unused", suite="v9")
     with pytest.raises(ValueError, match="seed must be an integer >= 0, got -1"):
         lb.leaderboard(["zero"], ["nominal"], (-1,), "unused")
@@ -246,7 +246,7 @@ def test_cli_smoke_and_errors(tmp_path, capsys):
     )
     assert main(["leaderboard", "--suite", "v9", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
-        "robosync leaderboard: error: unknown suite 'v9'; suites: v0, v1"
+        "robosync leaderboard: error: unknown suite 'v9'; suites: v0, v1, v2"
     ]
     assert main(["evaluate", "--policy", "zero", "--scenario", "nominal", "--duration", "1.5", "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
@@ -359,7 +359,7 @@ def test_your_policy_is_ranked_on_the_committed_episodes_of_the_built_ins(tmp_pa
             "--workers", "1"]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    n_builtin = len(lb.BUILTIN) * 2
+    n_builtin = len(builtins_for("v0")) * 2
     assert f"evaluated 2 episode(s), re-used {n_builtin} of the committed board" in printed
     committed = {lb.version_key(r): r for r in map(json.loads, lb.COMMITTED.read_text().splitlines())}
     records = [json.loads(line) for line in (tmp_path / "leaderboard" / lb.RESULTS).read_text().splitlines()]
@@ -389,12 +389,15 @@ def test_a_plain_suite_run_scores_the_builtins_that_run_every_one_of_its_scenari
     from baselines.protocol import policies
 
     # every built-in drives suite v1's arms (the learned ones with a model per joint count): the v1 board's rows
-    assert default_policies("v0") == (list(BUILTIN), "") and default_policies("v1") == (list(BUILTIN), "")
+    # the rows tuned for suite v2 (tuned-v2, oracle-v2) are left out of the others' boards, silently
+    v0 = [n for n in BUILTIN if not BUILTIN[n].boards or "v0" in BUILTIN[n].boards]
+    assert "tuned-v2" not in v0 and "tuned-v2" in default_policies("v2")[0]
+    assert default_policies("v0") == (v0, "") and default_policies("v1") == (v0, "")
     monkeypatch.setitem(policies.BUILTIN, "ppo-torque", dataclasses.replace(BUILTIN["ppo-torque"], suites=("v0",)))
     names, note = default_policies("v1")
-    assert "ppo-torque" not in names and len(names) == len(BUILTIN) - 1
+    assert names == [n for n in v0 if n != "ppo-torque"]
     assert note == "suite v1: leaving out ppo-torque (runs v0 only); name them in --policies to score them anyway"
-    assert default_policies("v0") == (list(BUILTIN), "")
+    assert default_policies("v0") == (v0, "")
 
 
 def tiny_run(folder, scale: float):

@@ -245,7 +245,7 @@ def test_the_adaptive_guard_predicts_the_torque_through_the_chain_model_as_throu
         A, B = np.empty((1, sch.n, 2)), np.empty((1, sch.n, 2))
         bank = sch.bank
         guard.feedback_torques(o, bank.est, x[:, 3, None, None] * sch.coupling, w, z, bank.P_nominal,
-                                   bank.links_nominal, bank.ccfg[reference.CHAIN] != 0.0, A, B)  # fmt: skip
+                                   bank.links_nominal, bank.ccfg[reference.CHAIN] != 0.0, A, B, bank.senders)  # fmt: skip
         seen[label] = A, B
     assert np.all(seen["arm"][0] > 0) and np.all(seen["arm"][1] > 0)
     for a, b in zip(seen["arm"], seen["chain"]):

@@ -281,7 +281,7 @@ PRESET_TABLE = {  # robots, graph, t_on, duration, torque_limit, random robots, 
 
 
 def test_presets_are_suite_v0_then_v1s():
-    assert list(PRESETS) == [*PRESET_TABLE, "nominal3", "ring3link", "delayed"]
+    assert list(PRESETS) == [*PRESET_TABLE, "nominal3", "ring3link", "delayed", "latency16", "bursty", "switching16"]
     assert list(SUITES["v0"].names) == list(PRESET_TABLE)
 
 

@@ -51,6 +51,9 @@ class PolicyEntry:
     suites: tuple[str, ...] = ()
     """the suites it can run (empty: every one, as every built-in now); ``robosync leaderboard --suite X``
     leaves a policy that does not list ``X`` out unless named"""
+    boards: tuple[str, ...] = ()
+    """the suites whose plain ``robosync leaderboard --suite X`` scores it (empty: every suite it runs): a row
+    tuned for one suite (``tuned-v2``) runs on the others but is left out of their boards, silently"""
 
 
 # v2 of reference, reference-no-eso, tuned, tuned-per-scenario (and ppo-gains, which drives the same controller):
@@ -77,7 +80,7 @@ BUILTIN = {
     "oracle-v2": PolicyEntry(
         "agents.classical:make_oracle_v2",
         description="the oracle with gains chosen on suite v2's train seeds (per joint count), cancelling the ripple",
-        suites=("v2",),
+        boards=("v2",),
     ),
     # ppo-gains v3: a new model, in the tuner's space (agents/space.py) under the torque guard, zero action =
     # adaptive's quiet set; v2 (gains = the paper's x 4^a) stays in the store under v2
@@ -106,7 +109,7 @@ BUILTIN = {
         "agents.tuned:make_v2",
         description="the reference controller, one gain set tuned on suite v2's train seeds (real sensors, actuators "
         "and networks), chosen on its dev seeds, under the torque guard",
-        suites=("v2",),
+        boards=("v2",),
     ),
     "tuned-per-scenario": PolicyEntry(
         "agents.tuned:make_per_scenario",
@@ -124,9 +127,15 @@ BUILTIN = {
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 
 
+def runs_on(name: str, suite: str) -> bool:
+    """Whether the built-in ``name`` runs every scenario of ``suite``."""
+    return not BUILTIN[name].suites or suite in BUILTIN[name].suites
+
+
 def builtins_for(suite: str) -> list[str]:
-    """The built-in policies that run every scenario of ``suite``, in the registry's order."""
-    return [name for name, entry in BUILTIN.items() if not entry.suites or suite in entry.suites]
+    """The built-in policies of ``suite``'s board: those that run every scenario of it and are not a row of
+    other suites' boards only (``PolicyEntry.boards``), in the registry's order."""
+    return [name for name, entry in BUILTIN.items() if runs_on(name, suite) and (not entry.boards or suite in entry.boards)]
 
 
 RUN_LOADER = "agents.learned:load"
