@@ -14,7 +14,8 @@ generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure) 
 same RK4 kernel over ``1024 x 4`` robots (on every core, as the batched env), ``256 x 16`` robots of
 ``ring16`` without and with a network (:data:`NETWORK`, reported as the ratio of their robot-steps), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
 installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
-``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
+``--profile`` instead splits a PettingZoo step (4 and 16 robots) into the kernel call (and its RK4), the
+actions dict -> array and the agents' outputs, beside Acrobot-v1's step. ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
 memory at the start and the end. ``--jax`` instead measures the JAX engine (``envs.robosync.jax``,
 the ``[jax]`` extra): robot-steps/s at ``N = 1024, 8192, 65536`` envs of 4 robots (``nominal``, random
 torques) in float32 and float64, on the CPU and on a GPU when JAX sees one, beside the numba batched env
@@ -41,8 +42,9 @@ from baselines.protocol.policies import load_policy
 from baselines.tune import gains_factory
 from envs import robosync_v0
 from envs.robosync.actuator import SERVO_DRIVE
-from envs.robosync.dynamics import rk4_robot
+from envs.robosync.dynamics import rk4_advance, rk4_robot
 from envs.robosync.network import Network
+from envs.robosync.parallel import stack_in_order
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
 
@@ -75,6 +77,12 @@ def add_parser(p) -> None:
         action="store_true",
         help="instead: robot-steps/s of the JAX engine (float32, float64; CPU, and a GPU when JAX sees one) at "
         "N = 1024, 8192, 65536 beside the numba batched env and VMAS at the same N (needs the [jax] extra)",
+    )
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="instead: where a PettingZoo step's time goes (4 and 16 robots: kernel call, its RK4, actions dict -> "
+        "array, the agents' outputs, the rest) beside Acrobot-v1's step",
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -266,6 +274,64 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     }
 
 
+def _timed(run, rounds: int) -> float:
+    """The median over ``rounds`` of the seconds one call of ``run`` takes."""
+    times = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def _step_split(scenario: str, steps: int, rounds: int, rng: np.random.Generator) -> dict:
+    """Microseconds per step of the PettingZoo env and of its parts, each timed on its own over the same
+    pre-sampled random torques from the same reset: the whole ``step``, the one-env kernel call
+    (``World.step_one`` on the stacked torques), the RK4 of the env's robots alone (``dynamics.rk4_advance``
+    over the same parameter rows), stacking the actions dict and the agents' outputs (``SyncTask.outputs``)."""
+    env = robosync_v0.parallel_env(scenario, duration=LONG)
+    n, agents = env.scenario.n_robots, env.possible_agents
+    torques = rng.uniform(-5, 5, (steps, n, env.scenario.n_joints)).astype(np.float32)
+    actions = [dict(zip(agents, a)) for a in torques]
+    task, world, sc = env.task, env.task.world, env.scenario
+    env.reset(seed=0)
+    x0, table, u = world.x[0].copy(), world.tables[0, 0].copy(), torques.astype(np.float64)
+
+    def rk4():
+        x = x0.copy()  # from the reset state each round, under the same torques: tanh's cost depends on the speeds
+        for k in range(steps):
+            rk4_advance(x, u[k], table, sc.physics_dt, sc.substeps)
+
+    def from_reset(run):
+        def timed():
+            env.reset(seed=0)
+            run()
+
+        return _timed(timed, rounds) / steps * 1e6
+
+    parts = {
+        "step": from_reset(lambda: [env.step(a) for a in actions]),
+        "kernel call": from_reset(lambda: [world.step_one(t) for t in torques]),
+        "of which RK4": _timed(rk4, rounds) / steps * 1e6,
+        "actions -> array": from_reset(lambda: [stack_in_order(a, agents, (n, sc.n_joints)) for a in actions]),
+        "outputs": from_reset(lambda: [task.outputs(agents) for _ in actions]),
+    }
+    parts["rest"] = parts["step"] - parts["kernel call"] - parts["actions -> array"] - parts["outputs"]
+    return parts
+
+
+def profile(steps: int = 20_000, rounds: int = 3) -> dict:
+    """Where a PettingZoo step's time goes (:func:`_step_split`, 4 and 16 robots) beside Acrobot-v1's step,
+    and the step time that 1.2x Acrobot's steps/s asks for; each figure the median of ``rounds``."""
+    rng = np.random.default_rng(0)
+    for _, scenario in SCENARIOS:  # compile / warm caches
+        _step_split(scenario, 200, 1, rng)
+    acrobot_us = 1e6 / float(np.median([_acrobot(steps, rng) for _ in range(rounds)]))
+    split = {label: _step_split(scenario, steps, rounds, rng) for label, scenario in SCENARIOS}
+    return {"acrobot_step_us": acrobot_us, "step_us_for_1.2x": acrobot_us / 1.2, "split_us": split,
+            "steps": steps, "rounds": rounds}  # fmt: skip
+
+
 def evaluation() -> dict:
     """Wall seconds of the per-step path (one episode at a time through the PettingZoo env) and of the
     batched one (each scenario's seeds as one world) for the ``reference`` and ``tuned`` rows of the
@@ -434,6 +500,19 @@ def run(args) -> int:
         for k, v in res["robot_steps_per_s"].items():
             ratio = res["x_numba"].get(k)
             print(f"| {k:<40} | {v:>13.3g} | {'' if ratio is None else f'{ratio:.2f}':>8} |")
+        return 0
+    if args.profile:
+        res = profile(args.steps, args.rounds)
+        if args.json:
+            print(json.dumps(res, indent=2))
+            return 0
+        print(f"us per step, median of {args.rounds} rounds of {args.steps} steps; Acrobot-v1 "
+              f"{res['acrobot_step_us']:.1f} us (1.2x its steps/s: {res['step_us_for_1.2x']:.1f} us)\n")  # fmt: skip
+        cols = list(next(iter(res["split_us"].values())))
+        print("| case | " + " | ".join(cols) + " |")
+        print("|---|" + "---:|" * len(cols))
+        for label, split in res["split_us"].items():
+            print(f"| {label} | " + " | ".join(f"{split[c]:.1f}" for c in cols) + " |")
         return 0
     if args.soak:
         res = soak()

@@ -15,6 +15,21 @@ from envs.robosync.task import W_SYNC, W_U, SyncTask, TaskViews
 from envs.robosync.world import FLOAT32, FLOAT64
 
 
+def stack_in_order(actions, agents: list[str], stacked: tuple[int, ...]) -> np.ndarray | None:
+    """The usual actions stacked with the fewest checks: a dict of one entry per live agent, in the
+    order of ``agents``, that stacks to float32 or float64 of exactly ``stacked`` (``(len(agents), *shape)``);
+    None for anything else, which :func:`stack_actions` then checks and names (0.5 us of a step
+    sooner than it). Finiteness is the caller's check (the one-env kernel's)."""
+    if type(actions) is not dict or list(actions) != agents:
+        return None
+    try:
+        arr = np.array(list(actions.values()))
+    except (TypeError, ValueError):
+        return None
+    dtype = arr.dtype
+    return arr if arr.shape == stacked and (dtype is FLOAT32 or dtype is FLOAT64) else None
+
+
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agent_set=None, check_finite: bool = True,
                   what: str = "joint torques [N m]", keep_float32: bool = False) -> np.ndarray:  # fmt: skip
     """Validate a dict of per-agent actions and stack it into ``(len(agents), *shape)`` float64 (with
@@ -182,6 +197,7 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         lim = np.float32(self.scenario.torque_limit)
         self._action_shape = (self.scenario.n_joints,)
+        self._stacked = (self.scenario.n_robots, *self._action_shape)
         self._action_space = gymnasium.spaces.Box(-lim, lim, self._action_shape, np.float32)
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
@@ -200,8 +216,10 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
         agents = self.agents
         if not agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        torque = stack_actions(actions, agents, self._action_shape, self._agent_set, check_finite=False,
-                               keep_float32=True)  # fmt: skip
+        torque = stack_in_order(actions, agents, self._stacked)
+        if torque is None:
+            torque = stack_actions(actions, agents, self._action_shape, self._agent_set, check_finite=False,
+                                   keep_float32=True)  # fmt: skip
         task = self.task
         if not task.step(torque):
             explain_actions(actions, agents, self._action_shape)
