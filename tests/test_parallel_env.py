@@ -5,6 +5,7 @@ divergence)."""
 
 from __future__ import annotations
 
+import collections
 import gc
 import pickle
 import warnings
@@ -16,7 +17,7 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 
 from envs import robosync_v0
-from envs.robosync.parallel import stack_actions
+from envs.robosync.parallel import stack_actions, stack_in_order
 from envs.robosync.render import PALETTE, TARGET
 from envs.robosync.scenario import PRESETS, Perturbation
 
@@ -395,6 +396,36 @@ def test_stack_actions_accepts_every_valid_form_alike():
     for actions in forms:
         got = stack_actions(actions, agents, (2,))
         assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
+
+
+def test_stack_in_order_is_stack_actions_on_the_usual_actions_and_declines_the_rest():
+    """The step's fast path stacks what ``stack_actions`` would (float32 kept), and hands everything else back."""
+    agents = ["robot_0", "robot_1"]
+    rows = np.array([[3e4, -1.5], [-2.5, 3.0]])
+    usual = [
+        dict(zip(agents, rows)),
+        dict(zip(agents, rows.astype(np.float32))),
+        {"robot_0": [3e4, -1.5], "robot_1": (-2.5, 3.0)},
+        {"robot_0": np.array([np.nan, 0.0]), "robot_1": rows[1]},  # finiteness is the kernel's check
+    ]
+    for actions in usual:
+        got = stack_in_order(actions, agents, (2, 2))
+        want = stack_actions(actions, agents, (2,), check_finite=False, keep_float32=True)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+    declined = [
+        {"robot_1": rows[1], "robot_0": rows[0]},  # another order
+        dict(zip(agents, rows.astype(np.float16))),  # another dtype: stack_actions casts it
+        dict(zip(agents, rows.astype(np.int64))),
+        {"robot_0": rows[0], "robot_1": np.zeros(3)},
+        {"robot_0": rows[0], "robot_1": np.zeros((1, 2))},
+        {"robot_0": rows[0], "robot_1": None},
+        {"robot_0": rows[0], "robot_1": np.array(["1.0", "x"])},
+        {"robot_0": rows[0]},
+        collections.OrderedDict(zip(agents, rows)),
+        rows,
+    ]
+    for actions in declined:
+        assert stack_in_order(actions, agents, (2, 2)) is None
 
 
 def test_float32_actions_step_as_their_exact_float64_values(assert_identical):
