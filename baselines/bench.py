@@ -274,21 +274,12 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     }
 
 
-def _timed(run, rounds: int) -> float:
-    """The median over ``rounds`` of the seconds one call of ``run`` takes."""
-    times = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
-
-
-def _step_split(scenario: str, steps: int, rounds: int, rng: np.random.Generator) -> dict:
-    """Microseconds per step of the PettingZoo env and of its parts, each timed on its own over the same
-    pre-sampled random torques from the same reset: the whole ``step``, the one-env kernel call
-    (``World.step_one`` on the stacked torques), the RK4 of the env's robots alone (``dynamics.rk4_advance``
-    over the same parameter rows), stacking the actions dict and the agents' outputs (``SyncTask.outputs``)."""
+def _step_parts(scenario: str, steps: int, rng: np.random.Generator) -> dict:
+    """Timers (each a call: microseconds per step over ``steps`` steps) of the PettingZoo env's step and its parts,
+    each timed on its own over the same pre-sampled random torques from the same reset: the whole ``step``, the
+    one-env kernel call (``World.step_one`` on the stacked torques), the RK4 of the env's robots alone
+    (``dynamics.rk4_advance`` over the same parameter rows), stacking the actions dict and the agents' outputs
+    (``SyncTask.outputs``)."""
     env = robosync_v0.parallel_env(scenario, duration=LONG)
     n, agents = env.scenario.n_robots, env.possible_agents
     torques = rng.uniform(-5, 5, (steps, n, env.scenario.n_joints)).astype(np.float32)
@@ -302,32 +293,45 @@ def _step_split(scenario: str, steps: int, rounds: int, rng: np.random.Generator
         for k in range(steps):
             rk4_advance(x, u[k], table, sc.physics_dt, sc.substeps)
 
-    def from_reset(run):
-        def timed():
-            env.reset(seed=0)
+    def timer(run, reset: bool = True):
+        def timed() -> float:
+            if reset:
+                env.reset(seed=0)
+            start = time.perf_counter()
             run()
+            return (time.perf_counter() - start) / steps * 1e6
 
-        return _timed(timed, rounds) / steps * 1e6
+        return timed
 
-    parts = {
-        "step": from_reset(lambda: [env.step(a) for a in actions]),
-        "kernel call": from_reset(lambda: [world.step_one(t) for t in torques]),
-        "of which RK4": _timed(rk4, rounds) / steps * 1e6,
-        "actions -> array": from_reset(lambda: [stack_in_order(a, agents, (n, sc.n_joints)) for a in actions]),
-        "outputs": from_reset(lambda: [task.outputs(agents) for _ in actions]),
+    return {
+        "step": timer(lambda: [env.step(a) for a in actions]),
+        "kernel call": timer(lambda: [world.step_one(t) for t in torques]),
+        "of which RK4": timer(rk4, reset=False),
+        "actions -> array": timer(lambda: [stack_in_order(a, agents, (n, sc.n_joints)) for a in actions]),
+        "outputs": timer(lambda: [task.outputs(agents) for _ in actions]),
     }
-    parts["rest"] = parts["step"] - parts["kernel call"] - parts["actions -> array"] - parts["outputs"]
-    return parts
 
 
 def profile(steps: int = 20_000, rounds: int = 3) -> dict:
-    """Where a PettingZoo step's time goes (:func:`_step_split`, 4 and 16 robots) beside Acrobot-v1's step,
-    and the step time that 1.2x Acrobot's steps/s asks for; each figure the median of ``rounds``."""
+    """Where a PettingZoo step's time goes (:func:`_step_parts`, 4 and 16 robots; ``rest`` is the step less the
+    kernel call, the actions and the outputs) beside Acrobot-v1's step, and the step time that 1.2x Acrobot's
+    steps/s asks for; each figure the median of ``rounds`` interleaved rounds."""
     rng = np.random.default_rng(0)
+    cases = {label: _step_parts(scenario, steps, rng) for label, scenario in SCENARIOS}
     for _, scenario in SCENARIOS:  # compile / warm caches
-        _step_split(scenario, 200, 1, rng)
-    acrobot_us = 1e6 / float(np.median([_acrobot(steps, rng) for _ in range(rounds)]))
-    split = {label: _step_split(scenario, steps, rounds, rng) for label, scenario in SCENARIOS}
+        for part in _step_parts(scenario, 200, rng).values():
+            part()
+    _acrobot(200, rng)
+    acrobot, times = [], {label: {part: [] for part in parts} for label, parts in cases.items()}
+    for _ in range(rounds):
+        acrobot.append(1e6 / _acrobot(steps, rng))
+        for label, parts in cases.items():
+            for part, timed in parts.items():
+                times[label][part].append(timed())
+    split = {label: {part: float(np.median(v)) for part, v in parts.items()} for label, parts in times.items()}
+    for parts in split.values():
+        parts["rest"] = parts["step"] - parts["kernel call"] - parts["actions -> array"] - parts["outputs"]
+    acrobot_us = float(np.median(acrobot))
     return {"acrobot_step_us": acrobot_us, "step_us_for_1.2x": acrobot_us / 1.2, "split_us": split,
             "steps": steps, "rounds": rounds}  # fmt: skip
 
@@ -506,7 +510,7 @@ def run(args) -> int:
         if args.json:
             print(json.dumps(res, indent=2))
             return 0
-        print(f"us per step, median of {args.rounds} rounds of {args.steps} steps; Acrobot-v1 "
+        print(f"us per step, median of {args.rounds} interleaved rounds of {args.steps} steps; Acrobot-v1 "
               f"{res['acrobot_step_us']:.1f} us (1.2x its steps/s: {res['step_us_for_1.2x']:.1f} us)\n")  # fmt: skip
         cols = list(next(iter(res["split_us"].values())))
         print("| case | " + " | ".join(cols) + " |")
