@@ -82,6 +82,20 @@ def test_bench_derived_figures_are_those_of_its_measured_ones(capsys):
     assert (res["steps"], res["rounds"]) == (100, 1)
 
 
+def test_bench_profile_splits_each_step_into_its_parts(capsys):
+    """Every part of both cases is a positive time per step; ``rest`` is the step less the parts it sums."""
+    assert main(["bench", "--profile", "--steps", "100", "--rounds", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert list(res["split_us"]) == ["parallel, 4 robots", "parallel, 16 robots"]
+    for parts in res["split_us"].values():
+        assert list(parts) == ["step", "kernel call", "of which RK4", "actions -> array", "outputs", "rest"]
+        assert all(0 < v < 1e6 for k, v in parts.items() if k != "rest")
+        summed = parts["kernel call"] + parts["actions -> array"] + parts["outputs"] + parts["rest"]
+        assert summed == pytest.approx(parts["step"])
+    assert res["step_us_for_1.2x"] == pytest.approx(res["acrobot_step_us"] / 1.2)
+    assert (res["steps"], res["rounds"]) == (100, 1)
+
+
 def test_help_lists_every_command(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
