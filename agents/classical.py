@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from agents.classical_loop import ORACLE, PD, BatchedClassical, ClassicalArrays, pd_received
 from agents.control import coupled_reference
 from agents.reference import network_timeout, scenario_of
 from envs.robosync import chain
@@ -151,7 +152,9 @@ class PDController:
         self._y_prev = y
         dy = self.velocity
         if self.layout.networked:
-            y_ref, dy_ref = self._received(self.layout.read_slots(observations, self.agents), y, dy, ref)
+            y_ref, dy_ref = np.empty_like(y), np.empty_like(y)  # eq. (6) from what each robot received
+            received = np.stack([observations[a] for a in self.agents])
+            pd_received(received, self.K, self.senders, self._history, self._step, y, dy, ref, self.dt, y_ref, dy_ref)
         else:
             y_ref, dy_ref = coupled(self.K, y, dy, ref)
         self._step += 1
@@ -159,23 +162,14 @@ class PDController:
         tau = nominal_torque(self.nominal, y, v)
         return dict(zip(self.agents, tau.astype(np.float32)))
 
-
-    def _received(self, slots: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tuple:
-        """Eq. (6) on a network from the neighbour slots ``slots`` (l, D, n + 2): the positions received
-        and, as the reference controller assumes (``agents.control.received_reference``), the velocity
-        estimate each packet's sender had when it sent it; links down or timed out are left out."""
-        nj, H = self.n_joints, len(self._history)
-        self._history[self._step % H] = dy
-        age = np.rint(slots[:, :, nj] / self.dt).astype(np.int64)
-        valid = (self.senders >= 0) & (slots[:, :, nj + 1] != 0.0) & (age < H)
-        j = np.where(self.senders >= 0, self.senders, 0)
-        gain = np.where(valid, self.K[np.arange(self.n)[:, None], j], 0.0)
-        sent = self._history[np.maximum(self._step - age, 0) % H, j]  # (l, D, n)
-        cy, cz = np.zeros_like(y), np.zeros_like(y)
-        for m in range(self.senders.shape[1]):
-            cy += gain[:, m, None] * (y - slots[:, m, :nj])
-            cz += gain[:, m, None] * (dy - sent[:, m])
-        return ref[0] - cy, ref[1] - cz
+    def batched(self, n_envs: int) -> BatchedClassical:
+        """The batched form: these gains for ``n_envs`` envs, nothing measured yet, run by the compiled loop
+        (``agents.classical_loop``) bitwise as this object runs in the env."""
+        params, chain = nominal_tables(self.nominal, self.n)
+        return BatchedClassical(ClassicalArrays.create(
+            PD, (self.Kp, self.Kd, self._a, self.dt), self.K, self.senders, n_envs,
+            self.n_joints, P=None if chain else params, links=params if chain else None,
+            history=len(self._history) if self.layout.networked else 0))  # fmt: skip
 
 
 class ComputedTorqueOracle:
@@ -222,6 +216,14 @@ class ComputedTorqueOracle:
 
     def reset(self, seed=None) -> None:
         """Stateless; ``seed`` is accepted for the policy interface."""
+
+    def batched(self, n_envs: int) -> BatchedClassical:
+        """The batched form: these gains for ``n_envs`` envs, run by the compiled loop (``agents.classical_loop``,
+        which reads each env's true state, tables and perturbations from the batched world) bitwise as this
+        object runs in the env."""
+        gains = (self.Kp, self.Kd, float(self.cancel_perturbation), float(self.ripple), float(self.ripple_periods))
+        return BatchedClassical(ClassicalArrays.create(ORACLE, gains, self.K, np.zeros((self.n, 0)), n_envs,
+                                                       self.n_joints))  # fmt: skip
 
     def act(self, observations: dict) -> dict:
         nj = self.n_joints
@@ -272,4 +274,4 @@ def make_oracle_v2(env, **gains) -> ComputedTorqueOracle:
 
 
 make_oracle.privileged = make_oracle_v2.privileged = True
-make_zero.batched = True
+make_zero.batched = make_pd.batched = make_oracle.batched = make_oracle_v2.batched = True

@@ -71,6 +71,17 @@ def coupled_reference(K, y, dy, ref, y_ref, dy_ref):
 
 
 @numba.njit(cache=True)
+def slot_heard(sender, up, age, horizon):
+    """Whether a neighbour slot enters eq. (6) on a network: it names a sender (``sender >= 0``; -1 pads a
+    robot's slots to the graph's largest degree), its link is up (``up``) and its last packet is ``age``
+    control steps old, less than ``horizon`` (the timeout + 1: ``Network.timeout_steps`` + 1, the length of
+    a controller's history of sent velocities). Every controller that couples through received positions
+    asks it (:func:`received_reference`, ``agents.schedule.received_disagreement``, ``agents.guard``,
+    ``agents.classical``)."""
+    return sender >= 0 and up and age < horizon
+
+
+@numba.njit(cache=True)
 def read_received(o, e, b):
     """On a network, what each robot of env ``e`` received, from its observation row ``o`` (l, width) into
     the bank ``b``: per neighbour slot the position, its age in control steps and whether the link is up
@@ -110,7 +121,7 @@ def received_reference(e, y, dy, ref, b, y_ref, dy_ref):
             for m in range(D):
                 j = b.senders[i, m]
                 age = b.rx_age[e, i, m]
-                if j < 0 or not b.rx_up[e, i, m] or age >= H:
+                if not slot_heard(j, b.rx_up[e, i, m], age, H):
                     continue
                 zj = b.z2_hist[e, max(now - age, 0) % H, nj * j + k]
                 yj = b.rx[e, i, m, k] + age * dt * zj if predict else b.rx[e, i, m, k]

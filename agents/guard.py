@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from agents import loop
-from agents.control import coupled_reference
+from agents.control import coupled_reference, slot_heard
 from envs.robosync.chain import WORK_COLS, mass_matrix_in
 from envs.robosync.dynamics import mass_matrix
 from envs.robosync.layout import obs_offsets, slot_width
@@ -50,8 +50,11 @@ def guard_scale(A: np.ndarray, B: np.ndarray, limit: float, previous: np.ndarray
 @numba.njit(cache=True)
 def received_positions(o, K, senders, y, dy, ref, y_ref, dy_ref):
     """The guard's eq. (6) on a network (:func:`feedback_torques`): the positions received in the agents'
-    observations ``o`` (l, width) over links that are up; the neighbours' velocities taken equal to the
-    robot's own (their term left out)."""
+    observations ``o`` (l, width) from slots that name a sender over links that are up
+    (``agents.control.slot_heard`` at age 0 of a horizon 1), however old: the guard keeps no timeout, so a
+    position older than the controllers' timeout still enters its torque prediction (dropping it would move
+    the guarded rows' records); the
+    neighbours' velocities taken equal to the robot's own (their term left out)."""
     l, nj = y.shape
     others, width = obs_offsets(nj)[4], slot_width(nj)
     for i in range(l):
@@ -60,7 +63,7 @@ def received_positions(o, K, senders, y, dy, ref, y_ref, dy_ref):
             for m in range(senders.shape[1]):
                 j = senders[i, m]
                 base = others + width * m
-                if j >= 0 and o[i, base + nj + 1] != 0.0:
+                if slot_heard(j, o[i, base + nj + 1] != 0.0, 0, 1):  # no age read: no timeout
                     cy += K[i, j] * (y[i, k] - o[i, base + k])
             y_ref[i, k] = ref[0, k] - cy
             dy_ref[i, k] = ref[1, k]

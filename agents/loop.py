@@ -190,7 +190,9 @@ def residual_step_one(o, y, r, bt, pt, res, tau):
 
 
 @numba.njit(cache=True)
-def _record(e, w, rec):
+def record_step(e, w, rec):
+    """Record env ``e``'s step just taken into ``rec`` (:class:`Recording`): the true positions, the applied and
+    external torques, the saturation and ``y_d``; every compiled closed loop records through it."""
     k = w.flags[e, STEP] - 1
     s = w.state[e]
     nj = w.ref.shape[2]
@@ -211,7 +213,7 @@ def record(active, wt, rec):
     w = WorldArrays(*wt)
     for e in range(w.state.shape[0]):
         if active[e]:
-            _record(e, w, rec)
+            record_step(e, w, rec)
 
 
 @numba.njit(cache=True)
@@ -240,7 +242,7 @@ def _run_env(e, left, w, b, p, rec, res):
             p.robot[e, i, ACC_REWARD] += w.state[e, i, reward]
         p.env[e, ACC_STEP_TOTAL] += total
         if recording:
-            _record(e, w, rec)
+            record_step(e, w, rec)
         left[e] -= 1
 
 
@@ -265,7 +267,8 @@ whole episode are already worth the threads (the leaderboard's and tune's proces
 thread per worker, as they already fill the cores)"""
 
 
-def _worth_threads(n_envs: int, left: np.ndarray) -> bool:
+def worth_threads(n_envs: int, left: np.ndarray) -> bool:
+    """Whether a loop call over ``n_envs`` envs with ``left`` (N,) steps to run goes on every core."""
     return n_envs >= PARALLEL_FROM or (n_envs >= 2 and int(left.sum()) >= LOOP_PARALLEL_STEPS)
 
 
@@ -284,7 +287,7 @@ def run(world, bank, left: np.ndarray, period: Period, rec: Recording, residual:
     ``left`` (N,) int64 steps or ended (``left`` is counted down in place); noise blocks are refilled
     between kernel calls. ``period`` gathers the period's statistics; ``rec`` records (``T = 0``: nothing);
     ``residual`` (N, l, n) [N m], held over the call, is added to the controllers' torques (None: none)."""
-    kernel = _run_parallel if _worth_threads(world.n_envs, left) else _run_serial
+    kernel = _run_parallel if worth_threads(world.n_envs, left) else _run_serial
     res = np.zeros((world.n_envs, 0, bank.n_joints)) if residual is None else residual
     while True:
         kernel(left, world.bundle, bank.bundle, tuple(period), rec, res)

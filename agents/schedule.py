@@ -38,6 +38,7 @@ import numba
 import numpy as np
 
 from agents import loop
+from agents.control import slot_heard
 from agents.gainset import check_gain_set
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
@@ -172,7 +173,7 @@ def received_disagreement(o, e, i, k, y, Kn, b):
         j = b.senders[i, m]
         base = others + width * m
         age = int(np.rint(o[base + nj] / dt))
-        if j < 0 or o[base + nj + 1] == 0.0 or age >= H:
+        if not slot_heard(j, o[base + nj + 1] != 0.0, age, H):
             continue
         z2j = b.est[e, 1, nj * j + k] if age == 0 else b.z2_hist[e, max(now - age, 0) % H, nj * j + k]
         dy += Kn[i, j] * (y - o[base + k])

@@ -16,7 +16,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents import adaptive, gainset, guard, learned, loop, reference, residual, space, tuned
+from agents import (
+    adaptive,
+    classical_loop,
+    control,
+    gainset,
+    guard,
+    learned,
+    loop,
+    reference,
+    residual,
+    schedule,
+    space,
+    tuned,
+)
 from agents.control import arm_input_term
 from agents.observer import DEFAULT_KAPPA, continuous_matrices
 from baselines.protocol import episodes, rollout, scoring
@@ -40,6 +53,7 @@ HOMES = {
     "arm_input_term": "agents/control.py",
     "chain_input_term": "agents/control.py",
     "coupled_reference": "agents/control.py",
+    "slot_heard": "agents/control.py",
     "controller_step": "agents/control.py",
     "check_model_width": "agents/actor.py",
     "SETTLE": "baselines/protocol/episodes.py",
@@ -90,6 +104,7 @@ def test_the_users_hold_the_homes_objects():
     assert scoring.elementwise is portable.elementwise
     assert learned.check_model_width is residual.check_model_width
     assert reference.controller_step is loop.controller_step and loop.arm_input_term is arm_input_term
+    assert guard.slot_heard is schedule.slot_heard is classical_loop.slot_heard is control.slot_heard
 
 
 # --- the torque-limit guard ------------------------------------------------------------------------
@@ -192,6 +207,7 @@ def test_the_rollout_asks_the_batched_form_for_its_run_path():
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert not checks and "agents.reference" not in imported and "agents.adaptive" not in imported
     assert callable(reference.ControllerBank.run_batched) and callable(adaptive.Scheduler.run_batched)
+    assert callable(classical_loop.BatchedClassical.run_batched)
 
 
 # --- the import graph ------------------------------------------------------------------------------

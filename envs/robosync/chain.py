@@ -511,6 +511,16 @@ def gravity_in(q, P, work, out):
 
 
 @numba.njit(cache=True)
+def bias_in(q, dq, P, work, out):
+    """``C(q, dq) dq + g(q) + p(dq)`` (n,) of one robot into ``out`` (``work``: scratch (n, WORK_COLS) with
+    ``work[:, ZERO]`` = 0), for compiled controllers: :func:`bias_torque`'s operations for one row."""
+    _angles(q, P, work)
+    _rnea(P, work, dq, work[:, ZERO], 1.0, out)
+    for k in range(P.shape[0]):
+        out[k] += _friction(P, k, dq[k])
+
+
+@numba.njit(cache=True)
 def solve_spd(A, b, x):
     """``x = A^-1 b`` for a symmetric positive definite ``A`` (overwritten by its Cholesky factor)."""
     _cholesky_solve(A, b, x)
