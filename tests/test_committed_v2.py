@@ -88,8 +88,8 @@ def test_the_privileged_row_is_called_an_upper_bound_only_where_it_is_one():
     assert entries[PRIVILEGED]["privileged"] and not any(e["privileged"] for p, e in entries.items() if p != PRIVILEGED)
     below = [p for p, e in entries.items() if e["score"] < entries[PRIVILEGED]["score"]]
     for page in (ROOT / "README.md", ROOT / "docs/evaluation.md"):
-        text = page.read_text()
-        v2 = text[text.index("leaderboard-v2/"):]
+        text = " ".join(page.read_text().split())  # a phrase may wrap
+        v2 = text[text.index("leaderboard-v2/") :]
         assert "ceiling" not in v2, page
         if below:
             assert "no upper bound" in v2 and all(f"`{p}`" in v2 for p in below), (page, below)
