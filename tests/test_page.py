@@ -134,7 +134,12 @@ def test_chromium_renders_the_rows_robustness_profiles_beside_the_board(tmp_path
     robustness = dom.split('<table id="robustness">')[1].split("</table>")[0]
     rows = re.findall(r'<tr data-policy="([^"]+)"', robustness)
     assert rows == [e["policy"] for e in profiles["entries"] if e["policy"] in parsed.policies] and len(rows) >= 7
-    assert robustness.count('<svg class="curve"') == len(rows) * len(profiles["axes"])
+    shown = [e for e in profiles["entries"] if e["policy"] in rows]
+    runs = sum(e["axes"][a["name"]]["score"] is not None for e in shown for a in profiles["axes"])
+    assert robustness.count('<svg class="curve"') == runs and robustness.count('<td class="na"') == len(shown) * len(
+        profiles["axes"]
+    ) - runs  # a curve where a policy runs the axis, n/a where it cannot (the reasons listed below the table)
+    assert all(reason in dom for e in shown for a in e["axes"].values() if (reason := a.get("not_applicable")))
     assert re.search(r'<img id="robustness-curves"[^>]* src="data:image/png;base64,[A-Za-z0-9+/]{1000}', dom)
     missing = [p for p in parsed.policies if p not in rows]
     assert ("No profile yet: " + ", ".join(missing)) in dom if missing else "robustness-missing" not in dom

@@ -10,13 +10,14 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from baselines import delay
 from baselines.cli import main
 from baselines.protocol.store import RESULTS, ResultStore
 from baselines.robustness.axes import AXES, chosen_levels
-from baselines.robustness.report import summarize, to_html
+from baselines.robustness.report import applies, breaking_level, summarize, to_html, to_markdown
 from baselines.robustness.scoring import FAIL_J, HOLD_FACTOR, axis_score
 from baselines.robustness.sweep import Sweep, run_sweep
 from envs.robosync.actuator import SERVO_DRIVE, Actuator
@@ -205,6 +206,65 @@ def stiff_pd(env):
     return make_pd(env, Kp=1600.0, Kd=80.0)
 
 
+def networkless_pd(env):
+    """``pd``, refusing a scenario with a network as the learned torque policies do (a ValueError when built)."""
+    from agents.classical import make_pd
+    from agents.reference import scenario_of
+
+    if np.asarray(scenario_of(env).senders).size:
+        raise ValueError("networkless_pd reads every robot's own measurement; it has no model of a network")
+    return make_pd(env)
+
+
+def broken_on_a_network(env):
+    """``pd``, crashing (a RuntimeError, not a refusal) on a scenario with a network."""
+    from agents.classical import make_pd
+    from agents.reference import scenario_of
+
+    if np.asarray(scenario_of(env).senders).size:
+        raise RuntimeError("a bug")
+    return make_pd(env)
+
+
+def test_an_axis_a_policy_refuses_is_not_applicable_not_a_failure_and_the_overall_is_over_the_others(tmp_path):
+    """A ValueError when the policy is built on an axis's scenario makes the axis n/a: nothing of it is run or
+    stored, its score is None with the message as the reason, the overall is over the axes the policy runs,
+    and the tables say so; a policy that crashes on the same axis fails it (scores 0)."""
+    sweep = tiny("delay", "latency", seeds=(0,))
+    store = ResultStore(tmp_path / RESULTS)
+    refuses, crashes = "tests.test_robustness:networkless_pd", "tests.test_robustness:broken_on_a_network"
+    done = run_sweep(sweep, ["reference", refuses, crashes], store)
+    assert done["not_applicable"] == {refuses: {"latency": "networkless_pd reads every robot's own measurement; it "
+                                                "has no model of a network"}}  # fmt: skip
+    assert not [r for r in store.load() if r["policy"] == refuses and r["overrides"].get("axis") == "latency"]
+    summary = summarize(sweep, done["records"], done["policies"], done["not_applicable"])
+    e = {x["policy"]: x for x in summary["entries"]}
+    assert e[refuses]["axes"]["latency"] == {"score": None, "not_applicable": done["not_applicable"][refuses]["latency"]}
+    assert e[refuses]["axes_scored"] == 1 and e[refuses]["overall"] == e[refuses]["axes"]["delay"]["score"]
+    assert e[crashes]["axes"]["latency"]["score"] == 0.0 and e[crashes]["axes"]["latency"]["diverged"] == [0, 1]
+    assert e[crashes]["axes_scored"] == 2
+    md = to_markdown(summary)
+    assert f"| {refuses} | {e[refuses]['overall']:.3g} (1 of 2 axes) |" in md and "| n/a |" in md
+    assert f"- {refuses}, latency: networkless_pd reads" in md
+    text = to_html(summary, b"\x89PNG")
+    assert text.count('<td class="na"') == 1 and "not applicable: networkless_pd reads" in text
+    again = run_sweep(sweep, ["reference", refuses, crashes], store)  # resumes: nothing to run, the same verdict
+    assert again["evaluated"] == 0 and again["not_applicable"] == done["not_applicable"]
+
+
+def test_the_learned_torque_and_gains_policies_refuse_a_network_and_the_controllers_run_it():
+    from baselines.protocol.policies import load_policy
+    from baselines.robustness.sweep import refusal
+
+    base = Scenario.preset("nominal").with_overrides(duration=1.3)
+    networked = AXES["latency"].scenario(base, 1)
+    for name in ("reference", "adaptive", "tuned"):
+        assert refusal(load_policy(name), networked, 0) is None
+    for name in ("ppo-torque",):  # the torque features; ppo-gains and ppo-residual read what each robot received
+        assert refusal(load_policy(name), base, 0) is None
+        assert "network" in refusal(load_policy(name), networked, 0)
+
+
 def test_the_command_writes_its_outputs_and_resumes(tmp_path, capsys):
     out = tmp_path / "rob"
     argv = ["robustness", "--policy", "zero", "--axes", "delay,torque-noise", "--levels", "2", "--seeds", "0",
@@ -223,11 +283,12 @@ def test_the_command_writes_its_outputs_and_resumes(tmp_path, capsys):
 # --- the page ----------------------------------------------------------------------------------
 def page_summary() -> dict:
     entry = lambda p, breaks: {"policy": p, "version": "v1", "privileged": False, "scenario_aware": False,  # noqa: E731
-                               "nominal_J_rel": 1.0, "overall": 0.5, "command": f"robosync robustness --policy {p}",
+                               "nominal_J_rel": 1.0, "overall": 0.5, "axes_scored": 1,
+                               "command": f"robosync robustness --policy {p}",
                                "axes": {"delay": {"score": 0.5, "breaks_at": breaks, "breaks_at_level": 3,
                                                   "holds": [True, True, False], "J_rel": [1.0, 0.9, 200.0],
                                                   "J": [{"nominal": 0.003}] * 3, "diverged": [0, 0, 1]}}}  # fmt: skip
-    return {"robustness_scoring_version": 1, "env_version": 0, "hold_factor": 2.0, "fail_J": 0.5, "suite": "v0",
+    return {"robustness_scoring_version": 2, "env_version": 0, "hold_factor": 2.0, "fail_J": 0.5, "suite": "v0",
             "suite_version": 1, "scenarios": ["nominal"], "seeds": [0], "duration": 4.0, "levels": 3,
             "axes": [{"name": "delay", "version": 1, "unit": "step", "what": "steps", "levels": [0, 2, 3],
                       "labels": ["0", "2", "3"]}], "reference_nominal_J": {"nominal": 0.003},
@@ -258,7 +319,12 @@ def test_chromium_renders_the_committed_page_with_a_curve_per_axis_and_policy(tm
     summary = json.loads(COMMITTED.with_suffix(".json").read_text())
     rows = re.findall(r'<tr data-policy="([^"]+)"', dom)
     assert rows == [e["policy"] for e in summary["entries"]] and len(rows) >= 3
-    assert dom.count('<svg class="curve"') == len(rows) * len(summary["axes"])
+    runs = sum(applies(e, a["name"]) for e in summary["entries"] for a in summary["axes"])
+    assert runs > len(summary["entries"]) * 8  # every policy on the first eight axes, some on more
+    assert dom.count('<svg class="curve"') == runs  # one curve per axis a policy runs, n/a where it cannot
+    assert dom.count('<td class="na"') == len(rows) * len(summary["axes"]) - runs
+    listed = re.search(r'<ul id="not-applicable">(.*?)</ul>', dom, re.S)
+    assert (listed is not None) == (runs < len(rows) * len(summary["axes"]))
     assert set(re.findall(r'href="#([^"]+)"', dom)) <= set(re.findall(r'id="([^"]+)"', dom))
 
 
@@ -288,6 +354,31 @@ def test_the_docs_quote_the_committed_table():
     table = [line for line in committed.split("\n## Levels")[0].splitlines() if line.startswith("|")]
     docs = (ROOT / "docs/robustness.md").read_text().splitlines()
     assert len(table) >= 5 and all(line in docs for line in table)
+
+
+BREAKING_MARK = "<!-- robustness: breaking levels -->"
+"""the line right above a docs table of breaking levels quoted from the committed profiles"""
+
+
+def test_the_docs_quote_the_committed_breaking_levels_of_every_axis():
+    """docs/evaluation.md and docs/robustness.md state where ``adaptive`` and ``ppo-gains`` (and the other rows
+    they quote) break on every committed axis: a table under ``BREAKING_MARK`` whose columns are the committed
+    axes, in order, and whose cells are the committed breaking levels (``n/a`` where the policy cannot run the
+    axis), so a new axis, a re-sweep or a stale number fails here."""
+    summary = json.loads((ROOT / "baselines/results/robustness/robustness.json").read_text())
+    entries = {e["policy"]: e for e in summary["entries"]}
+    for page in ("docs/evaluation.md", "docs/robustness.md"):
+        lines = (ROOT / page).read_text().splitlines()
+        assert BREAKING_MARK in lines, f"{page}: no table of breaking levels under {BREAKING_MARK!r}"
+        at = lines.index(BREAKING_MARK)
+        header = [c.strip() for c in lines[at + 1].strip("|").split("|")]
+        assert header == ["policy", *(f"{a['name']} [{a['unit']}]" for a in summary["axes"])], page
+        rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[at + 3 :] if line.startswith("|")]
+        rows = rows[: next((k for k, line in enumerate(lines[at + 3 :]) if not line.startswith("|")), len(rows))]
+        assert {"adaptive", "ppo-gains"} <= {r[0].strip("`") for r in rows}, page
+        for row in rows:
+            e = entries[row[0].strip("`")]
+            assert row[1:] == [breaking_level(summary, e, a) for a in summary["axes"]], f"{page}: {row[0]}"
 
 
 def test_network_axes_add_to_the_scenarios_network():

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"interrupted: finished episodes are in {Path(args.out) / RESULTS}; re-run to resume", file=sys.stderr)
         return 130
-    summary = summarize(sweep, done["records"], done["policies"])
+    summary = summarize(sweep, done["records"], done["policies"], done["not_applicable"])
     write_outputs(summary, out)
     print(to_markdown(summary).split("\n## Levels")[0].rstrip())
     reused = f", re-used {done['reused']} of the committed sweeps" if done["reused"] else ""

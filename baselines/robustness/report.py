@@ -37,10 +37,12 @@ def command(spec: str, sweep: Sweep) -> str:
     return " ".join(parts)
 
 
-def summarize(sweep: Sweep, records: dict, policies: dict) -> dict:
+def summarize(sweep: Sweep, records: dict, policies: dict, not_applicable: dict | None = None) -> dict:
     """The summary of a sweep's ``records`` (``run_sweep``'s) for ``policies`` (spec -> Policy, the reference
     among them): per policy and axis the curve (mean J per scenario, its ratio to the reference's nominal J,
-    diverged episodes per level), the score and the breaking level; the overall score."""
+    diverged episodes per level), the score and the breaking level, or, for an axis in ``not_applicable``
+    (``run_sweep``'s: ``{spec: {axis name: reason}}``), ``score`` None and the reason; the overall score over
+    the axes the policy can run, and how many those are (``axes_scored``)."""
 
     def level(p, axis_name, lv) -> dict:
         per = {s: [records[(p, axis_name, lv, s, seed)] for seed in sweep.seeds] for s in sweep.scenarios}
@@ -54,12 +56,16 @@ def summarize(sweep: Sweep, records: dict, policies: dict) -> dict:
     ref = {s: mean_J([records[(REFERENCE, None, None, s, seed)] for seed in sweep.seeds]) for s in sweep.scenarios}
     entries = []
     for spec, info in policies.items():
-        if (spec, sweep.axes[0].name, sweep.levels_of(sweep.axes[0])[1], sweep.scenarios[0], sweep.seeds[0]) \
-                not in records:  # fmt: skip
+        refused = (not_applicable or {}).get(spec, {})
+        if not any((spec, a.name, sweep.levels_of(a)[1], sweep.scenarios[0], sweep.seeds[0]) in records
+                   or a.name in refused for a in sweep.axes):  # fmt: skip
             continue  # the reference when it was run at its nominal level only
         nominal = level(spec, None, None)
         axes = {}
         for axis in sweep.axes:
+            if axis.name in refused:
+                axes[axis.name] = {"score": None, "not_applicable": refused[axis.name]}
+                continue
             levels = sweep.levels_of(axis)
             curve = [nominal] + [level(spec, axis.name, v) for v in levels[1:]]
             s = axis_score(curve, ref)
@@ -67,14 +73,24 @@ def summarize(sweep: Sweep, records: dict, policies: dict) -> dict:
                                "breaks_at_level": None if s["breaks_at"] is None else levels[s["breaks_at"]],
                                "holds": s["holds"], "J_rel": [c["J_rel"] for c in curve],
                                "J": [c["J"] for c in curve], "diverged": [c["diverged"] for c in curve]}  # fmt: skip
+        scored = [a["score"] for a in axes.values() if a["score"] is not None]
         entries.append({"policy": spec, "version": info.version, "privileged": info.privileged,
                         "scenario_aware": info.scenario_aware, "nominal_J_rel": nominal["J_rel"],
-                        "overall": overall([a["score"] for a in axes.values()]), "axes": axes,
+                        "overall": overall(scored) if scored else None, "axes_scored": len(scored), "axes": axes,
                         "command": command(spec, sweep)})  # fmt: skip
-    entries.sort(key=lambda e: (-e["overall"], e["nominal_J_rel"], e["policy"]))
+    entries.sort(key=lambda e: (-(e["overall"] if e["overall"] is not None else -1.0), e["nominal_J_rel"], e["policy"]))
     return {"robustness_scoring_version": ROBUSTNESS_SCORING_VERSION, "env_version": ENV_VERSION,
             "hold_factor": HOLD_FACTOR, "fail_J": FAIL_J, **sweep.config(), "reference_nominal_J": ref, "entries": entries,
             "not_yet_axes": NOT_YET}  # fmt: skip
+
+
+def applies(e: dict, axis_name: str) -> bool:
+    """Whether the entry's policy runs the axis (it is not ``not_applicable``)."""
+    return e["axes"][axis_name]["score"] is not None
+
+
+NOT_APPLICABLE = "n/a"
+"""what a cell of an axis the policy cannot run shows (the reasons are listed under the table)"""
 
 
 def _n(x: float) -> str:
@@ -85,8 +101,20 @@ def _name(e: dict) -> str:
     return e["policy"] + (" †" if e["privileged"] else "") + (" ‡" if e["scenario_aware"] else "")
 
 
-def _breaks(summary: dict, e: dict, axis: dict) -> str:
+def _overall(summary: dict, e: dict) -> str:
+    """The overall score, with how many axes it is over when the policy cannot run them all."""
+    if e["overall"] is None:
+        return "n/a"
+    n = len(summary["axes"])
+    return _n(e["overall"]) + ("" if e["axes_scored"] == n else f" ({e['axes_scored']} of {n} axes)")
+
+
+def breaking_level(summary: dict, e: dict, axis: dict) -> str:
+    """The first level of ``axis`` (a summary's axis) that does not hold for the entry ``e``, as the tables show
+    it: the level's label, ``nominal``, ``> last`` (every level holds) or ``n/a`` (the policy cannot run it)."""
     a = e["axes"][axis["name"]]
+    if a["score"] is None:
+        return NOT_APPLICABLE
     if a["breaks_at"] is None:
         return f"> {axis['labels'][-1]}"
     return "nominal" if a["breaks_at"] == 0 else axis["labels"][a["breaks_at"]]
@@ -98,9 +126,23 @@ LEGEND = (
     "the reference's, if larger) and "
     "below {fail:g} rad, half the cost of failure) "
     "and, after the slash, the first level that does not hold (> the last level: it holds at every level "
-    "swept). **overall** = the mean of the axis scores. **J/J_ref** = the policy's nominal J over the "
-    "reference's (geometric mean over the scenarios)."
+    "swept). **n/a**: the policy cannot run the axis (it refuses the scenario; the reasons are listed below the "
+    "table), which is not scored. **overall** = the mean of the scores of the axes the policy can run (with "
+    "their count where it cannot run every one). **J/J_ref** = the policy's nominal J over the reference's "
+    "(geometric mean over the scenarios)."
 )
+
+
+def refusals(summary: dict) -> list[tuple[str, list[str], str]]:
+    """``(policy, axes, reason)`` for every axis a policy cannot run, the axes of one reason together."""
+    out = []
+    for e in summary["entries"]:
+        by_reason: dict[str, list[str]] = {}
+        for a in summary["axes"]:
+            if not applies(e, a["name"]):
+                by_reason.setdefault(e["axes"][a["name"]]["not_applicable"], []).append(a["name"])
+        out += [(e["policy"], names, reason) for reason, names in by_reason.items()]
+    return out
 
 
 def to_markdown(summary: dict) -> str:
@@ -110,8 +152,11 @@ def to_markdown(summary: dict) -> str:
              "| policy | overall | J/J_ref | " + " | ".join(f"{a['name']} [{a['unit']}]" for a in axes) + " |",
              "|---|---:|---:|" + "---|" * len(axes)]  # fmt: skip
     for e in summary["entries"]:
-        cells = [f"{_n(e['axes'][a['name']]['score'])} / {_breaks(summary, e, a)}" for a in axes]
-        lines.append(f"| {_name(e)} | {_n(e['overall'])} | {_n(e['nominal_J_rel'])} | " + " | ".join(cells) + " |")
+        cells = [_score_cell(summary, e, a) for a in axes]
+        lines.append(f"| {_name(e)} | {_overall(summary, e)} | {_n(e['nominal_J_rel'])} | " + " | ".join(cells) + " |")
+    if refused := refusals(summary):
+        lines += ["", "Not applicable (n/a):", ""]
+        lines += [f"- {p}, {', '.join(names)}: {reason}" for p, names, reason in refused]
     lines += ["", "## Levels", "", "| axis | version | levels | what a level is |", "|---|---:|---|---|"]
     lines += [f"| {a['name']} | {a['version']} | {', '.join(a['labels'])} {a['unit']} | {a['what']} |" for a in axes]
     lines += ["", "## J / J_ref per level", ""]
@@ -120,12 +165,18 @@ def to_markdown(summary: dict) -> str:
                   "|---|" + "---:|" * len(a["labels"])]  # fmt: skip
         for e in summary["entries"]:
             ax = e["axes"][a["name"]]
-            cells = [_n(r) + ("" if ok else " ✗") for r, ok in zip(ax["J_rel"], ax["holds"])]
+            cells = ([_n(r) + ("" if ok else " ✗") for r, ok in zip(ax["J_rel"], ax["holds"])] if applies(e, a["name"])
+                     else [NOT_APPLICABLE] * len(a["labels"]))  # fmt: skip
             lines.append(f"| {_name(e)} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["✗: the level does not hold.", "", "## Not axes yet", ""]
     lines += [f"- {k}: {v}" for k, v in summary["not_yet_axes"].items()]
     return "\n".join(lines) + "\n"
+
+
+def _score_cell(summary: dict, e: dict, axis: dict) -> str:
+    score = e["axes"][axis["name"]]["score"]
+    return NOT_APPLICABLE if score is None else f"{_n(score)} / {breaking_level(summary, e, axis)}"
 
 
 def _summary_line(summary: dict) -> str:
@@ -146,12 +197,16 @@ def to_png(summary: dict) -> bytes:
     rows = math.ceil(len(axes) / cols)
     fig = Figure(figsize=(3.2 * cols, 2.6 * rows + 0.6), layout="constrained")
     grid = fig.subplots(rows, cols, squeeze=False)
+    handles = {}  # a policy's colour is the same on every axis, also where it skips one it cannot run
     for k, a in enumerate(axes):
         ax = grid[k // cols][k % cols]
         xs = range(len(a["labels"]))
-        for e in summary["entries"]:
+        for i, e in enumerate(summary["entries"]):
+            if not applies(e, a["name"]):
+                continue
             c = e["axes"][a["name"]]
-            (line,) = ax.plot(xs, c["J_rel"], ".-", lw=1, label=_name(e))
+            (line,) = ax.plot(xs, c["J_rel"], ".-", lw=1, color=f"C{i % 10}", label=_name(e))
+            handles.setdefault(i, line)
             bad = [(x, y) for x, y, ok in zip(xs, c["J_rel"], c["holds"]) if not ok]
             if bad:
                 ax.plot(*zip(*bad), "x", color=line.get_color(), ms=6)
@@ -163,8 +218,8 @@ def to_png(summary: dict) -> bytes:
     for k in range(len(axes), rows * cols):
         grid[k // cols][k % cols].set_visible(False)
     grid[0][0].set_ylabel("J / J_ref (nominal)", fontsize=8)
-    handles, labels = grid[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)), fontsize=8)
+    lines = [handles[i] for i in sorted(handles)]
+    fig.legend(lines, [h.get_label() for h in lines], loc="outside lower center", ncol=min(6, len(lines)), fontsize=8)
     fig.suptitle(f"robosync robustness, suite {summary['suite']} ({', '.join(summary['scenarios'])}); x: a level "
                  "that does not hold", fontsize=10)  # fmt: skip
     return png_bytes(fig, dpi=100, metadata={"Software": None})
@@ -175,7 +230,7 @@ _STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:1.5em auto;max-width:1280px;padding:0 1em;color:#222}
 table{border-collapse:collapse;margin:.6em 0}th,td{border-bottom:1px solid #ddd;padding:.25em .6em;text-align:right}
 th:first-child,td:first-child{text-align:left}th{background:#f4f4f4}td svg{vertical-align:middle}
-.legend{color:#444;max-width:80em}img{max-width:100%}code{font-size:90%}td.broke{color:#a40000}
+.legend{color:#444;max-width:80em}img{max-width:100%}code{font-size:90%}td.broke{color:#a40000}td.na{color:#888}
 """
 
 
@@ -209,8 +264,9 @@ def _data(summary: dict, e: dict) -> str:
     rows = []
     for a in summary["axes"]:
         c = e["axes"][a["name"]]
-        cells = "".join(f"<td>{_n(r)}{'' if ok else ' ✗'}{f' ({d} div.)' if d else ''}</td>"
-                        for r, ok, d in zip(c["J_rel"], c["holds"], c["diverged"]))  # fmt: skip
+        cells = ("".join(f"<td>{_n(r)}{'' if ok else ' ✗'}{f' ({d} div.)' if d else ''}</td>"
+                         for r, ok, d in zip(c["J_rel"], c["holds"], c["diverged"])) if applies(e, a["name"])
+                 else f'<td colspan="{len(a["labels"])}">not applicable: {html.escape(c["not_applicable"])}</td>')  # fmt: skip
         rows.append(f"<tr><td>{html.escape(a['name'])} [{html.escape(a['unit'])}]: "
                     f"{html.escape(', '.join(a['labels']))}</td>{cells}</tr>")  # fmt: skip
     return (f'<h3 id="data-{a_id}">{html.escape(e["policy"])} (version {html.escape(e["version"])})</h3>'
@@ -247,19 +303,33 @@ A row's command reproduces its profile (<code>robosync robustness</code>, whose 
 <tbody>
 {rows}
 </tbody></table>
-{none}{curves}
+{_refusals_html(shown)}{none}{curves}
 """
+
+
+def _value(x: float | None) -> str:
+    return "" if x is None else repr(x)
+
+
+def _refusals_html(summary: dict) -> str:
+    """The reasons of the n/a cells, as a list (empty when every policy runs every axis)."""
+    items = "".join(f"<li>{html.escape(p)}, {html.escape(', '.join(names))}: {html.escape(reason)}</li>"
+                    for p, names, reason in refusals(summary))  # fmt: skip
+    return f'<p>Not applicable (n/a):</p><ul id="not-applicable">{items}</ul>' if items else ""
 
 
 def _cells(summary: dict, e: dict) -> list[str]:
     """A profile's cells: the policy, overall, nominal J/J_ref, then per axis its score / breaking level
     over a small curve."""
-    cells = [f"<td>{html.escape(_name(e))}</td>", f'<td data-value="{e["overall"]!r}">{_n(e["overall"])}</td>',
+    cells = [f"<td>{html.escape(_name(e))}</td>", f'<td data-value="{_value(e["overall"])}">{_overall(summary, e)}</td>',
              f"<td>{_n(e['nominal_J_rel'])}</td>"]  # fmt: skip
     for a in summary["axes"]:
         c = e["axes"][a["name"]]
+        if not applies(e, a["name"]):
+            cells.append(f'<td class="na" title="{html.escape(c["not_applicable"])}">{NOT_APPLICABLE}</td>')
+            continue
         cls = ' class="broke"' if c["breaks_at"] is not None else ""
-        cells.append(f"<td{cls}>{_n(c['score'])} / {html.escape(_breaks(summary, e, a))}<br>"
+        cells.append(f"<td{cls}>{_n(c['score'])} / {html.escape(breaking_level(summary, e, a))}<br>"
                      f"{spark(c['J_rel'], c['holds'])}</td>")  # fmt: skip
     return cells
 
@@ -289,6 +359,7 @@ def to_html(summary: dict, png: bytes) -> str:
 <table id="robustness"><thead><tr><th>policy</th><th>overall</th><th>J/J_ref</th>{head}<th>links</th></tr></thead><tbody>
 {rows}
 </tbody></table>
+{_refusals_html(summary)}
 <h2>Curves</h2>
 <img id="curves" alt="J / J_ref against each axis's level, per policy" src="data:image/png;base64,{base64.b64encode(png).decode()}">
 <h2 id="config">Config</h2>

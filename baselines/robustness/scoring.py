@@ -8,7 +8,10 @@ and below ``FAIL_J`` (half the 1 rad cost of failure). The
 nominal level holds by the same rule against itself: a policy that diverges or costs ``FAIL_J`` there
 breaks at the nominal level and scores 0. The axis's **score** is the fraction of the levels past the
 nominal one that hold; its **breaking level** the first that does not (None: it holds at every level
-of the sweep). The overall score is the mean of the axis scores.
+of the sweep). The overall score is the mean of the scores of the axes the policy can run: an axis it
+cannot run at all (``baselines.robustness.sweep``: it refuses the axis's scenarios, as the learned
+torque policies refuse a network) is *not applicable*, neither 0 nor 1, and the
+outputs show over how many axes the overall is.
 
 Why so (``docs/robustness.md`` has the argument in full): relative to the policy's *own* nominal J, a
 score says how much of the axis a policy stands, not how good it is (the table's ``J / J_ref`` says
@@ -29,8 +32,9 @@ import math
 
 from baselines.protocol.episodes import DIVERGED_COST
 
-ROBUSTNESS_SCORING_VERSION = 1
-"""Version of these rules (``HOLD_FACTOR``, what fails a level); the outputs carry it."""
+ROBUSTNESS_SCORING_VERSION = 2
+"""Version of these rules (``HOLD_FACTOR``, what fails a level, what the overall is over); the outputs carry it.
+Version 2: the overall is over the axes the policy can run (version 1 had every policy run every axis)."""
 HOLD_FACTOR = 2.0
 """a level holds while its mean J stays within this factor of the nominal level's (and nothing diverged)"""
 FAIL_J = DIVERGED_COST / HOLD_FACTOR
@@ -64,5 +68,6 @@ def axis_score(curve: list[dict], floor: dict | None = None) -> dict:
 
 
 def overall(scores: list[float]) -> float:
-    """The mean of the axis scores (``math.fsum``: the same scores give the same digits)."""
+    """The mean of the axis scores, those of the axes the policy can run (``math.fsum``: the same scores give
+    the same digits)."""
     return math.fsum(scores) / len(scores)

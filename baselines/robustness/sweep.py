@@ -9,6 +9,14 @@ leaderboard's J, one batched world per level where the policy has a batched form
 (``policy_version``), and in ``scenario_version`` the env's, the suite's, the scoring rules' (the
 leaderboard's key of the same episode) and, past the nominal level, the axis's version and the level. A
 changed policy or axis definition is evaluated again; its old records leave the store.
+
+A policy may not be able to run an axis at all: the learned torque policies (``ppo-torque``) refuse a
+scenario with a network (their features read every robot's own measurement, not what each robot
+received), so the network axes do not apply to them. Before it evaluates an axis, the sweep builds the policy on the axis's first
+level past the nominal one and takes one step (:func:`refusal`); a ValueError there makes the axis *not
+applicable* to the policy, with that message as the reason: none of its episodes is run or stored, and
+the summary scores the policy over the axes it can run. A refusal at a later level is an ordinary
+failure of that level.
 """
 
 from __future__ import annotations
@@ -21,9 +29,10 @@ from pathlib import Path
 
 from baselines.distributed import local_unordered
 from baselines.protocol.episodes import check_scenario, check_seed, run_policy
-from baselines.protocol.policies import describe, load_policy
+from baselines.protocol.policies import describe, env_for, load_policy
 from baselines.protocol.store import ResultStore, scenario_version, version_key
 from baselines.robustness.axes import Axis, chosen_levels
+from envs import robosync_v0
 from envs.robosync.suites import Suite
 
 
@@ -100,7 +109,8 @@ def run_sweep(sweep: Sweep, policies: list[str], store: ResultStore, workers: in
               reuse: Path | None = None, on_record: Callable[[dict], None] | None = None,
               full: Callable[[str], bool] = lambda spec: True) -> dict:  # fmt: skip
     """Evaluate what ``store`` lacks of ``sweep`` for ``policies`` and return ``{"records": {(policy, axis
-    name or None, level, scenario, seed): record}, "policies": {spec: Policy}, "evaluated": n, "reused": n}``.
+    name or None, level, scenario, seed): record}, "policies": {spec: Policy}, "not_applicable": {spec:
+    {axis name: reason}}, "evaluated": n, "reused": n}`` (module docstring: an axis a policy refuses).
     ``full(spec)``: whether the policy runs every point (else only the nominal level: the reference, whose
     nominal J every ratio divides by, when it is not itself asked for). ``reuse``: a store whose records of
     the same versions are copied instead of evaluated. ``on_record(record)`` is called after each record is
@@ -116,6 +126,8 @@ def run_sweep(sweep: Sweep, policies: list[str], store: ResultStore, workers: in
                 for seed in sweep.seeds:
                     wanted[(p, axis and axis.name, level, name, seed)] = (p, name, seed, info.version, sv)
     reused = _copy(reuse, store, index, [k for k in wanted.values() if k not in index])
+    refused = _refused(sweep, loaded, {w for w, k in wanted.items() if k not in index})
+    wanted = {w: k for w, k in wanted.items() if w[1] not in refused.get(w[0], {})}
     tasks, groups = [], {}
     for (p, axis_name, level, name, seed), key in wanted.items():
         if key not in index:
@@ -140,7 +152,39 @@ def run_sweep(sweep: Sweep, policies: list[str], store: ResultStore, workers: in
     kept = store.merge(stored, list(current.values()))
     if evaluated or reused or len(kept) != len(stored):
         store.rewrite(kept)
-    return {"records": current, "policies": loaded, "evaluated": evaluated, "reused": reused}
+    return {"records": current, "policies": loaded, "not_applicable": refused, "evaluated": evaluated, "reused": reused}
+
+
+def refusal(factory, scenario, seed: int) -> str | None:
+    """Why the policy of ``factory`` cannot run ``scenario``: the message of the ValueError it raises when it
+    is built on the scenario's env, reset with ``seed`` or takes its first step; None when it runs (or breaks
+    otherwise: any other exception is a failure of its episodes, not a refusal)."""
+    env = robosync_v0.parallel_env(scenario)
+    try:
+        policy = factory(env_for(factory, env))
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed=seed)
+        env.step(policy.act(obs))
+    except ValueError as exc:
+        return str(exc)
+    except Exception:  # the policy breaks there: its episodes run, and fail, as on the leaderboard
+        return None
+    finally:
+        env.close()
+    return None
+
+
+def _refused(sweep: Sweep, loaded: dict, missing: set) -> dict:
+    """``{spec: {axis name: reason}}``: the axes with ``missing`` points whose first level past the nominal
+    one the policy refuses (:func:`refusal`, on the first scenario and seed)."""
+    out = {}
+    for p, axis_name in dict.fromkeys((w[0], w[1]) for w in missing if w[1] is not None):
+        axis = next(a for a in sweep.axes if a.name == axis_name)
+        scenario = sweep.scenario(sweep.scenarios[0], axis, sweep.levels_of(axis)[1])
+        reason = refusal(loaded[p].factory, scenario, sweep.seeds[0])
+        if reason is not None:
+            out.setdefault(p, {})[axis_name] = reason
+    return out
 
 
 def _copy(reuse: Path | None, store: ResultStore, index: dict, missing: list[tuple]) -> int:
