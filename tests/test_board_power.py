@@ -148,7 +148,9 @@ def test_the_page_shows_the_committed_robustness_profiles_of_its_rows(tmp_path):
     profiles = json.loads(lb.ROBUSTNESS.read_text())
     shown = re.findall(r'<tr data-policy="([^"]+)">', text.split('id="robustness"')[1])
     assert shown == [e["policy"] for e in profiles["entries"]] and len(shown) >= 7
-    assert text.count('<svg class="curve"') == len(shown) * len(profiles["axes"])
+    runs = sum(a["score"] is not None for e in profiles["entries"] for a in e["axes"].values())
+    assert text.count('<svg class="curve"') == runs < len(shown) * len(profiles["axes"])  # ppo-torque: no network
+    assert text.count('<td class="na"') == len(shown) * len(profiles["axes"]) - runs and 'id="not-applicable"' in text
     assert 'id="robustness-curves"' in text and "robosync robustness --policy" in text
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", text)
     assert lb.default_robustness("v0") is None and lb.default_robustness(V2) == lb.ROBUSTNESS

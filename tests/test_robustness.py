@@ -23,6 +23,7 @@ from baselines.robustness.sweep import Sweep, run_sweep
 from envs.robosync.actuator import SERVO_DRIVE, Actuator
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
+from tests.test_docs import NUMBER, QUOTING, agrees
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = next((p for p in (shutil.which("chromium"), "/usr/bin/chromium") if p and Path(p).exists()), None)
@@ -379,6 +380,41 @@ def test_the_docs_quote_the_committed_breaking_levels_of_every_axis():
         for row in rows:
             e = entries[row[0].strip("`")]
             assert row[1:] == [breaking_level(summary, e, a) for a in summary["axes"]], f"{page}: {row[0]}"
+
+
+PROFILES = ROOT / "baselines/results/robustness/robustness.md"
+PROFILE_LINK = re.compile(rf"\[({NUMBER})\]\(([^)\s]*robustness/robustness\.md)(?: \"([^\"]*)\")?\)")
+"""a number in the docs quoted from the committed profiles: a link to their robustness.md whose title names the
+value, "policy/overall", "policy/J_rel" (nominal), "policy/AXIS/score" or "policy/AXIS/LEVEL" (J / J_ref at the
+level of that label)"""
+
+
+def profile_value(summary: dict, key: str) -> float:
+    """The committed value a link title names (``PROFILE_LINK``)."""
+    policy, *rest = key.split("/")
+    e = {x["policy"]: x for x in summary["entries"]}[policy]
+    if rest in (["overall"], ["J_rel"]):
+        return e["overall"] if rest == ["overall"] else e["nominal_J_rel"]
+    axis, what = rest
+    if what == "score":
+        return e["axes"][axis]["score"]
+    labels = next(a for a in summary["axes"] if a["name"] == axis)["labels"]
+    return e["axes"][axis]["J_rel"][labels.index(what)]
+
+
+def test_every_number_the_docs_quote_from_the_committed_profiles_is_the_committed_one():
+    summary = json.loads(PROFILES.with_suffix(".json").read_text())
+    found, wrong = 0, []
+    for page in QUOTING:
+        for quoted, target, key in PROFILE_LINK.findall(page.read_text()):
+            assert key, f'{page.name}: [{quoted}]({target}) names no value (a title such as "adaptive/delay/1")'
+            assert (page.parent / target).resolve() == PROFILES, f"{page.name}: {target} is not the committed profiles"
+            value = profile_value(summary, key)
+            found += 1
+            if not agrees(quoted, value):
+                wrong.append(f"{page.name} {key}: {quoted} (committed: {value:.6g})")
+    assert not wrong, "numbers quoted from the committed profiles differ from robustness.json:\n" + "\n".join(wrong)
+    assert found >= 10  # docs/evaluation.md and docs/robustness.md quote the profiles through such links
 
 
 def test_network_axes_add_to_the_scenarios_network():
