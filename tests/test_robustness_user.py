@@ -68,9 +68,10 @@ def test_a_ctrl_c_stops_a_user_sweep_and_a_rerun_finishes_only_what_is_missing(t
 
 def test_the_committed_profiles_go_beside_a_user_policy_without_being_run(tmp_path):
     """The committed sweep's axes (what ``--policy mypol:make --policy tuned,adaptive --axes ...`` runs) find every
-    episode of the committed built-ins in the committed store: nothing of theirs is evaluated again. (The axes
-    added since, actuator-bandwidth and the network's, have no committed records yet.)"""
+    episode of the committed built-ins in the committed store: nothing of theirs is evaluated again. The committed
+    profiles have every axis, so the default ``--axes`` re-uses them all."""
     committed = [a["name"] for a in json.loads(COMMITTED.with_name("robustness.json").read_text())["axes"]]
+    assert committed == list(AXES)
     sweep = Sweep(SUITES["v0"], ("nominal",), tuple(AXES[a] for a in committed), None, (0, 1, 2, 3, 4), DURATION)
     done = run_sweep(sweep, ["reference", "tuned", "adaptive"], ResultStore(tmp_path / RESULTS), reuse=COMMITTED)
     per_policy = len(sweep.points()) * len(sweep.seeds)
