@@ -306,18 +306,21 @@ def test_the_page_is_self_contained_and_its_links_resolve():
 
 
 COMMITTED = ROOT / "baselines/results/robustness/robustness.html"
+COMMITTED_V2 = ROOT / "baselines/results/robustness-v2/robustness.html"
+"""the committed profiles of suite v2's ``nominal`` (the v2 board's rows, every axis)"""
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium to render the page (Debian: apt-get install chromium)")
-def test_chromium_renders_the_committed_page_with_a_curve_per_axis_and_policy(tmp_path):
+@pytest.mark.parametrize("page", [COMMITTED, COMMITTED_V2], ids=["v0", "v2"])
+def test_chromium_renders_the_committed_page_with_a_curve_per_axis_and_policy(tmp_path, page):
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", COMMITTED.as_uri()]  # fmt: skip
+           f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom", page.as_uri()]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     dom = done.stdout
-    summary = json.loads(COMMITTED.with_suffix(".json").read_text())
+    summary = json.loads(page.with_suffix(".json").read_text())
     rows = re.findall(r'<tr data-policy="([^"]+)"', dom)
     assert rows == [e["policy"] for e in summary["entries"]] and len(rows) >= 3
     runs = sum(applies(e, a["name"]) for e in summary["entries"] for a in summary["axes"])
@@ -345,13 +348,30 @@ def test_the_reference_delay_axis_reproduces_docs_delay_json(tmp_path):
     assert curve["axes"]["delay"]["breaks_at_level"] == 3
 
 
+@pytest.mark.slow
+def test_the_committed_v2_profiles_reproduce(tmp_path):
+    """Cells of the committed v2 profiles evaluated again, bit for bit: the reference and ``tuned-v2`` on v2's
+    ``nominal`` at three of the latency axis's levels (the nominal, 10 and 80 steps), seed 0, 4 s."""
+    assert chosen_levels(AXES["latency"], 3) == (0, 10, 80)
+    sweep = Sweep(SUITES["v2"], ("nominal",), (AXES["latency"],), 3, (0,), 4.0)
+    run_sweep(sweep, ["reference", "tuned-v2"], ResultStore(tmp_path / RESULTS))
+    key = lambda r: (r["policy"], r["policy_version"], r["scenario_version"], r["seed"])  # noqa: E731
+    lines = (COMMITTED_V2.parent / RESULTS).read_text().splitlines()
+    committed = {key(r): r for r in map(json.loads, lines)}
+    fresh = [json.loads(line) for line in (tmp_path / RESULTS).read_text().splitlines()]
+    assert len(fresh) == 6 and {r["policy"] for r in fresh} == {"reference", "tuned-v2"}
+    assert [r["J"] for r in fresh] == [committed[key(r)]["J"] for r in fresh]
+    assert [r["e_max"] for r in fresh] == [committed[key(r)]["e_max"] for r in fresh]
+
+
 def test_robosync_delay_runs_through_the_delay_axis():
     assert delay.sweep("zero", ["nominal"], [0, 2], [0], duration=1.3)["rows"][1]["delay_steps"] == 2
 
 
-def test_the_docs_quote_the_committed_table():
-    """docs/robustness.md shows the committed sweep's score table, line for line."""
-    committed = (ROOT / "baselines/results/robustness/robustness.md").read_text()
+@pytest.mark.parametrize("folder", ["robustness", "robustness-v2"])
+def test_the_docs_quote_the_committed_table(folder):
+    """docs/robustness.md shows each committed sweep's score table (v0's and v2's nominal), line for line."""
+    committed = (ROOT / "baselines/results" / folder / "robustness.md").read_text()
     table = [line for line in committed.split("\n## Levels")[0].splitlines() if line.startswith("|")]
     docs = (ROOT / "docs/robustness.md").read_text().splitlines()
     assert len(table) >= 5 and all(line in docs for line in table)
