@@ -184,12 +184,18 @@ COMMITTED_STORES = {"v0": RESULTS_DIR / "leaderboard" / RESULTS, "v1": RESULTS_D
 COMMITTED = COMMITTED_STORES["v0"]
 ROBUSTNESS = RESULTS_DIR / "robustness" / "robustness.json"
 """the committed robustness profiles (``robosync robustness``: suite v0's nominal scenario, dev seeds)"""
+SUITE_ROBUSTNESS = {"v2": RESULTS_DIR / "robustness-v2" / "robustness.json"}
+"""a suite's own committed profiles (``robosync robustness --suite v2``: its nominal scenario, dev seeds)"""
 
 
 def default_robustness(suite) -> Path | None:
-    """The profiles a board's page shows by default: the committed ones, except on the frozen boards of
-    scoring version 1 (suites v0 and v1), whose committed pages stay as they are."""
-    return ROBUSTNESS if scoring_version(suite_named(suite)) > 1 else None
+    """The profiles a board's page shows by default: the suite's own committed ones (else suite v0's),
+    except on the frozen boards of scoring version 1 (suites v0 and v1), whose committed pages stay as they
+    are."""
+    suite = suite_named(suite)
+    if scoring_version(suite) == 1:
+        return None
+    return SUITE_ROBUSTNESS.get(suite.name, ROBUSTNESS)
 
 
 def robustness_sections(path, policies) -> tuple[str, ...]:
@@ -361,8 +367,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         "model of the same name made (by default that is refused)")  # fmt: skip
     parser.add_argument("--robustness", default="default", metavar="PATH",
                         help="robustness profiles to show on the page: a robustness.json or the --out folder of "
-                             "robosync robustness; none: no section (default: the committed profiles, except on "
-                             "the frozen v0 and v1 boards)")  # fmt: skip
+                             "robosync robustness; none: no section (default: the suite's committed profiles, v0's "
+                             "where it has none, except on the frozen v0 and v1 boards)")  # fmt: skip
     parser.add_argument("--no-reuse", action="store_true", help="evaluate every episode, also those the suite's "
                         "committed board holds (by default they are copied into --out's store)")  # fmt: skip
 

@@ -153,7 +153,7 @@ def test_the_page_shows_the_committed_robustness_profiles_of_its_rows(tmp_path):
     assert text.count('<td class="na"') == len(shown) * len(profiles["axes"]) - runs and 'id="not-applicable"' in text
     assert 'id="robustness-curves"' in text and "robosync robustness --policy" in text
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", text)
-    assert lb.default_robustness("v0") is None and lb.default_robustness(V2) == lb.ROBUSTNESS
+    assert lb.default_robustness("v0") is None and lb.default_robustness(V2) == lb.SUITE_ROBUSTNESS["v2"]
     with pytest.raises(ValueError, match="no robustness summary there"):
         lb.robustness_sections(tmp_path / "nothing", ["reference"])
 

@@ -44,7 +44,8 @@ def test_the_v2_outputs_are_the_summary_of_the_store(tmp_path):
     info = {p: describe(p) for p in POLICIES}
     markers = {p: {"privileged": i.privileged, "scenario_aware": i.scenario_aware} for p, i in info.items()}
     board = lb.summarize(current, list(POLICIES), list(SUITE.names), SEEDS, markers, {}, SUITE)
-    write_outputs(board, tmp_path)
+    assert lb.default_robustness(SUITE) == lb.SUITE_ROBUSTNESS["v2"]  # the page shows v2's own profiles
+    write_outputs(board, tmp_path, lb.robustness_sections(lb.default_robustness(SUITE), list(POLICIES)))
     for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.html"):
         assert (tmp_path / name).read_text() == (BOARD / name).read_text(), f"{name}: {RERUN}"
 
