@@ -51,6 +51,7 @@ import numba
 import numpy as np
 
 from envs.robosync.dynamics import ArmParams
+from envs.robosync.libm_tanh import tanh2
 
 LINK_COLUMNS = ("m", "l", "lc", "I", "g", "Bv", "Bf1", "w1", "Bf2", "w2", "Ir", "gr")
 """Columns of a link row: link k's mass [kg], length [m], joint-to-centre-of-mass distance [m],
@@ -292,8 +293,9 @@ def _mass_matrix(P, work, M):
 
 @numba.njit(cache=True, inline="always")
 def _friction(P, k, v):
-    """Eq. (2) on joint ``k`` at speed ``v``."""
-    return P[k, BV] * v + P[k, BF1] * math.tanh(P[k, W1] * v) + P[k, BF2] * math.tanh(P[k, W2] * v)
+    """Eq. (2) on joint ``k`` at speed ``v`` (its two ``tanh`` on two SIMD lanes, the C library's bits)."""
+    t1, t2 = tanh2(P[k, W1] * v, P[k, W2] * v)
+    return P[k, BV] * v + P[k, BF1] * t1 + P[k, BF2] * t2
 
 
 @numba.njit(cache=True, inline="always")

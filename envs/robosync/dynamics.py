@@ -20,8 +20,9 @@ base), its rotor turning at ``gr_k dq_k`` relative to its carrier; its kinetic e
 Coriolis term). Without rotors ``a4 = a3``, the paper's model. A parameter row ``P`` holds the six
 inertial and gravity constants and the ten friction coefficients (``PARAM_COLUMNS``; ``a4`` last, so
 that the older columns keep their places). The scalar kernels below use
-only arithmetic and ``np.sin``/``np.cos``/``np.tanh``, so the same source runs element-wise on
-NumPy arrays (the controllers' model) and compiled by numba inside the RK4 loop (the plant).
+only arithmetic, ``np.sin``/``np.cos`` and :func:`friction_tanh`, so the same source runs element-wise on
+NumPy arrays (the controllers' model) and compiled by numba inside the RK4 loop (the plant), where the
+friction's four ``tanh`` run on four SIMD lanes with the C library's bits (``envs.robosync.libm_tanh``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
+
+from envs.robosync.libm_tanh import tanh4
 
 PARAM_COLUMNS = (
     "a1", "a2", "a3", "b1", "b2",
@@ -303,6 +308,20 @@ def param_table(robots) -> np.ndarray:
 # ``P`` is indexed on its first axis: a row ``(N_PARAMS,)`` inside the loop, ``table.T`` (N_PARAMS, n) outside.
 
 
+def friction_tanh(x11, x21, x12, x22):
+    """The four ``tanh`` of eq. (2), ``tanh(w1_k dq_k)`` and ``tanh(w2_k dq_k)`` of joints 1 and 2: ``np.tanh``
+    of each. Compiled on four float64 (the RK4's scalars), one :func:`~envs.robosync.libm_tanh.tanh4` on four
+    SIMD lanes, the same bits."""
+    return np.tanh(x11), np.tanh(x21), np.tanh(x12), np.tanh(x22)
+
+
+@overload(friction_tanh)
+def _friction_tanh(x11, x21, x12, x22):
+    if all(x == types.float64 for x in (x11, x21, x12, x22)):
+        return lambda x11, x21, x12, x22: tanh4(x11, x21, x12, x22)
+    return lambda x11, x21, x12, x22: (np.tanh(x11), np.tanh(x21), np.tanh(x12), np.tanh(x22))
+
+
 @numba.njit(cache=True)
 def mass_matrix(q2, P):
     """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
@@ -317,8 +336,9 @@ def bias_torque(q1, q2, dq1, dq2, P):
     s12 = np.sin(q1 + q2)
     n1 = -coriolis * (2.0 * dq1 * dq2 + dq2 * dq2) + P[B1] * np.sin(q1) + P[B2] * s12
     n2 = coriolis * dq1 * dq1 + P[B2] * s12
-    n1 = n1 + P[BV1] * dq1 + P[BF1_1] * np.tanh(P[W1_1] * dq1) + P[BF2_1] * np.tanh(P[W2_1] * dq1)
-    n2 = n2 + P[BV2] * dq2 + P[BF1_2] * np.tanh(P[W1_2] * dq2) + P[BF2_2] * np.tanh(P[W2_2] * dq2)
+    t11, t21, t12, t22 = friction_tanh(P[W1_1] * dq1, P[W2_1] * dq1, P[W1_2] * dq2, P[W2_2] * dq2)
+    n1 = n1 + P[BV1] * dq1 + P[BF1_1] * t11 + P[BF2_1] * t21
+    n2 = n2 + P[BV2] * dq2 + P[BF1_2] * t12 + P[BF2_2] * t22
     return n1, n2
 
 
