@@ -22,6 +22,7 @@ from agents.reference import ReferenceController  # noqa: E402
 from baselines.protocol.episodes import SEED_SETS, check_scenario, episode_metrics, run_policy  # noqa: E402
 from baselines.protocol.policies import load_policy  # noqa: E402
 from baselines.protocol.rollout import Rollout  # noqa: E402
+from envs.robosync.jax import fastmath  # noqa: E402
 from envs.robosync.jax import reference as jr  # noqa: E402
 from envs.robosync.jax import world as jw  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
@@ -199,6 +200,27 @@ def test_sensor_delay_repeats_the_first_measurement_then_lags(params):
         want = first if k + 1 < 2 else qs[k + 1 - 2]
         np.testing.assert_array_equal(np.asarray(s.measured), want)
     assert not np.array_equal(qs[-1], qs[0])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_plants_sine_and_cosine_are_within_2_5_ulp_of_numpys(dtype):
+    """``fastmath.sincos`` against NumPy's float64 ``sin``/``cos`` over the whole range its reduction is exact
+    in, at random points and at the representable neighbours of multiples of pi/2 (where the result is tiny
+    and a poor reduction shows): the largest error in units of the dtype's last place."""
+    R = fastmath.EXACT_REDUCTION[dtype]
+    rng = np.random.default_rng(0)
+    k = np.arange(-int(R / (np.pi / 2)), int(R / (np.pi / 2)) + 1, 1 if dtype == "float32" else 97)
+    near = (k * (np.pi / 2)).astype(dtype)
+    x = np.concatenate([rng.uniform(-R, R, 400_000), rng.uniform(-4.0, 4.0, 400_000)]).astype(dtype)
+    x = np.concatenate([x, near, np.nextafter(near, np.inf).astype(dtype), np.nextafter(near, -np.inf).astype(dtype)])
+    with jax.enable_x64(dtype == "float64"):
+        got = [np.asarray(a, np.float64) for a in jax.jit(fastmath.sincos)(jnp.asarray(x))]
+    for g, want in zip(got, (np.sin(x.astype(np.float64)), np.cos(x.astype(np.float64)))):
+        ulp = np.spacing(np.abs(want).astype(dtype)).astype(np.float64)
+        err = np.abs(g - want) / ulp
+        assert err.max() < 2.5, (dtype, float(err.max()), float(x[err.argmax()]))
+    with pytest.raises(ValueError, match="float32 or float64"):
+        fastmath.sincos(jnp.arange(3))
 
 
 def test_the_observer_matrices_are_the_reference_controllers():

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.robosync.chain import BF1, BF2, BV, COM, GEAR, GRAV, INERTIA, LENGTH, MASS, ROTOR, W1, W2
+from envs.robosync.jax import fastmath
 
 
 def columns(P):
@@ -32,12 +33,13 @@ def link_columns(C) -> list[tuple]:
 
 
 def angles(q) -> tuple[list, list]:
-    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k``."""
+    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (:func:`fastmath.sincos`)."""
     th, s, c = 0.0, [], []
     for qk in q:
         th = th + qk
-        s.append(jnp.sin(th))
-        c.append(jnp.cos(th))
+        sk, ck = fastmath.sincos(th)
+        s.append(sk)
+        c.append(ck)
     return s, c
 
 
@@ -136,19 +138,14 @@ def cholesky_solve(M, b) -> list:
     return x
 
 
-def transcendentals(q, dq, C) -> tuple:
-    """What eq. (1) needs of ``sin``, ``cos`` and ``tanh`` at ``(q, dq)``: the links' angles (:func:`angles`)
-    and the friction's tanh (:func:`friction_tanh`)."""
-    return angles(q), friction_tanh(C, dq)
-
-
-def acceleration(q, dq, u, C, trig=None) -> list:
+def acceleration(q, dq, u, C) -> list:
     """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` lists of n arrays,
-    ``C`` the :func:`columns` of the link tables; ``trig``: :func:`transcendentals` at ``(q, dq)`` if known."""
+    ``C`` the :func:`columns` of the link tables."""
     links = link_columns(C)
-    (s, c), th = transcendentals(q, dq, C) if trig is None else trig
+    s, c = angles(q)
     nb = bias(links, s, c, dq)
-    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(C, dq, th))])
+    p = friction(C, dq, friction_tanh(C, dq))
+    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, p)])
 
 
 # RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
@@ -161,37 +158,40 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     """``n_sub`` classic RK4 steps of ``h`` seconds under the held torque ``u`` (the stages of
     ``envs.robosync.dynamics.rk4_robot``: velocities enter the positions analytically).
 
-    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop``, each iteration evaluating
-    one stage from the sines, cosines and tanh the previous one left in the loop's carry, then those of
-    the next stage. XLA's CPU fusion makes one loop per output and recomputes in each every
-    transcendental it reads; carried values are computed once (a substep written out evaluated 114
-    sines for its 8: 5x slower)."""
+    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop`` whose iteration ``j`` first
+    folds the acceleration of stage ``j - 1`` (carried) into the stage sums and, after a substep's
+    fourth stage, into ``q`` and ``dq``, then evaluates stage ``j``'s acceleration, the only value it
+    carries out that eq. (1) produces. XLA's CPU fusion makes one loop per output and recomputes in
+    each everything it reads that the carry does not hold: every other output of the iteration is a
+    few operations on carried arrays, so eq. (1) is evaluated once per joint and stage (folding it in
+    the same iteration recomputed it in each of the 20 outputs, 4x the work; writing the substeps out
+    recomputed every sine 14 times)."""
     n = len(q)
     dtype = q[0].dtype
     zero = [jnp.zeros_like(x) for x in q]
     C = columns(P)
+    weight = lambda table, s: jnp.asarray(table, dtype)[s]  # noqa: E731 - a stage's entry of a table above
 
-    def stage_point(s, q, v, a_p, a_pp):
-        alpha = jnp.asarray(ALPHA, dtype)[s]
-        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [
-            v[k] + alpha * h * a_p[k] for k in range(n)
-        ]
-
-    def stage(j, carry):
-        q, v, a_p, a_pp, sq, sv, trig = carry
+    def fold(j, q, v, a_p, a_pp, sq, sv, a):
+        """The carry after stage ``j``'s acceleration ``a`` (``j = -1``: none yet, ``a`` is zero)."""
         s = j % 4
-        qs, vs = stage_point(s, q, v, a_p, a_pp)
-        a = acceleration(qs, vs, u, C, trig)
-        sq = [sq[k] + jnp.asarray(POSITION_WEIGHT, dtype)[s] * a[k] for k in range(n)]
-        sv = [sv[k] + jnp.asarray(VELOCITY_WEIGHT, dtype)[s] * a[k] for k in range(n)]
-        last = s == 3
+        sq = [sq[k] + weight(POSITION_WEIGHT, s) * a[k] for k in range(n)]
+        sv = [sv[k] + weight(VELOCITY_WEIGHT, s) * a[k] for k in range(n)]
+        last = (s == 3) & (j >= 0)
         q = [jnp.where(last, q[k] + h * (v[k] + h * sq[k] / 6.0), q[k]) for k in range(n)]
         v = [jnp.where(last, v[k] + h * sv[k] / 6.0, v[k]) for k in range(n)]
         a_pp, a_p, sq, sv = ([jnp.where(last, 0.0, x) for x in xs] for xs in (a_p, a, sq, sv))
-        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), C)
+        return q, v, a_p, a_pp, sq, sv
 
-    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, C))
-    q, v, *_ = jax.lax.fori_loop(0, 4 * n_sub, stage, start)
+    def stage(j, carry):
+        q, v, a_p, a_pp, sq, sv = fold(j - 1, *carry)
+        alpha = weight(ALPHA, j % 4)
+        qs = [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)]
+        vs = [v[k] + alpha * h * a_p[k] for k in range(n)]
+        return q, v, a_p, a_pp, sq, sv, acceleration(qs, vs, u, C)
+
+    carry = jax.lax.fori_loop(0, 4 * n_sub, stage, (list(q), list(dq), zero, zero, zero, zero, zero))
+    q, v, *_ = fold(4 * n_sub - 1, *carry)
     return q, v
 
 
