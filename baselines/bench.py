@@ -18,8 +18,10 @@ installed) and the gains env, one env against the batched one at ``N = 64`` (dec
 actions dict -> array and the agents' outputs, beside Acrobot-v1's step. ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
 memory at the start and the end. ``--jax`` instead measures the JAX engine (``envs.robosync.jax``,
 the ``[jax]`` extra): robot-steps/s at ``N = 1024, 8192, 65536`` envs of 4 robots (``nominal``, random
-torques) in float32 and float64, on the CPU and on a GPU when JAX sees one, beside the numba batched env
-(and VMAS ``transport`` when installed) at the same ``N``, interleaved rounds (``docs/jax.md``).
+torques) in float32 and float64, on one CPU device, with the batch split over one CPU device per numba
+thread, and on a GPU when JAX sees one, beside the numba batched env (and VMAS ``transport`` when
+installed) at the same ``N``, interleaved rounds; then the rates of the plant's elementary functions
+(``docs/jax.md``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import sys
 import time
 
 import gymnasium
@@ -411,16 +414,22 @@ JAX_SCAN = 10
 Python's per-call dispatch"""
 
 
-def _jax_engine(n_envs: int, dtype: str, device, budget: int) -> float:
-    """Env steps/s of the JAX world (``nominal``, random torques, ``JAX_SCAN`` steps per call) on ``device``."""
+def _jax_engine(n_envs: int, dtype: str, devices, budget: int) -> float:
+    """Env steps/s of the JAX world (``nominal``, random torques, ``JAX_SCAN`` steps per call) on ``devices``,
+    the batch split evenly over them (one device: all on it)."""
     import jax  # the [jax] extra: imported only by --jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     from envs.robosync.jax import world as jw
 
-    with jax.enable_x64(dtype == "float64"), jax.default_device(device):
+    with jax.enable_x64(dtype == "float64"), jax.default_device(devices[0]):
         params = jw.make_params("nominal", dtype, duration=LONG)
         states = jw.reset_batch(jax.random.split(jax.random.key(0), n_envs), params)
         actions = jax.random.uniform(jax.random.key(1), (8, n_envs, 4, 2), params.float, -1.0, 1.0)
+        if len(devices) > 1:
+            mesh = Mesh(np.array(devices), ("env",))
+            states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("env")))
+            actions = jax.device_put(actions, NamedSharding(mesh, PartitionSpec(None, "env")))
         run = _jax_scan(jw)
         jax.block_until_ready(run(states, actions))  # compile
         calls = max(1, budget // (JAX_SCAN * n_envs))
@@ -446,14 +455,53 @@ def _jax_scan(jw):
     return run
 
 
+def host_devices(count: int) -> None:
+    """Ask XLA for ``count`` CPU devices (``--xla_force_host_platform_device_count``), so that the batch can
+    be split over the cores as numba's threads split it: XLA runs an element-wise program of one device on
+    one core. Only before JAX starts its CPU backend (afterwards: the devices it has)."""
+    flag = "--xla_force_host_platform_device_count"
+    if "jax" not in sys.modules and flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={count}".strip()
+
+
+def function_rates(n: int = 8192 * 4, repeats: int = 200) -> dict:
+    """Elements/s of XLA's ``sin``, ``tanh``, the plant's ``fastmath.sincos`` (both) and one multiply-add over
+    an array of ``n`` (jitted, 10 applications per call), float32 and float64, on JAX's default device."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs.robosync.jax.fastmath import sincos
+
+    cases = {"jnp.sin": jnp.sin, "fastmath.sincos (sin and cos)": lambda y: sum(sincos(y)), "jnp.tanh": jnp.tanh,
+             "multiply-add": lambda y: 0.999 * y + 0.001}  # fmt: skip
+    out = {}
+    for dtype in ("float32", "float64"):
+        with jax.enable_x64(dtype == "float64"):
+            x = jnp.asarray(np.random.default_rng(0).uniform(-3.0, 3.0, n), dtype)
+            for name, f in cases.items():
+                run = jax.jit(lambda x, f=f: jax.lax.fori_loop(0, 10, lambda _, y: f(y) + x, x))
+                jax.block_until_ready(run(x))
+                start = time.perf_counter()
+                for _ in range(repeats):
+                    last = run(x)
+                jax.block_until_ready(last)
+                out[f"{name}, {dtype}"] = repeats * 10 * n / (time.perf_counter() - start)
+    return out
+
+
 def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=JAX_SIZES) -> dict:
     """Robot-steps/s (median of ``rounds`` interleaved rounds) of the JAX engine beside the numba batched env
-    and VMAS at each ``N`` of ``sizes``; a GPU's rows too when JAX sees one."""
+    and VMAS at each ``N`` of ``sizes``: on one CPU device and with the batch split over one CPU device per
+    numba thread (:func:`host_devices`), and on a GPU when JAX sees one; then :func:`function_rates`."""
+    host_devices(numba.get_num_threads())
     import jax
 
-    devices = [("CPU", jax.devices("cpu")[0])]
+    cpus = jax.devices("cpu")
+    devices = [("CPU, 1 device", cpus[:1])]
+    if len(cpus) > 1:
+        devices.append((f"CPU, {len(cpus)} devices", cpus))
     try:
-        devices.append(("GPU", jax.devices("gpu")[0]))
+        devices.append(("GPU", jax.devices("gpu")[:1]))
     except RuntimeError:
         pass  # no GPU backend: the CPU only
     rng = np.random.default_rng(0)
@@ -463,10 +511,10 @@ def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=J
     for _ in tqdm(range(rounds), desc="bench --jax rounds", unit="round"):
         for n in sizes:
             rows.setdefault(f"numba batched env, N={n}", []).append(4 * n * _batched(n, max(3, budget // n), rng))
-            for label, dev in devices:
+            for label, devs in devices:
                 for dtype in ("float32", "float64"):
                     rows.setdefault(f"JAX {label} {dtype}, N={n}", []).append(
-                        4 * n * _jax_engine(n, dtype, dev, budget)
+                        4 * n * _jax_engine(n, dtype, devs, budget)
                     )
             if use_vmas:
                 rows.setdefault(f"VMAS transport (agent-steps), N={n}", []).append(
@@ -477,7 +525,8 @@ def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=J
         k: v / med[f"numba batched env, N={k.rsplit('N=', 1)[1]}"] for k, v in med.items() if not k.startswith("numba")
     }
     return {"robot_steps_per_s": med, "x_numba": ratios, "rounds": rounds, "numba_threads": numba.get_num_threads(),
-            "jax": jax.__version__, "devices": [str(d) for _, d in devices], "scan_steps": JAX_SCAN}  # fmt: skip
+            "jax": jax.__version__, "devices": [str(d) for _, ds in devices for d in ds], "scan_steps": JAX_SCAN,
+            "function_rates": function_rates()}  # fmt: skip
 
 
 def run(args) -> int:
@@ -504,6 +553,9 @@ def run(args) -> int:
         for k, v in res["robot_steps_per_s"].items():
             ratio = res["x_numba"].get(k)
             print(f"| {k:<40} | {v:>13.3g} | {'' if ratio is None else f'{ratio:.2f}':>8} |")
+        print(f"\n| {'function, over 8192 x 4 (elements/s)':<40} | {'elements/s':>13} |\n|{'-' * 42}|{'-' * 15}|")
+        for k, v in res["function_rates"].items():
+            print(f"| {k:<40} | {v:>13.3g} |")
         return 0
     if args.profile:
         res = profile(args.steps, args.rounds)

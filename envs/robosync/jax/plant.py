@@ -32,12 +32,19 @@ def link_columns(C) -> list[tuple]:
     return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV, ROTOR, GEAR)) for k in range(C.shape[0])]
 
 
-def angles(q) -> tuple[list, list]:
-    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (:func:`fastmath.sincos`)."""
+def angles(q, one=None) -> tuple[list, list]:
+    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (:func:`fastmath.sincos`).
+
+    ``one``: a 1 that XLA cannot see is one (a traced value), each sine and cosine divided by it, which
+    leaves them as they are (``x / 1 == x`` bit for bit) and keeps each in a loop of its own: XLA's CPU
+    fusion copies cheap element-wise producers, such as the polynomials, into every consumer, but not a
+    division (an expensive one), so the RK4 stage's four consumers read it once (1.3x the plant's rate)."""
     th, s, c = 0.0, [], []
     for qk in q:
         th = th + qk
         sk, ck = fastmath.sincos(th)
+        if one is not None:
+            sk, ck = sk / one, ck / one
         s.append(sk)
         c.append(ck)
     return s, c
@@ -138,11 +145,11 @@ def cholesky_solve(M, b) -> list:
     return x
 
 
-def acceleration(q, dq, u, C) -> list:
+def acceleration(q, dq, u, C, one=None) -> list:
     """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` lists of n arrays,
-    ``C`` the :func:`columns` of the link tables."""
+    ``C`` the :func:`columns` of the link tables (``one``: :func:`angles`)."""
     links = link_columns(C)
-    s, c = angles(q)
+    s, c = angles(q, one)
     nb = bias(links, s, c, dq)
     p = friction(C, dq, friction_tanh(C, dq))
     return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, p)])
@@ -188,7 +195,7 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
         alpha = weight(ALPHA, j % 4)
         qs = [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)]
         vs = [v[k] + alpha * h * a_p[k] for k in range(n)]
-        return q, v, a_p, a_pp, sq, sv, acceleration(qs, vs, u, C)
+        return q, v, a_p, a_pp, sq, sv, acceleration(qs, vs, u, C, (j >= 0).astype(dtype))
 
     carry = jax.lax.fori_loop(0, 4 * n_sub, stage, (list(q), list(dq), zero, zero, zero, zero, zero))
     q, v, *_ = fold(4 * n_sub - 1, *carry)
