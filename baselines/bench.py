@@ -431,7 +431,9 @@ def _jax_engine(n_envs: int, dtype: str, devices, budget: int) -> float:
             states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("env")))
             actions = jax.device_put(actions, NamedSharding(mesh, PartitionSpec(None, "env")))
         run = _jax_scan(jw)
-        jax.block_until_ready(run(states, actions))  # compile
+        for _ in range(2):  # compile: a second time where the first call's output sharding differs from its input's
+            states = run(states, actions)
+        jax.block_until_ready(states.q)
         calls = max(1, budget // (JAX_SCAN * n_envs))
         start = time.perf_counter()
         for _ in range(calls):

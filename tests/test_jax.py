@@ -5,6 +5,7 @@ without JAX (the core install)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -85,11 +86,13 @@ def test_the_plant_equals_the_numba_world_within_its_precision_s_tolerance(name,
     assert (numba_diverged == jax_diverged).all()
 
 
-def _jax_records(name: str, dtype: str, seeds) -> list[dict]:
-    """The leaderboard's metrics (``episode_metrics``) of the JAX closed loop of the reference controller."""
+def _jax_records(name: str, dtype: str, seeds, shift: float = 0.0) -> list[dict]:
+    """The leaderboard's metrics (``episode_metrics``) of the JAX closed loop of the reference controller
+    (``shift``: added to every true initial joint position, after the first measurement)."""
     sc = check_scenario(name, {}, SUITES["v1"])
     with jax.enable_x64(dtype == "float64"):
         states = jw.states_from_seeds(jw.make_params(sc, dtype), seeds)
+        states = dataclasses.replace(states, q=states.q + shift)
         final, _, rec = jr.closed_loop(states, jr.controller_params(ReferenceController(sc), sc), sc.n_steps)
         rec = jax.tree.map(lambda a: np.asarray(a, np.float64) if a.dtype != bool else np.asarray(a), rec)
         steps, diverged = np.asarray(final.step), np.asarray(final.diverged)
@@ -119,18 +122,32 @@ def test_closed_loop_reference_J_equals_the_leaderboards(name):
         assert not got["diverged"] and abs(got["J"] - want["J"]) <= 1e-6 * want["J"], (name, got["J"], want["J"])
 
 
-DELAYED_FLOAT32 = "float32 on delayed, seed 1001: J 0.00328 against 0.00210 (no divergence); not understood yet"
+DELAYED_FLOAT32 = (
+    "delayed seed 1001's J is not determined to 5 % at float32's precision: in float64, moving every "
+    "initial joint position by 1e-7 rad (about a float32 ulp at 1 rad) moves it by +33 % "
+    "(test_delayed_seed_1001s_J_moves_with_a_1e_7_rad_shift); float32's J passes or not by its rounding"
+)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [*CLOSED_LOOP[:2], pytest.param("delayed", marks=pytest.mark.xfail(
-    strict=True, reason=DELAYED_FLOAT32))])  # fmt: skip
+    strict=False, reason=DELAYED_FLOAT32))])  # fmt: skip
 def test_float32_closed_loop_does_not_diverge_and_keeps_J(name):
     """float32: no diverged episode, J within 5 % of the numba loop's."""
     sc = check_scenario(name, {}, SUITES["v1"])
     numba = run_policy("reference", load_policy("reference"), name, sc, SEEDS, {})
     for want, got in zip(numba, _jax_records(name, "float32", SEEDS)):
         assert not got["diverged"] and abs(got["J"] - want["J"]) <= 5e-2 * want["J"], (name, got["J"], want["J"])
+
+
+@pytest.mark.slow
+def test_delayed_seed_1001s_J_moves_with_a_1e_7_rad_shift():
+    """Why the float32 J on ``delayed`` is an expected failure: in float64, every true initial joint position
+    moved by 1e-7 rad moves seed 1001's J by more than 10 % (measured: +33 %; -1e-7 rad: +8 %; 1e-8 rad:
+    nothing) and seed 1000's by less than 1 % (0.06 %)."""
+    base, shifted = (_jax_records("delayed", "float64", SEEDS, shift) for shift in (0.0, 1e-7))
+    moved = [abs(b["J"] - s["J"]) / b["J"] for b, s in zip(base, shifted)]
+    assert moved[0] < 1e-2 and moved[1] > 0.1, moved
 
 
 # --- the functional API ----------------------------------------------------------------------------
@@ -252,6 +269,19 @@ def test_the_vector_env_steps_resets_and_autoresets_next_step():
     assert (rewards == 0).all() and not truncated.any() and np.allclose(infos["t"], 0.0)
     with pytest.raises(ValueError, match="must have shape"):
         envs_.step(np.zeros((3, 7), np.float32))
+
+
+# --- the benchmark ----------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_bench_jax_sets_the_engines_side_by_side_at_a_tiny_size():
+    from baselines import bench
+
+    res = bench.jax_measure(steps=100, rounds=1, vmas=False, sizes=(64,))
+    rates = res["robot_steps_per_s"]
+    cases = ["numba batched env, N=64", "JAX CPU, 1 device float32, N=64", "JAX CPU, 1 device float64, N=64"]
+    assert set(cases) <= set(rates) and all(rates[c] > 0 for c in cases)
+    assert res["x_numba"][cases[1]] == pytest.approx(rates[cases[1]] / rates[cases[0]])
+    assert len(res["function_rates"]) == 8 and min(res["function_rates"].values()) > 0
 
 
 # --- the PPO example -------------------------------------------------------------------------------
