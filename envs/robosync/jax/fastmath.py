@@ -3,13 +3,14 @@
 XLA's CPU backend evaluates ``jnp.sin`` and ``jnp.cos`` one element at a time (on the 2-core AVX2
 machine the docs were measured on, a float32 sine ran at about NumPy's float64 rate), while
 multiplies and adds run over the vector lanes. :func:`sincos` computes both from one range
-reduction and two polynomials, to within 1-2 units in the last place in float32 and float64
+reduction and two polynomials, within 2.5 units in the last place in float32 and float64
 (``tests/test_jax.py`` measures the largest error against NumPy's float64 ``sin`` and ``cos`` over
-the whole documented range; ``docs/jax.md`` has the figures):
+the whole documented range: 2.3 in float32, 2.0 in float64, 1.5 in float32 for ``|x| <= 4``):
 
-* range reduction by ``pi / 2`` in three parts (Cody and Waite): ``x = k pi/2 + r``, ``|r| <= pi/4``,
-  ``k`` rounded to the nearest integer. The first two parts carry few bits (12 in float32, 33 in
-  float64), so ``k`` times them is exact while ``|k| < 2^12`` (float32: ``|x| <= 6434``) or ``2^20``
+* range reduction by ``pi / 2`` in four parts in float32, three in float64 (Cody and Waite):
+  ``x = k pi/2 + r``, ``|r| <= pi/4``, ``k`` rounded to the nearest integer. All parts but the last
+  carry few bits (12 in float32, 33 in float64), so ``k`` times them is exact while ``|k| < 2^12``
+  (float32: ``|x| <= 6434``) or ``2^20``
   (float64: ``|x| <= 1.6e6``); beyond, the reduction loses bits.
 * ``sin r = r + r t P(t)`` and ``cos r = 1 - t/2 + t^2 Q(t)`` with ``t = r^2``: ``P``, ``Q`` of degree
   2 (float32) or 5 (float64), the near-minimax (Chebyshev) fits on ``[0, (pi/4)^2]`` of
@@ -17,7 +18,7 @@ the whole documented range; ``docs/jax.md`` has the figures):
 * the quadrant ``k mod 4`` swaps and negates the two.
 
 The plant's friction keeps ``jnp.tanh``: XLA's CPU backend already evaluates it as a vectorized
-rational function (about 6x the sine's rate in the measurement above). Only the JAX engine uses this
+rational function (6-15x the sine's rate, ``docs/jax.md``). Only the JAX engine uses this
 module; the numba world keeps the C library's functions (and the boards their bits).
 """
 
@@ -30,8 +31,8 @@ HALF_PI_PARTS = {
     "float32": (1.5703125, 4.837512969970703125e-4, 7.549533620476723e-8, 2.5633440682570896e-12),
     "float64": (1.5707963267341256, 6.077100506303966e-11, 2.0222662487959506e-21),
 }
-"""``pi / 2`` as ``p1 + p2 + p3`` per dtype: ``p1``, ``p2`` truncated to 12 (float32) or 33 (float64)
-significant bits, ``p3`` the rest rounded"""
+"""``pi / 2`` as a sum of parts per dtype: each but the last truncated to 12 (float32) or 33 (float64)
+significant bits, the last the rest rounded"""
 SIN_COEFFICIENTS = {
     "float32": (-0.1666666466231437862, 0.0083327482706297494849, -0.00019587890880412385786),
     "float64": (-0.16666666666666664624, 0.0083333333333309484855, -0.00019841269836758574323,
@@ -45,7 +46,8 @@ COS_COEFFICIENTS = {
 }  # fmt: skip
 """``Q(t) = sum_i Q_i t^i`` of ``cos r = 1 - t/2 + t^2 Q(t)``"""
 EXACT_REDUCTION = {"float32": 2**12 * np.pi / 2, "float64": 2**20 * np.pi / 2}
-"""``|x|`` up to which the reduction's first two products are exact (the range the accuracy holds in)"""
+"""``|x|`` up to which the reduction's products with all parts but the last are exact (the range the
+accuracy holds in)"""
 
 
 def _horner(coefficients, t):

@@ -32,17 +32,23 @@ def link_columns(C) -> list[tuple]:
     return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV, ROTOR, GEAR)) for k in range(C.shape[0])]
 
 
-def angles(q, one=None) -> tuple[list, list]:
-    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (:func:`fastmath.sincos`).
+def libm_sincos(x) -> tuple:
+    """XLA's own ``(sin x, cos x)``: the C library's to rounding, one element at a time on the CPU."""
+    return jnp.sin(x), jnp.cos(x)
+
+
+def angles(q, one=None, sincos=fastmath.sincos) -> tuple[list, list]:
+    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (by ``sincos``).
 
     ``one``: a 1 that XLA cannot see is one (a traced value), each sine and cosine divided by it, which
     leaves them as they are (``x / 1 == x`` bit for bit) and keeps each in a loop of its own: XLA's CPU
     fusion copies cheap element-wise producers, such as the polynomials, into every consumer, but not a
-    division (an expensive one), so the RK4 stage's four consumers read it once (1.3x the plant's rate)."""
+    division (an expensive one), so the RK4 stage's four consumers read it once (float64 1.6x, float32
+    1.15x the plant's rate)."""
     th, s, c = 0.0, [], []
     for qk in q:
         th = th + qk
-        sk, ck = fastmath.sincos(th)
+        sk, ck = sincos(th)
         if one is not None:
             sk, ck = sk / one, ck / one
         s.append(sk)
@@ -170,9 +176,9 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     fourth stage, into ``q`` and ``dq``, then evaluates stage ``j``'s acceleration, the only value it
     carries out that eq. (1) produces. XLA's CPU fusion makes one loop per output and recomputes in
     each everything it reads that the carry does not hold: every other output of the iteration is a
-    few operations on carried arrays, so eq. (1) is evaluated once per joint and stage (folding it in
-    the same iteration recomputed it in each of the 20 outputs, 4x the work; writing the substeps out
-    recomputed every sine 14 times)."""
+    few operations on carried arrays, so eq. (1) is evaluated about once per joint and stage (folding
+    it in the same iteration recomputed it in each of the 20 outputs, twice the operations; writing the
+    substeps out recomputed every sine 14 times)."""
     n = len(q)
     dtype = q[0].dtype
     zero = [jnp.zeros_like(x) for x in q]
@@ -213,6 +219,10 @@ def stacked(parts) -> jnp.ndarray:
 
 
 def mass_matrix_of(q, P) -> list[list]:
-    """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model)."""
-    s, c = angles(joints(q))
+    """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model).
+
+    With XLA's sine and cosine (:func:`libm_sincos`), as the numba controller's: once per control step it
+    costs nothing, and the float64 closed loop's J follows the numba loop's closer (``saturated`` seed 1001:
+    5e-7 relative, 1.6e-6 with the plant's polynomials)."""
+    s, c = angles(joints(q), sincos=libm_sincos)
     return mass_matrix(link_columns(columns(P)), s, c)
