@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.robosync.chain import BF1, BF2, BV, COM, GEAR, GRAV, INERTIA, LENGTH, MASS, ROTOR, W1, W2
+from envs.robosync.jax import fastmath
 
 
 def columns(P):
@@ -31,13 +32,27 @@ def link_columns(C) -> list[tuple]:
     return [tuple(C[k, c] for c in (MASS, LENGTH, COM, INERTIA, GRAV, ROTOR, GEAR)) for k in range(C.shape[0])]
 
 
-def angles(q) -> tuple[list, list]:
-    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k``."""
+def libm_sincos(x) -> tuple:
+    """XLA's own ``(sin x, cos x)``: the C library's to rounding, one element at a time on the CPU."""
+    return jnp.sin(x), jnp.cos(x)
+
+
+def angles(q, one=None, sincos=fastmath.sincos) -> tuple[list, list]:
+    """Sines and cosines of the absolute link angles ``th_k = q_1 + ... + q_k`` (by ``sincos``).
+
+    ``one``: a 1 that XLA cannot see is one (a traced value), each sine and cosine divided by it, which
+    leaves them as they are (``x / 1 == x`` bit for bit) and keeps each in a loop of its own: XLA's CPU
+    fusion copies cheap element-wise producers, such as the polynomials, into every consumer, but not a
+    division (an expensive one), so the RK4 stage's four consumers read it once (float64 1.6x, float32
+    1.15x the plant's rate)."""
     th, s, c = 0.0, [], []
     for qk in q:
         th = th + qk
-        s.append(jnp.sin(th))
-        c.append(jnp.cos(th))
+        sk, ck = sincos(th)
+        if one is not None:
+            sk, ck = sk / one, ck / one
+        s.append(sk)
+        c.append(ck)
     return s, c
 
 
@@ -136,19 +151,14 @@ def cholesky_solve(M, b) -> list:
     return x
 
 
-def transcendentals(q, dq, C) -> tuple:
-    """What eq. (1) needs of ``sin``, ``cos`` and ``tanh`` at ``(q, dq)``: the links' angles (:func:`angles`)
-    and the friction's tanh (:func:`friction_tanh`)."""
-    return angles(q), friction_tanh(C, dq)
-
-
-def acceleration(q, dq, u, C, trig=None) -> list:
+def acceleration(q, dq, u, C, one=None) -> list:
     """Eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``; ``q``, ``dq``, ``u`` lists of n arrays,
-    ``C`` the :func:`columns` of the link tables; ``trig``: :func:`transcendentals` at ``(q, dq)`` if known."""
+    ``C`` the :func:`columns` of the link tables (``one``: :func:`angles`)."""
     links = link_columns(C)
-    (s, c), th = transcendentals(q, dq, C) if trig is None else trig
+    s, c = angles(q, one)
     nb = bias(links, s, c, dq)
-    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, friction(C, dq, th))])
+    p = friction(C, dq, friction_tanh(C, dq))
+    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, p)])
 
 
 # RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
@@ -161,37 +171,40 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     """``n_sub`` classic RK4 steps of ``h`` seconds under the held torque ``u`` (the stages of
     ``envs.robosync.dynamics.rk4_robot``: velocities enter the positions analytically).
 
-    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop``, each iteration evaluating
-    one stage from the sines, cosines and tanh the previous one left in the loop's carry, then those of
-    the next stage. XLA's CPU fusion makes one loop per output and recomputes in each every
-    transcendental it reads; carried values are computed once (a substep written out evaluated 114
-    sines for its 8: 5x slower)."""
+    The ``4 n_sub`` evaluations of eq. (1) run as one ``jax.lax.fori_loop`` whose iteration ``j`` first
+    folds the acceleration of stage ``j - 1`` (carried) into the stage sums and, after a substep's
+    fourth stage, into ``q`` and ``dq``, then evaluates stage ``j``'s acceleration, the only value it
+    carries out that eq. (1) produces. XLA's CPU fusion makes one loop per output and recomputes in
+    each everything it reads that the carry does not hold: every other output of the iteration is a
+    few operations on carried arrays, so eq. (1) is evaluated about once per joint and stage (folding
+    it in the same iteration recomputed it in each of the 20 outputs, twice the operations; writing the
+    substeps out recomputed every sine 14 times)."""
     n = len(q)
     dtype = q[0].dtype
     zero = [jnp.zeros_like(x) for x in q]
     C = columns(P)
+    weight = lambda table, s: jnp.asarray(table, dtype)[s]  # noqa: E731 - a stage's entry of a table above
 
-    def stage_point(s, q, v, a_p, a_pp):
-        alpha = jnp.asarray(ALPHA, dtype)[s]
-        return [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)], [
-            v[k] + alpha * h * a_p[k] for k in range(n)
-        ]
-
-    def stage(j, carry):
-        q, v, a_p, a_pp, sq, sv, trig = carry
+    def fold(j, q, v, a_p, a_pp, sq, sv, a):
+        """The carry after stage ``j``'s acceleration ``a`` (``j = -1``: none yet, ``a`` is zero)."""
         s = j % 4
-        qs, vs = stage_point(s, q, v, a_p, a_pp)
-        a = acceleration(qs, vs, u, C, trig)
-        sq = [sq[k] + jnp.asarray(POSITION_WEIGHT, dtype)[s] * a[k] for k in range(n)]
-        sv = [sv[k] + jnp.asarray(VELOCITY_WEIGHT, dtype)[s] * a[k] for k in range(n)]
-        last = s == 3
+        sq = [sq[k] + weight(POSITION_WEIGHT, s) * a[k] for k in range(n)]
+        sv = [sv[k] + weight(VELOCITY_WEIGHT, s) * a[k] for k in range(n)]
+        last = (s == 3) & (j >= 0)
         q = [jnp.where(last, q[k] + h * (v[k] + h * sq[k] / 6.0), q[k]) for k in range(n)]
         v = [jnp.where(last, v[k] + h * sv[k] / 6.0, v[k]) for k in range(n)]
         a_pp, a_p, sq, sv = ([jnp.where(last, 0.0, x) for x in xs] for xs in (a_p, a, sq, sv))
-        return q, v, a_p, a_pp, sq, sv, transcendentals(*stage_point((j + 1) % 4, q, v, a_p, a_pp), C)
+        return q, v, a_p, a_pp, sq, sv
 
-    start = (list(q), list(dq), zero, zero, zero, zero, transcendentals(q, dq, C))
-    q, v, *_ = jax.lax.fori_loop(0, 4 * n_sub, stage, start)
+    def stage(j, carry):
+        q, v, a_p, a_pp, sq, sv = fold(j - 1, *carry)
+        alpha = weight(ALPHA, j % 4)
+        qs = [q[k] + alpha * h * (v[k] + 0.5 * h * a_pp[k]) for k in range(n)]
+        vs = [v[k] + alpha * h * a_p[k] for k in range(n)]
+        return q, v, a_p, a_pp, sq, sv, acceleration(qs, vs, u, C, (j >= 0).astype(dtype))
+
+    carry = jax.lax.fori_loop(0, 4 * n_sub, stage, (list(q), list(dq), zero, zero, zero, zero, zero))
+    q, v, *_ = fold(4 * n_sub - 1, *carry)
     return q, v
 
 
@@ -206,6 +219,10 @@ def stacked(parts) -> jnp.ndarray:
 
 
 def mass_matrix_of(q, P) -> list[list]:
-    """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model)."""
-    s, c = angles(joints(q))
+    """``M(q)`` of positions ``q`` (..., n) and tables ``P`` (..., n, LINK_COLS), nested lists (the controller's model).
+
+    With XLA's sine and cosine (:func:`libm_sincos`), as the numba controller's: once per control step it
+    costs nothing, and the float64 closed loop's J follows the numba loop's closer (``saturated`` seed 1001:
+    5e-7 relative, 1.6e-6 with the plant's polynomials)."""
+    s, c = angles(joints(q), sincos=libm_sincos)
     return mass_matrix(link_columns(columns(P)), s, c)
