@@ -37,7 +37,11 @@ suite) it is 1 and the gains are the blend's. The guard's rule and constants are
 The two sets (``agents/artifacts/adaptive/sets.json``) are tuned by ``robosync tune --guarded`` on
 train seeds, under this guard: ``quiet`` on the six scenarios without sensor noise or a low torque
 limit, ``noisy`` on ``noisy``, each chosen on the dev seeds; the board's numbers come from the test
-seeds. :func:`guarded` is one set under the guard (what ``tune --guarded`` runs).
+seeds. :func:`guarded` is one set under the guard (what ``tune --guarded`` runs). ``adaptive-v2``
+(:func:`make_v2`) is the same rule and allocation with both sets re-tuned the same way on suite v2's train
+seeds (``quiet`` on its twelve scenarios without sensor noise, ``noisy`` on ``noisy`` and ``delayed``;
+``agents/artifacts/adaptive/v2/sets.json``) and the low noise threshold raised above v2's encoder floor
+(:data:`NOISE_V2`).
 
 >>> from envs import robosync_v0
 >>> env = robosync_v0.parallel_env("nominal", duration=1.5)
@@ -67,6 +71,8 @@ from envs.robosync.portable import exp, json_digest
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts" / "adaptive"
 SETS = ARTIFACTS / "sets.json"
 """the committed gain sets of the regimes, beside the code that loads them"""
+SETS_V2 = ARTIFACTS / "v2" / "sets.json"
+"""the regime sets re-tuned on suite v2's train seeds, chosen on its dev seeds (``adaptive-v2``)"""
 REGIMES = ("quiet", "noisy")
 DECISION_DT = 0.01
 """[s] the decision period: gains are reset every 10 control steps"""
@@ -74,6 +80,12 @@ NOISE_WINDOW = 20
 """periods whose smallest innovation is the noise estimate (200 ms): noise is in every period"""
 NOISE_LOW, NOISE_HIGH = 1e-5, 1.5e-4
 """[rad] the noise estimate below which the rule turns to the quiet set, and above which to the noisy one"""
+NOISE_V2 = (8e-5, NOISE_HIGH)
+"""[rad] ``adaptive-v2``'s thresholds. Suite v2's 16-bit encoders put a floor of 3.5e-5 to 4.5e-5 rad under the
+innovation of every scenario (the median estimate on train seeds 10000-10001 with ``adaptive``'s sets), above
+``NOISE_LOW``: the switch-on transient passes ``NOISE_HIGH`` on every v2 scenario and the rule, never seeing the
+estimate fall below ``NOISE_LOW`` again, ran the noisy set 97 % of the time everywhere. ``noisy`` and ``delayed``
+(1e-4 rad noise, 14-bit encoders) stay above 1.3e-4 (their 1st percentile); the low threshold goes between."""
 NOISE_STEP = 0.1
 """the change of the noisy set's weight per period while it turns"""
 ALLOCATION = PRIORITIZED
@@ -101,9 +113,11 @@ class Scheduler:
 
     ``sets``: ``{"quiet": gains}`` and optionally ``"noisy"`` (``agents.gainset`` form; ``kappa``
     shared). ``trace``: keep, per decision, ``(t, L, rho1, rho2, K_scale, u, s)`` of every env
-    (arrays ``(N, l)``; ``u`` is per env) for plots."""
+    (arrays ``(N, l)``; ``u`` is per env) for plots. ``noise``: the thresholds ``(low, high)`` of the
+    regime's hysteresis (``NOISE_LOW``, ``NOISE_HIGH``; ``adaptive-v2``'s are ``NOISE_V2``)."""
 
-    def __init__(self, view, n_envs: int, sets: dict, trace: bool = False, allocation: str = PLAIN):
+    def __init__(self, view, n_envs: int, sets: dict, trace: bool = False, allocation: str = PLAIN,
+                 noise: tuple[float, float] = (NOISE_LOW, NOISE_HIGH)):  # fmt: skip
         quiet = check_gain_set(sets["quiet"], "the quiet set")
         kappas = {tuple(check_gain_set(g)["kappa"]) for g in sets.values()}
         if len(kappas) != 1:
@@ -114,6 +128,7 @@ class Scheduler:
         self.limit, self.dt = view.torque_limit, view.control_dt
         self.decision_steps = max(1, int(round(DECISION_DT / view.control_dt)))
         self.space = {name: _blend_space(g) for name, g in sets.items()}
+        self.noise_low, self.noise_high = noise
         self.bank = ControllerBank(view, N, L=quiet["L"], kappa=tuple(quiet["kappa"]), rho=tuple(quiet["rho"]),
                                    coupling=quiet["K_scale"] * self.coupling, allocation=allocation)  # fmt: skip
         self.nj = self.bank.n_joints
@@ -145,7 +160,7 @@ class Scheduler:
         if self.decisions <= NOISE_WINDOW:  # every env decides together: the window fills at once
             return self.u
         level = self.innovation.min(axis=1)
-        self.noisy = np.where(level > NOISE_HIGH, True, np.where(level < NOISE_LOW, False, self.noisy))
+        self.noisy = np.where(level > self.noise_high, True, np.where(level < self.noise_low, False, self.noisy))
         return np.clip(np.where(self.noisy, 1.0, 0.0), self.u - NOISE_STEP, self.u + NOISE_STEP)
 
     def blend(self, u: np.ndarray) -> np.ndarray:
@@ -191,9 +206,10 @@ class AdaptiveController:
     """The per-step policy: one env's :class:`Scheduler`, deciding every ``decision_steps`` steps
     before the step, as ``agents.loop.run_scheduled`` runs the batched form (bit for bit)."""
 
-    def __init__(self, view, sets: dict, trace: bool = False, allocation: str = PLAIN):
-        self.view, self.sets, self.allocation = view, sets, allocation
-        self.scheduler = Scheduler(view, 1, sets, trace=trace, allocation=allocation)
+    def __init__(self, view, sets: dict, trace: bool = False, allocation: str = PLAIN,
+                 noise: tuple[float, float] = (NOISE_LOW, NOISE_HIGH)):  # fmt: skip
+        self.view, self.sets, self.allocation, self.noise = view, sets, allocation, noise
+        self.scheduler = Scheduler(view, 1, sets, trace=trace, allocation=allocation, noise=noise)
         nj = self.scheduler.nj
         self._tau = np.empty((view.n_robots, nj))
         self._y = np.empty((view.n_robots, nj))
@@ -214,7 +230,7 @@ class AdaptiveController:
 
     def batched(self, n_envs: int) -> Scheduler:
         """The batched form: a fresh scheduler for ``n_envs`` envs (``agents.loop.run_scheduled``)."""
-        return Scheduler(self.view, n_envs, self.sets, allocation=self.allocation)
+        return Scheduler(self.view, n_envs, self.sets, allocation=self.allocation, noise=self.noise)
 
 
 def read_sets(path=SETS) -> dict:
@@ -240,11 +256,22 @@ def guarded(env, gains: dict, allocation: str = PLAIN) -> AdaptiveController:
     return AdaptiveController(scenario_of(env), {"quiet": gains}, allocation=allocation)
 
 
+def make_v2(env) -> AdaptiveController:
+    """``adaptive-v2``: the same rule and allocation with the sets re-tuned on suite v2 (:data:`SETS_V2`) and the
+    noise thresholds re-set for v2's encoders (:data:`NOISE_V2`)."""
+    return AdaptiveController(scenario_of(env), read_sets(SETS_V2), allocation=ALLOCATION, noise=NOISE_V2)
+
+
 def _version() -> str:
     sets = read_sets()
     own = {"allocation": ALLOCATION} if ALLOCATION != PLAIN else {}  # the sets alone while it was plain
     return json_digest({**sets, **own})
 
 
+def _version_v2() -> str:
+    return json_digest({**read_sets(SETS_V2), "allocation": ALLOCATION, "noise": list(NOISE_V2)})
+
+
 make.version = _version
-make.batched = True
+make_v2.version = _version_v2
+make.batched = make_v2.batched = True

@@ -18,7 +18,7 @@ from envs.robosync.suites import SUITES
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "baselines/results/leaderboard-v2"
 SUITE = SUITES["v2"]
-POLICIES = ("reference", "zero", "tuned", "tuned-v2", "adaptive", "pd", "oracle-v2")
+POLICIES = ("reference", "zero", "tuned", "tuned-v2", "adaptive", "pd", "oracle-v2", "adaptive-v2")
 """the v2 board's rows: the built-ins with a batched form, v2's privileged row ``oracle-v2`` in place of v0's
 ``oracle`` (the learned rows run step by step and are not on it yet)"""
 PRIVILEGED = "oracle-v2"
@@ -50,7 +50,7 @@ def test_the_v2_outputs_are_the_summary_of_the_store(tmp_path):
         assert (tmp_path / name).read_text() == (BOARD / name).read_text(), f"{name}: {RERUN}"
 
 
-STABLE = ("reference", "tuned", "tuned-v2", "adaptive", "oracle-v2")
+STABLE = ("reference", "tuned", "tuned-v2", "adaptive", "oracle-v2", "adaptive-v2")
 """the rows that diverge on no v2 test seed (issue 29 asks it of reference, tuned and adaptive); ``zero`` and
 ``pd`` do (the board's ✗n)"""
 
@@ -63,6 +63,7 @@ def test_no_diverged_episode_of_the_controllers_on_the_v2_test_seeds():
 @pytest.mark.parametrize(("policy", "scenario", "seed"), [
     ("reference", "latency16", 5000), ("tuned-v2", "bursty", 5003), ("adaptive", "switching16", 5001),
     ("reference", "nominal3", 5002), ("pd", "bursty", 5001), ("oracle-v2", "ring3link", 5002),
+    ("adaptive-v2", "noisy", 5004), ("adaptive-v2", "saturated", 5000),
 ])  # fmt: skip
 def test_v2_episodes_reproduce_exactly(policy, scenario, seed):
     rec = next(r for r in stored() if (r["policy"], r["scenario"], r["seed"]) == (policy, scenario, seed))

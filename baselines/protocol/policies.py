@@ -123,6 +123,11 @@ BUILTIN = {
         description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
         version=2,
     ),
+    "adaptive-v2": PolicyEntry(
+        "agents.adaptive:make_v2",
+        description="adaptive's rule with its regime sets re-tuned on suite v2's train seeds, chosen on its dev seeds",
+        boards=("v2",),
+    ),
 }
 """Built-in policy names -> entries; ``reference`` is the one every score is relative to."""
 
