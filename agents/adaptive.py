@@ -39,7 +39,7 @@ train seeds, under this guard: ``quiet`` on the six scenarios without sensor noi
 limit, ``noisy`` on ``noisy``, each chosen on the dev seeds; the board's numbers come from the test
 seeds. :func:`guarded` is one set under the guard (what ``tune --guarded`` runs). ``adaptive-v2``
 (:func:`make_v2`) is the same rule and allocation with both sets re-tuned the same way on suite v2's train
-seeds (``quiet`` on its twelve scenarios without sensor noise, ``noisy`` on ``noisy`` and ``delayed``;
+seeds (``quiet`` on its twelve scenarios without 1e-4 rad of sensor noise, ``noisy`` on ``noisy`` and ``delayed``;
 ``agents/artifacts/adaptive/v2/sets.json``) and the low noise threshold raised above v2's encoder floor
 (:data:`NOISE_V2`).
 
