@@ -193,6 +193,24 @@ def test_training_episodes_are_train_seeds_after_sb3_seeds_the_env():
             np.testing.assert_array_equal(venv.parts[k].core.world.x[e], env.state())
 
 
+def test_scenario_weights_scale_a_scenario_s_envs_and_keep_them_on_their_train_seeds():
+    """``--scenario-weights noisy=1.5``: noisy's part has 3 envs (12 slots), on the 3 train seeds after
+    nominal's 2, also after SB3's ``seed(s)``."""
+    from baselines.train import Args
+    from baselines.train.sb3 import make_vec_env
+
+    args = Args(scenarios="nominal,noisy", num_envs=2, scenario_weights="noisy=1.5", seed=3, duration=0.3)
+    venv = make_vec_env(args, ["nominal", "noisy"])
+    assert [p.num_envs for p in venv.parts] == [8, 12] and venv.num_envs == 20
+    venv.seed(args.seed)
+    venv.reset()
+    for k, (name, n) in enumerate([("nominal", 2), ("noisy", 3)]):
+        for e in range(n):
+            env = robosync_v0.parallel_env(name, duration=0.3)
+            env.reset(seed=10015 + 2 * k + e)
+            np.testing.assert_array_equal(venv.parts[k].core.world.x[e], env.state())
+
+
 @pytest.mark.slow
 def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     """Ctrl-C (SIGINT) during training: the run saves what it learned and says it was interrupted."""

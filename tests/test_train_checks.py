@@ -136,3 +136,30 @@ def test_a_gains_core_rewards_nothing_before_the_window_and_the_log_of_the_squar
         np.testing.assert_allclose(logged, [-math.log10(-s / 0.05 + 1e-12) for s in squared], rtol=1e-12)
         assert cores["squared"].joint_rewards()[0] == pytest.approx(squared.sum(), rel=1e-12)
     assert periods == 6
+
+
+def test_scenario_weights_set_each_scenario_s_env_count_and_train_seeds(capsys):
+    """``--scenario-weights NAME=W``: the scenario trains on round(W x num-envs) envs, on its own consecutive
+    train seeds; the others keep num-envs; without it the plan is the unweighted one; a bad weight, an unknown
+    or untrained name, a count that rounds to 0 and the RLlib backend are refused, and args.json records it."""
+    import json
+
+    from baselines.train.config import envs_per_scenario
+    from baselines.train.runfolder import saved_args
+
+    plain = Args(scenarios="nominal,saturated,ring16", num_envs=2)
+    assert envs_per_scenario(plain, ["nominal", "saturated", "ring16"]) == [2, 2, 2]
+    assert check(plain)["train_seeds"] == [range(10000, 10002), range(10002, 10004), range(10004, 10006)]
+    weighted = Args(scenarios="nominal,saturated,ring16", num_envs=2, scenario_weights="saturated=2,ring16=0.5", seed=1)
+    assert envs_per_scenario(weighted, ["nominal", "saturated", "ring16"]) == [2, 4, 1]
+    assert check(weighted)["train_seeds"] == [range(10007, 10009), range(10009, 10013), range(10013, 10014)]
+    assert json.loads(saved_args(weighted))["scenario_weights"] == "saturated=2,ring16=0.5"
+    for text, message in (("noisy=2", "each NAME one of the training scenarios (nominal, saturated, ring16)"),
+                          ("saturated=0", "W a number > 0; got 'saturated=0'"),
+                          ("saturated", "got 'saturated'"), ("ring16=0.2", "gives ring16 no env")):  # fmt: skip
+        with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            check(Args(scenarios="nominal,saturated,ring16", num_envs=2, scenario_weights=text))
+    with pytest.raises(ValueError, match="--scenario-weights trains with --backend sb3"):
+        check(Args(backend="rllib", scenario_weights="nominal=2"))
+    assert main(["train", "--scenario-weights", "paper=-1", "--out", "unused"]) == 2
+    assert "--scenario-weights takes NAME=W" in capsys.readouterr().err

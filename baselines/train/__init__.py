@@ -11,7 +11,8 @@ adds a bounded torque (``--residual-limit``) to the reference controller's every
 policy commands the robot's joint torques from position-only features (``agents.learned``);
 ``--teacher pd`` first clones a teacher's torques (behaviour cloning with DAgger, ``baselines.imitate``)
 and scores the clone before RL (timestep 0 of the curve). The
-training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each,
+training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each
+(``--scenario-weights NAME=W``: round(W x num-envs) for NAME, so it gives that share of the samples),
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never
 a dev or test seed.
 

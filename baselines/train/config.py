@@ -34,6 +34,9 @@ class Args:
     one), or all (suite v0's; torque mode: its 4-robot ones)"""
     num_envs: int = 8
     """batched envs per training scenario"""
+    scenario_weights: str = ""
+    """NAME=W,... (training scenarios; the others weigh 1): scenario NAME trains on round(W x num-envs) envs, so
+    it gives that share of the samples (DAgger's labels, RL's experience) on its own train seeds (sb3 backend)"""
     total_timesteps: int = 200_000
     """slot decisions to train for (one robot, one decision period or control step)"""
     seed: int = 0
@@ -206,25 +209,64 @@ def eval_names(text: str, n_joints: int, torque: bool = False) -> tuple[list[str
     return names, f"--eval-scenarios all: suite {TRAIN_SUITE}'s scenarios of {n_joints}-joint arms"
 
 
-def training_seeds(seed: int, n_parts: int, num_envs: int) -> list[range]:
-    """The train seeds the envs of each training scenario first reset with: a block of ``n_parts *
-    num_envs`` consecutive seeds of ``SEED_SETS["train"]``, the ``seed``-th such block, ``num_envs`` per
-    scenario in order (env ``e`` of scenario ``k``: ``train[(seed * n_parts + k) * num_envs + e]``).
-    Later episodes of an env go on with that env's generator. ValueError where the block runs past
-    the split.
+def scenario_weights(text: str, names: list[str]) -> dict[str, float]:
+    """The weight of each training scenario in ``names`` that ``--scenario-weights text`` gives (NAME=W, comma-
+    separated; a scenario it does not name weighs 1); ValueError for a name outside ``names`` or a W not > 0.
+
+    >>> scenario_weights("saturated=2, ring16=0.5", ["nominal", "saturated", "ring16"])
+    {'nominal': 1.0, 'saturated': 2.0, 'ring16': 0.5}
+    """
+    weights = dict.fromkeys(names, 1.0)
+    for item in filter(None, (i.strip() for i in text.split(","))):
+        name, _, value = (part.strip() for part in item.partition("="))
+        try:
+            w = float(value)
+        except ValueError:
+            w = math.nan
+        if name not in names or not (math.isfinite(w) and w > 0):
+            raise ValueError(f"--scenario-weights takes NAME=W, comma-separated, each NAME one of the training "
+                             f"scenarios ({', '.join(names)}) and W a number > 0; got {item!r}")  # fmt: skip
+        weights[name] = w
+    return weights
+
+
+def envs_per_scenario(args: Args, names: list[str]) -> list[int]:
+    """The batched envs of each training scenario in ``names``: ``round(W x num_envs)`` for its weight W
+    (``--scenario-weights``), ``num_envs`` for all without weights; ValueError where one rounds to 0."""
+    weights = scenario_weights(args.scenario_weights, names)
+    counts = [round(weights[n] * args.num_envs) for n in names]
+    empty = [n for n, c in zip(names, counts) if c < 1]
+    if empty:
+        raise ValueError(f"--scenario-weights with --num-envs {args.num_envs} gives {', '.join(empty)} no env "
+                         f"(round(W x num-envs) < 1): raise its weight or --num-envs, or leave it out of --scenarios")  # fmt: skip
+    return counts
+
+
+def training_seeds(seed: int, n_parts: int, num_envs: int | list[int]) -> list[range]:
+    """The train seeds the envs of each training scenario first reset with: a block of consecutive seeds of
+    ``SEED_SETS["train"]`` as long as all the parts' envs (``num_envs`` each, or ``num_envs[k]`` for part
+    ``k``), the ``seed``-th such block, the parts' envs in order (equal counts: env ``e`` of scenario ``k``
+    resets with ``train[(seed * n_parts + k) * num_envs + e]``). Later episodes of an env go on with that
+    env's generator. ValueError where the block runs past the split.
 
     >>> training_seeds(1, 2, 3)
     [range(10006, 10009), range(10009, 10012)]
+    >>> training_seeds(0, 2, [1, 3])
+    [range(10000, 10001), range(10001, 10004)]
     """
-    pool, block = SEED_SETS["train"], n_parts * num_envs
+    counts = [num_envs] * n_parts if isinstance(num_envs, int) else list(num_envs)
+    assert len(counts) == n_parts, (counts, n_parts)
+    pool, block = SEED_SETS["train"], sum(counts)
     if seed < 0 or (seed + 1) * block > len(pool):
+        per = f"{num_envs} envs" if isinstance(num_envs, int) else f"{counts} envs"
         raise ValueError(
-            f"--seed {seed}: a run of {n_parts} scenario(s) x {num_envs} envs trains on the seed-th block of "
+            f"--seed {seed}: a run of {n_parts} scenario(s) x {per} trains on the seed-th block of "
             f"{block} train seeds ({pool[0]}-{pool[-1]}); --seed must be 0-{len(pool) // block - 1} here"
         )
     first = pool[seed * block]
     assert pool[seed * block + block - 1] == first + block - 1  # consecutive: env e of a part resets with first + e
-    return [range(first + k * num_envs, first + (k + 1) * num_envs) for k in range(n_parts)]
+    starts = [first + sum(counts[:k]) for k in range(n_parts + 1)]
+    return [range(a, b) for a, b in zip(starts, starts[1:])]
 
 
 # --- checks ----------------------------------------------------------------------------------
@@ -239,6 +281,8 @@ def _check_choices(args: Args) -> None:
         raise ValueError("--history trains with --backend sb3 (the RLlib backend's policy reads one frame)")
     if args.backend == "rllib" and (args.mode, args.algo) != ("gains", "ppo"):
         raise ValueError(f"--backend rllib trains --mode gains --algo ppo; got --mode {args.mode} --algo {args.algo}")
+    if args.backend == "rllib" and args.scenario_weights:
+        raise ValueError("--scenario-weights trains with --backend sb3 (the RLlib backend spreads its envs evenly)")
     if args.num_env_runners < 0 or args.envs_per_runner < 1:
         raise ValueError(f"--num-env-runners must be >= 0 and --envs-per-runner >= 1, got {args.num_env_runners} "
                          f"and {args.envs_per_runner}")  # fmt: skip
@@ -280,7 +324,8 @@ def _check_numbers(args: Args) -> None:
 def check(args: Args) -> dict:
     """Every argument checked before anything is built or written; returns the derived settings (the plan):
     the training scenarios ``train``, the dev ones ``eval`` and ``eval_why`` (how they were chosen), the arms'
-    ``n_joints``, the dev ``seeds`` and the ``train_seeds`` (:func:`training_seeds`)."""
+    ``n_joints``, the dev ``seeds`` and the ``train_seeds`` (:func:`training_seeds`; one range per training
+    scenario, as long as its env count)."""
     _check_choices(args)
     space_of(args)  # a bad --max-step or a base outside the box stops here
     _check_numbers(args)
@@ -290,7 +335,7 @@ def check(args: Args) -> dict:
     evals, why = eval_names(args.eval_scenarios, n_joints, torque)
     # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
     runner_envs = max(args.num_env_runners, 1) * args.envs_per_runner
-    per_part = args.num_envs if args.backend == "sb3" else -(-runner_envs // len(train))
+    per_part = envs_per_scenario(args, train) if args.backend == "sb3" else -(-runner_envs // len(train))
     return {"train": train, "eval": evals, "eval_why": why, "n_joints": n_joints,
             "seeds": check_split(parse_seeds(args.eval_seeds), "dev", "--eval-seeds"),
             "train_seeds": training_seeds(args.seed, len(train), per_part)}  # fmt: skip

@@ -22,30 +22,41 @@ from baselines.imitate import clone
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.protocol.policies import load_policy
 from baselines.sb3 import MixtureVecEnv, robot_vec_env
-from baselines.train.config import Args, base_of, env_kwargs, gains_kwargs, hidden, suite_scenario, training_seeds
+from baselines.train.config import (
+    Args,
+    base_of,
+    env_kwargs,
+    envs_per_scenario,
+    gains_kwargs,
+    hidden,
+    suite_scenario,
+    training_seeds,
+)
 from baselines.train.dev import DevScore, fixed_gains
 from baselines.train.runfolder import EvalLog, gains_figure, saved_args
 
 
 def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVecEnv:
-    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each, one slot per robot,
-    on the train seeds of ``training_seeds`` (also after ``seed(args.seed)``, which SB3 calls)."""
+    """The training VecEnv: a mixture of the scenarios, ``num_envs`` batched envs each (``--scenario-weights``:
+    ``envs_per_scenario``), one slot per robot, on the train seeds of ``training_seeds`` (also after
+    ``seed(args.seed)``, which SB3 calls)."""
+    counts = envs_per_scenario(args, names)
 
     def part_seeds(seed: int) -> list[int]:
-        return [seeds[0] for seeds in training_seeds(seed, len(names), args.num_envs)]
+        return [seeds[0] for seeds in training_seeds(seed, len(names), counts)]
 
     first = part_seeds(args.seed)
     parts = []
     for k, name in enumerate(names):
         kw = dict(scenario=suite_scenario(name), **env_kwargs(args, name))
         if args.mode == "gains":
-            env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+            env = robot_vec_env("RoboSyncGains-v0", counts[k], seed=first[k], decision_dt=args.decision_dt,
                                 history=args.history, **gains_kwargs(args), **kw)  # fmt: skip
         elif args.mode == "residual":
-            env = robot_vec_env("RoboSyncResidual-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
+            env = robot_vec_env("RoboSyncResidual-v0", counts[k], seed=first[k], decision_dt=args.decision_dt,
                                 residual_limit=args.residual_limit, **kw)  # fmt: skip
         else:
-            env = robot_vec_env("RoboSync-v0", args.num_envs, seed=first[k], torque_features=args.torque_features,
+            env = robot_vec_env("RoboSync-v0", counts[k], seed=first[k], torque_features=args.torque_features,
                                 history=args.history, history_actions=args.history_actions, **kw)  # fmt: skip
         parts.append(env)
     return MixtureVecEnv(parts, reward_scales, part_seeds)
