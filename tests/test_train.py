@@ -219,3 +219,54 @@ def test_an_interrupted_run_keeps_its_last_checkpoint(tmp_path):
     assert "interrupted: saving the model learned so far" in text
     env = robosync_v0.parallel_env("nominal", duration=0.05)
     assert len(rollout(env, load(out)(env), seed=0).t) == 50
+
+
+def _saved_run(folder, args):
+    """A model of ``args`` as ``robosync train`` saves it, untrained, behind a normalization that has seen a few
+    steps (so that its statistics are not the defaults): what ``--init-from`` reads, without a training run."""
+    from baselines.train.sb3 import build_model, make_vec_env, save
+
+    venv = VecNormalize(make_vec_env(args, args.scenarios.split(",")), gamma=args.gamma)
+    venv.reset()
+    for _ in range(3):
+        venv.step(np.full((venv.num_envs, 4), 0.3, np.float32))
+    model = build_model(args, venv, folder)
+    save(model, venv, folder, args)
+    return model, venv
+
+
+def test_init_from_starts_a_run_at_a_saved_model_s_weights_and_normalization(tmp_path, capsys):
+    """``--init-from``: the new run's policy (log std included) and observation and reward statistics are the
+    saved run's, bit for bit, and metadata records the folder's hash; a model of other observation sizes is
+    refused at once, naming both shapes, before the reference is scored or anything is written."""
+    import dataclasses
+
+    from agents.learned import files_version
+    from baselines.train import Args
+    from baselines.train.sb3 import build_model, make_vec_env, warm_start
+
+    args = Args(scenarios="nominal", num_envs=2, duration=0.3, space="tuner", reward="log", log_std_init=-2.0)
+    source, source_venv = _saved_run(tmp_path / "a", args)
+    warm = dataclasses.replace(args, seed=1, log_std_init=-1.0, init_from=str(tmp_path / "a"))
+    venv = VecNormalize(make_vec_env(warm, ["nominal"]), gamma=warm.gamma)
+    model = build_model(warm, venv, tmp_path / "b")
+    assert not np.array_equal(model.policy.log_std.detach(), source.policy.log_std.detach())
+    record = warm_start(warm, model, venv)
+    assert record == {"folder": str(tmp_path / "a"), "sha256": files_version(tmp_path / "a")}
+    want, got = source.policy.state_dict(), model.policy.state_dict()
+    assert want.keys() == got.keys() and all(np.array_equal(want[k], got[k]) for k in want)
+    for stats in ("obs_rms", "ret_rms"):
+        mine, theirs = getattr(venv, stats), getattr(source_venv, stats)
+        assert np.array_equal(mine.mean, theirs.mean) and np.array_equal(mine.var, theirs.var)
+        assert mine is not theirs and mine.count == theirs.count
+    assert np.any(venv.obs_rms.mean != 0.0)
+
+    out = tmp_path / "refused"
+    base = ["train", "--scenarios", "nominal", "--space", "tuner", "--reward", "log", "--init-from",
+            str(tmp_path / "a"), "--out", str(out)]  # fmt: skip
+    assert main([*base, "--history", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "its model reads observations of shape (20,), this run's envs give (40,)" in err, err
+    assert main([*base, "--net-arch", "32"]) == 2
+    assert "its policy's hidden layers are [64, 64] wide; give --net-arch 64,64" in capsys.readouterr().err
+    assert not out.exists()

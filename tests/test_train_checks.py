@@ -136,3 +136,14 @@ def test_a_gains_core_rewards_nothing_before_the_window_and_the_log_of_the_squar
         np.testing.assert_allclose(logged, [-math.log10(-s / 0.05 + 1e-12) for s in squared], rtol=1e-12)
         assert cores["squared"].joint_rewards()[0] == pytest.approx(squared.sum(), rel=1e-12)
     assert periods == 6
+
+
+def test_init_from_refuses_a_folder_without_a_model_or_of_another_mode_before_anything_is_built(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--mode", "torque", "--init-from", "agents/artifacts/ppo-gains", "--out", str(out)]) == 2
+    assert "holds a --mode gains model; this run is --mode torque" in capsys.readouterr().err
+    assert main(["train", "--init-from", str(tmp_path), "--out", str(out)]) == 2
+    assert "no args.json, model.zip, vecnormalize.pkl there" in capsys.readouterr().err
+    assert main(["train", "--init-from", "agents/artifacts/ppo-gains", "--backend", "rllib", "--out", str(out)]) == 2
+    assert "--init-from starts an SB3 run" in capsys.readouterr().err
+    assert not out.exists()

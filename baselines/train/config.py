@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import ast
 import inspect
+import json
 import math
 import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 from agents.gainset import read_gains
 from agents.schedule import DEFAULT_GAINS, REWARDS
@@ -101,6 +103,10 @@ class Args:
     zero_init: bool = False
     """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
+    init_from: str = ""
+    """a run folder of ``robosync train`` (e.g. a committed model in agents/artifacts) to start from: its policy's
+    weights (log std included, so --log-std-init, --zero-init do not apply) and its observation and reward
+    normalization; its mode and algo must be this run's and its observation and action sizes this run's envs'"""
     sde: bool = False
     """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
     steady offset instead of a per-decision jitter"""
@@ -253,6 +259,7 @@ def _check_choices(args: Args) -> None:
         raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
                          f"--mode {args.mode}")  # fmt: skip
     hidden(args)
+    _check_init_from(args)
     if args.torque_features not in (1, 2, 3):
         raise ValueError(f"--torque-features must be 1, 2 or 3, got {args.torque_features}")
     if args.teacher:
@@ -262,6 +269,27 @@ def _check_choices(args: Args) -> None:
             blind = [n for n in BUILTIN if not is_privileged(n)]
             raise ValueError(f"--teacher must be a built-in policy that is not privileged ({', '.join(blind)}), "
                              f"got {args.teacher!r}")  # fmt: skip
+
+
+def _check_init_from(args: Args) -> None:
+    """``--init-from``: a folder holding an SB3 model of this run's mode and algo (the sizes are checked against
+    the envs once they are built, ``baselines.train.sb3.warm_start``)."""
+    if not args.init_from:
+        return
+    folder = Path(args.init_from)
+    if args.backend != "sb3" or args.teacher:
+        raise ValueError("--init-from starts an SB3 run from a saved model: give --backend sb3 and no --teacher "
+                         "(behaviour cloning would replace its weights)")  # fmt: skip
+    needed = ("args.json", "model.zip") + (("vecnormalize.pkl",) if args.normalize else ())
+    missing = [name for name in needed if not (folder / name).is_file()]
+    if missing:
+        raise ValueError(f"--init-from {args.init_from}: no {', '.join(missing)} there; give a run folder written by "
+                         f"`robosync train` (or its best/)")  # fmt: skip
+    saved = json.loads((folder / "args.json").read_text())
+    for option in ("mode", "algo"):
+        if saved.get(option) != getattr(args, option):
+            raise ValueError(f"--init-from {args.init_from} holds a --{option} {saved.get(option)} model; this run is "
+                             f"--{option} {getattr(args, option)}")  # fmt: skip
 
 
 def _check_numbers(args: Args) -> None:

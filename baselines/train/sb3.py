@@ -7,7 +7,9 @@ Needs the ``[rl]`` extra, which it imports at once: ``robosync train`` imports t
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
+from agents.learned import files_version
 from baselines.imitate import clone
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.protocol.policies import load_policy
@@ -52,8 +55,49 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVec
 
 
 def prepare(args: Args, plan: dict) -> MixtureVecEnv:
-    """What is built before the reference is scored: the training envs (a bad scenario or override stops here)."""
-    return make_vec_env(args, plan["train"])
+    """What is built before the reference is scored: the training envs (a bad scenario or override stops here)
+    and, with ``--init-from``, the model to start from, checked against them (:func:`init_model`)."""
+    venv = make_vec_env(args, plan["train"])
+    init_model(args, venv)
+    return venv
+
+
+def _policy_widths(model) -> list[int]:
+    """The hidden layers' widths of a PPO model's policy MLP (from its weights: older runs saved no --net-arch)."""
+    weights = model.policy.mlp_extractor.policy_net.state_dict()
+    return [int(w.shape[0]) for k, w in weights.items() if k.endswith("weight")]
+
+
+def init_model(args: Args, venv):
+    """The model of ``--init-from`` (None without it); ValueError unless it reads this run's observations and
+    writes its actions (the same sizes) through an MLP of ``--net-arch``'s widths (PPO)."""
+    if not args.init_from:
+        return None
+    folder = Path(args.init_from)
+    model = {"ppo": PPO, "sac": SAC}[args.algo].load(folder / "model.zip", device="cpu")
+    for what, theirs, ours in (("observation", model.observation_space.shape, venv.observation_space.shape),
+                               ("action", model.action_space.shape, venv.action_space.shape)):  # fmt: skip
+        if theirs != ours:
+            raise ValueError(f"--init-from {folder}: its model reads {what}s of shape {theirs}, this run's envs give "
+                             f"{ours}; train with the options that shaped its {what} (its args.json: --space, "
+                             f"--history, --torque-features, --history-actions, the feature options)")  # fmt: skip
+    if args.algo == "ppo" and _policy_widths(model) != hidden(args):
+        raise ValueError(f"--init-from {folder}: its policy's hidden layers are {_policy_widths(model)} wide; give "
+                         f"--net-arch {','.join(map(str, _policy_widths(model)))}")  # fmt: skip
+    return model
+
+
+def warm_start(args: Args, model, venv) -> dict:
+    """``--init-from``: the saved model's policy weights into ``model`` and its normalization statistics into
+    ``venv`` (a ``VecNormalize``, with ``--normalize``); returns what ``metadata.json`` records of it."""
+    source = init_model(args, venv)
+    model.policy.load_state_dict(source.policy.state_dict())
+    folder = Path(args.init_from)
+    if args.normalize:
+        with open(folder / "vecnormalize.pkl", "rb") as f:
+            saved = pickle.load(f)
+        venv.obs_rms, venv.ret_rms = copy.deepcopy(saved.obs_rms), copy.deepcopy(saved.ret_rms)
+    return {"folder": str(folder), "sha256": files_version(folder)}
 
 
 def save(model, venv, folder: Path, args: Args) -> None:
@@ -143,6 +187,7 @@ def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_
     if args.normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=args.gamma)
     model = build_model(args, venv, out)
+    started = warm_start(args, model, venv) if args.init_from else None
     cloned = []
     if args.teacher:
         cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write,
@@ -171,4 +216,4 @@ def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_
         gains_figure(out / "best", out / "gains.png", plan["eval"])
     return log.finish(args, plan, model.num_timesteps, f"{args.mode} {args.algo}, seed {args.seed}: "
                       f"{', '.join(plan['train'])}", {"dev_lines": lines, "behaviour_cloning": cloned,
-                      "interrupted": interrupted}, lines)  # fmt: skip
+                      "init_from": started, "interrupted": interrupted}, lines)  # fmt: skip
