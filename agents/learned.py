@@ -59,7 +59,14 @@ from agents.history import FrameStack, StackedView, stacked_size
 from agents.loop import scheduled_step_one
 from agents.reference import scenario_of
 from agents.residual import ResidualPolicy
-from agents.schedule import ControllerPolicy, base_gains, gain_obs_size, gain_observations, gain_schedule
+from agents.schedule import (
+    ControllerPolicy,
+    base_gains,
+    gain_obs_size,
+    gain_observations,
+    gain_schedule,
+    with_swings,
+)
 from agents.space import InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
 
@@ -206,12 +213,13 @@ class GainScheduledPolicy(ControllerPolicy):
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1, swings: bool = False):  # fmt: skip
         scenario = scenario_of(env)
         nj = scenario.nominal.n_links
+        self.swings = bool(swings)
 
         def frame_of(n: int) -> int:
-            return gain_obs_size(n) + (0 if space is None else extra_obs(n))
+            return gain_obs_size(n) + (0 if space is None else extra_obs(n)) + self.swings
 
         check_model_width(model, lambda n: stacked_size(frame_of(n), history), scenario, "this gains model")
         self.space = space
@@ -251,6 +259,8 @@ class GainScheduledPolicy(ControllerPolicy):
             b = self.bank
             gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
             seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
+            if self.swings:
+                seen = with_swings(seen, self.period, self.n_joints)
             if self.stack is not None:
                 seen = self.stack(seen)
             action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
@@ -359,7 +369,7 @@ def load(path: str | os.PathLike):
                                   residual_limit=args["residual_limit"])  # fmt: skip
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                    gain_range=args["gain_range"], base=args.get("base"), space=space,
-                                   history=args.get("history", 1))  # fmt: skip
+                                   history=args.get("history", 1), swings=args.get("torque_swings", False))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
     make.batched = args["mode"] == "torque"  # TorquePolicy.batched: every seed of a scenario as one world

@@ -54,9 +54,18 @@ ACC_REWARD, ACC_SATURATED, ACC_INNOVATION = 0, 1, 2  # columns of Period.robot (
 ACC_STEP_TOTAL, ACC_STEPS = 0, 1  # columns of Period.env
 
 
+@numba.njit(cache=True)
+def acc_swings(n_joints):
+    """The column of Period.robot that counts a robot's torque swings (after the ``n_joints`` innovations);
+    the ``n_joints`` after it hold the torques it applied at the period's last step."""
+    return ACC_INNOVATION + n_joints
+
+
 class Period(NamedTuple):
-    """What a decision period gathers: per robot (N, l, 2 + n) its summed reward, the steps with a
-    saturated joint and the summed squared innovation per joint; per env (N, 2) the sum over the
+    """What a decision period gathers: per robot (N, l, 3 + 2 n) its summed reward, the steps with a
+    saturated joint, the summed squared innovation per joint, the steps whose applied torque swung by more
+    than the torque limit on some joint since the step before (the period's first step is not compared)
+    and, for that comparison, the torques per joint of the last step; per env (N, 2) the sum over the
     steps of the sum over robots of the reward (the order a loop over the PettingZoo env adds them
     in) and the steps taken. Passed to kernels as a plain tuple."""
 
@@ -65,7 +74,7 @@ class Period(NamedTuple):
 
     @classmethod
     def zeros(cls, n_envs: int, n_robots: int, n_joints: int = 2) -> Period:
-        return cls(np.zeros((n_envs, n_robots, ACC_INNOVATION + n_joints)), np.zeros((n_envs, 2)))
+        return cls(np.zeros((n_envs, n_robots, acc_swings(n_joints) + 1 + n_joints)), np.zeros((n_envs, 2)))
 
     def clear(self, envs=slice(None)) -> None:
         self.robot[envs] = 0.0
@@ -148,7 +157,8 @@ def scheduled_step(e, y, r, b, p, res, tau):
     reference rows ``r`` as an agent reads them: the innovation ``y - (z1^ + dt z2^)`` and the
     saturation counts of the decision period into ``p`` (:class:`Period`), then :func:`controller_step`
     (plus the residual torques ``res`` (l, n), or none: ``NO_RESIDUAL``) into ``tau``, rounded to
-    float32 as an action is. The loop and ``agents.learned`` both step with it."""
+    float32 as an action is, and the torque swings (:class:`Period`). The loop and ``agents.learned`` both
+    step with it."""
     l, nj = y.shape
     ccfg = b.ccfg
     if b.started[e]:
@@ -160,13 +170,19 @@ def scheduled_step(e, y, r, b, p, res, tau):
     on = switched_on(b.steps[e], ccfg[DT], ccfg[T_ON])
     controller_step(e, y, r, b, tau)
     add_residual(e, y, res, on, b, tau)
+    swings, first = acc_swings(nj), p.env[e, ACC_STEPS] == 0.0
     for i in range(l):
-        sat = False
+        sat, swung = False, False
         for k in range(nj):
             tau[i, k] = np.float32(tau[i, k])
-            sat = sat or (on and clip_torque(tau[i, k], ccfg[LIMIT])[1])
+            applied, clipped = clip_torque(tau[i, k], ccfg[LIMIT]) if on else (0.0, False)
+            sat = sat or clipped
+            swung = swung or (not first and abs(applied - p.robot[e, i, swings + 1 + k]) > ccfg[LIMIT])
+            p.robot[e, i, swings + 1 + k] = applied
         if sat:
             p.robot[e, i, ACC_SATURATED] += 1.0
+        if swung:
+            p.robot[e, i, swings] += 1.0
     p.env[e, ACC_STEPS] += 1.0
 
 

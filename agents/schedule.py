@@ -27,6 +27,13 @@ bit for bit, and a model sees the observation of the joint count it was trained 
 | 12-15 | the action in force (``L``, ``rho1``, ``rho2``, ``K`` row scale, as log-factors in [-1, 1]) | - |
 | 16 | fraction of the period's steps with a saturated joint | - |
 | 17 | 1 once the controller is on (t >= t_on), else 0 | - |
+
+``swings=True`` (``robosync train --torque-swings``; off by default) appends one number per robot, after
+every other column (also after the tuner space's, ``agents.space``): :func:`torque_swings`, the fraction of
+the period's step-to-step changes in which the robot's torque (clipped to the limit) swung by more than the
+torque limit on some joint. A loop that chatters against the limit, as the fast observer does with a
+measurement 2 ms late, swings every few steps; a smooth one never does, and the saturation of column 16
+cannot tell them apart (the switch-on transient and a low torque limit saturate too, one way).
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ import numpy as np
 from agents import loop
 from agents.control import slot_heard
 from agents.gainset import check_gain_set
-from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
+from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period, acc_swings
 from agents.observer import DEFAULT_L
 from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
 from agents.space import PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
@@ -129,6 +136,19 @@ def check_decision_dt(decision_dt: float, control_dt: float) -> int:
     if not (np.isfinite(ratio) and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 * ratio):
         raise ValueError(f"decision_dt ({decision_dt}) must be a positive multiple of control_dt ({control_dt})")
     return int(round(ratio))
+
+
+def torque_swings(period: Period, n_joints: int) -> np.ndarray:
+    """Per robot ``(N, l)`` float32: the steps of the period whose torque swung by more than the torque limit on
+    some joint since the step before (``agents.loop.scheduled_step``), over the step-to-step changes compared
+    (its steps less the first; 0 for a period of one step or none)."""
+    changes = np.maximum(period.env[:, ACC_STEPS, None] - 1.0, 1.0)
+    return (period.robot[:, :, acc_swings(n_joints)] / changes).astype(np.float32)
+
+
+def with_swings(seen: np.ndarray, period: Period, n_joints: int) -> np.ndarray:
+    """The per-robot observations ``seen`` (N, l, width) with :func:`torque_swings` as one more column."""
+    return np.concatenate([seen, torque_swings(period, n_joints)[:, :, None]], axis=2)
 
 
 class ControllerPolicy:
@@ -278,7 +298,7 @@ class GainsCore(ControllerCore):
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
                  failure_cost: float = 0.0, base: dict | None = None, sync_error: str = "coupling",
-                 space: TunerSpace | None = None, reward: str = "squared", **overrides):  # fmt: skip
+                 space: TunerSpace | None = None, reward: str = "squared", swings: bool = False, **overrides):  # fmt: skip
         if space is not None and base is not None:
             raise ValueError("give the base gains as base= (paper-style schedule) or inside space=, not both")
         if reward not in REWARDS:
@@ -295,9 +315,9 @@ class GainsCore(ControllerCore):
         self.gobs = np.zeros((N, l, gain_obs_size(nj)), dtype=np.float32)
         self.history = None if space is None else InnovationHistory(N, l, nj)
         self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
-        width = gain_obs_size(nj) + extra_obs(nj)
-        self.obs = self.gobs if space is None else np.zeros((N, l, width), dtype=np.float32)
-        width = self.obs.shape[2]
+        self.swings = bool(swings)
+        width = gain_obs_size(nj) + (0 if space is None else extra_obs(nj)) + self.swings
+        self.obs = self.gobs if width == self.gobs.shape[2] else np.zeros((N, l, width), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
         self.robot_observation_space = box(-np.inf, np.inf, (width,), np.float32)
@@ -346,8 +366,11 @@ class GainsCore(ControllerCore):
 
     def _observe(self, envs, fresh: bool = False) -> None:
         gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
-        if self.history is not None:
-            self.obs[:] = self.history.observe(self.gobs, envs, fresh)
+        seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, fresh)
+        if self.swings:
+            seen = with_swings(seen, self.period, self.n_joints)
+        if seen is not self.obs:
+            self.obs[:] = seen
 
     def robot_observations(self) -> np.ndarray:
         return self.obs.copy()

@@ -145,3 +145,44 @@ def test_the_batched_gains_env_truncates_at_max_episode_steps():
     truncated = [env.step(zero)[3].tolist() for _ in range(3)]
     assert truncated == [[False, False], [False, False], [True, True]]
     env.close()
+
+
+def _swings_core(scenario, swings=True, n_envs=2):
+    """A tuner-space gains core around ``adaptive``'s quiet set (its fast observer), recording every step."""
+    from agents import loop
+    from agents.gainset import read_gains
+    from agents.schedule import GainsCore
+    from agents.space import TunerSpace
+
+    space = TunerSpace.from_gains(read_gains("agents/artifacts/adaptive/quiet/gains.json"), guard=True)
+    core = GainsCore(scenario, n_envs, space=space, reward="log", swings=swings, duration=0.5)
+    core._unrecorded = loop.Recording.empty(n_envs, core.n_robots, core.scenario.n_steps, core.n_joints)
+    for e in range(n_envs):
+        core.reset(e, np.random.default_rng(e))
+    return core
+
+
+@pytest.mark.parametrize("scenario", ["delayed", "nominal"])
+def test_torque_swings_are_the_steps_whose_applied_torque_swung_past_the_limit(scenario):
+    """``swings=True``: the last column is, per robot and decision, the fraction of the period's step-to-step
+    changes in which the applied torque (the recorded one) moved by more than the torque limit on some joint;
+    every other column, and the plant, are those of the core without it. The fast observer chatters on
+    ``delayed``'s 2 ms lag and not on ``nominal``."""
+    core, plain = _swings_core(scenario), _swings_core(scenario, swings=False)
+    assert core.robot_observation_space.shape == (21,) and plain.robot_observation_space.shape == (20,)
+    limit, k0, fractions = core.scenario.torque_limit, 0, []
+    zero = np.zeros((2, core.n_robots, 4))
+    for _ in range(8):
+        core.step(zero, np.ones(2, bool))
+        plain.step(zero, np.ones(2, bool))
+        np.testing.assert_array_equal(core.world.x, plain.world.x)
+        np.testing.assert_array_equal(core.obs[..., :-1], plain.obs)
+        applied = core._unrecorded.applied[:, k0 : k0 + core.steps_per_decision]  # (N, steps, l, n)
+        swung = (np.abs(np.diff(applied, axis=1)) > limit).any(axis=3).sum(axis=1)
+        np.testing.assert_array_equal(core.obs[..., -1], (swung / (applied.shape[1] - 1)).astype(np.float32))
+        fractions.append(core.obs[..., -1])
+        k0 += core.steps_per_decision
+    if scenario == "delayed":
+        assert np.mean(fractions[2:]) > 0.2, np.mean(fractions, axis=(1, 2))
+    else:
+        assert np.all(np.array(fractions[2:]) == 0.0), np.mean(fractions, axis=(1, 2))

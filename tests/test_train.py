@@ -288,3 +288,38 @@ def test_init_from_starts_a_run_at_a_saved_model_s_weights_and_normalization(tmp
     assert main([*base, "--net-arch", "32"]) == 2
     assert "its policy's hidden layers are [64, 64] wide; give --net-arch 64,64" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_torque_swings_policy_sees_what_its_training_env_saw(tmp_path):
+    """``--torque-swings``: in the PettingZoo env the loaded policy's observation, every decision, is the training
+    env's of the same episode (21 wide, bit for bit), and on ``delayed`` under the fast observer the swings
+    column is not all 0."""
+    from agents.space import TunerSpace
+    from baselines.protocol.policies import env_for
+    from baselines.train import Args
+
+    args = Args(scenarios="delayed", num_envs=2, duration=0.3, space="tuner", guard=True, reward="log",
+                base_gains="agents/artifacts/adaptive/quiet/gains.json", torque_swings=True)  # fmt: skip
+    _saved_run(tmp_path / "a", args)
+    saved = json.loads((tmp_path / "a" / "args.json").read_text())
+    assert saved["torque_swings"] is True
+    env = robosync_v0.parallel_env("delayed", duration=0.5)
+    factory = load(tmp_path / "a")
+    policy = factory(env_for(factory, env))
+    seen, normalize = [], policy.normalize
+    policy.normalize = lambda o: normalize(seen.append(o.copy()) or o)
+    model, venv = _as_trained(tmp_path / "a", robot_vec_env("RoboSyncGains-v0", 1, seed=0, scenario="delayed",
+                                                            duration=0.5, space=TunerSpace.from_json(saved["space"]),
+                                                            reward="log", swings=True))  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    features, swings = venv.reset(), []
+    for _ in range(env.scenario.n_steps // policy.steps_per_decision):
+        action, _ = model.predict(features, deterministic=True)
+        for _ in range(policy.steps_per_decision):
+            obs, *_ = env.step(policy.act(obs))
+        np.testing.assert_array_equal(seen[-1], venv.get_original_obs())
+        assert seen[-1].shape == (4, 21)
+        swings.append(seen[-1][:, -1])
+        features, *_ = venv.step(action)
+    assert len(seen) == 10 and np.max(swings) > 0.0

@@ -101,6 +101,10 @@ class Args:
     k control steps of torque features, or k decisions of the gains observation: its errors and innovations)"""
     history_actions: bool = False
     """torque mode: every frame also ends with the slot's action of the step before (its torque over the limit)"""
+    torque_swings: bool = False
+    """gains mode: each slot also observes the fraction of the last decision's control steps in which its robot's
+    torque swung by more than the torque limit (agents.schedule.torque_swings: a chatter, e.g. a fast observer
+    under a lagged measurement, which the saturation fraction cannot tell from a push against the limit)"""
     net_arch: str = "64,64"
     """PPO: the hidden layers' widths of the policy and value MLPs (comma-separated)"""
     zero_init: bool = False
@@ -302,6 +306,9 @@ def _check_choices(args: Args) -> None:
     if args.history_actions and args.mode != "torque":
         raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
                          f"--mode {args.mode}")  # fmt: skip
+    if args.torque_swings and (args.mode != "gains" or args.backend != "sb3"):
+        raise ValueError(f"--torque-swings is an option of the gains observation, trained with --backend sb3; got "
+                         f"--mode {args.mode} --backend {args.backend}")  # fmt: skip
     hidden(args)
     _check_init_from(args)
     if args.torque_features not in (1, 2, 3):
@@ -407,11 +414,12 @@ def space_of(args: Args):
 
 
 def gains_kwargs(args: Args) -> dict:
-    """The gains env's schedule: around the base gains (paper space) or the tuner space."""
+    """The gains env's schedule (around the base gains, paper space, or the tuner space) and its reward and
+    observation options."""
     space = space_of(args)
     if space is None:
-        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward}
-    return {"space": space, "reward": args.reward}
+        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward, "swings": args.torque_swings}
+    return {"space": space, "reward": args.reward, "swings": args.torque_swings}
 
 
 def env_kwargs(args: Args, name: str) -> dict:
