@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import ast
 import inspect
+import json
 import math
 import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 from agents.gainset import read_gains
 from agents.schedule import DEFAULT_GAINS, REWARDS
@@ -99,11 +101,19 @@ class Args:
     k control steps of torque features, or k decisions of the gains observation: its errors and innovations)"""
     history_actions: bool = False
     """torque mode: every frame also ends with the slot's action of the step before (its torque over the limit)"""
+    torque_swings: bool = False
+    """gains mode: each slot also observes the fraction of the last decision's control steps in which its robot's
+    torque swung by more than the torque limit (agents.schedule.torque_swings: a chatter, e.g. a fast observer
+    under a lagged measurement, which the saturation fraction cannot tell from a push against the limit)"""
     net_arch: str = "64,64"
     """PPO: the hidden layers' widths of the policy and value MLPs (comma-separated)"""
     zero_init: bool = False
     """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
+    init_from: str = ""
+    """a run folder of ``robosync train`` (e.g. a committed model in agents/artifacts) to start from: its policy's
+    weights (log std included, so --log-std-init, --zero-init do not apply) and its observation and reward
+    normalization; its mode and algo must be this run's and its observation and action sizes this run's envs'"""
     sde: bool = False
     """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
     steady offset instead of a per-decision jitter"""
@@ -296,7 +306,11 @@ def _check_choices(args: Args) -> None:
     if args.history_actions and args.mode != "torque":
         raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
                          f"--mode {args.mode}")  # fmt: skip
+    if args.torque_swings and (args.mode != "gains" or args.backend != "sb3"):
+        raise ValueError(f"--torque-swings is an option of the gains observation, trained with --backend sb3; got "
+                         f"--mode {args.mode} --backend {args.backend}")  # fmt: skip
     hidden(args)
+    _check_init_from(args)
     if args.torque_features not in (1, 2, 3):
         raise ValueError(f"--torque-features must be 1, 2 or 3, got {args.torque_features}")
     if args.teacher:
@@ -306,6 +320,27 @@ def _check_choices(args: Args) -> None:
             blind = [n for n in BUILTIN if not is_privileged(n)]
             raise ValueError(f"--teacher must be a built-in policy that is not privileged ({', '.join(blind)}), "
                              f"got {args.teacher!r}")  # fmt: skip
+
+
+def _check_init_from(args: Args) -> None:
+    """``--init-from``: a folder holding an SB3 model of this run's mode and algo (the sizes are checked against
+    the envs once they are built, ``baselines.train.sb3.warm_start``)."""
+    if not args.init_from:
+        return
+    folder = Path(args.init_from)
+    if args.backend != "sb3" or args.teacher:
+        raise ValueError("--init-from starts an SB3 run from a saved model: give --backend sb3 and no --teacher "
+                         "(behaviour cloning would replace its weights)")  # fmt: skip
+    needed = ("args.json", "model.zip") + (("vecnormalize.pkl",) if args.normalize else ())
+    missing = [name for name in needed if not (folder / name).is_file()]
+    if missing:
+        raise ValueError(f"--init-from {args.init_from}: no {', '.join(missing)} there; give a run folder written by "
+                         f"`robosync train` (or its best/)")  # fmt: skip
+    saved = json.loads((folder / "args.json").read_text())
+    for option in ("mode", "algo"):
+        if saved.get(option) != getattr(args, option):
+            raise ValueError(f"--init-from {args.init_from} holds a --{option} {saved.get(option)} model; this run is "
+                             f"--{option} {getattr(args, option)}")  # fmt: skip
 
 
 def _check_numbers(args: Args) -> None:
@@ -379,11 +414,12 @@ def space_of(args: Args):
 
 
 def gains_kwargs(args: Args) -> dict:
-    """The gains env's schedule: around the base gains (paper space) or the tuner space."""
+    """The gains env's schedule (around the base gains, paper space, or the tuner space) and its reward and
+    observation options."""
     space = space_of(args)
     if space is None:
-        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward}
-    return {"space": space, "reward": args.reward}
+        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward, "swings": args.torque_swings}
+    return {"space": space, "reward": args.reward, "swings": args.torque_swings}
 
 
 def env_kwargs(args: Args, name: str) -> dict:
