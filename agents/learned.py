@@ -6,7 +6,9 @@ so they enter the leaderboard like any policy.
   ``n`` joints) and sets that robot's
   ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. A model
   trained with ``--space tuner`` (its ``args.json`` holds the space) acts in the tuner's space,
-  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space`` (``7 n + 6``). The
+  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space`` (``7 n + 6``); one
+  trained with ``--network-obs`` (``network_obs`` in its ``args.json``) also reads the network's ages
+  (``agents.schedule.NetworkView``, 3 more). The
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
@@ -44,6 +46,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from agents import loop
 from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: this module's public names, at home in actor
     Actor,
     MLPActor,
@@ -56,10 +59,18 @@ from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: th
 )
 from agents.control import coupled_reference
 from agents.history import FrameStack, StackedView, stacked_size
-from agents.loop import scheduled_step_one
-from agents.reference import scenario_of
+from agents.loop import Period, scheduled_step_one
+from agents.reference import ControllerBank, scenario_of
 from agents.residual import ResidualPolicy
-from agents.schedule import ControllerPolicy, base_gains, gain_obs_size, gain_observations, gain_schedule
+from agents.schedule import (
+    NETWORK_OBS,
+    ControllerPolicy,
+    NetworkView,
+    base_gains,
+    gain_obs_size,
+    gain_observations,
+    gain_schedule,
+)
 from agents.space import InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
 
@@ -206,21 +217,24 @@ class GainScheduledPolicy(ControllerPolicy):
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1,
+                 network_obs: bool = False):  # fmt: skip
         scenario = scenario_of(env)
         nj = scenario.nominal.n_links
 
         def frame_of(n: int) -> int:
-            return gain_obs_size(n) + (0 if space is None else extra_obs(n))
+            return gain_obs_size(n) + (0 if space is None else extra_obs(n)) + (NETWORK_OBS if network_obs else 0)
 
         check_model_width(model, lambda n: stacked_size(frame_of(n), history), scenario, "this gains model")
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots, nj)
+        self.network = NetworkView(scenario) if network_obs else None
         self.stack = FrameStack(1, scenario.n_robots, frame_of(nj), history) if history > 1 else None
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
-        self._setup(scenario, model, normalizer, decision_dt, 4, **({} if kappa is None else {"kappa": kappa}))
+        self.scenario, self.kappa = scenario, {} if kappa is None else {"kappa": kappa}
+        self._setup(scenario, model, normalizer, decision_dt, 4, **self.kappa)
         self.K0 = scenario.coupling_array
         self.gobs = np.zeros((1, self.n, gain_obs_size(nj)), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
@@ -251,6 +265,8 @@ class GainScheduledPolicy(ControllerPolicy):
             b = self.bank
             gain_observations(obs, self.Kn, b.bundle, tuple(self.period), self.action, self.gobs)
             seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
+            if self.network is not None:  # as the training env appends it (agents.schedule.GainsCore)
+                seen = np.concatenate([seen, self.network(obs)], axis=2)
             if self.stack is not None:
                 seen = self.stack(seen)
             action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
@@ -265,6 +281,73 @@ class GainScheduledPolicy(ControllerPolicy):
         scheduled_step_one(obs[0], self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
         self.steps += 1
         return dict(zip(self.agents, self._tau.astype(np.float32)))
+
+
+    def batched(self, n_envs: int) -> BatchedGains:
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
+        return BatchedGains(self, n_envs)
+
+
+class BatchedGains:
+    """:class:`GainScheduledPolicy` on ``n_envs`` envs of a batched world at once, each env as the policy alone
+    would act in it: its own controllers, period, memory, guard and action in force, the model on every live
+    env's rows (row by row, ``agents.actor``: the same bits), and the compiled closed loop of ``agents.loop``
+    between decisions, as ``agents.loop.run_scheduled`` runs ``adaptive``'s."""
+
+    def __init__(self, policy: GainScheduledPolicy, n_envs: int):
+        p, N = policy, int(n_envs)
+        n, nj = p.n, p.n_joints
+        self.policy, self.n_envs = p, N
+        self.bank = ControllerBank(p.scenario, N, **p.kappa)
+        self.period = Period.zeros(N, n, nj)
+        self.action = np.zeros((N, n, 4))
+        self.gobs = np.zeros((N, n, gain_obs_size(nj)), dtype=np.float32)
+        self.history = None if p.history is None else InnovationHistory(N, n, nj)
+        self.stack = None if p.stack is None else FrameStack(N, n, p.stack.size, p.stack.k)
+        self.guard = None if p.guard is None else TorqueGuard(p.scenario, N)
+        self.decisions = 0
+        self._set(np.arange(N), self.action, None)
+
+    def _set(self, envs: np.ndarray, action: np.ndarray, obs: np.ndarray | None) -> None:
+        """The gains of ``action`` (len(envs), l, 4) for the envs ``envs``, guarded at ``obs`` (None: unguarded)."""
+        p = self.policy
+        if p.space is None:
+            g = gain_schedule(action, p.gain_range, p.base)
+        else:
+            g = guarded_gains(p.space, None if obs is None else self.guard, envs, action, obs, self.bank, p.K0)
+        self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=p.K0 * g[..., 3:4], envs=envs)
+
+    def decide(self, obs: np.ndarray, envs: np.ndarray) -> None:
+        """A decision of the live envs ``envs`` (indices) from the observations ``obs`` (N, l, width)."""
+        p = self.policy
+        gain_observations(obs, p.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
+        seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, self.decisions == 0)
+        if p.network is not None:
+            seen = np.concatenate([seen, p.network(obs)], axis=2)
+        if self.stack is None:
+            seen = seen[envs]
+        else:
+            live = np.zeros(self.n_envs, dtype=bool)
+            live[envs] = True
+            seen = self.stack(seen[envs], live)
+        action, _ = p.model.predict(p.normalize(seen.reshape(-1, seen.shape[-1])), deterministic=True)
+        action = np.asarray(action, dtype=np.float64).reshape(len(envs), p.n, 4)
+        action = np.clip(action, -1.0, 1.0) if p.space is None else p.space.limit(self.action[envs], action)
+        self.action[envs] = action
+        self._set(envs, action, obs[envs])
+        self.decisions += 1
+
+    def run_batched(self, world, rec: loop.Recording) -> None:
+        """The batched form's run path (``baselines.protocol.rollout.BatchedForm``): every env of ``world`` to the
+        end of its episode, a decision then ``steps_per_decision`` compiled control steps at a time."""
+        steps = self.policy.steps_per_decision
+        while True:
+            live = ~world.done & (rec.bad == 0)
+            if not live.any():
+                return
+            self.decide(world.obs, np.flatnonzero(live))
+            self.period.clear()
+            loop.run(world, self.bank, np.where(live, steps, 0).astype(np.int64), self.period, rec)
 
 
 class TorquePolicy:
@@ -359,10 +442,10 @@ def load(path: str | os.PathLike):
                                   residual_limit=args["residual_limit"])  # fmt: skip
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                    gain_range=args["gain_range"], base=args.get("base"), space=space,
-                                   history=args.get("history", 1))  # fmt: skip
+                                   history=args.get("history", 1), network_obs=args.get("network_obs", False))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
-    make.batched = args["mode"] == "torque"  # TorquePolicy.batched: every seed of a scenario as one world
+    make.batched = args["mode"] in ("torque", "gains")  # .batched(n_envs): every seed of a scenario as one world
     return make
 
 
@@ -402,17 +485,21 @@ def _committed(name: str):
 
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
+    "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
-models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``."""
+models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``; ``ppo-gains-v2``'s
+2-joint model on suite v2's 2-joint scenarios with the network's ages in its observation (``network_obs``), and
+it drives 3-joint arms with ``ppo-gains``' 3-joint model (none was trained on v2 for them)."""
 
 
-def _builtin(name: str, what: str):
+def _builtin(name: str, what: str, batched: bool = False):
     """The factory of the learned built-in ``name``: the committed model of the scenario's joint count.
-    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records."""
+    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records.
+    ``batched``: the leaderboard runs every seed of a scenario as one world (the models' ``batched`` form)."""
     models = COMMITTED_MODELS[name]
 
     def make(env):
@@ -426,9 +513,12 @@ def _builtin(name: str, what: str):
     make.__doc__ = (f"Built-in ``{name}``: {what}, the committed model for the scenario's joint count "
                     f"(``agents/artifacts/``: {', '.join(f'{models[n]} for {n} joints' for n in sorted(models))}).")  # fmt: skip
     make.version = lambda: " ".join(files_version(ARTIFACTS / models[n]) for n in sorted(models))
+    make.batched = batched
     return make
 
 
 make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
+make_ppo_gains_v2 = _builtin("ppo-gains-v2", "the per-robot gains of the reference controller, trained on suite v2 "
+                             "with the network's message ages in its observation", batched=True)  # fmt: skip
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")

@@ -27,6 +27,10 @@ bit for bit, and a model sees the observation of the joint count it was trained 
 | 12-15 | the action in force (``L``, ``rho1``, ``rho2``, ``K`` row scale, as log-factors in [-1, 1]) | - |
 | 16 | fraction of the period's steps with a saturated joint | - |
 | 17 | 1 once the controller is on (t >= t_on), else 0 | - |
+
+With ``network_obs`` (``robosync train --network-obs``, saved in the run's ``args.json``) the observation
+ends with :class:`NetworkView`'s ``NETWORK_OBS`` = 3 numbers per robot: what the network does to it (the
+mean and the largest age of its neighbours' last messages, the fraction of them its controller hears).
 """
 
 from __future__ import annotations
@@ -42,13 +46,15 @@ from agents.control import slot_heard
 from agents.gainset import check_gain_set
 from agents.loop import ACC_INNOVATION, ACC_REWARD, ACC_SATURATED, ACC_STEP_TOTAL, ACC_STEPS, Period
 from agents.observer import DEFAULT_L
-from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank
+from agents.reference import DEFAULT_RHO, DT, T_ON, BankArrays, ControllerBank, network_timeout
 from agents.space import PARAM_NAMES, InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
 from envs.robosync.core import Core, charge_failures, delay_rewards, split_reset_options
-from envs.robosync.layout import agent_names, obs_offsets, slot_width
+from envs.robosync.layout import ObsLayout, agent_names, obs_offsets, slot_width
 from envs.robosync.plant import switched_on
 from envs.robosync.task_kernels import W_SYNC, W_U
 
+NETWORK_OBS = 3
+"""numbers :class:`NetworkView` adds to each robot's gains observation (mean age, largest age, fraction heard)"""
 GAIN_NAMES = ("L", "rho1", "rho2", "K_scale")
 DEFAULT_GAINS = np.array([DEFAULT_L, DEFAULT_RHO[0], DEFAULT_RHO[1], 1.0])
 """the paper's gains: ``L = 20``, ``rho = (20, 100)``, the scenario's coupling"""
@@ -224,6 +230,55 @@ def gain_observations(obs, Kn, bt, pt, action, gobs):
             g[g_on] = 1.0 if on else 0.0
 
 
+class NetworkView:
+    """What the network does to each robot of a ``scenario``, per decision, from its observation's
+    neighbour slots (``envs.robosync.layout``: received q, age [s], link up; the padding left out):
+
+    | column | quantity | unit |
+    |---|---|---|
+    | 0 | mean over the robot's neighbours of the age of the last message received | s |
+    | 1 | the largest such age | s |
+    | 2 | the fraction of its neighbours its controller hears (``agents.control.slot_heard``: link up, not timed out) | - |
+
+    Ages are capped at the controller's timeout + 1 step (``agents.reference.network_timeout``): an older
+    message is one the controller no longer uses, whatever its age. An age is itself a memory of the link (it
+    grows by one control step per step without a packet), so the instant of the decision tells a period of
+    losses or a failed link. Without a network (suites v0, v1), on a perfect one (v2's non-networked scenarios)
+    and for a robot that hears no one, every robot reads ``(0, 0, 1)``: one policy serves every suite."""
+
+    def __init__(self, scenario):
+        n, nj = scenario.n_robots, scenario.nominal.n_links
+        self.senders = np.asarray(scenario.senders, dtype=np.int64).reshape(n, -1)
+        self.layout = ObsLayout(n, n_joints=nj, degree=self.senders.shape[1])
+        self.horizon = network_timeout(scenario) + 1 if self.senders.shape[1] else 0
+        self.dt = float(scenario.control_dt)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, l, NETWORK_OBS)`` float32 of the per-agent observations ``obs`` (N, l, width)."""
+        N, n = obs.shape[0], obs.shape[1]
+        out = np.zeros((N, n, NETWORK_OBS))
+        out[..., 2] = 1.0
+        D, nj = self.senders.shape[1], self.layout.n_joints
+        if D == 0:
+            return out.astype(np.float32)
+        slots = obs[:, :, self.layout.slots].astype(np.float64).reshape(N, n, D, slot_width(nj))
+        steps = np.rint(slots[..., nj] / self.dt)  # as the controllers read an age (agents.control.read_received)
+        heard = (self.senders >= 0) & (slots[..., nj + 1] != 0.0) & (steps < self.horizon)
+        age = np.minimum(steps, self.horizon) * self.dt
+        total, largest, count, n_heard = np.zeros((N, n)), np.zeros((N, n)), np.zeros(n), np.zeros((N, n))
+        for m in range(D):  # in slot order: the same sums on every CPU
+            real = self.senders[:, m] >= 0
+            total += np.where(real, age[:, :, m], 0.0)
+            largest = np.maximum(largest, np.where(real, age[:, :, m], 0.0))
+            n_heard += heard[:, :, m]
+            count += real
+        some = count > 0
+        out[:, some, 0] = total[:, some] / count[some]
+        out[:, some, 1] = largest[:, some]
+        out[:, some, 2] = n_heard[:, some] / count[some]
+        return out.astype(np.float32)
+
+
 class ControllerCore(Core):
     """What the batched training cores that run every robot's reference controller share
     (:class:`GainsCore`, ``agents.residual.ResidualCore``): the scenario and its reward window, the
@@ -269,7 +324,8 @@ class ControllerCore(Core):
 
 class GainsCore(ControllerCore):
     """``N`` envs of the gains task: per robot a ``(4,)`` gain action and the ``gain_obs_size(n)`` observation
-    (``n`` joints per arm; tuner space: ``n`` more, ``agents.space``);
+    (``n`` joints per arm; tuner space: ``n`` more, ``agents.space``; ``network_obs``: :class:`NetworkView`'s
+    ``NETWORK_OBS`` more at the end);
     jointly one ``(4,)`` action for all robots (``per_robot=True``: ``(l, 4)``) and the robots'
     observations concatenated. A step is one decision period of ``decision_dt`` seconds."""
 
@@ -278,7 +334,8 @@ class GainsCore(ControllerCore):
     def __init__(self, scenario, n_envs: int = 1, decision_dt: float = 0.05, gain_range: float = 4.0,
                  per_robot: bool = False, w_sync: float = W_SYNC, w_u: float = W_U, reward_start: float = 0.0,
                  failure_cost: float = 0.0, base: dict | None = None, sync_error: str = "coupling",
-                 space: TunerSpace | None = None, reward: str = "squared", **overrides):  # fmt: skip
+                 space: TunerSpace | None = None, reward: str = "squared", network_obs: bool = False,
+                 **overrides):  # fmt: skip
         if space is not None and base is not None:
             raise ValueError("give the base gains as base= (paper-style schedule) or inside space=, not both")
         if reward not in REWARDS:
@@ -295,9 +352,9 @@ class GainsCore(ControllerCore):
         self.gobs = np.zeros((N, l, gain_obs_size(nj)), dtype=np.float32)
         self.history = None if space is None else InnovationHistory(N, l, nj)
         self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
-        width = gain_obs_size(nj) + extra_obs(nj)
-        self.obs = self.gobs if space is None else np.zeros((N, l, width), dtype=np.float32)
-        width = self.obs.shape[2]
+        self.network = NetworkView(self.scenario) if network_obs else None
+        width = gain_obs_size(nj) + (0 if space is None else extra_obs(nj)) + (NETWORK_OBS if network_obs else 0)
+        self.obs = self.gobs if width == self.gobs.shape[2] else np.zeros((N, l, width), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)
         self.robot_observation_space = box(-np.inf, np.inf, (width,), np.float32)
@@ -346,8 +403,11 @@ class GainsCore(ControllerCore):
 
     def _observe(self, envs, fresh: bool = False) -> None:
         gain_observations(self.world.obs, self.world.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
-        if self.history is not None:
-            self.obs[:] = self.history.observe(self.gobs, envs, fresh)
+        seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, fresh)
+        if self.network is not None:
+            seen = np.concatenate([seen, self.network(self.world.obs)], axis=2)
+        if seen is not self.obs:
+            self.obs[:] = seen
 
     def robot_observations(self) -> np.ndarray:
         return self.obs.copy()

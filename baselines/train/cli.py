@@ -10,7 +10,7 @@ from pathlib import Path
 
 from baselines.distributed import require_ray
 from baselines.protocol.outputs import check_run_folder, empty_run_folder, output_folder, write_atomic
-from baselines.train.config import Args, check, field_docs
+from baselines.train.config import TRAIN_SUITE, Args, check, field_docs
 from baselines.train.dev import DevScore, reward_scales
 from baselines.train.runfolder import saved_args
 
@@ -64,7 +64,8 @@ def train(args: Args) -> Path:
     backend = load_backend(args.backend)  # a missing extra is named here
     prepared = backend.prepare(args, plan)  # a bad scenario or override stops here, before the reference runs
     print("scoring the reference on the dev seeds (once per run) ...", flush=True)
-    scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"])
+    suite = None if args.suite == TRAIN_SUITE else args.suite  # v1: the presets, as before --suite
+    scorer = DevScore(plan["eval"], plan["seeds"], also=plan["train"], suite=suite)
     squared = args.scale_rewards and args.reward == "squared"  # a log reward is relative already
     scales = reward_scales(scorer.reference, plan["train"], squared)
     if replace:

@@ -29,9 +29,12 @@ class Args:
     """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
     algo: str = "ppo"
     """ppo or sac"""
+    suite: str = "v1"
+    """the suite whose scenarios --scenarios and --eval-scenarios name (v1: v0's eight and three more; v2: real
+    sensors, actuators and networks, gains mode)"""
     scenarios: str = "all"
-    """training mixture: comma-separated suite v1 presets (all of one joint count: a model is trained for
-    one), or all (suite v0's; torque mode: its 4-robot ones)"""
+    """training mixture: comma-separated scenarios of --suite (all of one joint count: a model is trained for
+    one), or all (v1: suite v0's eight, torque mode its 4-robot ones; v2: its scenarios of 2-joint arms)"""
     num_envs: int = 8
     """batched envs per training scenario"""
     total_timesteps: int = 200_000
@@ -94,6 +97,9 @@ class Args:
     history: int = 1
     """torque and gains modes: slots observe their last k observations stacked, newest first (agents.history:
     k control steps of torque features, or k decisions of the gains observation: its errors and innovations)"""
+    network_obs: bool = False
+    """gains mode: each robot's observation also holds what the network does to it (the mean and largest age of
+    its neighbours' last messages, the fraction it hears: agents.schedule.NetworkView; (0, 0, 1) without a network)"""
     history_actions: bool = False
     """torque mode: every frame also ends with the slot's action of the step before (its torque over the limit)"""
     net_arch: str = "64,64"
@@ -119,8 +125,9 @@ class Args:
     eval_seeds: str = "dev"
     """dev seeds of the evaluations (dev, or a list within 0-4; test seeds are refused)"""
     eval_scenarios: str = "all"
-    """scenarios of the evaluations, of the training scenarios' joint count (comma-separated, or all: suite v0's
-    eight for 2-joint arms, the board's dev score, else suite v1's of that joint count; torque mode: 4-robot ones)"""
+    """scenarios of the evaluations, of the training scenarios' joint count (comma-separated, or all: v1: suite
+    v0's eight for 2-joint arms, the board's dev score, else suite v1's of that joint count; v2: its scenarios of
+    that joint count; torque mode: 4-robot ones)"""
     save_every: int = 50_000
     """checkpoint period [timesteps]"""
     out: str = ""
@@ -151,21 +158,33 @@ def field_docs(cls) -> dict[str, str]:
 
 # --- scenarios and seeds ---------------------------------------------------------------------
 TRAIN_SUITE = "v1"
-"""the suite whose scenarios a run may name (``all`` is suite v0's eight)"""
+"""the suite whose scenarios a run names by default (``--suite``; its ``all`` is suite v0's eight)"""
+TRAIN_SUITES = ("v1", "v2")
+"""the suites ``--suite`` takes (v1 holds v0's eight unchanged)"""
 
 
-def suite_scenario(name: str):
-    """A training or dev scenario by name (``TRAIN_SUITE``; v1 holds v0's eight unchanged)."""
-    return SUITES[TRAIN_SUITE].scenario(name)
+def suite_scenario(name: str, suite: str = TRAIN_SUITE):
+    """A training or dev scenario of ``suite`` by name (default ``TRAIN_SUITE``; v1 holds v0's eight unchanged)."""
+    return SUITES[suite].scenario(name)
 
 
-def scenario_names(text: str, what: str, torque: bool = False) -> list[str]:
+def all_names(suite: str, torque: bool = False) -> list[str]:
+    """What ``--scenarios all`` trains on: for v1 suite v0's eight (``torque``: its 4-robot ones), for a later
+    suite its scenarios of the paper's 2-joint arms (``torque``: the 4-robot ones among them).
+
+    >>> all_names("v2")[-3:]
+    ['latency16', 'bursty', 'switching16']
+    """
+    s = SUITES["v0" if suite == TRAIN_SUITE else suite]
+    return [n for n in s.names if s.scenario(n).n_joints == 2 and not (torque and s.scenario(n).n_robots != 4)]
+
+
+def scenario_names(text: str, what: str, torque: bool = False, suite: str = TRAIN_SUITE) -> list[str]:
     """The scenarios that ``text`` names (``what``: the option, for the error): a comma-separated list of
-    ``TRAIN_SUITE``'s, or all (suite v0's eight; ``torque``: its 4-robot ones)."""
-    v0 = SUITES["v0"]
-    names = list(SUITES[TRAIN_SUITE].names)
+    ``suite``'s, or all (:func:`all_names`)."""
+    names = list(SUITES[suite].names)
     if text == "all":
-        chosen = [n for n in v0.names if not (torque and v0.scenario(n).n_robots != 4)]
+        chosen = all_names(suite, torque)
     else:
         chosen = [s.strip() for s in text.split(",") if s.strip()]
     unknown = [n for n in chosen if n not in names]
@@ -174,9 +193,9 @@ def scenario_names(text: str, what: str, torque: bool = False) -> list[str]:
     return chosen
 
 
-def one_joint_count(names: list[str], what: str) -> int:
+def one_joint_count(names: list[str], what: str, suite: str = TRAIN_SUITE) -> int:
     """The joint count of the arms of every scenario in ``names``; ValueError naming each where they mix."""
-    joints = {name: suite_scenario(name).n_joints for name in names}
+    joints = {name: suite_scenario(name, suite).n_joints for name in names}
     if len(set(joints.values())) > 1:
         raise ValueError(f"a model is trained for one joint count (its observation's size depends on it): {what} "
                          f"mix arms of {sorted(set(joints.values()))} joints "
@@ -184,26 +203,26 @@ def one_joint_count(names: list[str], what: str) -> int:
     return joints[names[0]]
 
 
-def eval_names(text: str, n_joints: int, torque: bool = False) -> tuple[list[str], str]:
+def eval_names(text: str, n_joints: int, torque: bool = False, suite: str = TRAIN_SUITE) -> tuple[list[str], str]:
     """The dev evaluations' scenarios of ``--eval-scenarios text`` for a model of arms of ``n_joints`` joints,
-    and why those: ``all`` is suite v0's eight for 2-joint arms (the board's dev score), else every scenario
-    of ``TRAIN_SUITE`` of that joint count (``torque``: the 4-robot ones); a list must match the joint count.
+    and why those: for v1 ``all`` is suite v0's eight for 2-joint arms (the board's dev score), else every
+    scenario of ``suite`` of that joint count (``torque``: the 4-robot ones); a list must match the joint count.
 
     >>> eval_names("all", 3)
     (['nominal3', 'ring3link'], "--eval-scenarios all: suite v1's scenarios of 3-joint arms")
     """
     if text != "all":
-        names = scenario_names(text, "--eval-scenarios", torque)
-        if one_joint_count(names, "--eval-scenarios") != n_joints:
-            raise ValueError(f"--eval-scenarios {text} are scenarios of {suite_scenario(names[0]).n_joints}-joint "
-                             f"arms; the training scenarios' arms have {n_joints} joints")  # fmt: skip
+        names = scenario_names(text, "--eval-scenarios", torque, suite)
+        if one_joint_count(names, "--eval-scenarios", suite) != n_joints:
+            raise ValueError(f"--eval-scenarios {text} are scenarios of {suite_scenario(names[0], suite).n_joints}"
+                             f"-joint arms; the training scenarios' arms have {n_joints} joints")  # fmt: skip
         return names, "--eval-scenarios, as given"
-    if {suite_scenario(n).n_joints for n in SUITES["v0"].names} == {n_joints}:
+    if suite == TRAIN_SUITE and {suite_scenario(n).n_joints for n in SUITES["v0"].names} == {n_joints}:
         return scenario_names("all", "--eval-scenarios", torque), "--eval-scenarios all: suite v0's, the board's dev score"
-    suite = SUITES[TRAIN_SUITE]
-    names = [n for n in suite.names if suite.scenario(n).n_joints == n_joints
-             and not (torque and suite.scenario(n).n_robots != 4)]  # fmt: skip
-    return names, f"--eval-scenarios all: suite {TRAIN_SUITE}'s scenarios of {n_joints}-joint arms"
+    s = SUITES[suite]
+    names = [n for n in s.names if s.scenario(n).n_joints == n_joints
+             and not (torque and s.scenario(n).n_robots != 4)]  # fmt: skip
+    return names, f"--eval-scenarios all: suite {suite}'s scenarios of {n_joints}-joint arms"
 
 
 def training_seeds(seed: int, n_parts: int, num_envs: int) -> list[range]:
@@ -249,6 +268,14 @@ def _check_choices(args: Args) -> None:
     if args.history < 1 or (args.history > 1 and args.mode == "residual"):
         raise ValueError(f"--history must be >= 1 (torque and gains modes: frames a slot observes), got {args.history} "
                          f"with --mode {args.mode}")  # fmt: skip
+    if args.suite not in TRAIN_SUITES:
+        raise ValueError(f"unknown --suite {args.suite!r}; valid: {', '.join(TRAIN_SUITES)}")
+    if args.suite != TRAIN_SUITE and (args.mode, args.backend) != ("gains", "sb3"):
+        raise ValueError(f"--suite {args.suite} trains --mode gains with --backend sb3 (the torque features do not "
+                         f"read a network yet); got --mode {args.mode} --backend {args.backend}")  # fmt: skip
+    if args.network_obs and (args.mode, args.backend) != ("gains", "sb3"):
+        raise ValueError(f"--network-obs is a gains-mode option of --backend sb3; got --mode {args.mode} "
+                         f"--backend {args.backend}")  # fmt: skip
     if args.history_actions and args.mode != "torque":
         raise ValueError(f"--history-actions is a torque-mode option (the gains observation holds its action); got "
                          f"--mode {args.mode}")  # fmt: skip
@@ -285,9 +312,9 @@ def check(args: Args) -> dict:
     space_of(args)  # a bad --max-step or a base outside the box stops here
     _check_numbers(args)
     torque = args.mode == "torque"
-    train = scenario_names(args.scenarios, "--scenarios", torque)
-    n_joints = one_joint_count(train, "--scenarios")
-    evals, why = eval_names(args.eval_scenarios, n_joints, torque)
+    train = scenario_names(args.scenarios, "--scenarios", torque, args.suite)
+    n_joints = one_joint_count(train, "--scenarios", args.suite)
+    evals, why = eval_names(args.eval_scenarios, n_joints, torque, args.suite)
     # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
     runner_envs = max(args.num_env_runners, 1) * args.envs_per_runner
     per_part = args.num_envs if args.backend == "sb3" else -(-runner_envs // len(train))
@@ -303,7 +330,7 @@ def overrides(args: Args, name: str) -> dict:
     if args.n_robots:
         over["n_robots"] = args.n_robots
     if args.duration:
-        sc = suite_scenario(name)
+        sc = suite_scenario(name, args.suite)
         over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
     return over
 
@@ -336,9 +363,10 @@ def space_of(args: Args):
 def gains_kwargs(args: Args) -> dict:
     """The gains env's schedule: around the base gains (paper space) or the tuner space."""
     space = space_of(args)
+    network = {"network_obs": True} if args.network_obs else {}
     if space is None:
-        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward}
-    return {"space": space, "reward": args.reward}
+        return {"gain_range": args.gain_range, "base": base_of(args), "reward": args.reward, **network}
+    return {"space": space, "reward": args.reward, **network}
 
 
 def env_kwargs(args: Args, name: str) -> dict:

@@ -11,15 +11,18 @@ from agents.tuned import SUITE_GAINS, controller
 from baselines.protocol.episodes import check_scenario, run_policy
 from baselines.protocol.policies import load_policy
 from baselines.protocol.scoring import J_rel, geometric_mean, mean
+from envs.robosync.suites import SUITES
 
 
 class DevScore:
     """The leaderboard's score of a policy factory on the dev seeds (``baselines.protocol.scoring``'s ``J_rel``
     and geometric mean on ``baselines.protocol.episodes.run_policy``'s records: the leaderboard's path, the
-    reference as batched worlds). The reference is scored on ``scenarios`` and ``also`` (the training ones)."""
+    reference as batched worlds). The reference is scored on ``scenarios`` and ``also`` (the training ones),
+    scenarios of ``suite`` (a name of ``envs.robosync.suites.SUITES``; None: the presets, v0's and v1's)."""
 
-    def __init__(self, scenarios: list[str], seeds, progress: bool = True, also=()):
+    def __init__(self, scenarios: list[str], seeds, progress: bool = True, also=(), suite: str | None = None):
         self.scenarios, self.seeds = scenarios, tuple(seeds)
+        self.suite = None if suite is None else SUITES[suite]
         self.reference = self._J(load_policy("reference"), "reference", progress, [*scenarios, *also])
 
     def _J(self, factory, spec: str, progress: bool = False, scenarios=None) -> dict:
@@ -27,7 +30,7 @@ class DevScore:
         out = {}
         for s in tqdm(list(dict.fromkeys(scenarios or self.scenarios)), desc=f"dev scenarios ({spec})",
                       unit="scenario", disable=not progress, leave=False):  # fmt: skip
-            out[s] = [r["J"] for r in run_policy(spec, factory, s, check_scenario(s, {}), self.seeds, {})]
+            out[s] = [r["J"] for r in run_policy(spec, factory, s, check_scenario(s, {}, self.suite), self.seeds, {})]
         return out
 
     def __call__(self, factory, spec: str = "learned") -> tuple[float, dict]:

@@ -35,7 +35,8 @@ def saved_args(args: Args) -> str:
     with ``--space tuner``, ``space`` is the space itself (``agents.space.TunerSpace.to_json``)."""
     space = space_of(args)
     extra = {"base": base_of(args)} if space is None else {"base": None, "space": space.to_json()}
-    extra["n_joints"] = suite_scenario(scenario_names(args.scenarios, "--scenarios", args.mode == "torque")[0]).n_joints
+    first = scenario_names(args.scenarios, "--scenarios", args.mode == "torque", args.suite)[0]
+    extra["n_joints"] = suite_scenario(first, args.suite).n_joints
     return json.dumps({**dataclasses.asdict(args), **extra}, indent=2)
 
 
@@ -144,7 +145,7 @@ def plot_curve(rows: list[dict], path: Path, title: str, tuned: float | None = N
 
 
 def gains_trace(factory, scenario: str, seed: int) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
-    """One dev episode of a gains policy on ``scenario``: the decision times, the gains in force at each
+    """One dev episode of a gains policy on ``scenario`` (a name of suite v0's, or a Scenario): the decision times, the gains in force at each
     ``(decisions, l, 4)``, whether each is after the switch-on, and the zero action's gains."""
     env = robosync_v0.parallel_env(scenario)
     policy = factory(env_for(factory, env))
@@ -164,7 +165,7 @@ def gains_trace(factory, scenario: str, seed: int) -> tuple[list, np.ndarray, np
 
 def gains_figure(run: Path, path: Path, scenarios=None, seed: int = 0) -> dict:
     """What the learned gains policy does: its gains over one dev episode of each scenario (default: every
-    suite v0 scenario; the mean over the robots), against the paper's gains and the zero action's;
+    suite v0 scenario; names or Scenarios; the mean over the robots), against the paper's gains and the zero action's;
     returns the mean gains per scenario after the switch-on."""
     factory = load(run)
     scenarios = list(SUITES["v0"].names) if scenarios is None else list(scenarios)
@@ -175,9 +176,10 @@ def gains_figure(run: Path, path: Path, scenarios=None, seed: int = 0) -> dict:
     for k_s, scenario in enumerate(scenarios):
         times, g, on, first = gains_trace(factory, scenario, seed)  # g: (decisions, l, 4)
         zero = first if zero is None else zero
-        summary[scenario] = dict(zip(GAIN_NAMES, g[on].mean(axis=(0, 1)).round(3).tolist()))
+        name = getattr(scenario, "name", scenario)
+        summary[name] = dict(zip(GAIN_NAMES, g[on].mean(axis=(0, 1)).round(3).tolist()))
         for k, ax in enumerate(axes):
-            ax.plot(times, g[:, :, k].mean(axis=1), color=colors[k_s % len(colors)], lw=1.1, label=scenario)
+            ax.plot(times, g[:, :, k].mean(axis=1), color=colors[k_s % len(colors)], lw=1.1, label=name)
     for k, ax in enumerate(axes):
         ax.axhline(DEFAULT_GAINS[k], color="k", ls="--", lw=1, label="paper" if k == 0 else None)
         ax.axhline(zero[k], color="0.5", ls=":", lw=1.2, label="zero action" if k == 0 else None)

@@ -37,7 +37,7 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVec
     first = part_seeds(args.seed)
     parts = []
     for k, name in enumerate(names):
-        kw = dict(scenario=suite_scenario(name), **env_kwargs(args, name))
+        kw = dict(scenario=suite_scenario(name, args.suite), **env_kwargs(args, name))
         if args.mode == "gains":
             env = robot_vec_env("RoboSyncGains-v0", args.num_envs, seed=first[k], decision_dt=args.decision_dt,
                                 history=args.history, **gains_kwargs(args), **kw)  # fmt: skip
@@ -168,7 +168,7 @@ def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_
         evaluate(model.num_timesteps)
     lines = dev_lines(args, scorer)
     if args.mode == "gains" and (out / "best" / "model.zip").is_file():
-        gains_figure(out / "best", out / "gains.png", plan["eval"])
+        gains_figure(out / "best", out / "gains.png", [suite_scenario(n, args.suite) for n in plan["eval"]])
     return log.finish(args, plan, model.num_timesteps, f"{args.mode} {args.algo}, seed {args.seed}: "
                       f"{', '.join(plan['train'])}", {"dev_lines": lines, "behaviour_cloning": cloned,
                       "interrupted": interrupted}, lines)  # fmt: skip
