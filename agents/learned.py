@@ -485,21 +485,17 @@ def _committed(name: str):
 
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
-    "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
-models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``; ``ppo-gains-v2``'s
-2-joint model on suite v2's 2-joint scenarios with the network's ages in its observation (``network_obs``), and
-it drives 3-joint arms with ``ppo-gains``' 3-joint model (none was trained on v2 for them)."""
+models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``."""
 
 
-def _builtin(name: str, what: str, batched: bool = False):
+def _builtin(name: str, what: str):
     """The factory of the learned built-in ``name``: the committed model of the scenario's joint count.
-    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records.
-    ``batched``: the leaderboard runs every seed of a scenario as one world (the models' ``batched`` form)."""
+    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records."""
     models = COMMITTED_MODELS[name]
 
     def make(env):
@@ -513,12 +509,9 @@ def _builtin(name: str, what: str, batched: bool = False):
     make.__doc__ = (f"Built-in ``{name}``: {what}, the committed model for the scenario's joint count "
                     f"(``agents/artifacts/``: {', '.join(f'{models[n]} for {n} joints' for n in sorted(models))}).")  # fmt: skip
     make.version = lambda: " ".join(files_version(ARTIFACTS / models[n]) for n in sorted(models))
-    make.batched = batched
     return make
 
 
 make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
-make_ppo_gains_v2 = _builtin("ppo-gains-v2", "the per-robot gains of the reference controller, trained on suite v2 "
-                             "with the network's message ages in its observation", batched=True)  # fmt: skip
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")

@@ -16,6 +16,7 @@ from envs.robosync.layout import ObsLayout
 from envs.robosync.network import Network
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
+from tests.test_history import _Recorder  # a gains model that records its inputs, acting the zero action
 
 QUIET = read_gains("agents/artifacts/adaptive/quiet/gains.json")
 
@@ -85,20 +86,6 @@ def test_the_view_on_constructed_slots_leaves_the_padding_out():
     alone = NetworkView(SimpleNamespace(n_robots=2, nominal=SimpleNamespace(n_links=2), senders=np.full((2, 1), -1),
                                         control_dt=1e-3, network=Network()))  # fmt: skip
     assert alone(np.zeros((1, 2, ObsLayout(2, degree=1).agent_size), np.float32)).tolist() == [[[0.0, 0.0, 1.0]] * 2]
-
-
-class _Recorder:
-    """A gains model that records what it is given and keeps the base gains (zero action)."""
-
-    def __init__(self, width: int):
-        import gymnasium
-
-        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (width,), np.float32)
-        self.inputs = []
-
-    def predict(self, obs, deterministic=True):
-        self.inputs.append(np.array(obs))
-        return np.zeros((len(obs), 4), np.float32), None
 
 
 def test_the_evaluated_policy_sees_the_training_env_s_network_columns():

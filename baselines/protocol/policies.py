@@ -89,12 +89,6 @@ BUILTIN = {
         description="PPO, per-robot gains of the reference controller (learned; a model per joint count)",
         version=3,
     ),
-    "ppo-gains-v2": PolicyEntry(
-        "agents.learned:make_ppo_gains_v2",
-        description="ppo-gains' recipe trained on suite v2's train seeds, the network's message ages in its "
-        "observation (2-joint arms; 3-joint arms: ppo-gains' model)",
-        boards=("v2",),
-    ),
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque",
