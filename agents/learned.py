@@ -6,7 +6,9 @@ so they enter the leaderboard like any policy.
   ``n`` joints) and sets that robot's
   ``L``, ``rho1``, ``rho2`` and coupling-row scale; the reference controller acts in between. A model
   trained with ``--space tuner`` (its ``args.json`` holds the space) acts in the tuner's space,
-  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space`` (``7 n + 6``). The
+  rate-limited and guarded as in training, on the 20-wide observation of ``agents.space`` (``7 n + 6``); one
+  trained with ``--network-obs`` (``network_obs`` in its ``args.json``) also reads the network's ages
+  (``agents.schedule.NetworkView``, 3 more). The
   observation and the controller step are the very kernels the training env runs
   (``gain_observations``, ``agents.loop.scheduled_step``), so the policy sees in evaluation what it saw in
   training.
@@ -44,6 +46,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from agents import loop
 from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: this module's public names, at home in actor
     Actor,
     MLPActor,
@@ -56,11 +59,13 @@ from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: th
 )
 from agents.control import coupled_reference
 from agents.history import FrameStack, StackedView, stacked_size
-from agents.loop import scheduled_step_one
-from agents.reference import scenario_of
+from agents.loop import Period, scheduled_step_one
+from agents.reference import ControllerBank, scenario_of
 from agents.residual import ResidualPolicy
 from agents.schedule import (
+    NETWORK_OBS,
     ControllerPolicy,
+    NetworkView,
     base_gains,
     gain_obs_size,
     gain_observations,
@@ -213,22 +218,26 @@ class GainScheduledPolicy(ControllerPolicy):
     """The shared gains policy of every robot driving its own reference controller (module docstring)."""
 
     def __init__(self, env, model, normalizer=None, decision_dt: float = 0.05, gain_range: float = 4.0,
-                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1, swings: bool = False):  # fmt: skip
+                 base: dict | None = None, space: TunerSpace | None = None, history: int = 1, swings: bool = False,
+                 network_obs: bool = False):  # fmt: skip
         scenario = scenario_of(env)
         nj = scenario.nominal.n_links
         self.swings = bool(swings)
 
         def frame_of(n: int) -> int:
-            return gain_obs_size(n) + (0 if space is None else extra_obs(n)) + self.swings
+            return (gain_obs_size(n) + (0 if space is None else extra_obs(n)) + self.swings
+                    + (NETWORK_OBS if network_obs else 0))
 
         check_model_width(model, lambda n: stacked_size(frame_of(n), history), scenario, "this gains model")
         self.space = space
         self.history = None if space is None else InnovationHistory(1, scenario.n_robots, nj)
+        self.network = NetworkView(scenario) if network_obs else None
         self.stack = FrameStack(1, scenario.n_robots, frame_of(nj), history) if history > 1 else None
         self.guard = TorqueGuard(scenario, 1) if space is not None and space.guard else None
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
-        self._setup(scenario, model, normalizer, decision_dt, 4, **({} if kappa is None else {"kappa": kappa}))
+        self.scenario, self.kappa = scenario, {} if kappa is None else {"kappa": kappa}
+        self._setup(scenario, model, normalizer, decision_dt, 4, **self.kappa)
         self.K0 = scenario.coupling_array
         self.gobs = np.zeros((1, self.n, gain_obs_size(nj)), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
@@ -261,6 +270,8 @@ class GainScheduledPolicy(ControllerPolicy):
             seen = self.gobs if self.history is None else self.history.observe(self.gobs, [0], self.steps == 0)
             if self.swings:
                 seen = with_swings(seen, self.period, self.n_joints)
+            if self.network is not None:  # as the training env appends it (agents.schedule.GainsCore)
+                seen = np.concatenate([seen, self.network(obs)], axis=2)
             if self.stack is not None:
                 seen = self.stack(seen)
             action, _ = self.model.predict(self.normalize(seen[0]), deterministic=True)
@@ -275,6 +286,73 @@ class GainScheduledPolicy(ControllerPolicy):
         scheduled_step_one(obs[0], self._y, self._r, self.bank.bundle, tuple(self.period), self._tau)
         self.steps += 1
         return dict(zip(self.agents, self._tau.astype(np.float32)))
+
+
+    def batched(self, n_envs: int) -> BatchedGains:
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
+        return BatchedGains(self, n_envs)
+
+
+class BatchedGains:
+    """:class:`GainScheduledPolicy` on ``n_envs`` envs of a batched world at once, each env as the policy alone
+    would act in it: its own controllers, period, memory, guard and action in force, the model on every live
+    env's rows (row by row, ``agents.actor``: the same bits), and the compiled closed loop of ``agents.loop``
+    between decisions, as ``agents.loop.run_scheduled`` runs ``adaptive``'s."""
+
+    def __init__(self, policy: GainScheduledPolicy, n_envs: int):
+        p, N = policy, int(n_envs)
+        n, nj = p.n, p.n_joints
+        self.policy, self.n_envs = p, N
+        self.bank = ControllerBank(p.scenario, N, **p.kappa)
+        self.period = Period.zeros(N, n, nj)
+        self.action = np.zeros((N, n, 4))
+        self.gobs = np.zeros((N, n, gain_obs_size(nj)), dtype=np.float32)
+        self.history = None if p.history is None else InnovationHistory(N, n, nj)
+        self.stack = None if p.stack is None else FrameStack(N, n, p.stack.size, p.stack.k)
+        self.guard = None if p.guard is None else TorqueGuard(p.scenario, N)
+        self.decisions = 0
+        self._set(np.arange(N), self.action, None)
+
+    def _set(self, envs: np.ndarray, action: np.ndarray, obs: np.ndarray | None) -> None:
+        """The gains of ``action`` (len(envs), l, 4) for the envs ``envs``, guarded at ``obs`` (None: unguarded)."""
+        p = self.policy
+        if p.space is None:
+            g = gain_schedule(action, p.gain_range, p.base)
+        else:
+            g = guarded_gains(p.space, None if obs is None else self.guard, envs, action, obs, self.bank, p.K0)
+        self.bank.set_gains(L=g[..., 0], rho=g[..., 1:3], K=p.K0 * g[..., 3:4], envs=envs)
+
+    def decide(self, obs: np.ndarray, envs: np.ndarray) -> None:
+        """A decision of the live envs ``envs`` (indices) from the observations ``obs`` (N, l, width)."""
+        p = self.policy
+        gain_observations(obs, p.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
+        seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, self.decisions == 0)
+        if p.network is not None:
+            seen = np.concatenate([seen, p.network(obs)], axis=2)
+        if self.stack is None:
+            seen = seen[envs]
+        else:
+            live = np.zeros(self.n_envs, dtype=bool)
+            live[envs] = True
+            seen = self.stack(seen[envs], live)
+        action, _ = p.model.predict(p.normalize(seen.reshape(-1, seen.shape[-1])), deterministic=True)
+        action = np.asarray(action, dtype=np.float64).reshape(len(envs), p.n, 4)
+        action = np.clip(action, -1.0, 1.0) if p.space is None else p.space.limit(self.action[envs], action)
+        self.action[envs] = action
+        self._set(envs, action, obs[envs])
+        self.decisions += 1
+
+    def run_batched(self, world, rec: loop.Recording) -> None:
+        """The batched form's run path (``baselines.protocol.rollout.BatchedForm``): every env of ``world`` to the
+        end of its episode, a decision then ``steps_per_decision`` compiled control steps at a time."""
+        steps = self.policy.steps_per_decision
+        while True:
+            live = ~world.done & (rec.bad == 0)
+            if not live.any():
+                return
+            self.decide(world.obs, np.flatnonzero(live))
+            self.period.clear()
+            loop.run(world, self.bank, np.where(live, steps, 0).astype(np.int64), self.period, rec)
 
 
 class TorquePolicy:
@@ -369,10 +447,13 @@ def load(path: str | os.PathLike):
                                   residual_limit=args["residual_limit"])  # fmt: skip
         return GainScheduledPolicy(env, model, normalizer, decision_dt=args["decision_dt"],
                                    gain_range=args["gain_range"], base=args.get("base"), space=space,
-                                   history=args.get("history", 1), swings=args.get("torque_swings", False))  # fmt: skip
+                                   history=args.get("history", 1), swings=args.get("torque_swings", False),
+                                   network_obs=args.get("network_obs", False))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
-    make.batched = args["mode"] == "torque"  # TorquePolicy.batched: every seed of a scenario as one world
+    # .batched(n_envs): every seed of a scenario as one world (a --torque-swings gains model runs step by step:
+    # BatchedGains does not build that column)
+    make.batched = args["mode"] == "torque" or (args["mode"] == "gains" and not args.get("torque_swings", False))
     return make
 
 
