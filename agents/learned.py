@@ -63,16 +63,16 @@ from agents.loop import Period, scheduled_step_one
 from agents.reference import ControllerBank, scenario_of
 from agents.residual import ResidualPolicy
 from agents.schedule import (
-    NETWORK_OBS,
     ControllerPolicy,
     NetworkView,
     base_gains,
     gain_obs_size,
     gain_observations,
     gain_schedule,
+    gains_frame_size,
     with_swings,
 )
-from agents.space import InnovationHistory, TorqueGuard, TunerSpace, extra_obs, guarded_gains
+from agents.space import InnovationHistory, TorqueGuard, TunerSpace, guarded_gains
 from envs.robosync.layout import ObsLayout, agent_names
 
 MODEL_ENV_VAR = "ROBOSYNC_MODEL"
@@ -223,10 +223,10 @@ class GainScheduledPolicy(ControllerPolicy):
         scenario = scenario_of(env)
         nj = scenario.nominal.n_links
         self.swings = bool(swings)
+        self.network_obs = bool(network_obs)
 
         def frame_of(n: int) -> int:
-            return (gain_obs_size(n) + (0 if space is None else extra_obs(n)) + self.swings
-                    + (NETWORK_OBS if network_obs else 0))
+            return gains_frame_size(n, space, self.swings, self.network_obs)
 
         check_model_width(model, lambda n: stacked_size(frame_of(n), history), scenario, "this gains model")
         self.space = space
@@ -289,7 +289,11 @@ class GainScheduledPolicy(ControllerPolicy):
 
 
     def batched(self, n_envs: int) -> BatchedGains:
-        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form); a
+        ``swings`` policy has none (:class:`BatchedGains` does not build that column): it runs step by step."""
+        if self.swings:
+            raise ValueError("a torque-swings gains policy has no batched form (BatchedGains does not build the "
+                             "swings column); run it step by step")
         return BatchedGains(self, n_envs)
 
 

@@ -84,6 +84,17 @@ def gain_obs_size(n_joints: int = 2, action_width: int = GAIN_ACTION_WIDTH) -> i
     return gain_offsets(n_joints, action_width)[-1] + 1
 
 
+def gains_frame_size(n_joints: int = 2, space: TunerSpace | None = None, swings: bool = False,
+                     network_obs: bool = False) -> int:
+    """Width of one robot's gains observation frame, in the order :class:`GainsCore` builds it: the
+    :func:`gain_obs_size` block, the tuner space's innovation history (``agents.space.extra_obs``), the
+    :func:`torque_swings` column and :class:`NetworkView`'s ``NETWORK_OBS`` columns. The training env and
+    the evaluated policy (``agents.learned.GainScheduledPolicy``) both size their frames here."""
+    return gain_obs_size(n_joints) + (0 if space is None else extra_obs(n_joints)) + bool(swings) + (
+        NETWORK_OBS if network_obs else 0
+    )
+
+
 G_TRACK, G_VELOCITY, G_ETA, G_INNOVATION, G_DISAGREE_Y, G_DISAGREE_Z, G_ACTION, G_SATURATED, G_ON = gain_offsets(
     2, GAIN_ACTION_WIDTH
 )
@@ -374,8 +385,7 @@ class GainsCore(ControllerCore):
         self.guard = TorqueGuard(self.scenario, N) if space is not None and space.guard else None
         self.swings = bool(swings)
         self.network = NetworkView(self.scenario) if network_obs else None
-        width = (gain_obs_size(nj) + (0 if space is None else extra_obs(nj)) + self.swings
-                 + (NETWORK_OBS if network_obs else 0))
+        width = gains_frame_size(nj, space, self.swings, network_obs)
         self.obs = self.gobs if width == self.gobs.shape[2] else np.zeros((N, l, width), dtype=np.float32)
         box = gymnasium.spaces.Box
         self.robot_action_space = box(-1.0, 1.0, (4,), np.float32)

@@ -186,3 +186,31 @@ def test_torque_swings_are_the_steps_whose_applied_torque_swung_past_the_limit(s
         assert np.mean(fractions[2:]) > 0.2, np.mean(fractions, axis=(1, 2))
     else:
         assert np.all(np.array(fractions[2:]) == 0.0), np.mean(fractions, axis=(1, 2))
+
+
+@pytest.mark.parametrize("tuner", [False, True])
+@pytest.mark.parametrize("swings", [False, True])
+@pytest.mark.parametrize("network_obs", [False, True])
+def test_the_env_and_the_policy_size_one_gains_frame_alike(tuner, swings, network_obs):
+    """Every combination of the gains options: ``gains_frame_size`` is the training env's per-robot width,
+    the evaluated policy accepts a model of exactly that width and refuses one column more; a swings
+    policy refuses a batched form (it runs step by step), any other gives one."""
+    from agents.gainset import read_gains
+    from agents.learned import GainScheduledPolicy
+    from agents.schedule import GainsCore, gains_frame_size
+    from agents.space import TunerSpace
+    from tests.test_history import _Recorder
+
+    space = TunerSpace.from_gains(read_gains("agents/artifacts/adaptive/quiet/gains.json"), guard=True) if tuner else None
+    width = gains_frame_size(2, space, swings, network_obs)
+    core = GainsCore("nominal", 1, space=space, swings=swings, network_obs=network_obs, duration=0.2)
+    assert core.robot_observation_space.shape == (width,)
+    env = robosync_v0.parallel_env("nominal", duration=0.2)
+    policy = GainScheduledPolicy(env, _Recorder(width), space=space, swings=swings, network_obs=network_obs)
+    with pytest.raises(ValueError, match="gains model"):
+        GainScheduledPolicy(env, _Recorder(width + 1), space=space, swings=swings, network_obs=network_obs)
+    if swings:
+        with pytest.raises(ValueError, match="no batched form"):
+            policy.batched(2)
+    else:
+        assert policy.batched(2) is not None
