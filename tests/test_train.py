@@ -290,6 +290,45 @@ def test_init_from_starts_a_run_at_a_saved_model_s_weights_and_normalization(tmp
     assert not out.exists()
 
 
+def test_init_from_widens_a_gains_model_whose_frame_the_run_extends_at_its_end(tmp_path):
+    """``--init-from`` a gains model without the network's columns into a ``--network-obs`` (and ``--torque-swings``)
+    run: the new inputs get zero weights, so the warm model's actions and values on any observation are the
+    saved model's on its first columns; their normalization starts at mean 0, variance 1; metadata records the
+    widening. A frame that is not an extension at the end (a swings column in front of saved network columns,
+    another --history) is still refused."""
+    import dataclasses
+
+    import torch
+
+    from baselines.train import Args
+    from baselines.train.sb3 import added_gains_columns, build_model, make_vec_env, warm_start
+
+    args = Args(scenarios="nominal", num_envs=2, duration=0.3, space="tuner", reward="log", log_std_init=-2.0)
+    source, source_venv = _saved_run(tmp_path / "a", args)
+    saved = json.loads((tmp_path / "a" / "args.json").read_text())
+    for options, added in (({"network_obs": True}, 3), ({"torque_swings": True}, 1),
+                           ({"torque_swings": True, "network_obs": True}, 4)):  # fmt: skip
+        warm = dataclasses.replace(args, seed=1, init_from=str(tmp_path / "a"), **options)
+        assert added_gains_columns(warm, saved) == added
+        venv = VecNormalize(make_vec_env(warm, ["nominal"]), gamma=warm.gamma)
+        model = build_model(warm, venv, tmp_path / "b")
+        assert warm_start(warm, model, venv)["widened_inputs"] == added
+        np.testing.assert_array_equal(venv.obs_rms.mean[:20], source_venv.obs_rms.mean)
+        assert venv.obs_rms.mean[20:].tolist() == [0.0] * added and venv.obs_rms.var[20:].tolist() == [1.0] * added
+        obs = np.random.default_rng(0).normal(size=(5, 20 + added)).astype(np.float32)
+        with torch.no_grad():
+            ours = model.policy.predict_values(torch.as_tensor(obs))
+            theirs = source.policy.predict_values(torch.as_tensor(obs[:, :20]))
+        np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(model.predict(obs, deterministic=True)[0],
+                                   source.predict(obs[:, :20], deterministic=True)[0], rtol=1e-6, atol=1e-7)  # fmt: skip
+    networked = dict(saved, network_obs=True)
+    assert added_gains_columns(dataclasses.replace(args, torque_swings=True, network_obs=True), networked) == 0
+    assert added_gains_columns(dataclasses.replace(args, network_obs=True, history=2), saved) == 0
+    assert added_gains_columns(dataclasses.replace(args, network_obs=True, space="paper"), saved) == 0
+    assert added_gains_columns(args, saved) == 0
+
+
 def test_a_torque_swings_policy_sees_what_its_training_env_saw(tmp_path):
     """``--torque-swings``: in the PettingZoo env the loaded policy's observation, every decision, is the training
     env's of the same episode (21 wide, bit for bit), and on ``delayed`` under the fast observer the swings

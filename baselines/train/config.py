@@ -119,7 +119,9 @@ class Args:
     init_from: str = ""
     """a run folder of ``robosync train`` (e.g. a committed model in agents/artifacts) to start from: its policy's
     weights (log std included, so --log-std-init, --zero-init do not apply) and its observation and reward
-    normalization; its mode and algo must be this run's and its observation and action sizes this run's envs'"""
+    normalization; its mode and algo must be this run's and its observation and action sizes this run's envs',
+    except that a PPO gains model without the --torque-swings or --network-obs columns that this run adds at the
+    frame's end is widened, the new inputs at zero weight (baselines.train.sb3.widen_inputs)"""
     sde: bool = False
     """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
     steady offset instead of a per-decision jitter"""

@@ -8,6 +8,7 @@ Needs the ``[rl]`` extra, which it imports at once: ``robosync train`` imports t
 from __future__ import annotations
 
 import copy
+import json
 import math
 import pickle
 from pathlib import Path
@@ -21,6 +22,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from tqdm import tqdm
 
 from agents.learned import files_version
+from agents.schedule import NETWORK_OBS
 from baselines.imitate import clone
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.protocol.policies import load_policy
@@ -79,13 +81,62 @@ def _policy_widths(model) -> list[int]:
     return [int(w.shape[0]) for k, w in weights.items() if k.endswith("weight")]
 
 
-def init_model(args: Args, venv):
-    """The model of ``--init-from`` (None without it); ValueError unless it reads this run's observations and
-    writes its actions (the same sizes) through an MLP of ``--net-arch``'s widths (PPO)."""
+GAINS_SUFFIX = (("torque_swings", 1), ("network_obs", NETWORK_OBS))
+"""the gains observation's optional blocks and their widths, in the order they end a frame
+(``agents.schedule.gains_frame_size``)"""
+
+
+def added_gains_columns(args: Args, saved: dict) -> int:
+    """How many columns this gains run's frame adds at its end to that of the saved run's args ``saved``
+    (``--torque-swings``, ``--network-obs`` turned on), or 0 where the saved frame is not a prefix of this
+    run's: another ``--space`` or a ``--history`` above 1 on either side, or a new block that would go in
+    front of one the saved frame has (swings before the network's columns)."""
+    if args.mode != "gains" or args.history != 1 or (saved.get("history") or 1) != 1:
+        return 0
+    if isinstance(saved.get("space"), dict) != (args.space == "tuner"):  # args.json holds a tuner space itself
+        return 0
+    had = [name for name, _ in GAINS_SUFFIX if saved.get(name, False)]
+    has = [name for name, _ in GAINS_SUFFIX if getattr(args, name)]
+    if len(has) <= len(had) or has[: len(had)] != had:
+        return 0
+    return sum(width for name, width in GAINS_SUFFIX if name in has[len(had) :])
+
+
+def widen_inputs(model, added: int) -> None:
+    """``model`` (PPO) reads ``added`` more inputs at the end of its observation, each with zero weight into the
+    policy's and the value's first layers: it acts and values as before, and the new inputs start to count as
+    training moves those weights."""
+    import gymnasium
+
+    for net in (model.policy.mlp_extractor.policy_net, model.policy.mlp_extractor.value_net):
+        first = net[0]
+        wider = torch.nn.Linear(first.in_features + added, first.out_features)
+        with torch.no_grad():
+            wider.weight.zero_()
+            wider.weight[:, : first.in_features] = first.weight
+            wider.bias.copy_(first.bias)
+        net[0] = wider
+    box = model.observation_space
+    low = np.concatenate([box.low, np.full(added, -np.inf, box.dtype)])
+    high = np.concatenate([box.high, np.full(added, np.inf, box.dtype)])
+    model.observation_space = gymnasium.spaces.Box(low, high, dtype=box.dtype)
+    model.policy.observation_space = model.observation_space
+
+
+def init_model(args: Args, venv) -> tuple:
+    """The model of ``--init-from`` and how many inputs it gained ((None, 0) without it); ValueError unless it
+    reads this run's observations and writes its actions (the same sizes) through an MLP of ``--net-arch``'s
+    widths (PPO). A PPO gains model whose frame this run's only extends at the end (:func:`added_gains_columns`)
+    is widened first (:func:`widen_inputs`)."""
     if not args.init_from:
-        return None
+        return None, 0
     folder = Path(args.init_from)
     model = {"ppo": PPO, "sac": SAC}[args.algo].load(folder / "model.zip", device="cpu")
+    added = added_gains_columns(args, json.loads((folder / "args.json").read_text())) if args.algo == "ppo" else 0
+    if added and model.observation_space.shape[0] + added == venv.observation_space.shape[0]:
+        widen_inputs(model, added)
+    else:
+        added = 0
     for what, theirs, ours in (("observation", model.observation_space.shape, venv.observation_space.shape),
                                ("action", model.action_space.shape, venv.action_space.shape)):  # fmt: skip
         if theirs != ours:
@@ -95,20 +146,25 @@ def init_model(args: Args, venv):
     if args.algo == "ppo" and _policy_widths(model) != hidden(args):
         raise ValueError(f"--init-from {folder}: its policy's hidden layers are {_policy_widths(model)} wide; give "
                          f"--net-arch {','.join(map(str, _policy_widths(model)))}")  # fmt: skip
-    return model
+    return model, added
 
 
 def warm_start(args: Args, model, venv) -> dict:
     """``--init-from``: the saved model's policy weights into ``model`` and its normalization statistics into
     ``venv`` (a ``VecNormalize``, with ``--normalize``); returns what ``metadata.json`` records of it."""
-    source = init_model(args, venv)
+    source, widened = init_model(args, venv)
     model.policy.load_state_dict(source.policy.state_dict())
     folder = Path(args.init_from)
     if args.normalize:
         with open(folder / "vecnormalize.pkl", "rb") as f:
             saved = pickle.load(f)
         venv.obs_rms, venv.ret_rms = copy.deepcopy(saved.obs_rms), copy.deepcopy(saved.ret_rms)
-    return {"folder": str(folder), "sha256": files_version(folder)}
+        added = venv.observation_space.shape[0] - venv.obs_rms.mean.shape[0]
+        if added:  # the widened inputs: raw values (mean 0, variance 1) until the running statistics move them
+            venv.obs_rms.mean = np.concatenate([venv.obs_rms.mean, np.zeros(added)])
+            venv.obs_rms.var = np.concatenate([venv.obs_rms.var, np.ones(added)])
+    record = {"folder": str(folder), "sha256": files_version(folder)}
+    return record | ({"widened_inputs": widened} if widened else {})
 
 
 def save(model, venv, folder: Path, args: Args) -> None:
