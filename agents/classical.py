@@ -21,12 +21,10 @@ import math
 
 import numpy as np
 
-from agents.classical_loop import ORACLE, PD, BatchedClassical, ClassicalArrays, pd_received
+from agents.classical_loop import ORACLE, PD, BatchedClassical, ClassicalArrays, model_torques, pd_received
 from agents.control import coupled_reference
 from agents.reference import network_timeout, scenario_of
-from envs.robosync import chain
 from envs.robosync.arms import nominal_tables
-from envs.robosync.dynamics import bias_torque, mass_matrix
 from envs.robosync.layout import ObsLayout, agent_names, read_observations
 from envs.robosync.portable import elementwise
 
@@ -42,16 +40,27 @@ def coupled(K: np.ndarray, y: np.ndarray, dy: np.ndarray, ref: np.ndarray) -> tu
 
 def model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, P: np.ndarray) -> np.ndarray:
     """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, 2)`` for the parameter columns ``P`` (N_PARAMS, l) of
-    the paper's 2-link arms."""
-    m11, m12, m22 = mass_matrix(q[:, 1], P)
-    n1, n2 = bias_torque(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], P)
-    return np.stack([m11 * v[:, 0] + m12 * v[:, 1] + n1, m12 * v[:, 0] + m22 * v[:, 1] + n2], -1)
+    the paper's arms (``agents.classical_loop.model_torques``, the compiled controllers' own)."""
+    return _model_torques(q, dq, v, P, _NO_LINKS, False)
 
 
 def chain_model_torque(q: np.ndarray, dq: np.ndarray, v: np.ndarray, links: np.ndarray) -> np.ndarray:
     """``M(q) v + C(q, dq) dq + g(q) + p(dq)`` ``(l, n)`` for n-link arms with link tables ``links``
-    (l, n, LINK_COLS) (``envs.robosync.chain``)."""
-    return np.einsum("rij,rj->ri", chain.mass_matrix(q, links), v) + chain.bias_torque(q, dq, links)
+    (l, n, LINK_COLS) (``envs.robosync.chain``; ``agents.classical_loop.model_torques``)."""
+    return _model_torques(q, dq, v, _NO_PARAMS, links, True)
+
+
+_NO_LINKS, _NO_PARAMS = np.zeros((1, 1, 1)), np.zeros((1, 1))
+"""the table a call of the other arm kind does not read"""
+
+
+def _model_torques(q, dq, v, P, links, chain: bool) -> np.ndarray:
+    def f64(a):
+        return np.ascontiguousarray(a, dtype=np.float64)
+
+    tau = np.empty(np.shape(q))
+    model_torques(f64(q), f64(dq), f64(v), f64(P), f64(links), chain, tau)
+    return tau
 
 
 def nominal_torque(nominal, y: np.ndarray, v: np.ndarray) -> np.ndarray:

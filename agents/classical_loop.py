@@ -124,6 +124,19 @@ def _model_torque(i, q, dq, v, P, links, chain, work, M, bias, tau):
 
 
 @numba.njit(cache=True)
+def model_torques(q, dq, v, P, links, chain, tau):
+    """:func:`_model_torque` of every robot into ``tau`` (l, n), with ``v`` (l, n): the paper's arms with
+    parameter columns ``P`` (N_PARAMS, l), or with ``chain`` the n-link chains ``links`` (l, n, LINK_COLS)
+    (the other table is not read; ``agents.classical.model_torque`` and ``chain_model_torque``)."""
+    l, nj = q.shape
+    m = nj if chain else 0  # the chain's scratch
+    work, M, bias = np.zeros((m, WORK_COLS)), np.empty((m, m)), np.empty(m)
+    for i in range(l):
+        _model_torque(i, q, dq, v[i], P[:, 0] if chain else P[:, i], links[i] if chain else links[0], chain, work,
+                      M, bias, tau)  # fmt: skip
+
+
+@numba.njit(cache=True)
 def pd_torque(e, o, c, chain, tau):
     """``agents.classical.PDController.act`` of env ``e`` from its agents' observations ``o`` (l, width) into
     ``tau`` (l, n): the filtered finite difference, eq. (6) (on a network :func:`pd_received`) and the nominal

@@ -56,6 +56,7 @@ HOMES = {
     "slot_heard": "agents/control.py",
     "controller_step": "agents/control.py",
     "check_model_width": "agents/actor.py",
+    "model_torques": "agents/classical_loop.py",
     "SETTLE": "baselines/protocol/episodes.py",
     "DIVERGED_COST": "baselines/protocol/episodes.py",
     "elementwise": "envs/robosync/portable.py",
@@ -192,6 +193,30 @@ def test_the_arm_input_term_is_the_inverse_mass_matrix_times_the_applied_torque(
             arm_input_term(tau, on, limit, m11, m12, m22, u)
             applied = np.clip(tau, -limit, limit) if on else np.zeros(2)
             np.testing.assert_allclose(u, np.linalg.solve([[m11, m12], [m12, m22]], applied), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("arm", ["paper", "chain3"])
+def test_the_model_torque_inverts_the_plant_s_forward_dynamics(arm):
+    """``agents.classical``'s model torque (one home: ``classical_loop.model_torques``, which the compiled PD and
+    oracle run) is the torque under which the plant's own forward dynamics give the acceleration ``v``: the
+    plant's acceleration under random torques, fed back as ``v``, returns those torques."""
+    from agents.classical import chain_model_torque, model_torque
+    from envs.robosync import chain, dynamics
+    from envs.robosync.arms import kernel_tables
+    from envs.robosync.scenario import Scenario
+
+    rng = np.random.default_rng(5)
+    nominal = Scenario.preset("nominal3" if arm == "chain3" else "nominal").nominal
+    table, is_chain = kernel_tables([nominal] * 4)
+    nj = nominal.n_links
+    q, dq, u = rng.uniform(-2, 2, (4, nj)), rng.uniform(-3, 3, (4, nj)), rng.uniform(-20, 20, (4, nj))
+    if is_chain:
+        got = chain_model_torque(q, dq, chain.acceleration(q, dq, u, table), table)
+    else:
+        P = table.T
+        a1, a2 = dynamics.acceleration(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], u[:, 0], u[:, 1], P)
+        got = model_torque(q, dq, np.stack([a1, a2], -1), P)
+    np.testing.assert_allclose(got, u, rtol=1e-9, atol=1e-9)
 
 
 # --- the metric window and the cost of failure -----------------------------------------------------
