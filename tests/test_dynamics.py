@@ -9,7 +9,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from envs.robosync.dynamics import ArmParams, energy, mass_matrix, param_table, rk4_advance, state_derivative
+from envs.robosync.dynamics import (
+    ArmParams,
+    energy,
+    mass_matrix,
+    param_table,
+    rk4_advance,
+    rk4_pair,
+    rk4_robot,
+    state_derivative,
+)
 from envs.robosync.scenario import PAPER_ROBOTS, Scenario
 from envs.robosync.simulator import Simulator
 
@@ -236,6 +245,28 @@ def test_rk4_is_fourth_order_on_a_smooth_case():
     print(f"RK4 errors at h = 4, 2, 1 ms: {errors}, ratios {ratios}")
     assert errors[-1] > 1e-10  # still well above the reference's own error
     assert np.all(ratios > 10) and np.all(ratios < 25)
+
+
+def test_rk4_pair_is_rk4_robot_bit_for_bit():
+    """Two robots stepped side by side (``rk4_pair``, the plant's path) give the bits of each stepped alone
+    (``rk4_robot``), over states whose friction reaches every branch of ``tanh`` (speeds from 1e-19 to 80
+    rad/s, zero), angles up to 1e4 rad, torques up to 50 N m and one to eight substeps."""
+    rng = np.random.default_rng(11)
+    n = 400
+    table = param_table(random_robots(rng, n))
+    q = rng.uniform(-np.pi, np.pi, (n, 2)) * np.where(rng.random((n, 1)) < 0.1, 3e3, 1.0)
+    dq = rng.choice([-1.0, 1.0], (n, 2)) * 10.0 ** rng.uniform(-19, np.log10(80), (n, 2))
+    dq[::17] = 0.0
+    x0, u = np.concatenate([q, dq], axis=1), rng.uniform(-50, 50, (n, 2))
+    for n_sub in (1, 4, 8):
+        paired, alone = x0.copy(), x0.copy()
+        for i in range(0, n, 2):
+            j = i + 1
+            rk4_pair(paired[i], paired[j], u[i, 0], u[i, 1], u[j, 0], u[j, 1], table[i], table[j], 2.5e-4, n_sub)
+        for i in range(n):
+            rk4_robot(alone[i], u[i, 0], u[i, 1], table[i], 2.5e-4, n_sub)
+        assert paired.tobytes() == alone.tobytes()
+        assert not np.array_equal(alone, x0)
 
 
 def test_rk4_rows_are_independent_and_substeps_compose():

@@ -23,6 +23,8 @@ that the older columns keep their places). The scalar kernels below use
 only arithmetic, ``np.sin``/``np.cos`` and :func:`friction_tanh`, so the same source runs element-wise on
 NumPy arrays (the controllers' model) and compiled by numba inside the RK4 loop (the plant), where the
 friction's four ``tanh`` run on four SIMD lanes with the C library's bits (``envs.robosync.libm_tanh``).
+The plant advances its robots two at a time (:func:`rk4_pair`): the same operations per robot, so the
+same bits, with two robots' work interleaved.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ import numpy as np
 from numba import types
 from numba.extending import overload
 
-from envs.robosync.libm_tanh import tanh4
+from envs.robosync.libm_tanh import tanh4, tanh8
 
 PARAM_COLUMNS = (
     "a1", "a2", "a3", "b1", "b2",
@@ -322,31 +324,55 @@ def _friction_tanh(x11, x21, x12, x22):
     return lambda x11, x21, x12, x22: (np.tanh(x11), np.tanh(x21), np.tanh(x12), np.tanh(x22))
 
 
-@numba.njit(cache=True)
-def mass_matrix(q2, P):
-    """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
-    c = np.cos(q2)
+@numba.njit(cache=True, inline="always")
+def mass_given(c, P):
+    """:func:`mass_matrix` given ``c = cos q2``."""
     return P[A1] + 2.0 * P[A2] * c, P[A4] + P[A2] * c, P[A3] + 0.0 * c
 
 
 @numba.njit(cache=True)
-def bias_torque(q1, q2, dq1, dq2, P):
-    """``C(q, dq) dq + g(q) + p(dq)``: Coriolis/centrifugal, gravity and friction (eqs. 1, 2)."""
-    coriolis = P[A2] * np.sin(q2)
-    s12 = np.sin(q1 + q2)
-    n1 = -coriolis * (2.0 * dq1 * dq2 + dq2 * dq2) + P[B1] * np.sin(q1) + P[B2] * s12
+def mass_matrix(q2, P):
+    """Entries ``(M11, M12, M22)`` of the inertia matrix M(q) (paper section 3); M21 = M12."""
+    return mass_given(np.cos(q2), P)
+
+
+@numba.njit(cache=True, inline="always")
+def sines(q1, q2):
+    """``(sin q1, sin q2, sin(q1 + q2))``, the sines that C and g take."""
+    return np.sin(q1), np.sin(q2), np.sin(q1 + q2)
+
+
+@numba.njit(cache=True, inline="always")
+def friction_arguments(dq1, dq2, P):
+    """The arguments of eq. (2)'s four ``tanh``: ``w1_k dq_k`` and ``w2_k dq_k`` of joints 1 and 2."""
+    return P[W1_1] * dq1, P[W2_1] * dq1, P[W1_2] * dq2, P[W2_2] * dq2
+
+
+@numba.njit(cache=True, inline="always")
+def bias_given(dq1, dq2, P, s, t):
+    """:func:`bias_torque` given ``s``, the :func:`sines`, and ``t``, the ``tanh`` of the :func:`friction_arguments`."""
+    s1, s2, s12 = s
+    coriolis = P[A2] * s2
+    n1 = -coriolis * (2.0 * dq1 * dq2 + dq2 * dq2) + P[B1] * s1 + P[B2] * s12
     n2 = coriolis * dq1 * dq1 + P[B2] * s12
-    t11, t21, t12, t22 = friction_tanh(P[W1_1] * dq1, P[W2_1] * dq1, P[W1_2] * dq2, P[W2_2] * dq2)
+    t11, t21, t12, t22 = t
     n1 = n1 + P[BV1] * dq1 + P[BF1_1] * t11 + P[BF2_1] * t21
     n2 = n2 + P[BV2] * dq2 + P[BF1_2] * t12 + P[BF2_2] * t22
     return n1, n2
 
 
 @numba.njit(cache=True)
-def acceleration(q1, q2, dq1, dq2, u1, u2, P):
-    """Paper eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``."""
-    m11, m12, m22 = mass_matrix(q2, P)
-    n1, n2 = bias_torque(q1, q2, dq1, dq2, P)
+def bias_torque(q1, q2, dq1, dq2, P):
+    """``C(q, dq) dq + g(q) + p(dq)``: Coriolis/centrifugal, gravity and friction (eqs. 1, 2)."""
+    x11, x21, x12, x22 = friction_arguments(dq1, dq2, P)
+    return bias_given(dq1, dq2, P, sines(q1, q2), friction_tanh(x11, x21, x12, x22))
+
+
+@numba.njit(cache=True, inline="always")
+def acceleration_given(dq1, dq2, u1, u2, P, c, s, t):
+    """:func:`acceleration` given ``c = cos q2``, ``s``, the :func:`sines`, and ``t``, the friction's ``tanh``."""
+    m11, m12, m22 = mass_given(c, P)
+    n1, n2 = bias_given(dq1, dq2, P, s, t)
     r1 = u1 - n1
     r2 = u2 - n2
     det = m11 * m22 - m12 * m12
@@ -354,39 +380,111 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
 
 
 @numba.njit(cache=True)
+def acceleration(q1, q2, dq1, dq2, u1, u2, P):
+    """Paper eq. (1): ``ddq = M(q)^-1 (u - C(q, dq) dq - g(q) - p(dq))``."""
+    x11, x21, x12, x22 = friction_arguments(dq1, dq2, P)
+    return acceleration_given(dq1, dq2, u1, u2, P, np.cos(q2), sines(q1, q2), friction_tanh(x11, x21, x12, x22))
+
+
+# --- RK4: one robot, or two side by side --------------------------------------------------------
+# A state is the tuple (q1, q2, dq1, dq2), a stage's accelerations the tuple (ddq1, ddq2); velocities enter
+# the positions analytically. A stage waits on the one before it, and most of its time is the latency of
+# the friction's tanh (a long chain of dependent operations) and of the sines: one robot leaves the CPU
+# idle. ``rk4_pair`` evaluates two robots' stages together, their eight tanh on eight lanes (two vectors,
+# their operations interleaved) and their sines side by side (a sine and a cosine of the same angle then
+# share glibc's ``sincos``, which returns the bits of its ``sin`` and ``cos``), all in one basic block
+# (``error_model="numpy"``: no branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm``
+# rules out). Each robot's operations, and so its bits, are those of ``rk4_robot``.
+
+
+@numba.njit(cache=True, inline="always")
+def _stage2(x, k1, h):
+    """The state RK4's second stage evaluates at: half a step along the first stage's slope."""
+    q1, q2, v1, v2 = x
+    return q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, v1 + 0.5 * h * k1[0], v2 + 0.5 * h * k1[1]
+
+
+@numba.njit(cache=True, inline="always")
+def _stage3(x, k1, k2, h):
+    """The state of the third stage: half a step along the second stage's slope."""
+    q1, q2, v1, v2 = x
+    return (q1 + 0.5 * h * (v1 + 0.5 * h * k1[0]), q2 + 0.5 * h * (v2 + 0.5 * h * k1[1]),
+            v1 + 0.5 * h * k2[0], v2 + 0.5 * h * k2[1])  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _stage4(x, k2, k3, h):
+    """The state of the fourth stage: a whole step along the third stage's slope."""
+    q1, q2, v1, v2 = x
+    return q1 + h * (v1 + 0.5 * h * k2[0]), q2 + h * (v2 + 0.5 * h * k2[1]), v1 + h * k3[0], v2 + h * k3[1]
+
+
+@numba.njit(cache=True, inline="always")
+def _rk4_sum(x, k1, k2, k3, k4, h):
+    """The state a substep ends at, from its four stages."""
+    q1, q2, v1, v2 = x
+    return (q1 + h * (v1 + h * (k1[0] + k2[0] + k3[0]) / 6.0), q2 + h * (v2 + h * (k1[1] + k2[1] + k3[1]) / 6.0),
+            v1 + h * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]) / 6.0,
+            v2 + h * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]) / 6.0)  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _acceleration_at(x, u, p):
+    return acceleration(x[0], x[1], x[2], x[3], u[0], u[1], p)
+
+
+@numba.njit(cache=True, inline="always")
+def _acceleration_pair(x, u, p, y, w, r):
+    """Eq. (1) for two robots (states ``x``, ``y``, torques ``u``, ``w``, parameter rows ``p``, ``r``): both
+    robots' sines and cosines, then their friction's eight ``tanh`` on eight SIMD lanes, then the rest."""
+    c, d = np.cos(x[1]), np.cos(y[1])
+    s, z = sines(x[0], x[1]), sines(y[0], y[1])
+    a11, a21, a12, a22 = friction_arguments(x[2], x[3], p)
+    b11, b21, b12, b22 = friction_arguments(y[2], y[3], r)
+    t = tanh8(a11, a21, a12, a22, b11, b21, b12, b22)
+    return (acceleration_given(x[2], x[3], u[0], u[1], p, c, s, t[:4]),
+            acceleration_given(y[2], y[3], w[0], w[1], r, d, z, t[4:]))  # fmt: skip
+
+
+@numba.njit(cache=True)
 def rk4_robot(x, u1, u2, p, h, n_sub):
     """Advance one robot's state ``x`` (4,) in place by ``n_sub`` classic RK4 steps of ``h``
     seconds under the held torque ``(u1, u2)``; ``p`` is its parameter row."""
-    q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
+    s, u = (x[0], x[1], x[2], x[3]), (u1, u2)
     for _ in range(n_sub):
-        # stages k1..k4 of the accelerations (joint 1: a*, joint 2: b*); velocities enter analytically
-        a1, b1 = acceleration(q1, q2, v1, v2, u1, u2, p)
-        a2, b2 = acceleration(q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, v1 + 0.5 * h * a1, v2 + 0.5 * h * b1, u1, u2, p)
-        a3, b3 = acceleration(
-            q1 + 0.5 * h * (v1 + 0.5 * h * a1),
-            q2 + 0.5 * h * (v2 + 0.5 * h * b1),
-            v1 + 0.5 * h * a2,
-            v2 + 0.5 * h * b2,
-            u1,
-            u2,
-            p,
-        )
-        a4, b4 = acceleration(
-            q1 + h * (v1 + 0.5 * h * a2), q2 + h * (v2 + 0.5 * h * b2), v1 + h * a3, v2 + h * b3, u1, u2, p
-        )
-        q1 += h * (v1 + h * (a1 + a2 + a3) / 6.0)
-        q2 += h * (v2 + h * (b1 + b2 + b3) / 6.0)
-        v1 += h * (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
-        v2 += h * (b1 + 2.0 * b2 + 2.0 * b3 + b4) / 6.0
-    x[0], x[1], x[2], x[3] = q1, q2, v1, v2
+        k1 = _acceleration_at(s, u, p)
+        k2 = _acceleration_at(_stage2(s, k1, h), u, p)
+        k3 = _acceleration_at(_stage3(s, k1, k2, h), u, p)
+        k4 = _acceleration_at(_stage4(s, k2, k3, h), u, p)
+        s = _rk4_sum(s, k1, k2, k3, k4, h)
+    x[0], x[1], x[2], x[3] = s
+
+
+@numba.njit(cache=True, error_model="numpy")
+def rk4_pair(x, y, u1, u2, w1, w2, p, r, h, n_sub):
+    """:func:`rk4_robot` of two robots side by side, the same bits: states ``x``, ``y`` (4,) in place, torques
+    ``(u1, u2)``, ``(w1, w2)``, parameter rows ``p``, ``r``."""
+    s, u, z, w = (x[0], x[1], x[2], x[3]), (u1, u2), (y[0], y[1], y[2], y[3]), (w1, w2)
+    for _ in range(n_sub):
+        k1, j1 = _acceleration_pair(s, u, p, z, w, r)
+        k2, j2 = _acceleration_pair(_stage2(s, k1, h), u, p, _stage2(z, j1, h), w, r)
+        k3, j3 = _acceleration_pair(_stage3(s, k1, k2, h), u, p, _stage3(z, j1, j2, h), w, r)
+        k4, j4 = _acceleration_pair(_stage4(s, k2, k3, h), u, p, _stage4(z, j2, j3, h), w, r)
+        s, z = _rk4_sum(s, k1, k2, k3, k4, h), _rk4_sum(z, j1, j2, j3, j4, h)
+    x[0], x[1], x[2], x[3] = s
+    y[0], y[1], y[2], y[3] = z
 
 
 @numba.njit(cache=True)
 def rk4_advance(x, u, P, h, n_sub):
     """Advance every row of ``x`` (n, 4) in place by ``n_sub`` classic RK4 steps of ``h`` seconds,
-    the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, N_PARAMS) table."""
-    for i in range(x.shape[0]):
-        rk4_robot(x[i], u[i, 0], u[i, 1], P[i], h, n_sub)
+    the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, N_PARAMS) table.
+    Robots go in pairs (:func:`rk4_pair`), the last one of an odd count alone."""
+    n = x.shape[0]
+    for i in range(0, n - 1, 2):
+        rk4_pair(x[i], x[i + 1], u[i, 0], u[i, 1], u[i + 1, 0], u[i + 1, 1], P[i], P[i + 1], h, n_sub)
+    if n % 2:
+        rk4_robot(x[n - 1], u[n - 1, 0], u[n - 1, 1], P[n - 1], h, n_sub)
 
 
 def state_derivative(x: np.ndarray, u: np.ndarray, table: np.ndarray) -> np.ndarray:
