@@ -306,12 +306,22 @@ def _step_parts(scenario: str, steps: int, rng: np.random.Generator) -> dict:
 
         return timed
 
+    def each(call, items):
+        """``call`` on every item, each result dropped as a real step drops it (a list of 3000 steps' outputs kept
+        alive would charge the allocator's growth to the part that made them)."""
+
+        def run():
+            for item in items:
+                call(item)
+
+        return run
+
     return {
-        "step": timer(lambda: [env.step(a) for a in actions]),
-        "kernel call": timer(lambda: [world.step_one(t) for t in torques]),
+        "step": timer(each(env.step, actions)),
+        "kernel call": timer(each(world.step_one, torques)),
         "of which RK4": timer(rk4, reset=False),
-        "actions -> array": timer(lambda: [stack_in_order(a, agents, (n, sc.n_joints)) for a in actions]),
-        "outputs": timer(lambda: [task.outputs(agents) for _ in actions]),
+        "actions -> array": timer(each(lambda a: stack_in_order(a, agents, (n, sc.n_joints)), actions)),
+        "outputs": timer(each(lambda _: task.outputs(agents), actions)),
     }
 
 
