@@ -26,7 +26,9 @@ and the model's input width), with a ValueError naming both.
 
 **Portable arithmetic.** A PPO model acts through ``agents.actor.Actor``: its mean action from the
 network's weights in float64 loops of a fixed order, not through torch, the same bits on every CPU
-(``agents.actor``). Other algorithms (SAC) act through ``predict``: their records reproduce on the
+(``agents.actor``); a recurrent torque model (``robosync train --algo recurrent-ppo``: sb3-contrib's
+``RecurrentPPO``) through ``agents.recurrent.RecurrentActor``, its LSTM's hidden state one per robot, zero at
+each episode's start (``reset``), step by step or batched alike. Other algorithms (SAC) act through ``predict``: their records reproduce on the
 CPU they were made on.
 
 Built-in ``ppo-gains``, ``ppo-torque`` and ``ppo-residual`` load the committed models in ``agents/artifacts/``;
@@ -60,6 +62,7 @@ from agents.actor import (  # noqa: F401 - MLPActor, model_width, save_actor: th
 from agents.control import coupled_reference
 from agents.history import FrameStack, StackedView, stacked_size
 from agents.loop import Period, scheduled_step_one
+from agents.recurrent import RecurrentActor
 from agents.reference import ControllerBank, scenario_of
 from agents.residual import ResidualPolicy
 from agents.schedule import (
@@ -370,7 +373,7 @@ class TorquePolicy:
                           scenario, "this torque model")  # fmt: skip
         self.n, self.n_joints = scenario.n_robots, scenario.nominal.n_links
         self.agents = agent_names(self.n)
-        self.model, self.normalize = model, normalizer or (lambda o: o)
+        self.model, self.normalize = _own_state(model), normalizer or (lambda o: o)
         self.limit = scenario.torque_limit
         self.scenario, self.frames = scenario, (features, history, self.n_joints * actions)
         self.view = self._view(1)
@@ -394,10 +397,12 @@ class TorquePolicy:
         feats = self.view(obs[None])[0]
         return dict(zip(self.agents, self.torques(self.view, feats[None])[0].astype(np.float32)))
 
-    def torques(self, view: StackedView, feats: np.ndarray) -> np.ndarray:
-        """The torques [N m] (N, l, n) float64 of the model on the features ``feats`` (N, l, size) of ``view``,
-        which is told the actions (its frames may end with them)."""
-        action, _ = self.model.predict(self.normalize(feats.reshape(-1, feats.shape[-1])), deterministic=True)
+    def torques(self, view: StackedView, feats: np.ndarray, model=None) -> np.ndarray:
+        """The torques [N m] (N, l, n) float64 of the model (``model``: that one, e.g. a batched form's own
+        recurrent state) on the features ``feats`` (N, l, size) of ``view``, which is told the actions (its
+        frames may end with them)."""
+        model = self.model if model is None else model
+        action, _ = model.predict(self.normalize(feats.reshape(-1, feats.shape[-1])), deterministic=True)
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(len(feats), self.n, self.n_joints), -1.0, 1.0)
         view.acted(action)
         return action * self.limit
@@ -405,16 +410,22 @@ class TorquePolicy:
 
 class BatchedTorque:
     """:class:`TorquePolicy` on ``n_envs`` envs of a batched world at once, each env as the policy alone
-    would act in it (rows of the MLP and every feature are per env: the same bits)."""
+    would act in it (rows of the MLP, of a recurrent actor's cell and every feature are per env: the same
+    bits). A recurrent actor keeps one hidden state per robot of every env, its own, zero at the start."""
 
     def __init__(self, policy: TorquePolicy, n_envs: int):
-        if hasattr(policy.model, "reset"):
-            raise ValueError("a recurrent torque model acts one env at a time")
         self.policy, self.view = policy, policy._view(n_envs)
+        self.model = _own_state(policy.model)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Torques (N, l, n) [N m] of the world's observations ``obs`` (N, l, width)."""
-        return self.policy.torques(self.view, self.view(obs))
+        return self.policy.torques(self.view, self.view(obs), self.model)
+
+
+def _own_state(model):
+    """``model``, or for a recurrent actor (``agents.recurrent.RecurrentActor``) a copy with a hidden state of
+    its own (its weights shared): policies built from one loaded model never share a memory."""
+    return model.fresh() if hasattr(model, "fresh") else model
 
 
 def load(path: str | os.PathLike):
@@ -432,7 +443,12 @@ def load(path: str | os.PathLike):
         if not (run / "model.zip").is_file():
             raise ValueError(f"no model.zip or actor.npz in {run}: give a run folder written by `robosync train`")
         args = json.loads((run / "args.json").read_text())
-        model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
+        if args["algo"] == "recurrent-ppo":  # the [rl] extra's sb3-contrib
+            from sb3_contrib import RecurrentPPO
+
+            model = RecurrentActor.from_recurrent_ppo(RecurrentPPO.load(run / "model.zip", device="cpu"))
+        else:
+            model = {"ppo": PPO, "sac": SAC}[args["algo"]].load(run / "model.zip", device="cpu")
         if args["algo"] == "ppo":
             model = Actor(model)
         normalizer = Normalizer(run / "vecnormalize.pkl")

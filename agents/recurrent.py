@@ -26,6 +26,8 @@ keeps its own, one row per observation row, zeroed by :meth:`reset` and where ``
 
 from __future__ import annotations
 
+import copy
+
 import numba
 import numpy as np
 
@@ -121,6 +123,12 @@ class RecurrentActor:
         if any(not isinstance(m, (torch.nn.Linear, torch.nn.Tanh)) for m in layers) or policy.squash_output:
             raise ValueError(f"RecurrentActor needs Linear + Tanh layers after the LSTM, got {layers}")
         return cls.from_torch(policy.lstm_actor, linear)
+
+    def fresh(self) -> RecurrentActor:
+        """The same actor (its weights shared) with a kept state of its own, none yet: one per policy that runs it."""
+        other = copy.copy(self)
+        other.state = None
+        return other
 
     def reset(self, rows=None) -> None:
         """Zero the kept state (all of it, or the rows of the mask or indices ``rows``)."""

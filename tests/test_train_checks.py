@@ -41,8 +41,8 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
 def test_help_shows_each_option_s_docstring(capsys):
     with pytest.raises(SystemExit):
         main(["train", "--help"])
-    out = capsys.readouterr().out
-    assert "slot decisions to train for" in out and "ppo or sac (default 'ppo')" in out
+    out = " ".join(capsys.readouterr().out.split())  # the help's lines joined
+    assert "slot decisions to train for" in out and "ppo, sac or recurrent" in out and "(default 'ppo')" in out
 
 
 def test_the_dev_scenarios_follow_the_training_arms_and_the_run_says_which(tmp_path, monkeypatch, capsys):

@@ -10,7 +10,11 @@ adds a bounded torque (``--residual-limit``) to the reference controller's every
 (``agents.residual``; the zero action is the paper's controller). ``--mode torque``: the shared
 policy commands the robot's joint torques from position-only features (``agents.learned``);
 ``--teacher pd`` first clones a teacher's torques (behaviour cloning with DAgger, ``baselines.imitate``)
-and scores the clone before RL (timestep 0 of the curve). The
+and scores the clone before RL (timestep 0 of the curve); ``--algo recurrent-ppo`` trains an LSTM policy
+(sb3-contrib's ``RecurrentPPO``, ``--lstm-hidden`` units), evaluated through the portable float64 LSTM of
+``agents.recurrent``; ``--privileged-critic`` (PPO) trains an asymmetric actor-critic, the critic reading each
+robot's true state and disturbance beside the blind actor's features, and saves the blind actor alone as the
+run's model (``baselines.train.privileged``). The
 training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each
 (``--scenario-weights NAME=W``: round(W x num-envs) for NAME, so it gives that share of the samples),
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never

@@ -21,7 +21,7 @@ from envs.robosync.task_kernels import SYNC_ERRORS
 
 MODES = ("gains", "torque", "residual")
 SPACES = ("paper", "tuner")
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "recurrent-ppo")
 BACKENDS = ("sb3", "rllib")
 
 
@@ -30,7 +30,8 @@ class Args:
     mode: str = "gains"
     """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
     algo: str = "ppo"
-    """ppo or sac"""
+    """ppo, sac or recurrent-ppo (torque mode: sb3-contrib's RecurrentPPO, an LSTM between the features and the
+    MLPs, its hidden state one per robot, zero at each episode's start; evaluated through agents.recurrent)"""
     suite: str = "v1"
     """the suite whose scenarios --scenarios and --eval-scenarios name (v1: v0's eight and three more; v2: real
     sensors, actuators and networks, gains mode)"""
@@ -113,6 +114,13 @@ class Args:
     under a lagged measurement, which the saturation fraction cannot tell from a push against the limit)"""
     net_arch: str = "64,64"
     """PPO: the hidden layers' widths of the policy and value MLPs (comma-separated)"""
+    lstm_hidden: int = 64
+    """recurrent-ppo: the hidden units of the actor's LSTM (and of the critic's own LSTM)"""
+    privileged_critic: bool = False
+    """PPO, torque mode: an asymmetric actor-critic: in training the value net also reads each robot's true joint
+    positions and velocities and the external torque on it (appended to its observation), the policy net only the
+    blind features; the run folder's model.zip + vecnormalize.pkl are the blind actor alone, an ordinary PPO torque
+    model (the whole model in privileged/; baselines.train.privileged)"""
     zero_init: bool = False
     """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
@@ -339,6 +347,7 @@ def _check_choices(args: Args) -> None:
         raise ValueError(f"--torque-swings is an option of the gains observation, trained with --backend sb3; got "
                          f"--mode {args.mode} --backend {args.backend}")  # fmt: skip
     hidden(args)
+    _check_learner(args)
     _check_init_from(args)
     if args.torque_features not in (1, 2, 3):
         raise ValueError(f"--torque-features must be 1, 2 or 3, got {args.torque_features}")
@@ -349,6 +358,24 @@ def _check_choices(args: Args) -> None:
             blind = [n for n in BUILTIN if not is_privileged(n)]
             raise ValueError(f"--teacher must be a built-in policy that is not privileged ({', '.join(blind)}), "
                              f"got {args.teacher!r}")  # fmt: skip
+
+
+def _check_learner(args: Args) -> None:
+    """``--algo recurrent-ppo`` and ``--privileged-critic``: the modes and backends that train them."""
+    if args.algo == "recurrent-ppo" and (args.mode, args.backend) != ("torque", "sb3"):
+        raise ValueError(f"--algo recurrent-ppo trains --mode torque with --backend sb3 (its portable LSTM actor runs "
+                         f"in agents.learned's torque policy); got --mode {args.mode} --backend {args.backend}")  # fmt: skip
+    if args.lstm_hidden < 1:
+        raise ValueError(f"--lstm-hidden must be >= 1 (the LSTM's units), got {args.lstm_hidden}")
+    if not args.privileged_critic:
+        return
+    if (args.mode, args.algo, args.backend) != ("torque", "ppo", "sb3"):
+        raise ValueError(f"--privileged-critic trains --mode torque --algo ppo with --backend sb3 (a critic that reads "
+                         f"the true state beside a blind MLP actor); got --mode {args.mode} --algo {args.algo} "
+                         f"--backend {args.backend}")  # fmt: skip
+    if args.init_from:
+        raise ValueError("--privileged-critic starts from a fresh critic: give no --init-from (a run folder's model is "
+                         "the blind actor alone, without the critic that reads the true state)")  # fmt: skip
 
 
 def _check_init_from(args: Args) -> None:

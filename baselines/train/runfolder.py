@@ -26,7 +26,7 @@ from baselines.train.dev import DevScore, tuned_dev_score
 from envs import robosync_v0
 from envs.robosync.suites import SUITES
 
-VERSIONED = ("robosync", "numpy", "numba", "gymnasium", "pettingzoo", "stable-baselines3", "torch", "ray")
+VERSIONED = ("robosync", "numpy", "numba", "gymnasium", "pettingzoo", "stable-baselines3", "sb3-contrib", "torch", "ray")
 """the packages whose versions ``metadata.json`` records (None where not installed)"""
 
 

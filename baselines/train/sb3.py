@@ -27,6 +27,7 @@ from baselines.imitate import clone
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
 from baselines.protocol.policies import load_policy
 from baselines.sb3 import MixtureVecEnv, robot_vec_env
+from baselines.train import privileged
 from baselines.train.config import (
     Args,
     base_of,
@@ -63,6 +64,8 @@ def make_vec_env(args: Args, names: list[str], reward_scales=None) -> MixtureVec
         else:
             env = robot_vec_env("RoboSync-v0", counts[k], seed=first[k], torque_features=args.torque_features,
                                 history=args.history, history_actions=args.history_actions, **kw)  # fmt: skip
+            if args.privileged_critic:
+                env = privileged.with_privileged(env)
         parts.append(env)
     return MixtureVecEnv(parts, reward_scales, part_seeds)
 
@@ -131,7 +134,7 @@ def init_model(args: Args, venv) -> tuple:
     if not args.init_from:
         return None, 0
     folder = Path(args.init_from)
-    model = {"ppo": PPO, "sac": SAC}[args.algo].load(folder / "model.zip", device="cpu")
+    model = algo_class(args.algo).load(folder / "model.zip", device="cpu")
     added = added_gains_columns(args, json.loads((folder / "args.json").read_text())) if args.algo == "ppo" else 0
     if added and model.observation_space.shape[0] + added == venv.observation_space.shape[0]:
         widen_inputs(model, added)
@@ -143,7 +146,7 @@ def init_model(args: Args, venv) -> tuple:
             raise ValueError(f"--init-from {folder}: its model reads {what}s of shape {theirs}, this run's envs give "
                              f"{ours}; train with the options that shaped its {what} (its args.json: --space, "
                              f"--history, --torque-features, --history-actions, the feature options)")  # fmt: skip
-    if args.algo == "ppo" and _policy_widths(model) != hidden(args):
+    if args.algo != "sac" and _policy_widths(model) != hidden(args):
         raise ValueError(f"--init-from {folder}: its policy's hidden layers are {_policy_widths(model)} wide; give "
                          f"--net-arch {','.join(map(str, _policy_widths(model)))}")  # fmt: skip
     return model, added
@@ -168,30 +171,54 @@ def warm_start(args: Args, model, venv) -> dict:
 
 
 def save(model, venv, folder: Path, args: Args) -> None:
-    """The model, its normalization and the args into ``folder``; a Ctrl-C waits until they are written."""
+    """The model, its normalization and the args into ``folder``; a Ctrl-C waits until they are written. With
+    ``--privileged-critic`` those are the blind actor's (``baselines.train.privileged.blind_export``), the whole
+    model in ``folder/privileged``."""
+    if args.privileged_critic:
+        _save(model, venv, folder / "privileged", args)
+        model, venv = privileged.blind_export(model, venv)
+    _save(model, venv, folder, args)
+
+
+def _save(model, venv, folder: Path, args: Args) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     with ctrl_c_held():
         model.save(folder / "model.tmp.zip")  # then renamed: an interruption never leaves half a model
         (folder / "model.tmp.zip").replace(folder / "model.zip")
-        if hasattr(venv, "save"):
+        if venv is not None and hasattr(venv, "save"):
             venv.save(str(folder / "vecnormalize.pkl.tmp"))
             (folder / "vecnormalize.pkl.tmp").replace(folder / "vecnormalize.pkl")
         write_atomic(folder / "args.json", saved_args(args))
 
 
+def algo_class(algo: str):
+    """The SB3 class of ``--algo algo`` (recurrent-ppo: sb3-contrib's ``RecurrentPPO``, in the [rl] extra)."""
+    if algo == "recurrent-ppo":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    return {"ppo": PPO, "sac": SAC}[algo]
+
+
 def build_model(args: Args, venv, out: Path):
-    """PPO or SAC on ``venv``, starting at the zero action (module docstring), logging to ``out/tb``."""
+    """PPO, RecurrentPPO or SAC on ``venv``, starting at the zero action (module docstring), logging to ``out/tb``;
+    ``--privileged-critic``: PPO's actor reads the blind columns only (``baselines.train.privileged``)."""
     policy_kwargs = {"log_std_init": args.log_std_init, "net_arch": hidden(args)}
-    if args.algo == "ppo":
-        model = PPO("MlpPolicy", venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
-                    learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95, ent_coef=0.0, clip_range=0.2,
-                    use_sde=args.sde, sde_sample_freq=-1, policy_kwargs=policy_kwargs, seed=args.seed, device="cpu",
-                    verbose=0)  # fmt: skip
+    policy = "MlpPolicy"
+    if args.algo == "recurrent-ppo":
+        policy, policy_kwargs["lstm_hidden_size"] = "MlpLstmPolicy", args.lstm_hidden
+    if args.privileged_critic:
+        policy, policy_kwargs["blind"] = privileged.PrivilegedCriticPolicy, privileged.blind_width(venv)
+    if args.algo != "sac":
+        model = algo_class(args.algo)(policy, venv, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=4,
+                                      learning_rate=args.learning_rate, gamma=args.gamma, gae_lambda=0.95,
+                                      ent_coef=0.0, clip_range=0.2, use_sde=args.sde, sde_sample_freq=-1,
+                                      policy_kwargs=policy_kwargs, seed=args.seed, device="cpu", verbose=0)  # fmt: skip
     else:
         model = SAC("MlpPolicy", venv, learning_rate=args.learning_rate, batch_size=args.batch_size, gamma=args.gamma,
                     learning_starts=min(5000, args.total_timesteps), policy_kwargs={"log_std_init": args.log_std_init},
                     seed=args.seed, device="cpu", verbose=0)  # fmt: skip
-    if args.zero_init and args.algo == "ppo":
+    if args.zero_init and args.algo != "sac":
         with torch.no_grad():
             model.policy.action_net.weight.zero_()
             model.policy.action_net.bias.zero_()
