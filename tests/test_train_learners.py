@@ -40,7 +40,8 @@ def _privileged_model(tmp_path, scenario="disturbance"):
 
     from baselines.train.sb3 import build_model, make_vec_env
 
-    args = Args(mode="torque", scenarios=scenario, num_envs=2, duration=1.2, reward_start=0.1, privileged_critic=True)
+    args = Args(mode="torque", scenarios=scenario, num_envs=2, duration=1.2, reward_start=0.1, batch_size=256,
+                privileged_critic=True)
     venv = VecNormalize(make_vec_env(args, [scenario]), gamma=args.gamma)
     venv.reset()
     rng = np.random.default_rng(0)
@@ -185,7 +186,7 @@ def test_a_recurrent_run_s_evaluated_policy_is_the_model_s_predict_over_episodes
             obs, *_ = env.step(dict(zip(env.agents, tau)))
             features, _, dones, _ = venv.step(tau)
             start = dones
-        assert not dones.all() or env.scenario.n_steps == 300
+        assert dones.all()  # the training env's episode ended at the same step
     assert worst < 1e-5, worst
     assert moved > 1e-4  # the compared actions change over the episode
     batched, alone = _blind_records(out)  # the batched form keeps one hidden state per robot of every env
