@@ -28,8 +28,8 @@ and the model's input width), with a ValueError naming both.
 network's weights in float64 loops of a fixed order, not through torch, the same bits on every CPU
 (``agents.actor``); a recurrent torque model (``robosync train --algo recurrent-ppo``: sb3-contrib's
 ``RecurrentPPO``) through ``agents.recurrent.RecurrentActor``, its LSTM's hidden state one per robot, zero at
-each episode's start (``reset``), step by step or batched alike. Other algorithms (SAC) act through ``predict``: their records reproduce on the
-CPU they were made on.
+each episode's start (``reset``), step by step or batched alike. Other algorithms (SAC) act through
+``predict``: their records reproduce on the CPU they were made on.
 
 Built-in ``ppo-gains``, ``ppo-torque`` and ``ppo-residual`` load the committed models in ``agents/artifacts/``;
 ``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
