@@ -29,8 +29,8 @@ network's weights in float64 loops of a fixed order, not through torch, the same
 (``agents.actor``). Other algorithms (SAC) act through ``predict``: their records reproduce on the
 CPU they were made on.
 
-Built-in ``ppo-gains``, ``ppo-torque`` and ``ppo-residual`` load the committed models in ``agents/artifacts/``;
-``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
+Built-in ``ppo-gains``, ``ppo-torque``, ``ppo-residual`` and ``ppo-gains-v2`` load the committed models in
+``agents/artifacts/``; ``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
 Loading a model unpickles parts of it (stable-baselines3 ``load``, VecNormalize statistics): load
 only files you trust.
 """
@@ -499,15 +499,20 @@ COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
+    "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-v2-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
-models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``."""
+models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``;
+``ppo-gains-v2``'s on suite v2's (its twelve scenarios of 2-joint arms; ``nominal3`` and ``ring3link``), warm
+started from ``ppo-gains``' and scheduled around ``adaptive-v2``'s quiet set, the network's ages in their view."""
 
 
-def _builtin(name: str, what: str):
+def _builtin(name: str, what: str, batched: bool = False):
     """The factory of the learned built-in ``name``: the committed model of the scenario's joint count.
-    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records."""
+    Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records.
+    ``batched``: its models have a batched form (gains models without ``--torque-swings``: every seed of a
+    scenario as one world, the records bit for bit those of the episodes one by one)."""
     models = COMMITTED_MODELS[name]
 
     def make(env):
@@ -521,9 +526,12 @@ def _builtin(name: str, what: str):
     make.__doc__ = (f"Built-in ``{name}``: {what}, the committed model for the scenario's joint count "
                     f"(``agents/artifacts/``: {', '.join(f'{models[n]} for {n} joints' for n in sorted(models))}).")  # fmt: skip
     make.version = lambda: " ".join(files_version(ARTIFACTS / models[n]) for n in sorted(models))
+    make.batched = batched
     return make
 
 
 make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")
+make_ppo_gains_v2 = _builtin("ppo-gains-v2", "the per-robot gains of the reference controller, trained on suite v2",
+                             batched=True)

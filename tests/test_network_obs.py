@@ -181,7 +181,8 @@ def test_a_gains_policy_runs_batched_with_the_per_step_records(scenario, history
     assert len({r["J"] for r in together}) == 3
 
 
-@pytest.mark.parametrize("model, scenario", [("ppo-gains", "latency16"), ("ppo-gains-3link", "ring3link")])
+@pytest.mark.parametrize("model, scenario", [("ppo-gains", "latency16"), ("ppo-gains-3link", "ring3link"),
+                                             ("ppo-gains-v2", "bursty"), ("ppo-gains-v2-3link", "ring3link")])
 def test_the_committed_gains_models_run_batched_with_the_per_step_records(model, scenario):
     pytest.importorskip("stable_baselines3")
     from agents.learned import ARTIFACTS, load

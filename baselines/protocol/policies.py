@@ -123,6 +123,12 @@ BUILTIN = {
         description="a hand-written gain scheduler: noise regime + torque-limit guard (blind)",
         version=2,
     ),
+    "ppo-gains-v2": PolicyEntry(
+        "agents.learned:make_ppo_gains_v2",
+        description="PPO, per-robot gains of the reference controller, fine-tuned on suite v2's train seeds from "
+        "ppo-gains around adaptive-v2's quiet set, the network's message ages in its view (a model per joint count)",
+        boards=("v2",),
+    ),
     "adaptive-v2": PolicyEntry(
         "agents.adaptive:make_v2",
         description="adaptive's rule with its regime sets re-tuned on suite v2's train seeds, chosen on its dev seeds",
