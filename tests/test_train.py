@@ -290,6 +290,35 @@ def test_init_from_starts_a_run_at_a_saved_model_s_weights_and_normalization(tmp
     assert not out.exists()
 
 
+def test_warm_log_std_raises_the_saved_log_std_to_its_floor_and_nothing_else(tmp_path, capsys):
+    """``--warm-log-std``: each action's log std starts at the larger of the saved one and the floor, every
+    other weight is the saved model's, metadata records the log std it started at; without --init-from, or
+    for SAC, it is refused."""
+    import dataclasses
+
+    from baselines.train import Args
+    from baselines.train.sb3 import build_model, make_vec_env, warm_start
+
+    args = Args(scenarios="nominal", num_envs=2, duration=0.3, space="tuner", reward="log", log_std_init=-2.0)
+    source, _ = _saved_run(tmp_path / "a", args)
+    saved = source.policy.state_dict()
+    for floor, want in ((-1.5, [-1.5] * 4), (-3.0, [-2.0] * 4)):
+        warm = dataclasses.replace(args, seed=1, init_from=str(tmp_path / "a"), warm_log_std=floor)
+        venv = VecNormalize(make_vec_env(warm, ["nominal"]), gamma=warm.gamma)
+        model = build_model(warm, venv, tmp_path / "b")
+        assert warm_start(warm, model, venv)["warm_log_std"] == want
+        got = model.policy.state_dict()
+        assert got["log_std"].tolist() == want
+        assert all(np.array_equal(saved[k], got[k]) for k in saved if k != "log_std")
+    base = ["train", "--scenarios", "nominal", "--space", "tuner", "--reward", "log", "--warm-log-std", "-2",
+            "--out", str(tmp_path / "refused")]  # fmt: skip
+    assert main(base) == 2
+    assert "--warm-log-std applies to a warm start: give --init-from" in capsys.readouterr().err
+    assert main([*base, "--init-from", str(tmp_path / "a"), "--algo", "sac"]) == 2
+    assert "--warm-log-std raises a PPO model's log std; got --algo sac" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()
+
+
 def test_init_from_widens_a_gains_model_whose_frame_the_run_extends_at_its_end(tmp_path):
     """``--init-from`` a gains model without the network's columns into a ``--network-obs`` (and ``--torque-swings``)
     run: the new inputs get zero weights, so the warm model's actions and values on any observation are the

@@ -118,10 +118,13 @@ class Args:
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
     init_from: str = ""
     """a run folder of ``robosync train`` (e.g. a committed model in agents/artifacts) to start from: its policy's
-    weights (log std included, so --log-std-init, --zero-init do not apply) and its observation and reward
-    normalization; its mode and algo must be this run's and its observation and action sizes this run's envs',
+    weights (log std included, so --log-std-init, --zero-init do not apply; --warm-log-std raises it) and its
+    observation and reward normalization; its mode and algo must be this run's and its observation and action sizes this run's envs',
     except that a PPO gains model without the --torque-swings or --network-obs columns that this run adds at the
     frame's end is widened, the new inputs at zero weight (baselines.train.sb3.widen_inputs)"""
+    warm_log_std: float = -math.inf
+    """PPO, with --init-from: each action's log std starts at least at this (the saved model's where that is
+    larger; -inf: the saved ones), so a warm start whose model stopped exploring explores again"""
     sde: bool = False
     """PPO: state-dependent exploration (gSDE), its noise drawn once per rollout: gains explored as a
     steady offset instead of a per-decision jitter"""
@@ -355,8 +358,12 @@ def _check_init_from(args: Args) -> None:
     """``--init-from``: a folder holding an SB3 model of this run's mode and algo (the sizes are checked against
     the envs once they are built, ``baselines.train.sb3.warm_start``)."""
     if not args.init_from:
+        if args.warm_log_std > -math.inf:
+            raise ValueError("--warm-log-std applies to a warm start: give --init-from")
         return
     folder = Path(args.init_from)
+    if args.warm_log_std > -math.inf and args.algo != "ppo":
+        raise ValueError(f"--warm-log-std raises a PPO model's log std; got --algo {args.algo}")
     if args.backend != "sb3" or args.teacher:
         raise ValueError("--init-from starts an SB3 run from a saved model: give --backend sb3 and no --teacher "
                          "(behaviour cloning would replace its weights)")  # fmt: skip

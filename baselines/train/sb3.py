@@ -154,6 +154,10 @@ def warm_start(args: Args, model, venv) -> dict:
     ``venv`` (a ``VecNormalize``, with ``--normalize``); returns what ``metadata.json`` records of it."""
     source, widened = init_model(args, venv)
     model.policy.load_state_dict(source.policy.state_dict())
+    raised = args.warm_log_std > -math.inf
+    if raised:
+        with torch.no_grad():
+            model.policy.log_std.clamp_(min=args.warm_log_std)
     folder = Path(args.init_from)
     if args.normalize:
         with open(folder / "vecnormalize.pkl", "rb") as f:
@@ -164,6 +168,7 @@ def warm_start(args: Args, model, venv) -> dict:
             venv.obs_rms.mean = np.concatenate([venv.obs_rms.mean, np.zeros(added)])
             venv.obs_rms.var = np.concatenate([venv.obs_rms.var, np.ones(added)])
     record = {"folder": str(folder), "sha256": files_version(folder)}
+    record |= {"warm_log_std": model.policy.log_std.tolist()} if raised else {}
     return record | ({"widened_inputs": widened} if widened else {})
 
 
