@@ -289,11 +289,7 @@ class GainScheduledPolicy(ControllerPolicy):
 
 
     def batched(self, n_envs: int) -> BatchedGains:
-        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form); a
-        ``swings`` policy has none (:class:`BatchedGains` does not build that column): it runs step by step."""
-        if self.swings:
-            raise ValueError("a torque-swings gains policy has no batched form (BatchedGains does not build the "
-                             "swings column); run it step by step")
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
         return BatchedGains(self, n_envs)
 
 
@@ -331,6 +327,8 @@ class BatchedGains:
         p = self.policy
         gain_observations(obs, p.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
         seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, self.decisions == 0)
+        if p.swings:  # the period just run, of every env (the live ones' rows are taken below)
+            seen = with_swings(seen, self.period, p.n_joints)
         if p.network is not None:
             seen = np.concatenate([seen, p.network(obs)], axis=2)
         if self.stack is None:
@@ -455,9 +453,7 @@ def load(path: str | os.PathLike):
                                    network_obs=args.get("network_obs", False))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
-    # .batched(n_envs): every seed of a scenario as one world (a --torque-swings gains model runs step by step:
-    # BatchedGains does not build that column)
-    make.batched = args["mode"] == "torque" or (args["mode"] == "gains" and not args.get("torque_swings", False))
+    make.batched = args["mode"] in ("torque", "gains")  # .batched(n_envs): every seed of a scenario as one world
     return make
 
 

@@ -193,8 +193,8 @@ def test_torque_swings_are_the_steps_whose_applied_torque_swung_past_the_limit(s
 @pytest.mark.parametrize("network_obs", [False, True])
 def test_the_env_and_the_policy_size_one_gains_frame_alike(tuner, swings, network_obs):
     """Every combination of the gains options: ``gains_frame_size`` is the training env's per-robot width,
-    the evaluated policy accepts a model of exactly that width and refuses one column more; a swings
-    policy refuses a batched form (it runs step by step), any other gives one."""
+    the evaluated policy accepts a model of exactly that width and refuses one column more, and gives a
+    batched form."""
     from agents.gainset import read_gains
     from agents.learned import GainScheduledPolicy
     from agents.schedule import GainsCore, gains_frame_size
@@ -209,8 +209,54 @@ def test_the_env_and_the_policy_size_one_gains_frame_alike(tuner, swings, networ
     policy = GainScheduledPolicy(env, _Recorder(width), space=space, swings=swings, network_obs=network_obs)
     with pytest.raises(ValueError, match="gains model"):
         GainScheduledPolicy(env, _Recorder(width + 1), space=space, swings=swings, network_obs=network_obs)
-    if swings:
-        with pytest.raises(ValueError, match="no batched form"):
-            policy.batched(2)
-    else:
-        assert policy.batched(2) is not None
+    assert policy.batched(2) is not None
+
+
+class _Seeing:
+    """A gains model that acts as ``model`` does and keeps the largest value it saw in column ``column``."""
+
+    def __init__(self, model, column: int):
+        self.model, self.column, self.largest = model, column, 0.0
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def predict(self, obs, deterministic=True):
+        self.largest = max(self.largest, float(np.max(obs[:, self.column])))
+        return self.model.predict(obs, deterministic=deterministic)
+
+
+@pytest.mark.parametrize("history", [1, 2])
+def test_a_torque_swings_policy_runs_batched_with_the_per_step_records(history):
+    """A ``swings`` gains policy's batched form (every seed of ``delayed`` as one world) gives each seed's
+    per-step records bit for bit: its swings column is the step-by-step policy's, and it is not zero there
+    (the fast observer chatters under the lag)."""
+    from agents.actor import MLPActor
+    from agents.gainset import read_gains
+    from agents.learned import GainScheduledPolicy
+    from agents.schedule import gains_frame_size
+    from agents.space import TunerSpace
+    from baselines.protocol.episodes import run_episode, run_policy
+    from envs.robosync.suites import SUITES
+
+    space = TunerSpace.from_gains(read_gains("agents/artifacts/adaptive/quiet/gains.json"), guard=True)
+    width = gains_frame_size(2, space, swings=True)
+    rng = np.random.default_rng(3)
+    actor = MLPActor([rng.normal(0, 0.3, (16, width * history)), rng.normal(0, 0.3, (4, 16))],
+                     [np.zeros(16), np.zeros(4)])  # fmt: skip
+    sc = SUITES["v1"].scenario("delayed").with_overrides(duration=1.6)
+    models = []
+
+    def make(env):
+        models.append(_Seeing(actor, width - 1))
+        return GainScheduledPolicy(env, models[-1], space=space, history=history, swings=True)
+
+    make.batched = True
+    seeds = [0, 1, 2]
+    together = run_policy("swings", make, "delayed", sc, seeds, {})
+    make.batched = False
+    alone = [run_episode("swings", make, "delayed", sc, s, {}) for s in seeds]
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in together] == [
+        {k: v for k, v in r.items() if k != "wall_s"} for r in alone]  # fmt: skip
+    assert len({r["J"] for r in together}) == 3
+    assert all(m.largest > 0.1 for m in models), [m.largest for m in models]
