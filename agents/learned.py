@@ -493,12 +493,14 @@ def _committed(name: str):
 
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
+    "ppo-gains-lag": {2: "ppo-gains-lag", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
-models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``."""
+models were trained on suite v0's scenarios (``ppo-gains-lag``'s on v1's nine 2-joint ones, ``delayed`` weighted),
+the 3-joint ones on ``nominal3`` and ``ring3link``."""
 
 
 def _builtin(name: str, what: str):
@@ -521,5 +523,6 @@ def _builtin(name: str, what: str):
 
 
 make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
+make_ppo_gains_lag = _builtin("ppo-gains-lag", "ppo-gains warm-started with delayed weighted and the torque swings")
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")

@@ -89,6 +89,13 @@ BUILTIN = {
         description="PPO, per-robot gains of the reference controller (learned; a model per joint count)",
         version=3,
     ),
+    # ppo-gains-lag: ppo-gains warm-started with delayed weighted in its mixture and the torque-swings column (issue 31);
+    # a v1 row only (trained on v1's 2-joint scenarios; its 3-joint scenarios keep ppo-gains' 3-link model)
+    "ppo-gains-lag": PolicyEntry(
+        "agents.learned:make_ppo_gains_lag",
+        description="ppo-gains warm-started on suite v1 with delayed weighted, seeing its torque swings (learned)",
+        boards=("v1",),
+    ),
     # ppo-torque v3: a new model, cloned from pd (DAgger) on feature set 2 (a low-passed velocity, K-weighted sums)
     "ppo-torque": PolicyEntry(
         "agents.learned:make_ppo_torque",
