@@ -292,11 +292,7 @@ class GainScheduledPolicy(ControllerPolicy):
 
 
     def batched(self, n_envs: int) -> BatchedGains:
-        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form); a
-        ``swings`` policy has none (:class:`BatchedGains` does not build that column): it runs step by step."""
-        if self.swings:
-            raise ValueError("a torque-swings gains policy has no batched form (BatchedGains does not build the "
-                             "swings column); run it step by step")
+        """The same policy on ``n_envs`` envs at once (``baselines.protocol.rollout``'s batched form)."""
         return BatchedGains(self, n_envs)
 
 
@@ -334,6 +330,8 @@ class BatchedGains:
         p = self.policy
         gain_observations(obs, p.Kn, self.bank.bundle, tuple(self.period), self.action, self.gobs)
         seen = self.gobs if self.history is None else self.history.observe(self.gobs, envs, self.decisions == 0)
+        if p.swings:  # the period just run, of every env (the live ones' rows are taken below)
+            seen = with_swings(seen, self.period, p.n_joints)
         if p.network is not None:
             seen = np.concatenate([seen, p.network(obs)], axis=2)
         if self.stack is None:
@@ -471,9 +469,7 @@ def load(path: str | os.PathLike):
                                    network_obs=args.get("network_obs", False))  # fmt: skip
 
     make.version = lambda: files_version(run, files)
-    # .batched(n_envs): every seed of a scenario as one world (a --torque-swings gains model runs step by step:
-    # BatchedGains does not build that column)
-    make.batched = args["mode"] == "torque" or (args["mode"] == "gains" and not args.get("torque_swings", False))
+    make.batched = args["mode"] in ("torque", "gains")  # .batched(n_envs): every seed of a scenario as one world
     return make
 
 
@@ -513,22 +509,24 @@ def _committed(name: str):
 
 COMMITTED_MODELS = {
     "ppo-gains": {2: "ppo-gains", 3: "ppo-gains-3link"},
+    "ppo-gains-lag": {2: "ppo-gains-lag", 3: "ppo-gains-3link"},
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
     "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-v2-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
-models were trained on suite v0's scenarios, the 3-joint ones on ``nominal3`` and ``ring3link``;
-``ppo-gains-v2``'s on suite v2's (its twelve scenarios of 2-joint arms; ``nominal3`` and ``ring3link``), warm
-started from ``ppo-gains``' and scheduled around ``adaptive-v2``'s quiet set, the network's ages in their view."""
+models were trained on suite v0's scenarios (``ppo-gains-lag``'s on v1's nine 2-joint ones, ``delayed`` weighted),
+the 3-joint ones on ``nominal3`` and ``ring3link``; ``ppo-gains-v2``'s on suite v2's (its twelve scenarios of
+2-joint arms; ``nominal3`` and ``ring3link``), warm started from ``ppo-gains``' and scheduled around
+``adaptive-v2``'s quiet set, the network's ages in their view."""
 
 
 def _builtin(name: str, what: str, batched: bool = False):
     """The factory of the learned built-in ``name``: the committed model of the scenario's joint count.
     Its ``version()`` hashes every model it holds, so a new or retrained one re-scores its records.
-    ``batched``: its models have a batched form (gains models without ``--torque-swings``: every seed of a
-    scenario as one world, the records bit for bit those of the episodes one by one)."""
+    ``batched``: the board runs its models in their batched form (every seed of a scenario as one world, the
+    records bit for bit those of the episodes one by one, ``BatchedGains``); without it, episode by episode."""
     models = COMMITTED_MODELS[name]
 
     def make(env):
@@ -547,6 +545,7 @@ def _builtin(name: str, what: str, batched: bool = False):
 
 
 make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference controller")
+make_ppo_gains_lag = _builtin("ppo-gains-lag", "ppo-gains warm-started with delayed weighted and the torque swings")
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")
 make_ppo_gains_v2 = _builtin("ppo-gains-v2", "the per-robot gains of the reference controller, trained on suite v2",
