@@ -23,7 +23,7 @@ from agents.reference import ReferenceController  # noqa: E402
 from baselines.protocol.episodes import SEED_SETS, check_scenario, episode_metrics, run_policy  # noqa: E402
 from baselines.protocol.policies import load_policy  # noqa: E402
 from baselines.protocol.rollout import Rollout  # noqa: E402
-from envs.robosync.jax import fastmath  # noqa: E402
+from envs.robosync.jax import fastmath, plant  # noqa: E402
 from envs.robosync.jax import reference as jr  # noqa: E402
 from envs.robosync.jax import world as jw  # noqa: E402
 from envs.robosync.suites import SUITES  # noqa: E402
@@ -168,6 +168,47 @@ def test_reset_and_step_are_pure_and_batch_with_vmap(params):
     assert reward.shape == done.shape == (4,) and not bool(done.any())
     s1, obs1, reward1, _ = jax.jit(jw.step)(one, actions[0])
     np.testing.assert_allclose(np.asarray(obs1), np.asarray(obs[1]), rtol=1e-6, atol=1e-6)
+
+
+def test_the_plants_batched_loop_equals_one_envs_bit_for_bit_and_differentiates():
+    """``plant.advance`` under ``jax.vmap`` (its own batching: one flat axis of envs x robots), nested, and with
+    an unbatched argument: every env's numbers are the unbatched call's, bit for bit; ``jax.grad`` and
+    ``jax.jvp`` go through it (float64: the gradient against a central difference)."""
+    with jax.enable_x64(True):
+        p = jw.make_params("nominal3", "float64", duration=0.05)
+        sc = p.scenario
+        s = jw.reset_batch(jax.random.split(jax.random.key(5), 6), p)
+        u = jax.random.uniform(jax.random.key(6), s.q.shape, jnp.float64, -5.0, 5.0)
+        links = s.episode.links[:, 0]
+        f = jax.jit(lambda q, dq, u, P: plant.advance(q, dq, u, P, sc.physics_dt, sc.substeps))
+        q, dq = jax.vmap(f)(s.q, s.dq, u, links)
+        for i in range(6):
+            qi, dqi = f(s.q[i], s.dq[i], u[i], links[i])
+            np.testing.assert_array_equal(np.asarray(qi), np.asarray(q[i]))
+            np.testing.assert_array_equal(np.asarray(dqi), np.asarray(dq[i]))
+        pair = lambda a: a.reshape(2, 3, *a.shape[1:])  # noqa: E731
+        nested, _ = jax.vmap(jax.vmap(f))(pair(s.q), pair(s.dq), pair(u), pair(links))
+        np.testing.assert_array_equal(np.asarray(nested).reshape(q.shape), np.asarray(q))
+        shared, _ = jax.vmap(f, in_axes=(0, 0, 0, None))(s.q, s.dq, u, links[0])
+        np.testing.assert_array_equal(np.asarray(shared[0]), np.asarray(q[0]))
+        assert not np.array_equal(np.asarray(shared[1]), np.asarray(q[1]))  # env 1 has other links
+        loss = lambda u: jnp.sum(jax.vmap(f)(s.q, s.dq, u, links)[1] ** 2)  # noqa: E731
+        grad = np.asarray(jax.grad(loss)(u))
+        e = np.zeros(u.shape)
+        e[2, 1, 0] = 1e-4
+        central = (loss(u + e) - loss(u - e)) / 2e-4
+        np.testing.assert_allclose(grad[2, 1, 0], float(central), rtol=1e-6)
+        _, tangent = jax.jvp(loss, (u,), (jnp.asarray(e / 1e-4),))
+        np.testing.assert_allclose(float(tangent), grad[2, 1, 0], rtol=1e-9)
+
+
+def test_the_plants_ldl_solve_solves():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(4, 4))
+    M, b = A @ A.T + 4 * np.eye(4), rng.normal(size=4)
+    with jax.enable_x64(True):
+        x = plant.ldl_solve([[jnp.float64(v) for v in row] for row in M], [jnp.float64(v) for v in b])
+    np.testing.assert_allclose(np.array(x, float), np.linalg.solve(M, b), rtol=1e-12)
 
 
 def test_reset_draws_the_scenarios_distributions(params):

@@ -2,10 +2,11 @@
 
 One kernel serves every arm, the paper's 2-link one included (as ``ChainParams.from_arm``): the
 composite-rigid-body ``M(q)``, ``C(q, dq) dq + g(q)`` by the recursive Newton-Euler algorithm with
-``ddq = 0``, the friction of eq. (2) and a Cholesky solve, the recursions of ``envs.robosync.chain``
-unrolled over the (static) number of joints. Positions and velocities travel as tuples of ``n``
-arrays, one per joint, each of the batch's shape (environments x robots), so XLA sees one fused
-element-wise program over the batch and no gathers. The numba kernels keep their own operation
+``ddq = 0``, the friction of eq. (2) and an ``L D L^T`` solve, the recursions of ``envs.robosync.chain``
+unrolled over the (static) number of joints. Positions and velocities travel as lists of ``n``
+arrays, one per joint; :func:`advance` flattens every leading axis (under ``jax.vmap`` the batch's too:
+environments x robots) into one contiguous axis per joint and link column, so XLA sees one fused
+element-wise program over a flat batch and no gathers. The numba kernels keep their own operation
 order (the boards' bits); this one agrees with them to rounding (``docs/jax.md``).
 
 A robot's link table is ``(..., n, LINK_COLS)``, columns ``envs.robosync.chain.LINK_COLUMNS``.
@@ -13,8 +14,11 @@ A robot's link table is ``(..., n, LINK_COLS)``, columns ``envs.robosync.chain.L
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from envs.robosync.chain import BF1, BF2, BV, COM, GEAR, GRAV, INERTIA, LENGTH, MASS, ROTOR, W1, W2
 from envs.robosync.jax import fastmath
@@ -137,18 +141,41 @@ def cholesky_solve(M, b) -> list:
             for k in range(j):
                 v = v - L[i][k] * L[j][k]
             L[i][j] = v * r[j]
+    return substitute(L, substitute(L, b, after=r), after=r, transposed=True)
+
+
+def substitute(L, b, before=None, after=None, transposed: bool = False) -> list:
+    """``x`` with ``x_i = (before_i b_i - sum_k L_ik x_k) after_i`` in order (``k < i``: the forward substitution of
+    the strictly lower triangle of ``L``), or with ``L_ki`` in reverse order (``k > i``, ``transposed``: the backward
+    substitution of ``L^T``); ``before``, ``after``: per-row factors, none for 1."""
+    n = len(b)
     x = [None] * n
-    for i in range(n):
-        v = b[i]
-        for k in range(i):
-            v = v - L[i][k] * x[k]
-        x[i] = v * r[i]
-    for i in range(n - 1, -1, -1):
-        v = x[i]
-        for k in range(i + 1, n):
-            v = v - L[k][i] * x[k]
-        x[i] = v * r[i]
+    for i in range(n - 1, -1, -1) if transposed else range(n):
+        v = b[i] if before is None else b[i] * before[i]
+        for k in range(i + 1, n) if transposed else range(i):
+            v = v - (L[k][i] if transposed else L[i][k]) * x[k]
+        x[i] = v if after is None else v * after[i]
     return x
+
+
+def ldl_solve(M, b) -> list:
+    """``M^-1 b`` for a symmetric positive definite ``M`` (nested lists) by ``M = L D L^T``, unrolled: the
+    plant's solve. Unlike :func:`cholesky_solve` it takes no square root: XLA's CPU backend left every
+    float64 loop that evaluated one on scalars (LLVM did not vectorize it), float32's not."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    d, r = [None] * n, [None] * n  # D_jj, 1 / D_jj
+    for j in range(n):
+        v = M[j][j]
+        for k in range(j):
+            v = v - L[j][k] * L[j][k] * d[k]
+        d[j], r[j] = v, 1.0 / v
+        for i in range(j + 1, n):
+            v = M[i][j]
+            for k in range(j):
+                v = v - L[i][k] * L[j][k] * d[k]
+            L[i][j] = v * r[j]
+    return substitute(L, substitute(L, b), before=r, transposed=True)
 
 
 def acceleration(q, dq, u, C, one=None) -> list:
@@ -158,7 +185,7 @@ def acceleration(q, dq, u, C, one=None) -> list:
     s, c = angles(q, one)
     nb = bias(links, s, c, dq)
     p = friction(C, dq, friction_tanh(C, dq))
-    return cholesky_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, p)])
+    return ldl_solve(mass_matrix(links, s, c), [uk - bk - fk for uk, bk, fk in zip(u, nb, p)])
 
 
 # RK4 as a loop over stage evaluations: stage s evaluates the acceleration at
@@ -206,6 +233,46 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     carry = jax.lax.fori_loop(0, 4 * n_sub, stage, (list(q), list(dq), zero, zero, zero, zero, zero))
     q, v, *_ = fold(4 * n_sub - 1, *carry)
     return q, v
+
+
+def _advance(q, dq, u, P, h: float, n_sub: int):
+    """:func:`rk4` on arrays ``q``, ``dq``, ``u`` (..., n) and tables ``P`` (..., n, LINK_COLS), every leading
+    axis flattened into one, contiguous per joint and link column (the loop reads ``(M,)`` arrays)."""
+    n, lead = q.shape[-1], q.shape[:-1]
+    per_joint = lambda a: list(jnp.moveaxis(a, -1, 0).reshape(n, -1))  # noqa: E731
+    C = jnp.moveaxis(P, (-2, -1), (0, 1)).reshape(n, P.shape[-1], -1)  # (n, LINK_COLS, M)
+    q, v = rk4(per_joint(q), per_joint(dq), per_joint(u), jnp.moveaxis(C, (0, 1), (-2, -1)), h, n_sub)
+    back = lambda xs: jnp.moveaxis(jnp.stack(xs), 0, -1).reshape(*lead, n)  # noqa: E731
+    return back(q), back(v)
+
+
+@functools.cache
+def _advance_op(h: float, n_sub: int):
+    """:func:`_advance` of ``h`` and ``n_sub`` whose batching (``jax.vmap``) folds the mapped axis into the
+    flat one instead of keeping it apart (custom_vmap), differentiable (custom_jvp: the JVP of
+    :func:`_advance`, which JAX also transposes for reverse mode)."""
+    plain = functools.partial(_advance, h=h, n_sub=n_sub)
+    batched = custom_vmap(plain)
+
+    @batched.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
+        return batched(*args), (True, True)
+
+    op = jax.custom_jvp(batched)
+    op.defjvp(lambda primals, tangents: jax.jvp(plain, primals, tangents))
+    return op
+
+
+def advance(q, dq, u, P, h: float, n_sub: int):
+    """``n_sub`` RK4 steps (:func:`rk4`) of ``q``, ``dq`` under ``u`` (..., n) [rad, rad/s, N m] with link tables
+    ``P`` (..., n, LINK_COLS): the new ``(q, dq)``, of ``q``'s shape.
+
+    Written for any leading shape, and so for one environment (``(l, n)``); under ``jax.vmap`` (the batch of
+    :func:`envs.robosync.jax.world.step_batch`) the loop runs on one flat axis of environments x robots per
+    joint instead of ``(N, l)`` arrays, which XLA's CPU backend vectorizes better (an inner axis of 4 robots
+    is half a float32 AVX2 vector), with the same numbers bit for bit (``docs/jax.md``, Throughput)."""
+    return _advance_op(float(h), int(n_sub))(q, dq, u, P)
 
 
 def joints(a) -> list:

@@ -316,9 +316,7 @@ def step(state: EnvState, action) -> tuple[EnvState, jnp.ndarray, jnp.ndarray, j
     applied = jnp.clip(command, -sc.torque_limit, sc.torque_limit)
     saturated = jnp.any((command > sc.torque_limit) | (command < -sc.torque_limit), -1)
     links = segment_links(params, ep.links, k)
-    q, dq = plant.rk4(plant.joints(state.q), plant.joints(state.dq), plant.joints(applied + pert), links,
-                      sc.physics_dt, sc.substeps)  # fmt: skip
-    q, dq = plant.stacked(q), plant.stacked(dq)
+    q, dq = plant.advance(state.q, state.dq, applied + pert, links, sc.physics_dt, sc.substeps)
     finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
     diverged = ~finite | (jnp.max(jnp.abs(dq)) > DIVERGENCE_SPEED)
     q, dq = jnp.where(finite, q, state.q), jnp.where(finite, dq, state.dq)
