@@ -179,7 +179,7 @@ def test_the_plants_batched_loop_equals_one_envs_bit_for_bit_and_differentiates(
         sc = p.scenario
         s = jw.reset_batch(jax.random.split(jax.random.key(5), 6), p)
         u = jax.random.uniform(jax.random.key(6), s.q.shape, jnp.float64, -5.0, 5.0)
-        links = s.episode.links[:, 0]
+        links = s.episode.links[:, 0] * (1.0 + 0.05 * jnp.arange(6))[:, None, None, None]  # each env its own arms
         f = jax.jit(lambda q, dq, u, P: plant.advance(q, dq, u, P, sc.physics_dt, sc.substeps))
         q, dq = jax.vmap(f)(s.q, s.dq, u, links)
         for i in range(6):
@@ -189,9 +189,9 @@ def test_the_plants_batched_loop_equals_one_envs_bit_for_bit_and_differentiates(
         pair = lambda a: a.reshape(2, 3, *a.shape[1:])  # noqa: E731
         nested, _ = jax.vmap(jax.vmap(f))(pair(s.q), pair(s.dq), pair(u), pair(links))
         np.testing.assert_array_equal(np.asarray(nested).reshape(q.shape), np.asarray(q))
-        shared, _ = jax.vmap(f, in_axes=(0, 0, 0, None))(s.q, s.dq, u, links[0])
-        np.testing.assert_array_equal(np.asarray(shared[0]), np.asarray(q[0]))
-        assert not np.array_equal(np.asarray(shared[1]), np.asarray(q[1]))  # env 1 has other links
+        shared, _ = jax.vmap(f, in_axes=(0, 0, 0, None))(s.q, s.dq, u, links[1])
+        np.testing.assert_array_equal(np.asarray(shared[2]), np.asarray(f(s.q[2], s.dq[2], u[2], links[1])[0]))
+        assert not np.array_equal(np.asarray(shared[2]), np.asarray(q[2]))
         loss = lambda u: jnp.sum(jax.vmap(f)(s.q, s.dq, u, links)[1] ** 2)  # noqa: E731
         grad = np.asarray(jax.grad(loss)(u))
         e = np.zeros(u.shape)
