@@ -43,7 +43,8 @@ class Args:
     """NAME=W,... (training scenarios; the others weigh 1): scenario NAME trains on round(W x num-envs) envs, so
     it gives that share of the samples (DAgger's labels, RL's experience) on its own train seeds (sb3 backend)"""
     total_timesteps: int = 200_000
-    """slot decisions to train for (one robot, one decision period or control step)"""
+    """slot decisions to train for (one robot, one decision period or control step); 0 with --teacher: the
+    clone alone, no RL after it"""
     seed: int = 0
     """seed of the learner; it also picks the training episodes' block of train seeds (10000 + seed x
     scenarios x num_envs onwards), so a run never sees a dev or test seed"""
@@ -375,6 +376,8 @@ def _check_init_from(args: Args) -> None:
 def _check_numbers(args: Args) -> None:
     for name in ("num_envs", "total_timesteps", "n_steps", "batch_size", "save_every", "bc_rounds", "bc_steps",
                  "bc_epochs"):  # fmt: skip
+        if name == "total_timesteps" and args.teacher and args.total_timesteps == 0:
+            continue  # the clone alone
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not (math.isfinite(args.bc_learning_rate) and args.bc_learning_rate > 0):

@@ -271,7 +271,8 @@ def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_
         evaluate(0)  # the cloned policy, before RL
     interrupted = False
     try:
-        model.learn(args.total_timesteps, callback=Progress(args, out, evaluate))
+        if args.total_timesteps:  # 0 with --teacher: the clone alone
+            model.learn(args.total_timesteps, callback=Progress(args, out, evaluate))
     except KeyboardInterrupt:
         interrupted = True
         tqdm.write("interrupted: saving the model learned so far")
