@@ -48,15 +48,19 @@ def test_a_cloned_torque_policy_commands_what_its_teacher_does(tmp_path):
 @pytest.mark.slow
 def test_the_teacher_labels_3_link_arms_with_3_torques_per_robot(tmp_path):
     """DAgger on ``nominal3``: the teacher's torques are labelled per joint (3 a robot, 4 robots, 2 envs),
-    and the clone commands 3-link arms."""
+    and the clone commands 3-link arms. ``--total-timesteps 0``: the clone alone, scored on dev once, saved as
+    the run's model and its ``best/``."""
     pytest.importorskip("stable_baselines3")  # the [rl] extra
     out = tmp_path / "run"
     args = ["train", "--mode", "torque", "--teacher", "pd", "--scenarios", "nominal3", "--num-envs", "2",
-            "--bc-rounds", "1", "--bc-steps", "100", "--bc-epochs", "2", "--total-timesteps", "64", "--n-steps", "8",
+            "--bc-rounds", "1", "--bc-steps", "100", "--bc-epochs", "2", "--total-timesteps", "0", "--n-steps", "8",
             "--batch-size", "64", "--duration", "0.4", "--reward-start", "0.1", "--eval-every", "0",
             "--eval-seeds", "0", "--eval-scenarios", "nominal3", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
-    assert [r["samples"] for r in json.loads((out / "metadata.json").read_text())["behaviour_cloning"]] == [800]
+    meta = json.loads((out / "metadata.json").read_text())
+    assert [r["samples"] for r in meta["behaviour_cloning"]] == [800] and meta["timesteps"] == 0
+    assert [line.split(",")[0] for line in (out / "eval.csv").read_text().splitlines()[1:]] == ["0"]
+    assert (out / "model.zip").is_file() and (out / "best" / "model.zip").is_file() and (out / "curve.png").is_file()
     env = robosync_v0.parallel_env("nominal3", duration=0.05)
     obs, _ = env.reset(seed=0)
     assert {a.shape for a in load(out)(env).act(obs).values()} == {(3,)}
@@ -68,6 +72,8 @@ def test_a_teacher_must_be_a_blind_built_in_and_torque_mode(tmp_path, capsys):
     assert "--teacher must be a built-in policy that is not privileged" in capsys.readouterr().err
     assert main(["train", "--mode", "gains", "--teacher", "pd", "--out", str(out)]) == 2
     assert "--teacher clones a torque policy before PPO" in capsys.readouterr().err
+    assert main(["train", "--mode", "torque", "--total-timesteps", "0", "--out", str(out)]) == 2  # RL needs steps
+    assert "--total-timesteps must be >= 1" in capsys.readouterr().err
     assert not out.exists()
 
 

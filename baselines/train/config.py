@@ -8,7 +8,7 @@ import inspect
 import json
 import math
 import textwrap
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agents.gainset import read_gains
@@ -16,6 +16,7 @@ from agents.schedule import DEFAULT_GAINS, REWARDS
 from agents.space import TunerSpace
 from baselines.protocol.episodes import DIVERGED_COST, SEED_SETS, SETTLE, check_split, parse_seeds
 from baselines.protocol.policies import BUILTIN, is_privileged
+from envs.robosync.scenario import RandomPerturbations
 from envs.robosync.suites import SUITES
 from envs.robosync.task_kernels import SYNC_ERRORS
 
@@ -71,6 +72,11 @@ class Args:
     diverged env loses what it would have earned, and --failure-cost comes on top, per second left)"""
     duration: float = 0.0
     """training episode length [s] (0: the scenario's own; evaluation always uses the scenario's)"""
+    dense_perturbations: str = ""
+    """comma-separated training scenarios whose random perturbations (``RandomPerturbations``) a training episode
+    shorter than the scenario's (--duration) draws inside itself, all of them (their horizon = the episode's
+    length): as many events as a whole episode has, in fewer seconds, so the states after them (overlapping
+    steps beyond the torque limit, say) are seen more often; evaluation keeps the scenario's own"""
     n_robots: int = 0
     """robots per training env (0: each scenario's own)"""
     reward_start: float = SETTLE
@@ -400,6 +406,7 @@ def check(args: Args) -> dict:
     train = scenario_names(args.scenarios, "--scenarios", torque, args.suite)
     n_joints = one_joint_count(train, "--scenarios", args.suite)
     evals, why = eval_names(args.eval_scenarios, n_joints, torque, args.suite)
+    dense_names(args, train)
     # rllib: the envs of all runners, spread over the scenarios (env k plays scenario k mod n)
     runner_envs = max(args.num_env_runners, 1) * args.envs_per_runner
     per_part = envs_per_scenario(args, train) if args.backend == "sb3" else -(-runner_envs // len(train))
@@ -417,7 +424,26 @@ def overrides(args: Args, name: str) -> dict:
     if args.duration:
         sc = suite_scenario(name, args.suite)
         over["duration"] = max(args.duration, sc.t_on + args.reward_start + 2 * args.decision_dt)
+        if name in dense_names(args):
+            over["perturbations"] = tuple(
+                replace(p, horizon=min(p.horizon, over["duration"])) if isinstance(p, RandomPerturbations) else p
+                for p in sc.perturbations)  # fmt: skip
     return over
+
+
+def dense_names(args: Args, train: list[str] | None = None) -> list[str]:
+    """The scenarios of ``--dense-perturbations`` (ValueError where one is not among the training scenarios
+    ``train`` or has no random perturbations, or --duration is not given)."""
+    names = [n.strip() for n in args.dense_perturbations.split(",") if n.strip()]
+    if train is None:
+        return names
+    for n in names:
+        perturbations = suite_scenario(n, args.suite).perturbations
+        if n not in train or not any(isinstance(p, RandomPerturbations) for p in perturbations):
+            raise ValueError(f"--dense-perturbations names training scenarios with random perturbations; got {n!r}")
+    if names and not args.duration:
+        raise ValueError("--dense-perturbations draws the perturbations inside shorter episodes: give --duration")
+    return names
 
 
 def hidden(args: Args) -> list[int]:
