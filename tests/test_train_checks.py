@@ -174,3 +174,29 @@ def test_scenario_weights_set_each_scenario_s_env_count_and_train_seeds(capsys):
         check(Args(backend="rllib", scenario_weights="nominal=2"))
     assert main(["train", "--scenario-weights", "paper=-1", "--out", "unused"]) == 2
     assert "--scenario-weights takes NAME=W" in capsys.readouterr().err
+
+
+def test_dense_perturbations_draw_a_scenario_s_random_events_inside_a_short_training_episode():
+    """``--dense-perturbations saturated`` with ``--duration 3``: saturated's training episodes draw all six of its
+    random steps inside their 3 s (the horizon is the episode's; count, amplitudes and kinds are the scenario's),
+    the other scenarios keep theirs; a scenario without random perturbations, one that is not trained on, and
+    the option without --duration are refused."""
+    from baselines.train.config import overrides
+    from envs import robosync_v0
+    from envs.robosync.scenario import RandomPerturbations
+
+    given = dict(mode="torque", scenarios="saturated,disturbance", duration=3.0, dense_perturbations="saturated")
+    args = Args(**given)
+    check(args)
+    (events,) = overrides(args, "saturated")["perturbations"]
+    assert events == RandomPerturbations(count=6, max_amplitude=3.0, kinds=("step",), horizon=3.0)
+    assert "perturbations" not in overrides(args, "disturbance")
+    env = robosync_v0.parallel_env("saturated", **overrides(args, "saturated"))
+    env.reset(seed=10000)
+    starts = [p.start for p in env.task.sim.episode.perturbations]
+    assert len(starts) == 6 and max(starts) < 3.0
+    for bad, message in ((dict(scenarios="nominal,saturated", dense_perturbations="nominal"), "got 'nominal'"),
+                         (dict(dense_perturbations="ring16"), "got 'ring16'"),
+                         (dict(duration=0.0), "give --duration")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            check(Args(**{**given, **bad}))
