@@ -18,7 +18,7 @@ from envs.robosync.suites import SUITES
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = ROOT / "baselines/results/leaderboard-v2"
 SUITE = SUITES["v2"]
-POLICIES = ("reference", "zero", "tuned", "tuned-v2", "adaptive", "pd", "oracle-v2", "adaptive-v2")
+POLICIES = ("reference", "zero", "tuned", "tuned-v2", "adaptive", "pd", "oracle-v2", "adaptive-v2", "ppo-gains-v2")
 """the v2 board's rows: the built-ins with a batched form, v2's privileged row ``oracle-v2`` in place of v0's
 ``oracle`` (the learned rows run step by step and are not on it yet)"""
 PRIVILEGED = "oracle-v2"
@@ -50,7 +50,7 @@ def test_the_v2_outputs_are_the_summary_of_the_store(tmp_path):
         assert (tmp_path / name).read_text() == (BOARD / name).read_text(), f"{name}: {RERUN}"
 
 
-STABLE = ("reference", "tuned", "tuned-v2", "adaptive", "oracle-v2", "adaptive-v2")
+STABLE = ("reference", "tuned", "tuned-v2", "adaptive", "oracle-v2", "adaptive-v2", "ppo-gains-v2")
 """the rows that diverge on no v2 test seed (issue 29 asks it of reference, tuned and adaptive); ``zero`` and
 ``pd`` do (the board's ✗n)"""
 
