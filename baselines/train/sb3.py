@@ -13,6 +13,7 @@ import math
 import pickle
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
@@ -109,8 +110,6 @@ def widen_inputs(model, added: int) -> None:
     """``model`` (PPO) reads ``added`` more inputs at the end of its observation, each with zero weight into the
     policy's and the value's first layers: it acts and values as before, and the new inputs start to count as
     training moves those weights."""
-    import gymnasium
-
     for net in (model.policy.mlp_extractor.policy_net, model.policy.mlp_extractor.value_net):
         first = net[0]
         wider = torch.nn.Linear(first.in_features + added, first.out_features)
