@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.learned import torque_features
 from agents.observer import HighGainObserver
-from baselines.bench import _bare_rk4
+from baselines.bench.cases import _bare_rk4
 from baselines.protocol.episodes import check_scenario, run_episode, run_policy
 from baselines.protocol.policies import builtins_for, load_policy
 from envs import robosync_v0

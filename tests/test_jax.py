@@ -315,9 +315,9 @@ def test_the_vector_env_steps_resets_and_autoresets_next_step():
 # --- the benchmark ----------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_bench_jax_sets_the_engines_side_by_side_at_a_tiny_size():
-    from baselines import bench
+    from baselines.bench import jax_engine
 
-    res = bench.jax_measure(steps=100, rounds=1, vmas=False, sizes=(64,))
+    res = jax_engine.jax_measure(steps=100, rounds=1, vmas=False, sizes=(64,))
     rates = res["robot_steps_per_s"]
     cases = ["numba batched env, N=64", "JAX CPU, 1 device float32, N=64", "JAX CPU, 1 device float64, N=64"]
     assert set(cases) <= set(rates) and all(rates[c] > 0 for c in cases)

@@ -1,33 +1,8 @@
-"""Benchmark: steps per second of the robosync envs beside Gymnasium's Acrobot-v1 and VMAS, in one run.
-
-Acrobot-v1 is a 2-link arm integrated with RK4 in pure Python/NumPy: the natural yardstick for
-one robosync arm. Every figure is the median over ``--rounds`` interleaved rounds with pre-sampled
-actions (episodes reset as they end, outside the timed region for robosync's single envs, inside
-for Acrobot as Gymnasium does it; the batched envs run long episodes). Quote the ratios: this
-machine is shared, and every case of a round sees the same load.
-
-Cases: the PettingZoo env (4 and 16 robots, random torques; 4 robots with the reference
-controller in the loop), the batched torque env (``gymnasium.make_vec("envs:RoboSync-v0")``) at
-``N = 1, 64, 1024`` envs of 4 robots, the same at ``N = 1024`` with 3-link arms (``nominal3``: the
-generic n-link kernel, reported as a ratio of robot-steps to the 2-link figure) and with the servo actuator
-(``envs.robosync.actuator.SERVO_DRIVE``: current-loop lag, ripple and torque noise; the same ratio), a bare loop of the
-same RK4 kernel over ``1024 x 4`` robots (on every core, as the batched env), ``256 x 16`` robots of
-``ring16`` without and with a network (:data:`NETWORK`, reported as the ratio of their robot-steps), VMAS ``transport`` (4 agents, 1024 envs, CPU; when ``vmas`` is
-installed) and the gains env, one env against the batched one at ``N = 64`` (decisions/s).
-``--profile`` instead splits a PettingZoo step (4 and 16 robots) into the kernel call (and its RK4), the
-actions dict -> array and the agents' outputs, beside Acrobot-v1's step. ``--soak`` instead runs 1e6 steps of the single and of the batched env and reports the resident
-memory at the start and the end. ``--jax`` instead measures the JAX engine (``envs.robosync.jax``,
-the ``[jax]`` extra): robot-steps/s at ``N = 1024, 8192, 65536`` envs of 4 robots (``nominal``, random
-torques) in float32 and float64, on one CPU device, with the batch split over one CPU device per numba
-thread, and on a GPU when JAX sees one, beside the numba batched env (and VMAS ``transport`` when
-installed) at the same ``N``, interleaved rounds; then the rates of the plant's elementary functions
-(``docs/jax.md``).
-"""
+"""The cases of ``robosync bench`` (the package's docstring says what each measures): the PettingZoo, batched,
+gains and bare-kernel timings beside Acrobot-v1 and VMAS, ``--profile``'s split of a step, ``--eval`` and ``--soak``."""
 
 from __future__ import annotations
 
-import functools
-import json
 import os
 import sys
 import time
@@ -60,34 +35,6 @@ NETWORK = Network(latency_steps=20, jitter_steps=10, loss=0.02, burst_enter=0.01
 """the network of the networked case: every mechanism on (``envs.robosync.network``)"""
 BATCH_SIZES = (1, 64, 1024)
 LONG = 1e6  # [s] episodes that do not end inside a timing
-
-
-def add_parser(p) -> None:
-    p.add_argument("--steps", type=int, default=20_000, help="steps per round of the single-env cases (default 20000)")
-    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the median is reported (default 3)")
-    p.add_argument("--no-vmas", action="store_true", help="leave VMAS out even when it is installed")
-    p.add_argument(
-        "--soak", action="store_true", help="1e6 steps of the single and the batched env; memory at start and end"
-    )
-    p.add_argument(
-        "--eval",
-        action="store_true",
-        help="instead: the reference and tuned rows of the v0 board (test seeds) and a tune trial (3 dev seeds), "
-        "per-step path against batched worlds, records compared",
-    )
-    p.add_argument(
-        "--jax",
-        action="store_true",
-        help="instead: robot-steps/s of the JAX engine (float32, float64; CPU, and a GPU when JAX sees one) at "
-        "N = 1024, 8192, 65536 beside the numba batched env and VMAS at the same N (needs the [jax] extra)",
-    )
-    p.add_argument(
-        "--profile",
-        action="store_true",
-        help="instead: where a PettingZoo step's time goes (4 and 16 robots: kernel call, its RK4, actions dict -> "
-        "array, the agents' outputs, the rest) beside Acrobot-v1's step",
-    )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
 def _acrobot(steps: int, rng: np.random.Generator) -> float:
@@ -135,7 +82,7 @@ def _steps_for(n_envs: int, budget: int) -> int:
     return max(20, budget * 4 // (n_envs * 4))
 
 
-def _batched(n_envs: int, steps: int, rng: np.random.Generator, scenario: str = "nominal", **overrides) -> float:
+def batched_rate(n_envs: int, steps: int, rng: np.random.Generator, scenario: str = "nominal", **overrides) -> float:
     """Env steps/s of the batched torque env (``scenario`` with Scenario field ``overrides``; random torques)."""
     vec = gymnasium.make_vec("envs:RoboSync-v0", num_envs=n_envs, scenario=scenario, duration=LONG, **overrides)
     vec.reset(seed=0)
@@ -167,7 +114,7 @@ def _bare(n_robots: int, steps: int, rng: np.random.Generator) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _vmas(steps: int, n_envs: int = 1024) -> float | None:
+def vmas_rate(steps: int, n_envs: int = 1024) -> float | None:
     """Env steps/s of VMAS ``transport`` (4 agents, ``n_envs`` envs, CPU), or None without vmas."""
     try:
         import torch
@@ -213,10 +160,10 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
     _parallel("ring16", 200, rng)
     _acrobot(200, rng)
     for n in BATCH_SIZES:
-        _batched(n, 2, rng)
-    _batched(1024, 2, rng, "nominal3")
-    _batched(1024, 2, rng, actuator=SERVO_DRIVE)
-    _batched(256, 2, rng, "ring16", network=NETWORK)
+        batched_rate(n, 2, rng)
+    batched_rate(1024, 2, rng, "nominal3")
+    batched_rate(1024, 2, rng, actuator=SERVO_DRIVE)
+    batched_rate(256, 2, rng, "ring16", network=NETWORK)
     _bare(8, 2, rng)
     _gains(None, 2, rng)
     _gains(64, 64, rng)
@@ -229,7 +176,7 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
             robot_rows.setdefault(label, []).append(value * robots)
 
     act_us = []
-    use_vmas = vmas and _vmas(2) is not None
+    use_vmas = vmas and vmas_rate(2) is not None
     for _ in tqdm(range(rounds), desc="bench rounds", unit="round"):
         add("Acrobot-v1", _acrobot(steps, rng), 1)
         for label, scenario in SCENARIOS:
@@ -238,14 +185,14 @@ def measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True) -> dict:
         add("parallel, 4 robots, reference controller", sps, 4)
         act_us.append(act * 1e6)
         for n in BATCH_SIZES:
-            add(f"batched torque env, {n} x 4 robots", _batched(n, _steps_for(n, steps // 2), rng), 4 * n)
-        add(THREE_LINK, _batched(1024, _steps_for(1024, steps // 2), rng, "nominal3"), 4096)
-        add(ACTUATED, _batched(1024, _steps_for(1024, steps // 2), rng, actuator=SERVO_DRIVE), 4096)
-        add(RING, _batched(256, _steps_for(1024, steps // 2), rng, "ring16"), 4096)
-        add(NETWORKED, _batched(256, _steps_for(1024, steps // 2), rng, "ring16", network=NETWORK), 4096)
+            add(f"batched torque env, {n} x 4 robots", batched_rate(n, _steps_for(n, steps // 2), rng), 4 * n)
+        add(THREE_LINK, batched_rate(1024, _steps_for(1024, steps // 2), rng, "nominal3"), 4096)
+        add(ACTUATED, batched_rate(1024, _steps_for(1024, steps // 2), rng, actuator=SERVO_DRIVE), 4096)
+        add(RING, batched_rate(256, _steps_for(1024, steps // 2), rng, "ring16"), 4096)
+        add(NETWORKED, batched_rate(256, _steps_for(1024, steps // 2), rng, "ring16", network=NETWORK), 4096)
         add("bare RK4 kernel, 1024 x 4 robots", _bare(4096, _steps_for(1024, steps // 2), rng), 4096)
         if use_vmas:
-            add("VMAS transport, 1024 envs x 4 agents", _vmas(max(20, steps // 400)), 4096)
+            add("VMAS transport, 1024 envs x 4 agents", vmas_rate(max(20, steps // 400)), 4096)
         add("gains env, one env (decisions)", _gains(None, max(20, steps // 200), rng), 1)
         add("batched gains env, 64 envs (decisions)", _gains(64, max(64, steps // 20), rng), 1)
     med = {k: float(np.median(v)) for k, v in rows.items()}
@@ -418,194 +365,11 @@ def soak(steps: int = 1_000_000) -> dict:
     return out
 
 
-JAX_SIZES = (1024, 8192, 65536)
-JAX_SCAN = 10
-"""control steps per jitted call of the JAX cases (one ``lax.scan``): the figure is the engine's, not
-Python's per-call dispatch"""
-
-
-def _jax_engine(n_envs: int, dtype: str, devices, budget: int) -> float:
-    """Env steps/s of the JAX world (``nominal``, random torques, ``JAX_SCAN`` steps per call) on ``devices``,
-    the batch split evenly over them (one device: all on it)."""
-    import jax  # the [jax] extra: imported only by --jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from envs.robosync.jax import world as jw
-
-    with jax.enable_x64(dtype == "float64"), jax.default_device(devices[0]):
-        params = jw.make_params("nominal", dtype, duration=LONG)
-        states = jw.reset_batch(jax.random.split(jax.random.key(0), n_envs), params)
-        actions = jax.random.uniform(jax.random.key(1), (8, n_envs, 4, 2), params.float, -1.0, 1.0)
-        if len(devices) > 1:
-            mesh = Mesh(np.array(devices), ("env",))
-            states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("env")))
-            actions = jax.device_put(actions, NamedSharding(mesh, PartitionSpec(None, "env")))
-        run = _jax_scan(jw)
-        for _ in range(2):  # compile: a second time where the first call's output sharding differs from its input's
-            states = run(states, actions)
-        jax.block_until_ready(states.q)
-        calls = max(1, budget // (JAX_SCAN * n_envs))
-        start = time.perf_counter()
-        for _ in range(calls):
-            states = run(states, actions)
-        jax.block_until_ready(states.q)
-        return calls * JAX_SCAN / (time.perf_counter() - start)
-
-
-@functools.cache
-def _jax_scan(jw):
-    """The jitted ``JAX_SCAN``-step scan (one function, so that its compilations are cached per shape and dtype)."""
-    import jax
-
-    @jax.jit
-    def run(states, actions):
-        def body(s, k):
-            return jax.vmap(jw.step)(s, actions[k % 8])[0], None
-
-        return jax.lax.scan(body, states, jax.numpy.arange(JAX_SCAN))[0]
-
-    return run
-
-
-def host_devices(count: int) -> None:
-    """Ask XLA for ``count`` CPU devices (``--xla_force_host_platform_device_count``), so that the batch can
-    be split over the cores as numba's threads split it: XLA runs an element-wise program of one device on
-    one core. Only before JAX starts its CPU backend (afterwards: the devices it has)."""
+def host_devices(count: int | None = None) -> None:
+    """Ask XLA for ``count`` CPU devices (default: one per numba thread; ``--xla_force_host_platform_device_count``),
+    so that the JAX cases can split the batch over the cores as numba's threads split it: XLA runs an element-wise
+    program of one device on one core. Only before JAX is imported (afterwards: the devices it has)."""
     flag = "--xla_force_host_platform_device_count"
+    count = numba.get_num_threads() if count is None else count
     if "jax" not in sys.modules and flag not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={count}".strip()
-
-
-def function_rates(n: int = 8192 * 4, repeats: int = 200) -> dict:
-    """Elements/s of XLA's ``sin``, ``tanh``, the plant's ``fastmath.sincos`` (both) and one multiply-add over
-    an array of ``n`` (jitted, 10 applications per call), float32 and float64, on JAX's default device."""
-    import jax
-    import jax.numpy as jnp
-
-    from envs.robosync.jax.fastmath import sincos
-
-    cases = {"jnp.sin": jnp.sin, "fastmath.sincos (sin and cos)": lambda y: sum(sincos(y)), "jnp.tanh": jnp.tanh,
-             "multiply-add": lambda y: 0.999 * y + 0.001}  # fmt: skip
-    out = {}
-    for dtype in ("float32", "float64"):
-        with jax.enable_x64(dtype == "float64"):
-            x = jnp.asarray(np.random.default_rng(0).uniform(-3.0, 3.0, n), dtype)
-            for name, f in cases.items():
-                run = jax.jit(lambda x, f=f: jax.lax.fori_loop(0, 10, lambda _, y: f(y) + x, x))
-                jax.block_until_ready(run(x))
-                start = time.perf_counter()
-                for _ in range(repeats):
-                    last = run(x)
-                jax.block_until_ready(last)
-                out[f"{name}, {dtype}"] = repeats * 10 * n / (time.perf_counter() - start)
-    return out
-
-
-def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=JAX_SIZES) -> dict:
-    """Robot-steps/s (median of ``rounds`` interleaved rounds) of the JAX engine beside the numba batched env
-    and VMAS at each ``N`` of ``sizes``: on one CPU device and with the batch split over one CPU device per
-    numba thread (:func:`host_devices`), and on a GPU when JAX sees one; then :func:`function_rates`."""
-    host_devices(numba.get_num_threads())
-    import jax
-
-    cpus = jax.devices("cpu")
-    devices = [("CPU, 1 device", cpus[:1])]
-    if len(cpus) > 1:
-        devices.append((f"CPU, {len(cpus)} devices", cpus))
-    try:
-        devices.append(("GPU", jax.devices("gpu")[:1]))
-    except RuntimeError:
-        pass  # no GPU backend: the CPU only
-    rng = np.random.default_rng(0)
-    budget = steps * 40  # env steps of 4 robots per case and round (the default: 8e5, a few seconds)
-    use_vmas = vmas and _vmas(2, 64) is not None
-    rows: dict[str, list[float]] = {}
-    for _ in tqdm(range(rounds), desc="bench --jax rounds", unit="round"):
-        for n in sizes:
-            rows.setdefault(f"numba batched env, N={n}", []).append(4 * n * _batched(n, max(3, budget // n), rng))
-            for label, devs in devices:
-                for dtype in ("float32", "float64"):
-                    rows.setdefault(f"JAX {label} {dtype}, N={n}", []).append(
-                        4 * n * _jax_engine(n, dtype, devs, budget)
-                    )
-            if use_vmas:
-                rows.setdefault(f"VMAS transport (agent-steps), N={n}", []).append(
-                    4 * n * _vmas(max(3, budget // n), n)
-                )
-    med = {k: float(np.median(v)) for k, v in rows.items()}
-    ratios = {
-        k: v / med[f"numba batched env, N={k.rsplit('N=', 1)[1]}"] for k, v in med.items() if not k.startswith("numba")
-    }
-    return {"robot_steps_per_s": med, "x_numba": ratios, "rounds": rounds, "numba_threads": numba.get_num_threads(),
-            "jax": jax.__version__, "devices": [str(d) for _, ds in devices for d in ds], "scan_steps": JAX_SCAN,
-            "function_rates": function_rates()}  # fmt: skip
-
-
-def run(args) -> int:
-    if args.steps < 100 or args.rounds < 1:
-        raise ValueError(f"--steps must be >= 100 and --rounds >= 1, got {args.steps}, {args.rounds}")
-    if args.eval:
-        res = evaluation()
-        if args.json:
-            print(json.dumps(res, indent=2))
-        else:
-            for k, v in res.items():
-                print(f"{k}: per-step {v['per_step_s']:.1f} s, batched {v['batched_s']:.1f} s, "
-                      f"{v['speedup']:.1f}x (records equal)")  # fmt: skip
-        return 0
-    if args.jax:
-        res = jax_measure(args.steps, args.rounds, vmas=not args.no_vmas)
-        if args.json:
-            print(json.dumps(res, indent=2))
-            return 0
-        print(f"median of {args.rounds} interleaved rounds; JAX {res['jax']} on {', '.join(res['devices'])}, "
-              f"{res['scan_steps']} steps per jitted call; numba {res['numba_threads']} threads\n")  # fmt: skip
-        print(f"| {'case':<40} | {'robot-steps/s':>13} | {'x numba':>8} |")
-        print(f"|{'-' * 42}|{'-' * 15}|{'-' * 10}|")
-        for k, v in res["robot_steps_per_s"].items():
-            ratio = res["x_numba"].get(k)
-            print(f"| {k:<40} | {v:>13.3g} | {'' if ratio is None else f'{ratio:.2f}':>8} |")
-        print(f"\n| {'function, over 8192 x 4 (elements/s)':<40} | {'elements/s':>13} |\n|{'-' * 42}|{'-' * 15}|")
-        for k, v in res["function_rates"].items():
-            print(f"| {k:<40} | {v:>13.3g} |")
-        return 0
-    if args.profile:
-        res = profile(args.steps, args.rounds)
-        if args.json:
-            print(json.dumps(res, indent=2))
-            return 0
-        print(f"us per step, median of {args.rounds} interleaved rounds of {args.steps} steps; Acrobot-v1 "
-              f"{res['acrobot_step_us']:.1f} us (1.2x its steps/s: {res['step_us_for_1.2x']:.1f} us)\n")  # fmt: skip
-        cols = list(next(iter(res["split_us"].values())))
-        print("| case | " + " | ".join(cols) + " |")
-        print("|---|" + "---:|" * len(cols))
-        for label, split in res["split_us"].items():
-            print(f"| {label} | " + " | ".join(f"{split[c]:.1f}" for c in cols) + " |")
-        return 0
-    if args.soak:
-        res = soak()
-        if args.json:
-            print(json.dumps(res, indent=2))
-        else:
-            for k, (a, b) in res.items():
-                print(f"{k}: RSS {a:.1f} MB at the start, {b:.1f} MB after 1e6 env steps ({b - a:+.1f} MB)")
-        return 0
-    res = measure(args.steps, args.rounds, vmas=not args.no_vmas)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return 0
-    print(f"median of {args.rounds} interleaved rounds ({res['threads']} numba threads)\n")
-    print(f"| {'case':<44} | {'steps/s':>9} | {'robot-steps/s':>13} | {'x Acrobot-v1':>12} |")
-    print(f"|{'-' * 46}|{'-' * 11}|{'-' * 15}|{'-' * 14}|")
-    for k, v in res["steps_per_s"].items():
-        ratio = res["ratio_to_acrobot"].get(k)
-        print(f"| {k:<44} | {v:>9.0f} | {res['robot_steps_per_s'][k]:>13.3g} | "
-              f"{'' if ratio is None else f'{ratio:.2f}':>12} |")  # fmt: skip
-    print()
-    for k, v in res["ratios"].items():
-        print(f"{k}: {v:.2f}")
-    print(
-        f"\nreference controller act(): {res['reference_act_us']:.1f} us per call, "
-        f"env step {res['env_step_us_4_robots']:.1f} us (act/step = {res['act_over_step']:.2f})"
-    )
-    return 0
