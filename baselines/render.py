@@ -28,7 +28,7 @@ from tqdm import tqdm
 from baselines.protocol.outputs import write_atomic
 from baselines.protocol.policies import Blamed, blamed, env_for, load_policy
 from envs import robosync_v0
-from envs.robosync.scenario import Perturbation
+from envs.robosync.episode import Perturbation
 
 FORMATS = (".gif", ".mp4")
 MAX_FRAMES = 3000

@@ -26,7 +26,8 @@ from baselines.protocol.episodes import check_scenario, run_episode, run_policy
 from baselines.protocol.policies import builtins_for, load_policy
 from envs import robosync_v0
 from envs.robosync import chain, dynamics
-from envs.robosync.scenario import PAPER_ROBOTS, Scenario, Trajectory
+from envs.robosync.episode import Trajectory
+from envs.robosync.scenario import PAPER_ROBOTS, Scenario
 
 SCENARIOS = ("nominal", "nominal3")
 """a 2-link and a 3-link scenario: the two plant kernels (the paper's arm, the unrolled 3-link chain)"""

@@ -12,7 +12,8 @@ import pytest
 import envs  # noqa: F401 - registers the envs
 from envs.robosync.actuator import SERVO_DRIVE, Actuator
 from envs.robosync.chain import ChainParams
-from envs.robosync.scenario import Scenario, Trajectory
+from envs.robosync.episode import Trajectory
+from envs.robosync.scenario import Scenario
 from envs.robosync.world import World
 
 

@@ -15,8 +15,8 @@ from agents.control import BankArrays, slot_heard
 from agents.reference import ControllerBank
 from baselines.protocol.episodes import run_episode, run_policy
 from baselines.protocol.policies import load_policy
+from envs.robosync.episode import ParameterChange, Perturbation
 from envs.robosync.layout import ObsLayout, obs_offsets, slot_width
-from envs.robosync.scenario import ParameterChange, Perturbation
 from envs.robosync.suites import SUITES
 
 STALE = "bursty+stale"

@@ -34,7 +34,7 @@ from baselines.protocol.policies import BUILTIN, load_policy
 from baselines.protocol.rollout import rollout
 from baselines.protocol.scoring import SCORING_VERSION
 from envs import robosync_v0
-from envs.robosync.scenario import ParameterChange, Perturbation, RandomPerturbations
+from envs.robosync.episode import ParameterChange, Perturbation, RandomPerturbations
 from envs.robosync.suites import ENV_VERSION, SUITES
 
 GOLDEN = Path(__file__).with_name("golden_rollouts.json")

@@ -17,9 +17,11 @@ from agents import classical, reference
 from baselines.protocol.policies import load_policy
 from baselines.protocol.rollout import batched_rollouts, rollout
 from envs import robosync_v0
-from envs.robosync.chain import ChainParams, energy, link_table, rk4_chain, rk4_chain3
+from envs.robosync.chain import ChainParams, energy, link_table, rk4_chain
+from envs.robosync.chain3 import rk4_chain3
+from envs.robosync.episode import ParameterChange, Perturbation
 from envs.robosync.render import link_points
-from envs.robosync.scenario import ParameterChange, Perturbation, Scenario
+from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
 from envs.robosync.world import World
 

@@ -17,9 +17,10 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 
 from envs import robosync_v0
+from envs.robosync.episode import Perturbation
 from envs.robosync.parallel import stack_actions, stack_in_order
 from envs.robosync.render import PALETTE, TARGET
-from envs.robosync.scenario import PRESETS, Perturbation
+from envs.robosync.scenario import PRESETS
 
 INFO_KEYS = {"t", "tracking_error", "sync_error", "applied_torque", "saturated", "controller_on", "diverged"}
 

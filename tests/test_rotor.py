@@ -19,7 +19,7 @@ import sympy as sp
 from test_chain import chain_states, random_chains
 from test_dynamics import random_robots, random_states
 
-from envs.robosync import arms, chain, dynamics
+from envs.robosync import arms, chain, chain3, dynamics
 from envs.robosync.chain import ChainParams, link_table
 from envs.robosync.dynamics import ArmParams, LumpedArm, param_table
 
@@ -160,7 +160,7 @@ def test_three_link_unrolled_kernel_equals_the_generic_one_with_rotors():
     a, b = x0.copy(), x0.copy()
     chain.rk4_chain_advance(a, u, P, 1e-3, 30)
     for r in range(5):
-        chain.rk4_chain3(b[r], u[r, 0], u[r, 1], u[r, 2], P[r], 1e-3, 30)
+        chain3.rk4_chain3(b[r], u[r, 0], u[r, 1], u[r, 2], P[r], 1e-3, 30)
     assert a.tobytes() == b.tobytes()
 
 

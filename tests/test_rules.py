@@ -236,22 +236,30 @@ def test_the_rollout_asks_the_batched_form_for_its_run_path():
 
 
 # --- the import graph ------------------------------------------------------------------------------
-def _imports(path: Path) -> set[str]:
-    """The project modules a module imports, at its top or inside functions."""
+def _imports(path: Path, modules) -> set[str]:
+    """The project modules (of ``modules``) a module imports, at its top or inside functions. ``from P import m``
+    of a submodule ``P.m`` imports ``P.m`` (and ``P`` only if it also takes a name that is no submodule)."""
     out = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.ImportFrom) and node.module:
-            out |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+            subs = {f"{node.module}.{a.name}" for a in node.names} & set(modules)
+            out |= subs | ({node.module} if len(subs) < len(node.names) else set())
         elif isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
     return out
 
 
-def test_agents_and_envs_import_without_cycles():
-    paths = sorted(p for pkg in ("agents", "envs") for p in (ROOT / pkg).rglob("*.py")) + sorted(
-        (ROOT / "baselines" / "protocol").glob("*.py"))  # fmt: skip
+PACKAGES = ("envs", "agents", "baselines")
+
+
+def _modules() -> list[Path]:
+    return sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+
+
+def test_the_packages_import_without_cycles():
+    paths = _modules()
     names = {".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p for p in paths}
-    graph = {m: {n for n in _imports(p) if n in names and n != m} for m, p in names.items()}
+    graph = {m: {n for n in _imports(p, names) if n in names and n != m} for m, p in names.items()}
     done, path = set(), []
 
     def visit(m):
@@ -266,3 +274,29 @@ def test_agents_and_envs_import_without_cycles():
 
     for m in sorted(graph):
         visit(m)
+
+
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 600, 80
+
+
+def test_modules_and_functions_stay_short_and_import_other_packages_at_the_top():
+    """No module over 600 lines, no function over 80, and no import inside a function from another of the three
+    packages (an optional dependency, e.g. JAX, is imported at the top of a module of its own)."""
+    long_modules, long_functions, inner = [], [], []
+    for path in _modules():
+        text, rel = path.read_text(encoding="utf-8"), path.relative_to(ROOT).as_posix()
+        if text.count("\n") > MAX_MODULE_LINES:
+            long_modules.append(f"{rel} ({text.count(chr(10))} lines)")
+        for fn in ast.walk(ast.parse(text)):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            if fn.end_lineno - fn.lineno + 1 > MAX_FUNCTION_LINES:
+                long_functions.append(f"{rel}:{fn.lineno} {fn.name} ({fn.end_lineno - fn.lineno + 1} lines)")
+            for node in ast.walk(fn):
+                module = node.module if isinstance(node, ast.ImportFrom) else None
+                names = [module] if module else [a.name for a in node.names] if isinstance(node, ast.Import) else []
+                inner += [f"{rel}:{node.lineno} {fn.name} imports {m}" for m in names
+                          if m and m.split(".")[0] in PACKAGES and m.split(".")[0] != path.relative_to(ROOT).parts[0]]  # fmt: skip
+    assert not long_modules, f"modules over {MAX_MODULE_LINES} lines: {long_modules}"
+    assert not long_functions, f"functions over {MAX_FUNCTION_LINES} lines: {long_functions}"
+    assert not inner, f"imports inside functions across packages: {inner}"

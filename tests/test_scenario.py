@@ -11,19 +11,8 @@ import pytest
 
 from envs import robosync_v0
 from envs.robosync.dynamics import ArmParams
-from envs.robosync.scenario import (
-    NOMINAL_MODEL,
-    PAPER_ROBOTS,
-    PRESETS,
-    InitialState,
-    ParameterChange,
-    Perturbation,
-    RandomTrajectory,
-    Scenario,
-    Spread,
-    Trajectory,
-    coupling_matrix,
-)
+from envs.robosync.episode import InitialState, ParameterChange, Perturbation, RandomTrajectory, Spread, Trajectory
+from envs.robosync.scenario import NOMINAL_MODEL, PAPER_ROBOTS, PRESETS, Scenario, coupling_matrix
 from envs.robosync.simulator import Simulator
 from envs.robosync.suites import SUITES
 

@@ -183,7 +183,7 @@ def test_dense_perturbations_draw_a_scenario_s_random_events_inside_a_short_trai
     the option without --duration are refused."""
     from baselines.train.config import overrides
     from envs import robosync_v0
-    from envs.robosync.scenario import RandomPerturbations
+    from envs.robosync.episode import RandomPerturbations
 
     given = dict(mode="torque", scenarios="saturated,disturbance", duration=3.0, dense_perturbations="saturated")
     args = Args(**given)

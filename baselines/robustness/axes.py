@@ -41,8 +41,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from envs.robosync.actuator import Actuator
+from envs.robosync.episode import Perturbation
 from envs.robosync.network import Network
-from envs.robosync.scenario import Perturbation, Scenario
+from envs.robosync.scenario import Scenario
 
 TORQUE_NOISE_SEED = 7000
 """robot ``i``'s torque noise is drawn from seed ``TORQUE_NOISE_SEED + i``: the same sequence in every episode

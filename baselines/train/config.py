@@ -16,7 +16,7 @@ from agents.schedule import DEFAULT_GAINS, REWARDS
 from agents.space import TunerSpace
 from baselines.protocol.episodes import DIVERGED_COST, SEED_SETS, SETTLE, check_split, parse_seeds
 from baselines.protocol.policies import BUILTIN, is_privileged
-from envs.robosync.scenario import RandomPerturbations
+from envs.robosync.episode import RandomPerturbations
 from envs.robosync.suites import SUITES
 from envs.robosync.task_kernels import SYNC_ERRORS
 

@@ -1,6 +1,6 @@
 """The plant's rules, one function each (the controllers and the envs call these), and its kernels: the
 parameter segment in force, the perturbation torques and one control period of RK4 (``dynamics.rk4_robot``
-for the paper's 2-link arms, ``chain.rk4_chain_in`` / ``chain.rk4_chain3`` for n links) under the gated,
+for the paper's 2-link arms, ``chain.rk4_chain_in`` / ``chain3.rk4_chain3`` for n links) under the gated,
 saturated command, through the joints' actuator if the scenario has one (:func:`actuated_period`). Nothing
 here knows what is observed or rewarded (``envs.robosync.task_kernels``)."""
 
@@ -12,7 +12,8 @@ import numba
 import numpy as np
 
 from envs.robosync.actuator import TORQUE_NOISE_STREAM
-from envs.robosync.chain import STAGE_ROWS, WORK_COLS, rk4_chain3, rk4_chain_in
+from envs.robosync.chain import STAGE_ROWS, WORK_COLS, rk4_chain_in
+from envs.robosync.chain3 import rk4_chain3
 from envs.robosync.counter_rng import centred
 from envs.robosync.dynamics import rk4_pair, rk4_robot
 from envs.robosync.scenario import Scenario

@@ -62,7 +62,7 @@ class Simulator:
         w.step(full, active)
 
     # --- the arrays of env e ------------------------------------------------------------------
-    episode = _EnvRow("episodes", "the episode drawn at the last reset (``envs.robosync.scenario.Episode``)")
+    episode = _EnvRow("episodes", "the episode drawn at the last reset (``envs.robosync.episode.Episode``)")
     rng = _EnvRow("rngs", "the generator of the last reset, which keeps driving the sensor noise")
     x = _EnvRow("x", "(l, 2 n) true state ``[q, dq]``")
     applied = _EnvRow("applied", "(l, n) motor torque of the last step, after the gate and the limit [N m]")

@@ -9,8 +9,9 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from envs.robosync.episode import PERTURBATION_KINDS
 from envs.robosync.network import NET_COLS
-from envs.robosync.scenario import DIVERGENCE_SPEED, PERTURBATION_KINDS, Scenario
+from envs.robosync.scenario import DIVERGENCE_SPEED, Scenario
 
 
 class Columns(NamedTuple):

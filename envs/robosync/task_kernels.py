@@ -6,9 +6,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from envs.robosync.episode import sum_of_sines
 from envs.robosync.layout import obs_offsets, slot_width
 from envs.robosync.network import DOWN, HELD_SEND
-from envs.robosync.scenario import Scenario, _sum_of_sines
+from envs.robosync.scenario import Scenario
 from envs.robosync.state import (
     C_DT,
     C_FULL,
@@ -115,7 +116,7 @@ def measure(e, w):
 def trajectory_at(e, t, w):
     """``y_d, dy_d, ddy_d`` of env ``e`` at ``t`` into ``ref[e]``."""
     traj = w.traj
-    w.ref[e, :, :] = _sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
+    w.ref[e, :, :] = sum_of_sines(t, traj[e, 0, :, 0], traj[e, 1], traj[e, 2], traj[e, 3])
 
 
 @numba.njit(cache=True)

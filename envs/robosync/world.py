@@ -21,7 +21,7 @@ rows ``y_d, dy_d, ddy_d``; ``obs`` float32 ``(N, l, width)`` in the layout of
 
 The plant: the paper's 2-link ``ArmParams`` robots step with suite v0's kernel
 (``dynamics.rk4_robot``, parameter rows ``tables`` (N, segments, l, 15)), n-link ``ChainParams``
-robots with the generic one (``chain.rk4_chain_in``; 3 links ``chain.rk4_chain3``, the same
+robots with the generic one (``chain.rk4_chain_in``; 3 links ``chain3.rk4_chain3``, the same
 operations unrolled; link tables ``links`` (N, segments, l, n, LINK_COLS)); the unused table is a one-element stand-in. Everything else (perturbations,
 measurement, trajectory, task terms, observations) is the same code for every ``n``.
 
@@ -44,10 +44,11 @@ from envs.robosync.arms import is_chain, kernel_tables
 from envs.robosync.chain import LINK_COLS
 from envs.robosync.counter_rng import episode_seed
 from envs.robosync.dynamics import N_PARAMS
+from envs.robosync.episode import Episode, RandomPerturbations, RandomTrajectory
 from envs.robosync.layout import OBSERVE_MODES, ObsLayout
 from envs.robosync.network import LINK_STATE, network_reset, network_step
 from envs.robosync.plant import change_steps, external_torque, plant_step, segment
-from envs.robosync.scenario import Episode, RandomPerturbations, RandomTrajectory, Scenario
+from envs.robosync.scenario import Scenario
 from envs.robosync.state import (
     C_ACTUATOR,
     C_DT,

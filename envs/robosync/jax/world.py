@@ -39,16 +39,11 @@ import numpy as np
 from envs.robosync.arms import link_table
 from envs.robosync.chain import BF1, BF2, BV, COM, GRAV, INERTIA, LENGTH, LINK_COLS, MASS
 from envs.robosync.core import resolve_scenario
+from envs.robosync.episode import Perturbation, RandomPerturbations, RandomTrajectory
 from envs.robosync.jax import plant
 from envs.robosync.layout import OBSERVE_MODES
 from envs.robosync.plant import change_steps, switched_on
-from envs.robosync.scenario import (
-    DIVERGENCE_SPEED,
-    Perturbation,
-    RandomPerturbations,
-    RandomTrajectory,
-    Scenario,
-)
+from envs.robosync.scenario import DIVERGENCE_SPEED, Scenario
 from envs.robosync.state import (
     KIND_CODE,
     P_AMP,
