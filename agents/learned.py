@@ -31,7 +31,7 @@ network's weights in float64 loops of a fixed order, not through torch, the same
 each episode's start (``reset``), step by step or batched alike. Other algorithms (SAC) act through
 ``predict``: their records reproduce on the CPU they were made on.
 
-Built-in ``ppo-gains``, ``ppo-torque``, ``ppo-residual`` and ``ppo-gains-v2`` load the committed models in
+Built-in ``ppo-gains``, ``ppo-torque``, ``ppo-residual``, ``ppo-gains-v2`` and ``dagger-adaptive`` load the committed models in
 ``agents/artifacts/``; ``ROBOSYNC_MODEL=<run folder> robosync leaderboard --policy agents.learned:make`` scores any run.
 Loading a model unpickles parts of it (stable-baselines3 ``load``, VecNormalize statistics): load
 only files you trust.
@@ -513,13 +513,16 @@ COMMITTED_MODELS = {
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
     "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-v2-3link"},
+    "dagger-adaptive": {2: "dagger-adaptive"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
 models were trained on suite v0's scenarios (``ppo-gains-lag``'s on v1's nine 2-joint ones, ``delayed`` weighted),
 the 3-joint ones on ``nominal3`` and ``ring3link``; ``ppo-gains-v2``'s on suite v2's (its twelve scenarios of
 2-joint arms; ``nominal3`` and ``ring3link``), warm started from ``ppo-gains``' and scheduled around
-``adaptive-v2``'s quiet set, the network's ages in their view."""
+``adaptive-v2``'s quiet set, the network's ages in their view. ``dagger-adaptive`` (2-joint arms only) is a torque
+policy distilled from ``adaptive`` by DAgger on suite v1's eight 2-joint scenarios of four or sixteen robots, with no
+RL step (docs/experiments.md)."""
 
 
 def _builtin(name: str, what: str, batched: bool = False):
@@ -548,5 +551,7 @@ make_ppo_gains = _builtin("ppo-gains", "the per-robot gains of the reference con
 make_ppo_gains_lag = _builtin("ppo-gains-lag", "ppo-gains warm-started with delayed weighted and the torque swings")
 make_ppo_torque = _builtin("ppo-torque", "joint torques from position-only features")
 make_ppo_residual = _builtin("ppo-residual", "a bounded torque added to the reference controller's")
+make_dagger_adaptive = _builtin("dagger-adaptive", "joint torques from positions, adaptive distilled by DAgger",
+                                batched=True)
 make_ppo_gains_v2 = _builtin("ppo-gains-v2", "the per-robot gains of the reference controller, trained on suite v2",
                              batched=True)

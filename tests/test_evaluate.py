@@ -186,7 +186,7 @@ def test_a_policy_in_the_working_folder_is_found(tmp_path):
 def test_registry_names_and_privilege():
     assert set(BUILTIN) == {"reference", "reference-no-eso", "zero", "pd", "oracle", "tuned", "tuned-per-scenario",
                             "ppo-gains", "ppo-gains-lag", "ppo-torque", "ppo-residual", "adaptive", "tuned-v2",
-                            "oracle-v2", "ppo-gains-v2", "adaptive-v2"}  # fmt: skip
+                            "oracle-v2", "ppo-gains-v2", "adaptive-v2", "dagger-adaptive"}  # fmt: skip
     assert [n for n in BUILTIN if is_privileged(n)] == ["oracle", "oracle-v2"]
     for name in BUILTIN:
         assert callable(load_policy(name))

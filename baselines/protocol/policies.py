@@ -102,6 +102,13 @@ BUILTIN = {
         description="joint torques from positions (learned: pd cloned with DAgger; a model per joint count)",
         version=3,
     ),
+    # dagger-adaptive: adaptive distilled into a torque MLP (DAgger, integral features, 4 frames; no RL) (issue 31);
+    # a v0 row only: it has a model for 2-joint arms alone
+    "dagger-adaptive": PolicyEntry(
+        "agents.learned:make_dagger_adaptive",
+        description="joint torques from positions (learned: adaptive distilled with DAgger, no controller inside)",
+        boards=("v0",),
+    ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
         description="PPO, a bounded torque added to the reference controller's (learned; a model per joint count)",
