@@ -1,6 +1,7 @@
 """The layout of the batched world's arrays, written once: the named columns of a robot's ``state`` row,
 the ``flags`` of an env, the rows of the perturbation table, the configuration vector, and the bundle of
-arrays the kernels take (:class:`WorldArrays`). Shapes: ``envs.robosync.world``."""
+arrays the kernels take (:class:`WorldArrays`, and :class:`Held` holding it by reference). Shapes:
+``envs.robosync.world``."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.experimental import structref
+from numba.extending import overload
 
 from envs.robosync.network import NET_COLS
 from envs.robosync.scenario import DIVERGENCE_SPEED, PERTURBATION_KINDS, Scenario
@@ -89,6 +93,46 @@ class WorldArrays(NamedTuple):
     link: np.ndarray
     held: np.ndarray
     ring: np.ndarray
+
+
+@structref.register
+class HeldType(types.StructRef):
+    """numba's type of a :class:`Held`: one field, ``wt``, the bundle's tuple type."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class Held(structref.StructRefProxy):
+    """A world's bundle (the tuple of :class:`WorldArrays`) held by reference (:func:`hold`): a compiled
+    kernel's entry takes it in one unboxing, where the tuple costs one per array (0.7 us of a 16-robot one-env
+    step: ``World.step_one``). It holds the arrays it was made from; an array replaced needs a new one."""
+
+
+structref.define_boxing(HeldType, Held)
+
+
+def _held(wt):
+    raise NotImplementedError("compiled only (hold)")
+
+
+@overload(_held)
+def _held_impl(wt):
+    held_type = HeldType([("wt", wt)])
+
+    def impl(wt):
+        held = structref.new(held_type)
+        held.wt = wt
+        return held
+
+    return impl
+
+
+@numba.njit(cache=True)
+def hold(wt):
+    """The :class:`Held` of the bundle ``wt`` (``World.bundle``); a kernel reads the arrays back with
+    ``WorldArrays(*held.wt)``."""
+    return _held(wt)
 
 
 def config_vector(scenario: Scenario, w_sync: float, w_u: float, full_state: bool, chain: bool) -> np.ndarray:

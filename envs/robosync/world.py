@@ -68,6 +68,7 @@ from envs.robosync.state import (
     X,
     clear_perturbations,
     config_vector,
+    hold,
     perturbation_row,
     state_columns,
 )
@@ -148,11 +149,12 @@ def _step_parallel(active, command, wt):
 
 
 @numba.njit(cache=True)
-def _step_one(command, wt):
+def _step_one(command, held):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
     its episode is not over) and True. ``command`` may be float32 (a policy's actions as they come):
-    it is cast to float64 here, exactly, so the step's own kernels are compiled for float64 only."""
-    w = WorldArrays(*wt)
+    it is cast to float64 here, exactly, so the step's own kernels are compiled for float64 only.
+    ``held``: the world's bundle held by reference (``state.hold``), one unboxing instead of one per array."""
+    w = WorldArrays(*held.wt)
     torque = np.empty(command.shape)
     for i in range(command.shape[0]):
         for k in range(command.shape[1]):
@@ -251,10 +253,12 @@ class World:
         self.arrays = WorldArrays(*(getattr(self, f) for f in WorldArrays._fields))
         self.bundle = tuple(self.arrays)
         self._step_one_compiled: dict = {}  # command dtype -> compiled step_one, looked up again after a change
+        self._held = None  # the bundle held by reference (state.hold), made again after a change
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_step_one_compiled"] = {}  # compiled entry points do not pickle; they are looked up again
+        state["_held"] = None  # nor does the held bundle; it is made again
         return state
 
     # --- episodes ----------------------------------------------------------------------------
@@ -367,16 +371,19 @@ class World:
         applied, if a command is not finite (the caller names it), else True."""
         if self.scenario.sensor_noise:
             self.refill_where_needed()
+        held = self._held
+        if held is None:
+            held = self._held = hold(self.bundle)
         if command.ndim == 2 and command.flags.carray:
             # the usual commands (the PettingZoo env's stacked actions): call the kernel compiled for their
-            # dtype, without numba's dispatch on the types of 15 arrays (0.8 us of a 16-robot step's 60)
+            # dtype, without numba's dispatch on their type and the held bundle's (0.8 us of a 16-robot step's 60)
             compiled = self._step_one_compiled.get(command.dtype)
             if compiled is None and command.dtype in COMMAND_DTYPES:
-                compiled = _step_one.compile((numba.typeof(command), numba.typeof(self.bundle)))
+                compiled = _step_one.compile((numba.typeof(command), numba.typeof(held)))
                 self._step_one_compiled[command.dtype] = compiled
             if compiled is not None:
-                return compiled(command, self.bundle)
-        return _step_one(command, self.bundle)
+                return compiled(command, held)
+        return _step_one(command, held)
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
         """Env ``e``'s perturbation torques (l, n) at time ``t`` [N m]."""
