@@ -16,7 +16,6 @@ from envs.robosync.dynamics import (
     param_table,
     rk4_advance,
     rk4_pair,
-    rk4_quad,
     rk4_robot,
     state_derivative,
 )
@@ -248,10 +247,10 @@ def test_rk4_is_fourth_order_on_a_smooth_case():
     assert np.all(ratios > 10) and np.all(ratios < 25)
 
 
-def test_rk4_pair_and_quad_are_rk4_robot_bit_for_bit():
-    """Two or four robots stepped side by side (``rk4_pair``, ``rk4_quad``: the plant's paths) give the bits of
-    each stepped alone (``rk4_robot``), over states whose friction reaches every branch of ``tanh`` (speeds from
-    1e-19 to 80 rad/s, zero), angles up to 1e4 rad, torques up to 50 N m and one to eight substeps."""
+def test_rk4_pair_is_rk4_robot_bit_for_bit():
+    """Two robots stepped side by side (``rk4_pair``, the plant's path) give the bits of each stepped alone
+    (``rk4_robot``), over states whose friction reaches every branch of ``tanh`` (speeds from 1e-19 to 80
+    rad/s, zero), angles up to 1e4 rad, torques up to 50 N m and one to eight substeps."""
     rng = np.random.default_rng(11)
     n = 400
     table = param_table(random_robots(rng, n))
@@ -264,13 +263,9 @@ def test_rk4_pair_and_quad_are_rk4_robot_bit_for_bit():
         for i in range(0, n, 2):
             j = i + 1
             rk4_pair(paired[i], paired[j], u[i, 0], u[i, 1], u[j, 0], u[j, 1], table[i], table[j], 2.5e-4, n_sub)
-        quads = x0.copy()
-        for i in range(0, n, 4):
-            rk4_quad(quads, u, table, i, 2.5e-4, n_sub)
         for i in range(n):
             rk4_robot(alone[i], u[i, 0], u[i, 1], table[i], 2.5e-4, n_sub)
         assert paired.tobytes() == alone.tobytes()
-        assert quads.tobytes() == alone.tobytes()
         assert not np.array_equal(alone, x0)
 
 

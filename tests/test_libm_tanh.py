@@ -1,5 +1,5 @@
 """``envs.robosync.libm_tanh`` against the C library's ``tanh``: every bit, on more than 1e7 inputs that
-reach every branch of glibc's ``tanh`` and of the ``expm1`` it calls, in the one-, two-, four-, eight- and sixteen-lane forms."""
+reach every branch of glibc's ``tanh`` and of the ``expm1`` it calls, in the one-, two-, four- and eight-lane forms."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numba
 import numpy as np
 import pytest
 
-from envs.robosync.libm_tanh import NO_REDUCTION, ONE_STEP, SATURATED, TINY, tanh, tanh2, tanh4, tanh8, tanh16
+from envs.robosync.libm_tanh import NO_REDUCTION, ONE_STEP, SATURATED, TINY, tanh, tanh2, tanh4, tanh8
 
 FMA_BUILD = [
     (0.11228083211543272, 0x3FBC9FAB501489A3),
@@ -57,15 +57,6 @@ def _eight_lanes(x, out):
             out[i + k] = t[k]
 
 
-@numba.njit(cache=True)
-def _sixteen_lanes(x, out):
-    for i in range(0, x.shape[0], 16):
-        t = tanh16(x[i], x[i + 1], x[i + 2], x[i + 3], x[i + 4], x[i + 5], x[i + 6], x[i + 7],
-                   x[i + 8], x[i + 9], x[i + 10], x[i + 11], x[i + 12], x[i + 13], x[i + 14], x[i + 15])  # fmt: skip
-        for k in range(16):
-            out[i + k] = t[k]
-
-
 def _around(points, ulps: int) -> np.ndarray:
     """The doubles within ``ulps`` of each of ``points`` (positive)."""
     steps = np.arange(-ulps, ulps + 1, dtype=np.int64)
@@ -94,7 +85,7 @@ def _inputs() -> np.ndarray:
     patterns = rng.integers(0, 2**64, 500_000, dtype=np.uint64, endpoint=False).view(np.float64)
     nans = np.array([0x7FF8000000000000, 0x7FF0000000000001, 0xFFF8000000000123], dtype=np.uint64).view(np.float64)
     x = np.concatenate([magnitudes, -magnitudes, patterns, nans])
-    return x[: x.size // 16 * 16]
+    return x[: x.size // 8 * 8]
 
 
 def _reproduces_fma_build() -> bool:
@@ -116,7 +107,7 @@ def test_every_bit_of_the_c_library_tanh():
     _libm(x, reference)
     sample = x[::97]  # numba's math.tanh is the C library's, as Python's is
     assert (_bits([math.tanh(v) for v in sample.tolist()]) == _bits(reference[::97])).all()
-    for lanes in (_one_lane, _two_lanes, _four_lanes, _eight_lanes, _sixteen_lanes):
+    for lanes in (_one_lane, _two_lanes, _four_lanes, _eight_lanes):
         out = np.empty_like(x)
         lanes(x, out)
         wrong = np.flatnonzero(_bits(out) != _bits(reference))

@@ -449,6 +449,23 @@ def test_float32_actions_step_as_their_exact_float64_values(assert_identical):
     assert compiled == [{np.dtype(np.float32)}, {np.dtype(np.float64)}, set()]
 
 
+def test_the_one_env_step_writes_the_arrays_the_world_holds_now():
+    """The one-env step takes the world's arrays held by reference (``state.Held``), made again whenever the
+    world replaces an array (``World._bundle``, as a longer episode's random levels do): a step after the
+    replacement advances the new array and leaves the old one as it was."""
+    env = robosync_v0.parallel_env("nominal", duration=0.05)
+    env.reset(seed=0)
+    world, torque = env.task.world, np.ones((4, 2), np.float32)
+    assert world.step_one(torque)
+    old = world.state
+    world.state = old.copy()
+    world._bundle()
+    kept = old.copy()
+    assert world.step_one(torque)
+    assert old.tobytes() == kept.tobytes()
+    assert not np.array_equal(world.state[0, :, :4], kept[0, :, :4])
+
+
 def test_non_dict_action_raises():
     env = robosync_v0.parallel_env("nominal", duration=0.01)
     env.reset(seed=0)

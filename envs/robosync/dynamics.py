@@ -38,7 +38,7 @@ import numpy as np
 from numba import types
 from numba.extending import overload
 
-from envs.robosync.libm_tanh import tanh4, tanh8, tanh16
+from envs.robosync.libm_tanh import tanh4, tanh8
 
 PARAM_COLUMNS = (
     "a1", "a2", "a3", "b1", "b2",
@@ -386,7 +386,7 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
     return acceleration_given(dq1, dq2, u1, u2, P, np.cos(q2), sines(q1, q2), friction_tanh(x11, x21, x12, x22))
 
 
-# --- RK4: one robot, or two or four side by side ------------------------------------------------
+# --- RK4: one robot, or two side by side --------------------------------------------------------
 # A state is the tuple (q1, q2, dq1, dq2), a stage's accelerations the tuple (ddq1, ddq2); velocities enter
 # the positions analytically. A stage waits on the one before it, and most of its time is the latency of
 # the friction's tanh (a long chain of dependent operations) and of the sines: one robot leaves the CPU
@@ -394,9 +394,7 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
 # their operations interleaved) and their sines side by side (a sine and a cosine of the same angle then
 # share glibc's ``sincos``, which returns the bits of its ``sin`` and ``cos``), all in one basic block
 # (``error_model="numpy"``: no branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm``
-# rules out). ``rk4_quad`` does the same for four robots (sixteen tanh on four vectors), reading and writing the
-# rows of the state and torque arrays in place of views of them (a view costs numba two atomic reference
-# counts). Each robot's operations, and so its bits, are those of ``rk4_robot``.
+# rules out). Each robot's operations, and so its bits, are those of ``rk4_robot``.
 
 
 @numba.njit(cache=True, inline="always")
@@ -477,60 +475,13 @@ def rk4_pair(x, y, u1, u2, w1, w2, p, r, h, n_sub):
     y[0], y[1], y[2], y[3] = z
 
 
-@numba.njit(cache=True, inline="always")
-def _acceleration_quad(x, u, p, y, w, r, z, v, q, a, b, c):
-    """Eq. (1) for four robots (states ``x``, ``y``, ``z``, ``a``, torques ``u``, ``w``, ``v``, ``b``, parameter rows
-    ``p``, ``r``, ``q``, ``c``): their sines and cosines, then their friction's sixteen ``tanh`` on sixteen SIMD
-    lanes, then the rest."""
-    cx, cy, cz, ca = np.cos(x[1]), np.cos(y[1]), np.cos(z[1]), np.cos(a[1])
-    sx, sy, sz, sa = sines(x[0], x[1]), sines(y[0], y[1]), sines(z[0], z[1]), sines(a[0], a[1])
-    f1, f2, f3, f4 = friction_arguments(x[2], x[3], p)
-    g1, g2, g3, g4 = friction_arguments(y[2], y[3], r)
-    h1, h2, h3, h4 = friction_arguments(z[2], z[3], q)
-    k1, k2, k3, k4 = friction_arguments(a[2], a[3], c)
-    t = tanh16(f1, f2, f3, f4, g1, g2, g3, g4, h1, h2, h3, h4, k1, k2, k3, k4)
-    return (acceleration_given(x[2], x[3], u[0], u[1], p, cx, sx, t[:4]),
-            acceleration_given(y[2], y[3], w[0], w[1], r, cy, sy, t[4:8]),
-            acceleration_given(z[2], z[3], v[0], v[1], q, cz, sz, t[8:12]),
-            acceleration_given(a[2], a[3], b[0], b[1], c, ca, sa, t[12:]))  # fmt: skip
-
-
-@numba.njit(cache=True, inline="always")
-def _row(x, i):
-    return x[i, 0], x[i, 1], x[i, 2], x[i, 3]
-
-
-@numba.njit(cache=True, error_model="numpy")
-def rk4_quad(x, u, P, i, h, n_sub):
-    """:func:`rk4_robot` of four robots side by side, the same bits: rows ``i`` to ``i + 3`` of the states ``x``
-    (n, 4) in place, of the torques ``u`` (n, 2) and of the parameter table ``P``."""
-    s, t, z, a = _row(x, i), _row(x, i + 1), _row(x, i + 2), _row(x, i + 3)
-    us, ut, uz, ua = (u[i, 0], u[i, 1]), (u[i + 1, 0], u[i + 1, 1]), (u[i + 2, 0], u[i + 2, 1]), (u[i + 3, 0], u[i + 3, 1])
-    ps, pt, pz, pa = P[i], P[i + 1], P[i + 2], P[i + 3]
-    for _ in range(n_sub):
-        k1, j1, l1, m1 = _acceleration_quad(s, us, ps, t, ut, pt, z, uz, pz, a, ua, pa)
-        k2, j2, l2, m2 = _acceleration_quad(_stage2(s, k1, h), us, ps, _stage2(t, j1, h), ut, pt,
-                                            _stage2(z, l1, h), uz, pz, _stage2(a, m1, h), ua, pa)  # fmt: skip
-        k3, j3, l3, m3 = _acceleration_quad(_stage3(s, k1, k2, h), us, ps, _stage3(t, j1, j2, h), ut, pt,
-                                            _stage3(z, l1, l2, h), uz, pz, _stage3(a, m1, m2, h), ua, pa)  # fmt: skip
-        k4, j4, l4, m4 = _acceleration_quad(_stage4(s, k2, k3, h), us, ps, _stage4(t, j2, j3, h), ut, pt,
-                                            _stage4(z, l2, l3, h), uz, pz, _stage4(a, m2, m3, h), ua, pa)  # fmt: skip
-        s, t = _rk4_sum(s, k1, k2, k3, k4, h), _rk4_sum(t, j1, j2, j3, j4, h)
-        z, a = _rk4_sum(z, l1, l2, l3, l4, h), _rk4_sum(a, m1, m2, m3, m4, h)
-    for k, row in enumerate((s, t, z, a)):
-        x[i + k, 0], x[i + k, 1], x[i + k, 2], x[i + k, 3] = row
-
-
 @numba.njit(cache=True)
 def rk4_advance(x, u, P, h, n_sub):
     """Advance every row of ``x`` (n, 4) in place by ``n_sub`` classic RK4 steps of ``h`` seconds,
     the torque ``u`` (n, 2) held constant (zero-order hold). ``P`` is the (n, N_PARAMS) table.
-    Robots go by four (:func:`rk4_quad`), then in a pair (:func:`rk4_pair`), the last one of an odd count alone."""
+    Robots go in pairs (:func:`rk4_pair`), the last one of an odd count alone."""
     n = x.shape[0]
-    quads = n - n % 4
-    for i in range(0, quads, 4):
-        rk4_quad(x, u, P, i, h, n_sub)
-    for i in range(quads, n - 1, 2):
+    for i in range(0, n - 1, 2):
         rk4_pair(x[i], x[i + 1], u[i, 0], u[i, 1], u[i + 1, 0], u[i + 1, 1], P[i], P[i + 1], h, n_sub)
     if n % 2:
         rk4_robot(x[n - 1], u[n - 1, 0], u[n - 1, 1], P[n - 1], h, n_sub)

@@ -17,9 +17,9 @@ error ``c`` from ``ln2`` split in two), the rational approximation of ``expm1(r)
 Branches become selects: every lane computes every case and keeps its own, so lanes run together.
 
 The operations are emitted as LLVM IR (no fast-math flags: IEEE semantics, and a fused multiply-add only
-where the C library has one) on a vector of 2, 4, 8 or 16 doubles; :func:`tanh2`, :func:`tanh4`, :func:`tanh8` and
-:func:`tanh16` are numba intrinsics (one call, one vector), :func:`tanh` the one-lane form. ``tests/test_libm_tanh.py``
-checks all five against ``math.tanh`` on more than 1e7 inputs covering every branch: equal in every bit. On another
+where the C library has one) on a vector of 2, 4 or 8 doubles; :func:`tanh2`, :func:`tanh4` and :func:`tanh8` are
+numba intrinsics (one call, one vector), :func:`tanh` the one-lane form. ``tests/test_libm_tanh.py`` checks all
+four against ``math.tanh`` on more than 1e7 inputs covering every branch: equal in every bit. On another
 C library the plant still computes these bits, the ones the committed records hold.
 
 >>> import math, numba
@@ -248,13 +248,6 @@ def tanh8(typingctx, a, b, c, d, e, f, g, h):
     """The ``tanh`` of eight float64, the C library's bits, on eight lanes at once (two AVX2 vectors, their
     operations interleaved: two robots' friction in one dependency chain's time)."""
     return _signature(8), _lanes_codegen
-
-
-@intrinsic
-def tanh16(typingctx, a, b, c, d, e, f, g, h, i, j, k, l, m, n, o, p):  # noqa: E741 - one letter per lane
-    """The ``tanh`` of sixteen float64, the C library's bits, on sixteen lanes at once (four AVX2 vectors: four
-    robots' friction, ``dynamics.rk4_quad``)."""
-    return _signature(16), _lanes_codegen
 
 
 @intrinsic

@@ -1,5 +1,5 @@
 """The plant's rules, one function each (the controllers and the envs call these), and its kernels: the
-parameter segment in force, the perturbation torques and one control period of RK4 (``dynamics.rk4_advance``
+parameter segment in force, the perturbation torques and one control period of RK4 (``dynamics.rk4_robot``
 for the paper's 2-link arms, ``chain.rk4_chain_in`` / ``chain.rk4_chain3`` for n links) under the gated,
 saturated command, through the joints' actuator if the scenario has one (:func:`actuated_period`). Nothing
 here knows what is observed or rewarded (``envs.robosync.task_kernels``)."""
@@ -14,7 +14,7 @@ import numpy as np
 from envs.robosync.actuator import TORQUE_NOISE_STREAM
 from envs.robosync.chain import STAGE_ROWS, WORK_COLS, rk4_chain3, rk4_chain_in
 from envs.robosync.counter_rng import centred
-from envs.robosync.dynamics import rk4_advance, rk4_robot
+from envs.robosync.dynamics import rk4_pair, rk4_robot
 from envs.robosync.scenario import Scenario
 from envs.robosync.state import (
     C_ACTUATOR,
@@ -214,12 +214,14 @@ def plant_step(e, command, w):
                     u[k] = s[i, a + k] + s[i, p + k]
                 rk4_chain_in(s[i, X : X + 2 * nj], u, links[i], h, n_sub, work, M, st)
     else:
-        a, p = col.APPLIED, col.PERT
-        u = np.empty((n, 2))
-        for i in range(n):
-            u[i, 0], u[i, 1] = s[i, a] + s[i, p], s[i, a + 1] + s[i, p + 1]
-        # robots by four, then in pairs, the same bits in less time (``dynamics.rk4_quad``, ``dynamics.rk4_pair``)
-        rk4_advance(s[:, X : X + 4], u, w.tables[e, seg], h, n_sub)
+        table, a, p = w.tables[e, seg], col.APPLIED, col.PERT
+        for i in range(0, n - 1, 2):  # robots in pairs, the same bits in less time (``dynamics.rk4_pair``)
+            j = i + 1
+            rk4_pair(s[i, X : X + 4], s[j, X : X + 4], s[i, a] + s[i, p], s[i, a + 1] + s[i, p + 1], s[j, a] + s[j, p],
+                     s[j, a + 1] + s[j, p + 1], table[i], table[j], h, n_sub)  # fmt: skip
+        if n % 2:
+            i = n - 1
+            rk4_robot(s[i, X : X + 4], s[i, a] + s[i, p], s[i, a + 1] + s[i, p + 1], table[i], h, n_sub)
     for i in range(n):
         for k in range(2 * nj):
             if not np.isfinite(s[i, X + k]):

@@ -148,6 +148,21 @@ def _step_parallel(active, command, wt):
             observe(e, w)
 
 
+def _inlined(kernel):
+    """``kernel`` compiled to be inlined where it is called (numba's ``inline="always"``), for the one-env step
+    (:func:`_step_one`): a call passes the world's 21 arrays field by field through the stack and counts a
+    reference to each (compiled, ``env_step`` made about 1500 stack moves and 43 atomic reference counts a call),
+    about 1 us of a 16-robot step; inlined, neither happens, and the operations are the same. Only there: inlined
+    into the ``prange`` loop of :func:`_step_parallel`, the same kernels gave a batch other bits than the single
+    env (``tests/test_parallel_kernels.py``)."""
+    return numba.njit(cache=True, inline="always")(kernel.py_func)
+
+
+_plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
+    _inlined, (plant_step, measure, trajectory_at, task_terms, observe)
+)
+
+
 @numba.njit(cache=True)
 def _step_one(command, held):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
@@ -161,9 +176,17 @@ def _step_one(command, held):
             torque[i, k] = command[i, k]
             if not np.isfinite(torque[i, k]):
                 return False
-    if not episode_over(0, w):
-        env_step(0, torque, w)
-        observe(0, w)
+    if episode_over(0, w):
+        return True
+    on = _plant_step(0, torque, w)  # env_step with its kernels inlined
+    step = w.flags[0, STEP] + 1
+    w.flags[0, STEP] = step
+    _measure(0, w)
+    if w.cfg[C_NET] != 0.0:
+        send(0, step, w)
+    _trajectory_at(0, step * w.cfg[C_DT], w)
+    _task_terms(0, w, on)
+    _observe(0, w)
     return True
 
 
