@@ -221,7 +221,7 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
             torque = stack_actions(actions, agents, self._action_shape, self._agent_set, check_finite=False,
                                    keep_float32=True)  # fmt: skip
         task = self.task
-        if not task.step(torque):
+        if not task.world.step_one(torque):  # task.step, one call less
             explain_actions(actions, agents, self._action_shape)
         obs, rewards, infos, diverged, truncated = task.outputs(agents)
         terminations, truncations = self._all[diverged].copy(), self._all[truncated and not diverged].copy()

@@ -158,8 +158,8 @@ def _inlined(kernel):
     return numba.njit(cache=True, inline="always")(kernel.py_func)
 
 
-_plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
-    _inlined, (plant_step, measure, trajectory_at, task_terms, observe)
+_episode_over, _plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
+    _inlined, (episode_over, plant_step, measure, trajectory_at, task_terms, observe)
 )
 
 
@@ -176,7 +176,7 @@ def _step_one(command, held):
             torque[i, k] = command[i, k]
             if not np.isfinite(torque[i, k]):
                 return False
-    if episode_over(0, w):
+    if _episode_over(0, w):
         return True
     on = _plant_step(0, torque, w)  # env_step with its kernels inlined
     step = w.flags[0, STEP] + 1
