@@ -69,6 +69,7 @@ from envs.robosync.state import (
     X,
     clear_perturbations,
     config_vector,
+    hold,
     perturbation_row,
     state_columns,
 )
@@ -148,21 +149,45 @@ def _step_parallel(active, command, wt):
             observe(e, w)
 
 
+def _inlined(kernel):
+    """``kernel`` compiled to be inlined where it is called (numba's ``inline="always"``), for the one-env step
+    (:func:`_step_one`): a call passes the world's 21 arrays field by field through the stack and counts a
+    reference to each (compiled, ``env_step`` made about 1500 stack moves and 43 atomic reference counts a call),
+    about 1 us of a 16-robot step; inlined, neither happens, and the operations are the same. Only there: inlined
+    into the ``prange`` loop of :func:`_step_parallel`, the same kernels gave a batch other bits than the single
+    env (``tests/test_parallel_kernels.py``)."""
+    return numba.njit(cache=True, inline="always")(kernel.py_func)
+
+
+_episode_over, _plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
+    _inlined, (episode_over, plant_step, measure, trajectory_at, task_terms, observe)
+)
+
+
 @numba.njit(cache=True)
-def _step_one(command, wt):
+def _step_one(command, held):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
     its episode is not over) and True. ``command`` may be float32 (a policy's actions as they come):
-    it is cast to float64 here, exactly, so the step's own kernels are compiled for float64 only."""
-    w = WorldArrays(*wt)
+    it is cast to float64 here, exactly, so the step's own kernels are compiled for float64 only.
+    ``held``: the world's bundle held by reference (``state.hold``), one unboxing instead of one per array."""
+    w = WorldArrays(*held.wt)
     torque = np.empty(command.shape)
     for i in range(command.shape[0]):
         for k in range(command.shape[1]):
             torque[i, k] = command[i, k]
             if not np.isfinite(torque[i, k]):
                 return False
-    if not episode_over(0, w):
-        env_step(0, torque, w)
-        observe(0, w)
+    if _episode_over(0, w):
+        return True
+    on = _plant_step(0, torque, w)  # env_step with its kernels inlined
+    step = w.flags[0, STEP] + 1
+    w.flags[0, STEP] = step
+    _measure(0, w)
+    if w.cfg[C_NET] != 0.0:
+        send(0, step, w)
+    _trajectory_at(0, step * w.cfg[C_DT], w)
+    _task_terms(0, w, on)
+    _observe(0, w)
     return True
 
 
@@ -252,10 +277,12 @@ class World:
         self.arrays = WorldArrays(*(getattr(self, f) for f in WorldArrays._fields))
         self.bundle = tuple(self.arrays)
         self._step_one_compiled: dict = {}  # command dtype -> compiled step_one, looked up again after a change
+        self._held = None  # the bundle held by reference (state.hold), made again after a change
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_step_one_compiled"] = {}  # compiled entry points do not pickle; they are looked up again
+        state["_held"] = None  # nor does the held bundle; it is made again
         return state
 
     # --- episodes ----------------------------------------------------------------------------
@@ -368,16 +395,19 @@ class World:
         applied, if a command is not finite (the caller names it), else True."""
         if self.scenario.sensor_noise:
             self.refill_where_needed()
+        held = self._held
+        if held is None:
+            held = self._held = hold(self.bundle)
         if command.ndim == 2 and command.flags.carray:
             # the usual commands (the PettingZoo env's stacked actions): call the kernel compiled for their
-            # dtype, without numba's dispatch on the types of 15 arrays (0.8 us of a 16-robot step's 60)
+            # dtype, without numba's dispatch on their type and the held bundle's (0.8 us of a 16-robot step's 60)
             compiled = self._step_one_compiled.get(command.dtype)
             if compiled is None and command.dtype in COMMAND_DTYPES:
-                compiled = _step_one.compile((numba.typeof(command), numba.typeof(self.bundle)))
+                compiled = _step_one.compile((numba.typeof(command), numba.typeof(held)))
                 self._step_one_compiled[command.dtype] = compiled
             if compiled is not None:
-                return compiled(command, self.bundle)
-        return _step_one(command, self.bundle)
+                return compiled(command, held)
+        return _step_one(command, held)
 
     def external_torque(self, e: int, t: float) -> np.ndarray:
         """Env ``e``'s perturbation torques (l, n) at time ``t`` [N m]."""
