@@ -15,6 +15,7 @@ A robot's link table is ``(..., n, LINK_COLS)``, columns ``envs.robosync.chain.L
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -235,14 +236,36 @@ def rk4(q, dq, u, P, h: float, n_sub: int) -> tuple[list, list]:
     return q, v
 
 
+CACHE_LINE, CACHE_WAY = 64, 4096
+"""bytes of a cache line, and of one way of the L1 data cache (its sets x its lines: 64 x 64 bytes on x86)"""
+
+
+def padded_length(m: int, itemsize: int) -> int:
+    """The length the flat loop runs at for ``m`` elements of ``itemsize`` bytes: ``m`` rounded up to whole cache
+    lines, an odd number of them, when the arrays span a cache way or more (else ``m``).
+
+    Arrays of a power-of-two size (``N = 8192`` envs x 4 robots) start at the same offset within a cache way,
+    so that a loop reading 20 of them at once maps every stream to one set of the L1 cache (8 ways) and evicts
+    its own lines: at ``N = 8192`` the plant ran 1.5-1.7x faster padded (``docs/jax.md``). An odd number of lines
+    per array spreads consecutive arrays over every set."""
+    if m * itemsize < CACHE_WAY:
+        return m
+    per_line = max(1, CACHE_LINE // itemsize)
+    return (-(-m // per_line) | 1) * per_line
+
+
 def _advance(q, dq, u, P, h: float, n_sub: int):
     """:func:`rk4` on arrays ``q``, ``dq``, ``u`` (..., n) and tables ``P`` (..., n, LINK_COLS), every leading
-    axis flattened into one, contiguous per joint and link column (the loop reads ``(M,)`` arrays)."""
+    axis flattened into one, contiguous per joint and link column (the loop reads ``(M,)`` arrays), padded to
+    :func:`padded_length` with copies of the last element (which the result leaves out)."""
     n, lead = q.shape[-1], q.shape[:-1]
-    per_joint = lambda a: list(jnp.moveaxis(a, -1, 0).reshape(n, -1))  # noqa: E731
-    C = jnp.moveaxis(P, (-2, -1), (0, 1)).reshape(n, P.shape[-1], -1)  # (n, LINK_COLS, M)
+    m = math.prod(lead)
+    pad = padded_length(m, jnp.dtype(q.dtype).itemsize) - m
+    padded = lambda a: jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, pad)], mode="edge")  # noqa: E731
+    per_joint = lambda a: list(padded(jnp.moveaxis(a, -1, 0).reshape(n, m)))  # noqa: E731
+    C = padded(jnp.moveaxis(P, (-2, -1), (0, 1)).reshape(n, P.shape[-1], m))  # (n, LINK_COLS, M + pad)
     q, v = rk4(per_joint(q), per_joint(dq), per_joint(u), jnp.moveaxis(C, (0, 1), (-2, -1)), h, n_sub)
-    back = lambda xs: jnp.moveaxis(jnp.stack(xs), 0, -1).reshape(*lead, n)  # noqa: E731
+    back = lambda xs: jnp.moveaxis(jnp.stack(xs)[:, :m], 0, -1).reshape(*lead, n)  # noqa: E731
     return back(q), back(v)
 
 
