@@ -202,6 +202,26 @@ def test_the_plants_batched_loop_equals_one_envs_bit_for_bit_and_differentiates(
         np.testing.assert_allclose(float(tangent), grad[2, 1, 0], rtol=1e-9)
 
 
+def test_the_plants_flat_loop_pads_power_of_two_batches_and_keeps_each_envs_numbers():
+    """``padded_length``: an odd number of cache lines from one cache way up (8192 envs x 4 robots: 32784 float32,
+    32776 float64 elements), the length itself below; the padded batch's envs are the unbatched calls' bit for bit."""
+    assert plant.padded_length(100, 8) == 100 and plant.padded_length(520, 8) == 520
+    assert plant.padded_length(32768, 4) == 32784 and plant.padded_length(32768, 8) == 32776
+    assert plant.padded_length(1100, 4) == 1104 and plant.padded_length(1024, 4) == 1040
+    with jax.enable_x64(True):
+        p = jw.make_params("nominal", "float64", duration=0.05)
+        sc = p.scenario
+        s = jw.reset_batch(jax.random.split(jax.random.key(7), 128), p)  # 512 robots: padded to 520
+        u = jax.random.uniform(jax.random.key(8), s.q.shape, jnp.float64, -5.0, 5.0)
+        links = s.episode.links[:, 0] * (1.0 + 0.01 * jnp.arange(128))[:, None, None, None]
+        f = jax.jit(lambda q, dq, u, P: plant.advance(q, dq, u, P, sc.physics_dt, sc.substeps))
+        q, dq = jax.vmap(f)(s.q, s.dq, u, links)
+        for i in (0, 77, 127):
+            qi, dqi = f(s.q[i], s.dq[i], u[i], links[i])
+            np.testing.assert_array_equal(np.asarray(qi), np.asarray(q[i]))
+            np.testing.assert_array_equal(np.asarray(dqi), np.asarray(dq[i]))
+
+
 def test_the_plants_ldl_solve_solves():
     rng = np.random.default_rng(2)
     A = rng.normal(size=(4, 4))

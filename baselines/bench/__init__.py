@@ -80,7 +80,8 @@ def run(args) -> int:
             print(json.dumps(res, indent=2))
             return 0
         print(f"median of {args.rounds} interleaved rounds; JAX {res['jax']} on {', '.join(res['devices'])}, "
-              f"{res['scan_steps']} steps per jitted call; numba {res['numba_threads']} threads\n")  # fmt: skip
+              f"{res['scan_steps']} steps per jitted call; numba {res['numba_threads']} threads; "
+              f"XLA_FLAGS={res['xla_flags']!r}\n")  # fmt: skip
         print(f"| {'case':<40} | {'robot-steps/s':>13} | {'x numba':>8} |")
         print(f"|{'-' * 42}|{'-' * 15}|{'-' * 10}|")
         for k, v in res["robot_steps_per_s"].items():

@@ -365,11 +365,23 @@ def soak(steps: int = 1_000_000) -> dict:
     return out
 
 
+XLA_CPU_FUSION = "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion"
+"""XLA's multi-output loop fusion on the CPU (off by default in jaxlib 0.10.2; an XLA flag, so only before JAX
+starts): the JAX step at N = 8192 ran 1.2-1.3x faster with it (``docs/jax.md``)"""
+
+
 def host_devices(count: int | None = None) -> None:
     """Ask XLA for ``count`` CPU devices (default: one per numba thread; ``--xla_force_host_platform_device_count``),
     so that the JAX cases can split the batch over the cores as numba's threads split it: XLA runs an element-wise
-    program of one device on one core. Only before JAX is imported (afterwards: the devices it has)."""
+    program of one device on one core; and for :data:`XLA_CPU_FUSION` unless ``XLA_FLAGS`` sets
+    ``xla_backend_extra_options`` itself. Only before JAX is imported (afterwards: the devices and flags it has)."""
     flag = "--xla_force_host_platform_device_count"
     count = numba.get_num_threads() if count is None else count
-    if "jax" not in sys.modules and flag not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}={count}".strip()
+    if "jax" in sys.modules:
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    if flag not in flags:
+        flags = f"{flags} {flag}={count}"
+    if "xla_backend_extra_options" not in flags:
+        flags = f"{flags} {XLA_CPU_FUSION}"
+    os.environ["XLA_FLAGS"] = flags.strip()

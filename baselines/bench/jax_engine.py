@@ -5,6 +5,7 @@ and VMAS at the same ``N``, and the rates of the plant's elementary functions. I
 from __future__ import annotations
 
 import functools
+import os
 import time
 
 import jax
@@ -116,4 +117,4 @@ def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=J
     }
     return {"robot_steps_per_s": med, "x_numba": ratios, "rounds": rounds, "numba_threads": numba.get_num_threads(),
             "jax": jax.__version__, "devices": [str(d) for _, ds in devices for d in ds], "scan_steps": JAX_SCAN,
-            "function_rates": function_rates()}  # fmt: skip
+            "xla_flags": os.environ.get("XLA_FLAGS", ""), "function_rates": function_rates()}  # fmt: skip

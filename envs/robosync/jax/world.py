@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from functools import partial
+from functools import partial, reduce
 from typing import NamedTuple
 
 import jax
@@ -222,6 +222,14 @@ DYNAMIC = tuple(f for f in EnvState.__dataclass_fields__ if f not in ("params", 
 
 
 # --- the plant's rules --------------------------------------------------------------------------
+def fold(op, x):
+    """``op`` over the last axis of ``x`` (a small static one: joints, robots) as a chain of element-wise
+    operations, first to last. XLA's CPU backend hands ``jnp.sum``, ``max`` and ``all`` over such an axis to its
+    YNNPACK fusions, which took a quarter of a float32 step at N = 8192 (``docs/jax.md``); the chain fuses into
+    the step's loops."""
+    return reduce(op, [x[..., i] for i in range(x.shape[-1])])
+
+
 def segment_links(params: EnvParams, links, step):
     """The link tables (l, n, LINK_COLS) in force during control step ``step`` (no gather: a select per change)."""
     out = links[0]
@@ -248,8 +256,8 @@ def trajectory_at(ep: Episode, t):
     """``y_d, dy_d, ddy_d`` (3, n) at time ``t``."""
     arg = ep.freq * t + ep.phase
     s, c = jnp.sin(arg), jnp.cos(arg)
-    return jnp.stack([ep.offset + jnp.sum(ep.amp * s, -1), jnp.sum(ep.amp * ep.freq * c, -1),
-                      -jnp.sum(ep.amp * ep.freq * ep.freq * s, -1)])  # fmt: skip
+    return jnp.stack([ep.offset + fold(jnp.add, ep.amp * s), fold(jnp.add, ep.amp * ep.freq * c),
+                      -fold(jnp.add, ep.amp * ep.freq * ep.freq * s)])  # fmt: skip
 
 
 def quantize(params: EnvParams, q, noise):
@@ -278,10 +286,10 @@ def task_terms(params: EnvParams, q, ref, applied, on):
     """Per robot: ``|q_i - y_d|``, ``sqrt(sum_j W_ij |q_i - q_j|^2)`` and the reward ``-dt (track^2 +
     w_sync sync^2 + w_u |u / limit|^2)`` (0 while ``on`` is False)."""
     sc = params.scenario
-    t2 = jnp.sum((q - ref[0]) ** 2, -1)
-    d2 = jnp.sum((q[:, None, :] - q[None, :, :]) ** 2, -1)  # (l, l)
-    s2 = jnp.sum(jnp.asarray(params.sync_w, params.float) * d2, -1)
-    uu = jnp.sum((applied / sc.torque_limit) ** 2, -1)
+    t2 = fold(jnp.add, (q - ref[0]) ** 2)
+    d2 = fold(jnp.add, (q[:, None, :] - q[None, :, :]) ** 2)  # (l, l)
+    s2 = fold(jnp.add, jnp.asarray(params.sync_w, params.float) * d2)
+    uu = fold(jnp.add, (applied / sc.torque_limit) ** 2)
     reward = jnp.where(on, -sc.control_dt * (t2 + params.w_sync * s2 + params.w_u * uu), 0.0)
     return jnp.sqrt(t2), jnp.sqrt(s2), reward
 
@@ -314,11 +322,11 @@ def step(state: EnvState, action) -> tuple[EnvState, jnp.ndarray, jnp.ndarray, j
     pert = external_torque(ep.pert, k, t).astype(f)
     command = jnp.where(on, action, 0.0)
     applied = jnp.clip(command, -sc.torque_limit, sc.torque_limit)
-    saturated = jnp.any((command > sc.torque_limit) | (command < -sc.torque_limit), -1)
+    saturated = fold(jnp.logical_or, (command > sc.torque_limit) | (command < -sc.torque_limit))
     links = segment_links(params, ep.links, k)
     q, dq = plant.advance(state.q, state.dq, applied + pert, links, sc.physics_dt, sc.substeps)
-    finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
-    diverged = ~finite | (jnp.max(jnp.abs(dq)) > DIVERGENCE_SPEED)
+    finite = fold(jnp.logical_and, jnp.isfinite(jnp.concatenate([q.reshape(-1), dq.reshape(-1)])))
+    diverged = ~finite | (fold(jnp.maximum, jnp.abs(dq).reshape(-1)) > DIVERGENCE_SPEED)
     q, dq = jnp.where(finite, q, state.q), jnp.where(finite, dq, state.dq)
     k1 = k + 1
     m = quantize(params, q, noise_at(params, ep, state.key, k1))
@@ -332,7 +340,7 @@ def step(state: EnvState, action) -> tuple[EnvState, jnp.ndarray, jnp.ndarray, j
     new = {name: jnp.where(finished, getattr(state, name), v) for name, v in new.items()}
     new["reward"] = jnp.where(finished, 0.0, new["reward"]).astype(f)
     out = dataclasses.replace(state, **new)
-    return out, observation(out), jnp.sum(out.reward), out.done
+    return out, observation(out), fold(jnp.add, out.reward), out.done
 
 
 def observation(state: EnvState) -> jnp.ndarray:
