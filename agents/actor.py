@@ -147,7 +147,9 @@ def load_actor(path: Path) -> tuple[MLPActor, Normalizer]:
         n = int(f["layers"])
         head = [f[f"W{k}"] for k in range(n)], [f[f"b{k}"] for k in range(n)]
         if "cell" in f:
-            actor = RecurrentActor(str(f["cell"]), f["W_ih"], f["W_hh"], f["b_ih"], f["b_hh"], *head)
+            pre = int(f["pre"]) if "pre" in f else 0  # an MLP before the cell (RLlib's LSTM encoder)
+            actor = RecurrentActor(str(f["cell"]), f["W_ih"], f["W_hh"], f["b_ih"], f["b_hh"], *head,
+                                   [f[f"PW{k}"] for k in range(pre)], [f[f"Pb{k}"] for k in range(pre)])  # fmt: skip
         else:
             actor = MLPActor(*head)
         return actor, Normalizer.fixed(f["obs_mean"], f["obs_var"], float(f["clip"]))

@@ -27,8 +27,9 @@ and the model's input width), with a ValueError naming both.
 **Portable arithmetic.** A PPO model acts through ``agents.actor.Actor``: its mean action from the
 network's weights in float64 loops of a fixed order, not through torch, the same bits on every CPU
 (``agents.actor``); a recurrent torque model (``robosync train --algo recurrent-ppo``: sb3-contrib's
-``RecurrentPPO``) through ``agents.recurrent.RecurrentActor``, its LSTM's hidden state one per robot, zero at
-each episode's start (``reset``), step by step or batched alike. Other algorithms (SAC) act through
+``RecurrentPPO``) or gains model (``--backend rllib --algo recurrent-ppo``: RLlib's LSTM) through
+``agents.recurrent.RecurrentActor``, its LSTM's hidden state one per robot, zero at each episode's start
+(``reset``), step by step or batched alike. Other algorithms (SAC) act through
 ``predict``: their records reproduce on the CPU they were made on.
 
 Built-in ``ppo-gains``, ``ppo-torque``, ``ppo-residual``, ``ppo-gains-v2`` and ``dagger-adaptive`` load the committed models in
@@ -240,7 +241,7 @@ class GainScheduledPolicy(ControllerPolicy):
         self.gain_range = float(gain_range)
         self.base, kappa = base_gains(base)
         self.scenario, self.kappa = scenario, {} if kappa is None else {"kappa": kappa}
-        self._setup(scenario, model, normalizer, decision_dt, 4, **self.kappa)
+        self._setup(scenario, _own_state(model), normalizer, decision_dt, 4, **self.kappa)
         self.K0 = scenario.coupling_array
         self.gobs = np.zeros((1, self.n, gain_obs_size(nj)), dtype=np.float32)
         self.gains = np.zeros((self.n, 4))
@@ -249,6 +250,8 @@ class GainScheduledPolicy(ControllerPolicy):
     def reset(self, seed=None) -> None:
         """Forget the episode (deterministic: ``seed`` is not used)."""
         super().reset()
+        if hasattr(self.model, "reset"):  # a recurrent actor (an RLlib LSTM run) forgets its hidden state
+            self.model.reset()
         self._set(np.zeros((self.n, 4)))
         if self.stack is not None:
             self.stack.reset()
@@ -313,6 +316,8 @@ class BatchedGains:
         self.history = None if p.history is None else InnovationHistory(N, n, nj)
         self.stack = None if p.stack is None else FrameStack(N, n, p.stack.size, p.stack.k)
         self.guard = None if p.guard is None else TorqueGuard(p.scenario, N)
+        # a recurrent actor's memory: one row per robot of every env, zero at the start, moved on where it decides
+        self.memory = p.model.initial_state(N * n) if hasattr(p.model, "initial_state") else None
         self.decisions = 0
         self._set(np.arange(N), self.action, None)
 
@@ -340,7 +345,14 @@ class BatchedGains:
             live = np.zeros(self.n_envs, dtype=bool)
             live[envs] = True
             seen = self.stack(seen[envs], live)
-        action, _ = p.model.predict(p.normalize(seen.reshape(-1, seen.shape[-1])), deterministic=True)
+        x = p.normalize(seen.reshape(-1, seen.shape[-1]))
+        if self.memory is None:
+            action, _ = p.model.predict(x, deterministic=True)
+        else:  # the live envs' robots' rows of the memory
+            rows = (np.asarray(envs)[:, None] * p.n + np.arange(p.n)).ravel()
+            action, state = p.model.predict(x, tuple(s[rows] for s in self.memory), deterministic=True)
+            for mine, moved in zip(self.memory, state):
+                mine[rows] = moved
         action = np.asarray(action, dtype=np.float64).reshape(len(envs), p.n, 4)
         action = np.clip(action, -1.0, 1.0) if p.space is None else p.space.limit(self.action[envs], action)
         self.action[envs] = action

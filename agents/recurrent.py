@@ -17,8 +17,11 @@ GRU (``torch.nn.GRU``, gates r, z, n)::
 
 LSTM (``torch.nn.LSTM``, gates i, f, g, o): ``c' = f c + i g``, ``h' = o tanh(c')``.
 
-:meth:`RecurrentActor.from_torch` takes a one-layer ``torch.nn.GRU`` or ``LSTM`` and the head's
-``Linear`` layers; :meth:`RecurrentActor.from_recurrent_ppo` takes an sb3-contrib ``RecurrentPPO`` model
+An actor may read its frame through a tanh MLP before the cell (``pre``: every layer followed by tanh), as
+RLlib's LSTM encoder does (its tokenizer, ``fcnet_hiddens``; ``baselines.train.rllib_models``).
+
+:meth:`RecurrentActor.from_torch` takes a one-layer ``torch.nn.GRU`` or ``LSTM``, the head's ``Linear`` layers
+and those of the MLP before the cell, if any; :meth:`RecurrentActor.from_recurrent_ppo` takes an sb3-contrib ``RecurrentPPO`` model
 (its actor LSTM, ``mlp_extractor.policy_net`` and ``action_net``). ``predict`` mimics ``RecurrentPPO``'s:
 ``predict(obs, state, episode_start)`` returns the actions and the new state; without ``state`` the actor
 keeps its own, one row per observation row, zeroed by :meth:`reset` and where ``episode_start`` is true.
@@ -77,11 +80,26 @@ def _cell(x, h, c, W_ih, W_hh, b_ih, b_hh):
                 h[r, k] = (1.0 - update) * new + update * h[r, k]
 
 
+@numba.njit(cache=True)
+def _tanh_layers(x, weights, biases, out):
+    """``out`` (rows, width) of an MLP on ``x`` (rows, n_in) whose every layer is followed by tanh, float64,
+    summed in index order (the MLP before the cell)."""
+    for r in range(x.shape[0]):
+        h = x[r].astype(np.float64)
+        for layer in range(len(weights)):
+            W, b = weights[layer], biases[layer]
+            nxt = np.empty(W.shape[0])
+            _affine(W, b, h, nxt)
+            h = np.tanh(nxt)
+        out[r] = h
+
+
 class RecurrentActor:
     """The mean action of a one-layer GRU or LSTM (``cell``) followed by a tanh MLP head (linear output),
-    from float64 weights in torch's layout (module docstring)."""
+    from float64 weights in torch's layout (module docstring); ``pre_weights``, ``pre_biases``: the layers of
+    a tanh MLP before the cell (none by default)."""
 
-    def __init__(self, cell: str, W_ih, W_hh, b_ih, b_hh, weights, biases):
+    def __init__(self, cell: str, W_ih, W_hh, b_ih, b_hh, weights, biases, pre_weights=(), pre_biases=()):
         if cell not in CELLS:
             raise ValueError(f"cell must be one of {', '.join(CELLS)}, got {cell!r}")
         self.cell = cell
@@ -93,13 +111,22 @@ class RecurrentActor:
                              f"{self.W_ih.shape} and W_hh {self.W_hh.shape}")  # fmt: skip
         self.weights = numba.typed.List([np.asarray(w, dtype=np.float64) for w in weights])
         self.biases = numba.typed.List([np.asarray(b, dtype=np.float64) for b in biases])
-        self.n_in, self.n_out = self.W_ih.shape[1], self.weights[-1].shape[0]
+        self.pre = None
+        if len(pre_weights):
+            self.pre = (numba.typed.List([np.asarray(w, dtype=np.float64) for w in pre_weights]),
+                        numba.typed.List([np.asarray(b, dtype=np.float64) for b in pre_biases]))  # fmt: skip
+            if self.pre[0][-1].shape[0] != self.W_ih.shape[1]:
+                raise ValueError(f"the MLP before the cell gives {self.pre[0][-1].shape[0]} numbers; the cell reads "
+                                 f"{self.W_ih.shape[1]}")  # fmt: skip
+        self.n_in = self.W_ih.shape[1] if self.pre is None else self.pre[0][0].shape[1]
+        self.n_out = self.weights[-1].shape[0]
         self.state = None
 
     @classmethod
-    def from_torch(cls, rnn, head) -> RecurrentActor:
-        """From a one-layer, unidirectional ``torch.nn.GRU`` or ``torch.nn.LSTM`` (with biases) and the head's
-        ``Linear`` layers ``head`` (tanh between them)."""
+    def from_torch(cls, rnn, head, pre=()) -> RecurrentActor:
+        """From a one-layer, unidirectional ``torch.nn.GRU`` or ``torch.nn.LSTM`` (with biases), the head's
+        ``Linear`` layers ``head`` (tanh between them) and the ``Linear`` layers ``pre`` of the MLP before the cell
+        (each followed by tanh)."""
         import torch
 
         cell = {torch.nn.GRU: "gru", torch.nn.LSTM: "lstm"}.get(type(rnn))
@@ -110,7 +137,8 @@ class RecurrentActor:
             return t.detach().double().numpy()
 
         return cls(cell, arr(rnn.weight_ih_l0), arr(rnn.weight_hh_l0), arr(rnn.bias_ih_l0), arr(rnn.bias_hh_l0),
-                   [arr(m.weight) for m in head], [arr(m.bias) for m in head])  # fmt: skip
+                   [arr(m.weight) for m in head], [arr(m.bias) for m in head], [arr(m.weight) for m in pre],
+                   [arr(m.bias) for m in pre])  # fmt: skip
 
     @classmethod
     def from_recurrent_ppo(cls, model) -> RecurrentActor:
@@ -142,6 +170,10 @@ class RecurrentActor:
         """The actions (rows, n_out) float64 of one step of observations ``obs`` (rows, n_in) from ``state``
         (a tuple of (rows, H) float64 arrays, moved on in place)."""
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self.n_in)
+        if self.pre is not None:
+            tokens = np.empty((len(x), self.W_ih.shape[1]))
+            _tanh_layers(x, self.pre[0], self.pre[1], tokens)
+            x = tokens
         _cell(x, state[0], state[-1], self.W_ih, self.W_hh, self.b_ih, self.b_hh)
         out = np.empty((len(x), self.n_out))
         mlp_forward(state[0], self.weights, self.biases, out)
@@ -166,5 +198,10 @@ class RecurrentActor:
 
     def arrays(self) -> dict:
         """Its weights as plain arrays (``agents.actor.save_actor``'s ``actor.npz``)."""
-        return {"cell": np.array(self.cell), "W_ih": self.W_ih, "W_hh": self.W_hh, "b_ih": self.b_ih,
-                "b_hh": self.b_hh}  # fmt: skip
+        arrays = {"cell": np.array(self.cell), "W_ih": self.W_ih, "W_hh": self.W_hh, "b_ih": self.b_ih,
+                  "b_hh": self.b_hh}  # fmt: skip
+        if self.pre is not None:  # the MLP before the cell: its layer count, then layer k's PW{k}, Pb{k}
+            arrays["pre"] = np.array(len(self.pre[0]))
+            for k, (w, b) in enumerate(zip(*self.pre)):
+                arrays |= {f"PW{k}": w, f"Pb{k}": b}
+        return arrays

@@ -145,7 +145,7 @@ def test_without_ray_the_error_names_the_extra(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--mode", "torque"], "--backend rllib trains --mode gains --algo ppo; got --mode torque --algo ppo"),
+        (["--mode", "torque"], "--backend rllib trains --mode gains --algo ppo or recurrent-ppo; got --mode torque"),
         (["--num-env-runners", "-1"], "--num-env-runners must be >= 0 and --envs-per-runner >= 1, got -1 and 8"),
     ],
 )

@@ -1,5 +1,6 @@
 """``robosync train --algo recurrent-ppo`` (an LSTM torque policy, evaluated through agents.recurrent) and
-``--privileged-critic`` (PPO's critic reads the true state, the actor the blind features): their checks, the
+``--privileged-critic`` (PPO's critic reads the true state, the actor the blind features): their checks (and those
+of the RLlib backend's LSTM and ``--centralized-critic``, whose runs tests/test_rllib.py makes), the
 asymmetric policy on constructed inputs, and tiny runs whose folders load as leaderboard policies."""
 
 import json
@@ -22,13 +23,18 @@ def test_the_learners_options_are_checked_before_anything_is_built(tmp_path, cap
         (["--privileged-critic", "--mode", "torque", "--algo", "sac"], "got --mode torque --algo sac --backend sb3"),
         (["--privileged-critic", "--mode", "torque", "--algo", "recurrent-ppo"], "--algo recurrent-ppo --backend"),
         (["--privileged-critic", "--mode", "torque", "--init-from", str(tmp_path)], "give no --init-from"),
+        (["--centralized-critic"], "--centralized-critic trains --backend rllib --algo ppo"),  # sb3
+        (["--centralized-critic", "--backend", "rllib", "--algo", "recurrent-ppo"], "not yet with RLlib's LSTM"),
+        (["--backend", "rllib", "--algo", "sac"], "--backend rllib trains --mode gains --algo ppo or recurrent-ppo"),
+        (["--backend", "rllib", "--algo", "recurrent-ppo", "--max-seq-len", "0"], "--max-seq-len must be >= 1"),
     ]
     for extra, message in refused:
         assert main(["train", *extra, "--out", str(out)]) == 2, extra
         assert message in capsys.readouterr().err, extra
     assert not out.exists()
     for good in (Args(mode="torque", algo="recurrent-ppo", history=2), Args(mode="torque", privileged_critic=True),
-                 Args(mode="torque", privileged_critic=True, teacher="pd")):  # fmt: skip
+                 Args(mode="torque", privileged_critic=True, teacher="pd"), Args(backend="rllib", algo="recurrent-ppo"),
+                 Args(backend="rllib", centralized_critic=True)):  # fmt: skip
         check(good)  # the combinations that train pass
 
 

@@ -32,7 +32,8 @@ class Args:
     """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
     algo: str = "ppo"
     """ppo, sac or recurrent-ppo (torque mode: sb3-contrib's RecurrentPPO, an LSTM between the features and the
-    MLPs, its hidden state one per robot, zero at each episode's start; evaluated through agents.recurrent)"""
+    MLPs, its hidden state one per robot, zero at each episode's start; evaluated through agents.recurrent; gains
+    mode with --backend rllib: RLlib's LSTM model, a tanh MLP of --net-arch before the LSTM, evaluated the same)"""
     suite: str = "v1"
     """the suite whose scenarios --scenarios and --eval-scenarios name (v1: v0's eight and three more; v2: real
     sensors, actuators and networks, gains mode)"""
@@ -123,11 +124,17 @@ class Args:
     """PPO: the hidden layers' widths of the policy and value MLPs (comma-separated)"""
     lstm_hidden: int = 64
     """recurrent-ppo: the hidden units of the actor's LSTM (and of the critic's own LSTM)"""
+    max_seq_len: int = 20
+    """recurrent-ppo with --backend rllib: the longest stretch of decisions trained through the LSTM at once"""
     privileged_critic: bool = False
     """PPO, torque mode: an asymmetric actor-critic: in training the value net also reads each robot's true joint
     positions and velocities and the external torque on it (appended to its observation), the policy net only the
     blind features; the run folder's model.zip + vecnormalize.pkl are the blind actor alone, an ordinary PPO torque
     model (the whole model in privileged/; baselines.train.privileged)"""
+    centralized_critic: bool = False
+    """rllib: a centralized critic (MAPPO's): in training the value net reads every robot's gains observation of
+    the env (its own, then the others' in ring order, zero-padded to the training scenarios' most robots), the
+    policy net its own robot's only; actor.npz is the blind actor alone (baselines.train.rllib_models)"""
     zero_init: bool = False
     """PPO: zero the last layer of the policy's mean, so training starts from the zero action exactly (residual
     mode: the reference controller; the layer still learns, as the hidden layers below it are not zero)"""
@@ -328,8 +335,9 @@ def _check_choices(args: Args) -> None:
             raise ValueError(f"unknown --{option} {value!r}; valid: {', '.join(valid)}")
     if args.backend == "rllib" and args.history > 1:
         raise ValueError("--history trains with --backend sb3 (the RLlib backend's policy reads one frame)")
-    if args.backend == "rllib" and (args.mode, args.algo) != ("gains", "ppo"):
-        raise ValueError(f"--backend rllib trains --mode gains --algo ppo; got --mode {args.mode} --algo {args.algo}")
+    if args.backend == "rllib" and (args.mode != "gains" or args.algo not in ("ppo", "recurrent-ppo")):
+        raise ValueError(f"--backend rllib trains --mode gains --algo ppo or recurrent-ppo; got --mode {args.mode} "
+                         f"--algo {args.algo}")  # fmt: skip
     if args.backend == "rllib" and args.scenario_weights:
         raise ValueError("--scenario-weights trains with --backend sb3 (the RLlib backend spreads its envs evenly)")
     if args.num_env_runners < 0 or args.envs_per_runner < 1:
@@ -372,11 +380,18 @@ def _check_choices(args: Args) -> None:
 
 def _check_learner(args: Args) -> None:
     """``--algo recurrent-ppo`` and ``--privileged-critic``: the modes and backends that train them."""
-    if args.algo == "recurrent-ppo" and (args.mode, args.backend) != ("torque", "sb3"):
-        raise ValueError(f"--algo recurrent-ppo trains --mode torque with --backend sb3 (its portable LSTM actor runs "
-                         f"in agents.learned's torque policy); got --mode {args.mode} --backend {args.backend}")  # fmt: skip
+    if args.algo == "recurrent-ppo" and (args.mode, args.backend) not in (("torque", "sb3"), ("gains", "rllib")):
+        raise ValueError(f"--algo recurrent-ppo trains --mode torque with --backend sb3 or --mode gains with --backend "
+                         f"rllib (its portable LSTM actor runs in agents.learned's torque and gains policies); got "
+                         f"--mode {args.mode} --backend {args.backend}")  # fmt: skip
     if args.lstm_hidden < 1:
         raise ValueError(f"--lstm-hidden must be >= 1 (the LSTM's units), got {args.lstm_hidden}")
+    if args.max_seq_len < 1:
+        raise ValueError(f"--max-seq-len must be >= 1 (decisions trained through at once), got {args.max_seq_len}")
+    if args.centralized_critic and (args.backend, args.algo) != ("rllib", "ppo"):
+        raise ValueError(f"--centralized-critic trains --backend rllib --algo ppo (an MLP critic over every robot "
+                         f"beside a blind MLP actor; not yet with RLlib's LSTM, nor on the sb3 backend, whose "
+                         f"--privileged-critic reads the true state); got --backend {args.backend} --algo {args.algo}")  # fmt: skip
     if not args.privileged_critic:
         return
     if (args.mode, args.algo, args.backend) != ("torque", "ppo", "sb3"):

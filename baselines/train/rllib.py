@@ -10,8 +10,10 @@ all mapped to the one module ``shared``; ``--num-env-runners`` Ray actors sample
 Two things differ, both written down in ``args.json``: observations are normalized by fixed statistics
 of the reference's own episodes on the training scenarios (:func:`observation_stats`) instead of
 running ones, and rewards by the per-scenario weights only (RLlib's PPO has no reward normalization).
-Each evaluation writes ``actor.npz`` (the actor's layers and those statistics, ``agents.learned``),
-so a run loads as a leaderboard policy without Ray or torch:
+``--algo recurrent-ppo`` trains RLlib's LSTM model, ``--centralized-critic`` a value function over every robot
+of the env (MAPPO's): ``baselines.train.rllib_models``. Each evaluation writes ``actor.npz`` (the actor's layers,
+an LSTM's cell too, and those statistics, ``agents.learned``), so a run loads as a leaderboard policy without Ray
+or torch:
 ``ROBOSYNC_MODEL=<out>/best robosync leaderboard --policy agents.learned:make``. RLlib's own
 checkpoint (``checkpoint/``, every ``--save-every`` agent steps) is for ``Algorithm.from_checkpoint``.
 """
@@ -25,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.gains import parallel_env
-from agents.learned import MLPActor, Normalizer, save_actor
+from agents.learned import Normalizer, save_actor
 from agents.schedule import GainsCore
 from baselines.distributed import connect
 from baselines.protocol.outputs import ctrl_c_held, write_atomic
@@ -66,47 +68,80 @@ def robot_slots(args, names: list[str]) -> int:
     return sum(args.n_robots or suite_scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
 
 
+def with_others(obs: dict, robots: int) -> dict:
+    """Each robot's observation followed by those of the other robots of its env, in ring order from the next
+    one, zero-padded to ``robots`` observations (the most robots of any training scenario): a centralized
+    critic's input (``--centralized-critic``), its first columns the robot's own.
+
+    >>> with_others({"a": np.array([1.0]), "b": np.array([2.0])}, 3)["b"].tolist()
+    [2.0, 1.0, 0.0]
+    """
+    names = list(obs)
+    pad = [np.zeros_like(obs[names[0]])] * (robots - len(names))
+    return {a: np.concatenate([obs[names[(i + j) % len(names)]] for j in range(len(names))] + pad)
+            for i, a in enumerate(names)}  # fmt: skip
+
+
 def make_train_env(config: dict):
     """The env of one RLlib env slot: the gains parallel env of scenario ``k % n`` (``k`` this slot's index
     over the runners), first reset with its train seed whatever seed RLlib passes, observations normalized
-    and rewards weighted as the module docstring says."""
+    and rewards weighted as the module docstring says (``config["robots"]``: a centralized critic's, each
+    observation followed by the other robots', :func:`with_others`)."""
+    import gymnasium
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
     k = max(config.worker_index - 1, 0) * config["envs_per_runner"] + config.vector_index
     part = k % len(config["scenarios"])
     normalize = Normalizer.fixed(config["obs_mean"], config["obs_var"])
+    robots = config["robots"]
+
+    def seen(obs: dict) -> dict:
+        obs = {a: normalize(o) for a, o in obs.items()}
+        return with_others(obs, robots) if robots else obs
 
     class TrainEnv(ParallelPettingZooEnv):
         first_seed = config["seeds"][part][k // len(config["scenarios"])]
         scale = config["reward_scales"][part]
 
+        def __init__(self, env):
+            super().__init__(env)
+            if robots:  # the critic's columns: every robot's observation
+                width = robots * len(config["obs_mean"])
+                box = gymnasium.spaces.Box(-np.inf, np.inf, (width,), np.float32)
+                self.observation_space = gymnasium.spaces.Dict({a: box for a in self._agent_ids})
+
         def reset(self, *, seed=None, options=None):
             seed, self.first_seed = self.first_seed, None  # later episodes go on with the env's generator
             obs, infos = super().reset(seed=seed, options=options)
-            return {a: normalize(o) for a, o in obs.items()}, infos
+            return seen(obs), infos
 
         def step(self, actions):
             obs, rewards, terminated, truncated, infos = super().step(actions)
-            return ({a: normalize(o) for a, o in obs.items()}, {a: r * self.scale for a, r in rewards.items()},
-                    terminated, truncated, infos)  # fmt: skip
+            return (seen(obs), {a: r * self.scale for a, r in rewards.items()}, terminated, truncated,
+                    infos)  # fmt: skip
 
     return TrainEnv(parallel_env(config["scenarios"][part], **config["env_kwargs"][part]))
+
+
+def most_robots(args, names: list[str]) -> int:
+    """The most robots of an env of the training scenarios (a centralized critic's observations are as many)."""
+    return max(args.n_robots or suite_scenario(name).n_robots for name in names)
 
 
 def build(args, plan: dict, reward_scales: list[float], stats):
     """The PPO algorithm (module docstring), its actor starting at the reference."""
     from ray.rllib.algorithms.ppo import PPOConfig
-    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
+
+    from baselines.train.rllib_models import module_spec
 
     seeds = [list(r) for r in plan["train_seeds"]]
     kw = dict(decision_dt=args.decision_dt, gain_range=args.gain_range, base=base_of(args))
     per_part = [{**kw, **env_kwargs(args, name)} for name in plan["train"]]  # --duration, --n-robots: as SB3's
     register_env(ENV_NAME, make_train_env)
     env_config = {"scenarios": plan["train"], "seeds": seeds, "envs_per_runner": args.envs_per_runner,
-                  "reward_scales": reward_scales, "env_kwargs": per_part, "obs_mean": stats[0], "obs_var": stats[1]}  # fmt: skip
-    model = {"fcnet_hiddens": [64, 64], "fcnet_activation": "tanh", "vf_share_layers": False, "free_log_std": True}
+                  "reward_scales": reward_scales, "env_kwargs": per_part, "obs_mean": stats[0], "obs_var": stats[1],
+                  "robots": most_robots(args, plan["train"]) if args.centralized_critic else 0}  # fmt: skip
     config = (
         PPOConfig()
         .environment(ENV_NAME, env_config=env_config)
@@ -118,7 +153,7 @@ def build(args, plan: dict, reward_scales: list[float], stats):
         .multi_agent(
             policies={MODULE}, policy_mapping_fn=lambda agent_id, *a, **k: MODULE, count_steps_by="agent_steps"
         )
-        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE: RLModuleSpec(model_config=model)}))
+        .rl_module(rl_module_spec=module_spec(args, MODULE, blind=len(stats[0])))
         .training(
             lr=args.learning_rate,
             gamma=args.gamma,
@@ -142,27 +177,14 @@ def build(args, plan: dict, reward_scales: list[float], stats):
             last = [m for m in module.pi.modules() if isinstance(m, torch.nn.Linear)][-1]
             last.weight.mul_(0.01)
             last.bias.zero_()
-            module.pi.log_std.fill_(log_std)
+            if hasattr(module.pi, "log_std"):
+                module.pi.log_std.fill_(log_std)
+            else:  # the LSTM module's head gives the means, then the log stds (baselines.train.rllib_models)
+                last.bias[last.out_features // 2 :] = log_std
 
     algo.learner_group.foreach_learner(start_at_the_reference)
     algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group)
     return algo
-
-
-def actor_of(module):
-    """The mean action of the shared module as an ``agents.learned.MLPActor`` (its actor encoder's
-    Linear + Tanh layers, then the policy head's mean)."""
-    import torch
-
-    layers = [m for m in [*module.encoder.actor_encoder.modules(), *module.pi.modules()]
-              if isinstance(m, (torch.nn.Linear, torch.nn.Tanh))]  # fmt: skip
-    kinds = [type(m) for m in layers]
-    n = kinds.count(torch.nn.Linear)
-    if kinds != [torch.nn.Linear, torch.nn.Tanh] * (n - 1) + [torch.nn.Linear]:
-        raise ValueError(f"expected an MLP of Linear + Tanh layers, got {kinds}")
-    linear = [m for m in layers if isinstance(m, torch.nn.Linear)]
-    return MLPActor([m.weight.detach().double().numpy() for m in linear],
-                    [m.bias.detach().double().numpy() for m in linear])  # fmt: skip
 
 
 def agent_steps(result: dict) -> int:
@@ -177,6 +199,8 @@ def prepare(args: Args, plan: dict) -> None:
 
 def learn(args: Args, plan: dict, prepared: None, scorer: DevScore, reward_scales: list[float], out: Path) -> Path:
     """Train, evaluate and save as ``baselines.train.sb3.learn`` does, with RLlib (module docstring)."""
+    from baselines.train.rllib_models import actor_of
+
     log = EvalLog(out, scorer)
     connect(args.address or None, num_cpus=args.num_env_runners + 1)
     stats = observation_stats(args, plan["train"], plan["train_seeds"])
@@ -206,6 +230,7 @@ def learn(args: Args, plan: dict, prepared: None, scorer: DevScore, reward_scale
     if not interrupted and log.rows[-1]["timesteps"] != steps:
         log.evaluate(steps, save)
     algo.stop()
-    return log.finish(args, plan, steps, f"gains rllib ppo, seed {args.seed}: {', '.join(plan['train'])}",
+    what = args.algo + (", centralized critic" if args.centralized_critic else "")
+    return log.finish(args, plan, steps, f"gains rllib {what}, seed {args.seed}: {', '.join(plan['train'])}",
                       {"interrupted": interrupted, "observation_stats": "fixed: the reference's episodes"},
                       unit="agent steps")  # fmt: skip
