@@ -21,10 +21,11 @@ An actor may read its frame through a tanh MLP before the cell (``pre``: every l
 RLlib's LSTM encoder does (its tokenizer, ``fcnet_hiddens``; ``baselines.train.rllib_models``).
 
 :meth:`RecurrentActor.from_torch` takes a one-layer ``torch.nn.GRU`` or ``LSTM``, the head's ``Linear`` layers
-and those of the MLP before the cell, if any; :meth:`RecurrentActor.from_recurrent_ppo` takes an sb3-contrib ``RecurrentPPO`` model
-(its actor LSTM, ``mlp_extractor.policy_net`` and ``action_net``). ``predict`` mimics ``RecurrentPPO``'s:
-``predict(obs, state, episode_start)`` returns the actions and the new state; without ``state`` the actor
-keeps its own, one row per observation row, zeroed by :meth:`reset` and where ``episode_start`` is true.
+and those of the MLP before the cell, if any; :meth:`RecurrentActor.from_recurrent_ppo` takes an sb3-contrib
+``RecurrentPPO`` model (its actor LSTM, ``mlp_extractor.policy_net`` and ``action_net``). ``predict`` mimics
+``RecurrentPPO``'s: ``predict(obs, state, episode_start)`` returns the actions and the new state; without
+``state`` the actor keeps its own, one row per observation row, zeroed by :meth:`reset` and where
+``episode_start`` is true.
 """
 
 from __future__ import annotations
