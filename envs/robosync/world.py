@@ -95,19 +95,36 @@ def check_initial_state(name: str, value, n_robots: int, n_joints: int = 2) -> n
     return arr.copy()
 
 
+def _inlined(kernel):
+    """``kernel`` compiled to be inlined where it is called (numba's ``inline="always"``): a call passes the world's
+    21 arrays field by field through the stack and counts a reference to each (compiled, ``env_step`` made about
+    1500 stack moves and 43 atomic reference counts a call), about 1 us of a 16-robot step; inlined, neither
+    happens, and the operations are the same. Into :func:`env_step` (a function of its own, which the batched
+    kernels and the agents' loops call) and, with it, into the one-env step (:func:`_step_one`); never into the
+    ``prange`` loop of :func:`_step_parallel` itself, where the same kernels gave a batch other bits than the
+    single env (``tests/test_parallel_kernels.py``)."""
+    return numba.njit(cache=True, inline="always")(kernel.py_func)
+
+
+_plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
+    _inlined, (plant_step, measure, trajectory_at, task_terms, observe)
+)
+
+
 @numba.njit(cache=True)
 def env_step(e, command, w):
     """One control period of env ``e`` under the commanded torque ``command`` (l, n) [N m]: the plant
     (``plant.plant_step``: gate, saturation, perturbations, RK4, divergence), the clock, then the
-    measurement, y_d at the new time and the task terms."""
-    on = plant_step(e, command, w)
+    measurement, y_d at the new time and the task terms. The one body of a step: the batched kernels and
+    the agents' loops call it, the one-env step inlines it (``_env_step``)."""
+    on = _plant_step(e, command, w)
     step = w.flags[e, STEP] + 1
     w.flags[e, STEP] = step
-    measure(e, w)
+    _measure(e, w)
     if w.cfg[C_NET] != 0.0:
         send(e, step, w)
-    trajectory_at(e, step * w.cfg[C_DT], w)
-    task_terms(e, w, on)
+    _trajectory_at(e, step * w.cfg[C_DT], w)
+    _task_terms(e, w, on)
 
 
 @numba.njit(cache=True)
@@ -131,6 +148,9 @@ def noise_ready(e, w):
     return w.cfg[C_NOISE] == 0.0 or w.flags[e, CURSOR] < w.flags[e, FILLED]
 
 
+_env_step, _episode_over = _inlined(env_step), _inlined(episode_over)
+
+
 @numba.njit(cache=True)
 def _step_serial(active, command, wt):
     w = WorldArrays(*wt)
@@ -149,21 +169,6 @@ def _step_parallel(active, command, wt):
             observe(e, w)
 
 
-def _inlined(kernel):
-    """``kernel`` compiled to be inlined where it is called (numba's ``inline="always"``), for the one-env step
-    (:func:`_step_one`): a call passes the world's 21 arrays field by field through the stack and counts a
-    reference to each (compiled, ``env_step`` made about 1500 stack moves and 43 atomic reference counts a call),
-    about 1 us of a 16-robot step; inlined, neither happens, and the operations are the same. Only there: inlined
-    into the ``prange`` loop of :func:`_step_parallel`, the same kernels gave a batch other bits than the single
-    env (``tests/test_parallel_kernels.py``)."""
-    return numba.njit(cache=True, inline="always")(kernel.py_func)
-
-
-_episode_over, _plant_step, _measure, _trajectory_at, _task_terms, _observe = map(
-    _inlined, (episode_over, plant_step, measure, trajectory_at, task_terms, observe)
-)
-
-
 @numba.njit(cache=True)
 def _step_one(command, held):
     """The one-env step: False (nothing applied) if ``command`` is not finite, else step env 0 (if
@@ -179,14 +184,7 @@ def _step_one(command, held):
                 return False
     if _episode_over(0, w):
         return True
-    on = _plant_step(0, torque, w)  # env_step with its kernels inlined
-    step = w.flags[0, STEP] + 1
-    w.flags[0, STEP] = step
-    _measure(0, w)
-    if w.cfg[C_NET] != 0.0:
-        send(0, step, w)
-    _trajectory_at(0, step * w.cfg[C_DT], w)
-    _task_terms(0, w, on)
+    _env_step(0, torque, w)
     _observe(0, w)
     return True
 
