@@ -18,7 +18,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, ren
 
 from envs import robosync_v0
 from envs.robosync.episode import Perturbation
-from envs.robosync.parallel import stack_actions, stack_in_order
+from envs.robosync.parallel import ROW_KINDS, RowStacker, stack_actions, stack_in_order
 from envs.robosync.render import PALETTE, TARGET
 from envs.robosync.scenario import PRESETS
 
@@ -360,6 +360,7 @@ BAD_ACTIONS = {
     "text": ("robot_1", lambda acts: dict(acts, robot_1=np.array(["1.0", "x"]))),
     "none": ("robot_0", lambda acts: dict(acts, robot_0=None)),
     "nan beside a huge value": ("robot_2", lambda acts: dict(acts, robot_2=np.array([1e308, np.nan]))),
+    "long beside short": ("robot_1", lambda acts: dict(acts, robot_1=np.zeros(3), robot_2=np.zeros(1))),  # 4 numbers
     "missing": ("robot_3", lambda acts: {a: v for a, v in acts.items() if a != "robot_3"}),
     "unknown": ("robot_9", lambda acts: dict(acts, robot_9=np.zeros(2))),
 }
@@ -427,6 +428,42 @@ def test_stack_in_order_is_stack_actions_on_the_usual_actions_and_declines_the_r
     ]
     for actions in declined:
         assert stack_in_order(actions, agents, (2, 2)) is None
+
+
+def test_row_stacker_is_stack_in_order_and_compiles_a_copy_for_each_kind_of_float_rows():
+    """The step's stacking (``RowStacker``) gives what ``stack_in_order`` gives, dtype and bits, learning a compiled
+    copy for each kind of 1-D float rows it meets (float64, float32, read-only, strided) and handing the rest to
+    ``stack_in_order``; rows of the wrong lengths, even of the right total, are declined (``stack_actions`` names
+    them); past ``ROW_KINDS`` kinds it learns nothing more and stays right."""
+    agents = ["robot_0", "robot_1"]
+    rows = np.array([[3e4, -1.5], [-2.5, 3.0]])
+    frozen, wide = rows.copy(), np.zeros((2, 4))
+    frozen.flags.writeable = False
+    wide[:, ::2] = rows
+    usual = [dict(zip(agents, rows)), dict(zip(agents, rows.astype(np.float32))), dict(zip(agents, frozen)),
+             dict(zip(agents, wide[:, ::2])), {"robot_0": np.array([np.nan, 0.0]), "robot_1": rows[1]},
+             {"robot_0": rows[0], "robot_1": rows[1].astype(np.float32)}, {"robot_0": [3e4, -1.5], "robot_1": (-2.5, 3.0)}]  # fmt: skip
+    declined = [{"robot_0": np.zeros(3), "robot_1": np.zeros(1)}, {"robot_0": rows[0], "robot_1": np.zeros(3)},
+                {"robot_0": rows[0], "robot_1": np.zeros((1, 2))}, {"robot_0": rows[0], "robot_1": None},
+                {"robot_0": rows[0], "robot_1": np.array(["1.0", "x"])}, dict(zip(agents, rows.astype(np.float16))),
+                {"robot_1": rows[1], "robot_0": rows[0]}, {"robot_0": rows[0]}, collections.OrderedDict(zip(agents, rows)),
+                rows]  # fmt: skip
+    stacker = RowStacker(agents, (2, 2))
+    for _ in range(2):  # learned, then looked up
+        for actions in usual:
+            got, want = stacker(actions), stack_in_order(actions, agents, (2, 2))
+            assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+        for actions in declined:
+            assert stacker(actions) is None
+    copies = [found for found in stacker._copies.values() if found is not None]
+    assert sorted((out.dtype.name, out.shape) for _, out in copies) == [("float32", (2, 2))] + [("float64", (2, 2))] * 3
+    full = RowStacker(agents, (2, 2))
+    for dtype in (np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64, np.bool_):
+        assert full(dict(zip(agents, rows.astype(dtype)))) is None
+    assert len(full._copies) == ROW_KINDS
+    got = full(dict(zip(agents, rows.astype(np.float32))))
+    assert got.dtype == np.float32 and got.tobytes() == rows.astype(np.float32).tobytes()
+    assert len(full._copies) == ROW_KINDS
 
 
 def test_float32_actions_step_as_their_exact_float64_values(assert_identical):

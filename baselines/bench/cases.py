@@ -22,7 +22,7 @@ from envs import robosync_v0
 from envs.robosync.actuator import SERVO_DRIVE
 from envs.robosync.dynamics import rk4_advance, rk4_robot
 from envs.robosync.network import Network
-from envs.robosync.parallel import stack_in_order
+from envs.robosync.parallel import RowStacker
 from envs.robosync.scenario import Scenario
 from envs.robosync.suites import SUITES
 
@@ -228,8 +228,8 @@ def _step_parts(scenario: str, steps: int, rng: np.random.Generator) -> dict:
     """Timers (each a call: microseconds per step over ``steps`` steps) of the PettingZoo env's step and its parts,
     each timed on its own over the same pre-sampled random torques from the same reset: the whole ``step``, the
     one-env kernel call (``World.step_one`` on the stacked torques), the RK4 of the env's robots alone
-    (``dynamics.rk4_advance`` over the same parameter rows), stacking the actions dict and the agents' outputs
-    (``SyncTask.outputs``)."""
+    (``dynamics.rk4_advance`` over the same parameter rows), stacking the actions dict (``parallel.RowStacker``, as
+    the step does) and the agents' outputs (``SyncTask.outputs``)."""
     env = robosync_v0.parallel_env(scenario, duration=LONG)
     n, agents = env.scenario.n_robots, env.possible_agents
     torques = rng.uniform(-5, 5, (steps, n, env.scenario.n_joints)).astype(np.float32)
@@ -267,7 +267,7 @@ def _step_parts(scenario: str, steps: int, rng: np.random.Generator) -> dict:
         "step": timer(each(env.step, actions)),
         "kernel call": timer(each(world.step_one, torques)),
         "of which RK4": timer(rk4, reset=False),
-        "actions -> array": timer(each(lambda a: stack_in_order(a, agents, (n, sc.n_joints)), actions)),
+        "actions -> array": timer(each(RowStacker(agents, (n, sc.n_joints)), actions)),
         "outputs": timer(each(lambda _: task.outputs(agents), actions)),
     }
 

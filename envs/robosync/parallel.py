@@ -5,7 +5,9 @@ from __future__ import annotations
 import functools
 
 import gymnasium
+import numba
 import numpy as np
+from numba.core import types
 from pettingzoo import ParallelEnv
 
 from envs.robosync.core import resolve_scenario
@@ -28,6 +30,84 @@ def stack_in_order(actions, agents: list[str], stacked: tuple[int, ...]) -> np.n
         return None
     dtype = arr.dtype
     return arr if arr.shape == stacked and (dtype is FLOAT32 or dtype is FLOAT64) else None
+
+
+def _no_fingerprint(value):
+    raise NotImplementedError("this numba has no compute_fingerprint")
+
+
+try:  # numba's fingerprint of a value's type (a few bytes per array: dimensions, layout, writeable, dtype), in C
+    from numba._dispatcher import compute_fingerprint
+except ImportError:  # pragma: no cover - a numba without it: NumPy's stacking, as before
+    compute_fingerprint = _no_fingerprint
+
+ROW_KINDS = 8
+"""fingerprints of action tuples a :class:`RowStacker` learns, at most (the usual: one or two)"""
+ROW_DTYPES = {types.float32: FLOAT32, types.float64: FLOAT64}
+
+
+@numba.njit(cache=True)
+def copy_rows(rows, out):
+    """``out[i] = rows[i]`` for a tuple of 1-D arrays, one per robot; False (``out`` partly written) where a
+    row's length is not ``out.shape[1]``."""
+    n = out.shape[1]
+    for i in range(out.shape[0]):
+        row = rows[i]
+        if row.shape[0] != n:
+            return False
+        for k in range(n):
+            out[i, k] = row[k]
+    return True
+
+
+class RowStacker:
+    """:func:`stack_in_order` with a compiled copy for the usual actions, a dict of one 1-D float32 or float64
+    array per live agent in the order of ``agents``: the same array (the same bits, float32 kept), in a buffer
+    of the stacker's own that its next call overwrites. numba's fingerprint of the tuple of values picks the
+    copy (:func:`copy_rows`) compiled for their type, learned at the first call with each fingerprint (at most
+    :data:`ROW_KINDS`); anything else (other or mixed dtypes, lists) goes to :func:`stack_in_order`. For 16
+    robots a third of NumPy's stacking, which converts each array on its own (``docs/benchmarks.md``)."""
+
+    def __init__(self, agents: list[str], stacked: tuple[int, ...]):
+        self.agents, self.stacked = list(agents), tuple(stacked)
+        self._copies: dict = {}  # fingerprint -> (compiled copy, buffer), or None: declined
+
+    def __call__(self, actions) -> np.ndarray | None:
+        if type(actions) is not dict or list(actions) != self.agents:
+            return None
+        rows = tuple(actions.values())
+        try:
+            key = compute_fingerprint(rows)
+        except NotImplementedError:  # no fingerprint for strings, objects, float16
+            return stack_in_order(actions, self.agents, self.stacked)
+        found = self._copies.get(key, False)
+        if found is False:
+            found = self._learn(key, rows)
+        if found is None:
+            return stack_in_order(actions, self.agents, self.stacked)
+        copy, out = found
+        return out if copy(rows, out) else None
+
+    def _learn(self, key: bytes, rows: tuple):
+        """The compiled copy and buffer for the type of ``rows`` (remembered under its fingerprint ``key``), or
+        None (remembered too) where that is not one float dtype's 1-D arrays, one per robot."""
+        if len(self._copies) >= ROW_KINDS:
+            return None
+        try:
+            kind = numba.typeof(rows)
+        except ValueError:
+            kind = None
+        row = getattr(kind, "dtype", None)
+        found = None
+        if (isinstance(kind, types.UniTuple) and kind.count == self.stacked[0] and isinstance(row, types.Array)
+                and row.ndim == 1 and row.dtype in ROW_DTYPES):  # fmt: skip
+            out = np.empty(self.stacked, ROW_DTYPES[row.dtype])
+            found = copy_rows.compile((kind, numba.typeof(out))), out
+        self._copies[key] = found
+        return found
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_copies": {}}  # compiled entry points do not pickle: learned again
 
 
 def stack_actions(actions: dict, agents: list[str], shape: tuple[int, ...], agent_set=None, check_finite: bool = True,
@@ -202,6 +282,7 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
         self._obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_size,), np.float32)
         self._np_random = np.random.default_rng()
         self._agent_set = set(self.possible_agents)
+        self._stack = RowStacker(self.possible_agents, self._stacked)
         # every possible agent is live until the episode ends; copying a dict costs less than building it
         self._all = {flag: dict.fromkeys(self.possible_agents, flag) for flag in (False, True)}
 
@@ -216,7 +297,7 @@ class RoboSyncParallelEnv(TaskViews, AgentSpaces, ParallelEnv):
         agents = self.agents
         if not agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        torque = stack_in_order(actions, agents, self._stacked)
+        torque = self._stack(actions)
         if torque is None:
             torque = stack_actions(actions, agents, self._action_shape, self._agent_set, check_finite=False,
                                    keep_float32=True)  # fmt: skip
