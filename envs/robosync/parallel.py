@@ -65,8 +65,9 @@ class RowStacker:
     array per live agent in the order of ``agents``: the same array (the same bits, float32 kept), in a buffer
     of the stacker's own that its next call overwrites. numba's fingerprint of the tuple of values picks the
     copy (:func:`copy_rows`) compiled for their type, learned at the first call with each fingerprint (at most
-    :data:`ROW_KINDS`); anything else (other or mixed dtypes, lists) goes to :func:`stack_in_order`. For 16
-    robots a third of NumPy's stacking, which converts each array on its own (``docs/benchmarks.md``)."""
+    :data:`ROW_KINDS`); anything else (other or mixed dtypes, lists) goes to :func:`stack_in_order`. 16 robots'
+    rows in about two thirds of the time of NumPy's stacking, which converts each array on its own
+    (``docs/benchmarks.md``)."""
 
     def __init__(self, agents: list[str], stacked: tuple[int, ...]):
         self.agents, self.stacked = list(agents), tuple(stacked)
