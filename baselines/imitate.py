@@ -10,6 +10,10 @@ gathered so far. The observation statistics of the normalization (``VecNormalize
 of the first round's data, with a count (``FROZEN``) that RL's samples cannot move: the cloned policy
 keeps seeing its inputs as it was fitted on them (the reward statistics still adapt).
 
+``--bc-label-scale per-joint`` divides each joint's error in the squared loss by that joint's RMS label in the
+first round's data (:func:`label_scales`): a joint whose torques are small next to the common limit (a 3-link
+arm's light third link) weighs as much in the fit as the others, instead of hardly at all.
+
 Episodes are the training envs' own (the train seed split), so cloning sees no dev or test seed.
 """
 
@@ -19,11 +23,16 @@ import numpy as np
 import torch  # the [rl] extra: only the SB3 backend (baselines.train.sb3) imports this module
 
 from baselines.protocol.policies import env_for, load_policy
+from baselines.train.config import LABEL_SCALES
 from envs import robosync_v0
 from envs.robosync.layout import agent_names
 
 FROZEN = 1e15
 """the count given to the data's observation statistics: RL's samples no longer move them"""
+
+SCALE_FLOOR = 1e-3
+"""the smallest per-joint label scale (a fraction of the torque limit): a joint the teacher never moves is not
+weighed a million times"""
 
 
 def _teachers(spec: str, part) -> list:
@@ -60,12 +69,23 @@ def rollout(venv, teacher: str, steps: int, student=None) -> tuple[np.ndarray, n
     return np.concatenate(X).astype(np.float32), np.concatenate(Y).astype(np.float32)
 
 
+def label_scales(Y: np.ndarray) -> np.ndarray:
+    """Each joint's RMS label over the slot steps of ``Y`` (n_samples, n), at least :data:`SCALE_FLOOR`.
+
+    >>> label_scales(np.array([[0.5, 0.01, 0.0], [-0.5, 0.01, 0.0]]))
+    array([0.5  , 0.01 , 0.001])
+    """
+    return np.maximum(np.sqrt(np.mean(np.square(Y.astype(np.float64)), axis=0)), SCALE_FLOOR)
+
+
 def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Generator, batch_size: int = 4096,
-        learning_rate: float = 1e-3) -> float:  # fmt: skip
-    """Fit the SB3 policy's mean action to ``Y`` on the (normalized) features ``X``; returns the last epoch's MSE."""
+        learning_rate: float = 1e-3, scale: np.ndarray | None = None) -> float:  # fmt: skip
+    """Fit the SB3 policy's mean action to ``Y`` on the (normalized) features ``X``; returns the last epoch's MSE,
+    each joint's error divided by its entry of ``scale`` where given (:func:`label_scales`)."""
     params = [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
     opt = torch.optim.Adam(params, lr=learning_rate)
     x, y = torch.as_tensor(X), torch.as_tensor(Y)
+    inverse = torch.as_tensor(1.0 / (np.ones(Y.shape[-1]) if scale is None else scale), dtype=y.dtype)
     loss_sum = 0.0
     for _ in range(epochs):
         order = torch.as_tensor(rng.permutation(len(x)))
@@ -73,7 +93,7 @@ def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Genera
         for lo in range(0, len(x), batch_size):
             idx = order[lo : lo + batch_size]
             mean = policy.action_net(policy.mlp_extractor.forward_actor(x[idx]))
-            loss = torch.mean((mean - y[idx]) ** 2)
+            loss = torch.mean(((mean - y[idx]) * inverse) ** 2)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -82,12 +102,16 @@ def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Genera
 
 
 def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed: int, log=print,
-          learning_rate: float = 1e-3) -> list[dict]:  # fmt: skip
+          learning_rate: float = 1e-3, label_scale: str = "none") -> list[dict]:  # fmt: skip
     """DAgger (module docstring) on ``model`` (SB3 PPO) and its ``VecNormalize`` ``venv`` over the mixture, each
-    round's fit by Adam at ``learning_rate``; returns per round the samples gathered so far and the fit's MSE."""
+    round's fit by Adam at ``learning_rate``, its loss scaled per ``label_scale`` (:data:`LABEL_SCALES`); returns
+    per round the samples gathered so far and the fit's MSE (per joint over its scale with ``per-joint``)."""
+    if label_scale not in LABEL_SCALES:
+        raise ValueError(f"unknown label scale {label_scale!r}; valid: {', '.join(LABEL_SCALES)}")
     rng = np.random.default_rng(seed)
     mixture = venv.venv
     X, Y = rollout(mixture, teacher, steps)
+    scale = label_scales(Y) if label_scale == "per-joint" else None
     venv.obs_rms.mean = X.astype(np.float64).mean(axis=0)
     venv.obs_rms.var = X.astype(np.float64).var(axis=0)
     venv.obs_rms.count = FROZEN
@@ -98,12 +122,15 @@ def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed:
             x = torch.as_tensor(venv.normalize_obs(features).astype(np.float32))
             return policy.action_net(policy.mlp_extractor.forward_actor(x)).numpy()
 
+    if scale is not None:
+        log(f"behaviour cloning: per-joint label scales {np.array2string(scale, precision=4)}")
     history = []
     for r in range(rounds):
         if r > 0:
             Xr, Yr = rollout(mixture, teacher, steps, student)
             X, Y = np.concatenate([X, Xr]), np.concatenate([Y, Yr])
-        mse = fit(policy, venv.normalize_obs(X).astype(np.float32), Y, epochs, rng, learning_rate=learning_rate)
+        mse = fit(policy, venv.normalize_obs(X).astype(np.float32), Y, epochs, rng, learning_rate=learning_rate,
+                  scale=scale)
         history.append({"round": r, "samples": int(len(X)), "mse": mse})
         log(f"behaviour cloning round {r}: {len(X)} samples, mse {mse:.3g}")
     return history

@@ -94,3 +94,46 @@ def test_feature_set_2_holds_what_the_pd_teacher_reads():
         sums = K.sum(axis=1)[:, None] * q - K @ q
         np.testing.assert_allclose(f[:, 10:12], sums, rtol=1e-5, atol=1e-5)
         obs, *_ = env.step(action)
+
+
+
+class _Bottleneck:
+    """An SB3-like policy (``mlp_extractor`` and ``action_net``) whose mean action is a rank-1 linear map of the
+    features: one hidden unit that the joints share, starting at a zero action."""
+
+    def __init__(self, seed: int = 0):
+        torch = pytest.importorskip("torch")
+        torch.manual_seed(seed)
+        self.mlp_extractor = torch.nn.Module()
+        self.mlp_extractor.policy_net = torch.nn.Linear(2, 1, bias=False)
+        self.mlp_extractor.forward_actor = self.mlp_extractor.policy_net
+        self.action_net = torch.nn.Linear(1, 2, bias=False)
+        torch.nn.init.zeros_(self.action_net.weight)
+
+
+def test_the_per_joint_label_scale_weighs_each_joint_s_error_over_its_rms_label():
+    """``--bc-label-scale per-joint``: the loss is each joint's error over its RMS label (the first epoch's, from a
+    zero mean action, is exactly 1 a joint), where the plain one is the labels' mean square. With one hidden unit
+    for two joints that need different features, the plain fit serves the joint with 100 times larger labels
+    and leaves the other at its full RMS; the scaled one weighs both alike (each at about 1/sqrt(2) of its RMS)."""
+    torch = pytest.importorskip("torch")
+    from baselines.imitate import fit, label_scales
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(1024, 2)).astype(np.float32)
+    Y = np.stack([0.5 * X[:, 0], 0.005 * X[:, 1]], axis=1).astype(np.float32)
+    scale = label_scales(Y)
+    np.testing.assert_allclose(scale, np.sqrt(np.mean(np.square(Y.astype(np.float64)), axis=0)))
+    first = fit(_Bottleneck(), X, Y, 1, np.random.default_rng(0), batch_size=1024, learning_rate=1e-9, scale=scale)
+    assert first == pytest.approx(1.0, rel=1e-5)
+    plain = fit(_Bottleneck(), X, Y, 1, np.random.default_rng(0), batch_size=1024, learning_rate=1e-9)
+    assert plain == pytest.approx(np.mean(np.square(Y)), rel=1e-5)
+    relative = {}
+    for name, s in (("plain", None), ("per-joint", scale)):
+        policy = _Bottleneck()
+        fit(policy, X, Y, 300, np.random.default_rng(0), batch_size=128, learning_rate=1e-2, scale=s)
+        with torch.no_grad():
+            error = policy.action_net(policy.mlp_extractor.forward_actor(torch.as_tensor(X))).numpy() - Y
+        relative[name] = np.sqrt(np.mean(np.square(error), axis=0)) / scale
+    assert relative["plain"][0] < 0.05 and relative["plain"][1] > 0.95, relative
+    assert np.all(np.abs(relative["per-joint"] - np.sqrt(0.5)) < 0.1), relative

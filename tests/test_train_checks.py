@@ -35,6 +35,8 @@ def test_bad_arguments_are_one_line_errors_and_leave_nothing(tmp_path, capsys):
     assert "--seed must be 0-155 here" in capsys.readouterr().err
     assert main(["train", "--mode", "torque", "--teacher", "pd", "--bc-learning-rate", "0", "--out", str(out)]) == 2
     assert "--bc-learning-rate must be a number > 0, got 0.0" in capsys.readouterr().err
+    assert main(["train", "--mode", "torque", "--teacher", "pd", "--bc-label-scale", "joint", "--out", str(out)]) == 2
+    assert "unknown --bc-label-scale 'joint'; valid: none, per-joint" in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -24,6 +24,9 @@ MODES = ("gains", "torque", "residual")
 SPACES = ("paper", "tuner")
 ALGOS = ("ppo", "sac", "recurrent-ppo")
 BACKENDS = ("sb3", "rllib")
+LABEL_SCALES = ("none", "per-joint")
+"""``--bc-label-scale`` (baselines.imitate): the squared loss on the labels as they are, or each joint's error over
+its RMS label"""
 
 
 @dataclass
@@ -104,6 +107,9 @@ class Args:
     """behaviour cloning: passes over the data gathered so far, per round"""
     bc_learning_rate: float = 1e-3
     """behaviour cloning: Adam's step size for the fit to the teacher's torques (RL's is --learning-rate)"""
+    bc_label_scale: str = "none"
+    """behaviour cloning: none (the squared error of the torques over the common limit) or per-joint (each joint's
+    error over its RMS label in the first round: a light link's small torques weigh as much as the others)"""
     torque_features: int = 2
     """torque mode: the feature set (agents.learned.TorqueView; 1: that of the first committed model; 3: set 2 and a
     leaky integral of the error)"""
@@ -323,7 +329,8 @@ def _check_choices(args: Args) -> None:
     """The options that name one of a few choices, and the combinations a backend or mode trains."""
     for option, value, valid in (("mode", args.mode, MODES), ("algo", args.algo, ALGOS),
                                  ("backend", args.backend, BACKENDS), ("space", args.space, SPACES),
-                                 ("reward", args.reward, REWARDS), ("sync-error", args.sync_error, SYNC_ERRORS)):  # fmt: skip
+                                 ("reward", args.reward, REWARDS), ("sync-error", args.sync_error, SYNC_ERRORS),
+                                 ("bc-label-scale", args.bc_label_scale, LABEL_SCALES)):  # fmt: skip
         if value not in valid:
             raise ValueError(f"unknown --{option} {value!r}; valid: {', '.join(valid)}")
     if args.backend == "rllib" and args.history > 1:

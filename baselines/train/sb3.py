@@ -289,7 +289,7 @@ def learn(args: Args, plan: dict, venv: MixtureVecEnv, scorer: DevScore, reward_
     cloned = []
     if args.teacher:
         cloned = clone(model, venv, args.teacher, args.bc_rounds, args.bc_steps, args.bc_epochs, args.seed, tqdm.write,
-                       learning_rate=args.bc_learning_rate)  # fmt: skip
+                       learning_rate=args.bc_learning_rate, label_scale=args.bc_label_scale)  # fmt: skip
 
     def evaluate(timesteps: int) -> None:
         row = log.evaluate(timesteps, lambda folder: save(model, model.get_env(), folder, args))
