@@ -1,6 +1,6 @@
 """The forward pass of a tanh MLP in float64 loops, summed in index order: the same bits on every CPU, where
 torch's and BLAS's kernels differ in the last bits. ``agents.actor``'s MLP actors and the heads of
-``agents.recurrent``'s recurrent ones run it."""
+``agents.recurrent``'s recurrent ones (and the MLP before their cell) run it."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def mlp_forward(x, weights, biases, out):
+def mlp_forward(x, weights, biases, out, tanh_last=False):
     """``out`` (rows, n_out) of a tanh MLP on ``x`` (rows, n_in): every layer but the last is
-    followed by tanh; sums in index order, float64."""
+    followed by tanh, the last one too where ``tanh_last`` (the MLP before a recurrent cell); sums in
+    index order, float64."""
     for r in range(x.shape[0]):
         h = x[r].astype(np.float64)
         for layer in range(len(weights)):
@@ -21,6 +22,6 @@ def mlp_forward(x, weights, biases, out):
                 acc = b[i]
                 for j in range(W.shape[1]):
                     acc += W[i, j] * h[j]
-                nxt[i] = np.tanh(acc) if layer < len(weights) - 1 else acc
+                nxt[i] = np.tanh(acc) if tanh_last or layer < len(weights) - 1 else acc
             h = nxt
         out[r] = h

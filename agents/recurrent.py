@@ -81,20 +81,6 @@ def _cell(x, h, c, W_ih, W_hh, b_ih, b_hh):
                 h[r, k] = (1.0 - update) * new + update * h[r, k]
 
 
-@numba.njit(cache=True)
-def _tanh_layers(x, weights, biases, out):
-    """``out`` (rows, width) of an MLP on ``x`` (rows, n_in) whose every layer is followed by tanh, float64,
-    summed in index order (the MLP before the cell)."""
-    for r in range(x.shape[0]):
-        h = x[r].astype(np.float64)
-        for layer in range(len(weights)):
-            W, b = weights[layer], biases[layer]
-            nxt = np.empty(W.shape[0])
-            _affine(W, b, h, nxt)
-            h = np.tanh(nxt)
-        out[r] = h
-
-
 class RecurrentActor:
     """The mean action of a one-layer GRU or LSTM (``cell``) followed by a tanh MLP head (linear output),
     from float64 weights in torch's layout (module docstring); ``pre_weights``, ``pre_biases``: the layers of
@@ -173,7 +159,7 @@ class RecurrentActor:
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self.n_in)
         if self.pre is not None:
             tokens = np.empty((len(x), self.W_ih.shape[1]))
-            _tanh_layers(x, self.pre[0], self.pre[1], tokens)
+            mlp_forward(x, self.pre[0], self.pre[1], tokens, True)  # every layer followed by tanh
             x = tokens
         _cell(x, state[0], state[-1], self.W_ih, self.W_hh, self.b_ih, self.b_hh)
         out = np.empty((len(x), self.n_out))
