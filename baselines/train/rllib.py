@@ -63,9 +63,14 @@ def env_slots(args) -> int:
     return max(args.num_env_runners, 1) * args.envs_per_runner
 
 
+def robots_of(args, name: str) -> int:
+    """The robots of an env of scenario ``name``: ``--n-robots`` where given, else the scenario's."""
+    return args.n_robots or suite_scenario(name).n_robots
+
+
 def robot_slots(args, names: list[str]) -> int:
     """Robots over all the sampling envs (env ``k`` plays scenario ``k mod n``): SB3's slots."""
-    return sum(args.n_robots or suite_scenario(names[k % len(names)]).n_robots for k in range(env_slots(args)))
+    return sum(robots_of(args, names[k % len(names)]) for k in range(env_slots(args)))
 
 
 def with_others(obs: dict, robots: int) -> dict:
@@ -125,7 +130,7 @@ def make_train_env(config: dict):
 
 def most_robots(args, names: list[str]) -> int:
     """The most robots of an env of the training scenarios (a centralized critic's observations are as many)."""
-    return max(args.n_robots or suite_scenario(name).n_robots for name in names)
+    return max(robots_of(args, name) for name in names)
 
 
 def build(args, plan: dict, reward_scales: list[float], stats):
