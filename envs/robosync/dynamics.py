@@ -38,6 +38,7 @@ import numpy as np
 from numba import types
 from numba.extending import overload
 
+from envs.robosync.libm_sin import sin3_cos1, sin6_cos2
 from envs.robosync.libm_tanh import tanh4, tanh8
 
 PARAM_COLUMNS = (
@@ -391,10 +392,11 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
 # the positions analytically. A stage waits on the one before it, and most of its time is the latency of
 # the friction's tanh (a long chain of dependent operations) and of the sines: one robot leaves the CPU
 # idle. ``rk4_pair`` evaluates two robots' stages together, their eight tanh on eight lanes (two vectors,
-# their operations interleaved) and their sines side by side (a sine and a cosine of the same angle then
-# share glibc's ``sincos``, which returns the bits of its ``sin`` and ``cos``), all in one basic block
-# (``error_model="numpy"``: no branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm``
-# rules out). Each robot's operations, and so its bits, are those of ``rk4_robot``.
+# their operations interleaved) and their six sines and two cosines on eight more (``libm_sin.sin6_cos2``,
+# glibc's bits without the calls; one robot alone takes ``sin3_cos1``), all in one basic block but for the
+# sines' cold branch to the C library (angles beyond 1e8 rad, or not finite), ``error_model="numpy"``: no
+# branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm`` rules out. Each robot's operations,
+# and so its bits, are those of ``rk4_robot``.
 
 
 @numba.njit(cache=True, inline="always")
@@ -430,15 +432,18 @@ def _rk4_sum(x, k1, k2, k3, k4, h):
 
 @numba.njit(cache=True, inline="always")
 def _acceleration_at(x, u, p):
-    return acceleration(x[0], x[1], x[2], x[3], u[0], u[1], p)
+    """:func:`acceleration` at state ``x``, torque ``u``: the sines and cosine on four SIMD lanes."""
+    s1, s2, s12, c = sin3_cos1(x[0], x[1], x[0] + x[1], x[1])
+    a11, a21, a12, a22 = friction_arguments(x[2], x[3], p)
+    return acceleration_given(x[2], x[3], u[0], u[1], p, c, (s1, s2, s12), friction_tanh(a11, a21, a12, a22))
 
 
 @numba.njit(cache=True, inline="always")
 def _acceleration_pair(x, u, p, y, w, r):
     """Eq. (1) for two robots (states ``x``, ``y``, torques ``u``, ``w``, parameter rows ``p``, ``r``): both
     robots' sines and cosines, then their friction's eight ``tanh`` on eight SIMD lanes, then the rest."""
-    c, d = np.cos(x[1]), np.cos(y[1])
-    s, z = sines(x[0], x[1]), sines(y[0], y[1])
+    s1, s2, s12, z1, z2, z12, c, d = sin6_cos2(x[0], x[1], x[0] + x[1], y[0], y[1], y[0] + y[1], x[1], y[1])
+    s, z = (s1, s2, s12), (z1, z2, z12)
     a11, a21, a12, a22 = friction_arguments(x[2], x[3], p)
     b11, b21, b12, b22 = friction_arguments(y[2], y[3], r)
     t = tanh8(a11, a21, a12, a22, b11, b21, b12, b22)
