@@ -75,10 +75,22 @@ QUARTER = _double(0x400368FD00000000)
 library itself"""
 
 
+def _table() -> tuple[float, ...]:
+    """:data:`_TABLE` from ``__sincostab``'s bits."""
+    rows = [_double(b) for b in SINCOSTAB_BITS] + [0.0] * (4 * _ROWS - len(SINCOSTAB_BITS))
+    cosines = []
+    for k in range(0, len(rows), 4):
+        sn, ssn, cs, ccs = rows[k : k + 4]
+        cosines += [cs, ccs, -sn, -ssn]
+    return tuple(rows + cosines)
+
+
 _ROWS = 128
-_TABLE = tuple(_double(b) for b in SINCOSTAB_BITS) + (0.0,) * (4 * _ROWS - len(SINCOSTAB_BITS))
-"""``__sincostab`` as doubles: ``sin(k/128)``, its error, ``cos(k/128)``, its error, for k = 0..109; zeros to
-k = 127"""
+_TABLE = _table()
+"""``__sincostab`` in rows of ``(lead, its error, other, its error)``, the terms ``do_sin`` and ``do_cos`` combine
+(``(ssn + s ccs - c sn) + s cs`` added to ``sn``, ``(ccs - s ssn - c cs) - s sn`` added to ``cs``): rows k = 0..127
+of ``(sin(k/128), its error, cos(k/128), its error)`` for ``do_sin``, then of ``(cos, its error, -sin, -its
+error)`` for ``do_cos`` (k = 110..127 zeros, reached only by far lanes)"""
 
 
 def _constant(like: _Lanes, values) -> _Lanes:
@@ -105,9 +117,10 @@ def _copysign(x: _Lanes, sign: _Lanes) -> _Lanes:
     return x.intrinsic("copysign", x, sign)
 
 
-def _rows(u: _Lanes) -> list[ir.Value]:
-    """Each lane's table row, ``(sin, its error, cos, its error)`` of ``k/128`` as a vector of four doubles: ``k``
-    is the low word of ``u`` (``|x| + BIG``), the row at ``4 k``, one 32-byte load a lane."""
+def _rows(u: _Lanes, kind: _Mask) -> list[ir.Value]:
+    """Each lane's row of :data:`_TABLE` as a vector of four doubles, one 32-byte load a lane: ``k`` is the low
+    word of ``u`` (``|x| + BIG``), the row ``k`` of the ``do_sin`` half, or of the ``do_cos`` half on ``kind``'s
+    lanes."""
     b, module = u.builder, u.builder.module
     name = "robosync_glibc_sincostab"
     table = module.globals.get(name)
@@ -117,9 +130,13 @@ def _rows(u: _Lanes) -> list[ir.Value]:
     t = u.value.type
     n = t.count if isinstance(t, ir.VectorType) else 1
     ints = ir.VectorType(_INT64, n) if n > 1 else _INT64
-    k = b.bitcast(u.value, ints)
+
+    def integers(v: int):
+        return _splat(ints, ir.Constant(_INT64, v))
+
     # k < 110 below QUARTER; the mask keeps a far lane's row (garbage, recomputed) inside the padded table
-    k = b.shl(b.and_(k, _splat(ints, ir.Constant(_INT64, _ROWS - 1))), _splat(ints, ir.Constant(_INT64, 2)))
+    k = b.shl(b.and_(b.bitcast(u.value, ints), integers(_ROWS - 1)), integers(2))
+    k = b.add(k, b.select(kind.value, integers(4 * _ROWS), integers(0)))
     row = ir.VectorType(_DOUBLE, 4)
     rows = []
     for i in range(n):
@@ -136,10 +153,10 @@ def _shuffle(b: ir.IRBuilder, x: ir.Value, y: ir.Value, indices) -> ir.Value:
     return b.shuffle_vector(x, y, mask)
 
 
-def _columns(u: _Lanes) -> tuple[_Lanes, ...]:
-    """The table's four columns at each lane's row (:func:`_rows`): ``sin(k/128)``, its error, ``cos(k/128)``,
-    its error, each a value of ``u``'s type (the rows transposed, four lanes at a time)."""
-    b, rows = u.builder, _rows(u)
+def _columns(u: _Lanes, kind: _Mask) -> tuple[_Lanes, ...]:
+    """The four columns of each lane's row (:func:`_rows`), each a value of ``u``'s type (the rows transposed,
+    four lanes at a time)."""
+    b, rows = u.builder, _rows(u, kind)
     if len(rows) == 1:
         return tuple(_Lanes(b, b.extract_element(rows[0], ir.Constant(_INDEX, j))) for j in range(4))
     groups = []
@@ -188,10 +205,8 @@ def _tabulated(x: _Lanes, dx: _Lanes, kind: _Mask) -> _Lanes:
     s = kind.pick(_fma(m, p, r), r + _fma(m, p, dx))
     c = rr * _fma(rr, _fma(rr, CS6, CS4), CS2)
     c = kind.pick(c, _fma(r, dx, c))
-    sn, ssn, cs, ccs = _columns(u)
     # do_sin: (ssn + s ccs - c sn) + s cs, added to sn; do_cos: (ccs - s ssn - c cs) - s sn, added to cs
-    lead, lead_error = kind.pick(cs, sn), kind.pick(ccs, ssn)
-    other, other_error = kind.pick(-sn, cs), kind.pick(-ssn, ccs)
+    lead, lead_error, other, other_error = _columns(u, kind)
     return lead + _fma(s, other, _fma(-c, lead, _fma(s, other_error, lead_error)))
 
 
