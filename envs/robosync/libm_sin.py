@@ -47,37 +47,37 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from envs.robosync.lanes import DOUBLE, INDEX, INT64, Lanes, Mask, fabs, fma, from_bits, splat, tuple_signature
 from envs.robosync.libm_sin_table import SINCOSTAB_BITS
-from envs.robosync.libm_tanh import _DOUBLE, _INDEX, _INT64, _double, _fabs, _fma, _Lanes, _Mask, _splat
 
-BIG = _double(0x42C8000000000000)
+BIG = from_bits(0x42C8000000000000)
 """``3 * 2**44``: ``a + BIG`` rounds ``a`` to a multiple of 1/128, the table's step"""
-HP0, HP1 = _double(0x3FF921FB54442D18), _double(0x3C91A62633145C07)
+HP0, HP1 = from_bits(0x3FF921FB54442D18), from_bits(0x3C91A62633145C07)
 """pi/2 in two doubles"""
-SN3, SN5 = _double(0xBFC5555555555515), _double(0x3F811110E829872F)
+SN3, SN5 = from_bits(0xBFC5555555555515), from_bits(0x3F811110E829872F)
 """``do_sin``'s polynomial in the remainder: ``-1/3!``, ``1/5!`` tuned"""
-CS2, CS4, CS6 = _double(0x3FE0000000000000), _double(0xBFA5555555555535), _double(0x3F56C16BEDD9E239)
+CS2, CS4, CS6 = from_bits(0x3FE0000000000000), from_bits(0xBFA5555555555535), from_bits(0x3F56C16BEDD9E239)
 """``do_cos``'s: ``1/2!``, ``-1/4!``, ``1/6!`` tuned (the sign flipped: ``cos r = 1 - r^2 CS(r^2)``)"""
 S1, S2, S3, S4, S5 = (
-    _double(b)
+    from_bits(b)
     for b in (0xBFC5555555555555, 0x3F81111111110ECE, 0xBF2A01A019DB08B8, 0x3EC71DE27B9A7ED9, 0xBE5ADDFFC2FCDF59)
 )
 """the Taylor polynomial's ``-1/3!``, ``1/5!``, ... ``1/11!`` (tuned) below :data:`TAYLOR`"""
-TAYLOR = _double(0x3FC020C49BA5E354)
+TAYLOR = from_bits(0x3FC020C49BA5E354)
 """0.126: ``do_sin`` below it uses the Taylor polynomial"""
 SIN_TINY, COS_TINY = 2.0**-26, 2.0**-27
-TABLE_END = _double(0x3FEB600000000000)
+TABLE_END = from_bits(0x3FEB600000000000)
 """0.85546875, where the table ends (``do_sin(x, 0)``/``do_cos(x, 0)`` below it)"""
-TABLE_BELOW = _double(0x3FEB5FFFFFFFFFFF)
+TABLE_BELOW = from_bits(0x3FEB5FFFFFFFFFFF)
 """the double below :data:`TABLE_END`"""
-QUARTER = _double(0x400368FD00000000)
+QUARTER = from_bits(0x400368FD00000000)
 """about 2.426265: from :data:`TABLE_END` up to it, the one-step reduction ``pi/2 - |x|``; from it on, the C
 library itself"""
 
 
 def _table() -> tuple[float, ...]:
     """:data:`_TABLE` from ``__sincostab``'s bits."""
-    rows = [_double(b) for b in SINCOSTAB_BITS] + [0.0] * (4 * _ROWS - len(SINCOSTAB_BITS))
+    rows = [from_bits(b) for b in SINCOSTAB_BITS] + [0.0] * (4 * _ROWS - len(SINCOSTAB_BITS))
     cosines = []
     for k in range(0, len(rows), 4):
         sn, ssn, cs, ccs = rows[k : k + 4]
@@ -93,31 +93,31 @@ of ``(sin(k/128), its error, cos(k/128), its error)`` for ``do_sin``, then of ``
 error)`` for ``do_cos`` (k = 110..127 zeros, reached only by far lanes)"""
 
 
-def _constant(like: _Lanes, values) -> _Lanes:
+def _constant(like: Lanes, values) -> Lanes:
     """A constant of ``like``'s type from one number per lane."""
     t = like.value.type
     if isinstance(t, ir.VectorType):
-        return _Lanes(like.builder, ir.Constant(t, [ir.Constant(_DOUBLE, float(v)) for v in values]))
-    return _Lanes(like.builder, ir.Constant(_DOUBLE, float(values[0])))
+        return Lanes(like.builder, ir.Constant(t, [ir.Constant(DOUBLE, float(v)) for v in values]))
+    return Lanes(like.builder, ir.Constant(DOUBLE, float(values[0])))
 
 
-def _flags(like: _Lanes, flags) -> _Mask:
+def _flags(like: Lanes, flags) -> Mask:
     """A constant mask, one boolean per lane."""
     t, bit = like.value.type, ir.IntType(1)
     if isinstance(t, ir.VectorType):
-        return _Mask(like, ir.Constant(ir.VectorType(bit, t.count), [ir.Constant(bit, int(f)) for f in flags]))
-    return _Mask(like, ir.Constant(bit, int(flags[0])))
+        return Mask(like, ir.Constant(ir.VectorType(bit, t.count), [ir.Constant(bit, int(f)) for f in flags]))
+    return Mask(like, ir.Constant(bit, int(flags[0])))
 
 
-def _not(m: _Mask) -> _Mask:
-    return _Mask(m.like, m.like.builder.not_(m.value))
+def _not(m: Mask) -> Mask:
+    return Mask(m.like, m.like.builder.not_(m.value))
 
 
-def _copysign(x: _Lanes, sign: _Lanes) -> _Lanes:
+def _copysign(x: Lanes, sign: Lanes) -> Lanes:
     return x.intrinsic("copysign", x, sign)
 
 
-def _rows(u: _Lanes, kind: _Mask) -> list[ir.Value]:
+def _rows(u: Lanes, kind: Mask) -> list[ir.Value]:
     """Each lane's row of :data:`_TABLE` as a vector of four doubles, one 32-byte load a lane: ``k`` is the low
     word of ``u`` (``|x| + BIG``), the row ``k`` of the ``do_sin`` half, or of the ``do_cos`` half on ``kind``'s
     lanes."""
@@ -125,23 +125,23 @@ def _rows(u: _Lanes, kind: _Mask) -> list[ir.Value]:
     name = "robosync_glibc_sincostab"
     table = module.globals.get(name)
     if table is None:
-        values = ir.Constant(ir.ArrayType(_DOUBLE, len(_TABLE)), [ir.Constant(_DOUBLE, v) for v in _TABLE])
+        values = ir.Constant(ir.ArrayType(DOUBLE, len(_TABLE)), [ir.Constant(DOUBLE, v) for v in _TABLE])
         table = cgutils.global_constant(module, name, values)
     t = u.value.type
     n = t.count if isinstance(t, ir.VectorType) else 1
-    ints = ir.VectorType(_INT64, n) if n > 1 else _INT64
+    ints = ir.VectorType(INT64, n) if n > 1 else INT64
 
     def integers(v: int):
-        return _splat(ints, ir.Constant(_INT64, v))
+        return splat(ints, ir.Constant(INT64, v))
 
     # k < 110 below QUARTER; the mask keeps a far lane's row (garbage, recomputed) inside the padded table
     k = b.shl(b.and_(b.bitcast(u.value, ints), integers(_ROWS - 1)), integers(2))
     k = b.add(k, b.select(kind.value, integers(4 * _ROWS), integers(0)))
-    row = ir.VectorType(_DOUBLE, 4)
+    row = ir.VectorType(DOUBLE, 4)
     rows = []
     for i in range(n):
-        index = b.extract_element(k, ir.Constant(_INDEX, i)) if n > 1 else k
-        address = b.gep(table, [ir.Constant(_INT64, 0), index], inbounds=True)
+        index = b.extract_element(k, ir.Constant(INDEX, i)) if n > 1 else k
+        address = b.gep(table, [ir.Constant(INT64, 0), index], inbounds=True)
         load = b.load(b.bitcast(address, row.as_pointer()))
         load.align = 8
         rows.append(load)
@@ -149,16 +149,16 @@ def _rows(u: _Lanes, kind: _Mask) -> list[ir.Value]:
 
 
 def _shuffle(b: ir.IRBuilder, x: ir.Value, y: ir.Value, indices) -> ir.Value:
-    mask = ir.Constant(ir.VectorType(_INDEX, len(indices)), [ir.Constant(_INDEX, i) for i in indices])
+    mask = ir.Constant(ir.VectorType(INDEX, len(indices)), [ir.Constant(INDEX, i) for i in indices])
     return b.shuffle_vector(x, y, mask)
 
 
-def _columns(u: _Lanes, kind: _Mask) -> tuple[_Lanes, ...]:
+def _columns(u: Lanes, kind: Mask) -> tuple[Lanes, ...]:
     """The four columns of each lane's row (:func:`_rows`), each a value of ``u``'s type (the rows transposed,
     four lanes at a time)."""
     b, rows = u.builder, _rows(u, kind)
     if len(rows) == 1:
-        return tuple(_Lanes(b, b.extract_element(rows[0], ir.Constant(_INDEX, j))) for j in range(4))
+        return tuple(Lanes(b, b.extract_element(rows[0], ir.Constant(INDEX, j))) for j in range(4))
     groups = []
     for g in range(0, len(rows), 4):
         r0, r1, r2, r3 = rows[g : g + 4]
@@ -169,30 +169,30 @@ def _columns(u: _Lanes, kind: _Mask) -> tuple[_Lanes, ...]:
             (even01, even23, [2, 3, 6, 7]), (odd01, odd23, [2, 3, 6, 7]),
         )])  # fmt: skip
     if len(groups) == 1:
-        return tuple(_Lanes(b, c) for c in groups[0])
-    return tuple(_Lanes(b, _shuffle(b, lo, hi, list(range(8)))) for lo, hi in zip(*groups))
+        return tuple(Lanes(b, c) for c in groups[0])
+    return tuple(Lanes(b, _shuffle(b, lo, hi, list(range(8)))) for lo, hi in zip(*groups))
 
 
-def _taylor(a: _Lanes, da: _Lanes) -> _Lanes:
+def _taylor(a: Lanes, da: Lanes) -> Lanes:
     """``TAYLOR_SIN``: ``a + da`` small, the FMA build's ``a + (P(a^2) a - da/2) a^2 + da``."""
     aa = a * a
-    p = _fma(aa, _fma(aa, _fma(aa, _fma(aa, S5, S4), S3), S2), S1)
-    return a + _fma(aa, _fma(p, a, -(0.5 * da)), da)
+    p = fma(aa, fma(aa, fma(aa, fma(aa, S5, S4), S3), S2), S1)
+    return a + fma(aa, fma(p, a, -(0.5 * da)), da)
 
 
-def _kind(a: _Lanes, cosines) -> _Mask:
+def _kind(a: Lanes, cosines) -> Mask:
     """The lanes that evaluate ``do_cos``: a cosine's below :data:`TABLE_END`, a sine's from it on. As one compare
     (AVX2 code does arithmetic on masks poorly): the sign of ``a - TABLE_END`` on a cosine's lane, of
     ``TABLE_BELOW - a`` on a sine's (``a >= TABLE_END`` is ``a > TABLE_BELOW``), each rounded once, exact in sign."""
-    w = _fma(a, _constant(a, [1.0 if c else -1.0 for c in cosines]), _constant(a, [-TABLE_END if c else TABLE_BELOW
+    w = fma(a, _constant(a, [1.0 if c else -1.0 for c in cosines]), _constant(a, [-TABLE_END if c else TABLE_BELOW
                                                                                     for c in cosines]))  # fmt: skip
     return w < 0.0
 
 
-def _tabulated(x: _Lanes, dx: _Lanes, kind: _Mask) -> _Lanes:
+def _tabulated(x: Lanes, dx: Lanes, kind: Mask) -> Lanes:
     """``|do_cos(x, dx)|`` on ``kind``'s ``do_cos`` lanes, ``|do_sin(x, dx)|`` on the others (the table forms;
     the caller puts the sign back)."""
-    a = _fabs(x)
+    a = fabs(x)
     # do_cos flips dx's sign where x < 0, do_sin where x <= 0: the same here (x = 0 comes with dx = 0, whose sign
     # moves no bit of the result, or as ``y`` with do_cos; ``ya`` is never 0)
     dx = (x < 0.0).pick(-dx, dx)
@@ -201,20 +201,20 @@ def _tabulated(x: _Lanes, dx: _Lanes, kind: _Mask) -> _Lanes:
     r = kind.pick(r0 + dx, r0)
     rr = r * r
     m = r * rr
-    p = _fma(rr, SN5, SN3)
-    s = kind.pick(_fma(m, p, r), r + _fma(m, p, dx))
-    c = rr * _fma(rr, _fma(rr, CS6, CS4), CS2)
-    c = kind.pick(c, _fma(r, dx, c))
+    p = fma(rr, SN5, SN3)
+    s = kind.pick(fma(m, p, r), r + fma(m, p, dx))
+    c = rr * fma(rr, fma(rr, CS6, CS4), CS2)
+    c = kind.pick(c, fma(r, dx, c))
     # do_sin: (ssn + s ccs - c sn) + s cs, added to sn; do_cos: (ccs - s ssn - c cs) - s sn, added to cs
     lead, lead_error, other, other_error = _columns(u, kind)
-    return lead + _fma(s, other, _fma(-c, lead, _fma(s, other_error, lead_error)))
+    return lead + fma(s, other, fma(-c, lead, fma(s, other_error, lead_error)))
 
 
-def _sin_cos(x: _Lanes, cosines) -> tuple[_Lanes, _Mask]:
+def _sin_cos(x: Lanes, cosines) -> tuple[Lanes, Mask]:
     """glibc's ``cos`` on the lanes flagged in ``cosines``, its ``sin`` on the others, below :data:`QUARTER`;
     and the mask of the lanes from it on (or NaN), which hold garbage."""
     cosine = _flags(x, cosines)
-    a = _fabs(x)
+    a = fabs(x)
     table, near = a < TABLE_END, a < QUARTER
     y = HP0 - a
     ya = y + HP1
@@ -223,7 +223,7 @@ def _sin_cos(x: _Lanes, cosines) -> tuple[_Lanes, _Mask]:
     darg = table.pick(0.0, cosine.pick((y - ya) + HP1, HP1))
     kind = _kind(a, cosines)
     tabulated = _tabulated(arg, darg, kind)
-    z = kind.pick(tabulated, (_fabs(arg) < TAYLOR).pick(_taylor(arg, darg), tabulated))
+    z = kind.pick(tabulated, (fabs(arg) < TAYLOR).pick(_taylor(arg, darg), tabulated))
     # the sign: a sine's is x's; a cosine's is do_sin's (its argument's), or + (do_cos). Taylor's result
     # has its argument's sign already, do_cos's is positive: one copysign puts back every lane's.
     z = _copysign(z, cosine.pick(table.pick(1.0, arg), x))
@@ -234,21 +234,21 @@ def _sin_cos(x: _Lanes, cosines) -> tuple[_Lanes, _Mask]:
 def _libm(builder: ir.IRBuilder, x: ir.Value, cosine: bool) -> ir.Value:
     """The C library's own ``cos(x)`` or ``sin(x)`` of one double (numba's ``math.cos``/``math.sin``)."""
     name = "llvm.cos.f64" if cosine else "llvm.sin.f64"
-    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_DOUBLE, [_DOUBLE]), name)
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(DOUBLE, [DOUBLE]), name)
     return builder.call(fn, [x])
 
 
-def _pack(builder: ir.IRBuilder, values) -> _Lanes:
+def _pack(builder: ir.IRBuilder, values) -> Lanes:
     """One double, or a vector of the doubles ``values``."""
     if len(values) == 1:
-        return _Lanes(builder, values[0])
-    packed = ir.Constant(ir.VectorType(_DOUBLE, len(values)), ir.Undefined)
+        return Lanes(builder, values[0])
+    packed = ir.Constant(ir.VectorType(DOUBLE, len(values)), ir.Undefined)
     for i, v in enumerate(values):
-        packed = builder.insert_element(packed, v, ir.Constant(_INDEX, i))
-    return _Lanes(builder, packed)
+        packed = builder.insert_element(packed, v, ir.Constant(INDEX, i))
+    return Lanes(builder, packed)
 
 
-def _any(builder: ir.IRBuilder, mask: _Mask) -> ir.Value:
+def _any(builder: ir.IRBuilder, mask: Mask) -> ir.Value:
     """Whether any lane of ``mask`` holds (one i1)."""
     t = mask.value.type
     if not isinstance(t, ir.VectorType):
@@ -265,7 +265,7 @@ def _codegen(cosines):
         fast, far = [], None
         for g in range(0, len(args), 4):
             z, out = _sin_cos(_pack(builder, args[g : g + 4]), cosines[g : g + 4])
-            lanes = [z.value] if len(args) == 1 else [builder.extract_element(z.value, ir.Constant(_INDEX, i))
+            lanes = [z.value] if len(args) == 1 else [builder.extract_element(z.value, ir.Constant(INDEX, i))
                                                       for i in range(len(args[g : g + 4]))]  # fmt: skip
             fast += lanes
             far = _any(builder, out) if far is None else builder.or_(far, _any(builder, out))
@@ -275,7 +275,7 @@ def _codegen(cosines):
             slow_end = builder.basic_block
         results = []
         for f, v in zip(fast, slow):
-            phi = builder.phi(_DOUBLE)
+            phi = builder.phi(DOUBLE)
             phi.add_incoming(f, fast_end)
             phi.add_incoming(v, slow_end)
             results.append(phi)
@@ -286,21 +286,17 @@ def _codegen(cosines):
     return codegen
 
 
-def _signature(n: int):
-    return types.UniTuple(types.float64, n)(*([types.float64] * n))
-
-
 @intrinsic
 def sin6_cos2(typingctx, a, b, c, d, e, f, g, h):
     """``(sin a, ..., sin f, cos g, cos h)``, the C library's bits, on eight lanes: two robots' ``sin q1``,
     ``sin q2``, ``sin(q1 + q2)`` and their two ``cos q2``."""
-    return _signature(8), _codegen((False,) * 6 + (True,) * 2)
+    return tuple_signature(8), _codegen((False,) * 6 + (True,) * 2)
 
 
 @intrinsic
 def sin3_cos1(typingctx, a, b, c, d):
     """``(sin a, sin b, sin c, cos d)``, the C library's bits, on four lanes: one robot's sines and cosine."""
-    return _signature(4), _codegen((False,) * 3 + (True,))
+    return tuple_signature(4), _codegen((False,) * 3 + (True,))
 
 
 @intrinsic

@@ -30,157 +30,52 @@ True
 
 from __future__ import annotations
 
-import numpy as np
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils
 from numba.extending import intrinsic
 
-_DOUBLE = ir.DoubleType()
-_INT64 = ir.IntType(64)
-_INDEX = ir.IntType(32)
+from envs.robosync.lanes import (
+    DOUBLE,
+    INDEX,
+    Lanes,
+    Mask,
+    fabs,
+    fma,
+    from_bits,
+    tuple_signature,
+)
 
-
-def _double(bits: int) -> float:
-    return float(np.uint64(bits).view(np.float64))
-
-
-LN2_HI = _double(0x3FE62E42FEE00000)
+LN2_HI = from_bits(0x3FE62E42FEE00000)
 """ln 2's leading 32 bits: ``k LN2_HI`` is exact for the ``k`` of a double's range"""
-LN2_LO = _double(0x3DEA39EF35793C76)
+LN2_LO = from_bits(0x3DEA39EF35793C76)
 """ln 2 - LN2_HI"""
-INV_LN2 = _double(0x3FF71547652B82FE)
+INV_LN2 = from_bits(0x3FF71547652B82FE)
 Q = tuple(
-    _double(b)
+    from_bits(b)
     for b in (0xBFA11111111110F4, 0x3F5A01A019FE5585, 0xBF14CE199EAADBB7, 0x3ED0CFCA86E65239, 0xBE8AFDB76E09C32D)
 )
 """fdlibm's Q1..Q5: ``expm1``'s rational approximation on [-ln2/2, ln2/2]"""
-NO_REDUCTION = _double(0x3FD62E4300000000)
+NO_REDUCTION = from_bits(0x3FD62E4300000000)
 """``|x|`` below it: ``k = 0`` (the C code's high-word test ``<= 0x3fd62e42``, about ln2 / 2)"""
-ONE_STEP = _double(0x3FF0A2B200000000)
+ONE_STEP = from_bits(0x3FF0A2B200000000)
 """``|x|`` below it (and above :data:`NO_REDUCTION`): ``k = +-1`` (about 3 ln2 / 2)"""
 TINY = 2.0**-55
 """``|x|`` below it: ``tanh(x) = x (1 + x)``"""
 SATURATED = 22.0
 """``|x|`` from it on: ``tanh(x) = +-1``"""
-_INTEGER_BITS = 6755399441055744.0  # 1.5 * 2**52: k + this holds the integer k in its low mantissa bits
-
-
-def _splat(t: ir.Type, scalar: ir.Constant) -> ir.Constant:
-    """``scalar`` as a constant of type ``t``: itself, or in every lane of a vector type."""
-    return ir.Constant(t, [scalar] * t.count) if isinstance(t, ir.VectorType) else scalar
-
-
-class _Lanes:
-    """An LLVM double or vector of doubles under construction, with the operators the algorithm uses
-    (each one IEEE operation, rounded once)."""
-
-    def __init__(self, builder: ir.IRBuilder, value):
-        self.builder, self.value = builder, value
-
-    def same(self, v) -> ir.Value:
-        """``v`` (a number or lanes) as a value of this type (a number: splat over the lanes)."""
-        return v.value if isinstance(v, _Lanes) else _splat(self.value.type, ir.Constant(_DOUBLE, float(v)))
-
-    def _op(self, name, a, b) -> _Lanes:
-        return _Lanes(self.builder, getattr(self.builder, name)(self.same(a), self.same(b)))
-
-    def __add__(self, o):
-        return self._op("fadd", self, o)
-
-    def __radd__(self, o):
-        return self._op("fadd", o, self)
-
-    def __sub__(self, o):
-        return self._op("fsub", self, o)
-
-    def __rsub__(self, o):
-        return self._op("fsub", o, self)
-
-    def __mul__(self, o):
-        return self._op("fmul", self, o)
-
-    def __rmul__(self, o):
-        return self._op("fmul", o, self)
-
-    def __truediv__(self, o):
-        return self._op("fdiv", self, o)
-
-    def __neg__(self):
-        return _Lanes(self.builder, self.builder.fneg(self.value))
-
-    def _compare(self, op, o) -> _Mask:
-        return _Mask(self, self.builder.fcmp_ordered(op, self.value, self.same(o)))
-
-    def __lt__(self, o):
-        return self._compare("<", o)
-
-    def __le__(self, o):
-        return self._compare("<=", o)
-
-    def __gt__(self, o):
-        return self._compare(">", o)
-
-    def __ge__(self, o):
-        return self._compare(">=", o)
-
-    def equals(self, o) -> _Mask:
-        return self._compare("==", o)
-
-    def intrinsic(self, name: str, *args) -> _Lanes:
-        """``llvm.<name>`` of ``args`` (numbers or lanes of this type)."""
-        t = self.value.type
-        suffix = f"v{t.count}f64" if isinstance(t, ir.VectorType) else "f64"
-        fn = cgutils.get_or_insert_function(
-            self.builder.module, ir.FunctionType(t, [t] * len(args)), f"llvm.{name}.{suffix}"
-        )
-        return _Lanes(self.builder, self.builder.call(fn, [self.same(a) for a in args]))
-
-    def power_of_two(self) -> _Lanes:
-        """``2**k`` for these lanes' integers ``k`` in [-1022, 1023], exactly: ``k + 1023`` into the exponent bits."""
-        t, b = self.value.type, self.builder
-        ints = ir.VectorType(_INT64, t.count) if isinstance(t, ir.VectorType) else _INT64
-        k = b.bitcast((self + _INTEGER_BITS).value, ints)
-        n = b.add(b.shl(k, _splat(ints, ir.Constant(_INT64, 52))), _splat(ints, ir.Constant(_INT64, 1023 << 52)))
-        return _Lanes(b, b.bitcast(n, t))
-
-
-class _Mask:
-    """Per-lane booleans of a comparison, and the select they drive."""
-
-    def __init__(self, like: _Lanes, value):
-        self.like, self.value = like, value
-
-    def __or__(self, o):
-        return _Mask(self.like, self.like.builder.or_(self.value, o.value))
-
-    def pick(self, yes, no) -> _Lanes:
-        """``yes`` where the mask holds, else ``no``, lane by lane (a select, not a branch)."""
-        return _Lanes(self.like.builder, self.like.builder.select(self.value, self.like.same(yes), self.like.same(no)))
-
-
-def _fma(a: _Lanes, b, c) -> _Lanes:
-    """``a b + c`` rounded once."""
-    return a.intrinsic("fma", a, b, c)
-
-
-def _fabs(x: _Lanes) -> _Lanes:
-    return x.intrinsic("fabs", x)
-
-
-def _trunc(x: _Lanes) -> _Lanes:
+def _trunc(x: Lanes) -> Lanes:
     """``x`` rounded toward zero to an integer (the C code's conversion to ``int``)."""
     return x.intrinsic("trunc", x)
 
 
-def _expm1(x: _Lanes) -> _Lanes:
+def _expm1(x: Lanes) -> Lanes:
     """glibc's FMA build of ``expm1`` on the arguments ``tanh`` gives it, [2, 44) and (-2, -2**-54]."""
-    u = _fabs(x)
+    u = fabs(x)
     negative = x < 0.0
     k = _trunc(x * INV_LN2 + negative.pick(-0.5, 0.5))
     k = (u < ONE_STEP).pick(negative.pick(-1.0, 1.0), k)
     k = (u < NO_REDUCTION).pick(0.0, k)
-    hi = _fma(-k, LN2_HI, x)
+    hi = fma(-k, LN2_HI, x)
     lo = k * LN2_LO
     r = hi - lo
     c = (hi - r) - lo
@@ -188,21 +83,21 @@ def _expm1(x: _Lanes) -> _Lanes:
     s = r * half_r
     s2 = s * s
     q1, q2, q3, q4, q5 = Q
-    r1 = _fma(s2 * s2, _fma(s, q5, q4), _fma(s2, _fma(s, q3, q2), _fma(s, q1, 1.0)))
-    t = _fma(-r1, half_r, 3.0)
-    e = s * ((r1 - t) / _fma(-r, t, 6.0))
-    unreduced = r - _fma(e, r, -s)
-    e = _fma(e - c, r, -c) - s
+    r1 = fma(s2 * s2, fma(s, q5, q4), fma(s2, fma(s, q3, q2), fma(s, q1, 1.0)))
+    t = fma(-r1, half_r, 3.0)
+    e = s * ((r1 - t) / fma(-r, t, 6.0))
+    unreduced = r - fma(e, r, -s)
+    e = fma(e - c, r, -c) - s
     scale, inverse = k.power_of_two(), (-k).power_of_two()
     y = (k < 20.0).pick(((1.0 - inverse) - (e - r)) * scale, ((r - (e + inverse)) + 1.0) * scale)
     y = ((k <= -2.0) | (k > 56.0)).pick((1.0 - (e - r)) * scale - 1.0, y)
-    y = k.equals(-1.0).pick(_fma(r - e, 0.5, -0.5), y)
+    y = k.equals(-1.0).pick(fma(r - e, 0.5, -0.5), y)
     return k.equals(0.0).pick(unreduced, y)
 
 
-def _tanh(x: _Lanes) -> _Lanes:
+def _tanh(x: Lanes) -> Lanes:
     """glibc's ``tanh`` on each lane (module docstring)."""
-    a = _fabs(x)
+    a = fabs(x)
     big = a >= 1.0
     t = _expm1(big.pick(a + a, a * -2.0))
     q = big.pick(2.0, -t) / (t + 2.0)
@@ -210,44 +105,40 @@ def _tanh(x: _Lanes) -> _Lanes:
     z = (a >= SATURATED).pick(1.0, z)
     z = (x < 0.0).pick(-z, z)
     z = (a < TINY).pick(x * (1.0 + x), z)
-    nan = _Mask(x, x.builder.fcmp_unordered("uno", x.value, x.value))
+    nan = Mask(x, x.builder.fcmp_unordered("uno", x.value, x.value))
     return nan.pick(x + x, z)
 
 
 def _lanes_codegen(context, builder, signature, args):
     """Pack the arguments into one vector, take its tanh, unpack into the returned tuple."""
     n = len(args)
-    packed = ir.Constant(ir.VectorType(_DOUBLE, n), ir.Undefined)
+    packed = ir.Constant(ir.VectorType(DOUBLE, n), ir.Undefined)
     for i, a in enumerate(args):
-        packed = builder.insert_element(packed, a, ir.Constant(_INDEX, i))
-    result = _tanh(_Lanes(builder, packed)).value
+        packed = builder.insert_element(packed, a, ir.Constant(INDEX, i))
+    result = _tanh(Lanes(builder, packed)).value
     out = context.get_constant_undef(signature.return_type)
     for i in range(n):
-        out = builder.insert_value(out, builder.extract_element(result, ir.Constant(_INDEX, i)), i)
+        out = builder.insert_value(out, builder.extract_element(result, ir.Constant(INDEX, i)), i)
     return out
-
-
-def _signature(n: int):
-    return types.UniTuple(types.float64, n)(*([types.float64] * n))
 
 
 @intrinsic
 def tanh2(typingctx, a, b):
     """``(tanh(a), tanh(b))`` of two float64, the C library's bits, on two lanes at once."""
-    return _signature(2), _lanes_codegen
+    return tuple_signature(2), _lanes_codegen
 
 
 @intrinsic
 def tanh4(typingctx, a, b, c, d):
     """``(tanh(a), tanh(b), tanh(c), tanh(d))`` of four float64, the C library's bits, on four lanes at once."""
-    return _signature(4), _lanes_codegen
+    return tuple_signature(4), _lanes_codegen
 
 
 @intrinsic
 def tanh8(typingctx, a, b, c, d, e, f, g, h):
     """The ``tanh`` of eight float64, the C library's bits, on eight lanes at once (two AVX2 vectors, their
     operations interleaved: two robots' friction in one dependency chain's time)."""
-    return _signature(8), _lanes_codegen
+    return tuple_signature(8), _lanes_codegen
 
 
 @intrinsic
@@ -255,6 +146,6 @@ def tanh(typingctx, x):
     """``tanh(x)`` of one float64, the C library's bits, without the call (a loop over it vectorizes)."""
 
     def codegen(context, builder, signature, args):
-        return _tanh(_Lanes(builder, args[0])).value
+        return _tanh(Lanes(builder, args[0])).value
 
     return types.float64(types.float64), codegen
