@@ -525,16 +525,16 @@ COMMITTED_MODELS = {
     "ppo-torque": {2: "ppo-torque", 3: "ppo-torque-3link"},
     "ppo-residual": {2: "ppo-residual", 3: "ppo-residual-3link"},
     "ppo-gains-v2": {2: "ppo-gains-v2", 3: "ppo-gains-v2-3link"},
-    "dagger-adaptive": {2: "dagger-adaptive"},
+    "dagger-adaptive": {2: "dagger-adaptive", 3: "dagger-adaptive-3link"},
 }
 """The learned built-ins' committed models (folders of ``agents/artifacts``) by the arms' joint count:
 the observation's size is set by the joint count, so each arm type has its own network. The 2-joint
 models were trained on suite v0's scenarios (``ppo-gains-lag``'s on v1's nine 2-joint ones, ``delayed`` weighted),
 the 3-joint ones on ``nominal3`` and ``ring3link``; ``ppo-gains-v2``'s on suite v2's (its twelve scenarios of
 2-joint arms; ``nominal3`` and ``ring3link``), warm started from ``ppo-gains``' and scheduled around
-``adaptive-v2``'s quiet set, the network's ages in their view. ``dagger-adaptive`` (2-joint arms only) is a torque
-policy distilled from ``adaptive`` by DAgger on suite v1's eight 2-joint scenarios of four or sixteen robots, with no
-RL step (docs/experiments.md)."""
+``adaptive-v2``'s quiet set, the network's ages in their view. ``dagger-adaptive`` is a torque policy distilled
+from ``adaptive`` by DAgger, with no RL step: its 2-joint model on suite v1's eight 2-joint scenarios of four or
+sixteen robots, its 3-joint one on ``nominal3`` and ``ring3link`` in 10 s episodes (docs/experiments.md)."""
 
 
 def _builtin(name: str, what: str, batched: bool = False):

@@ -388,12 +388,12 @@ def test_a_plain_suite_run_scores_the_builtins_that_run_every_one_of_its_scenari
     from baselines.leaderboard import default_policies
     from baselines.protocol import policies
 
-    # the rows tuned for one suite (tuned-v2, oracle-v2 for v2; ppo-gains-lag for v1) and dagger-adaptive (a model
-    # for 2-joint arms only, a v0 row) are left out of the others' boards, silently
+    # the rows tuned for one suite (tuned-v2, oracle-v2 for v2; ppo-gains-lag for v1) and dagger-adaptive (a row of
+    # v0 and v1, not trained on v2) are left out of the others' boards, silently
     v0, v1 = ([n for n in BUILTIN if not BUILTIN[n].boards or board in BUILTIN[n].boards] for board in ("v0", "v1"))
     assert "tuned-v2" not in v0 and "tuned-v2" in default_policies("v2")[0]
     assert "ppo-gains-lag" in v1 and "ppo-gains-lag" not in v0 and "ppo-gains-lag" not in default_policies("v2")[0]
-    assert "dagger-adaptive" in v0 and "dagger-adaptive" not in v1 and "dagger-adaptive" not in default_policies("v2")[0]
+    assert "dagger-adaptive" in v0 and "dagger-adaptive" in v1 and "dagger-adaptive" not in default_policies("v2")[0]
     assert default_policies("v0") == (v0, "") and default_policies("v1") == (v1, "")
     monkeypatch.setitem(policies.BUILTIN, "ppo-torque", dataclasses.replace(BUILTIN["ppo-torque"], suites=("v0",)))
     names, note = default_policies("v1")

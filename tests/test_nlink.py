@@ -192,7 +192,7 @@ def test_mismatched_joints_name_themselves():
 
 
 @needs_rl
-@pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual", "ppo-torque", "ppo-gains-v2"])
+@pytest.mark.parametrize("name", ["ppo-gains", "ppo-residual", "ppo-torque", "ppo-gains-v2", "dagger-adaptive"])
 def test_a_learned_built_in_drives_each_arm_with_the_model_of_its_joint_count_and_refuses_others(name):
     from agents.learned import ARTIFACTS, COMMITTED_MODELS, check_model_joints
     from envs.robosync import scenario as scenario_module

@@ -103,11 +103,12 @@ BUILTIN = {
         version=3,
     ),
     # dagger-adaptive: adaptive distilled into a torque MLP (DAgger, integral features, 4 frames; no RL) (issue 31);
-    # a v0 row only: it has a model for 2-joint arms alone
+    # a row of v0's and v1's boards (a model per joint count; not trained or scored on suite v2)
     "dagger-adaptive": PolicyEntry(
         "agents.learned:make_dagger_adaptive",
-        description="joint torques from positions (learned: adaptive distilled with DAgger, no controller inside)",
-        boards=("v0",),
+        description="joint torques from positions (learned: adaptive distilled with DAgger, no controller inside; a "
+        "model per joint count)",
+        boards=("v0", "v1"),
     ),
     "ppo-residual": PolicyEntry(
         "agents.learned:make_ppo_residual",
