@@ -394,9 +394,9 @@ def acceleration(q1, q2, dq1, dq2, u1, u2, P):
 # idle. ``rk4_pair`` evaluates two robots' stages together, their eight tanh on eight lanes (two vectors,
 # their operations interleaved) and their six sines and two cosines on eight more (``libm_sin.sin6_cos2``,
 # glibc's bits without the calls; one robot alone takes ``sin3_cos1``), all in one basic block but for the
-# sines' cold branch to the C library (angles beyond 1e8 rad, or not finite), ``error_model="numpy"``: no
-# branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm`` rules out. Each robot's operations,
-# and so its bits, are those of ``rk4_robot``.
+# sines' cold branch to the C library (an angle of 2.426265 rad or more, or not finite), with
+# ``error_model="numpy"``: no branch to raise ZeroDivisionError on ``det M = 0``, which ``LumpedArm`` rules
+# out. Each robot's operations, and so its bits, are those of ``rk4_robot``.
 
 
 @numba.njit(cache=True, inline="always")
