@@ -78,6 +78,19 @@ def label_scales(Y: np.ndarray) -> np.ndarray:
     return np.maximum(np.sqrt(np.mean(np.square(Y.astype(np.float64)), axis=0)), SCALE_FLOOR)
 
 
+NORMALIZE_ROWS = 1 << 16
+"""rows normalized at a time by :func:`normalized`"""
+
+
+def normalized(venv, X: np.ndarray, rows: int = NORMALIZE_ROWS) -> np.ndarray:
+    """``venv.normalize_obs(X)`` as float32, the same bits, a block of ``rows`` at a time: ``VecNormalize`` copies
+    its input and works in float64, several times the memory of a DAgger store of millions of samples at once."""
+    out = np.empty(X.shape, dtype=np.float32)
+    for lo in range(0, len(X), rows):
+        out[lo : lo + rows] = venv.normalize_obs(X[lo : lo + rows])
+    return out
+
+
 def fit(policy, X: np.ndarray, Y: np.ndarray, epochs: int, rng: np.random.Generator, batch_size: int = 4096,
         learning_rate: float = 1e-3, scale: np.ndarray | None = None) -> float:  # fmt: skip
     """Fit the SB3 policy's mean action to ``Y`` on the (normalized) features ``X``; returns the last epoch's MSE,
@@ -129,7 +142,7 @@ def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed:
         if r > 0:
             Xr, Yr = rollout(mixture, teacher, steps, student)
             X, Y = np.concatenate([X, Xr]), np.concatenate([Y, Yr])
-        mse = fit(policy, venv.normalize_obs(X).astype(np.float32), Y, epochs, rng, learning_rate=learning_rate,
+        mse = fit(policy, normalized(venv, X), Y, epochs, rng, learning_rate=learning_rate,
                   scale=scale)
         history.append({"round": r, "samples": int(len(X)), "mse": mse})
         log(f"behaviour cloning round {r}: {len(X)} samples, mse {mse:.3g}")

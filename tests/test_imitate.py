@@ -137,3 +137,23 @@ def test_the_per_joint_label_scale_weighs_each_joint_s_error_over_its_rms_label(
         relative[name] = np.sqrt(np.mean(np.square(error), axis=0)) / scale
     assert relative["plain"][0] < 0.05 and relative["plain"][1] > 0.95, relative
     assert np.all(np.abs(relative["per-joint"] - np.sqrt(0.5)) < 0.1), relative
+
+
+def test_the_store_is_normalized_block_by_block_to_the_bits_of_one_pass():
+    """``imitate.normalized`` (blocks of rows, for a store of millions of samples) equals ``VecNormalize``'s one pass
+    over the whole store cast to float32, in every bit, clipping included, whatever the block size."""
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from baselines.imitate import normalized
+
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]), norm_reward=False, clip_obs=3.0)
+    rng = np.random.default_rng(1)
+    X = (rng.normal(size=(1000, 3)) * [1.0, 5.0, 0.01]).astype(np.float32)
+    venv.obs_rms.mean, venv.obs_rms.var = X.astype(np.float64).mean(axis=0), X.astype(np.float64).var(axis=0)
+    whole = venv.normalize_obs(X).astype(np.float32)
+    assert np.abs(whole).max() == 3.0  # some entries clipped
+    for rows in (7, 999, 1000, 4096):
+        blocks = normalized(venv, X, rows)
+        assert blocks.dtype == np.float32 and np.array_equal(blocks.view(np.uint32), whole.view(np.uint32)), rows
