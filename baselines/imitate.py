@@ -142,8 +142,7 @@ def clone(model, venv, teacher: str, rounds: int, steps: int, epochs: int, seed:
         if r > 0:
             Xr, Yr = rollout(mixture, teacher, steps, student)
             X, Y = np.concatenate([X, Xr]), np.concatenate([Y, Yr])
-        mse = fit(policy, normalized(venv, X), Y, epochs, rng, learning_rate=learning_rate,
-                  scale=scale)
+        mse = fit(policy, normalized(venv, X), Y, epochs, rng, learning_rate=learning_rate, scale=scale)
         history.append({"round": r, "samples": int(len(X)), "mse": mse})
         log(f"behaviour cloning round {r}: {len(X)} samples, mse {mse:.3g}")
     return history

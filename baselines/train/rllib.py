@@ -73,6 +73,11 @@ def robot_slots(args, names: list[str]) -> int:
     return sum(robots_of(args, names[k % len(names)]) for k in range(env_slots(args)))
 
 
+def most_robots(args, names: list[str]) -> int:
+    """The most robots of an env of the training scenarios (a centralized critic's observations are as many)."""
+    return max(robots_of(args, name) for name in names)
+
+
 def with_others(obs: dict, robots: int) -> dict:
     """Each robot's observation followed by those of the other robots of its env, in ring order from the next
     one, zero-padded to ``robots`` observations (the most robots of any training scenario): a centralized
@@ -126,11 +131,6 @@ def make_train_env(config: dict):
                     infos)  # fmt: skip
 
     return TrainEnv(parallel_env(config["scenarios"][part], **config["env_kwargs"][part]))
-
-
-def most_robots(args, names: list[str]) -> int:
-    """The most robots of an env of the training scenarios (a centralized critic's observations are as many)."""
-    return max(robots_of(args, name) for name in names)
 
 
 def build(args, plan: dict, reward_scales: list[float], stats):
