@@ -82,10 +82,13 @@ def test_bench_derived_figures_are_those_of_its_measured_ones(capsys):
     assert (res["steps"], res["rounds"]) == (100, 1)
 
 
-def test_bench_profile_splits_each_step_into_its_parts(capsys):
-    """Every part of both cases is a positive time per step; ``rest`` is the step less the parts it sums."""
-    assert main(["bench", "--profile", "--steps", "100", "--rounds", "1", "--json"]) == 0
+def test_bench_profile_splits_each_step_into_its_parts(capsys, tmp_path):
+    """Every part of both cases is a positive time per step; ``rest`` is the step less the parts it sums;
+    ``--save`` writes the figures printed."""
+    saved = tmp_path / "profile.json"
+    assert main(["bench", "--profile", "--steps", "100", "--rounds", "1", "--json", "--save", str(saved)]) == 0
     res = json.loads(capsys.readouterr().out)
+    assert json.loads(saved.read_text()) == res
     assert list(res["split_us"]) == ["parallel, 4 robots", "parallel, 16 robots"]
     for parts in res["split_us"].values():
         assert list(parts) == ["step", "kernel call", "of which RK4", "actions -> array", "outputs", "rest"]
@@ -94,6 +97,20 @@ def test_bench_profile_splits_each_step_into_its_parts(capsys):
         assert summed == pytest.approx(parts["step"])
     assert res["step_us_for_1.2x"] == pytest.approx(res["acrobot_step_us"] / 1.2)
     assert (res["steps"], res["rounds"]) == (100, 1)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--jax-sizes", "64"], "--jax-sizes and --jax-platforms go with --jax"),
+        (["--jax", "--jax-sizes", "0"], "--jax-sizes must be env counts >= 1, comma-separated (e.g. 1024,8192), got '0'"),
+        (["--jax", "--jax-sizes", "1k"], "--jax-sizes must be env counts >= 1"),
+        (["--jax", "--jax-platforms", "tpu"], "--jax-platforms must be cpu and/or gpu, comma-separated, got 'tpu'"),
+    ],
+)
+def test_bench_jax_mistakes_are_one_line(argv, message, capsys):
+    assert main(["bench", *argv]) == 2
+    assert message in _one_line_error(capsys, "bench")
 
 
 def test_help_lists_every_command(capsys):

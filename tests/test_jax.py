@@ -150,6 +150,65 @@ def test_delayed_seed_1001s_J_moves_with_a_1e_7_rad_shift():
     assert moved[0] < 1e-2 and moved[1] > 0.1, moved
 
 
+# --- a GPU: the same programs on it and on the CPU --------------------------------------------------
+def _gpu():
+    """JAX's first GPU, or None (the CPU build: these tests skip)."""
+    try:
+        return jax.devices("gpu")[0]
+    except RuntimeError:
+        return None
+
+
+OTHER = _gpu()
+"""the device set against the CPU: a GPU where JAX sees one (the CPU's JAX is set against the numba world above,
+so a GPU within the same tolerance of the CPU's JAX is within twice it of the numba world)"""
+needs_gpu = pytest.mark.skipif(OTHER is None, reason="JAX sees no GPU (docs/jax.md: JAX's CUDA build)")
+
+
+def _on_both(f, *args):
+    """``f(*args)`` with ``args`` committed to the CPU and to :data:`OTHER`: both results as NumPy pytrees (random
+    keys left as they are)."""
+    host = lambda a: a if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else np.asarray(a)  # noqa: E731
+    run = lambda device: jax.tree.map(host, f(*jax.device_put(args, device)))  # noqa: E731
+    return run(jax.devices("cpu")[0]), run(OTHER)
+
+
+@needs_gpu
+@pytest.mark.parametrize(("precision", "tolerance"), [("float64", 1e-9), ("float32", 1e-4)])
+@pytest.mark.parametrize("name", V1)
+def test_on_a_gpu_the_plant_equals_the_cpus_within_its_precisions_tolerance(name, precision, tolerance):
+    """After 1 s of the same torques (8 envs, JAX's own draws): the GPU's q within 1e-9 rad of the CPU's in
+    float64, 1e-4 rad in float32, and the same divergence flags."""
+    t_on = SUITES["v1"].scenario(name).t_on
+    sc = SUITES["v1"].scenario(name, duration=1.0, t_on=t_on if t_on < 1.0 else 0.5)
+    with jax.enable_x64(precision == "float64"):
+        params = jw.make_params(sc, precision)
+        states = jw.reset_batch(jax.random.split(jax.random.key(5), 8), params)
+        lim = min(sc.torque_limit, 5.0)
+        actions = jax.random.uniform(jax.random.key(6), (sc.n_steps, *states.q.shape), states.q.dtype, -lim, lim)
+        (cpu_final, cpu_q), (gpu_final, gpu_q) = _on_both(_drive, states, actions)
+    gap = float(np.abs(gpu_q - cpu_q).max())
+    print(f"{name} {precision} GPU-CPU plant gap {gap:.2e} rad")
+    assert gap < tolerance, f"{name}: {gap:.2e} rad"
+    np.testing.assert_array_equal(gpu_final.diverged, cpu_final.diverged)
+
+
+@needs_gpu
+@pytest.mark.parametrize("name", CLOSED_LOOP[:2])
+def test_on_a_gpu_the_closed_loop_reference_J_equals_the_cpus(name):
+    """float64, whole episodes of two envs (JAX's own draws): each env's return within 1e-6 relative of the CPU's
+    JAX, and no divergence."""
+    sc = check_scenario(name, {}, SUITES["v1"])
+    with jax.enable_x64(True):
+        states = jw.reset_batch(jax.random.split(jax.random.key(8), 2), jw.make_params(sc, "float64"))
+        cp = jr.controller_params(ReferenceController(sc), sc)
+        loop = lambda s: jr.closed_loop(s, cp, sc.n_steps, record=False)  # noqa: E731
+        (cpu_final, cpu_rewards, _), (gpu_final, gpu_rewards, _) = _on_both(loop, states)
+    print(f"{name} return CPU {cpu_rewards.sum(0)} GPU {gpu_rewards.sum(0)}")
+    assert not cpu_final.diverged.any() and not gpu_final.diverged.any()
+    np.testing.assert_allclose(gpu_rewards.sum(0), cpu_rewards.sum(0), rtol=1e-6)
+
+
 # --- the functional API ----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def params():

@@ -114,22 +114,33 @@ def _bare(n_robots: int, steps: int, rng: np.random.Generator) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def vmas_rate(steps: int, n_envs: int = 1024) -> float | None:
-    """Env steps/s of VMAS ``transport`` (4 agents, ``n_envs`` envs, CPU), or None without vmas."""
+def vmas_rate(steps: int, n_envs: int = 1024, device: str = "cpu") -> float | None:
+    """Env steps/s of VMAS ``transport`` (4 agents, ``n_envs`` envs, on torch's ``device``), or None without
+    vmas."""
     try:
         import torch
         import vmas
     except ImportError:
         return None
-    env = vmas.make_env("transport", num_envs=n_envs, device="cpu", continuous_actions=True, n_agents=4, seed=0)
+    env = vmas.make_env("transport", num_envs=n_envs, device=device, continuous_actions=True, n_agents=4, seed=0)
     env.reset()
     g = torch.Generator().manual_seed(0)
-    actions = [[torch.rand(n_envs, 2, generator=g) * 2 - 1 for _ in env.agents] for _ in range(8)]
+    actions = [[(torch.rand(n_envs, 2, generator=g) * 2 - 1).to(device) for _ in env.agents] for _ in range(8)]
     env.step(actions[0])
+    _synchronize(device)
     start = time.perf_counter()
     for k in range(steps):
         env.step(actions[k % 8])
+    _synchronize(device)
     return steps / (time.perf_counter() - start)
+
+
+def _synchronize(device: str) -> None:
+    """Wait for torch's queued work on a CUDA ``device`` (a timing's ends)."""
+    if device.startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize(device)
 
 
 def _gains(n_envs: int | None, decisions: int, rng: np.random.Generator) -> float:
