@@ -14,7 +14,6 @@ import jax
 import jax.numpy as jnp
 import numba
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
 from baselines.bench.cases import LONG, batched_rate, vmas_rate
@@ -33,50 +32,50 @@ measures the launch, not the engine"""
 
 def _jax_engine(n_envs: int, dtype: str, devices, budget: int) -> float:
     """Env steps/s of the JAX world (``nominal``, random torques, ``JAX_SCAN`` steps per call) on ``devices``,
-    the batch split evenly over them (one device: all on it)."""
+    the batch split evenly over them (one device: all on it). Each device runs the one-device program on its share
+    of the envs, dispatched asynchronously and waited for together: the envs are independent, and the batch
+    sharded under one ``jit`` made XLA's partitioner exchange data between the devices inside every step
+    (all-to-alls, collective permutes and all-reduces in the compiled program), which under load once stopped a
+    run (a collective's 40 s timeout, jaxlib 0.11.2 on 2 CPU cores); ``jax.shard_map`` of the scan crashed
+    jaxlib 0.11.2's CPU compiler."""
     with jax.enable_x64(dtype == "float64"), jax.default_device(devices[0]):
         params = jw.make_params("nominal", dtype, duration=LONG)
         states = jw.reset_batch(jax.random.split(jax.random.key(0), n_envs), params)
         actions = jax.random.uniform(jax.random.key(1), (8, n_envs, 4, 2), params.float, -1.0, 1.0)
-        run = _jax_scan(tuple(devices))
-        if len(devices) > 1:
-            mesh = Mesh(np.array(devices), ("env",))
-            states = jax.device_put(states, NamedSharding(mesh, PartitionSpec("env")))
-            actions = jax.device_put(actions, NamedSharding(mesh, PartitionSpec(None, "env")))
-        for _ in range(2):  # compile: a second time where the first call's output sharding differs from its input's
-            states = run(states, actions)
-        jax.block_until_ready(states.q)
+        shares = np.array_split(np.arange(n_envs), len(devices))
+        parts = [jax.device_put((jax.tree.map(lambda a, e=e: a[e], states), actions[:, e]), d)
+                 for e, d in zip(shares, devices)]  # fmt: skip
+        run = _jax_scan()
+
+        def call(parts):
+            parts = [(run(s, a), a) for s, a in parts]  # each device's queue: they run side by side
+            jax.block_until_ready([s.q for s, _ in parts])
+            return parts
+
+        parts = call(parts)  # compile (once per device)
         start = time.perf_counter()
-        states = run(states, actions)
-        jax.block_until_ready(states.q)
+        parts = call(parts)
         calls = max(1, budget // (JAX_SCAN * n_envs), math.ceil(MIN_SECONDS / (time.perf_counter() - start)))
         start = time.perf_counter()
         for _ in range(calls):
-            states = run(states, actions)
-        jax.block_until_ready(states.q)
+            parts = [(run(s, a), a) for s, a in parts]
+        jax.block_until_ready([s.q for s, _ in parts])
         return calls * JAX_SCAN / (time.perf_counter() - start)
 
 
 @functools.cache
-def _jax_scan(devices: tuple = ()):
-    """The jitted ``JAX_SCAN``-step scan (one function per device set, so that its compilations are cached per
-    shape and dtype). On several devices each runs the one-device program on its share of the envs
-    (``jax.shard_map``): the envs are independent, and the batch sharded under plain ``jit`` made XLA's
-    partitioner exchange data between the devices inside every step (all-to-all, collective permutes and
-    all-reduces in the compiled program), which under load once stopped a run (a collective's 40 s timeout,
-    jaxlib 0.11.2 on 2 CPU cores)."""
+def _jax_scan():
+    """The jitted ``JAX_SCAN``-step scan (one function, so that its compilations are cached per shape, dtype and
+    device)."""
 
+    @jax.jit
     def run(states, actions):
         def body(s, k):
             return jax.vmap(jw.step)(s, actions[k % 8])[0], None
 
         return jax.lax.scan(body, states, jax.numpy.arange(JAX_SCAN))[0]
 
-    if len(devices) > 1:
-        mesh = Mesh(np.array(devices), ("env",))
-        run = jax.shard_map(run, mesh=mesh, in_specs=(PartitionSpec("env"), PartitionSpec(None, "env")),
-                            out_specs=PartitionSpec("env"))  # fmt: skip
-    return jax.jit(run)
+    return run
 
 
 def function_rates(n: int = 8192 * 4, repeats: int = 200) -> dict:
