@@ -183,7 +183,7 @@ def jax_measure(steps: int = 20_000, rounds: int = 3, vmas: bool = True, sizes=J
     except Exception as e:  # noqa: BLE001 - reported in the result
         rates, errors["function rates"] = {}, f"{type(e).__name__}: {e}"[:500]
     return {"robot_steps_per_s": med, "x_numba": ratios, "rounds": rounds, "numba_threads": numba.get_num_threads(),
-            "jax": jax.__version__, "devices": [str(d) for _, ds in devices for d in ds],
+            "jax": jax.__version__, "devices": list(dict.fromkeys(str(d) for _, ds in devices for d in ds)),
             "device_kinds": sorted({d.device_kind for _, ds in devices for d in ds}), "scan_steps": JAX_SCAN,
             "sizes": list(sizes), "xla_flags": os.environ.get("XLA_FLAGS", ""), "function_rates": rates,
             "errors": errors}  # fmt: skip
