@@ -402,6 +402,9 @@ def test_bench_jax_sets_the_engines_side_by_side_at_a_tiny_size():
     assert set(cases) <= set(rates) and all(rates[c] > 0 for c in cases)
     assert res["x_numba"][cases[1]] == pytest.approx(rates[cases[1]] / rates[cases[0]])
     assert len(res["function_rates"]) == 8 and min(res["function_rates"].values()) > 0
+    assert res["errors"] == {}
+    with pytest.raises(ValueError, match="JAX platforms must be some of cpu, gpu, got tpu"):
+        jax_engine.jax_measure(steps=100, rounds=1, vmas=False, sizes=(64,), platforms=("tpu",))
 
 
 # --- the PPO example -------------------------------------------------------------------------------
