@@ -2,10 +2,17 @@
 
 One agent commands every robot's torques (the ``RoboSync-v0`` task) through the functional API,
 ``envs.robosync.jax.world.step_autoreset``; a Gaussian MLP policy, GAE, the clipped objective and
-Adam, written in plain JAX (no other dependency). On 2 CPU cores the default budget trains in a
-couple of minutes and lifts the mean reward per step from the zero-torque level towards tracking.
+Adam, written in plain JAX (no other dependency). Two choices make it learn: each action is held for
+``--repeat`` control steps (a decision every 10 ms: at 1 kHz, with gamma 0.99, the agent would see 0.1 s
+ahead and learn torques that pump energy in over the episode), and the policy reads the observation's change
+since its last decision beside it (``--velocity``: the env gives positions only). At the end the
+deterministic policy is scored on whole episodes of fresh envs, beside zero torque and the paper's
+reference controller on the same envs (the mean reward per control step; the reward is minus the tracking and
+synchronization errors and the effort, so closer to 0 is better).
 
-    PYTHONPATH=. python examples/ppo_jax.py --total-timesteps 200000
+    PYTHONPATH=. python examples/ppo_jax.py     # 1e7 control steps, about a minute on 2 CPU cores
+
+It is a template of the loop, not a tuned result; ``docs/jax.md`` has the figures measured with it.
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from agents.reference import ReferenceController
+from envs.robosync.jax import reference as jr
 from envs.robosync.jax import world as jw
 
 
@@ -29,9 +38,13 @@ class Args:
     num_envs: int = 64
     """environments stepped together"""
     num_steps: int = 64
-    """steps per env per update"""
-    total_timesteps: int = 200_000
-    """env steps in all"""
+    """decisions per env per update"""
+    repeat: int = 10
+    """control steps each action is held (it must divide the episode's steps)"""
+    velocity: int = 1
+    """1: the policy also reads the observation's change since its last decision"""
+    total_timesteps: int = 10_000_000
+    """control steps in all (of every env)"""
     lr: float = 3e-4
     """Adam's step size"""
     gamma: float = 0.99
@@ -42,6 +55,10 @@ class Args:
     minibatches: int = 4
     reward_scale: float = 100.0
     """rewards are -dt (errors): scaled up so that the value targets are of order one"""
+    log_std: float = -1.5
+    """the policy's initial log standard deviation (of actions in units of the torque limit)"""
+    eval_envs: int = 256
+    """fresh envs of the final scoring"""
     seed: int = 0
 
 
@@ -86,19 +103,42 @@ def adam(grads, opt, lr, b1=0.9, b2=0.999, eps=1e-8):
 
 def make_train(args: Args):
     params = jw.make_params(args.scenario, "float32", duration=args.duration)
-    n_act, limit = params.n_robots * params.n_joints, params.scenario.torque_limit
+    n_act, limit, n_obs = params.n_robots * params.n_joints, params.scenario.torque_limit, params.obs_size
+    if params.scenario.n_steps % args.repeat:
+        raise ValueError(f"--repeat must divide the episode's {params.scenario.n_steps} control steps, "
+                         f"got {args.repeat}")  # fmt: skip
     env_step = jax.vmap(jw.step_autoreset)
-    n_updates = args.total_timesteps // (args.num_envs * args.num_steps)
+    n_updates = args.total_timesteps // (args.num_envs * args.num_steps * args.repeat)
+
+    def features(obs, last):
+        """The policy's input: the observation, and (``--velocity``) its change since ``last``'s (x 100 / repeat:
+        about unit scale)."""
+        if not args.velocity:
+            return obs
+        return jnp.concatenate([obs, (obs - last[..., :n_obs]) * (100.0 / args.repeat)], -1)
+
+    def held(step, states, torque, keys):
+        """``args.repeat`` control steps of one action: the last observation, the mean reward, done."""
+
+        def body(states, key):
+            states, obs, reward, done = step(states, torque, key)
+            return states, (obs, reward, done)
+
+        states, (obs, reward, done) = jax.lax.scan(body, states, keys)
+        return states, obs[-1], reward.mean(0), done.any(0)
 
     def rollout(carry, _):
-        net, states, obs, key = carry
+        net, states, x, key = carry
         key, k_act, k_reset = jax.random.split(key, 3)
-        mean, log_std, value = policy(net, obs)
+        mean, log_std, value = policy(net, x)
         action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
         torque = jnp.clip(action, -1.0, 1.0) * limit
-        states, next_obs, reward, done = env_step(states, torque, jax.random.split(k_reset, args.num_envs))
-        step = (obs, action, log_prob(mean, log_std, action), value, reward * args.reward_scale, done)
-        return (net, states, next_obs, key), step
+        keys = jax.random.split(k_reset, (args.repeat, args.num_envs))
+        states, obs, reward, done = held(env_step, states, torque, keys)
+        # episodes end on a decision (repeat divides their steps): a fresh one's first input has no change
+        next_x = jnp.where(done[:, None], features(obs, obs), features(obs, x))
+        step = (x, action, log_prob(mean, log_std, action), value, reward * args.reward_scale, done)
+        return (net, states, next_x, key), step
 
     def loss(net, batch):
         obs, action, old_logp, adv, target = batch
@@ -144,29 +184,62 @@ def make_train(args: Args):
     @jax.jit
     def train(key):
         k_net, k_pi, k_env, key = jax.random.split(key, 4)
-        net = {"pi": init_mlp(k_net, (params.obs_size, 64, 64, n_act)), "v": init_mlp(k_pi, (params.obs_size, 64, 64, 1)),
-               "log_std": jnp.full(n_act, -1.0)}  # fmt: skip
+        n_in = n_obs * (1 + args.velocity)
+        net = {"pi": init_mlp(k_net, (n_in, 64, 64, n_act)), "v": init_mlp(k_pi, (n_in, 64, 64, 1)),
+               "log_std": jnp.full(n_act, args.log_std)}  # fmt: skip
         net["pi"][-1] = (net["pi"][-1][0] * 0.01, net["pi"][-1][1])
         opt = (jax.tree.map(jnp.zeros_like, net), jax.tree.map(jnp.zeros_like, net), 0)
         states = jw.reset_batch(jax.random.split(k_env, args.num_envs), params)
         obs = jax.vmap(jw.observation)(states)
-        _, rewards = jax.lax.scan(update, (net, opt, states, obs, key), None, length=n_updates)
-        return rewards
+        (net, *_), rewards = jax.lax.scan(update, (net, opt, states, features(obs, obs), key), None, length=n_updates)
+        return net, rewards
 
-    return train, n_updates
+    @jax.jit
+    def score(net, key):
+        """Mean reward per control step over one whole episode of ``args.eval_envs`` fresh envs: the deterministic
+        policy, zero torque, and the reference controller on the same envs."""
+        states = jw.reset_batch(jax.random.split(key, args.eval_envs), params)
+        obs = jax.vmap(jw.observation)(states)
+        step = lambda s, u, _: jax.vmap(jw.step)(s, u)  # noqa: E731 - no autoreset: one episode each
+
+        def decide(carry, _):
+            states, x = carry
+            torque = jnp.clip(policy(net, x)[0], -1.0, 1.0) * limit
+            states, obs, reward, _ = held(step, states, torque, jnp.arange(args.repeat))
+            return (states, features(obs, x)), reward
+
+        n_decisions = params.scenario.n_steps // args.repeat
+        learned = jax.lax.scan(decide, (states, features(obs, obs)), None, length=n_decisions)[1].mean()
+        zeros = jnp.zeros((args.eval_envs, n_act))
+        zero = held(step, states, zeros, jnp.arange(params.scenario.n_steps))[2].mean()
+        reference = jr.closed_loop(states, cp, params.scenario.n_steps, record=False)[1].mean()
+        return learned, zero, reference
+
+    cp = jr.controller_params(ReferenceController(params.scenario), params.scenario)
+    return train, score, n_updates
 
 
 def main() -> None:
     args = parse()
-    train, n_updates = make_train(args)
+    try:
+        train, score, n_updates = make_train(args)
+    except ValueError as e:
+        raise SystemExit(f"ppo_jax.py: error: {e}") from None
+    if n_updates < 1:
+        raise SystemExit(f"--total-timesteps {args.total_timesteps} is less than one update "
+                         f"({args.num_envs * args.num_steps * args.repeat} control steps)")  # fmt: skip
     start = time.perf_counter()
-    rewards = jax.block_until_ready(train(jax.random.key(args.seed)))
+    net, rewards = jax.block_until_ready(train(jax.random.key(args.seed)))
     wall = time.perf_counter() - start
     for k, r in enumerate(rewards.tolist()):
         if n_updates <= 20 or k % max(1, n_updates // 20) == 0 or k == n_updates - 1:
-            print(f"update {k + 1}/{n_updates} return {r:.6f} (mean reward per step)")
-    steps = n_updates * args.num_envs * args.num_steps
+            print(f"update {k + 1}/{n_updates} return {r:.6f} (mean reward per step, exploring)")
+    steps = n_updates * args.num_envs * args.num_steps * args.repeat
     print(f"{steps} env steps in {wall:.1f} s (compile included): {steps / wall:.0f} env steps/s")
+    # fresh envs from a key training never drew from (its keys all descend from key(seed))
+    learned, zero, reference = (float(x) for x in score(net, jax.random.key(10_000 + args.seed)))
+    print(f"score on {args.eval_envs} fresh episodes (mean reward per step): PPO {learned:.6f}, zero torque "
+          f"{zero:.6f}, reference controller {reference:.6f}")  # fmt: skip
 
 
 if __name__ == "__main__":

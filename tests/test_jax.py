@@ -409,13 +409,24 @@ def test_bench_jax_sets_the_engines_side_by_side_at_a_tiny_size():
 
 # --- the PPO example -------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_the_ppo_example_trains_on_a_tiny_budget(tmp_path):
-    out = subprocess.run([sys.executable, str(ROOT / "examples" / "ppo_jax.py"), "--num-envs", "8", "--num-steps", "16",
-                          "--total-timesteps", "256", "--duration", "0.2"],
-                         capture_output=True, text=True, timeout=600, cwd=ROOT, env={**_env(), "PYTHONPATH": str(ROOT)})  # fmt: skip
+def test_the_ppo_example_learns_to_beat_zero_torque():
+    """2e6 control steps (about 20 s): the deterministic policy's mean reward per step on 64 fresh episodes is at
+    most 0.75 of zero torque's cost (measured at seeds 0, 1, 2: 0.44, 0.52, 0.55 of it; the reference controller
+    about 0.33); a ``--repeat`` that does not divide the episode is one line."""
+    run = lambda *argv: subprocess.run([sys.executable, str(ROOT / "examples" / "ppo_jax.py"), *argv],  # noqa: E731
+                                       capture_output=True, text=True, timeout=600, cwd=ROOT,
+                                       env={**_env(), "PYTHONPATH": str(ROOT)})  # fmt: skip
+    out = run("--total-timesteps", "2000000", "--eval-envs", "64")
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("update")]
-    assert len(lines) == 2 and all(math.isfinite(float(ln.split("return")[1].split()[0])) for ln in lines)
+    assert len(lines) >= 10 and all(math.isfinite(float(ln.split("return")[1].split()[0])) for ln in lines)
+    score = out.stdout.split("mean reward per step): ")[1]
+    learned, zero, reference = (float(part.split()[-1].rstrip(",")) for part in score.split(", "))
+    print(f"PPO {learned}, zero torque {zero}, reference {reference}")
+    assert zero < reference < 0 and zero * 0.75 < learned < 0, (learned, zero)
+    bad = run("--repeat", "7", "--duration", "0.2")
+    assert bad.returncode != 0 and "--repeat must divide the episode's 200 control steps, got 7" in bad.stderr
+    assert "Traceback" not in bad.stderr
 
 
 def _env() -> dict:
