@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.reference import ReferenceController
+from baselines.protocol.episodes import check_seed
 from baselines.protocol.outputs import output_folder, write_atomic
 from baselines.protocol.progress import Progress
 from baselines.protocol.rollout import Rollout, pair_differences, rollout, sync_rms, tracking_rms, window
@@ -188,6 +189,7 @@ def run(args) -> int:
     if args.K is not None:
         gains["coupling"] = args.K
     overrides = {} if args.n_robots is None else {"n_robots": args.n_robots}
+    check_seed(args.seed)  # numpy's own refusal names no seed
     with output_folder(args.out) as out:  # before the run: a bad --out fails at once, and leaves nothing
         r, windows, metrics = run_reference(args.scenario, args.seed, args.ablation, overrides=overrides, **gains)
         write_atomic(out / "metrics.json", json.dumps(metrics, indent=2))

@@ -305,3 +305,28 @@ def test_a_module_without_its_factory_is_answered_with_module_make(tmp_path, mon
     assert "no folder runs/none/best; expected a run folder of robosync train" in _one_line_error(capsys, "leaderboard")
     assert main(["leaderboard", "--policy", "pd=mypd:make", "--scenarios", "nominal"]) == 2
     assert "'pd' is a built-in policy's name" in _one_line_error(capsys, "leaderboard")
+
+
+def test_a_negative_reference_seed_names_the_seed(tmp_path, capsys):
+    assert main(["reference", "--scenario", "nominal", "--seed", "-1", "--no-plots", "--out", str(tmp_path / "r")]) == 2
+    assert "seed must be an integer >= 0, got -1" in _one_line_error(capsys, "reference")  # was numpy's, unnamed
+    assert not (tmp_path / "r").exists()
+
+
+def test_identify_names_a_missing_log_and_an_unknown_compare_before_fitting(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("scipy")
+    import numpy as np
+
+    from baselines.identify import cli as identify_cli
+    from baselines.identify.logs import from_columns, save_log
+
+    missing = tmp_path / "run1.csv"
+    assert main(["identify", str(missing)]) == 2
+    assert f"log '{missing}': no such file; expected a .csv or .npz log" in _one_line_error(capsys, "identify")
+    t = np.linspace(0.0, 1.0, 101)
+    save_log(from_columns({"t": t, "q1": np.sin(t), "q2": np.cos(t), "u1": t, "u2": -t}), tmp_path / "run.csv")
+    monkeypatch.setattr(identify_cli, "fit", lambda *a, **k: pytest.fail("fitted before --compare was checked"))
+    assert main(["identify", str(tmp_path / "run.csv"), "--compare", "realaigym_A1", "--out", str(tmp_path / "a")]) == 2
+    err = _one_line_error(capsys, "identify")
+    assert "--compare 'realaigym_A1': no such parameter file nor hardware preset" in err and "realaigym_A0" in err
+    assert not (tmp_path / "a").exists()

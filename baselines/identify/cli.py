@@ -34,7 +34,12 @@ def add_parser(p: argparse.ArgumentParser) -> None:
 
 
 def _arm(spec: str):
-    return hardware.preset(spec) if spec in hardware.OWNERS else load_arm(spec)
+    if spec in hardware.OWNERS:
+        return hardware.preset(spec)
+    if not pathlib.Path(spec).is_file():
+        raise ValueError(f"--compare {spec!r}: no such parameter file nor hardware preset; expected a file written "
+                         f"by robosync identify or one of {', '.join(hardware.OWNERS)}")  # fmt: skip
+    return load_arm(spec)
 
 
 def report(logs, models: dict) -> dict:
@@ -80,11 +85,12 @@ def plot(log, row, path, every: float = 0.1) -> None:
 def run(args) -> None:
     fitted = [load_log(p) for p in args.logs]
     held = [load_log(p) for p in args.holdout] or fitted
+    compare = _arm(args.compare) if args.compare else None  # before the fit: a mistake fails at once
     options = FitOptions(window=args.window, stride=args.stride, sharpness=args.sharpness, max_nfev=args.max_nfev)
     result = fit(fitted, options, start=load_arm(args.start) if args.start else None)
     models = {"identified": result.arm.row(), "regression (start)": result.start.row()}
-    if args.compare:
-        models[f"compare: {pathlib.Path(args.compare).name}"] = _arm(args.compare).row()
+    if compare is not None:
+        models[f"compare: {pathlib.Path(args.compare).name}"] = compare.row()
     table = report(held, models)
     print(f"fitted on {len(fitted)} log(s), scored on {'the same' if not args.holdout else len(held)} log(s); "
           f"fit window {options.window} s: RMS {result.start_rms * 1e3:.2f} -> {result.rms * 1e3:.2f} mrad")  # fmt: skip

@@ -80,11 +80,13 @@ def from_columns(columns: dict, name: str = "log") -> Log:
 def load_log(path) -> Log:
     """Read a CSV or NPZ log (module docstring)."""
     path = pathlib.Path(path)
+    if path.suffix not in (".csv", ".npz"):
+        raise ValueError(f"log {str(path)!r}: expected a .csv or .npz file")
+    if not path.is_file():
+        raise ValueError(f"log {str(path)!r}: no such file; expected a .csv or .npz log")
     if path.suffix == ".npz":
         with np.load(path) as data:
             return from_columns(dict(data), path.name)
-    if path.suffix != ".csv":
-        raise ValueError(f"log {str(path)!r}: expected a .csv or .npz file")
     data = np.genfromtxt(path, delimiter=",", names=True)
     return from_columns({n: data[n] for n in data.dtype.names}, path.name)
 
