@@ -19,9 +19,12 @@ COMMANDS = {
     "evaluate": ("baselines.evaluate", "score one policy on one scenario and seed"),
     "leaderboard": (
         "baselines.leaderboard",
-        "score policies on a suite (v0 by default, --suite v1) against the reference controller",
+        "score policies on a suite (v0 by default, --suite v1 or v2) against the reference controller",
     ),
-    "train": ("baselines.train", "train a gain-scheduling policy (stable-baselines3) on RoboSyncGains-v0"),
+    "train": (
+        "baselines.train",
+        "train a shared policy (gains, residual or torque mode; stable-baselines3 or RLlib), scored on dev seeds",
+    ),
     "tune": (
         "baselines.tune",
         "tune the reference controller's gains with Optuna on train seeds, chosen on dev (extra [tune])",

@@ -2,8 +2,11 @@
 
 One agent commands every robot's torques (the ``RoboSync-v0`` task) through the functional API,
 ``envs.robosync.jax.world.step_autoreset``; a Gaussian MLP policy, GAE, the clipped objective and
-Adam, written in plain JAX (no other dependency). On 2 CPU cores the default budget trains in a
-couple of minutes and lifts the mean reward per step from the zero-torque level towards tracking.
+Adam, written in plain JAX (no other dependency). On 2 CPU cores the default budget (196,608 env steps)
+runs in about 25 s, compile included. It shows the loop; it does not learn the task yet: at the default
+budget the mean reward per step falls 7-14x below the untrained policy's (``--lr 0``) at the same point
+of the episode (updates 31 and 47: -1.38 and -1.17 against -0.10 and -0.17). The envs reset together, so the printed figure
+follows the episode's phase: compare updates about 16 apart (an episode of 1 s is 15.6 updates of 64 steps).
 
     PYTHONPATH=. python examples/ppo_jax.py --total-timesteps 200000
 """

@@ -15,12 +15,12 @@ and scores the clone before RL (timestep 0 of the curve); ``--algo recurrent-ppo
 ``agents.recurrent``; ``--privileged-critic`` (PPO) trains an asymmetric actor-critic, the critic reading each
 robot's true state and disturbance beside the blind actor's features, and saves the blind actor alone as the
 run's model (``baselines.train.privileged``). The
-training envs are a mixture of suite v0 scenarios (``--scenarios``), ``--num-envs`` batched envs each
+training envs are a mixture of ``--suite``'s scenarios (``--scenarios``; by default suite v0's eight), ``--num-envs`` batched envs each
 (``--scenario-weights NAME=W``: round(W x num-envs) for NAME, so it gives that share of the samples),
 on episodes of the ``train`` seed split (:func:`training_seeds`: a block of it chosen by ``--seed``), never
 a dev or test seed.
 
-What makes it learn (see the README's "Learning"): the policy starts at the reference (zero-mean
+What makes it learn (see docs/experiments.md, "Learning"): the policy starts at the reference (zero-mean
 output, small ``--log-std-init``), observations and rewards are normalized (``VecNormalize``, saved
 with the model), and rewards count from ``t_on + --reward-start`` s, where the leaderboard's window
 starts.

@@ -32,7 +32,8 @@ its RMS label"""
 @dataclass
 class Args:
     mode: str = "gains"
-    """gains (the policy schedules the reference controller's gains) or torque (joint torques)"""
+    """gains (the policy schedules the reference controller's gains), residual (a bounded torque added to the
+    reference controller's) or torque (joint torques)"""
     algo: str = "ppo"
     """ppo, sac or recurrent-ppo (torque mode: sb3-contrib's RecurrentPPO, an LSTM between the features and the
     MLPs, its hidden state one per robot, zero at each episode's start; evaluated through agents.recurrent; gains

@@ -38,7 +38,8 @@ from envs.robosync.suites import SUITES
 def add_parser(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
     a("--scenarios", default="all", help=f"all (the --suite's scenarios) or a comma list of them (v0: "
-      f"{', '.join(SUITE.names)}; v1 adds {', '.join(n for n in SUITES['v1'].names if n not in SUITE.names)})")  # fmt: skip
+      f"{', '.join(SUITE.names)}; v1 adds {', '.join(n for n in SUITES['v1'].names if n not in SUITE.names)}; "
+      f"v2 adds {', '.join(n for n in SUITES['v2'].names if n not in SUITES['v1'].names)})")  # fmt: skip
     a("--suite", choices=sorted(SUITES), default="v0", help="the suite whose scenarios --scenarios names (default v0; "
       "v1's 3-link and delayed-sensor scenarios run as the leaderboard's --suite v1 runs them)")  # fmt: skip
     a(
