@@ -5,7 +5,7 @@
   robosync leaderboard --policy runs/small/best           # a trained model, the row "small"
   robosync leaderboard --policies pd --scenarios paper,noisy --seeds dev --out quick
 
-Defaults: every built-in policy, every scenario of suite v0, the suite's ``test`` seeds (1000-1009
+Defaults: every built-in policy that runs the suite, every scenario of suite v0, the suite's ``test`` seeds (1000-1009
 on v0 and v1; suite v2 has its own, ``baselines.protocol.episodes.SUITE_TEST``), all cores, the
 folder ``./leaderboard``. The reference controller is always evaluated: every score is relative to it. A run writes ``leaderboard.md``, ``.csv``, ``.json``, ``.png`` (the chart) and
 ``.html`` (a sortable page, self-contained) into the folder, prints the table and, when the
@@ -48,7 +48,7 @@ same outputs as an uninterrupted one. The episodes the committed board holds und
 built-in on the test seeds of suite v0) are copied into the folder's store instead of being run
 again, so ``--policy mypol:make`` evaluates only mypol's episodes; ``--no-reuse`` runs them all.
 Under ``--suite v1``, suite v1's committed board (its built-ins, those that drive arms of any
-number of joints) is re-used the same way.
+number of joints) is re-used the same way, and under ``--suite v2`` suite v2's.
 
 **On a cluster.** ``--ray [ADDRESS]`` (the ``[ray]`` extra) runs the same tasks as Ray tasks instead
 of a process pool: ``--ray`` alone uses ``RAY_ADDRESS`` or starts a local Ray of ``--workers`` CPUs,
@@ -344,8 +344,8 @@ RAY_DEFAULT = "RAY_ADDRESS or local"
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default=None,
-                        help=f"comma list of built-in policies (default: every built-in that runs the suite; on v0 all: "
-                             f"{','.join(BUILTIN)})")  # fmt: skip
+                        help=f"comma list of built-in policies (default: every built-in that runs the suite; on v0: "
+                             f"{','.join(builtins_for('v0'))}; any of {','.join(BUILTIN)})")  # fmt: skip
     parser.add_argument("--policy", action="append", default=[], metavar="[NAME=]POLICY",
                         help="add a policy: a factory module:factory (mypol:make for ./mypol.py) or a run folder of "
                              "robosync train (runs/small/best: the row small); NAME= names its row (repeatable; "
