@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import subprocess
 from decimal import Decimal
 from pathlib import Path
@@ -317,3 +318,59 @@ def test_the_readme_is_a_front_door():
     assert len(readme.splitlines()) <= 250
     for page in ("CHANGELOG.md", "CONTRIBUTING.md", "docs/experiments.md", "docs/benchmarks.md", "docs/envs.md"):
         assert f"]({page}" in readme, f"the README does not link {page}"
+
+
+# --- the commands the pages quote are the CLI's ---------------------------------------------------------------
+SHELL_STOP = {"|", "&&", "||", ";", "&", ">", ">>", "2>&1"}
+COMMAND = re.compile(r"(?:^|(?<=\s))robosync (?=[a-z])")
+PAGES = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", *sorted(DOCS.glob("*.md"))]
+
+
+def quoted_commands(page: Path) -> tuple[list[list[str]], list[list[str]]]:
+    """``robosync ...`` lines of a page's code blocks as argv (continuations joined, the block's own
+    ``NAME=value`` variables expanded and others left out, cut at a shell operator or comment), and the
+    elided (``robosync train ... --flag``) and inline ones as words."""
+    text = page.read_text().replace("python -m baselines.cli ", "robosync ")
+    blocks = re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S)
+    lines, elided = [], []
+    for block in blocks:
+        block = block.replace("\\\n", "")
+        names = {k: v.strip('"') for k, v in re.findall(r"^(\w+)=(\"[^\"]*\"|\S+)", block, flags=re.M)}
+        for line in block.splitlines():
+            line = re.sub(r"\$(\w+)", lambda m, names=names: names.get(m.group(1), m.group(0)), line)
+            for tail in COMMAND.split(line)[1:]:
+                words = shlex.split(tail, comments=True)
+                cut = next((i for i, w in enumerate(words) if w in SHELL_STOP), len(words))
+                argv = [w for w in words[:cut] if not w.startswith("$")]  # $W: a list the prose gives
+                (elided if "..." in argv else lines).append(argv)
+    inline = [COMMAND.split(span.replace("\n", " "), maxsplit=1)[1].split()
+              for span in re.findall(r"`([^`]+)`", re.sub(r"```.*?```", "", text, flags=re.S)) if COMMAND.search(span)]  # fmt: skip
+    return lines, elided + inline
+
+
+def test_every_quoted_command_parses_and_every_quoted_flag_exists(capsys):
+    """A page's command blocks parse with the real parser (no unknown flag, no bad value), and every
+    ``--flag`` of an inline ``robosync COMMAND ...`` is one of that command's."""
+    from baselines.cli import COMMANDS, build_parser
+
+    def sub(command):
+        return build_parser(command)._subparsers._group_actions[0].choices[command]
+
+    checked = 0
+    for page in PAGES:
+        lines, inline = quoted_commands(page)
+        for argv in lines:
+            if argv and argv[0] in COMMANDS:
+                try:
+                    _, extra = build_parser(argv[0]).parse_known_args(argv)
+                except SystemExit:
+                    pytest.fail(f"{page.name}: robosync {' '.join(argv)}: {capsys.readouterr().err.strip()}")
+                assert not extra, f"{page.name}: robosync {' '.join(argv)}: unknown {extra}"
+                checked += 1
+        for words in inline:
+            if words and words[0] in COMMANDS:
+                known = {o for action in sub(words[0])._actions for o in action.option_strings}
+                flags = {w.strip("[]()").split("=")[0] for w in words[1:] if w.lstrip("[(").startswith("--")}
+                assert flags <= known, f"{page.name}: robosync {' '.join(words)}: unknown {flags - known}"
+                checked += 1
+    assert checked > 100, checked  # the pages quote this many (a parse that found none would pass silently)
