@@ -330,3 +330,14 @@ def test_identify_names_a_missing_log_and_an_unknown_compare_before_fitting(tmp_
     err = _one_line_error(capsys, "identify")
     assert "--compare 'realaigym_A1': no such parameter file nor hardware preset" in err and "realaigym_A0" in err
     assert not (tmp_path / "a").exists()
+
+
+@pytest.mark.parametrize(("spec", "meant"), [("mypol.py", "'mypol:make'"), ("./mypol.py:act", "'mypol:act'"),
+                                             ("pkg/mypol.py", "'pkg.mypol:make'")])  # fmt: skip
+def test_a_policy_given_as_its_file_is_answered_with_its_module(spec, meant, tmp_path, monkeypatch, capsys):
+    (tmp_path / "mypol.py").write_text("def make(env):\n    raise AssertionError('not imported')\n")
+    monkeypatch.chdir(tmp_path)
+    for command in ("evaluate", "leaderboard"):  # ./mypol.py:act was read as a run folder, mypol.py as no policy
+        assert main([command, "--policy", spec, "--scenario" + ("s" if command == "leaderboard" else ""), "nominal"]) == 2
+        err = _one_line_error(capsys, command)
+        assert f"policy '{spec}': a policy is named by its module, not its file: did you mean {meant}?" in err, err

@@ -216,6 +216,7 @@ def resolve(spec: str) -> str:
         raise ValueError(f"policy {spec!r}: {name!r} is a built-in policy's name; give {target!r} another name")
     if target in BUILTIN:
         return BUILTIN[target].target
+    _refuse_a_file(spec, target)
     if run_folder(spec):
         return RUN_LOADER
     module, sep, attr = target.partition(":")
@@ -225,6 +226,20 @@ def resolve(spec: str) -> str:
         raise ValueError(f"unknown policy {spec!r}; {hint}built-in policies: {', '.join(BUILTIN)}; or a factory as "
                          "'package.module:factory', or a run folder of robosync train (runs/NAME/best)")  # fmt: skip
     return target
+
+
+def _refuse_a_file(spec: str, target: str) -> None:
+    """ValueError for a policy given as its ``.py`` file (``mypol.py``, ``./mypol.py:make``), naming the
+    ``module:factory`` it means: a file path would otherwise be read as a run folder, or as no policy."""
+    file, _, attr = target.partition(":")
+    if not file.endswith(".py") or Path(file).is_dir():
+        return
+    parts = Path(os.path.normpath(file)).with_suffix("").parts
+    relative = all(part.isidentifier() for part in parts)  # a module path from the working folder
+    meant = f"'{'.'.join(parts) if relative else parts[-1]}:{attr or 'make'}'"
+    where = "the working folder is importable" if relative else f"run from {os.path.dirname(file) or '.'}"
+    raise ValueError(f"policy {spec!r}: a policy is named by its module, not its file: did you mean {meant}? "
+                     f"({where})")  # fmt: skip
 
 
 def _importable(module: str) -> bool:
