@@ -29,7 +29,7 @@ DELAYS = (0, 1, 2, 5, 10, 20)
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="reference", help=f"built-in name ({', '.join(BUILTIN)}) or "
-                        "package.module:factory (default reference)")  # fmt: skip
+                        "package.module:factory or a run folder of robosync train (default reference)")  # fmt: skip
     parser.add_argument("--scenarios", default="nominal,noisy", help="comma list of presets (default nominal,noisy)")
     parser.add_argument("--delays", default=",".join(map(str, DELAYS)),
                         help=f"comma list of delays in control steps (default {','.join(map(str, DELAYS))})")  # fmt: skip

@@ -30,7 +30,7 @@ def format_record(record: dict) -> str:
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", required=True, help=f"built-in name ({', '.join(BUILTIN)}) or "
-                        "package.module:factory (imports and runs that code)")  # fmt: skip
+                        "package.module:factory or a run folder of robosync train (imports and runs that code)")  # fmt: skip
     parser.add_argument("--scenario", required=True, help=f"a preset: {', '.join(PRESETS)}")
     parser.add_argument("--seed", type=int, default=0, help="episode seed, an integer >= 0 (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="override the episode length [s]")

@@ -38,7 +38,8 @@ ERROR_FLOOR = 1e-6
 
 def add_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper", help="preset name (default: paper)")
-    p.add_argument("--policy", default="reference", help="built-in name or package.module:factory (default: reference)")
+    p.add_argument("--policy", default="reference",
+                   help="built-in name, package.module:factory or a run folder of robosync train (default: reference)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     p.add_argument("--n-robots", type=int, help="number of robots (default: the scenario's)")
     p.add_argument("--duration", type=float, help="episode length [s] (default: the scenario's)")

@@ -25,8 +25,8 @@ COMMITTED = Path(__file__).resolve().parents[1] / "results" / "robustness" / RES
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", action="append", default=[], metavar="NAME_OR_MODULE:FACTORY",
-                        help=f"a built-in ({', '.join(BUILTIN)}) or package.module:factory (repeatable, or a comma "
-                             "list; default reference)")  # fmt: skip
+                        help=f"a built-in ({', '.join(BUILTIN)}) or package.module:factory or a run folder of robosync train "
+                             "(repeatable, or a comma list; default reference)")  # fmt: skip
     parser.add_argument("--suite", default="v0", help=f"the suite whose scenarios are swept: {', '.join(SUITES)} "
                         "(default v0)")  # fmt: skip
     parser.add_argument("--scenarios", default="nominal", help="comma list of the suite's scenarios (default nominal)")
