@@ -206,10 +206,16 @@ def robustness_sections(path, policies) -> tuple[str, ...]:
         return ()
     path = Path(path)
     path = path / "robustness.json" if path.is_dir() else path
+    expected = "give a robustness.json (or the folder of robosync robustness --out), or none"
     if not path.is_file():
-        raise ValueError(f"--robustness {path}: no robustness summary there; give a robustness.json (or the "
-                         "folder of robosync robustness --out), or none")  # fmt: skip
-    return (section(json.loads(path.read_text()), list(policies)),)
+        raise ValueError(f"--robustness {path}: no robustness summary there; {expected}")
+    try:
+        summary = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--robustness {path}: not JSON ({exc}); {expected}") from None
+    if not isinstance(summary, dict) or "robustness_scoring_version" not in summary:
+        raise ValueError(f"--robustness {path}: not a robustness summary (no robustness_scoring_version); {expected}")
+    return (section(summary, list(policies)),)
 
 
 def leaderboard(policies, scenarios=None, seeds=None, out="leaderboard", workers: int | None = None,

@@ -341,3 +341,16 @@ def test_a_policy_given_as_its_file_is_answered_with_its_module(spec, meant, tmp
         assert main([command, "--policy", spec, "--scenario" + ("s" if command == "leaderboard" else ""), "nominal"]) == 2
         err = _one_line_error(capsys, command)
         assert f"policy '{spec}': a policy is named by its module, not its file: did you mean {meant}?" in err, err
+
+
+def test_a_robustness_file_that_is_no_summary_is_one_line_before_the_run(tmp_path, capsys):
+    (tmp_path / "notjson.json").write_text("not json")
+    gains = tmp_path / "gains.json"  # valid JSON of another kind: was a KeyError traceback from the page's section
+    gains.write_text('{"gains": {"L": 20.0}}')
+    for path, why in ((tmp_path / "notjson.json", "not JSON"), (gains, "not a robustness summary")):
+        argv = ["leaderboard", "--robustness", str(path), "--policies", "pd", "--scenarios", "nominal",
+                "--seeds", "0", "--out", str(tmp_path / "board")]  # fmt: skip
+        assert main(argv) == 2
+        err = _one_line_error(capsys, "leaderboard")
+        assert f"--robustness {path}: {why}" in err and "give a robustness.json" in err, err
+        assert not (tmp_path / "board").exists()  # refused before any episode ran
