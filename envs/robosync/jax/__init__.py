@@ -1,7 +1,7 @@
 """The robosync arms in JAX: jit- and vmap-ready pure functions, for throughput and accelerators.
 
 An optional engine beside the numba world (which stays the leaderboard's bit-exact one): it needs
-``pip install 'robosync[jax]'`` (CPU) or JAX's CUDA build (``docs/jax.md``); the core install has no JAX.
+``pip install -e '.[jax]'`` in a clone (CPU) or JAX's CUDA build (``docs/jax.md``); the core install has no JAX.
 
 * :mod:`envs.robosync.jax.world`: ``make_params``, ``reset(key, params) -> state``, ``step(state, action)
   -> (state, obs, reward, done)``, their batched forms, and ``states_from_seeds`` (the numba world's episodes);
