@@ -1,7 +1,8 @@
 """``envs.robosync.libm_sin`` against the C library's ``sin`` and ``cos``: every bit, on more than 1e7 inputs that
 reach every branch of glibc's ``sin``/``cos`` (tiny, Taylor, table, the one-step reduction; beyond it, through
 the fallback to the C library, the four-part and multi-precision reductions and NaN/infinity), in every lane
-of the one-, four- and eight-lane forms."""
+of the one-, four-, six- and eight-lane forms; and vectors that mix lanes from :data:`QUARTER` on (or NaN) with
+near ones."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from envs.robosync.libm_sin import (
     cos,
     sin,
     sin3_cos1,
+    sin3_cos3,
     sin6_cos2,
 )
 
@@ -55,6 +57,15 @@ def _four_lanes(x, out):
     for i in range(x.shape[0] - 3):
         t = sin3_cos1(x[i], x[i + 1], x[i + 2], x[i + 3])
         for k in range(4):
+            out[k, i + k] = t[k]
+
+
+@numba.njit(cache=True)
+def _six_lanes(x, out):
+    """The same with six lanes (two vectors, the second with two spare lanes)."""
+    for i in range(x.shape[0] - 5):
+        t = sin3_cos3(x[i], x[i + 1], x[i + 2], x[i + 3], x[i + 4], x[i + 5])
+        for k in range(6):
             out[k, i + k] = t[k]
 
 
@@ -128,16 +139,50 @@ def test_one_lane_matches_libm_bit_for_bit(inputs):
     _check("cos", x, c, c_want)
 
 
-@pytest.mark.parametrize("form, cosines", [(_four_lanes, (3,)), (_eight_lanes, (6, 7))])
-def test_every_lane_matches_libm_bit_for_bit(inputs, form, cosines):
-    x, s_want, c_want = inputs
-    lanes = 4 if form is _four_lanes else 8
+FORMS = [(_four_lanes, 4, (3,)), (_six_lanes, 6, (3, 4, 5)), (_eight_lanes, 8, (6, 7))]
+"""each form, its lanes and which of them are cosines"""
+
+
+def _check_lanes(form, lanes, cosines, x, s_want, c_want):
     out = np.empty((lanes, x.size))
     form(x, out)
     for k in range(lanes):
         part = slice(k, x.size - lanes + 1 + k)
         want = c_want if k in cosines else s_want
         _check(f"{form.__name__} lane {k}", x[part], out[k, part], want[part])
+
+
+@pytest.mark.parametrize("form, lanes, cosines", FORMS)
+def test_every_lane_matches_libm_bit_for_bit(inputs, form, lanes, cosines):
+    _check_lanes(form, lanes, cosines, *inputs)
+
+
+FAR = [QUARTER, -QUARTER, float(np.nextafter(QUARTER, 0.0)), float(np.nextafter(QUARTER, 4.0)), 3.0, -3.5,
+       1e3, MULTI_PRECISION * 2, math.inf, -math.inf, math.nan, -math.nan]  # fmt: skip
+"""lanes the fast path leaves to the C library (and the double just below :data:`QUARTER`, which it keeps)"""
+
+
+def _mixed(rng) -> np.ndarray:
+    """Near angles (uniform below :data:`QUARTER`) with a value of :data:`FAR` at about one place in eight:
+    sliding windows put far lanes beside near ones, in every lane of every vector."""
+    x = rng.uniform(-QUARTER, QUARTER, 400_000)
+    at = rng.random(x.size) < 1 / 8
+    x[at] = rng.choice(FAR, at.sum())
+    return x
+
+
+@pytest.mark.parametrize("form, lanes, cosines", FORMS)
+def test_far_lanes_beside_near_ones(form, lanes, cosines):
+    """A vector with a far lane (or NaN) is the C library's on every lane, the near ones included: the bits
+    of each lane as ``math.sin``/``math.cos`` give them, whichever of the vector's lanes is far."""
+    x = _mixed(np.random.default_rng(5))
+    far = ~(np.abs(x) < QUARTER)
+    windows = np.lib.stride_tricks.sliding_window_view(far, 4)
+    mixed = windows.any(1) & ~windows.all(1)
+    assert mixed.mean() > 0.3 and (windows.sum(1) == 1).sum() > 10_000
+    s, c = np.empty_like(x), np.empty_like(x)
+    _libm(x, s, c)
+    _check_lanes(form, lanes, cosines, x, s.view(np.uint64), c.view(np.uint64))
 
 
 def test_compiled_sincos_gives_the_same_bits(inputs):

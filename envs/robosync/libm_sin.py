@@ -259,12 +259,18 @@ def _any(builder: ir.IRBuilder, mask: Mask) -> ir.Value:
 
 def _codegen(cosines):
     """The codegen of an intrinsic on ``len(cosines)`` doubles: the cosine of those flagged, else the sine.
-    Four lanes make a vector (one AVX2 register); eight are two, written out side by side."""
+    Four lanes make a vector (one AVX2 register); eight are two, written out side by side. More than one
+    double but not a multiple of four: the last vector's spare lanes take the sine of 0 (``_columns``
+    transposes whole groups of four rows; 0 never takes the branch), their results dropped."""
 
     def codegen(context, builder, signature, args):
         fast, far = [], None
         for g in range(0, len(args), 4):
-            z, out = _sin_cos(_pack(builder, args[g : g + 4]), cosines[g : g + 4])
+            group, flags = list(args[g : g + 4]), cosines[g : g + 4]
+            if len(args) > 1:
+                spare = 4 - len(group)
+                group, flags = group + [ir.Constant(DOUBLE, 0.0)] * spare, tuple(flags) + (False,) * spare
+            z, out = _sin_cos(_pack(builder, group), flags)
             lanes = [z.value] if len(args) == 1 else [builder.extract_element(z.value, ir.Constant(INDEX, i))
                                                       for i in range(len(args[g : g + 4]))]  # fmt: skip
             fast += lanes
@@ -300,12 +306,19 @@ def sin3_cos1(typingctx, a, b, c, d):
 
 
 @intrinsic
+def sin3_cos3(typingctx, a, b, c, d, e, f):
+    """``(sin a, sin b, sin c, cos d, cos e, cos f)``, the C library's bits, on six lanes (two vectors, the
+    second's last two spare): a 3-link arm's sines and cosines of its three absolute link angles."""
+    return tuple_signature(6), _codegen((False,) * 3 + (True,) * 3)
+
+
+@intrinsic
 def sin(typingctx, x):
-    """``sin(x)`` of one float64, the C library's bits, without the call where ``|x| < 105414350``."""
+    """``sin(x)`` of one float64, the C library's bits, without the call where ``|x| <`` :data:`QUARTER`."""
     return types.float64(types.float64), _codegen((False,))
 
 
 @intrinsic
 def cos(typingctx, x):
-    """``cos(x)`` of one float64, the C library's bits, without the call where ``|x| < 105414350``."""
+    """``cos(x)`` of one float64, the C library's bits, without the call where ``|x| <`` :data:`QUARTER`."""
     return types.float64(types.float64), _codegen((True,))
