@@ -1,7 +1,9 @@
 """The 3-link arm's RK4 step unrolled: ``envs.robosync.chain``'s generic kernels (``rk4_chain``) for
 ``n = 3``, the same operations in the same order (so the same bits, ``tests/test_nlink.py``), on scalars
-instead of the scratch arrays: 1.6x faster. The world steps 3-link arms with :func:`rk4_chain3`; the
-helpers name the generic kernel whose step each one is (``_mass_matrix``, ``_rnea``, ``_cholesky_solve``)."""
+instead of the scratch arrays: 1.6x faster; the six sines and cosines of the link angles on SIMD lanes
+(``libm_sin.sin3_cos3``, the C library's bits without its calls). The world steps 3-link arms with
+:func:`rk4_chain3`; the helpers name the generic kernel whose step each one is (``_mass_matrix``, ``_rnea``,
+``_cholesky_solve``)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import math
 import numba
 
 from envs.robosync.chain import COM, GEAR, GRAV, INERTIA, LENGTH, MASS, ROTOR, joint_friction
+from envs.robosync.libm_sin import sin3_cos3
 
 
 @numba.njit(cache=True, inline="always")
@@ -56,12 +59,11 @@ def _inward(fx, fy, t, acx, acy, alpha, s, c, link):
 def _acceleration3(q0, q1, q2, v0, v1, v2, u0, u1, u2, P):
     """``chain._acceleration`` of a 3-link arm: ``(ddq0, ddq1, ddq2)``."""
     L0, L1, L2 = _link(P, 0), _link(P, 1), _link(P, 2)
-    th = 0.0 + q0
-    s0, c0 = math.sin(th), math.cos(th)
-    th += q1
-    s1, c1 = math.sin(th), math.cos(th)
-    th += q2
-    s2, c2 = math.sin(th), math.cos(th)
+    # the absolute link angles, summed as chain._acceleration sums them; their sines and cosines on SIMD lanes
+    th0 = 0.0 + q0
+    th1 = th0 + q1
+    th2 = th1 + q2
+    s0, s1, s2, c0, c1, c2 = sin3_cos3(th0, th1, th2, th0, th1, th2)
     # M(q): the composite bodies beyond each joint, then the off-diagonal entries
     mass, sx, sy, D2 = _shift(0.0, 0.0, 0.0, 0.0, s2, c2, L2)
     fx2, fy2 = sx, sy

@@ -26,13 +26,16 @@ constants and the table (``libm_sin_table``) are the library's own doubles, by t
 
 Every lane computes every case below :data:`QUARTER` and keeps its own (selects, not branches), so lanes run
 together: one ``do_sin``-or-``do_cos`` a lane, its row of the table one 32-byte load. A vector with a lane from
-:data:`QUARTER` on, or NaN, takes one branch, rare for joint angles: the C library itself computes that
-vector's lanes. The operations are LLVM IR without fast-math flags (:mod:`envs.robosync.lanes`, as ``libm_tanh``'s),
-four lanes to an AVX2 vector. :func:`sin6_cos2` is two robots' sines (``q1``, ``q2``, ``q1 + q2`` each) and
-cosines (``q2`` each) on eight lanes; :func:`sin3_cos1` is one robot's; :func:`sin` and :func:`cos` are one
-lane. ``tests/test_libm_sin.py`` checks them against ``math.sin``/``math.cos`` and a compiled ``sincos`` on more
-than 1e7 inputs covering every branch: equal in every bit. On another C library the plant still computes
-these bits (below :data:`QUARTER`), the ones the committed records hold.
+:data:`QUARTER` on, or NaN, takes one branch, rare for joint angles (the reference policy's episodes of suite v1's
+scenarios stay below 1.8 rad, ``q1 + q2 + q3`` of 3-link arms included): the C library computes its lanes. The
+operations are LLVM IR without fast-math flags (:mod:`envs.robosync.lanes`, as ``libm_tanh``'s), four lanes to an
+AVX2 vector. :func:`sin6_cos2` is two robots' sines (``q1``, ``q2``, ``q1 + q2`` each) and cosines (``q2`` each)
+on eight lanes; :func:`sin3_cos1` is one robot's; :func:`sin3_cos3` is a 3-link arm's sines and cosines of its
+link angles ``q1``, ``q1 + q2``, ``q1 + q2 + q3`` (``chain3``'s RK4) on six lanes, two vectors; :func:`sin` and
+:func:`cos` are one lane. ``tests/test_libm_sin.py`` checks them against ``math.sin``/``math.cos`` and a compiled
+``sincos`` on more than 1e7 inputs covering every branch, and on vectors that mix far lanes with near ones: equal
+in every bit. On another C library the plant still computes these bits (below :data:`QUARTER`), the ones the
+committed records hold.
 
 >>> import math, numba
 >>> pair = numba.njit(lambda a, b: sin3_cos1(a, b, a + b, b))
