@@ -26,13 +26,16 @@ constants and the table (``libm_sin_table``) are the library's own doubles, by t
 
 Every lane computes every case below :data:`QUARTER` and keeps its own (selects, not branches), so lanes run
 together: one ``do_sin``-or-``do_cos`` a lane, its row of the table one 32-byte load. A vector with a lane from
-:data:`QUARTER` on, or NaN, takes one branch, rare for joint angles: the C library itself computes that
-vector's lanes. The operations are LLVM IR without fast-math flags (:mod:`envs.robosync.lanes`, as ``libm_tanh``'s),
-four lanes to an AVX2 vector. :func:`sin6_cos2` is two robots' sines (``q1``, ``q2``, ``q1 + q2`` each) and
-cosines (``q2`` each) on eight lanes; :func:`sin3_cos1` is one robot's; :func:`sin` and :func:`cos` are one
-lane. ``tests/test_libm_sin.py`` checks them against ``math.sin``/``math.cos`` and a compiled ``sincos`` on more
-than 1e7 inputs covering every branch: equal in every bit. On another C library the plant still computes
-these bits (below :data:`QUARTER`), the ones the committed records hold.
+:data:`QUARTER` on, or NaN, takes one branch, rare for joint angles (the reference policy's episodes of suite v1's
+scenarios stay below 1.8 rad, ``q1 + q2 + q3`` of 3-link arms included): the C library computes its lanes. The
+operations are LLVM IR without fast-math flags (:mod:`envs.robosync.lanes`, as ``libm_tanh``'s), four lanes to an
+AVX2 vector. :func:`sin6_cos2` is two robots' sines (``q1``, ``q2``, ``q1 + q2`` each) and cosines (``q2`` each)
+on eight lanes; :func:`sin3_cos1` is one robot's; :func:`sin3_cos3` is a 3-link arm's sines and cosines of its
+link angles ``q1``, ``q1 + q2``, ``q1 + q2 + q3`` (``chain3``'s RK4) on six lanes, two vectors; :func:`sin` and
+:func:`cos` are one lane. ``tests/test_libm_sin.py`` checks them against ``math.sin``/``math.cos`` and a compiled
+``sincos`` on more than 1e7 inputs covering every branch, and on vectors that mix far lanes with near ones: equal
+in every bit. On another C library the plant still computes these bits (below :data:`QUARTER`), the ones the
+committed records hold.
 
 >>> import math, numba
 >>> pair = numba.njit(lambda a, b: sin3_cos1(a, b, a + b, b))
@@ -259,12 +262,18 @@ def _any(builder: ir.IRBuilder, mask: Mask) -> ir.Value:
 
 def _codegen(cosines):
     """The codegen of an intrinsic on ``len(cosines)`` doubles: the cosine of those flagged, else the sine.
-    Four lanes make a vector (one AVX2 register); eight are two, written out side by side."""
+    Four lanes make a vector (one AVX2 register); eight are two, written out side by side. More than one
+    double but not a multiple of four: the last vector's spare lanes take the sine of 0 (``_columns``
+    transposes whole groups of four rows; 0 never takes the branch), their results dropped."""
 
     def codegen(context, builder, signature, args):
         fast, far = [], None
         for g in range(0, len(args), 4):
-            z, out = _sin_cos(_pack(builder, args[g : g + 4]), cosines[g : g + 4])
+            group, flags = list(args[g : g + 4]), cosines[g : g + 4]
+            if len(args) > 1:
+                spare = 4 - len(group)
+                group, flags = group + [ir.Constant(DOUBLE, 0.0)] * spare, tuple(flags) + (False,) * spare
+            z, out = _sin_cos(_pack(builder, group), flags)
             lanes = [z.value] if len(args) == 1 else [builder.extract_element(z.value, ir.Constant(INDEX, i))
                                                       for i in range(len(args[g : g + 4]))]  # fmt: skip
             fast += lanes
@@ -300,12 +309,19 @@ def sin3_cos1(typingctx, a, b, c, d):
 
 
 @intrinsic
+def sin3_cos3(typingctx, a, b, c, d, e, f):
+    """``(sin a, sin b, sin c, cos d, cos e, cos f)``, the C library's bits, on six lanes (two vectors, the
+    second's last two spare): a 3-link arm's sines and cosines of its three absolute link angles."""
+    return tuple_signature(6), _codegen((False,) * 3 + (True,) * 3)
+
+
+@intrinsic
 def sin(typingctx, x):
-    """``sin(x)`` of one float64, the C library's bits, without the call where ``|x| < 105414350``."""
+    """``sin(x)`` of one float64, the C library's bits, without the call where ``|x| <`` :data:`QUARTER`."""
     return types.float64(types.float64), _codegen((False,))
 
 
 @intrinsic
 def cos(typingctx, x):
-    """``cos(x)`` of one float64, the C library's bits, without the call where ``|x| < 105414350``."""
+    """``cos(x)`` of one float64, the C library's bits, without the call where ``|x| <`` :data:`QUARTER`."""
     return types.float64(types.float64), _codegen((True,))
