@@ -47,20 +47,19 @@ def _jax_engine(n_envs: int, dtype: str, devices, budget: int) -> float:
                  for e, d in zip(shares, devices)]  # fmt: skip
         run = _jax_scan()
 
-        def call(parts):
-            parts = [(run(s, a), a) for s, a in parts]  # each device's queue: they run side by side
+        def timed(parts, calls: int):
+            """``calls`` scans on every device (each device's queue: they run side by side), and their seconds."""
+            start = time.perf_counter()
+            for _ in range(calls):
+                parts = [(run(s, a), a) for s, a in parts]
             jax.block_until_ready([s.q for s, _ in parts])
-            return parts
+            return parts, time.perf_counter() - start
 
-        parts = call(parts)  # compile (once per device)
-        start = time.perf_counter()
-        parts = call(parts)
-        calls = max(1, budget // (JAX_SCAN * n_envs), math.ceil(MIN_SECONDS / (time.perf_counter() - start)))
-        start = time.perf_counter()
-        for _ in range(calls):
-            parts = [(run(s, a), a) for s, a in parts]
-        jax.block_until_ready([s.q for s, _ in parts])
-        return calls * JAX_SCAN / (time.perf_counter() - start)
+        parts, _ = timed(parts, 1)  # compile (once per device)
+        parts, seconds = timed(parts, 1)
+        calls = max(1, budget // (JAX_SCAN * n_envs), math.ceil(MIN_SECONDS / seconds))
+        parts, seconds = timed(parts, calls)
+        return calls * JAX_SCAN / seconds
 
 
 @functools.cache
