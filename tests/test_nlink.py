@@ -355,12 +355,12 @@ def test_the_torque_features_of_3_link_arms_are_per_joint_and_the_plain_robot_sl
     from agents.learned import TORQUE_OBS, TORQUE_OBS_2, TorqueView, torque_obs_size
     from baselines.sb3 import robot_vec_env
 
-    assert "`6 n` or `8 n` torque features\n(`agents.learned.torque_obs_size`, sets 1 and 2)" in ENVS_MD
+    assert "`6 n`, `8 n` or `9 n` torque features\n(`agents.learned.torque_obs_size`, sets 1, 2 and 3)" in ENVS_MD
     for scenario in ("nominal", "nominal3"):  # what TorqueView makes is as wide as the page and the sizes say
         env = robosync_v0.parallel_env(scenario, duration=0.01)
         o, _ = env.reset(seed=0)
         raw, n = np.stack([o[a] for a in env.agents])[None], env.scenario.n_joints
-        for features, per_joint in ((1, 6), (2, 8)):
+        for features, per_joint in ((1, 6), (2, 8), (3, 9)):
             width = TorqueView(1, env.scenario, features)(raw).shape[-1]
             assert width == torque_obs_size(features, n) == per_joint * n, (scenario, features)
     assert (TORQUE_OBS, TORQUE_OBS_2) == (torque_obs_size(1), torque_obs_size(2))  # the 2-joint sizes models use
