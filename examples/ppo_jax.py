@@ -136,7 +136,7 @@ def make_train(args: Args):
         keys = jax.random.split(k_reset, (args.repeat, args.num_envs))
         states, obs, reward, done = held(env_step, states, torque, keys)
         # episodes end on a decision (repeat divides their steps): a fresh one's first input has no change
-        next_x = jnp.where(done[:, None], features(obs, obs), features(obs, x))
+        next_x = features(obs, jnp.where(done[:, None], obs, x[:, :n_obs]))
         step = (x, action, log_prob(mean, log_std, action), value, reward * args.reward_scale, done)
         return (net, states, next_x, key), step
 
@@ -194,6 +194,8 @@ def make_train(args: Args):
         (net, *_), rewards = jax.lax.scan(update, (net, opt, states, features(obs, obs), key), None, length=n_updates)
         return net, rewards
 
+    cp = jr.controller_params(ReferenceController(params.scenario), params.scenario)
+
     @jax.jit
     def score(net, key):
         """Mean reward per control step over one whole episode of ``args.eval_envs`` fresh envs: the deterministic
@@ -215,7 +217,6 @@ def make_train(args: Args):
         reference = jr.closed_loop(states, cp, params.scenario.n_steps, record=False)[1].mean()
         return learned, zero, reference
 
-    cp = jr.controller_params(ReferenceController(params.scenario), params.scenario)
     return train, score, n_updates
 
 

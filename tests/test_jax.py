@@ -34,11 +34,15 @@ SEEDS = SEED_SETS["test"][:2]
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _numba_and_jax(name: str, dtype: str, seeds=SEEDS, duration: float = 1.0):
-    """The suite's scenario cut to ``duration`` (a later ``t_on`` moved to half of it: ``paper``), a numba
-    world of ``seeds`` and the JAX states of the same episodes."""
+def _cut(name: str, duration: float = 1.0):
+    """The suite's scenario cut to ``duration`` (a later ``t_on`` moved to half of it: ``paper``)."""
     t_on = SUITES["v1"].scenario(name).t_on
-    sc = SUITES["v1"].scenario(name, duration=duration, t_on=t_on if t_on < duration else duration / 2)
+    return SUITES["v1"].scenario(name, duration=duration, t_on=t_on if t_on < duration else duration / 2)
+
+
+def _numba_and_jax(name: str, dtype: str, seeds=SEEDS, duration: float = 1.0):
+    """:func:`_cut`'s scenario, a numba world of ``seeds`` and the JAX states of the same episodes."""
+    sc = _cut(name, duration)
     world = World(sc, len(seeds))
     for e, s in enumerate(seeds):
         world.reset_env(e, np.random.default_rng(s))
@@ -179,8 +183,7 @@ def _on_both(f, *args):
 def test_on_a_gpu_the_plant_equals_the_cpus_within_its_precisions_tolerance(name, precision, tolerance):
     """After 1 s of the same torques (8 envs, JAX's own draws): the GPU's q within 1e-9 rad of the CPU's in
     float64, 1e-4 rad in float32, and the same divergence flags."""
-    t_on = SUITES["v1"].scenario(name).t_on
-    sc = SUITES["v1"].scenario(name, duration=1.0, t_on=t_on if t_on < 1.0 else 0.5)
+    sc = _cut(name)
     with jax.enable_x64(precision == "float64"):
         params = jw.make_params(sc, precision)
         states = jw.reset_batch(jax.random.split(jax.random.key(5), 8), params)
